@@ -1,0 +1,96 @@
+"""The one interface every residual predictor shares.
+
+The companion's predictor slot and the prediction benchmark both take any
+:class:`Predictor`: the deep PRC, the echo-state network, the MLP, the TCN and
+the classical ground-effect model alike. A predictor is fed one sample per
+control tick, ``u = [vz_up_m_s, thrust_up_N, z_up_m]`` (the paper's
+``xi_t``), and returns its estimate of the residual force (N, world ENU z)
+over the interval a setpoint sent now acts on (``residual_N[k + 1]``, see
+:mod:`reservoir.dataset`). A predictor that needs history keeps it itself.
+"""
+from __future__ import annotations
+
+import abc
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from .dataset import Dataset, training_pairs
+
+
+@dataclass(frozen=True)
+class PredictorCost:
+    """What one prediction costs and what the model holds."""
+
+    macs_per_step: int  # multiply-accumulates per online step
+    n_trainable: int  # parameters fitted by training
+    history_len: int  # input samples the model is fed per step (1: current only)
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+class NotFittedError(RuntimeError):
+    """predict_one() was called on a predictor that has not been fitted."""
+
+
+def check_sample(u, n_inputs: int = 3) -> np.ndarray:
+    """Validate one input sample: shape ``(n_inputs,)``, all finite."""
+    a = np.asarray(u, dtype=np.float64)
+    if a.shape != (n_inputs,):
+        raise ValueError(f"expected one sample of shape ({n_inputs},), got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"input sample contains NaN or inf: {a.tolist()}")
+    return a
+
+
+def check_series(U, n_inputs: int = 3) -> np.ndarray:
+    """Validate a sequence of samples: shape ``(T, n_inputs)``, all finite."""
+    a = np.asarray(U, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != n_inputs:
+        raise ValueError(f"expected a series of shape (T, {n_inputs}), got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        bad = np.argwhere(~np.isfinite(a))[0]
+        raise ValueError(f"input series contains NaN or inf (first at row {bad[0]})")
+    return a
+
+
+class Predictor(abc.ABC):
+    """Fit on a dataset, predict one step online, reset, report its cost."""
+
+    #: short name used on the command line and in reports (``prc``, ``mlp``...)
+    name: str = "predictor"
+
+    @abc.abstractmethod
+    def fit(self, U: np.ndarray, y: np.ndarray) -> "Predictor":
+        """Train on a time-ordered series.
+
+        ``U`` has shape (T, 3), every tick in order (stateful models are
+        driven through all of it); ``y`` has shape (T,), the target for each
+        row, NaN where there is none (those rows are driven but not fitted).
+        Returns ``self``.
+        """
+
+    @abc.abstractmethod
+    def predict_one(self, u: np.ndarray) -> float:
+        """Advance by one tick with sample ``u`` (shape (3,)) and predict."""
+
+    @abc.abstractmethod
+    def reset(self) -> None:
+        """Forget the online state (history, reservoir state); keep the fit."""
+
+    @abc.abstractmethod
+    def cost(self) -> PredictorCost:
+        """Cost of one online step and size of the trained part."""
+
+    def fit_dataset(self, ds: Dataset, horizon: int = 1) -> "Predictor":
+        U, y, valid = training_pairs(ds, horizon)
+        keep = np.all(np.isfinite(U), axis=1)
+        y = np.where(valid, y, np.nan)
+        return self.fit(U[keep], y[keep])
+
+    def predict_series(self, U: np.ndarray) -> np.ndarray:
+        """Reset, then predict every row of ``U`` in order, as online."""
+        U = check_series(U)
+        self.reset()
+        return np.array([self.predict_one(u) for u in U])

@@ -245,3 +245,31 @@ class DatasetWriter:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+# ----- the residual target (the paper's eqs. for f_net and delta f) -----
+
+G_M_S2 = 9.80665
+
+
+def thrust_up_from_norm(thrust_norm, hover_thrust_norm: float, mass_kg: float, r33) -> np.ndarray:
+    """World-z thrust (N) from a normalised collective command.
+
+    The free-air model: ``thrust_norm / hover_thrust_norm`` times the weight,
+    projected on world z by ``r33`` (the (3,3) entry of body->world, i.e. the
+    cosine of the tilt). ``hover_thrust_norm`` is the vehicle's calibrated
+    free-air hover thrust (PX4's MPC_THR_HOVER), not the in-flight estimate.
+    """
+    return np.asarray(thrust_norm) / hover_thrust_norm * mass_kg * G_M_S2 * np.asarray(r33)
+
+
+def residual_velocity_difference(vz_up_k, vz_up_k1, thrust_up_N_k, mass_kg: float, dt_s) -> np.ndarray:
+    """The paper's target: ``m((vz[k+1] - vz[k])/Ts + g) - f_u[k]`` (N, up)."""
+    return mass_kg * ((np.asarray(vz_up_k1) - np.asarray(vz_up_k)) / dt_s + G_M_S2) - np.asarray(thrust_up_N_k)
+
+
+def residual_accelerometer(az_up_m_s2, thrust_up_N, mass_kg: float) -> np.ndarray:
+    """The less noisy variant: ``m (a_z + g) - f_u``, ``a_z`` the world-frame
+    kinematic acceleration from the accelerometer (gravity removed), so that
+    ``a_z + g`` is the measured specific force along world z."""
+    return mass_kg * (np.asarray(az_up_m_s2) + G_M_S2) - np.asarray(thrust_up_N)

@@ -1,0 +1,158 @@
+"""A hovering P600 on the lattice: four BEM actuator disks plus an airframe.
+
+:func:`build_hover` voxelises a scene around the vehicle, places the four
+rotor disks at the P600 rotor positions (level attitude) and the airframe as a
+solid block whose momentum-exchange force is the fountain/downwash load on
+the body; :func:`run_hover` steps it at fixed rotor speed and returns the
+time-averaged forces.
+
+Airframe (a documented equivalent of the P600 body, at 0.04 m resolution): a
+0.24 m x 0.24 m block, 0.12 m tall, centred on the centre of mass, so its top
+lies in the rotor plane (the P600's rotor plane is 0.06 m above the centre of
+mass). Arms and landing gear are thinner than a cell and are left out.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from ..scenes import Scene
+from ..vehicle.params import P600
+from .geometry import Box, box_solid, face_kinds, scene_solid
+from .rotor import ActuatorDisks, BladeElementRotor
+from .solver import LBMSolver
+from .units import LatticeUnits
+
+BODY_HALF_EXTENT_M = (0.12, 0.12, 0.06)  # airframe block half sizes (x, y, z), m
+SMAGORINSKY_C = 0.17  # Smagorinsky constant of the LES closure
+
+
+@dataclass
+class HoverRig:
+    sim: LBMSolver
+    box: Box
+    units: LatticeUnits
+    disks: ActuatorDisks
+    com_enu_m: np.ndarray
+    has_body: bool
+    info: dict = field(default_factory=dict)
+
+    def step(self, n: int = 1) -> None:
+        for _ in range(n):
+            self.disks.step_forces()
+            self.sim.step(1)
+
+    def body_force_N(self) -> np.ndarray:
+        if not self.has_body:
+            return np.zeros(3)
+        return self.sim.body_force["airframe"] * self.units.force_unit_N
+
+
+def build_hover(
+    scene: Scene,
+    com_enu_m,
+    *,
+    units: LatticeUnits = LatticeUnits(),
+    half_width_m: float = 1.2,
+    above_m: float = 1.0,
+    below_m: float = 2.0,
+    length_x_m: float | None = None,
+    omega_rad_s: float | None = None,
+    body: bool = True,
+    smagorinsky: float = SMAGORINSKY_C,
+    blade: BladeElementRotor = BladeElementRotor(),
+) -> HoverRig:
+    """Lattice box around a level P600 with its centre of mass at ``com_enu_m``.
+
+    The box spans ``half_width_m`` either side in y (and x, unless
+    ``length_x_m``), from the floor (or ``below_m`` under the rotors where
+    there is no floor within that) to the ceiling (or ``above_m`` over the
+    rotors). Floors and ceilings are snapped onto cell faces, so they lie
+    exactly on the domain faces; other faces are open (pressure outlets).
+    """
+    dx = units.dx_m
+    com = np.asarray(com_enu_m, dtype=float)
+    hubs = com + P600["rotor_pos_body_m"]  # level attitude: body FLU axes = ENU
+    z_rotor = float(hubs[0, 2])
+    down, up, _ = scene.clearances(com[0], com[1], z_rotor)
+    z_lo = z_rotor - min(down, below_m)
+    z_hi = z_rotor + min(up, above_m)
+    if math.isfinite(down) and down <= below_m:
+        z_lo = z_rotor - down  # the floor is the bottom face
+    nz = max(4, int(round((z_hi - z_lo) / dx)))
+    lx = length_x_m if length_x_m is not None else 2 * half_width_m
+    nx = max(4, int(round(lx / dx)))
+    ny = max(4, int(round(2 * half_width_m / dx)))
+    origin = (com[0] - nx * dx / 2, com[1] - ny * dx / 2, z_lo)
+    box = Box(origin, (nx, ny, nz), dx)
+    solid_pad = scene_solid(scene, box)
+    kinds = face_kinds(solid_pad)
+    if body:
+        lo = com - np.array(BODY_HALF_EXTENT_M)
+        hi = com + np.array(BODY_HALF_EXTENT_M)
+        body_mask = box_solid(box, lo, hi)
+        solid_pad[1:-1, 1:-1, 1:-1] |= body_mask
+    sim = LBMSolver(box.shape, units.nu_lattice, boundaries=kinds, solid=solid_pad,
+                    smagorinsky=smagorinsky)
+    if body:
+        sim.add_body("airframe", body_mask)
+    omega = blade.omega_hover_rad_s if omega_rad_s is None else omega_rad_s
+    disks = ActuatorDisks(sim, box, units, hubs, omega, blade)
+    info = {
+        "box_shape": list(box.shape),
+        "box_origin_enu_m": [float(v) for v in origin],
+        "dx_m": dx,
+        "dt_s": units.dt_s,
+        "faces": kinds,
+        "rotor_plane_z_m": z_rotor,
+        "body_cells": int(body_mask.sum()) if body else 0,
+    }
+    return HoverRig(sim, box, units, disks, com, body, info)
+
+
+def run_hover(
+    rig: HoverRig,
+    t_s: float,
+    average_s: float,
+    progress: Callable[[str], None] | None = None,
+) -> dict:
+    """Step ``t_s`` of flow time; average forces over the last ``average_s``."""
+    u = rig.units
+    n_total = u.steps(t_s)
+    n_avg = min(n_total, u.steps(average_s))
+    thrust = np.zeros(len(rig.disks.hubs))
+    inflow = np.zeros_like(thrust)
+    body = np.zeros(3)
+    t0 = time.perf_counter()
+    for k in range(n_total):
+        rig.step(1)
+        if k >= n_total - n_avg:
+            thrust += rig.disks.thrust_N
+            inflow += rig.disks.inflow_m_s
+            body += rig.body_force_N()
+        if progress and k % 200 == 0:
+            if not rig.sim.is_finite():
+                raise FloatingPointError(f"the flow diverged at step {k}")
+            progress(f"step {k}/{n_total}: thrust {rig.disks.thrust_N.sum():.2f} N, "
+                     f"body {rig.body_force_N()[2]:+.2f} N")
+    if not rig.sim.is_finite():
+        raise FloatingPointError("the flow diverged")
+    wall = time.perf_counter() - t0
+    thrust /= n_avg
+    inflow /= n_avg
+    body /= n_avg
+    cells = int(np.prod(rig.box.shape))
+    return {
+        "rotor_thrust_N": thrust.tolist(),
+        "inflow_m_s": inflow.tolist(),
+        "body_force_enu_N": body.tolist(),
+        "total_lift_N": float(thrust.sum() + body[2]),
+        "steps": n_total,
+        "wall_s": wall,
+        "mlups": cells * n_total / wall / 1e6,
+        **rig.info,
+    }

@@ -1,0 +1,194 @@
+"""Generated stream-collide kernels (lbmpy / pystencils), built once and cached.
+
+One kernel per (stencil, dtype): a fused *pull* stream-collide sweep over the
+interior of arrays that carry one ghost layer, BGK (SRT) collision with a
+Smagorinsky subgrid-scale closure and Guo forcing from a force field. Both the
+relaxation rate ``omega`` and the Smagorinsky constant ``c_smag`` are run-time
+parameters (``c_smag = 0`` is plain BGK), and a zero force field is no force,
+so a single compiled kernel serves every case of a stencil.
+
+Storage: incompressible equilibrium (He & Luo), *zero-centred* populations
+(``f_i - w_i`` is stored, so that float32 keeps the small deviations that carry
+the flow), structure-of-arrays layout ``fzyx`` (the spatial x index is the
+fastest in memory, then y, then z, then the population index).
+
+Cost of generation: lbmpy's symbolic derivation (~3-7 s per kernel on this
+machine) is cached on disk by lbmpy (joblib, ``~/.cache/pystencils/joblib``)
+and the C++ build (~2 s) by pystencils (``~/.cache/pystencils/cpujit``); a
+process additionally keeps every kernel it built in memory. A warm build of
+both kernels takes about a second.
+"""
+from __future__ import annotations
+
+import functools
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+_INSTALL_HINT = (
+    "flowsim.lbm needs lbmpy and pystencils (the LBM code generator): "
+    "pip install 'lbmpy==2.0' 'pystencils==2.0'"
+)
+
+
+def _import_lbmpy():
+    try:
+        import lbmpy  # noqa: F401
+        import pystencils  # noqa: F401
+        import sympy  # noqa: F401
+    except ImportError as exc:  # fail loudly, naming what to install
+        raise ImportError(f"{_INSTALL_HINT} ({exc})") from exc
+
+
+@dataclass(frozen=True)
+class StencilInfo:
+    """Lattice constants in the population order of lbmpy's stencil."""
+
+    name: str
+    d: int
+    q: int
+    c: np.ndarray  # (q, d) int, lattice velocities in (x, y[, z]) order
+    w: np.ndarray  # (q,) float64 weights
+    opposite: np.ndarray  # (q,) index of -c_i
+
+
+def _stencil_info(name: str, vecs: list[tuple[int, ...]]) -> StencilInfo:
+    c = np.array(vecs, dtype=np.int64)
+    d = c.shape[1]
+    norm2 = (c * c).sum(axis=1)
+    if d == 2:
+        w = np.select([norm2 == 0, norm2 == 1, norm2 == 2], [4 / 9, 1 / 9, 1 / 36])
+    else:
+        w = np.select([norm2 == 0, norm2 == 1, norm2 == 2], [1 / 3, 1 / 18, 1 / 36])
+    opp = np.array([int(np.flatnonzero((c == -ci).all(axis=1))[0]) for ci in c])
+    return StencilInfo(name, d, len(vecs), c, w.astype(np.float64), opp)
+
+
+# The population orders below are lbmpy's (LBStencil(Stencil.D2Q9 / D3Q19));
+# tests/lbm/test_kernels.py checks them against lbmpy itself.
+D2Q9 = _stencil_info(
+    "D2Q9",
+    [(0, 0), (0, 1), (0, -1), (-1, 0), (1, 0), (-1, 1), (1, 1), (-1, -1), (1, -1)],
+)
+D3Q19 = _stencil_info(
+    "D3Q19",
+    [
+        (0, 0, 0), (0, 1, 0), (0, -1, 0), (-1, 0, 0), (1, 0, 0), (0, 0, 1), (0, 0, -1),
+        (-1, 1, 0), (1, 1, 0), (-1, -1, 0), (1, -1, 0), (0, 1, 1), (0, -1, 1),
+        (-1, 0, 1), (1, 0, 1), (0, 1, -1), (0, -1, -1), (-1, 0, -1), (1, 0, -1),
+    ],
+)
+STENCILS = {"D2Q9": D2Q9, "D3Q19": D3Q19}
+
+
+def stencil_for_dim(d: int) -> StencilInfo:
+    if d == 2:
+        return D2Q9
+    if d == 3:
+        return D3Q19
+    raise ValueError(f"only 2-D (D2Q9) and 3-D (D3Q19) lattices are supported, not {d}-D")
+
+
+@dataclass
+class KernelBuild:
+    """A compiled kernel and what building it cost (for the benchmark)."""
+
+    fn: Callable[..., None]
+    stencil: str
+    dtype: str
+    force: bool
+    smagorinsky: bool
+    vectorised: bool
+    build_s: float
+
+
+@functools.lru_cache(maxsize=None)
+def stream_collide_kernel(
+    stencil: str = "D3Q19",
+    dtype: str = "float32",
+    force: bool = True,
+    smagorinsky: bool = True,
+) -> KernelBuild:
+    """Build (or fetch from the caches) the fused stream-collide kernel.
+
+    Call the returned ``fn(src=..., dst=..., omega=..., [c_smag=...], [F=...])``
+    with arrays laid out as :func:`empty_field` makes them.
+    """
+    _import_lbmpy()
+    import pystencils as ps
+    import sympy as sp
+    from lbmpy import (
+        ForceModel,
+        LBMConfig,
+        LBMOptimisation,
+        LBStencil,
+        Method,
+        Stencil,
+        SubgridScaleModel,
+        create_lb_update_rule,
+    )
+    from pystencils import CreateKernelConfig, Target
+
+    if stencil not in STENCILS:
+        raise ValueError(f"unknown stencil {stencil!r}; choose one of {', '.join(STENCILS)}")
+    if dtype not in ("float32", "float64"):
+        raise ValueError(f"dtype must be float32 or float64, not {dtype!r}")
+    info = STENCILS[stencil]
+    t0 = time.perf_counter()
+    lb_stencil = LBStencil(Stencil.D2Q9 if stencil == "D2Q9" else Stencil.D3Q19)
+    d, q = info.d, info.q
+    src, dst = ps.fields(f"src({q}), dst({q}): {dtype}[{d}D]", layout="fzyx")
+    kwargs = {}
+    if force:
+        force_field = ps.fields(f"F({d}): {dtype}[{d}D]", layout="fzyx")
+        kwargs.update(force=force_field.center_vector, force_model=ForceModel.GUO)
+    if smagorinsky:
+        kwargs.update(subgrid_scale_model=(SubgridScaleModel.SMAGORINSKY, sp.Symbol("c_smag")))
+    cfg = LBMConfig(
+        stencil=lb_stencil,
+        method=Method.SRT,
+        relaxation_rate=sp.Symbol("omega"),
+        compressible=False,
+        zero_centered=True,
+        **kwargs,
+    )
+    opt = LBMOptimisation(symbolic_field=src, symbolic_temporary_field=dst, cse_global=True)
+    update = create_lb_update_rule(lbm_config=cfg, lbm_optimisation=opt)
+
+    vectorised = _has_avx512()
+    kc = CreateKernelConfig(
+        target=Target.X86_AVX512 if vectorised else Target.CurrentCPU, default_dtype=dtype
+    )
+    kc.cpu.openmp.enable = True
+    if vectorised:
+        kc.cpu.vectorize.enable = True
+        kc.cpu.vectorize.assume_inner_stride_one = True
+    kernel = ps.create_kernel(update, config=kc)
+    fn = kernel.compile()
+    return KernelBuild(fn, stencil, dtype, force, smagorinsky, vectorised, time.perf_counter() - t0)
+
+
+def _has_avx512() -> bool:
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("flags"):
+                    return "avx512f" in line.split()
+    except OSError:
+        pass
+    return False
+
+
+def empty_field(shape: tuple[int, ...], q: int, dtype) -> tuple[np.ndarray, np.ndarray]:
+    """A zeroed ``fzyx`` field: ``(buffer, view)``.
+
+    ``buffer`` is C-contiguous with shape ``(q, *shape[::-1])`` (flat indices
+    for boundary links are taken in it); ``view`` has shape ``(*shape, q)``,
+    is indexed ``view[x, y, (z,) i]`` and is what the kernel is given.
+    """
+    buf = np.zeros((q,) + tuple(shape[::-1]), dtype=dtype)
+    d = len(shape)
+    view = buf.transpose(tuple(range(d, 0, -1)) + (0,))
+    return buf, view

@@ -1,0 +1,135 @@
+"""Rotors as blade-element actuator disks coupled to the lattice.
+
+Each rotor is a horizontal disk of cells (see :func:`geometry.disk_weights`).
+Every lattice step the axial inflow through the disk is sampled from the
+flow (weighted mean of the ENU-z velocity over the disk cells, passed through
+a first-order dynamic-inflow lag), blade-element theory at the *fixed* rotor
+speed turns it into thrust, and that thrust is spread back over the same
+cells as a body force on the air (Guo forcing in the kernel). Because the
+thrust depends on the inflow the lattice delivers, a floor that slows the
+inflow raises the thrust: ground effect emerges from the flow.
+
+Blade element (uniform inflow, ideal twist written at 75 % radius; Leishman,
+Principles of Helicopter Aerodynamics, ch. 3):
+
+    C_T = (sigma a / 2) (theta_75 / 3 - lambda / 2),  lambda = v_in / (Omega R)
+    T   = rho pi R^2 (Omega R)^2 C_T
+
+The P600 blade (2 blades, chord 0.032 m, lift slope 5.7 /rad) is calibrated at
+one point only: the pitch theta_75 is chosen so that at the hover rotor speed
+(5000 rpm) and momentum theory's hover inflow (5.40 m/s) the blade gives the
+hover thrust (8.09 N). Everything else (the inflow the lattice delivers in or
+out of ground effect) comes from the flow.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..vehicle.params import P600, RHO_AIR_KG_M3, hover_thrust_per_rotor_N, induced_velocity_hover_m_s
+from .geometry import Box, disk_weights
+from .solver import LBMSolver
+from .units import LatticeUnits
+
+
+@dataclass(frozen=True)
+class BladeElementRotor:
+    radius_m: float = P600["rotor_radius_m"]
+    n_blades: int = 2
+    chord_m: float = 0.032  # m, mean chord of a 15-inch propeller (estimate)
+    lift_slope_per_rad: float = 5.7  # /rad, 2-D slope with 3-D losses (Leishman)
+    omega_hover_rad_s: float = 5000.0 * 2.0 * math.pi / 60.0  # 5000 rpm (estimate)
+    thrust_hover_N: float = hover_thrust_per_rotor_N()
+    inflow_hover_m_s: float = induced_velocity_hover_m_s()
+    rho_kg_m3: float = RHO_AIR_KG_M3
+
+    @property
+    def area_m2(self) -> float:
+        return math.pi * self.radius_m**2
+
+    @property
+    def solidity(self) -> float:
+        return self.n_blades * self.chord_m / (math.pi * self.radius_m)
+
+    @property
+    def theta75_rad(self) -> float:
+        """Collective pitch at 75 % radius from the hover calibration point."""
+        tip = self.omega_hover_rad_s * self.radius_m
+        ct = self.thrust_hover_N / (self.rho_kg_m3 * self.area_m2 * tip**2)
+        lam = self.inflow_hover_m_s / tip
+        return 3.0 * (2.0 * ct / (self.solidity * self.lift_slope_per_rad) + 0.5 * lam)
+
+    def thrust_N(self, omega_rad_s: float, inflow_m_s: float) -> float:
+        """Thrust at rotor speed ``omega`` with axial inflow ``inflow`` (m/s,
+        positive down through the disk), never negative."""
+        tip = omega_rad_s * self.radius_m
+        if tip <= 0:
+            return 0.0
+        lam = inflow_m_s / tip
+        ct = 0.5 * self.solidity * self.lift_slope_per_rad * (self.theta75_rad / 3.0 - 0.5 * lam)
+        return max(0.0, self.rho_kg_m3 * self.area_m2 * tip * tip * ct)
+
+
+class ActuatorDisks:
+    """A set of horizontal BEM actuator disks on one lattice.
+
+    ``step_forces()`` is called before every lattice step: it samples the
+    inflow, updates the thrusts and writes the force field. ``thrust_N`` holds
+    the thrust of each rotor (N, on the vehicle, +ENU z), ``inflow_m_s`` the
+    lagged inflow the blades saw.
+    """
+
+    def __init__(
+        self,
+        sim: LBMSolver,
+        box: Box,
+        units: LatticeUnits,
+        hubs_enu_m: np.ndarray,
+        omega_rad_s: np.ndarray | float,
+        blade: BladeElementRotor = BladeElementRotor(),
+        inflow_lag_s: float = 0.005,
+    ) -> None:
+        self.sim, self.box, self.units, self.blade = sim, box, units, blade
+        self.hubs = np.asarray(hubs_enu_m, dtype=float).reshape(-1, 3)
+        n = len(self.hubs)
+        self.omega = np.broadcast_to(np.asarray(omega_rad_s, dtype=float), (n,)).copy()
+        self.cells, self.weights = [], []
+        for h in self.hubs:
+            c, w = disk_weights(box, h, blade.radius_m)
+            keep = sim.fluid[tuple(c.T)]  # cells inside a solid (the airframe) carry no force
+            c, w = c[keep], w[keep]
+            self.cells.append(c)
+            self.weights.append(w / w.sum())
+        self._flat = [sim._cell_flat(c + 1) for c in self.cells]
+        self.inflow_lag_s = inflow_lag_s
+        # the air starts at rest: the blades first see no inflow
+        self.inflow_m_s = np.zeros(n)
+        self.thrust_N = np.array([blade.thrust_N(o, 0.0) for o in self.omega])
+
+    def sample_inflow_m_s(self) -> np.ndarray:
+        """Weighted mean downward velocity through each disk (m/s)."""
+        sim = self.sim
+        flat = sim._buf[sim._cur].reshape(-1)
+        fz = sim._fbuf.reshape(-1)
+        cz = sim.st.c[:, 2].astype(float)
+        q_off = np.arange(sim.st.q)[:, None] * sim.ncell_pad
+        out = np.empty(len(self.hubs))
+        for r, (idx, w) in enumerate(zip(self._flat, self.weights)):
+            f = flat[q_off + idx[None, :]]  # (q, n) post-collision populations
+            uz = cz @ f - 0.5 * fz[2 * sim.ncell_pad + idx]
+            out[r] = -float(w @ uz)
+        return self.units.velocity_to_si(out)
+
+    def step_forces(self) -> None:
+        """Sample the inflow, update the thrusts, write the disk forces."""
+        v = self.sample_inflow_m_s()
+        a = 1.0 if self.inflow_lag_s <= 0 else min(1.0, self.units.dt_s / self.inflow_lag_s)
+        self.inflow_m_s += a * (v - self.inflow_m_s)
+        fz = self.sim.force[..., 2]
+        for r in range(len(self.hubs)):
+            self.thrust_N[r] = self.blade.thrust_N(self.omega[r], self.inflow_m_s[r])
+            c, w = self.cells[r], self.weights[r]
+            # force on the air: -T (downwards), in lattice units per cell
+            fz[tuple(c.T)] = -self.thrust_N[r] * w / self.units.force_unit_N

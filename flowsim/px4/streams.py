@@ -1,0 +1,295 @@
+"""PX4's telemetry streams: which messages, how often, built from a Snapshot.
+
+Rates are PX4's per link mode (px4-mavlink.md): "onboard" on the API link
+(14540), "normal" on the GCS link (14550), with SITL's 50 Hz for the GCS
+attitude/position streams. SET_MESSAGE_INTERVAL changes a rate per link.
+Each builder converts ENU/FLU to NED/FRD through :mod:`flowsim.px4.frames`.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from ..sim import Snapshot
+from . import frames
+
+# message name -> rate in Hz (0: not streamed by default)
+RATES_HZ = {
+    "onboard": {
+        "HEARTBEAT": 1,
+        "ATTITUDE": 100,
+        "HIGHRES_IMU": 50,
+        "ATTITUDE_QUATERNION": 50,
+        "GLOBAL_POSITION_INT": 50,
+        "LOCAL_POSITION_NED": 30,
+        "ODOMETRY": 30,
+        "ATTITUDE_TARGET": 10,
+        "POSITION_TARGET_LOCAL_NED": 10,
+        "ALTITUDE": 10,
+        "TIMESYNC": 10,
+        "VFR_HUD": 10,
+        "SYS_STATUS": 5,
+        "EXTENDED_SYS_STATE": 5,
+        "ESTIMATOR_STATUS": 1,
+        "SYSTEM_TIME": 1,
+        "BATTERY_STATUS": 0.5,
+        "HOME_POSITION": 0.5,
+    },
+    "normal": {
+        "HEARTBEAT": 1,
+        "ATTITUDE": 50,  # SITL: 15 on hardware
+        "GLOBAL_POSITION_INT": 5,
+        "LOCAL_POSITION_NED": 50,  # SITL: 1 on hardware
+        "ATTITUDE_TARGET": 50,  # SITL: 2 on hardware
+        "POSITION_TARGET_LOCAL_NED": 1.5,
+        "ALTITUDE": 1,
+        "VFR_HUD": 4,
+        "SYS_STATUS": 1,
+        "EXTENDED_SYS_STATE": 1,
+        "ESTIMATOR_STATUS": 0.5,
+        "BATTERY_STATUS": 0.5,
+        "HOME_POSITION": 0.5,
+    },
+}
+
+# PX4 SITL's default home (Zurich), as in its iris world.
+HOME_LAT_DEG = 47.397742
+HOME_LON_DEG = 8.545594
+HOME_ALT_AMSL_M = 488.0
+EARTH_RADIUS_M = 6371000.0
+
+_SENSORS = (
+    mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
+    | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG
+    | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+    | mavlink.MAV_SYS_STATUS_SENSOR_GPS
+    | mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+    | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+    | mavlink.MAV_SYS_STATUS_SENSOR_YAW_POSITION
+    | mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+    | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+    | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    | mavlink.MAV_SYS_STATUS_AHRS
+    | mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
+    | mavlink.MAV_SYS_STATUS_PREARM_CHECK
+)
+
+
+def ned_to_geodetic(pos_ned_m) -> tuple[int, int, float]:
+    """Flat-earth local NED -> (lat 1e7 deg, lon 1e7 deg, alt AMSL m)."""
+    n, e, d = pos_ned_m
+    lat = HOME_LAT_DEG + math.degrees(n / EARTH_RADIUS_M)
+    lon = HOME_LON_DEG + math.degrees(e / (EARTH_RADIUS_M * math.cos(math.radians(HOME_LAT_DEG))))
+    return int(round(lat * 1e7)), int(round(lon * 1e7)), HOME_ALT_AMSL_M - d
+
+
+class Telemetry:
+    """NED views of one snapshot, computed once and shared by all links."""
+
+    def __init__(self, s: Snapshot, home_enu_m: np.ndarray):
+        self.s = s
+        self.time_boot_ms = int(round(s.t_s * 1000.0))
+        self.time_usec = int(round(s.t_s * 1e6))
+        self.pos_ned = frames.enu_to_ned(s.pos_enu_m - home_enu_m)
+        self.vel_ned = frames.enu_to_ned(s.vel_enu_m_s)
+        R = frames.rot_enu_flu_to_ned_frd(frames.quat_to_rot(s.q_enu_flu))
+        self.R_ned_frd = R
+        self.q_ned_frd = frames.rot_to_quat(R)
+        self.roll, self.pitch, self.yaw = frames.euler_ned_frd(R)
+        self.rates_frd = frames.flu_to_frd(s.omega_flu_rad_s)
+        self.acc_frd = frames.flu_to_frd(s.specific_force_flu_m_s2)
+        self.q_sp_ned_frd = frames.quat_enu_flu_to_ned_frd(s.q_sp_enu_flu)
+        self.lat, self.lon, self.alt_amsl = ned_to_geodetic(self.pos_ned)
+        self.home_enu_m = home_enu_m
+
+
+def _f(x) -> float:
+    return float(x)
+
+
+def build(name: str, tm: Telemetry, mav: mavlink.MAVLink, status: dict):
+    """One message of the named type from the telemetry, or None."""
+    s = tm.s
+    m = mavlink
+    if name == "HEARTBEAT":
+        base = m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        if s.armed:
+            base |= m.MAV_MODE_FLAG_SAFETY_ARMED
+        if s.failsafe:
+            sys_status = m.MAV_STATE_CRITICAL
+        else:
+            sys_status = m.MAV_STATE_ACTIVE if s.armed else m.MAV_STATE_STANDBY
+        return m.MAVLink_heartbeat_message(
+            m.MAV_TYPE_QUADROTOR, m.MAV_AUTOPILOT_PX4, base, s.mode_custom, sys_status, 3
+        )
+    if name == "ATTITUDE":
+        return m.MAVLink_attitude_message(tm.time_boot_ms, tm.roll, tm.pitch, tm.yaw, *map(_f, tm.rates_frd))
+    if name == "ATTITUDE_QUATERNION":
+        q = tm.q_ned_frd
+        return m.MAVLink_attitude_quaternion_message(
+            tm.time_boot_ms, *map(_f, q), *map(_f, tm.rates_frd), [1.0, 0.0, 0.0, 0.0]
+        )
+    if name == "HIGHRES_IMU":
+        a = tm.acc_frd
+        g = tm.rates_frd
+        pressure = 101325.0 * (1 - 2.25577e-5 * tm.alt_amsl) ** 5.25588 / 100.0
+        return m.MAVLink_highres_imu_message(
+            tm.time_usec, *map(_f, a), *map(_f, g), 0.21, 0.0, 0.42,
+            pressure, 0.0, tm.alt_amsl, 25.0, 0b111111111111, 0,
+        )
+    if name == "LOCAL_POSITION_NED":
+        return m.MAVLink_local_position_ned_message(tm.time_boot_ms, *map(_f, tm.pos_ned), *map(_f, tm.vel_ned))
+    if name == "ODOMETRY":
+        v_body = tm.R_ned_frd.T @ tm.vel_ned
+        nan21 = [math.nan] + [0.0] * 20
+        return m.MAVLink_odometry_message(
+            tm.time_usec, m.MAV_FRAME_LOCAL_NED, m.MAV_FRAME_BODY_FRD,
+            *map(_f, tm.pos_ned), list(map(_f, tm.q_ned_frd)), *map(_f, v_body), *map(_f, tm.rates_frd),
+            nan21, nan21, 0, m.MAV_ESTIMATOR_TYPE_NAIVE, 100,
+        )
+    if name == "GLOBAL_POSITION_INT":
+        hdg = int(round(math.degrees(tm.yaw) % 360 * 100))
+        return m.MAVLink_global_position_int_message(
+            tm.time_boot_ms, tm.lat, tm.lon, int(round(tm.alt_amsl * 1000)),
+            int(round(-tm.pos_ned[2] * 1000)),
+            *[int(round(v * 100)) for v in tm.vel_ned], hdg,
+        )
+    if name == "ATTITUDE_TARGET":
+        return m.MAVLink_attitude_target_message(
+            tm.time_boot_ms, 0, list(map(_f, tm.q_sp_ned_frd)), 0.0, 0.0, 0.0, _f(s.thrust_norm)
+        )
+    if name == "POSITION_TARGET_LOCAL_NED":
+        sp = s.setpoint
+        p = frames.enu_to_ned(sp.pos_enu_m - tm.home_enu_m)
+        v = frames.enu_to_ned(sp.vel_enu_m_s)
+        a = frames.enu_to_ned(sp.acc_enu_m_s2)
+        mask = 0
+        for i, bit in enumerate((1, 2, 4)):
+            if not math.isfinite(p[i]):
+                mask |= bit
+            if not math.isfinite(v[i]):
+                mask |= bit << 3
+            if not math.isfinite(a[i]):
+                mask |= bit << 6
+        yaw = frames.yaw_enu_to_ned(sp.yaw_rad) if math.isfinite(sp.yaw_rad) else math.nan
+        return m.MAVLink_position_target_local_ned_message(
+            tm.time_boot_ms, m.MAV_FRAME_LOCAL_NED, mask, *map(_f, p), *map(_f, v), *map(_f, a), yaw, 0.0
+        )
+    if name == "ALTITUDE":
+        rel = -tm.pos_ned[2]
+        return m.MAVLink_altitude_message(
+            tm.time_usec, tm.alt_amsl, tm.alt_amsl, _f(rel), _f(rel), math.nan, _f(s.pos_enu_m[2] - s.floor_z_m)
+        )
+    if name == "VFR_HUD":
+        gs = math.hypot(tm.vel_ned[0], tm.vel_ned[1])
+        hdg = int(round(math.degrees(tm.yaw) % 360))
+        return m.MAVLink_vfr_hud_message(
+            _f(gs), _f(gs), hdg, int(round(100 * s.thrust_norm)), tm.alt_amsl, _f(-tm.vel_ned[2])
+        )
+    if name == "SYS_STATUS":
+        return m.MAVLink_sys_status_message(
+            _SENSORS, _SENSORS, _SENSORS, status.get("load_permille", 100), 24000, 1500, 95,
+            status.get("drop_rate", 0), status.get("rx_bad", 0) % 65536, 0, 0, 0, 0,
+        )
+    if name == "EXTENDED_SYS_STATE":
+        if s.landed:
+            landed = m.MAV_LANDED_STATE_ON_GROUND
+        elif (s.mode_custom >> 16) & 0xFF == 4 and (s.mode_custom >> 24) == 6:
+            landed = m.MAV_LANDED_STATE_LANDING
+        elif (s.mode_custom >> 16) & 0xFF == 4 and (s.mode_custom >> 24) == 2:
+            landed = m.MAV_LANDED_STATE_TAKEOFF
+        else:
+            landed = m.MAV_LANDED_STATE_IN_AIR
+        return m.MAVLink_extended_sys_state_message(m.MAV_VTOL_STATE_MC, landed)
+    if name == "ESTIMATOR_STATUS":
+        flags = (
+            m.ESTIMATOR_ATTITUDE | m.ESTIMATOR_VELOCITY_HORIZ | m.ESTIMATOR_VELOCITY_VERT
+            | m.ESTIMATOR_POS_HORIZ_REL | m.ESTIMATOR_POS_HORIZ_ABS | m.ESTIMATOR_POS_VERT_ABS
+            | m.ESTIMATOR_PRED_POS_HORIZ_REL | m.ESTIMATOR_PRED_POS_HORIZ_ABS
+        )
+        return m.MAVLink_estimator_status_message(tm.time_usec, flags, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.5, 0.5)
+    if name == "SYSTEM_TIME":
+        return m.MAVLink_system_time_message(int(time.time() * 1e6), tm.time_boot_ms)
+    if name == "BATTERY_STATUS":
+        cells = [4000] * 6 + [65535] * 4
+        return m.MAVLink_battery_status_message(
+            0, m.MAV_BATTERY_FUNCTION_ALL, m.MAV_BATTERY_TYPE_LIPO, 2500, cells, 1500, -1, -1, 95
+        )
+    if name == "HOME_POSITION":
+        return m.MAVLink_home_position_message(
+            int(round(HOME_LAT_DEG * 1e7)), int(round(HOME_LON_DEG * 1e7)), int(round(HOME_ALT_AMSL_M * 1000)),
+            0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, tm.time_usec,
+        )
+    if name == "TIMESYNC":
+        return m.MAVLink_timesync_message(0, tm.time_usec * 1000)
+    if name == "AUTOPILOT_VERSION":
+        caps = (
+            m.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+            | m.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+            | m.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+            | m.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+            | m.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+            | m.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+            | m.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+        )
+        # flight_sw_version 1.15.0 release (0xFF type), as PX4 encodes it
+        return m.MAVLink_autopilot_version_message(
+            caps, (1 << 24) | (15 << 16) | (0 << 8) | 0xFF, 0, 0, 0,
+            [0] * 8, [0] * 8, [0] * 8, 0x26AC, 0x0600, 0x600600, [0] * 18,
+        )
+    return None
+
+
+# MAVLink message id -> name for the messages `build` knows
+MSG_IDS = {
+    getattr(mavlink, f"MAVLINK_MSG_ID_{n}"): n
+    for n in (
+        "HEARTBEAT ATTITUDE ATTITUDE_QUATERNION HIGHRES_IMU LOCAL_POSITION_NED ODOMETRY "
+        "GLOBAL_POSITION_INT ATTITUDE_TARGET POSITION_TARGET_LOCAL_NED ALTITUDE VFR_HUD "
+        "SYS_STATUS EXTENDED_SYS_STATE ESTIMATOR_STATUS SYSTEM_TIME BATTERY_STATUS "
+        "HOME_POSITION TIMESYNC AUTOPILOT_VERSION"
+    ).split()
+}
+STREAMABLE = set(MSG_IDS.values()) - {"AUTOPILOT_VERSION"}
+
+
+class StreamSchedule:
+    """Per-link stream rates and due times, in vehicle time."""
+
+    def __init__(self, mode: str):
+        self.interval_s: dict[str, float] = {}
+        self.default_s: dict[str, float] = {}
+        for n in STREAMABLE:
+            hz = RATES_HZ[mode].get(n, 0)
+            self.default_s[n] = 1.0 / hz if hz > 0 else 0.0
+        self.interval_s = dict(self.default_s)
+        self.next_t: dict[str, float] = {n: 0.0 for n in STREAMABLE}
+
+    def set_interval(self, name: str, interval_us: float) -> None:
+        """MAVLink semantics: -1 disable, 0 default, else microseconds."""
+        if interval_us < 0:
+            self.interval_s[name] = 0.0
+        elif interval_us == 0:
+            self.interval_s[name] = self.default_s[name]
+        else:
+            self.interval_s[name] = interval_us * 1e-6
+        self.next_t[name] = 0.0
+
+    def due(self, t_s: float) -> list[str]:
+        out = []
+        eps = 1e-9
+        for n, iv in self.interval_s.items():
+            if iv <= 0.0:
+                continue
+            if t_s + eps >= self.next_t[n]:
+                out.append(n)
+                nt = self.next_t[n] + iv
+                # never fall behind by more than one interval
+                self.next_t[n] = nt if nt > t_s else t_s + iv
+        # heartbeat first, as PX4 sends it at the start of a cycle
+        out.sort(key=lambda n: n != "HEARTBEAT")
+        return out

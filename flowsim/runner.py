@@ -1,0 +1,282 @@
+"""The SITL main loop: clock modes, the truth channel and flowsim's own log.
+
+Clock modes
+-----------
+- real time: one 10 ms control tick per 10 ms of wall clock;
+- ``speed`` X: X times real time (``speed=0``: as fast as the CPU allows);
+- lockstep: once the first setpoint arrives, each control tick waits until
+  a SET_POSITION_TARGET_LOCAL_NED has come in answer to the last tick's
+  telemetry, so that a flight is a deterministic function of the seeds (the
+  companion follows vehicle time and does not notice). If none arrives
+  within ``lockstep_timeout_s`` of wall clock, the clock runs on at the
+  ``speed`` pace until setpoints resume, so a dead companion still meets
+  the offboard-loss failsafe in vehicle time. Lockstep expects one setpoint
+  per tick: ask for LOCAL_POSITION_NED at 100 Hz and answer each.
+
+The truth channel
+-----------------
+The residual force flowsim really applies is sent, for evaluation only, as
+DEBUG_VECT ``RES_ENU`` (x, y, z in N, world ENU, ``time_usec`` = vehicle
+time of the tick it acts over) to a separate UDP port that no PX4 link
+uses. The companion's control path never reads it; only its ``oracle``
+evaluation predictor does. It is also in flowsim's log.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import os
+import select
+import socket
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from reservoir.dataset import DatasetWriter, residual_velocity_difference, thrust_up_from_norm
+
+from .px4.server import Px4Face
+from .sim import CONTROL_DT_S, Simulation, Snapshot
+
+log = logging.getLogger("flowsim")
+
+TRUTH_NAME = b"RES_ENU"
+
+
+@dataclass
+class Clock:
+    speed: float = 1.0  # multiple of real time; 0 = as fast as possible
+    lockstep: bool = False
+    lockstep_timeout_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not (self.speed >= 0 and math.isfinite(self.speed)):
+            raise ValueError(f"speed must be a finite number >= 0, got {self.speed}")
+        if self.lockstep_timeout_s <= 0:
+            raise ValueError("lockstep timeout must be > 0 s")
+
+
+class TruthPublisher:
+    """DEBUG_VECT 'RES_ENU' to an evaluation-only UDP port."""
+
+    def __init__(self, host: str, port: int, sysid: int = 1):
+        self.addr = (host, port)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=mavlink.MAV_COMP_ID_AUTOPILOT1)
+
+    def publish(self, snap: Snapshot) -> None:
+        f = snap.residual_true_enu_N
+        msg = mavlink.MAVLink_debug_vect_message(TRUTH_NAME, int(round(snap.t_s * 1e6)), float(f[0]), float(f[1]), float(f[2]))
+        try:
+            self.sock.sendto(msg.pack(self.mav), self.addr)
+        except OSError:
+            pass
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+FLOWSIM_COLUMNS = (
+    "t_s", "z_up_m", "vz_up_m_s", "az_up_m_s2", "thrust_norm", "thrust_up_N",
+    "residual_N", "residual_true_N",
+    "x_enu_m", "y_enu_m", "residual_true_x_N", "residual_true_y_N",
+    "hover_thrust", "armed", "mode", "floor_z_m",
+)
+
+
+class FlowsimLog:
+    """flowsim's dataset (one row per tick, the shared format) and events."""
+
+    def __init__(self, directory: str | os.PathLike, meta: dict, mass_kg: float, hover_thrust: float):
+        self.dir = Path(directory)
+        self.dir.mkdir(parents=True, exist_ok=True)
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        base = self.dir / f"flowsim-{stamp}-{os.getpid()}"
+        self.path = base.with_suffix(".csv")
+        self.writer = DatasetWriter(self.path, meta=meta, columns=FLOWSIM_COLUMNS)
+        self.events_path = base.with_suffix(".events.log")
+        self._events = open(self.events_path, "a", buffering=1)
+        self.mass_kg = mass_kg
+        self.hover_thrust = hover_thrust
+        self._prev: dict | None = None
+
+    def event(self, t_s: float, text: str) -> None:
+        self._events.write(f"{t_s:10.3f} {text}\n")
+
+    def write(self, snap: Snapshot, az_up: float) -> None:
+        R33 = 1 - 2 * (snap.q_enu_flu[1] ** 2 + snap.q_enu_flu[2] ** 2)
+        row = {
+            "t_s": snap.t_s,
+            "z_up_m": snap.pos_enu_m[2],
+            "vz_up_m_s": snap.vel_enu_m_s[2],
+            "az_up_m_s2": az_up,
+            "thrust_norm": snap.thrust_norm,
+            "thrust_up_N": float(thrust_up_from_norm(snap.thrust_norm, self.hover_thrust, self.mass_kg, R33)),
+            "residual_true_N": snap.residual_true_enu_N[2],
+            "x_enu_m": snap.pos_enu_m[0],
+            "y_enu_m": snap.pos_enu_m[1],
+            "residual_true_x_N": snap.residual_true_enu_N[0],
+            "residual_true_y_N": snap.residual_true_enu_N[1],
+            "hover_thrust": snap.hover_thrust,
+            "armed": int(snap.armed),
+            "mode": snap.mode_custom,
+            "floor_z_m": snap.floor_z_m,
+        }
+        # residual_N of the previous row is known now (one tick late)
+        if self._prev is not None:
+            p = self._prev
+            p["residual_N"] = float(
+                residual_velocity_difference(p["vz_up_m_s"], row["vz_up_m_s"], p["thrust_up_N"], self.mass_kg, CONTROL_DT_S)
+            )
+            self.writer.write(p)
+        self._prev = row
+
+    def close(self) -> None:
+        if self._prev is not None:
+            self.writer.write(self._prev)
+            self._prev = None
+        self.writer.close()
+        self._events.close()
+
+
+@dataclass
+class RunStats:
+    ticks: int = 0
+    wall_s: float = 0.0
+    lockstep_timeouts: int = 0
+    late_ticks: int = 0
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def real_time_factor(self) -> float:
+        return self.ticks * CONTROL_DT_S / self.wall_s if self.wall_s > 0 else math.nan
+
+
+class Runner:
+    """Drive a :class:`Simulation` and its :class:`Px4Face` in one clock mode."""
+
+    def __init__(
+        self,
+        sim: Simulation,
+        face: Px4Face,
+        clock: Clock,
+        truth: TruthPublisher | None = None,
+        flog: FlowsimLog | None = None,
+        scene_changes: list[tuple[float, str]] | None = None,
+    ):
+        self.sim = sim
+        self.face = face
+        self.clock = clock
+        self.truth = truth
+        self.flog = flog
+        self.scene_changes = sorted(scene_changes or [])
+        self.stats = RunStats()
+        self._stop = False
+        self._lockstep_engaged = False
+        self._ever_engaged = False
+
+    def stop(self) -> None:
+        self._stop = True
+
+    def _wait(self, timeout_s: float) -> None:
+        if timeout_s <= 0:
+            return
+        fds = [l.fileno() for l in self.face.links]
+        try:
+            select.select(fds, [], [], timeout_s)
+        except (OSError, ValueError):
+            time.sleep(min(timeout_s, 0.01))
+
+    def _wait_for_setpoint(self) -> bool:
+        """Lockstep: poll until a setpoint arrived; False on timeout."""
+        deadline = time.monotonic() + self.clock.lockstep_timeout_s
+        last_hb = time.monotonic()
+        while not self._stop:
+            self.face.poll()
+            if self.face.setpoint_received:
+                return True
+            now = time.monotonic()
+            if now >= deadline:
+                return False
+            if now - last_hb >= 1.0:
+                self.face.publish_heartbeat_only()
+                last_hb = now
+            self._wait(min(deadline - now, 0.05))
+        return False
+
+    def run(self, duration_s: float | None = None) -> RunStats:
+        sim, face, clock = self.sim, self.face, self.clock
+        t_wall0 = time.monotonic()
+        pace_t0 = t_wall0
+        pace_tick0 = sim.tick
+        end_tick = None if duration_s is None else sim.tick + int(round(duration_s / CONTROL_DT_S))
+        try:
+            while not self._stop and (end_tick is None or sim.tick < end_tick):
+                # ---- wait for the tick ----
+                if clock.lockstep and self._lockstep_engaged and not self._wait_for_setpoint():
+                    if self._stop:
+                        break
+                    self.stats.lockstep_timeouts += 1
+                    log.warning("lockstep: no setpoint for %.1f s, clock runs on until setpoints resume",
+                                clock.lockstep_timeout_s)
+                    self._lockstep_engaged = False
+                    pace_t0, pace_tick0 = time.monotonic(), sim.tick
+                if not (clock.lockstep and self._lockstep_engaged):
+                    if clock.speed > 0:
+                        target = pace_t0 + (sim.tick - pace_tick0) * CONTROL_DT_S / clock.speed
+                        while not self._stop:
+                            face.poll()
+                            now = time.monotonic()
+                            if now >= target:
+                                break
+                            self._wait(target - now)
+                        if time.monotonic() - target > 0.5:
+                            self.stats.late_ticks += 1
+                            pace_t0, pace_tick0 = time.monotonic(), sim.tick  # don't try to catch up
+                    else:
+                        face.poll()
+                if self._stop:
+                    break
+                if clock.lockstep and not self._lockstep_engaged and face.setpoint_received:
+                    self._lockstep_engaged = True
+                    if not self._ever_engaged:
+                        sim.reseed()
+                        self._ever_engaged = True
+                    log.info("lockstep engaged at t=%.2f s", sim.t_s)
+                face.setpoint_received = False
+                # ---- scene changes ----
+                while self.scene_changes and self.scene_changes[0][0] <= sim.t_s + 1e-9:
+                    _, name = self.scene_changes.pop(0)
+                    sim.set_scene(name)
+                    self._event(f"scene -> {name}")
+                # ---- the tick ----
+                snap = sim.control()
+                for ev in sim.commander.pop_events():
+                    self._event(ev.text, ev.t_s)
+                face.publish(snap)
+                if self.truth is not None:
+                    self.truth.publish(snap)
+                if self.flog is not None:
+                    R = sim.R_body_to_enu
+                    az_up = float((R @ snap.specific_force_flu_m_s2)[2] - 9.80665)
+                    self.flog.write(snap, az_up)
+                sim.advance()
+                self.stats.ticks += 1
+        finally:
+            self.stats.wall_s = time.monotonic() - t_wall0
+        return self.stats
+
+    def _event(self, text: str, t_s: float | None = None) -> None:
+        t = self.sim.t_s if t_s is None else t_s
+        log.info("[t=%.2f] %s", t, text)
+        if self.flog is not None:
+            self.flog.event(t, text)
+
+    def close(self) -> None:
+        self.face.close()
+        if self.truth is not None:
+            self.truth.close()
+        if self.flog is not None:
+            self.flog.close()

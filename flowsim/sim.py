@@ -1,0 +1,254 @@
+"""The simulated vehicle and its autopilot, one 100 Hz control tick at a time.
+
+No sockets here: :class:`Simulation` is the physics plus the PX4-like
+autopilot, driven by :mod:`flowsim.runner`, which adds the MAVLink face and
+the clock. A tick is split in two so the MAVLink face can publish between
+them, exactly as the data are meant:
+
+1. :meth:`Simulation.control` at ``t_k``: commander, position controller
+   and residual model run on the state at ``t_k``; the thrust command and
+   the residual they produce are held over ``[t_k, t_k+1]``;
+2. (telemetry of ``t_k`` goes out: state, the thrust command, the truth);
+3. :meth:`Simulation.advance`: ten 1 kHz physics steps to ``t_k+1``.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .aero.base import AeroInput, ResidualModel
+from .autopilot.commander import Commander
+from .autopilot.params import ParamStore
+from .autopilot.position_control import ControlOutput, PositionController, Setpoint
+from .rotations import quat_to_rot
+from .scenes import Scene, get_scene
+from .vehicle import dynamics as dyn
+from .vehicle.params import G_M_S2, P600
+
+CONTROL_DT_S = 0.01  # 100 Hz control loop (paper: PX4 emulated at 100 Hz)
+PHYSICS_STEPS = 10  # 1 kHz physics
+IDLE_THRUST = 0.05  # normalised thrust of armed motors on the ground
+
+
+@dataclass
+class SensorNoise:
+    """Standard deviations of what the "EKF" reports (white, seeded)."""
+
+    pos_m: float = 0.001
+    vel_m_s: float = 0.001
+    acc_m_s2: float = 0.03
+    gyro_rad_s: float = 0.002
+
+    def scaled(self, k: float) -> "SensorNoise":
+        return SensorNoise(self.pos_m * k, self.vel_m_s * k, self.acc_m_s2 * k, self.gyro_rad_s * k)
+
+
+@dataclass
+class Snapshot:
+    """What the vehicle reports at the start of a tick (world ENU, body FLU)."""
+
+    t_s: float
+    pos_enu_m: np.ndarray
+    vel_enu_m_s: np.ndarray
+    q_enu_flu: np.ndarray
+    omega_flu_rad_s: np.ndarray
+    specific_force_flu_m_s2: np.ndarray  # accelerometer
+    thrust_norm: float  # collective command held over [t_k, t_k+1]
+    q_sp_enu_flu: np.ndarray
+    setpoint: Setpoint
+    residual_true_enu_N: np.ndarray  # residual model + drag over [t_k, t_k+1]
+    armed: bool
+    landed: bool
+    mode_custom: int
+    failsafe: bool
+    hover_thrust: float
+    floor_z_m: float
+    scene: str
+    rotor_thrust_N: np.ndarray = field(default_factory=lambda: np.zeros(4))
+
+
+class Simulation:
+    """P600 + PX4-like autopilot + residual model in a scene."""
+
+    def __init__(
+        self,
+        scene: Scene | str = "confined",
+        residual: ResidualModel | None = None,
+        params: ParamStore | None = None,
+        seed: int | None = 0,
+        sensor_noise: SensorNoise | None = None,
+        vehicle_params: dict = P600,
+    ):
+        self.scene = get_scene(scene) if isinstance(scene, str) else scene
+        if residual is None:
+            from .aero.analytic import ProximityResidual
+
+            residual = ProximityResidual(vehicle_params, seed=seed)
+        self.residual = residual
+        self.residual.reset(seed)
+        self.params = params or ParamStore()
+        self.model = dyn.VehicleModel(vehicle_params)
+        self.seed = seed
+        self.rng = np.random.default_rng(None if seed is None else seed + 7919)
+        self.noise = sensor_noise or SensorNoise()
+        floor = self.scene.floor_z_m
+        start = np.array(self.scene.start_enu_m, dtype=float)
+        start[2] = floor + self.model.landed_h_m
+        # PX4 SITL boots facing north: NED heading 0 is ENU yaw pi/2
+        self.state = dyn.initial_state(start, yaw_rad=math.pi / 2)
+        self.ctrl = np.zeros(dyn.CTRL_LEN)
+        self.t_s = 0.0
+        self.tick = 0
+        self.commander = Commander(self.params, home_enu_m=start)
+        self.pos_ctl = PositionController(self.params)
+        self._acc_enu = np.zeros(3)
+        self._contact = True
+        self._out: ControlOutput | None = None
+        self._thrust_norm = 0.0
+        self._q_sp = self.state[dyn.IX_Q].copy()
+        self._yawrate_ff = 0.0
+        self._f_res = np.zeros(3)
+        self._truth = np.zeros(3)
+        self._setpoint = Setpoint.hold(start)
+        self._scal = self.model.scalars()
+
+    def reseed(self) -> None:
+        """Restart the noise sequences from the seed (lockstep does this when
+        it engages, so that a flight does not depend on how long the vehicle
+        sat on the ground before)."""
+        self.rng = np.random.default_rng(None if self.seed is None else self.seed + 7919)
+        self.residual.reset(self.seed)
+
+    # ----- scene switching (mid-flight allowed) -----
+    def set_scene(self, scene: Scene | str) -> None:
+        self.scene = get_scene(scene) if isinstance(scene, str) else scene
+
+    # ----- helpers -----
+    @property
+    def pos_enu_m(self) -> np.ndarray:
+        return self.state[dyn.IX_POS]
+
+    @property
+    def vel_enu_m_s(self) -> np.ndarray:
+        return self.state[dyn.IX_VEL]
+
+    @property
+    def R_body_to_enu(self) -> np.ndarray:
+        return quat_to_rot(self.state[dyn.IX_Q])
+
+    @property
+    def yaw_enu_rad(self) -> float:
+        q = self.state[dyn.IX_Q]
+        return math.atan2(2 * (q[0] * q[3] + q[1] * q[2]), 1 - 2 * (q[2] ** 2 + q[3] ** 2))
+
+    def floor_z_m(self) -> float:
+        x, y, z = self.pos_enu_m
+        down, _, _ = self.scene.clearances(x, y, z)
+        return z - down if math.isfinite(down) else -math.inf
+
+    def rotor_positions_enu(self) -> np.ndarray:
+        R = self.R_body_to_enu
+        return self.pos_enu_m + self.model.rotor_pos_body_m @ R.T
+
+    # ----- the tick -----
+    def control(self) -> Snapshot:
+        """Run commander, position control and the residual model at t_k."""
+        cmd = self.commander
+        pos = self.pos_enu_m.copy()
+        vel = self.vel_enu_m_s.copy()
+        cmd.update(self.t_s, self._contact, pos, vel, self.yaw_enu_rad)
+        sp = cmd.active_setpoint(pos)
+        self._setpoint = sp
+        R = self.R_body_to_enu
+        if cmd.armed and not cmd.idle():
+            # hover-thrust estimator on the last tick's measurement
+            self.pos_ctl.update_hover_thrust(
+                self._acc_enu[2], self._thrust_norm * R[2, 2], vel, CONTROL_DT_S
+            )
+            out = self.pos_ctl.update(sp, pos, vel, CONTROL_DT_S, landed=cmd.landed)
+            self._thrust_norm = out.thrust_norm
+            self._q_sp = out.q_sp_wxyz
+            self._yawrate_ff = out.yawrate_ff_rad_s
+        else:
+            self.pos_ctl.reset_integrators()
+            if not cmd.armed:
+                self.pos_ctl.reset_hover_thrust()
+            self._thrust_norm = IDLE_THRUST if cmd.armed else 0.0
+            yaw = self.yaw_enu_rad
+            self._q_sp = np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
+            self._yawrate_ff = 0.0
+
+        rotor = self.state[dyn.IX_ROTOR].copy()
+        inp = AeroInput(
+            t_s=self.t_s,
+            pos_enu_m=pos,
+            vel_enu_m_s=vel,
+            R_body_to_enu=R,
+            rotor_pos_enu_m=self.rotor_positions_enu(),
+            rotor_thrust_N=rotor,
+        )
+        if cmd.armed and not self._contact:
+            self._f_res = np.asarray(self.residual.step(inp, self.scene, CONTROL_DT_S), dtype=float)
+        else:
+            self._f_res = np.zeros(3)
+        drag = -self.model.drag * float(np.linalg.norm(vel)) * vel
+        self._truth = self._f_res + drag
+
+        n = self.noise
+        rng = self.rng
+        f_spec_flu = R.T @ (self._acc_enu + np.array([0.0, 0.0, G_M_S2]))
+        return Snapshot(
+            t_s=self.t_s,
+            pos_enu_m=pos + rng.normal(0.0, n.pos_m, 3),
+            vel_enu_m_s=vel + rng.normal(0.0, n.vel_m_s, 3),
+            q_enu_flu=self.state[dyn.IX_Q].copy(),
+            omega_flu_rad_s=self.state[dyn.IX_OMEGA] + rng.normal(0.0, n.gyro_rad_s, 3),
+            specific_force_flu_m_s2=f_spec_flu + rng.normal(0.0, n.acc_m_s2, 3),
+            thrust_norm=self._thrust_norm,
+            q_sp_enu_flu=self._q_sp.copy(),
+            setpoint=sp,
+            residual_true_enu_N=self._truth.copy(),
+            armed=cmd.armed,
+            landed=cmd.landed,
+            mode_custom=cmd.mode.custom_mode,
+            failsafe=cmd.in_failsafe,
+            hover_thrust=self.pos_ctl.hover_thrust,
+            floor_z_m=self.floor_z_m(),
+            scene=self.scene.name,
+            rotor_thrust_N=rotor,
+        )
+
+    def advance(self) -> None:
+        """Integrate the physics over the tick (10 steps of 1 ms)."""
+        m = self.model
+        contact = dyn.integrate(
+            self.state,
+            self.ctrl,
+            self._thrust_norm,
+            self._q_sp,
+            self._yawrate_ff,
+            self.commander.armed,
+            self._f_res,
+            self.floor_z_m(),
+            m.J,
+            m.J_inv,
+            m.mix,
+            m.mix_inv,
+            m.gains,
+            self._scal,
+            CONTROL_DT_S / PHYSICS_STEPS,
+            PHYSICS_STEPS,
+            self._acc_enu,
+        )
+        self._contact = bool(contact)
+        self.tick += 1
+        self.t_s = self.tick * CONTROL_DT_S
+        if not np.all(np.isfinite(self.state)):
+            raise FloatingPointError(f"vehicle state diverged at t={self.t_s:.2f} s: {self.state}")
+
+    def step(self) -> Snapshot:
+        snap = self.control()
+        self.advance()
+        return snap

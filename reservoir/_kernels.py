@@ -1,0 +1,404 @@
+"""Numba kernels behind :mod:`reservoir.prc`, :mod:`reservoir.esn` and :mod:`reservoir.ridge`.
+
+Each kernel advances a reservoir by one control sample (one delay period) in
+place, on preallocated arrays, so that the Python side of ``step()`` is a
+single call. Kernels return an int status: 0 on success, 1 when the input
+sample holds NaN or inf (the state is then left untouched).
+
+All kernels are compiled with ``cache=True``: the first import in a fresh
+environment compiles them (a few seconds), later imports load the cache.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+# ---------------------------------------------------------------- parameters
+# Indices into the float64 parameter vector of the laser kernel (P_*), so the
+# kernel takes one array instead of a dozen scalars (each argument costs
+# dispatch time on every call).
+P_ALPHA = 0  # linewidth enhancement factor (1)
+P_GN = 1  # differential gain g_n (1/s)
+P_N0 = 2  # carrier number at transparency (1)
+P_S = 3  # gain compression s (1)
+P_INV_TAU_S = 4  # 1/carrier lifetime (1/s)
+P_INV_TAU_P = 5  # 1/photon lifetime (1/s)
+P_J_Q = 6  # pump rate J/q (1/s)
+P_KFB = 7  # feedback rate kappa_fb = field ratio / tau_in (1/s)
+P_KINJ = 8  # injection rate kappa_inj = field ratio / tau_in (1/s)
+P_EREF = 9  # field amplitude of the free-running slave, sqrt(photons)
+P_MU = 10  # modulation depth of the master lasers (1)
+P_DT = 11  # integration step (s)
+P_COS_FB = 12  # cos of the feedback phase
+P_SIN_FB = 13  # sin of the feedback phase
+P_NOISE = 14  # spontaneous-emission coefficient beta_sp (1); 0: no noise
+P_SUB = 15  # integration steps per virtual node (theta / dt), as a float
+P_PREF = 16  # intensity that normalises the features (photons)
+P_CLIP = 17  # scaled inputs are clipped to [-clip, clip]
+P_SCHEME = 18  # 0: Heun (2 stages), 1: RK4 (4 stages, quadratic interpolation at midpoints)
+N_LASER_PARAMS = 19
+
+# Map kernel parameters, per layer: row l of an (n_layers, N_MAP_PARAMS) array.
+M_A1 = 0  # node-time IIR: weight of x_{i-1}(n) (the node before on the ring)
+M_A2 = 1  # weight of x_{i-2}(n)
+M_B1 = 2  # weight of F(v_{i-1}) (F(v_i) has weight 1)
+M_B2 = 3  # weight of F(v_{i-2})
+M_ETA = 4  # delayed feedback: weight of the node's own x_i(n-1) in v_i
+M_CARRY = 5  # slow (carrier) memory: weight of x_i(n-2) in v_i
+M_GAIN = 6  # weight of the drive d_i(n) in v_i
+M_BIAS = 7  # offset of v_i
+M_C0 = 8  # F(v) = C0 + C1 v + C2 v^2 + C3 v^3, clamped to [-FMAX, FMAX]
+M_C1 = 9
+M_C2 = 10
+M_C3 = 11
+M_FMAX = 12
+M_MU = 13  # modulation depth of the master lasers (layer 0 row only)
+M_CLIP = 14  # scaled inputs clipped to [-clip, clip] (layer 0 row only)
+M_XMAX = 15  # node values clamped to [0, XMAX] (intensities)
+N_MAP_PARAMS = 16
+
+
+@njit(cache=True, nogil=True)
+def _scaled_drive(u, lo, inv_half, masks, mu, clip, drive):
+    """Master-laser amplitudes per virtual node, relative to the mean.
+
+    ``u`` (n_inputs,) raw sample; scaled per channel to [-1, 1] by
+    ``(u - lo) * inv_half - 1`` and clipped; each channel c is modulated with
+    its own mask ``masks[c]`` (WDM) and the channels are summed:
+    ``drive[i] = 1 + mu * sum_c masks[c, i] * u_c / n_inputs``.
+    Returns 1 on a non-finite input, else 0.
+    """
+    n_in = u.shape[0]
+    n = drive.shape[0]
+    for i in range(n):
+        drive[i] = 0.0
+    for c in range(n_in):
+        v = u[c]
+        if not (v - v == 0.0):  # NaN or inf
+            return 1
+        x = (v - lo[c]) * inv_half[c] - 1.0
+        if x > clip:
+            x = clip
+        elif x < -clip:
+            x = -clip
+        for i in range(n):
+            drive[i] += masks[c, i] * x
+    g = mu / n_in
+    for i in range(n):
+        drive[i] = 1.0 + g * drive[i]
+    return 0
+
+
+@njit(cache=True, nogil=True, inline="always", fastmath={"contract", "arcp"})
+def _lk_rhs(er, ei, nc, fbr, fbi, ir, ii, alpha, gn, n0, s, its, itp, jq):
+    """Lang–Kobayashi right-hand side; (fbr, fbi), (ir, ii) already scaled by their rates."""
+    pw = er * er + ei * ei
+    g = gn * (nc - n0) / (1.0 + s * pw)
+    h = 0.5 * (g - itp)
+    return (h * (er - alpha * ei) + fbr + ir, h * (ei + alpha * er) + fbi + ii, jq - nc * its - g * pw)
+
+
+@njit(cache=True, nogil=True, fastmath={"contract", "arcp"})
+def laser_step(u, lo, inv_half, masks, p, tre, tim, carriers, noise, drive, out):
+    """Integrate the cascade of Lang–Kobayashi slave lasers over one delay period.
+
+    Shapes: ``tre``, ``tim`` (L, D + K + 1) field history per layer (real and
+    imaginary parts, sqrt(photons)): columns 0..D are the last D+1 grid points
+    (the delay line), columns D+1..D+K receive this period; ``carriers`` (L,)
+    carrier numbers; ``noise`` (L, K, 2) standard normals (unused when
+    ``p[P_NOISE] == 0``); ``drive`` (n_nodes,) scratch; ``out`` (L * n_nodes,)
+    receives the node intensities |E|^2 / P_ref sampled at the end of each
+    node's time slot.
+
+    Heun's method (explicit trapezoid) with step dt on the grid: the delayed
+    feedback E(t - tau) and the upstream layer's field are grid values, so no
+    interpolation is needed. Layer 0 is injected by the modulated masters,
+    layer l > 0 by the field of layer l - 1 (unidirectional injection
+    locking, no propagation delay).
+    """
+    n_nodes = masks.shape[1]
+    if _scaled_drive(u, lo, inv_half, masks, p[P_MU], p[P_CLIP], drive):
+        return 1
+    L = tre.shape[0]
+    sub = int(p[P_SUB])
+    K = n_nodes * sub
+    D = tre.shape[1] - K - 1
+    alpha = p[P_ALPHA]
+    gn = p[P_GN]
+    n0 = p[P_N0]
+    s = p[P_S]
+    its = p[P_INV_TAU_S]
+    itp = p[P_INV_TAU_P]
+    jq = p[P_J_Q]
+    kfr = p[P_KFB] * p[P_COS_FB]
+    kfi = p[P_KFB] * p[P_SIN_FB]
+    kinj = p[P_KINJ]
+    eref = p[P_EREF]
+    dt = p[P_DT]
+    hdt = 0.5 * dt
+    beta = p[P_NOISE]
+    inv_pref = 1.0 / p[P_PREF]
+    scheme = int(p[P_SCHEME])
+    # Skewed wavefront: layer l runs one grid step behind layer l - 1, so the
+    # L layers' (latency-bound) dependency chains are independent within one
+    # iteration and the CPU overlaps them.
+    for it in range(K + L - 1):
+        for l in range(L):
+            k = it - l
+            if k < 0 or k >= K:
+                continue
+            j = D + k
+            nc = carriers[l]
+            er = tre[l, j]
+            ei = tim[l, j]
+            # delayed feedback at t_k and t_k+1 (complex multiply by e^{i phi})
+            fr0 = tre[l, j - D]
+            fi0 = tim[l, j - D]
+            fr1 = tre[l, j + 1 - D]
+            fi1 = tim[l, j + 1 - D]
+            bfr0 = kfr * fr0 - kfi * fi0
+            bfi0 = kfr * fi0 + kfi * fr0
+            bfr1 = kfr * fr1 - kfi * fi1
+            bfi1 = kfr * fi1 + kfi * fr1
+            if l == 0:
+                a = kinj * eref * drive[k // sub]
+                ir0 = a
+                ii0 = 0.0
+                ir1 = a
+                ii1 = 0.0
+            else:
+                ir0 = kinj * tre[l - 1, j]
+                ii0 = kinj * tim[l - 1, j]
+                ir1 = kinj * tre[l - 1, j + 1]
+                ii1 = kinj * tim[l - 1, j + 1]
+            if scheme == 0:
+                d0r, d0i, d0n = _lk_rhs(er, ei, nc, bfr0, bfi0, ir0, ii0, alpha, gn, n0, s, its, itp, jq)
+                d1r, d1i, d1n = _lk_rhs(er + dt * d0r, ei + dt * d0i, nc + dt * d0n,
+                                        bfr1, bfi1, ir1, ii1, alpha, gn, n0, s, its, itp, jq)
+                er = er + hdt * (d0r + d1r)
+                ei = ei + hdt * (d0i + d1i)
+                nc = nc + hdt * (d0n + d1n)
+            else:
+                # midpoint values: the (weak) delayed feedback linearly, the
+                # upstream field by quadratic interpolation through grid points
+                # k-1, k, k+1
+                bmr = 0.5 * (bfr0 + bfr1)
+                bmi = 0.5 * (bfi0 + bfi1)
+                if l == 0:
+                    imr = ir0
+                    imi = 0.0
+                else:
+                    imr = kinj * (-tre[l - 1, j - 1] + 6.0 * tre[l - 1, j] + 3.0 * tre[l - 1, j + 1]) * 0.125
+                    imi = kinj * (-tim[l - 1, j - 1] + 6.0 * tim[l - 1, j] + 3.0 * tim[l - 1, j + 1]) * 0.125
+                d0r, d0i, d0n = _lk_rhs(er, ei, nc, bfr0, bfi0, ir0, ii0, alpha, gn, n0, s, its, itp, jq)
+                d1r, d1i, d1n = _lk_rhs(er + hdt * d0r, ei + hdt * d0i, nc + hdt * d0n,
+                                        bmr, bmi, imr, imi, alpha, gn, n0, s, its, itp, jq)
+                d2r, d2i, d2n = _lk_rhs(er + hdt * d1r, ei + hdt * d1i, nc + hdt * d1n,
+                                        bmr, bmi, imr, imi, alpha, gn, n0, s, its, itp, jq)
+                d3r, d3i, d3n = _lk_rhs(er + dt * d2r, ei + dt * d2i, nc + dt * d2n,
+                                        bfr1, bfi1, ir1, ii1, alpha, gn, n0, s, its, itp, jq)
+                sx = dt / 6.0
+                er = er + sx * (d0r + 2.0 * (d1r + d2r) + d3r)
+                ei = ei + sx * (d0i + 2.0 * (d1i + d2i) + d3i)
+                nc = nc + sx * (d0n + 2.0 * (d1n + d2n) + d3n)
+            if beta > 0.0:
+                # spontaneous emission, <|dE|^2> = 2 beta_sp N / tau_s dt
+                amp = math.sqrt(beta * max(nc, 0.0) * its * dt)
+                er += amp * noise[l, k, 0]
+                ei += amp * noise[l, k, 1]
+            tre[l, j + 1] = er
+            tim[l, j + 1] = ei
+            carriers[l] = nc
+    for l in range(L):
+        base = l * n_nodes
+        for i in range(n_nodes):
+            jj = D + (i + 1) * sub
+            out[base + i] = (tre[l, jj] * tre[l, jj] + tim[l, jj] * tim[l, jj]) * inv_pref
+        # slide the delay line: the last D + 1 points become the history
+        for jj in range(D + 1):
+            tre[l, jj] = tre[l, jj + K]
+            tim[l, jj] = tim[l, jj + K]
+    return 0
+
+
+@njit(cache=True, nogil=True)
+def laser_run(U, lo, inv_half, masks, p, tre, tim, carriers, noise, drive, out):
+    """``laser_step`` over every row of ``U`` (T, n_inputs); ``out`` (T, n_feat).
+
+    ``noise`` is (T, L, K, 2) here (or (1, 1, 1, 2) when noise is off).
+    Returns the index + 1 of the first non-finite row (0 when all are fine).
+    """
+    for t in range(U.shape[0]):
+        nz = noise[t] if noise.shape[0] == U.shape[0] else noise[0]
+        if laser_step(U[t], lo, inv_half, masks, p, tre, tim, carriers, nz, drive, out[t]):
+            return t + 1
+    return 0
+
+
+@njit(cache=True, nogil=True)
+def map_step(u, lo, inv_half, masks, mp, x, aux, drive, out):
+    """Reduced delay map of the same cascade, one sample.
+
+    ``x`` (L, N) node values of the previous sample (overwritten with the new
+    ones); ``aux`` (L, N + 2): columns 0..N-1 the node values two samples
+    back, N and N+1 the nonlinearity's last two outputs of the previous
+    sample (ring closure). ``mp`` (L, N_MAP_PARAMS). Per layer, nodes are
+    updated in time order along the ring (a Hammerstein model: static
+    nonlinearity, then a second-order filter along node time):
+
+        v_i    = GAIN d_i(n) + ETA x_i(n-1) + CARRY x_i(n-2) + BIAS
+        f_i    = F(v_i)
+        x_i(n) = A1 x_{i-1}(n) + A2 x_{i-2}(n) + f_i + B1 f_{i-1} + B2 f_{i-2}
+
+    with indices below 0 wrapping into the previous sample (the delay ring),
+    ``d_i`` the master drive (layer 0) or ``sqrt(x_i)`` of the layer above
+    (the upstream laser's field amplitude), F a cubic clamped to
+    [-FMAX, FMAX], x clamped to [0, XMAX]. ``out`` (L * N,) gets the new x.
+    """
+    L = x.shape[0]
+    n = x.shape[1]
+    if _scaled_drive(u, lo, inv_half, masks, mp[0, M_MU], mp[0, M_CLIP], drive):
+        return 1
+    for l in range(L):
+        a1 = mp[l, M_A1]
+        a2 = mp[l, M_A2]
+        b1 = mp[l, M_B1]
+        b2 = mp[l, M_B2]
+        eta = mp[l, M_ETA]
+        carry = mp[l, M_CARRY]
+        gain = mp[l, M_GAIN]
+        bias = mp[l, M_BIAS]
+        c0 = mp[l, M_C0]
+        c1 = mp[l, M_C1]
+        c2 = mp[l, M_C2]
+        c3 = mp[l, M_C3]
+        fmax = mp[l, M_FMAX]
+        xmax = mp[l, M_XMAX]
+        xm1 = x[l, n - 1]
+        xm2 = x[l, n - 2] if n > 1 else aux[l, 0]
+        fm1 = aux[l, n + 1]
+        fm2 = aux[l, n]
+        base = l * n
+        for i in range(n):
+            if l == 0:
+                d = drive[i]
+            else:
+                d = out[base - n + i]
+                d = math.sqrt(d) if d > 0.0 else 0.0
+            old = x[l, i]
+            v = gain * d + eta * old + carry * aux[l, i] + bias
+            f = c0 + v * (c1 + v * (c2 + v * c3))
+            if f < -fmax:
+                f = -fmax
+            elif f > fmax:
+                f = fmax
+            new = a1 * xm1 + a2 * xm2 + f + b1 * fm1 + b2 * fm2
+            if new < 0.0:
+                new = 0.0
+            elif new > xmax:
+                new = xmax
+            aux[l, i] = old
+            x[l, i] = new
+            out[base + i] = new
+            xm2 = xm1
+            xm1 = new
+            fm2 = fm1
+            fm1 = f
+        aux[l, n] = fm2
+        aux[l, n + 1] = fm1
+    return 0
+
+
+@njit(cache=True, nogil=True)
+def map_run(U, lo, inv_half, masks, mp, x, aux, drive, out):
+    for t in range(U.shape[0]):
+        if map_step(U[t], lo, inv_half, masks, mp, x, aux, drive, out[t]):
+            return t + 1
+    return 0
+
+
+@njit(cache=True, nogil=True)
+def esn_step(u, lo, inv_half, win, bias, indptr, indices, data, leak, x, pre, out):
+    """Leaky echo-state update with a CSR recurrent matrix, one sample.
+
+    ``x_new = (1 - leak) x + leak tanh(W x + W_in u_scaled + bias)``; ``u`` is
+    scaled per channel to [-1, 1] (unclipped); ``pre`` (n,) scratch; ``out``
+    (n,) receives the new state (also written into ``x``).
+    """
+    n = x.shape[0]
+    n_in = u.shape[0]
+    for i in range(n):
+        pre[i] = bias[i]
+    for c in range(n_in):
+        v = u[c]
+        if not (v - v == 0.0):
+            return 1
+        us = (v - lo[c]) * inv_half[c] - 1.0
+        for i in range(n):
+            pre[i] += win[i, c] * us
+    for i in range(n):
+        acc = pre[i]
+        for k in range(indptr[i], indptr[i + 1]):
+            acc += data[k] * x[indices[k]]
+        pre[i] = acc
+    for i in range(n):
+        v = (1.0 - leak) * x[i] + leak * math.tanh(pre[i])
+        x[i] = v
+        out[i] = v
+    return 0
+
+
+@njit(cache=True, nogil=True)
+def esn_run(U, lo, inv_half, win, bias, indptr, indices, data, leak, x, pre, out):
+    for t in range(U.shape[0]):
+        if esn_step(U[t], lo, inv_half, win, bias, indptr, indices, data, leak, x, pre, out[t]):
+            return t + 1
+    return 0
+
+
+@njit(cache=True, nogil=True)
+def syr_update(sxx, sx, sxy, sy, syy, X, Y, shift, yshift, w):
+    """Add ``w`` times the rows of X (T, n) and Y (T, k) to the statistics.
+
+    Rows are shifted by ``shift`` / ``yshift`` first (better conditioning);
+    ``sxx`` (n, n) receives only its upper triangle (the solver reads only
+    that). Returns 1 if a value is NaN or inf (statistics then partly
+    updated: the caller checks first), else 0.
+    """
+    T, n = X.shape
+    k = Y.shape[1]
+    xs = np.empty(n)
+    for t in range(T):
+        for i in range(n):
+            xs[i] = X[t, i] - shift[i]
+        for i in range(n):
+            xi = w * xs[i]
+            sx[i] += xi
+            row = sxx[i]
+            for j in range(i, n):
+                row[j] += xi * xs[j]
+            for c in range(k):
+                sxy[i, c] += xi * (Y[t, c] - yshift[c])
+        for c in range(k):
+            yc = Y[t, c] - yshift[c]
+            sy[c] += w * yc
+            syy[c] += w * yc * yc
+    return 0
+
+
+@njit(cache=True, nogil=True)
+def centred_upper(sxx, sx, sxy, sy, n, alpha, A, B):
+    """Upper triangle of ``A = S_xx - sx sx^T / n + alpha I`` and ``B = S_xy - sx sy^T / n``."""
+    m = sxx.shape[0]
+    k = sxy.shape[1]
+    inv = 1.0 / n
+    for i in range(m):
+        si = sx[i] * inv
+        for j in range(i, m):
+            A[i, j] = sxx[i, j] - si * sx[j]
+        A[i, i] += alpha
+        for c in range(k):
+            B[i, c] = sxy[i, c] - si * sy[c]
+    return 0

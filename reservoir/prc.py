@@ -1,0 +1,592 @@
+"""The paper's deep photonic reservoir computer (deep PRC), emulated.
+
+Architecture (paper, Sec. "Deep PRC module"; Shen et al., Optica 10:1745, 2023)
+---------------------------------------------------------------------------
+Three inputs ``u = [vz_up_m_s, thrust_up_N, z_up_m]`` (world ENU, z up, SI),
+each modulated onto its own master laser (wavelength-division multiplexing,
+one input mask per channel), are combined and injected into slave laser 1;
+slave lasers 1 -> 2 -> 3 -> 4 are cascaded by unidirectional injection
+locking. Every slave laser has an optical feedback loop of delay
+``tau = theta * N`` that makes ``N`` virtual nodes (``theta`` the node time).
+The features are the intensities of all virtual nodes of all layers
+(4 x 50 = 200 by default); a linear readout (:class:`reservoir.Ridge`) maps
+them to the prediction.
+
+Time compression
+----------------
+A photonic delay of about 1 ns forgets everything between two 10 ms control
+samples. The emulation therefore feeds the control samples back to back, one
+sample per delay period: the reservoir's memory spans samples (ticks), not
+wall-clock time, and the emulated optical time between two ticks is one
+delay ``tau`` (1 ns by default), whatever the control rate. The hardware
+would do the same with a sample-and-hold modulator clocked at 1/tau.
+
+Two modes
+---------
+``mode="laser"``
+    Lang–Kobayashi rate equations for each slave laser (complex field E in
+    sqrt(photons), carrier number N)::
+
+        dE/dt = ½(1+iα)(G − 1/τ_p) E + κ_fb e^{iφ} E(t−τ) + κ_inj E_inj(t)
+        dN/dt = J/q − N/τ_s − G|E|²,     G = g_n (N − N_0) / (1 + s|E|²)
+
+    ``κ_fb = 10^(feedback_db/20) / τ_in`` and ``κ_inj = 10^(injection_db/20)
+    / τ_in`` (field ratios, τ_in the internal round trip). Layer 1 is injected
+    by the masters, ``E_inj = E_ref (1 + μ Σ_c m_c,i u_c / n_inputs)`` with
+    ``E_ref`` the free-running slave amplitude, ``m_c`` channel c's mask and
+    ``u_c`` the input scaled to [-1, 1]; layer l+1 by the field of layer l.
+    The master channels are spaced far beyond the slave's modulation
+    bandwidth, so their beat notes average out: they are modelled as one
+    coherent injected field whose amplitude carries the sum of the masked
+    channels. Zero detuning (injection locked). Integration: Heun's method on
+    a grid of step ``dt`` (θ/dt integer); the delay and the cascade fall on
+    grid points, so no interpolation. Optional spontaneous-emission noise
+    (``noise_beta > 0``, Euler–Maruyama increment after each Heun step, drawn
+    from the reservoir's seeded generator). Node features are ``|E|² / P_ref``
+    at the end of each node's slot (P_ref the free-running photon number).
+
+``mode="map"``
+    A reduced discrete-time model of the same cascade, one update per node::
+
+        x_i(n) = A x_{i−1}(n) + (1 − A) F(GAIN d_i(n) + ETA x_i(n−1)
+                                            + CARRY x_i(n−2) + BIAS)
+
+    with ring closure ``x_{−1}(n) = x_{N−1}(n−1)``, ``d_i`` the master drive
+    (layer 1) or ``sqrt(x_i)`` of the layer above (the upstream field
+    amplitude), and F a clamped cubic. ``A`` is the laser's node-to-node
+    inertia ``exp(−θ/T)``, ``ETA`` the delayed feedback, ``CARRY`` the slow
+    carrier memory. :func:`reservoir.calibration.calibrate_map` fits these
+    per layer to the laser mode's node intensities (teacher-forced least
+    squares, then checked free-running); the defaults in
+    :data:`CALIBRATED_MAP` came from it, and the docstring there says how
+    close the map is to the laser.
+
+Input scaling is part of the model: :meth:`DeepPRC.fit_scaling` sets per
+channel the range that maps to [-1, 1] (clipped beyond); it is in the
+configuration, in :meth:`DeepPRC.config_hash` and in saved files.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from dataclasses import asdict, dataclass, fields
+
+import numpy as np
+
+from . import _kernels as K
+
+__all__ = [
+    "DeepPRC",
+    "LaserParams",
+    "db_to_power_ratio",
+    "db_to_field_ratio",
+    "CALIBRATED_MAP",
+    "ReservoirStateError",
+]
+
+MODES = ("laser", "map")
+Q_E = 1.602176634e-19  # elementary charge (C)
+
+
+def db_to_power_ratio(db: float) -> float:
+    """Power ratio of a level in dB: ``10**(db/10)`` (−5 dB -> 0.316)."""
+    return 10.0 ** (float(db) / 10.0)
+
+
+def db_to_field_ratio(db: float) -> float:
+    """Field (amplitude) ratio of a level in dB: ``10**(db/20)``.
+
+    −30 dB feedback -> 0.0316, −5 dB injection -> 0.562.
+    """
+    return 10.0 ** (float(db) / 20.0)
+
+
+class ReservoirStateError(ValueError):
+    """A state given to :meth:`DeepPRC.set_state` does not fit this reservoir."""
+
+
+@dataclass(frozen=True)
+class LaserParams:
+    """Slave-laser parameters (SI), after Estébanez et al. 2021's emulation code.
+
+    They act as hyper-parameters; the paper did not tune them.
+    """
+
+    alpha: float = 3.0  # linewidth enhancement factor (1)
+    g_n: float = 1.2e4  # differential gain (1/s)
+    n0: float = 1.5e8  # carrier number at transparency (1)
+    s: float = 5e-7  # gain compression (1)
+    tau_s: float = 2e-9  # carrier lifetime (s)
+    tau_p: float = 2e-12  # photon lifetime (s)
+    tau_in: float = 10e-12  # internal round-trip time (s)
+    pump: float = 1.5  # bias current J / J_th (1); J_th about 15.4 mA
+    theta: float = 20e-12  # node time (s); delay tau = theta * n_nodes
+    dt: float = 5e-12  # integration step (s); theta / dt must be an integer
+    input_depth: float = 0.5  # modulation depth mu of the masters (1)
+    feedback_phase: float = 0.0  # feedback phase phi (rad)
+    noise_beta: float = 0.0  # spontaneous-emission factor beta_sp (1); 0: off
+    scheme: str = "rk4"  # integrator: "heun" (2 stages) or "rk4" (4 stages)
+
+    @property
+    def n_th(self) -> float:
+        """Threshold carrier number N_0 + 1/(g_n tau_p)."""
+        return self.n0 + 1.0 / (self.g_n * self.tau_p)
+
+    @property
+    def j_th_A(self) -> float:
+        """Threshold current (A)."""
+        return Q_E * self.n_th / self.tau_s
+
+    def free_running(self) -> tuple[float, float]:
+        """Free-running steady state (photon number P, carrier number N)."""
+        jq = self.pump * self.n_th / self.tau_s
+        # G(N, P) = 1/tau_p and J/q - N/tau_s = P/tau_p, solved by fixed point
+        p = max((jq - self.n_th / self.tau_s) * self.tau_p, 1.0)
+        for _ in range(200):
+            n = self.n0 + (1.0 + self.s * p) / (self.g_n * self.tau_p)
+            p_new = max((jq - n / self.tau_s) * self.tau_p, 1e-9)
+            if abs(p_new - p) <= 1e-12 * p:
+                break
+            p = 0.5 * (p + p_new)
+        return p, n
+
+
+def _map_row(a1=0.0, a2=0.0, b1=0.0, b2=0.0, eta=0.0, carry=0.0, gain=1.0, bias=0.0,
+             c=(0.0, 1.0, 0.0, 0.0), fmax=10.0, mu=0.5, clip=1.0, xmax=10.0) -> np.ndarray:
+    """One layer's row of map parameters (see reservoir/_kernels.py, M_*)."""
+    r = np.zeros(K.N_MAP_PARAMS)
+    r[K.M_A1], r[K.M_A2], r[K.M_B1], r[K.M_B2] = a1, a2, b1, b2
+    r[K.M_ETA], r[K.M_CARRY], r[K.M_GAIN], r[K.M_BIAS] = eta, carry, gain, bias
+    r[K.M_C0 : K.M_C3 + 1] = c
+    r[K.M_FMAX], r[K.M_MU], r[K.M_CLIP], r[K.M_XMAX] = fmax, mu, clip, xmax
+    return r
+
+
+#: Map parameters calibrated against the laser mode (default LaserParams,
+#: -5 dB injection, -30 dB feedback, 4 x 50 nodes, 3 inputs, seed 0) by
+#: ``python -m reservoir.calibration`` (see :mod:`reservoir.calibration`).
+#: Row l is layer l: A1, A2, B1, B2, ETA, CARRY, GAIN, BIAS, C0..C3, FMAX, MU,
+#: CLIP, XMAX (reservoir/_kernels.py, M_*).
+#: Measured closeness, free-running map vs laser on a fresh 400-sample random
+#: input (node intensities, per layer 1..4): NRMSE 0.17, 0.26, 0.34, 0.53;
+#: correlation 0.986, 0.966, 0.940, 0.849. Teacher-forced one-step
+#: NRMSE 0.16, 0.16, 0.14, 0.29.
+CALIBRATED_MAP: dict = {
+    "source": "reservoir.calibration.calibrate_map(), defaults, seed 0",
+    "free_run_nrmse": [0.168, 0.258, 0.34, 0.529],
+    "free_run_corr": [0.986, 0.966, 0.94, 0.849],
+    "params": [
+        [0.211228, -0.27011, -0.209459, -0.389928, 0.061025, 0.00055, 1.0, 0.0, 2.488589, -0.40398, 1.046937, -0.267803, 12.519031, 0.5, 1.0, 3.129758],
+        [-0.049808, -0.505632, 20.0, -4.812864, 0.001345, -0.000759, 1.0, 0.0, -0.141494, 0.461466, -0.306249, 0.087627, 14.886033, 0.5, 1.0, 3.721508],
+        [-0.18631, -0.386049, 5.249938, 0.292361, 0.005754, -0.001221, 1.0, 0.0, 1.038324, -3.097887, 3.193935, -0.902012, 22.575126, 0.5, 1.0, 5.643782],
+        [-0.225777, -0.450242, 2.180807, 0.619377, 0.00395, 0.000594, 1.0, 0.0, 1.556378, -4.372726, 4.30959, -1.077548, 26.610591, 0.5, 1.0, 6.652648],
+    ],
+}
+
+
+class DeepPRC:
+    """Deep photonic reservoir: ``n_layers`` cascaded delay lasers, WDM input.
+
+    Parameters
+    ----------
+    n_layers, n_nodes, n_inputs:
+        Cascade depth, virtual nodes per layer (delay tau = theta * n_nodes),
+        input channels (one master laser each). Defaults 4, 50, 3.
+    injection_db, feedback_db:
+        Injection and feedback ratios in dB (field ratio 10^(dB/20)).
+    mode:
+        ``"map"`` (reduced model, fast) or ``"laser"`` (Lang–Kobayashi).
+    seed:
+        int, ``np.random.Generator`` or None: draws the input masks (and the
+        spontaneous-emission noise in laser mode).
+    laser:
+        :class:`LaserParams` or a dict of its fields.
+    map_params:
+        (n_layers, N_MAP_PARAMS) array for the map mode; default the
+        calibration in :data:`CALIBRATED_MAP` (its last layer repeated when
+        ``n_layers`` is larger).
+    clip:
+        Scaled inputs are clipped to [-clip, clip] (the modulator saturates).
+    delay_offset_nodes:
+        Delay ``tau = theta * (n_nodes + delay_offset_nodes)`` (laser mode),
+        0 by default as in the paper; 1 makes a desynchronised ring.
+    """
+
+    def __init__(
+        self,
+        n_layers: int = 4,
+        n_nodes: int = 50,
+        n_inputs: int = 3,
+        injection_db: float = -5.0,
+        feedback_db: float = -30.0,
+        mode: str = "map",
+        seed: int | np.random.Generator | None = 0,
+        laser: LaserParams | dict | None = None,
+        map_params: np.ndarray | None = None,
+        clip: float = 1.0,
+        delay_offset_nodes: int = 0,
+    ) -> None:
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+        for name, v in (("n_layers", n_layers), ("n_nodes", n_nodes), ("n_inputs", n_inputs)):
+            if int(v) != v or v < 1:
+                raise ValueError(f"{name} must be a positive integer, got {v!r}")
+        if not (math.isfinite(injection_db) and math.isfinite(feedback_db)):
+            raise ValueError("injection_db and feedback_db must be finite")
+        if delay_offset_nodes < 0 or int(delay_offset_nodes) != delay_offset_nodes:
+            raise ValueError("delay_offset_nodes must be a non-negative integer")
+        if not clip > 0:
+            raise ValueError("clip must be > 0")
+        self.n_layers = int(n_layers)
+        self.n_nodes = int(n_nodes)
+        self.n_inputs = int(n_inputs)
+        self.injection_db = float(injection_db)
+        self.feedback_db = float(feedback_db)
+        self.mode = mode
+        self.clip = float(clip)
+        self.delay_offset_nodes = int(delay_offset_nodes)
+        if laser is None:
+            laser = LaserParams()
+        elif isinstance(laser, dict):
+            unknown = set(laser) - {f.name for f in fields(LaserParams)}
+            if unknown:
+                raise ValueError(f"unknown laser parameter(s) {sorted(unknown)}")
+            laser = LaserParams(**laser)
+        self.laser = laser
+        self.seed_repr = seed if isinstance(seed, (int, np.integer)) or seed is None else "generator"
+        rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+        # one mask per WDM channel, uniform in [-1, 1]
+        self.masks = rng.uniform(-1.0, 1.0, size=(self.n_inputs, self.n_nodes))
+        self._noise_rng = np.random.default_rng(rng.integers(0, 2**63 - 1))
+        self._lo = np.full(self.n_inputs, -1.0)
+        self._inv_half = np.ones(self.n_inputs)
+        self.scaling_fitted = False
+        self._drive = np.empty(self.n_nodes)
+        if mode == "laser":
+            self._setup_laser()
+        else:
+            self._setup_map(map_params)
+        self._rest = self._compute_rest_state()
+        self.reset()
+
+    # ------------------------------------------------------------ set-up
+    def _setup_laser(self) -> None:
+        lp = self.laser
+        if lp.scheme not in ("heun", "rk4"):
+            raise ValueError(f"laser scheme must be 'heun' or 'rk4', got {lp.scheme!r}")
+        sub = lp.theta / lp.dt
+        if abs(sub - round(sub)) > 1e-6 or round(sub) < 1:
+            raise ValueError(f"theta / dt must be a positive integer, got {sub:.4g}")
+        sub = int(round(sub))
+        pref, nss = lp.free_running()
+        p = np.zeros(K.N_LASER_PARAMS)
+        p[K.P_ALPHA] = lp.alpha
+        p[K.P_GN] = lp.g_n
+        p[K.P_N0] = lp.n0
+        p[K.P_S] = lp.s
+        p[K.P_INV_TAU_S] = 1.0 / lp.tau_s
+        p[K.P_INV_TAU_P] = 1.0 / lp.tau_p
+        p[K.P_J_Q] = lp.pump * lp.n_th / lp.tau_s
+        p[K.P_KFB] = db_to_field_ratio(self.feedback_db) / lp.tau_in
+        p[K.P_KINJ] = db_to_field_ratio(self.injection_db) / lp.tau_in
+        p[K.P_EREF] = math.sqrt(pref)
+        p[K.P_MU] = lp.input_depth
+        p[K.P_DT] = lp.dt
+        p[K.P_COS_FB] = math.cos(lp.feedback_phase)
+        p[K.P_SIN_FB] = math.sin(lp.feedback_phase)
+        p[K.P_NOISE] = lp.noise_beta
+        p[K.P_SUB] = sub
+        p[K.P_PREF] = pref
+        p[K.P_CLIP] = self.clip
+        p[K.P_SCHEME] = {"heun": 0, "rk4": 1}[lp.scheme]
+        self._p = p
+        self._sub = sub
+        self._K = self.n_nodes * sub
+        self._D = (self.n_nodes + self.delay_offset_nodes) * sub
+        width = self._D + self._K + 1
+        self._tre = np.full((self.n_layers, width), math.sqrt(pref))
+        self._tim = np.zeros((self.n_layers, width))
+        self._car = np.full(self.n_layers, nss)
+        if lp.noise_beta > 0:
+            self._noise = np.empty((self.n_layers, self._K, 2))
+        else:
+            self._noise = np.zeros((1, 1, 2))
+        self._out = np.empty(self.n_features)
+
+    def _setup_map(self, map_params) -> None:
+        if map_params is None:
+            base = CALIBRATED_MAP["params"]
+            if base is None:
+                base = default_map_params(1)
+            base = np.asarray(base, dtype=np.float64)
+            rows = [base[min(l, len(base) - 1)] for l in range(self.n_layers)]
+            mp = np.array(rows)
+        else:
+            mp = np.array(map_params, dtype=np.float64)
+            if mp.shape != (self.n_layers, K.N_MAP_PARAMS):
+                raise ValueError(
+                    f"map_params must have shape ({self.n_layers}, {K.N_MAP_PARAMS}), got {mp.shape}"
+                )
+            if not np.all(np.isfinite(mp)):
+                raise ValueError("map_params contains NaN or inf")
+        mp[:, K.M_CLIP] = self.clip
+        self._mp = np.ascontiguousarray(mp)
+        self._x = np.zeros((self.n_layers, self.n_nodes))
+        self._aux = np.zeros((self.n_layers, self.n_nodes + 2))
+        self._out = np.empty(self.n_features)
+
+    def _compute_rest_state(self) -> dict:
+        """State after driving with mid-range inputs long enough to settle."""
+        lo, ih = self._lo, self._inv_half
+        self._lo = np.full(self.n_inputs, -1.0)
+        self._inv_half = np.ones(self.n_inputs)
+        try:
+            if self.mode == "map":
+                self._x[:] = 1.0
+                self._aux[:] = 1.0
+            zero = np.zeros((60 if self.mode == "laser" else 100, self.n_inputs))
+            self._run_raw(zero, noise=False)
+            return self._snapshot(with_rng=False)
+        finally:
+            self._lo, self._inv_half = lo, ih
+
+    # ------------------------------------------------------------ properties
+    @property
+    def n_features(self) -> int:
+        """Node states per step, ``n_layers * n_nodes``."""
+        return self.n_layers * self.n_nodes
+
+    @property
+    def input_scaling(self) -> dict:
+        """Per-channel ranges ``lo``/``hi`` that map to [-1, 1] (input units)."""
+        lo = self._lo.copy()
+        return {"lo": lo.tolist(), "hi": (lo + 2.0 / self._inv_half).tolist()}
+
+    @property
+    def delay_s(self) -> float:
+        """Emulated optical delay per layer, one control sample (s)."""
+        return self.laser.theta * (self.n_nodes + self.delay_offset_nodes)
+
+    # ------------------------------------------------------------ scaling
+    def fit_scaling(self, U, margin: float = 0.05) -> "DeepPRC":
+        """Set the input ranges from data ``U`` (T, n_inputs): [min, max] ± margin·range.
+
+        A constant channel gets a unit half-range around its value.
+        """
+        U = _check_series(U, self.n_inputs)
+        if len(U) == 0:
+            raise ValueError("fit_scaling needs at least one sample")
+        lo = U.min(axis=0)
+        hi = U.max(axis=0)
+        span = hi - lo
+        const = span <= 1e-12 * np.maximum(1.0, np.abs(lo))
+        span = np.where(const, 2.0, span)
+        lo = np.where(const, lo - 1.0, lo - margin * span)
+        hi = np.where(const, hi + 1.0, hi + margin * span)
+        return self.set_scaling(lo, hi)
+
+    def set_scaling(self, lo, hi) -> "DeepPRC":
+        """Map ``lo`` -> -1 and ``hi`` -> +1 per channel (input units)."""
+        lo = np.asarray(lo, dtype=np.float64).reshape(-1)
+        hi = np.asarray(hi, dtype=np.float64).reshape(-1)
+        if lo.shape != (self.n_inputs,) or hi.shape != (self.n_inputs,):
+            raise ValueError(f"scaling needs {self.n_inputs} lo and hi values")
+        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(hi > lo)):
+            raise ValueError(f"scaling must be finite with hi > lo, got lo={lo}, hi={hi}")
+        self._lo = lo.copy()
+        self._inv_half = 2.0 / (hi - lo)
+        self.scaling_fitted = True
+        return self
+
+    # ------------------------------------------------------------ stepping
+    def step(self, u, out: np.ndarray | None = None) -> np.ndarray:
+        """Feed one sample ``u`` (n_inputs,), e.g. [vz_up_m_s, thrust_up_N, z_up_m].
+
+        Returns the node features (n_features,), a new array (or ``out``
+        when given, a float64 array of that shape, filled in place).
+        Raises ValueError on a wrong shape or a NaN/inf sample (the state is
+        then unchanged).
+        """
+        if type(u) is not np.ndarray or u.dtype != np.float64:
+            u = np.asarray(u, dtype=np.float64)
+        if u.shape != (self.n_inputs,):
+            raise ValueError(f"expected one sample of shape ({self.n_inputs},), got {u.shape}")
+        if out is None:
+            out = np.empty(self.n_features)
+        elif out.shape != (self.n_features,) or out.dtype != np.float64:
+            raise ValueError(f"out must be a float64 array of shape ({self.n_features},)")
+        if self.mode == "map":
+            rc = K.map_step(u, self._lo, self._inv_half, self.masks, self._mp, self._x, self._aux, self._drive, out)
+        else:
+            if self._p[K.P_NOISE] > 0:
+                self._noise_rng.standard_normal(out=self._noise)
+            rc = K.laser_step(
+                u, self._lo, self._inv_half, self.masks, self._p, self._tre, self._tim,
+                self._car, self._noise, self._drive, out,
+            )
+        if rc:
+            raise ValueError(f"input sample contains NaN or inf: {u.tolist()}")
+        return out
+
+    def run(self, U) -> np.ndarray:
+        """Feed every row of ``U`` (T, n_inputs) in order; features (T, n_features).
+
+        Raises ValueError, before touching the state, if any row is NaN/inf.
+        """
+        U = _check_series(U, self.n_inputs)
+        return self._run_raw(U, noise=True)
+
+    def _run_raw(self, U, noise: bool) -> np.ndarray:
+        U = np.ascontiguousarray(U, dtype=np.float64)
+        out = np.empty((len(U), self.n_features))
+        if self.mode == "map":
+            rc = K.map_run(U, self._lo, self._inv_half, self.masks, self._mp, self._x, self._aux, self._drive, out)
+        else:
+            if noise and self._p[K.P_NOISE] > 0:
+                nz = self._noise_rng.standard_normal((len(U),) + self._noise.shape)
+            else:
+                nz = np.zeros((1,) + self._noise.shape)
+                if self._p[K.P_NOISE] > 0:
+                    nz = np.zeros((len(U),) + self._noise.shape)
+            rc = K.laser_run(
+                U, self._lo, self._inv_half, self.masks, self._p, self._tre, self._tim,
+                self._car, nz, self._drive, out,
+            )
+        if rc:
+            raise ValueError(f"input series contains NaN or inf (row {rc - 1})")
+        return out
+
+    # ------------------------------------------------------------ state
+    def reset(self) -> None:
+        """Return to the rest state (settled under mid-range input)."""
+        self._restore(self._rest)
+
+    def _snapshot(self, with_rng: bool = True) -> dict:
+        if self.mode == "map":
+            st = {"mode": "map", "x": self._x.copy(), "aux": self._aux.copy()}
+        else:
+            st = {"mode": "laser", "field_re": self._tre.copy(), "field_im": self._tim.copy(),
+                  "carriers": self._car.copy()}
+            if with_rng and self._p[K.P_NOISE] > 0:
+                st["rng"] = json.dumps(self._noise_rng.bit_generator.state, default=int)
+        return st
+
+    def _restore(self, st: dict) -> None:
+        if self.mode == "map":
+            self._x[:] = st["x"]
+            self._aux[:] = st["aux"]
+        else:
+            self._tre[:] = st["field_re"]
+            self._tim[:] = st["field_im"]
+            self._car[:] = st["carriers"]
+            if "rng" in st:
+                self._noise_rng.bit_generator.state = json.loads(st["rng"])
+
+    def get_state(self) -> dict:
+        """Snapshot of the dynamic state (copies; arrays and strings only)."""
+        return self._snapshot()
+
+    def set_state(self, state: dict) -> None:
+        """Restore a snapshot from :meth:`get_state` of a reservoir like this one."""
+        if not isinstance(state, dict) or state.get("mode") != self.mode:
+            raise ReservoirStateError(f"not a {self.mode}-mode reservoir state")
+        ref = self._snapshot(with_rng=False)
+        for k, v in ref.items():
+            if k == "mode":
+                continue
+            if k not in state:
+                raise ReservoirStateError(f"state lacks {k!r}")
+            a = np.asarray(state[k])
+            if a.shape != v.shape:
+                raise ReservoirStateError(f"state {k!r} has shape {a.shape}, this reservoir {v.shape}")
+            if not np.all(np.isfinite(a)):
+                raise ReservoirStateError(f"state {k!r} contains NaN or inf")
+        self._restore(state)
+
+    # ------------------------------------------------------------ config
+    def config(self) -> dict:
+        """Everything that defines the features, as plain JSON-able data.
+
+        (The masks are arrays, saved beside it; :meth:`config_hash` covers them.)
+        """
+        cfg = {
+            "kind": "DeepPRC",
+            "mode": self.mode,
+            "n_layers": self.n_layers,
+            "n_nodes": self.n_nodes,
+            "n_inputs": self.n_inputs,
+            "injection_db": self.injection_db,
+            "feedback_db": self.feedback_db,
+            "clip": self.clip,
+            "delay_offset_nodes": self.delay_offset_nodes,
+            "seed": self.seed_repr if not isinstance(self.seed_repr, np.integer) else int(self.seed_repr),
+            "input_scaling": self.input_scaling,
+        }
+        if self.mode == "laser":
+            cfg["laser"] = asdict(self.laser)
+        else:
+            cfg["map_params"] = self._mp.tolist()
+        return cfg
+
+    def config_hash(self) -> str:
+        """SHA-256 over the configuration, the masks and the input scaling."""
+        h = hashlib.sha256()
+        h.update(json.dumps(self.config(), sort_keys=True).encode())
+        h.update(np.ascontiguousarray(self.masks).tobytes())
+        return h.hexdigest()
+
+    @classmethod
+    def from_config(cls, cfg: dict, masks: np.ndarray) -> "DeepPRC":
+        """Rebuild from :meth:`config` and the saved masks."""
+        try:
+            kw = dict(
+                n_layers=cfg["n_layers"], n_nodes=cfg["n_nodes"], n_inputs=cfg["n_inputs"],
+                injection_db=cfg["injection_db"], feedback_db=cfg["feedback_db"], mode=cfg["mode"],
+                clip=cfg["clip"], delay_offset_nodes=cfg["delay_offset_nodes"],
+            )
+            if cfg["mode"] == "laser":
+                kw["laser"] = dict(cfg["laser"])
+            else:
+                kw["map_params"] = np.asarray(cfg["map_params"], dtype=np.float64)
+            sc = cfg["input_scaling"]
+        except (KeyError, TypeError) as exc:
+            raise ValueError(f"reservoir configuration is incomplete: {exc!r}") from None
+        masks = np.asarray(masks, dtype=np.float64)
+        if masks.shape != (kw["n_inputs"], kw["n_nodes"]) or not np.all(np.isfinite(masks)):
+            raise ValueError(f"masks have shape {masks.shape}, expected ({kw['n_inputs']}, {kw['n_nodes']})")
+        res = cls(seed=0, **kw)
+        res.masks = np.ascontiguousarray(masks)
+        res.seed_repr = cfg.get("seed")
+        res.set_scaling(sc["lo"], sc["hi"])
+        res.scaling_fitted = True
+        res._rest = res._compute_rest_state()
+        res.reset()
+        return res
+
+    def emulation_flops_per_step(self) -> int:
+        """Rough floating-point operations of one emulated step (digital cost)."""
+        if self.mode == "map":
+            return self.n_inputs * self.n_nodes * 2 + self.n_features * 14
+        return self.n_layers * self._K * 75
+
+    def __repr__(self) -> str:
+        return (
+            f"DeepPRC(mode={self.mode!r}, n_layers={self.n_layers}, n_nodes={self.n_nodes}, "
+            f"n_inputs={self.n_inputs}, injection_db={self.injection_db}, feedback_db={self.feedback_db})"
+        )
+
+
+def default_map_params(n_layers: int) -> np.ndarray:
+    """Uncalibrated map parameters (a plausible starting point)."""
+    return np.tile(_map_row(a1=0.4, eta=0.3, c=(0.0, 0.6, 0.0, 0.0)), (n_layers, 1))
+
+
+def _check_series(U, n_inputs: int) -> np.ndarray:
+    a = np.asarray(U, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != n_inputs:
+        raise ValueError(f"expected a series of shape (T, {n_inputs}), got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        bad = np.argwhere(~np.isfinite(a))[0]
+        raise ValueError(f"input series contains NaN or inf (first at row {bad[0]})")
+    return a

@@ -1,0 +1,427 @@
+"""Ridge-regression readout with sufficient statistics, for in-flight refits.
+
+``partial_fit`` accumulates XᵀX, Xᵀy, the sums and the count (shifted by the
+first batch's mean, for conditioning) without solving; ``solve`` turns them
+into weights with one Cholesky solve of the (n_features x n_features)
+centred system, the intercept recovered from the means (it is not
+penalised). That is what the companion's 10 s refit calls. ``alpha="gcv"``
+chooses the penalty by generalised cross-validation from the same
+statistics (one eigendecomposition).
+
+Files are ``.npz`` written with ``allow_pickle=False``; they carry the
+metadata (feature count, reservoir configuration and its hash, input
+scaling) that lets a predictor refuse a readout fitted on another reservoir.
+"""
+from __future__ import annotations
+
+import json
+import os
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from . import _kernels as K
+
+__all__ = ["Ridge", "ReadoutMismatchError", "ReadoutFileError"]
+
+FORMAT = "prc-companion/ridge"
+FORMAT_VERSION = 1
+
+
+class ReadoutMismatchError(ValueError):
+    """A readout does not match the reservoir it is given to."""
+
+
+class ReadoutFileError(ValueError):
+    """A readout or predictor file is missing, corrupt or of another format."""
+
+
+def _gcv_grid(scale: float) -> np.ndarray:
+    return scale * np.logspace(-9, 1, 41)
+
+
+class Ridge:
+    """Linear readout ``y = X @ coef + intercept`` fitted by ridge regression.
+
+    Parameters
+    ----------
+    alpha:
+        Penalty on the weights (not the intercept), a float >= 0, or
+        ``"gcv"`` to choose it by generalised cross-validation at each solve
+        from ``alphas`` (default: a log grid relative to the mean feature
+        variance).
+    fit_intercept:
+        Centre the features and targets (default True).
+    alphas:
+        Candidate penalties for ``"gcv"``.
+
+    Attributes after a solve: ``coef_`` (n_features, n_targets),
+    ``intercept_`` (n_targets,), ``alpha_`` (the penalty used),
+    ``n_features``; ``meta`` is a dict saved with the readout (the
+    predictor that owns it fills in the reservoir's identity).
+    """
+
+    def __init__(self, alpha: float | str = 1e-6, fit_intercept: bool = True, alphas=None) -> None:
+        if isinstance(alpha, str):
+            if alpha != "gcv":
+                raise ValueError(f"alpha must be a number >= 0 or 'gcv', got {alpha!r}")
+        elif not (np.isfinite(alpha) and alpha >= 0):
+            raise ValueError(f"alpha must be a number >= 0 or 'gcv', got {alpha!r}")
+        self.alpha = alpha
+        self.fit_intercept = bool(fit_intercept)
+        self.alphas = None if alphas is None else np.asarray(alphas, dtype=np.float64)
+        self.meta: dict = {}
+        self.coef_: np.ndarray | None = None
+        self.intercept_: np.ndarray | None = None
+        self.alpha_: float | None = None
+        self.n_features: int | None = None
+        self._y1d = False
+        self.reset_stats()
+
+    # ------------------------------------------------------------ statistics
+    def reset_stats(self) -> None:
+        """Forget the accumulated statistics (the solved weights stay)."""
+        self._sxx = None  # (n, n) upper triangle of sum (x - shift)(x - shift)^T
+        self._sx = None  # (n,)
+        self._sxy = None  # (n, k)
+        self._sy = None  # (k,)
+        self._syy = None  # (k,) sum of (y - yshift)^2
+        self._shift = None
+        self._yshift = None
+        self.n_seen = 0.0
+
+    def _prep(self, X, y):
+        X = np.asarray(X, dtype=np.float64)
+        y = np.asarray(y, dtype=np.float64)
+        if X.ndim == 1:
+            X = X[None, :]
+            y = y.reshape(1, -1)
+        if X.ndim != 2:
+            raise ValueError(f"X must have shape (T, n_features) or (n_features,), got {X.shape}")
+        y1d = y.ndim == 1
+        if y1d:
+            y = y[:, None]
+        if y.ndim != 2 or y.shape[0] != X.shape[0]:
+            raise ValueError(f"y must have shape (T,) or (T, k) with T = {X.shape[0]}, got {y.shape}")
+        if self.n_features is not None and self._sxx is not None and X.shape[1] != self.n_features:
+            raise ValueError(f"X has {X.shape[1]} features, the statistics {self.n_features}")
+        if not (np.all(np.isfinite(X)) and np.all(np.isfinite(y))):
+            raise ValueError("X or y contains NaN or inf")
+        return np.ascontiguousarray(X), np.ascontiguousarray(y), y1d
+
+    def partial_fit(self, X, y, weight: float = 1.0) -> "Ridge":
+        """Add samples (X (T, n) or one row (n,), y (T,), (T, k) or a scalar).
+
+        Accumulates only; call :meth:`solve` for weights. ``weight=-1``
+        removes samples added before (a sliding window).
+        """
+        X, y, y1d = self._prep(X, y)
+        T, n = X.shape
+        k = y.shape[1]
+        if self._sxx is None:
+            self.n_features = n
+            self._y1d = y1d
+            self._sxx = np.zeros((n, n))
+            self._sx = np.zeros(n)
+            self._sxy = np.zeros((n, k))
+            self._sy = np.zeros(k)
+            self._syy = np.zeros(k)
+            self._shift = X.mean(axis=0) if T else np.zeros(n)
+            self._yshift = y.mean(axis=0) if T else np.zeros(k)
+        elif k != self._sxy.shape[1]:
+            raise ValueError(f"y has {k} targets, the statistics {self._sxy.shape[1]}")
+        if T == 0:
+            return self
+        w = float(weight)
+        if T < 16:
+            K.syr_update(self._sxx, self._sx, self._sxy, self._sy, self._syy, X, y,
+                         self._shift, self._yshift, w)
+        else:
+            Xc = X - self._shift
+            yc = y - self._yshift
+            self._sxx += w * (Xc.T @ Xc)  # full; only the upper triangle is read
+            self._sx += w * Xc.sum(axis=0)
+            self._sxy += w * (Xc.T @ yc)
+            self._sy += w * yc.sum(axis=0)
+            self._syy += w * np.einsum("ij,ij->j", yc, yc)
+        self.n_seen += w * T
+        return self
+
+    def _centred(self):
+        if self._sxx is None or self.n_seen < 2:
+            raise ValueError(f"ridge needs at least 2 accumulated samples, has {self.n_seen:g}")
+        n = self.n_seen
+        C = np.triu(self._sxx)
+        C += np.triu(C, 1).T
+        if self.fit_intercept:
+            mx = self._sx / n
+            my = self._sy / n
+            C -= n * np.outer(mx, mx)
+            cxy = self._sxy - n * np.outer(mx, my)
+            cyy = self._syy - n * my**2
+        else:
+            mx = -self._shift
+            my = -self._yshift
+            # un-shift: sum x x^T = S + shift sx^T + sx shift^T + n shift shift^T
+            s, ys = self._shift, self._yshift
+            C += np.outer(s, self._sx) + np.outer(self._sx, s) + n * np.outer(s, s)
+            cxy = self._sxy + np.outer(s, self._sy) + np.outer(self._sx, ys) + n * np.outer(s, ys)
+            cyy = self._syy + 2 * ys * self._sy + n * ys**2
+            mx = np.zeros_like(s)
+            my = np.zeros_like(ys)
+        return C, cxy, cyy, mx, my
+
+    def solve(self) -> "Ridge":
+        """Weights from the accumulated statistics (one Cholesky solve).
+
+        With a numeric alpha and an intercept this is one O(n²) pass that
+        forms the centred system's upper triangle and one LAPACK ``dposv``
+        (Cholesky factor and solve).
+        """
+        from scipy.linalg import lapack
+
+        if self._sxx is None or self.n_seen < 2:
+            raise ValueError(f"ridge needs at least 2 accumulated samples, has {self.n_seen:g}")
+        n = self.n_seen
+        if self.alpha == "gcv" or not self.fit_intercept:
+            C, cxy, cyy, mx, my = self._centred()
+            alpha = self._gcv(C, cxy, cyy) if self.alpha == "gcv" else float(self.alpha)
+            C.flat[:: C.shape[0] + 1] += alpha
+            A, B = C, cxy
+        else:
+            alpha = float(self.alpha)
+            m, k = self._sxy.shape
+            if getattr(self, "_A", None) is None or self._A.shape != (m, m) or self._B.shape != (m, k):
+                self._A = np.empty((m, m))
+                self._B = np.empty((m, k))
+            A, B = self._A, self._B
+            K.centred_upper(self._sxx, self._sx, self._sxy, self._sy, n, alpha, A, B)
+            mx = self._sx / n
+            my = self._sy / n
+        # A is C-ordered with its upper triangle set: A.T is Fortran-ordered
+        # with that triangle as its lower one, so LAPACK works in place.
+        _, W, info = lapack.dposv(A.T, B, lower=1, overwrite_a=1, overwrite_b=0)
+        if info != 0:
+            # not positive definite (alpha 0 on collinear features): least squares
+            C2, cxy2, _, _, _ = self._centred()
+            C2.flat[:: C2.shape[0] + 1] += alpha
+            W = np.linalg.lstsq(C2, cxy2, rcond=None)[0]
+        if self.fit_intercept:
+            # b = mean(y) - mean(x) @ W, means in unshifted units
+            b = (self._yshift + my) - (self._shift + mx) @ W
+        else:
+            b = np.zeros(W.shape[1])
+        self._set_weights(W, b, alpha)
+        return self
+
+    def _set_weights(self, W, b, alpha):
+        self.coef_ = np.ascontiguousarray(W)
+        self.intercept_ = np.atleast_1d(np.asarray(b, dtype=np.float64)).copy()
+        self.alpha_ = float(alpha)
+        self.n_features = self.coef_.shape[0]
+        self._w1 = self.coef_[:, 0].copy() if self.coef_.shape[1] == 1 else None
+        self._b1 = float(self.intercept_[0]) if self.coef_.shape[1] == 1 else None
+
+    def _gcv(self, C, cxy, cyy) -> float:
+        lam, V = np.linalg.eigh(C)
+        lam = np.maximum(lam, 0.0)
+        z = V.T @ cxy  # (n, k)
+        n = self.n_seen
+        grid = self.alphas if self.alphas is not None else _gcv_grid(max(lam.mean(), 1e-300))
+        best, best_a = np.inf, float(grid[0])
+        for a in grid:
+            f = lam / (lam + a)
+            # RSS = cyy - 2 w^T cxy + w^T C w with w = V diag(1/(lam+a)) z
+            rss = cyy - np.sum((2 * f - f * f)[:, None] * z * z / np.maximum(lam, 1e-300)[:, None]
+                               * (lam > 0)[:, None], axis=0)
+            dof = f.sum() + (1.0 if self.fit_intercept else 0.0)
+            if dof >= n:
+                continue
+            score = float(np.sum(np.maximum(rss, 0.0))) * n / (n - dof) ** 2
+            if score < best:
+                best, best_a = score, float(a)
+        self.gcv_score_ = best
+        return best_a
+
+    # ------------------------------------------------------------ fitting
+    def fit(self, X, y) -> "Ridge":
+        """Fit on X (T, n_features), y (T,) or (T, k) from scratch; returns self."""
+        self.reset_stats()
+        self.partial_fit(X, y)
+        return self.solve()
+
+    def select_alpha(self, X=None, y=None, alphas=None) -> float:
+        """The GCV choice of alpha on (X, y) or on the accumulated statistics."""
+        if X is not None:
+            self.reset_stats()
+            self.partial_fit(X, y)
+        old = self.alphas
+        if alphas is not None:
+            self.alphas = np.asarray(alphas, dtype=np.float64)
+        try:
+            C, cxy, cyy, _, _ = self._centred()
+            return self._gcv(C, cxy, cyy)
+        finally:
+            self.alphas = old
+
+    @property
+    def fitted(self) -> bool:
+        return self.coef_ is not None
+
+    def predict(self, X) -> np.ndarray:
+        """Predictions for X (T, n) -> (T,) or (T, k); X (n,) -> scalar or (k,)."""
+        if self.coef_ is None:
+            from .predictor import NotFittedError
+
+            raise NotFittedError("ridge readout has not been fitted (call fit or solve)")
+        X = np.asarray(X, dtype=np.float64)
+        if X.shape[-1] != self.n_features or X.ndim > 2:
+            raise ValueError(f"X must have {self.n_features} features in its last axis, got {X.shape}")
+        out = X @ self.coef_ + self.intercept_
+        if self._y1d:
+            out = out[..., 0]
+            if X.ndim == 1:
+                return float(out)
+        return out
+
+    def predict_one(self, r: np.ndarray) -> float:
+        """Fast path for one feature vector and one target: ``w @ r + b``."""
+        return float(self._w1 @ r) + self._b1
+
+    # ------------------------------------------------------------ files
+    def to_arrays(self, prefix: str = "") -> dict:
+        if self.coef_ is None:
+            raise ValueError("cannot save a ridge readout that has not been fitted")
+        head = {
+            "format": FORMAT,
+            "version": FORMAT_VERSION,
+            "alpha": self.alpha if isinstance(self.alpha, str) else float(self.alpha),
+            "alpha_": self.alpha_,
+            "fit_intercept": self.fit_intercept,
+            "y1d": self._y1d,
+            "n_features": int(self.n_features),
+            "meta": self.meta,
+        }
+        return {
+            prefix + "header": np.array(json.dumps(head, sort_keys=True)),
+            prefix + "coef": self.coef_,
+            prefix + "intercept": self.intercept_,
+        }
+
+    @classmethod
+    def from_arrays(cls, z, prefix: str = "", source: str = "") -> "Ridge":
+        try:
+            head = json.loads(str(z[prefix + "header"][()]))
+            coef = np.asarray(z[prefix + "coef"], dtype=np.float64)
+            b = np.asarray(z[prefix + "intercept"], dtype=np.float64)
+        except (KeyError, ValueError, TypeError, json.JSONDecodeError) as exc:
+            raise ReadoutFileError(f"{source}: not a ridge readout file ({exc})") from None
+        if head.get("format") != FORMAT or head.get("version") != FORMAT_VERSION:
+            raise ReadoutFileError(
+                f"{source}: format {head.get('format')!r} v{head.get('version')!r}, "
+                f"expected {FORMAT!r} v{FORMAT_VERSION}"
+            )
+        n = head.get("n_features")
+        if coef.ndim != 2 or coef.shape[0] != n or b.shape != (coef.shape[1],):
+            raise ReadoutFileError(f"{source}: weights have shape {coef.shape}, header says {n} features")
+        if not (np.all(np.isfinite(coef)) and np.all(np.isfinite(b))):
+            raise ReadoutFileError(f"{source}: weights contain NaN or inf")
+        r = cls(alpha=head["alpha"], fit_intercept=head["fit_intercept"])
+        r._y1d = bool(head["y1d"])
+        r.meta = dict(head.get("meta") or {})
+        r._set_weights(coef, b, head["alpha_"])
+        return r
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the readout and its metadata to ``path`` (.npz, no pickle), atomically."""
+        return _atomic_savez(path, self.to_arrays())
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "Ridge":
+        """Read a readout written by :meth:`save`; ReadoutFileError if corrupt."""
+        with _open_npz(path) as z:
+            return cls.from_arrays(z, source=str(path))
+
+    def check_compatible(self, n_features: int, reservoir_hash: str | None = None,
+                         input_scaling: dict | None = None) -> None:
+        """Raise ReadoutMismatchError unless this readout fits that reservoir."""
+        if self.coef_ is None:
+            raise ReadoutMismatchError("readout has not been fitted")
+        if self.n_features != n_features:
+            raise ReadoutMismatchError(
+                f"readout has {self.n_features} weights per target, the reservoir {n_features} features"
+            )
+        h = self.meta.get("reservoir_hash")
+        if reservoir_hash is not None and h is not None and h != reservoir_hash:
+            raise ReadoutMismatchError(
+                f"readout was fitted on reservoir {h[:12]}…, this reservoir is {reservoir_hash[:12]}… "
+                "(different configuration, masks or input scaling)"
+            )
+        sc = self.meta.get("input_scaling")
+        if input_scaling is not None and sc is not None and not (
+            np.allclose(sc["lo"], input_scaling["lo"], rtol=1e-12, atol=0)
+            and np.allclose(sc["hi"], input_scaling["hi"], rtol=1e-12, atol=0)
+        ):
+            raise ReadoutMismatchError(
+                f"readout was fitted with input scaling {sc}, the reservoir has {input_scaling}"
+            )
+
+    def __repr__(self) -> str:
+        state = f"n_features={self.n_features}" if self.fitted else "unfitted"
+        return f"Ridge(alpha={self.alpha!r}, {state})"
+
+
+def _atomic_savez(path, arrays: dict) -> Path:
+    path = Path(path)
+    if path.suffix != ".npz":
+        path = path.with_name(path.name + ".npz")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as fh:
+        np.savez(fh, **arrays)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+    return path
+
+
+class _open_npz:
+    """``np.load(allow_pickle=False)`` with clear errors for bad files."""
+
+    def __init__(self, path):
+        self.path = Path(path)
+
+    def __enter__(self):
+        if not self.path.exists():
+            raise ReadoutFileError(f"{self.path}: no such file")
+        try:
+            self.z = np.load(self.path, allow_pickle=False)
+        except (zipfile.BadZipFile, ValueError, OSError, EOFError) as exc:
+            raise ReadoutFileError(f"{self.path}: not a readable .npz file ({exc})") from None
+        if not hasattr(self.z, "files"):
+            raise ReadoutFileError(f"{self.path}: a .npy array, not an .npz archive")
+        return _SafeNpz(self.z, self.path)
+
+    def __exit__(self, *exc):
+        self.z.close()
+
+
+class _SafeNpz:
+    """Wraps NpzFile so that a damaged member raises ReadoutFileError."""
+
+    def __init__(self, z, path):
+        self._z = z
+        self._path = path
+        self.files = z.files
+
+    def __contains__(self, k):
+        return k in self._z.files
+
+    def __getitem__(self, k):
+        if k not in self._z.files:
+            raise KeyError(f"missing entry {k!r}")
+        try:
+            return self._z[k]
+        except (zipfile.BadZipFile, ValueError, OSError, EOFError) as exc:
+            raise ReadoutFileError(f"{self._path}: entry {k!r} is damaged ({exc})") from None

@@ -1,0 +1,212 @@
+"""DeepPRC: determinism, fading memory, couplings, validation, modes."""
+import math
+
+import numpy as np
+import pytest
+
+from reservoir import DeepPRC, Ridge, ReservoirStateError, db_to_field_ratio, db_to_power_ratio
+from reservoir.calibration import compare_modes
+
+MODES = ["map", "laser"]
+
+
+def _inputs(T, seed=0, n=3):
+    return np.random.default_rng(seed).uniform(-1, 1, size=(T, n))
+
+
+def test_db_conversions():
+    assert db_to_field_ratio(-30) == pytest.approx(0.0316, abs=5e-5)
+    assert db_to_field_ratio(-5) == pytest.approx(0.562, abs=5e-4)
+    assert db_to_power_ratio(-30) == pytest.approx(1e-3)
+    assert db_to_power_ratio(-5) == pytest.approx(0.316, abs=5e-4)
+    assert db_to_field_ratio(-5) ** 2 == pytest.approx(db_to_power_ratio(-5))
+
+
+def test_laser_couplings_use_field_ratios():
+    from reservoir import _kernels as K
+
+    r = DeepPRC(mode="laser", n_layers=1, n_nodes=5)
+    tau_in = r.laser.tau_in
+    assert r._p[K.P_KFB] * tau_in == pytest.approx(0.031623, rel=1e-4)
+    assert r._p[K.P_KINJ] * tau_in == pytest.approx(0.562341, rel=1e-4)
+    assert r.delay_s == pytest.approx(r.laser.theta * 5)
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_shapes_and_determinism(mode):
+    U = _inputs(40)
+    a = DeepPRC(mode=mode, seed=3)
+    b = DeepPRC(mode=mode, seed=3)
+    c = DeepPRC(mode=mode, seed=4)
+    assert a.n_features == 200
+    Fa, Fb, Fc = a.run(U), b.run(U), c.run(U)
+    assert Fa.shape == (40, 200)
+    assert np.all(np.isfinite(Fa))
+    np.testing.assert_array_equal(Fa, Fb)
+    assert not np.allclose(Fa, Fc)
+    # step() and run() agree, and reset() returns to the same rest state
+    a.reset()
+    steps = np.array([a.step(u) for u in U])
+    np.testing.assert_allclose(steps, Fa, rtol=0, atol=1e-12)
+    # step returns a fresh array each time (safe to keep until the target arrives)
+    a.reset()
+    f1 = a.step(U[0])
+    f1c = f1.copy()
+    a.step(U[1])
+    np.testing.assert_array_equal(f1, f1c)
+
+
+def test_seed_accepts_generator_and_none():
+    g = np.random.default_rng(5)
+    DeepPRC(seed=g).run(_inputs(3))
+    DeepPRC(seed=None).run(_inputs(3))
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_fading_memory(mode):
+    """Two different initial states driven by the same input converge."""
+    U = _inputs(60, seed=1)
+    a = DeepPRC(mode=mode, seed=0)
+    b = DeepPRC(mode=mode, seed=0)
+    st = b.get_state()
+    rng = np.random.default_rng(9)
+    if mode == "map":
+        st["x"] = st["x"] * rng.uniform(0.3, 1.7, st["x"].shape)
+    else:
+        st["carriers"] = st["carriers"] * 1.02
+        st["field_im"] = st["field_im"] + 60.0
+        st["field_re"] = st["field_re"] * 0.7
+    b.set_state(st)
+    Fa, Fb = a.run(U), b.run(U)
+    early = np.abs(Fa[0] - Fb[0]).max()
+    late = np.abs(Fa[-10:] - Fb[-10:]).max()
+    assert early > 1e-3
+    assert late < 1e-6 * max(1.0, early)
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_state_snapshot_restore(mode):
+    r = DeepPRC(mode=mode, seed=0)
+    U = _inputs(20)
+    r.run(U[:10])
+    snap = r.get_state()
+    tail = r.run(U[10:])
+    r.set_state(snap)
+    np.testing.assert_array_equal(r.run(U[10:]), tail)
+    with pytest.raises(ReservoirStateError):
+        r.set_state({"mode": mode})
+    other = "laser" if mode == "map" else "map"
+    with pytest.raises(ReservoirStateError, match="not a"):
+        r.set_state({"mode": other})
+
+
+def test_laser_noise_is_seeded():
+    U = _inputs(10)
+    kw = dict(mode="laser", n_layers=2, n_nodes=10, laser={"noise_beta": 1e-5})
+    a, b = DeepPRC(seed=2, **kw), DeepPRC(seed=2, **kw)
+    quiet = DeepPRC(seed=2, mode="laser", n_layers=2, n_nodes=10)
+    Fa, Fb, Fq = a.run(U), b.run(U), quiet.run(U)
+    np.testing.assert_array_equal(Fa, Fb)
+    assert not np.allclose(Fa, Fq)
+    # the snapshot carries the noise generator: replay is exact
+    a.reset()
+    s = a.get_state()
+    x1 = a.step(U[0])
+    a.set_state(s)
+    np.testing.assert_array_equal(a.step(U[0]), x1)
+
+
+@pytest.mark.parametrize("mode", MODES)
+@pytest.mark.parametrize(
+    "bad, match",
+    [
+        (np.array([0.0, np.nan, 1.0]), "NaN"),
+        (np.array([0.0, np.inf, 1.0]), "NaN or inf"),
+        (np.zeros(2), "shape"),
+        (np.zeros((3, 1)), "shape"),
+    ],
+)
+def test_bad_input_refused(mode, bad, match):
+    r = DeepPRC(mode=mode, seed=0)
+    before = r.get_state()
+    with pytest.raises(ValueError, match=match):
+        r.step(bad)
+    after = r.get_state()
+    for k in before:
+        if k != "mode":
+            np.testing.assert_array_equal(before[k], after[k])
+    U = _inputs(5)
+    U[3, 1] = np.nan
+    with pytest.raises(ValueError, match="row 3"):
+        r.run(U)
+    with pytest.raises(ValueError, match="shape"):
+        r.run(np.zeros((5, 2)))
+
+
+def test_constructor_validation():
+    with pytest.raises(ValueError, match="mode"):
+        DeepPRC(mode="optical")
+    with pytest.raises(ValueError, match="n_nodes"):
+        DeepPRC(n_nodes=0)
+    with pytest.raises(ValueError, match="theta / dt"):
+        DeepPRC(mode="laser", laser={"dt": 3e-12})
+    with pytest.raises(ValueError, match="unknown laser"):
+        DeepPRC(mode="laser", laser={"wavelength": 1.55e-6})
+
+
+def test_scaling_is_part_of_the_model():
+    U = np.column_stack([np.linspace(-3, 3, 50), np.linspace(20, 40, 50), np.full(50, 2.0)])
+    r = DeepPRC(seed=0)
+    h0 = r.config_hash()
+    r.fit_scaling(U)
+    sc = r.input_scaling
+    assert sc["lo"][0] < -3 and sc["hi"][0] > 3
+    assert sc["lo"][2] < 2.0 < sc["hi"][2]  # constant channel: finite range
+    assert r.config_hash() != h0
+    with pytest.raises(ValueError):
+        r.set_scaling([0, 0, 0], [0, 1, 1])
+
+
+def test_map_is_calibrated_against_laser():
+    """The map tracks the laser's node intensities on a fresh input."""
+    U = _inputs(120, seed=7)
+    las = DeepPRC(mode="laser", seed=0)
+    mp = DeepPRC(mode="map", seed=0)
+    cmp = compare_modes(las, mp, U)
+    assert cmp["corr"][0] > 0.95
+    assert min(cmp["corr"]) > 0.75
+
+
+def _recall_task(T=1200, seed=0):
+    rng = np.random.default_rng(seed)
+    u = rng.uniform(-1, 1, T)
+    # short memory and a nonlinearity: y(t) = u(t-1) * u(t-2) + 0.5 u(t-3)
+    y = np.zeros(T)
+    y[3:] = u[2:-1] * u[1:-2] + 0.5 * u[:-3]
+    return u[:, None], y
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_learns_short_memory_task_better_than_linear(mode):
+    U, y = _recall_task(800 if mode == "laser" else 1200)
+    n = len(y)
+    tr, te = slice(20, 2 * n // 3), slice(2 * n // 3, n)
+    res = DeepPRC(n_inputs=1, mode=mode, seed=0)
+    res.fit_scaling(U)
+    R = res.run(U)
+    rd = Ridge(alpha=1e-6).fit(R[tr], y[tr])
+    err_prc = np.sqrt(np.mean((rd.predict(R[te]) - y[te]) ** 2)) / y[te].std()
+    lin = Ridge(alpha=1e-9).fit(U[tr], y[tr])
+    err_lin = np.sqrt(np.mean((lin.predict(U[te]) - y[te]) ** 2)) / y[te].std()
+    assert err_lin > 0.95  # memoryless linear cannot do it
+    assert err_prc < 0.5, (err_prc, err_lin)
+
+
+def test_config_roundtrip():
+    r = DeepPRC(mode="map", seed=11, n_layers=2, n_nodes=8)
+    r.fit_scaling(_inputs(30) * 5)
+    r2 = DeepPRC.from_config(r.config(), r.masks)
+    assert r2.config_hash() == r.config_hash()
+    U = _inputs(10)
+    r.reset()
+    np.testing.assert_array_equal(r.run(U), r2.run(U))

@@ -22,6 +22,7 @@ from typing import Mapping
 
 import numpy as np
 
+from . import _bc
 from .kernels import StencilInfo, empty_field, stencil_for_dim, stream_collide_kernel
 
 FACES = ("x-", "x+", "y-", "y+", "z-", "z+")
@@ -181,22 +182,37 @@ class LBMSolver:
         assert len(np.unique(self._link_dst)) == len(self._link_dst)
 
     def _build_faces(self) -> None:
-        st = self.st
         faces = FACES[: 2 * self.d]
-        self._periodic = []  # (axis, q list)
-        self._open = []  # (ghost index tuple, adjacent index tuple, q list (inward))
+        self._periodic = []  # (axis, n)
+        ghost, adj, face_id, inward = [], [], [], []  # open faces
         for a in range(self.d):
             lo, hi = faces[2 * a], faces[2 * a + 1]
             n = self.shape[a]
             if self.boundaries[lo] == "periodic":
                 self._periodic.append((a, n))
-            for face, g, adj, sign in ((lo, 0, 1, +1), (hi, n + 1, n, -1)):
-                if self.boundaries[face] == "open":
-                    qin = [i for i in range(st.q) if st.c[i, a] == sign]
-                    gs = [slice(None)] * self.d
-                    js = [slice(None)] * self.d
-                    gs[a], js[a] = g, adj
-                    self._open.append((tuple(gs), tuple(js), qin))
+            for face, g, j, sign in ((lo, 0, 1, +1), (hi, n + 1, n, -1)):
+                if self.boundaries[face] != "open":
+                    continue
+                grids = [np.arange(m) for m in self.pshape]
+                grids[a] = np.array([g])
+                cg = np.stack(np.meshgrid(*grids, indexing="ij"), axis=-1).reshape(-1, self.d)
+                cg = cg[~self.solid_pad[tuple(cg.T)]]  # solid ghosts stay walls
+                ca = cg.copy()
+                ca[:, a] = j
+                # adjacent cell clipped into the interior (edges of the face)
+                ca = np.clip(ca, 1, np.array(self.shape))
+                ghost.append(self._cell_flat(cg))
+                adj.append(self._cell_flat(ca))
+                face_id.append(np.full(len(cg), len(inward)))
+                inward.append(self.st.c[:, a] == sign)
+        cat = lambda v: np.concatenate(v) if v else np.zeros(0, np.int64)  # noqa: E731
+        order = np.argsort(cat(ghost), kind="stable")
+        self._open_ghost = cat(ghost)[order]
+        self._open_adj = cat(adj)[order]
+        self._open_face = cat(face_id)[order]
+        self._open_inward = np.array(inward, dtype=np.bool_).reshape(-1, self.st.q)
+        self._c_f = self.st.c.astype(self.dtype)  # (q, d)
+        self._w1 = self.st.w.astype(self.dtype)  # (q,)
 
     # ---- state ----------------------------------------------------------
     @property
@@ -277,19 +293,11 @@ class LBMSolver:
                 si = [slice(None)] * self.d
                 gi[a], si[a] = g, s
                 view[tuple(gi)] = view[tuple(si)]
-        if self._open:
-            c = self.st.c.astype(np.float64)
-            for gs, js, qin in self._open:
-                fa = view[js].astype(np.float64)  # adjacent fluid slab (..., q)
-                u = fa @ c
-                feq = self.equilibrium(np.zeros(u.shape[:-1]), u)
-                for i in qin:
-                    view[gs + (i,)] = feq[..., i]
         flat = self._buf[self._cur].reshape(-1)
-        if self._link_moving:
-            flat[self._link_dst] = flat[self._link_src] + self._link_const
-        else:
-            flat[self._link_dst] = flat[self._link_src]
+        if len(self._open_ghost):
+            _bc.pressure_outlet(flat, self._open_ghost, self._open_adj, self._open_face,
+                                self._open_inward, self.ncell_pad, self._c_f, self._w1)
+        _bc.bounce_back(flat, self._link_dst, self._link_src, self._link_const, self._link_moving)
         for name, sel in self._bodies.items():
             # force on the body = -sum c_i (f_out + f_in), full populations
             q = self._link_q[sel]

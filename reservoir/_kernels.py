@@ -402,3 +402,47 @@ def centred_upper(sxx, sx, sxy, sy, n, alpha, A, B):
         for c in range(k):
             B[i, c] = sxy[i, c] - si * sy[c]
     return 0
+
+
+# ------------------------------------------------------------------ packed calls
+# Numba's dispatcher unboxes every array argument on every call (a few
+# hundred ns each), which dominates a 200-node map step. The packed kernels
+# take one float64 "blob" holding the scaling, masks, parameters and state
+# (the Python side keeps numpy views into it) plus the input and output.
+# Blob header (floats): [n_in, L, N, lo, ih, masks, mp, x, aux, drive] with
+# the last seven the offsets of those arrays.
+HDR = 10
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _map_views(blob):
+    n_in = int(blob[0])
+    L = int(blob[1])
+    n = int(blob[2])
+    o = blob
+    lo = o[int(o[3]) : int(o[3]) + n_in]
+    ih = o[int(o[4]) : int(o[4]) + n_in]
+    masks = o[int(o[5]) : int(o[5]) + n_in * n].reshape((n_in, n))
+    mp = o[int(o[6]) : int(o[6]) + L * N_MAP_PARAMS].reshape((L, N_MAP_PARAMS))
+    x = o[int(o[7]) : int(o[7]) + L * n].reshape((L, n))
+    aux = o[int(o[8]) : int(o[8]) + L * (n + 2)].reshape((L, n + 2))
+    drive = o[int(o[9]) : int(o[9]) + n]
+    return lo, ih, masks, mp, x, aux, drive
+
+
+@njit(cache=True, nogil=True)
+def map_step_packed(u, blob, out):
+    lo, ih, masks, mp, x, aux, drive = _map_views(blob)
+    return map_step(u, lo, ih, masks, mp, x, aux, drive, out)
+
+
+@njit(cache=True, nogil=True)
+def map_step_readout_packed(u, blob, out, w, b):
+    """map_step then the readout ``w @ out + b``; NaN on a bad input (state untouched)."""
+    lo, ih, masks, mp, x, aux, drive = _map_views(blob)
+    if map_step(u, lo, ih, masks, mp, x, aux, drive, out):
+        return np.nan
+    acc = b
+    for i in range(out.shape[0]):
+        acc += w[i] * out[i]
+    return acc

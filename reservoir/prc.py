@@ -331,16 +331,38 @@ class DeepPRC:
             if not np.all(np.isfinite(mp)):
                 raise ValueError("map_params contains NaN or inf")
         mp[:, K.M_CLIP] = self.clip
-        self._mp = np.ascontiguousarray(mp)
-        self._x = np.zeros((self.n_layers, self.n_nodes))
-        self._aux = np.zeros((self.n_layers, self.n_nodes + 2))
+        L, n, n_in = self.n_layers, self.n_nodes, self.n_inputs
+        sizes = [n_in, n_in, n_in * n, L * K.N_MAP_PARAMS, L * n, L * (n + 2), n]
+        offs = np.cumsum([K.HDR] + sizes[:-1])
+        blob = np.zeros(K.HDR + sum(sizes))
+        blob[:3] = (n_in, L, n)
+        blob[3 : K.HDR] = offs
+        self._blob = blob
+
+        def view(i, shape):
+            a = blob[offs[i] : offs[i] + sizes[i]]
+            return a.reshape(shape)
+
+        # numpy views into the blob: the packed kernel sees the same memory
+        self._lo = view(0, (n_in,))
+        self._lo[:] = -1.0
+        self._inv_half = view(1, (n_in,))
+        self._inv_half[:] = 1.0
+        self._masks_view = view(2, (n_in, n))
+        self._masks_view[:] = self.masks
+        self.masks = self._masks_view
+        self._mp = view(3, (L, K.N_MAP_PARAMS))
+        self._mp[:] = mp
+        self._x = view(4, (L, n))
+        self._aux = view(5, (L, n + 2))
+        self._drive = view(6, (n,))
         self._out = np.empty(self.n_features)
 
     def _compute_rest_state(self) -> dict:
         """State after driving with mid-range inputs long enough to settle."""
-        lo, ih = self._lo, self._inv_half
-        self._lo = np.full(self.n_inputs, -1.0)
-        self._inv_half = np.ones(self.n_inputs)
+        lo, ih = self._lo.copy(), self._inv_half.copy()
+        self._lo[:] = -1.0
+        self._inv_half[:] = 1.0
         try:
             if self.mode == "map":
                 self._x[:] = 1.0
@@ -349,7 +371,8 @@ class DeepPRC:
             self._run_raw(zero, noise=False)
             return self._snapshot(with_rng=False)
         finally:
-            self._lo, self._inv_half = lo, ih
+            self._lo[:] = lo
+            self._inv_half[:] = ih
 
     # ------------------------------------------------------------ properties
     @property
@@ -394,8 +417,8 @@ class DeepPRC:
             raise ValueError(f"scaling needs {self.n_inputs} lo and hi values")
         if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(hi > lo)):
             raise ValueError(f"scaling must be finite with hi > lo, got lo={lo}, hi={hi}")
-        self._lo = lo.copy()
-        self._inv_half = 2.0 / (hi - lo)
+        self._lo[:] = lo
+        self._inv_half[:] = 2.0 / (hi - lo)
         self.scaling_fitted = True
         return self
 
@@ -417,7 +440,7 @@ class DeepPRC:
         elif out.shape != (self.n_features,) or out.dtype != np.float64:
             raise ValueError(f"out must be a float64 array of shape ({self.n_features},)")
         if self.mode == "map":
-            rc = K.map_step(u, self._lo, self._inv_half, self.masks, self._mp, self._x, self._aux, self._drive, out)
+            rc = K.map_step_packed(u, self._blob, out)
         else:
             if self._p[K.P_NOISE] > 0:
                 self._noise_rng.standard_normal(out=self._noise)
@@ -428,6 +451,23 @@ class DeepPRC:
         if rc:
             raise ValueError(f"input sample contains NaN or inf: {u.tolist()}")
         return out
+
+    def step_readout(self, u, w: np.ndarray, b: float) -> float:
+        """Feed one sample and return ``w @ features + b`` in one kernel call (map mode).
+
+        ``w`` a float64 (n_features,) array. The features are not returned
+        (use :meth:`step` for those). ValueError on a bad sample.
+        """
+        if type(u) is not np.ndarray or u.dtype != np.float64:
+            u = np.asarray(u, dtype=np.float64)
+        if u.shape != (self.n_inputs,):
+            raise ValueError(f"expected one sample of shape ({self.n_inputs},), got {u.shape}")
+        if self.mode == "map":
+            v = K.map_step_readout_packed(u, self._blob, self._out, w, b)
+            if v != v:
+                raise ValueError(f"input sample contains NaN or inf: {u.tolist()}")
+            return v
+        return float(w @ self.step(u, out=self._out)) + b
 
     def run(self, U) -> np.ndarray:
         """Feed every row of ``U`` (T, n_inputs) in order; features (T, n_features).
@@ -556,7 +596,7 @@ class DeepPRC:
         if masks.shape != (kw["n_inputs"], kw["n_nodes"]) or not np.all(np.isfinite(masks)):
             raise ValueError(f"masks have shape {masks.shape}, expected ({kw['n_inputs']}, {kw['n_nodes']})")
         res = cls(seed=0, **kw)
-        res.masks = np.ascontiguousarray(masks)
+        res.masks[:] = masks
         res.seed_repr = cfg.get("seed")
         res.set_scaling(sc["lo"], sc["hi"])
         res.scaling_fitted = True

@@ -130,7 +130,7 @@ class PRCPredictor(Predictor):
         ro = self._readout
         if ro is None:
             raise NotFittedError("PRC predictor has no readout yet (fit it or load one)")
-        return ro.predict_one(self.reservoir.step(u))
+        return self.reservoir.step_readout(u, ro._w1, ro._b1)
 
     def reset(self) -> None:
         self.reservoir.reset()

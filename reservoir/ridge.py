@@ -15,6 +15,7 @@ scaling) that lets a predictor refuse a readout fitted on another reservoir.
 from __future__ import annotations
 
 import json
+import math
 import os
 import zipfile
 from pathlib import Path
@@ -89,6 +90,9 @@ class Ridge:
         self._syy = None  # (k,) sum of (y - yshift)^2
         self._shift = None
         self._yshift = None
+        self._pend_x = None  # rows waiting to be added in one batch (see partial_fit)
+        self._pend_y = None
+        self._n_pend = 0
         self.n_seen = 0.0
 
     def _prep(self, X, y):
@@ -106,8 +110,10 @@ class Ridge:
             raise ValueError(f"y must have shape (T,) or (T, k) with T = {X.shape[0]}, got {y.shape}")
         if self.n_features is not None and self._sxx is not None and X.shape[1] != self.n_features:
             raise ValueError(f"X has {X.shape[1]} features, the statistics {self.n_features}")
-        if not (np.all(np.isfinite(X)) and np.all(np.isfinite(y))):
-            raise ValueError("X or y contains NaN or inf")
+        # one sum is cheaper than isfinite over every element; it is inf/NaN
+        # when any value is (or on overflow, which is no usable feature either)
+        if not math.isfinite(float(X.sum()) + float(y.sum())):
+            raise ValueError("X or y contains NaN or inf (or values too large to accumulate)")
         return np.ascontiguousarray(X), np.ascontiguousarray(y), y1d
 
     def partial_fit(self, X, y, weight: float = 1.0) -> "Ridge":
@@ -134,21 +140,54 @@ class Ridge:
         if T == 0:
             return self
         w = float(weight)
-        if T < 16:
-            K.syr_update(self._sxx, self._sx, self._sxy, self._sy, self._syy, X, y,
-                         self._shift, self._yshift, w)
+        if w == 1.0 and T < self.BATCH:
+            # one tick: buffer the row, add BATCH rows at once (one pass over
+            # the n x n statistics instead of one per tick: that pass is
+            # memory-bound, ~30 µs for 200 features)
+            if self._pend_x is None:
+                self._pend_x = np.empty((self.BATCH, n))
+                self._pend_y = np.empty((self.BATCH, k))
+            for t in range(T):
+                self._pend_x[self._n_pend] = X[t]
+                self._pend_y[self._n_pend] = y[t]
+                self._n_pend += 1
+                if self._n_pend == self.BATCH:
+                    self._flush()
         else:
-            Xc = X - self._shift
-            yc = y - self._yshift
-            self._sxx += w * (Xc.T @ Xc)  # full; only the upper triangle is read
-            self._sx += w * Xc.sum(axis=0)
-            self._sxy += w * (Xc.T @ yc)
-            self._sy += w * yc.sum(axis=0)
-            self._syy += w * np.einsum("ij,ij->j", yc, yc)
+            self._flush()
+            self._add(X, y, w)
         self.n_seen += w * T
         return self
 
+    BATCH = 32
+
+    def _add(self, X, y, w):
+        from scipy.linalg import blas
+
+        Xc = X - self._shift
+        yc = y - self._yshift
+        # upper triangle of sxx += w Xc^T Xc in place: sxx is C-ordered, so its
+        # transpose is a Fortran array whose lower triangle is that upper one
+        out = blas.dsyrk(w, Xc, beta=1.0, c=self._sxx.T, trans=1, lower=1, overwrite_c=1)
+        if not np.shares_memory(out, self._sxx):  # pragma: no cover - BLAS copied
+            self._sxx[:] = out.T
+        self._sx += w * Xc.sum(axis=0)
+        self._sxy += w * (Xc.T @ yc)
+        self._sy += w * yc.sum(axis=0)
+        self._syy += w * np.einsum("ij,ij->j", yc, yc)
+
+    def _flush(self):
+        m = self._n_pend
+        if m:
+            self._n_pend = 0
+            if m < 8:
+                K.syr_update(self._sxx, self._sx, self._sxy, self._sy, self._syy,
+                             self._pend_x[:m], self._pend_y[:m], self._shift, self._yshift, 1.0)
+            else:
+                self._add(self._pend_x[:m], self._pend_y[:m], 1.0)
+
     def _centred(self):
+        self._flush()
         if self._sxx is None or self.n_seen < 2:
             raise ValueError(f"ridge needs at least 2 accumulated samples, has {self.n_seen:g}")
         n = self.n_seen
@@ -183,6 +222,7 @@ class Ridge:
 
         if self._sxx is None or self.n_seen < 2:
             raise ValueError(f"ridge needs at least 2 accumulated samples, has {self.n_seen:g}")
+        self._flush()
         n = self.n_seen
         if self.alpha == "gcv" or not self.fit_intercept:
             C, cxy, cyy, mx, my = self._centred()

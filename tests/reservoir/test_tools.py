@@ -1,0 +1,84 @@
+"""The benchmark scripts run on small inputs and print what they promise."""
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from reservoir import DatasetWriter, dataset
+from reservoir.baselines.ground_effect import sanchez_cuevas_ratio
+
+TOOLS = Path(__file__).resolve().parents[2] / "tools"
+
+
+def _load(name):
+    spec = importlib.util.spec_from_file_location(name, TOOLS / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def write_synthetic(path, T=900, seed=0):
+    """A near-ground flight in the shared dataset format (written with DatasetWriter)."""
+    rng = np.random.default_rng(seed)
+    m, g, Ts = 3.3, 9.81, 0.01
+    t = np.arange(T) * Ts
+    z = 0.5 + 0.3 * np.sin(2 * np.pi * 0.37 * t) + 0.1 * np.sin(2 * np.pi * 1.1 * t)
+    vz = np.gradient(z, Ts)
+    thrust = m * g + 2.0 * np.sin(2 * np.pi * 0.8 * t) + 0.2 * rng.normal(size=T)
+    true = (sanchez_cuevas_ratio(z + 0.06) - 1.0) * thrust + 0.3 * np.roll(vz, 2)
+    meas = true + 0.05 * rng.normal(size=T)
+    with DatasetWriter(path, meta={"source": "test synthetic", "mass_kg": m}) as w:
+        for k in range(T):
+            w.write({"t_s": t[k], "z_up_m": z[k], "vz_up_m_s": vz[k], "thrust_up_N": thrust[k],
+                     "residual_N": meas[k], "residual_true_N": true[k]})
+    return path
+
+
+def test_bench_prediction_json(tmp_path, capsys):
+    f = write_synthetic(tmp_path / "flight.csv")
+    assert len(dataset.read(f)) == 900
+    mod = _load("bench_prediction")
+    names = "prc,esn,ground-effect"
+    if importlib.util.find_spec("torch") is not None:
+        names += ",mlp,tcn"
+    figs = tmp_path / "figs"
+    assert mod.main([str(f), "--predictors", names, "--epochs", "2", "--json", "--figures", str(figs)]) == 0
+    out = json.loads(capsys.readouterr().out)
+    res = {r["name"]: r for r in out["results"]}
+    assert set(res) == set(names.split(","))
+    for r in res.values():
+        for k in ("nrmse", "rmse_N", "train_time_s", "step_median_us", "step_p99_us", "macs_per_step",
+                  "history_len", "error_percentiles_N"):
+            assert k in r
+        assert r["n_train"] == 600
+    assert res["prc"]["nrmse"] < 0.6  # learns the synthetic residual
+    assert res["prc"]["history_len"] == 1
+    if importlib.util.find_spec("matplotlib") is not None:
+        assert (figs / "prediction_fig3.png").exists()
+        assert (figs / "prediction_fig5_radar.png").exists()
+    # text mode and the true-residual target
+    assert mod.main([str(f), "--predictors", "ground-effect", "--target", "residual_true_N"]) == 0
+    assert "ground-effect" in capsys.readouterr().out
+
+
+def test_narma_tool_small(capsys, monkeypatch):
+    mod = _load("narma")
+    monkeypatch.setattr(mod, "N_TRAIN", 600)
+    monkeypatch.setattr(mod, "N_TEST", 300)
+    out = mod.run(seeds=1, laser=False)
+    assert "prc_map_4x50" in out["nrmse"] and "esn_200" in out["nrmse"]
+    for v in out["nrmse"].values():
+        assert 0 < v["mean"] < 1.5
+
+
+def test_bench_reservoir_small(capsys):
+    mod = _load("bench_reservoir")
+    assert mod.main(["--steps", "200", "--laser-steps", "60", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    for k in ("prc_laser_4x50", "prc_map_4x50", "esn_200"):
+        assert out["steps"][k]["median_us"] > 0
+    assert out["ridge"]["solve_1000x200"]["median_ms"] > 0
+    assert "targets_met" in out

@@ -255,9 +255,9 @@ class Runner:
                 snap = sim.control()
                 for ev in sim.commander.pop_events():
                     self._event(ev.text, ev.t_s)
-                face.publish(snap)
-                if self.truth is not None:
+                if self.truth is not None:  # before the telemetry: an oracle finds it in time
                     self.truth.publish(snap)
+                face.publish(snap)
                 if self.flog is not None:
                     R = sim.R_body_to_enu
                     az_up = float((R @ snap.specific_force_flu_m_s2)[2] - 9.80665)

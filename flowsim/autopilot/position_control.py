@@ -63,7 +63,7 @@ class HoverThrustEstimator:
         self.P = ht_err_init**2
         self.q = ht_noise**2
         self.gate = acc_gate
-        self.r = 0.5**2  # (m/s^2)^2, accelerometer noise variance after filtering
+        self.r = 5.0  # (m/s^2)^2, PX4 initial acceleration-noise variance
         self.valid = False
 
     def reset(self, hover_thrust: float, ht_err_init: float) -> None:
@@ -80,7 +80,7 @@ class HoverThrustEstimator:
         innov = acc_z_up_m_s2 - pred
         if innov * innov / S > self.gate**2:
             # outlier: PX4 rejects and slowly inflates the noise estimate
-            self.r = min(self.r * 1.01, 4.0)
+            self.r = min(self.r * 1.01, 25.0)
             return self.h
         K = self.P * H / S
         self.h = min(max(self.h + K * innov, 0.1), 0.9)

@@ -132,6 +132,16 @@ class LBMSolver:
                 solid_pad |= solid
             else:
                 raise ValueError(f"solid mask has shape {solid.shape}; grid is {shape} ({pshape} with ghosts)")
+        for a in range(self.d):  # periodic images of solid cells are solid
+            if self.boundaries[faces[2 * a]] == "periodic":
+                n = shape[a]
+                lo = [slice(None)] * self.d
+                hi = [slice(None)] * self.d
+                src_lo = [slice(None)] * self.d
+                src_hi = [slice(None)] * self.d
+                lo[a], src_lo[a], hi[a], src_hi[a] = 0, n, n + 1, 1
+                solid_pad[tuple(lo)] |= solid_pad[tuple(src_lo)]
+                solid_pad[tuple(hi)] |= solid_pad[tuple(src_hi)]
         self.solid_pad = solid_pad
         self.fluid = ~solid_pad[self.interior]  # (shape) fluid cells
         if not self.fluid.any():
@@ -276,9 +286,13 @@ class LBMSolver:
             raise ValueError(f"body mask has shape {mask.shape}, grid is {self.shape}")
         if (mask & self.fluid).any():
             raise ValueError(f"body {name!r} covers fluid cells: add it to the solid mask")
-        inside = mask[tuple((self._link_solid - 1).clip(0, np.array(self.shape) - 1).T)]
-        # links whose solid end lies on the interior part of the mask
-        on_interior = ((self._link_solid >= 1) & (self._link_solid <= np.array(self.shape))).all(axis=1)
+        xs = self._link_solid - 1  # solid end of each link, interior coordinates
+        faces = FACES[: 2 * self.d]
+        for a in range(self.d):  # a periodic ghost stands for its image
+            if self.boundaries[faces[2 * a]] == "periodic":
+                xs[:, a] %= self.shape[a]
+        on_interior = ((xs >= 0) & (xs < np.array(self.shape))).all(axis=1)
+        inside = mask[tuple(xs.clip(0, np.array(self.shape) - 1).T)]
         sel = np.flatnonzero(inside & on_interior)
         self._bodies[name] = sel
         self.body_force[name] = np.zeros(self.d)

@@ -290,6 +290,8 @@ class StreamSchedule:
                 nt = self.next_t[n] + iv
                 # never fall behind by more than one interval
                 self.next_t[n] = nt if nt > t_s else t_s + iv
-        # heartbeat first, as PX4 sends it at the start of a cycle
-        out.sort(key=lambda n: n != "HEARTBEAT")
+        # heartbeat first, as PX4 sends it at the start of a cycle; the
+        # position last, so a client that ticks on LOCAL_POSITION_NED has
+        # already read the attitude, IMU and thrust setpoint of the same tick
+        out.sort(key=lambda n: (n != "HEARTBEAT", n == "LOCAL_POSITION_NED"))
         return out

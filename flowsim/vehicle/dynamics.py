@@ -124,6 +124,39 @@ def quat_to_rot(q):
 
 
 @nb.njit(cache=True)
+def _mix_prioritised(mix_inv, thrust_N, torque, tmax):
+    """Rotor thrust commands for a wrench, keeping roll/pitch before yaw.
+
+    Roll and pitch are met first (the collective shifted, then the
+    roll/pitch part scaled down if it does not fit in [0, tmax]); yaw gets
+    whatever headroom is left, as PX4's mixer does.
+    """
+    rp = mix_inv @ np.array([thrust_N, torque[0], torque[1], 0.0])
+    yw = mix_inv @ np.array([0.0, 0.0, 0.0, torque[2]])
+    lo = rp.min()
+    hi = rp.max()
+    if hi - lo > tmax:
+        mean = rp.mean()
+        k = tmax / (hi - lo)
+        for i in range(4):
+            rp[i] = mean + (rp[i] - mean) * k
+        lo = rp.min()
+        hi = rp.max()
+    if lo < 0.0:
+        rp -= lo
+    elif hi > tmax:
+        rp -= hi - tmax
+    s = 1.0
+    for i in range(4):
+        if yw[i] > 1e-12:
+            s = min(s, (tmax - rp[i]) / yw[i])
+        elif yw[i] < -1e-12:
+            s = min(s, -rp[i] / yw[i])
+    s = max(s, 0.0)
+    return rp + s * yw
+
+
+@nb.njit(cache=True)
 def integrate(
     state,  # (17,) in/out
     ctrl,  # (6,) rate-loop memory, in/out
@@ -173,9 +206,8 @@ def integrate(
             ang_acc[i] = gains[3 + i] * err[i] + ctrl[i] + gains[9 + i] * derr
         Jom = J @ om
         torque = J @ ang_acc + np.cross(om, Jom)
-        # --- mixer and motors ---
-        wrench = np.array([thrust_norm_sp * 4.0 * tmax, torque[0], torque[1], torque[2]])
-        cmd = mix_inv @ wrench
+        # --- mixer (yaw has the lowest priority, as in PX4) and motors ---
+        cmd = _mix_prioritised(mix_inv, thrust_norm_sp * 4.0 * tmax, torque, tmax)
         for i in range(4):
             c = cmd[i] if armed else 0.0
             c = min(max(c, 0.0), tmax)

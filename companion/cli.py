@@ -1,0 +1,127 @@
+"""``companion``: the deep-PRC feedforward companion for PX4.
+
+    companion demo [--predictor prc] [--duration 60] [--json]
+    companion run --connect udpin:0.0.0.0:14540 --predictor none --scene-band 0.3:2.2
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+from pathlib import Path
+
+from flowsim.scenes import SCENES
+
+PREDICTORS = ["none", "oracle", "prc", "prc-laser", "esn", "mlp", "tcn", "ground-effect"]
+
+
+def _band(text: str) -> tuple[float, float]:
+    try:
+        lo, hi = (float(x) for x in text.split(":"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected ZMIN:ZMAX in metres, e.g. 0.3:2.2, got {text!r}") from None
+    if not 0 <= lo < hi:
+        raise argparse.ArgumentTypeError("need 0 <= ZMIN < ZMAX")
+    return lo, hi
+
+
+def _positive(text: str) -> float:
+    v = float(text)
+    if not v > 0:
+        raise argparse.ArgumentTypeError("must be > 0")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="companion", description=__doc__.splitlines()[0])
+    ap.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+
+    d = sub.add_parser("demo", help="start flowsim, fly without then with the feedforward, print the comparison")
+    d.add_argument("--scene", default="confined", choices=sorted(SCENES))
+    d.add_argument("--duration", type=_positive, default=60.0, metavar="S", help="trajectory length per flight (default 60 s)")
+    d.add_argument("--trajectory", default="multisine", choices=["multisine", "random"])
+    d.add_argument("--predictor", default="prc", choices=PREDICTORS,
+                   help="feedforward source for the second flight (default prc; oracle = flowsim's truth, evaluation only)")
+    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--out", type=Path, default=Path("demo-out"), help="where datasets and logs go (default ./demo-out)")
+    d.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
+    d.add_argument("--plot", action="store_true", help="also write demo.png (needs the plots extra)")
+
+    r = sub.add_parser("run", help="fly a trajectory against whatever PX4 answers on --connect, until stopped, then land")
+    r.add_argument("--connect", default="udpin:0.0.0.0:14540", help="pymavlink endpoint (default udpin:0.0.0.0:14540)")
+    r.add_argument("--baud", type=int, default=921600, help="serial baud rate (default 921600)")
+    r.add_argument("--trajectory", default="multisine", choices=["multisine", "random"])
+    r.add_argument("--amplitudes", default="auto", choices=["auto", "high", "ground"])
+    r.add_argument("--scene-band", type=_band, default=None, metavar="ZMIN:ZMAX",
+                   help="altitude band above home for the trajectory (default: the --scene's band, above home)")
+    r.add_argument("--scene", default="confined", choices=sorted(SCENES), help="scene whose band to use (default confined)")
+    r.add_argument("--duration", type=_positive, default=None, metavar="S", help="trajectory length (default: until stopped)")
+    r.add_argument("--predictor", default="none", choices=PREDICTORS)
+    r.add_argument("--model", default=None, help="fitted model file (.npz) for the predictor")
+    r.add_argument("--no-feedforward", action="store_true", help="predict and log, but send no feedforward")
+    r.add_argument("--truth-port", type=int, default=14650, help="flowsim's truth port, for --predictor oracle only")
+    r.add_argument("--dataset", type=Path, default=None, help="where to record the flight (CSV)")
+    r.add_argument("--mass", type=_positive, default=3.3, help="vehicle mass in kg (default 3.3, the P600)")
+    r.add_argument("--seed", type=int, default=0)
+    return ap
+
+
+def _cmd_demo(args) -> int:
+    from .demo import print_result, run_demo
+
+    res = run_demo(args.scene, args.duration, args.predictor, args.seed, args.out, args.trajectory, quiet=args.json)
+    if args.plot:
+        from .plots import plot_demo
+
+        res["plot"] = str(plot_demo(res, args.out / "demo.png"))
+    print_result(res, args.json)
+    return 0
+
+
+def _cmd_run(args) -> int:
+    from .flight import Flight, FlightConfig, Phase
+    from .link import VehicleLink
+    from .predictors import make_predictor
+    from .trajectory import band_above_home, make_trajectory
+
+    lo, hi = args.scene_band or band_above_home(args.scene)
+    duration = args.duration or 24 * 3600.0
+    traj = make_trajectory(args.trajectory, lo, hi, duration, seed=args.seed, amplitudes=args.amplitudes)
+    pred = make_predictor(args.predictor, args.model, args.truth_port)
+    try:
+        link = VehicleLink(args.connect, baud=args.baud)
+    except ConnectionError as exc:
+        print(f"companion: {exc}", file=sys.stderr)
+        return 1
+    flight = Flight(link, traj, pred, FlightConfig(mass_kg=args.mass, feedforward=not args.no_feedforward),
+                    dataset_path=args.dataset)
+    signal.signal(signal.SIGINT, lambda *a: flight.stop())
+    signal.signal(signal.SIGTERM, lambda *a: flight.stop())
+    try:
+        res = flight.run()
+    except TimeoutError as exc:
+        print(f"companion: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        link.close()
+    print(f"companion: {res.phase.value}{': ' + res.reason if res.reason else ''}; {res.ticks} ticks", file=sys.stderr)
+    return 0 if res.phase is Phase.DONE else 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(
+        level=logging.WARNING - 10 * min(args.verbose, 2),
+        format="%(asctime)s %(name)s %(levelname)s: %(message)s",
+    )
+    if args.cmd == "demo":
+        return _cmd_demo(args)
+    if args.cmd == "run":
+        return _cmd_run(args)
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

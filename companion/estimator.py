@@ -1,0 +1,78 @@
+"""The residual target, reconstructed from telemetry as the paper does.
+
+``f_net(k) = m ((vz[k+1] - vz[k]) / Ts + g)`` and ``delta_f(k) = f_net(k) -
+f_u(k)``, with ``f_u`` the world-z thrust commanded at tick ``k``
+(ATTITUDE_TARGET.thrust scaled by the free-air hover thrust MPC_THR_HOVER,
+projected by the attitude). The accelerometer variant ``m (a_z + g) - f_u``
+is less noisy. Both are pure functions in :mod:`reservoir.dataset`; this
+module holds the one tick of memory they need and refuses bad samples.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from reservoir.dataset import residual_accelerometer, residual_velocity_difference, thrust_up_from_norm
+
+METHODS = ("velocity", "accel")
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One control tick's inputs, world ENU, SI (the dataset's row k)."""
+
+    t_s: float
+    z_up_m: float
+    vz_up_m_s: float
+    az_up_m_s2: float
+    thrust_norm: float
+    thrust_up_N: float
+
+    @property
+    def u(self) -> tuple[float, float, float]:
+        """The reservoir input xi = [v_z, f_z, p_z]."""
+        return (self.vz_up_m_s, self.thrust_up_N, self.z_up_m)
+
+    def finite(self) -> bool:
+        return all(math.isfinite(x) for x in (self.t_s, self.z_up_m, self.vz_up_m_s, self.thrust_up_N))
+
+
+class ResidualEstimator:
+    """Turns consecutive samples into the residual over the previous tick."""
+
+    def __init__(self, mass_kg: float, hover_thrust_norm: float, method: str = "velocity",
+                 nominal_dt_s: float = 0.01, max_gap_s: float = 0.05):
+        if method not in METHODS:
+            raise ValueError(f"residual method must be one of {METHODS}, not {method!r}")
+        if not (mass_kg > 0 and 0 < hover_thrust_norm < 1):
+            raise ValueError("mass must be > 0 and the hover thrust in (0, 1)")
+        self.mass_kg = mass_kg
+        self.hover_thrust_norm = hover_thrust_norm
+        self.method = method
+        self.nominal_dt_s = nominal_dt_s
+        self.max_gap_s = max_gap_s
+        self._prev: Sample | None = None
+        self.gaps = 0
+
+    def sample(self, t_s: float, z_up_m: float, vz_up_m_s: float, az_up_m_s2: float,
+               thrust_norm: float, r33: float) -> Sample:
+        f_up = float(thrust_up_from_norm(thrust_norm, self.hover_thrust_norm, self.mass_kg, r33))
+        return Sample(t_s, z_up_m, vz_up_m_s, az_up_m_s2, thrust_norm, f_up)
+
+    def update(self, s: Sample) -> float:
+        """Feed tick k+1; return the residual over [t_k, t_k+1] (N), NaN if unknown."""
+        prev, self._prev = self._prev, (s if s.finite() else None)
+        if prev is None or not s.finite():
+            return math.nan
+        dt = s.t_s - prev.t_s
+        if not (0 < dt <= self.max_gap_s):
+            self.gaps += 1
+            return math.nan
+        if self.method == "velocity":
+            return float(residual_velocity_difference(prev.vz_up_m_s, s.vz_up_m_s, prev.thrust_up_N, self.mass_kg, dt))
+        if not math.isfinite(prev.az_up_m_s2):
+            return math.nan
+        return float(residual_accelerometer(prev.az_up_m_s2, prev.thrust_up_N, self.mass_kg))
+
+    def reset(self) -> None:
+        self._prev = None

@@ -1,0 +1,361 @@
+"""One flight: the offboard sequence a real PX4 needs, and the 100 Hz tick.
+
+Sequence (vehicle time): stream setpoints for 1 s -> switch to OFFBOARD ->
+arm -> climb to the trajectory's start -> settle -> track the trajectory
+(feedforward on, if asked) -> land (AUTO.LAND) -> done when disarmed.
+
+Each tick is driven by a LOCAL_POSITION_NED (flowsim sends it last in its
+tick; a real PX4 sends it at the requested 100 Hz). It reads the state,
+closes the residual target of the previous tick, advances the predictor
+with ``xi_t = [v_z, f_z, p_z]``, and sends one SET_POSITION_TARGET_LOCAL_NED
+with position, velocity and acceleration, the acceleration carrying the
+feedforward ``-delta_f_hat/m``. One setpoint per telemetry tick is also what
+flowsim's lockstep waits for.
+"""
+from __future__ import annotations
+
+import enum
+import logging
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from reservoir.dataset import COLUMNS, DatasetWriter
+from reservoir.predictor import Predictor
+
+from .estimator import ResidualEstimator
+from .feedforward import Feedforward
+from .link import PX4_AUTO_LAND, VehicleLink
+from .predictors import ZeroPredictor
+from .trajectory import Ramp, Trajectory
+
+log = logging.getLogger("companion.flight")
+
+DATASET_COLUMNS = tuple(COLUMNS) + ("tracking", "t_traj_s", "phase")
+
+
+class Phase(enum.Enum):
+    """Where the flight is; values read as log lines."""
+
+    CONNECTING = "waiting for the autopilot's telemetry"
+    STREAMING = "streaming setpoints before asking for OFFBOARD"
+    SWITCHING = "asking PX4 for OFFBOARD"
+    ARMING = "arming"
+    CLIMBING = "climbing to the trajectory's start"
+    SETTLING = "holding at the trajectory's start"
+    TRACKING = "flying the trajectory"
+    LANDING = "landing (AUTO.LAND)"
+    DONE = "landed and disarmed"
+    ABORTED = "aborted"
+
+
+PHASE_CODES = {p: i for i, p in enumerate(Phase)}
+
+
+@dataclass
+class FlightConfig:
+    mass_kg: float = 3.3
+    hover_thrust_norm: float | None = None  # None: read MPC_THR_HOVER from PX4
+    feedforward: bool = True
+    ff_max_fraction: float = 0.3
+    ff_rate_limit_m_s3: float = 100.0
+    stale_s: float = 0.1  # telemetry older than this: the feedforward ramps to zero
+    residual_method: str = "velocity"
+    stream_s: float = 1.0
+    settle_s: float = 2.0  # hold at the start until settled this long
+    climb_speed_m_s: float = 1.0
+    retry_s: float = 0.5
+    max_retries: int = 10
+    control_rate_hz: float = 100.0
+
+
+@dataclass
+class FlightResult:
+    phase: Phase
+    reason: str
+    columns: dict[str, np.ndarray]
+    dataset_path: Path | None
+    ticks: int
+    stats: dict = field(default_factory=dict)
+
+
+class Flight:
+    def __init__(
+        self,
+        link: VehicleLink,
+        trajectory: Trajectory,
+        predictor: Predictor | None = None,
+        config: FlightConfig | None = None,
+        dataset_path: str | Path | None = None,
+        meta: dict | None = None,
+        on_tick=None,
+    ):
+        self.link = link
+        self.traj = trajectory
+        self.pred = predictor or ZeroPredictor()
+        self.cfg = config or FlightConfig()
+        self.dataset_path = Path(dataset_path) if dataset_path else None
+        self.meta = dict(meta or {})
+        self.on_tick = on_tick
+        self.phase = Phase.CONNECTING
+        self.reason = ""
+        self._stop = threading.Event()
+        self._rows: list[dict] = []
+        self._pending: dict | None = None
+        self.ff: Feedforward | None = None
+        self.est: ResidualEstimator | None = None
+        self.writer: DatasetWriter | None = None
+        self._t_phase = math.nan
+        self._tries = 0
+        self._t_last_try = -math.inf
+        self._hold_xy = np.zeros(2)
+        self._yaw_ned = 0.0
+        self._ramp: Ramp | None = None
+        self._t_traj0 = math.nan
+        self._t_unsettled = math.nan
+        self._last_ref = (0.0, 0.0, 0.0)
+        self._t_prev = math.nan
+        self._wall_last_tick = math.nan
+        self.ticks = 0
+        self.predict_errors = 0
+        self.stale_events = 0
+
+    def stop(self) -> None:
+        """Ask for a landing (from a signal handler or another thread)."""
+        self._stop.set()
+
+    # ----- phase bookkeeping -----
+    def _enter(self, phase: Phase, t_s: float, why: str = "") -> None:
+        log.info("[t=%.2f] %s%s", t_s, phase.value, f": {why}" if why else "")
+        self.phase = phase
+        self._t_phase = t_s
+        self._tries = 0
+        self._t_last_try = -math.inf
+        if why:
+            self.reason = why
+
+    def _retry_due(self, t_s: float) -> bool:
+        if t_s - self._t_last_try >= self.cfg.retry_s:
+            self._t_last_try = t_s
+            self._tries += 1
+            return True
+        return False
+
+    # ----- main loop -----
+    def run(self, timeout_s: float | None = None) -> FlightResult:
+        link, cfg = self.link, self.cfg
+        link.wait_heartbeat()
+        link.request_control_streams(cfg.control_rate_hz)
+        hover = cfg.hover_thrust_norm
+        if hover is None:
+            hover = link.read_param("MPC_THR_HOVER")
+            if hover is None or not 0.05 < hover < 0.95:
+                log.warning("could not read MPC_THR_HOVER (%s); assuming 0.5", hover)
+                hover = 0.5
+        self.hover_thrust_norm = float(hover)
+        self.est = ResidualEstimator(cfg.mass_kg, self.hover_thrust_norm, cfg.residual_method)
+        self.ff = Feedforward(cfg.mass_kg, cfg.ff_max_fraction, cfg.ff_rate_limit_m_s3, cfg.stale_s)
+        meta = {
+            "source": "companion",
+            "mass_kg": cfg.mass_kg,
+            "hover_thrust_norm": self.hover_thrust_norm,
+            "residual_method": cfg.residual_method,
+            "predictor": self.pred.name,
+            "feedforward": cfg.feedforward,
+            "control_dt_s": 1.0 / cfg.control_rate_hz,
+        }
+        meta.update(self.meta)
+        if self.dataset_path is not None:
+            self.writer = DatasetWriter(self.dataset_path, meta=meta, columns=DATASET_COLUMNS)
+        self.pred.reset()
+        wall0 = time.monotonic()
+        try:
+            while self.phase not in (Phase.DONE, Phase.ABORTED):
+                if timeout_s is not None and time.monotonic() - wall0 > timeout_s:
+                    self._enter(Phase.ABORTED, link.state.t_s, f"no completion within {timeout_s:g} s of wall clock")
+                    break
+                msg = link.recv(0.05)
+                if msg is not None and msg.get_type() == "LOCAL_POSITION_NED":
+                    self._tick()
+                else:
+                    self._check_stale()
+        finally:
+            self._flush(final=True)
+            if self.writer is not None:
+                self.writer.close()
+        cols = {k: np.array([r.get(k, math.nan) for r in self._rows], dtype=float) for k in DATASET_COLUMNS}
+        return FlightResult(
+            self.phase, self.reason, cols, self.dataset_path, self.ticks,
+            {
+                "rx_bad": link.stats.rx_bad,
+                "rx_foreign": link.stats.rx_foreign,
+                "rx_nan": link.stats.rx_nan,
+                "setpoints_sent": link.stats.tx_setpoints,
+                "ff_clamped": self.ff.clamped,
+                "ff_rejected": self.ff.rejected,
+                "predict_errors": self.predict_errors,
+                "stale_events": self.stale_events,
+                "estimator_gaps": self.est.gaps,
+            },
+        )
+
+    def _check_stale(self) -> None:
+        """No telemetry for longer than stale_s: ramp the feedforward out and
+        keep the setpoint stream alive with the last reference."""
+        if self.phase not in (Phase.SETTLING, Phase.TRACKING) or not math.isfinite(self._wall_last_tick):
+            return
+        now = time.monotonic()
+        gap = now - self._wall_last_tick
+        if gap < self.cfg.stale_s:
+            return
+        if self.ff.acc_up_m_s2 != 0.0:
+            if self.stale_events == 0 or gap < self.cfg.stale_s + 0.06:
+                log.warning("telemetry stale for %.0f ms: feedforward ramps to zero", gap * 1e3)
+            self.stale_events += 1
+        a_ff = self.ff.decay(now - getattr(self, "_wall_last_decay", self._wall_last_tick))
+        self._wall_last_decay = now
+        st = self.link.state
+        z, vz, az = self._last_ref
+        self.link.send_setpoint(st.t_s, [self._hold_xy[0], self._hold_xy[1], z], [0, 0, vz], [0, 0, az + a_ff], self._yaw_ned)
+
+    def _tick(self) -> None:
+        link, cfg, st = self.link, self.cfg, self.link.state
+        t = st.t_s
+        self.ticks += 1
+        self._wall_last_tick = time.monotonic()
+        self._wall_last_decay = self._wall_last_tick
+        dt = t - self._t_prev if math.isfinite(self._t_prev) else 1.0 / cfg.control_rate_hz
+        self._t_prev = t
+        # thrust and attitude must be from this tick (50 ms tolerance for a real PX4)
+        thrust = st.thrust_norm if abs(st.t_thrust_s - t) <= 0.05 else math.nan
+        az = st.accel_up_m_s2() if abs(st.t_imu_s - t) <= 0.05 else math.nan
+        sample = self.est.sample(t, st.pos_enu_m[2], st.vel_enu_m_s[2], az, thrust, st.r33)
+        residual_prev = self.est.update(sample)
+        if self._pending is not None:
+            self._pending["residual_N"] = residual_prev
+            self._rows.append(self._pending)
+            if self.writer is not None:
+                self.writer.write(self._pending)
+            self._pending = None
+
+        # ---- the sequence ----
+        if self.phase is Phase.CONNECTING:
+            self._hold_xy = st.pos_enu_m[:2].copy()
+            self._yaw_ned = st.yaw_ned_rad if math.isfinite(st.yaw_ned_rad) else 0.0
+            self._ground_z = st.pos_enu_m[2]
+            self._enter(Phase.STREAMING, t)
+        if self._stop.is_set() and self.phase not in (Phase.LANDING, Phase.DONE, Phase.ABORTED):
+            if st.armed:
+                self._enter(Phase.LANDING, t, "stop requested")
+            else:
+                self._enter(Phase.ABORTED, t, "stop requested before take-off")
+        ref_z, ref_vz, ref_az = st.pos_enu_m[2], 0.0, 0.0
+        tracking = False
+        t_traj = math.nan
+        ph = self.phase
+        if ph is Phase.STREAMING:
+            ref_z = self._ground_z
+            if t - self._t_phase >= cfg.stream_s:
+                self._enter(Phase.SWITCHING, t)
+        elif ph is Phase.SWITCHING:
+            ref_z = self._ground_z
+            if st.in_offboard:
+                self._enter(Phase.ARMING, t)
+            elif self._tries >= cfg.max_retries:
+                self._enter(Phase.ABORTED, t, f"PX4 refused OFFBOARD {cfg.max_retries} times")
+            elif self._retry_due(t):
+                link.set_mode_offboard()
+        elif ph is Phase.ARMING:
+            ref_z = self._ground_z
+            if st.armed:
+                self._ramp = Ramp(st.pos_enu_m[2], self.traj.start_z_m(), cfg.climb_speed_m_s)
+                self._enter(Phase.CLIMBING, t)
+            elif self._tries >= cfg.max_retries:
+                self._enter(Phase.ABORTED, t, f"PX4 refused to arm {cfg.max_retries} times")
+            elif self._retry_due(t):
+                link.arm()
+        if self.phase in (Phase.CLIMBING, Phase.SETTLING, Phase.TRACKING):
+            if not st.armed or not st.in_offboard:
+                self._enter(Phase.ABORTED, t, "the vehicle left OFFBOARD or disarmed (failsafe or pilot)")
+        ph = self.phase
+        if ph is Phase.CLIMBING:
+            r = self._ramp.at(t - self._t_phase)
+            ref_z, ref_vz, ref_az = r.z_up_m, r.vz_up_m_s, r.az_up_m_s2
+            if t - self._t_phase >= self._ramp.duration_s:
+                self._t_unsettled = t
+                self._enter(Phase.SETTLING, t)
+        elif ph is Phase.SETTLING:
+            r = self.traj.at(0.0)
+            ref_z = r.z_up_m
+            # settled: within 2 cm and 5 cm/s of the start for settle_s (at most 4x that)
+            if abs(st.pos_enu_m[2] - ref_z) > 0.02 or abs(st.vel_enu_m_s[2]) > 0.05:
+                self._t_unsettled = t
+            waited = t - self._t_phase
+            if (waited >= cfg.settle_s and t - self._t_unsettled >= cfg.settle_s) or waited >= 4 * cfg.settle_s:
+                self._t_traj0 = t
+                self._enter(Phase.TRACKING, t)
+        if self.phase is Phase.TRACKING:
+            t_traj = t - self._t_traj0
+            if t_traj >= self.traj.duration_s:
+                self._enter(Phase.LANDING, t, "trajectory complete")
+            else:
+                r = self.traj.at(t_traj)
+                ref_z, ref_vz, ref_az = r.z_up_m, r.vz_up_m_s, r.az_up_m_s2
+                tracking = True
+        if self.phase is Phase.LANDING:
+            ref_z = st.pos_enu_m[2]
+            if not st.armed and self._tries > 0:
+                self._enter(Phase.DONE, t)
+            elif st.custom_mode != PX4_AUTO_LAND and self._retry_due(t):
+                link.land()
+            elif self._tries == 0:
+                self._tries = 1
+
+        # ---- prediction and feedforward ----
+        pred = math.nan
+        if sample.finite():
+            try:
+                pred = float(self.pred.predict_one(np.array(sample.u)))
+            except Exception as exc:
+                self.predict_errors += 1
+                if self.predict_errors <= 5:
+                    log.warning("predictor failed (%s); no feedforward this tick", exc)
+        ff_on = cfg.feedforward and self.phase in (Phase.SETTLING, Phase.TRACKING)
+        a_ff = self.ff.update(pred, dt, enabled=ff_on)
+        self._last_ref = (ref_z, ref_vz, ref_az)
+        if self.phase is not Phase.DONE:
+            link.send_setpoint(
+                t, [self._hold_xy[0], self._hold_xy[1], ref_z], [0.0, 0.0, ref_vz], [0.0, 0.0, ref_az + a_ff], self._yaw_ned
+            )
+        self._pending = {
+            "t_s": t,
+            "z_up_m": sample.z_up_m,
+            "vz_up_m_s": sample.vz_up_m_s,
+            "az_up_m_s2": sample.az_up_m_s2,
+            "thrust_norm": sample.thrust_norm,
+            "thrust_up_N": sample.thrust_up_N,
+            "z_ref_up_m": ref_z,
+            "vz_ref_up_m_s": ref_vz,
+            "az_ref_up_m_s2": ref_az,
+            "residual_N": math.nan,
+            "residual_true_N": math.nan,
+            "prediction_N": pred,
+            "ff_acc_up_m_s2": a_ff,
+            "readout_version": float(getattr(self.pred, "readout_version", 0)),
+            "tracking": 1 if tracking else 0,
+            "t_traj_s": t_traj,
+            "phase": PHASE_CODES[self.phase],
+        }
+        if self.on_tick is not None:
+            self.on_tick(self, sample, pred, a_ff)
+
+    def _flush(self, final: bool = False) -> None:
+        if final and self._pending is not None:
+            self._rows.append(self._pending)
+            if self.writer is not None:
+                self.writer.write(self._pending)
+            self._pending = None

@@ -1,0 +1,92 @@
+"""``flowsim validate`` command line and the small-grid hover cases."""
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from flowsim.lbm import references
+from flowsim.lbm.validate import main
+
+SMALL = ["--dx", "0.08", "--time-s", "0.12", "--average-s", "0.04", "--half-width", "0.64", "--quiet", "--json"]
+
+
+def _run(capsys, argv):
+    rc = main(argv)
+    out = capsys.readouterr()
+    return rc, out
+
+
+def test_cavity_json_keys(capsys):
+    rc, out = _run(capsys, ["cavity", "--re", "100", "--n", "33", "--json", "--quiet"])
+    res = json.loads(out.out)
+    assert rc == 0 and res["passed"]
+    for key in ("max_abs_dev_u", "max_abs_dev_v", "n", "re", "steps", "converged"):
+        assert key in res
+    assert out.err == ""  # --quiet
+
+
+def test_cavity_fixed_steps_can_fail(capsys):
+    # far from converged after 200 steps: the deviation is large and the
+    # command says so through its exit status
+    rc, out = _run(capsys, ["cavity", "--n", "33", "--steps", "200", "--json", "--quiet"])
+    res = json.loads(out.out)
+    assert rc == 1 and not res["passed"] and res["max_abs_dev_u"] > 0.05
+
+
+def test_poiseuille_and_shear_wave_json(capsys):
+    rc, out = _run(capsys, ["poiseuille", "--n", "16", "--json", "--quiet"])
+    assert rc == 0 and json.loads(out.out)["max_rel_error"] < 0.01
+    rc, out = _run(capsys, ["shear-wave", "--n", "32", "--json", "--quiet"])
+    assert rc == 0 and json.loads(out.out)["rel_error_nu"] < 0.01
+
+
+@pytest.mark.parametrize("argv,msg", [
+    (["cavity", "--n", "0"], "positive"),
+    (["cavity", "--re", "abc"], "expected a number"),
+    (["nosuchcase"], "invalid choice"),
+    (["ground-effect", "--dx", "0.2"], "cells per rotor radius"),
+    (["ground-effect", "--time-s", "0.1", "--average-s", "0.2", "--dx", "0.08"], "average-s"),
+])
+def test_bad_options_exit_2_with_a_message(capsys, argv, msg):
+    rc, out = _run(capsys, argv)
+    assert rc == 2
+    assert msg in out.err
+
+
+def test_module_entry_point():
+    r = subprocess.run([sys.executable, "-m", "flowsim.lbm.validate", "--help"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and "ground-effect" in r.stdout
+
+
+def test_ground_effect_small_grid(capsys):
+    rc, out = _run(capsys, ["ground-effect", "--z-over-r", "1", *SMALL])
+    res = json.loads(out.out)
+    assert isinstance(res["z_over_r"], list) and isinstance(res["thrust_ratio"], list)
+    assert res["z_over_r"] == [1.0]
+    # even on 2.4 cells per radius and 0.12 s the floor raises the thrust
+    assert 1.02 < res["thrust_ratio"][0] < 1.4
+    assert res["lift_ratio"][0] > res["thrust_ratio"][0]  # the fountain lifts the body
+    assert res["induced_velocity_rel_error"] < 0.15
+    assert rc in (0, 1)
+
+
+def test_ceiling_and_duct_small_grid(capsys):
+    rc, out = _run(capsys, ["ceiling", "--depth-over-r", "1", *SMALL])
+    res = json.loads(out.out)
+    assert res["depth_over_r"] == [1.0] and np.isfinite(res["thrust_ratio"]).all()
+    rc, out = _run(capsys, ["duct", "--clearance-over-r", "2", *SMALL])
+    res = json.loads(out.out)
+    assert res["floor_clearance_over_r"] == [2.0] and np.isfinite(res["thrust_ratio"]).all()
+
+
+def test_reference_curves_match_the_table():
+    # aero-and-lbm.md, P600: z/R = 0.5, 1, 2, 4
+    z = np.array([0.5, 1, 2, 4]) * 0.19
+    assert np.allclose(references.cheeseman_bennett(z), [1.333, 1.067, 1.016, 1.004], atol=6e-4)
+    assert np.allclose(references.sanchez_cuevas(z, 2.0), [1.529, 1.228, 1.117, 1.041], atol=6e-4)
+    assert np.allclose(references.sanchez_cuevas(z, 0.5), [1.438, 1.147, 1.063, 1.021], atol=6e-4)
+    assert np.allclose(references.sanchez_cuevas(z, 0.0), [1.411, 1.123, 1.046, 1.014], atol=6e-4)
+    assert references.induced_velocity_m_s(8.09) == pytest.approx(5.40, abs=0.01)

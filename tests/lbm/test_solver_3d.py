@@ -1,0 +1,88 @@
+"""D3Q19 solver checks: walls, momentum exchange, outlets, LES stability."""
+import numpy as np
+import pytest
+
+from flowsim.lbm.geometry import Box, disk_weights, face_kinds, scene_solid
+from flowsim.lbm.hover import build_hover
+from flowsim.lbm.solver import LBMSolver
+from flowsim.lbm.units import LatticeUnits
+from flowsim.scenes import get_scene
+
+AIR_DX8 = LatticeUnits(dx_m=0.08)  # small-grid versions: 0.08 m cells, dt 2e-4 s
+
+
+def test_mass_conserved_in_closed_box_with_obstacle_and_stirring():
+    solid = np.zeros((14, 12, 10), bool)
+    solid[5:8, 4:7, 3:6] = True
+    sim = LBMSolver(solid.shape, 0.01, solid=solid, smagorinsky=0.17)
+    sim.force[2:5, 2:10, 2:8, 0] = 2e-4  # a stirring body force next to the obstacle
+    sim.force[9:12, 2:10, 2:8, 0] = -2e-4
+    m0 = sim.mass()
+    sim.step(400)
+    assert sim.is_finite()
+    assert np.abs(sim.velocity()).max() > 1e-3  # the flow did move
+    assert abs(sim.mass() - m0) / sim.fluid.sum() < 1e-6
+
+
+def test_open_faces_let_fluid_leave():
+    # the same stirring but with an open top: the pressure outlet holds the
+    # density near 1 while flow crosses the face
+    sim = LBMSolver((12, 12, 12), 0.01, boundaries={"z+": "open"})
+    sim.force[4:8, 4:8, 2:10, 2] = 1e-4  # an upward jet out through the top
+    sim.step(600)
+    rho = sim.density()
+    assert sim.is_finite()
+    assert sim.velocity()[4:8, 4:8, -1, 2].mean() > 1e-3  # it leaves upward
+    assert np.abs(rho - 1).max() < 0.01
+
+
+def test_momentum_exchange_balances_body_force():
+    # a periodic channel whose walls are interior solid rows registered as a
+    # body: in steady state the walls carry the whole body force G * N_fluid
+    n, g = 10, 1e-5
+    solid = np.zeros((4, n + 2), bool)
+    solid[:, 0] = solid[:, -1] = True
+    sim = LBMSolver((4, n + 2), 0.1, solid=solid,
+                    boundaries={"x-": "periodic", "x+": "periodic", "y-": "wall", "y+": "wall"})
+    sim.add_body("walls", solid)
+    sim.force[..., 0] = np.where(solid, 0.0, g)
+    sim.step(4000)
+    fx = sim.body_force["walls"][0]
+    assert fx == pytest.approx(g * sim.fluid.sum(), rel=1e-3)
+    assert abs(sim.body_force["walls"][1]) < 1e-9
+
+
+def test_les_keeps_air_viscosity_stable_and_bgk_does_not():
+    # lattice viscosity of air at 0.08 m / 2e-4 s is ~5e-7: four rotor disks
+    # at hover push a 5 m/s wake onto the floor. With the Smagorinsky closure
+    # the flow stays finite and bounded; plain BGK (C_s = 0) blows up.
+    assert AIR_DX8.nu_lattice < 1e-6
+    kw = dict(units=AIR_DX8, half_width_m=0.64, above_m=0.48)
+    les = build_hover(get_scene("ground"), (0, 0, 0.13), **kw)
+    les.step(900)
+    assert les.sim.is_finite()
+    u = les.sim.velocity()
+    assert 0.005 < np.abs(u).max() < 0.1  # wake present, far below the sound speed
+    bgk = build_hover(get_scene("ground"), (0, 0, 0.13), smagorinsky=0.0, **kw)
+    bgk.step(900)
+    assert not bgk.sim.is_finite()
+
+
+def test_scene_voxelisation_puts_walls_on_faces():
+    sc = get_scene("duct")
+    box = Box((-0.4, -1.2, 0.0), (10, 60, 60), 0.04)
+    solid = scene_solid(sc, box)
+    kinds = face_kinds(solid)
+    assert kinds["x-"] == kinds["x+"] == "open"  # the pipe runs on through x
+    assert kinds["z-"] == "wall"  # the ground and pipe bottom
+    # the pipe axis is fluid, a corner of its square cross-section is solid
+    assert not solid[5, 31, 31] and solid[5, 1, 1]
+
+
+def test_disk_weights_cover_the_rotor_area():
+    box = Box((-1.0, -1.0, 0.0), (50, 50, 20), 0.04)
+    cells, w = disk_weights(box, (0.1, -0.05, 0.3), 0.19)
+    assert w.sum() == pytest.approx(np.pi * (0.19 / 0.04) ** 2)
+    assert set(np.unique(cells[:, 2])) <= {6, 7}  # the two layers around z = 0.3 m
+    with pytest.raises(ValueError, match="leaves the lattice"):
+        disk_weights(box, (0.95, 0.0, 0.3), 0.19)

@@ -237,7 +237,7 @@ def laser_run(U, lo, inv_half, masks, p, tre, tim, carriers, noise, drive, out):
     return 0
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath={"contract"})
 def map_step(u, lo, inv_half, masks, mp, x, aux, drive, out):
     """Reduced delay map of the same cascade, one sample.
 
@@ -294,7 +294,9 @@ def map_step(u, lo, inv_half, masks, mp, x, aux, drive, out):
                 f = -fmax
             elif f > fmax:
                 f = fmax
-            new = a1 * xm1 + a2 * xm2 + f + b1 * fm1 + b2 * fm2
+            # only the last term waits for the previous node: keep the
+            # loop-carried dependency one multiply-add long
+            new = (f + b1 * fm1 + b2 * fm2 + a2 * xm2) + a1 * xm1
             if new < 0.0:
                 new = 0.0
             elif new > xmax:

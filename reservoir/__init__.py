@@ -13,7 +13,7 @@ from .prc import DeepPRC, LaserParams, ReservoirStateError, db_to_field_ratio, d
 from .ridge import ReadoutFileError, ReadoutMismatchError, Ridge
 from .prc_predictor import PRCPredictor
 from .esn import EchoStateNetwork, ESNPredictor
-from .registry import PREDICTOR_NAMES, available_predictors, make_predictor
+from .registry import PREDICTOR_NAMES, available_predictors, load_predictor, make_predictor
 
 __all__ = [
     "Dataset",
@@ -35,6 +35,7 @@ __all__ = [
     "EchoStateNetwork",
     "ESNPredictor",
     "make_predictor",
+    "load_predictor",
     "PREDICTOR_NAMES",
     "available_predictors",
 ]

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from .predictor import Predictor
 
-__all__ = ["make_predictor", "PREDICTOR_NAMES", "available_predictors"]
+__all__ = ["make_predictor", "load_predictor", "PREDICTOR_NAMES", "available_predictors"]
 
 PREDICTOR_NAMES = ("prc", "prc-laser", "esn", "mlp", "tcn", "ground-effect", "reservoirpy-esn")
 
@@ -64,3 +64,13 @@ def available_predictors() -> list[str]:
             continue
         out.append(n)
     return out
+
+
+def load_predictor(path) -> Predictor:
+    """A predictor saved to ``path`` (.npz). Only the PRC predictors save today.
+
+    Raises :class:`reservoir.ReadoutFileError` for a file that is not one.
+    """
+    from .prc_predictor import PRCPredictor
+
+    return PRCPredictor.load(path)

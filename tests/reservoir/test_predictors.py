@@ -89,6 +89,7 @@ def test_prc_predictor_companion_api(tmp_path):
     f = p.save(tmp_path / "prc.npz")
     q = PRCPredictor.load(f)
     assert q.reservoir.config_hash() == p.reservoir.config_hash()
+    assert reservoir.load_predictor(f).reservoir.config_hash() == p.reservoir.config_hash()
     np.testing.assert_allclose(q.predict_series(U[:50]), p.predict_series(U[:50]), rtol=0, atol=1e-12)
 
 

@@ -7,8 +7,8 @@ The companion's use, one 100 Hz tick at a time (inputs world ENU, SI)::
     dF_hat = pred.predict_features(r_t)              # residual_N[k+1] estimate (N)
     # later, when residual_N for that tick is known:
     stats.partial_fit(r_t, residual_N)               # a Ridge of its own
-    new = stats.solve()                              # in the refit thread
-    pred.set_readout(new)                            # validated, atomic swap
+    stats.solve()                                    # in the refit thread
+    pred.set_readout(stats)                          # validated copy, atomic swap
 
 ``features_one`` returns a fresh array each tick, so keeping r_t until its
 target arrives is safe. ``set_readout`` checks the feature count, the
@@ -97,7 +97,10 @@ class PRCPredictor(Predictor):
         Raises :class:`ReadoutMismatchError` (a ValueError) when the feature
         count, the reservoir hash or the input scaling recorded in
         ``ridge.meta`` differ, or when it predicts more than one target.
-        A readout without a recorded identity is stamped with this one.
+        The predictor keeps a weights-only copy (:meth:`Ridge.frozen`), so
+        the caller may go on accumulating statistics in ``ridge`` and solve
+        it again without touching the live readout. A readout without a
+        recorded identity is stamped with this one.
         """
         if not isinstance(ridge, Ridge):
             raise TypeError(f"readout must be a reservoir.Ridge, got {type(ridge).__name__}")
@@ -105,10 +108,11 @@ class PRCPredictor(Predictor):
         ridge.check_compatible(ident["n_features"], ident["reservoir_hash"], ident["input_scaling"])
         if ridge.coef_.shape[1] != 1:
             raise ReadoutMismatchError(f"readout predicts {ridge.coef_.shape[1]} targets, expected 1")
-        if "reservoir_hash" not in ridge.meta:
-            ridge.meta.update(ident)
-            ridge.meta["reservoir_config"] = self.reservoir.config()
-        self._readout = ridge  # one reference assignment: atomic for readers
+        live = ridge.frozen()
+        if "reservoir_hash" not in live.meta:
+            live.meta.update(ident)
+            live.meta["reservoir_config"] = self.reservoir.config()
+        self._readout = live  # one reference assignment: atomic for readers
 
     # ------------------------------------------------------------ online
     def features_one(self, u) -> np.ndarray:
@@ -130,7 +134,8 @@ class PRCPredictor(Predictor):
         ro = self._readout
         if ro is None:
             raise NotFittedError("PRC predictor has no readout yet (fit it or load one)")
-        return self.reservoir.step_readout(u, ro._w1, ro._b1)
+        w, b = ro._wb
+        return self.reservoir.step_readout(u, w, b)
 
     def reset(self) -> None:
         self.reservoir.reset()

@@ -75,6 +75,7 @@ class Ridge:
         self.meta: dict = {}
         self.coef_: np.ndarray | None = None
         self.intercept_: np.ndarray | None = None
+        self._wb = None
         self.alpha_: float | None = None
         self.n_features: int | None = None
         self._y1d = False
@@ -260,8 +261,25 @@ class Ridge:
         self.intercept_ = np.atleast_1d(np.asarray(b, dtype=np.float64)).copy()
         self.alpha_ = float(alpha)
         self.n_features = self.coef_.shape[0]
-        self._w1 = self.coef_[:, 0].copy() if self.coef_.shape[1] == 1 else None
-        self._b1 = float(self.intercept_[0]) if self.coef_.shape[1] == 1 else None
+        # one tuple, replaced in one assignment: a reader in another thread
+        # sees old or new weights, never a mix
+        if self.coef_.shape[1] == 1:
+            self._wb = (self.coef_[:, 0].copy(), float(self.intercept_[0]))
+        else:
+            self._wb = None
+
+    def frozen(self) -> "Ridge":
+        """A weights-only copy (no statistics), with a copy of ``meta``.
+
+        What a predictor should hold while the original keeps accumulating.
+        """
+        if self.coef_ is None:
+            raise ValueError("ridge readout has not been fitted")
+        r = Ridge(alpha=self.alpha, fit_intercept=self.fit_intercept, alphas=self.alphas)
+        r._y1d = self._y1d
+        r.meta = json.loads(json.dumps(self.meta))
+        r._set_weights(self.coef_.copy(), self.intercept_.copy(), self.alpha_)
+        return r
 
     def _gcv(self, C, cxy, cyy) -> float:
         lam, V = np.linalg.eigh(C)
@@ -327,7 +345,8 @@ class Ridge:
 
     def predict_one(self, r: np.ndarray) -> float:
         """Fast path for one feature vector and one target: ``w @ r + b``."""
-        return float(self._w1 @ r) + self._b1
+        w, b = self._wb
+        return float(w @ r) + b
 
     # ------------------------------------------------------------ files
     def to_arrays(self, prefix: str = "") -> dict:

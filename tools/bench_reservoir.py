@@ -69,7 +69,7 @@ def bench_steps(steps: int, laser_steps: int) -> dict:
     out["prc_map_4x50_out_buffer"] = time_loop(lambda u: mp.step(u, out=buf), U)
     rd = Ridge(alpha=1e-4).fit(rng.normal(size=(300, 200)), rng.normal(size=300))
     out["prc_map_4x50_plus_readout"] = time_loop(lambda u: rd.predict_one(mp.step(u)), U)
-    out["prc_map_4x50_fused_readout"] = time_loop(lambda u: mp.step_readout(u, rd._w1, rd._b1), U)
+    out["prc_map_4x50_fused_readout"] = time_loop(lambda u: mp.step_readout(u, *rd._wb), U)
     esn = EchoStateNetwork(units=200, seed=0)
     out["esn_200"] = time_loop(esn.step, U)
     out["esn_200_plus_readout"] = time_loop(lambda u: float(w @ esn.step(u)) + b, U)

@@ -85,6 +85,11 @@ def test_prc_predictor_companion_api(tmp_path):
             stats.partial_fit(r, y[k])
     p.set_readout(stats.solve())
     np.testing.assert_allclose(p.readout.coef_, stats.coef_)
+    # the live readout is a copy: more statistics and another solve leave it alone
+    live = p.readout.coef_.copy()
+    stats.partial_fit(p.features_one(U[399]), 100.0)
+    stats.solve()
+    np.testing.assert_array_equal(p.readout.coef_, live)
     # save / load the whole predictor
     f = p.save(tmp_path / "prc.npz")
     q = PRCPredictor.load(f)

@@ -111,6 +111,12 @@ class LaserParams:
     """Slave-laser parameters (SI), after Estébanez et al. 2021's emulation code.
 
     They act as hyper-parameters; the paper did not tune them.
+
+    Integration accuracy (node intensities over 300 random input samples,
+    NRMSE against RK4 at dt = 0.25 ps, layers 1..4): the default RK4 at
+    dt = 5 ps (theta / 4) 0.1 %, 1.0 %, 1.6 %, 2.1 %; RK4 at 6.7 ps (theta / 3,
+    about 1.3x faster) 0.3 %, 2.1 %, 3.5 %, 4.9 %; Heun at 4 ps 4.6 %, 13 %,
+    20 %, 27 %; Heun at 2 ps 1.1 %, 3.1 %, 5.1 %, 6.7 %.
     """
 
     alpha: float = 3.0  # linewidth enhancement factor (1)

@@ -488,13 +488,22 @@ class DeepPRC:
         out = np.empty((len(U), self.n_features))
         if self.mode == "map":
             rc = K.map_run(U, self._lo, self._inv_half, self.masks, self._mp, self._x, self._aux, self._drive, out)
+        elif self._p[K.P_NOISE] > 0:
+            # noise for a chunk of rows at a time (12.8 kB per row at 4 x 50)
+            rc = 0
+            for a in range(0, len(U), 512):
+                b = min(a + 512, len(U))
+                if noise:
+                    nz = self._noise_rng.standard_normal((b - a,) + self._noise.shape)
+                else:
+                    nz = np.zeros((b - a,) + self._noise.shape)
+                rc = K.laser_run(U[a:b], self._lo, self._inv_half, self.masks, self._p, self._tre,
+                                 self._tim, self._car, nz, self._drive, out[a:b])
+                if rc:
+                    rc += a
+                    break
         else:
-            if noise and self._p[K.P_NOISE] > 0:
-                nz = self._noise_rng.standard_normal((len(U),) + self._noise.shape)
-            else:
-                nz = np.zeros((1,) + self._noise.shape)
-                if self._p[K.P_NOISE] > 0:
-                    nz = np.zeros((len(U),) + self._noise.shape)
+            nz = np.zeros((1,) + self._noise.shape)
             rc = K.laser_run(
                 U, self._lo, self._inv_half, self.masks, self._p, self._tre, self._tim,
                 self._car, nz, self._drive, out,

@@ -108,6 +108,9 @@ def test_laser_noise_is_seeded():
     Fa, Fb, Fq = a.run(U), b.run(U), quiet.run(U)
     np.testing.assert_array_equal(Fa, Fb)
     assert not np.allclose(Fa, Fq)
+    # run() draws the same noise as step() after step()
+    c = DeepPRC(seed=2, **kw)
+    np.testing.assert_array_equal(np.array([c.step(u) for u in U]), Fa)
     # the snapshot carries the noise generator: replay is exact
     a.reset()
     s = a.get_state()

@@ -148,6 +148,11 @@ class Simulation:
         down, _, _ = self.scene.clearances(x, y, z)
         return z - down if math.isfinite(down) else -math.inf
 
+    def roof_z_m(self) -> float:
+        x, y, z = self.pos_enu_m
+        _, up, _ = self.scene.clearances(x, y, z)
+        return z + up if math.isfinite(up) else math.inf
+
     def rotor_positions_enu(self) -> np.ndarray:
         R = self.R_body_to_enu
         return self.pos_enu_m + self.model.rotor_pos_body_m @ R.T
@@ -159,7 +164,7 @@ class Simulation:
         pos = self.pos_enu_m.copy()
         vel = self.vel_enu_m_s.copy()
         cmd.update(self.t_s, self._contact, pos, vel, self.yaw_enu_rad)
-        sp = cmd.active_setpoint(pos)
+        sp = cmd.active_setpoint(pos, self.t_s)
         self._setpoint = sp
         R = self.R_body_to_enu
         if cmd.armed and not cmd.idle():
@@ -232,6 +237,7 @@ class Simulation:
             self.commander.armed,
             self._f_res,
             self.floor_z_m(),
+            self.roof_z_m(),
             m.J,
             m.J_inv,
             m.mix,

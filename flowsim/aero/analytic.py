@@ -48,8 +48,9 @@ from .base import AeroInput, ResidualModel
 
 
 def ceiling_ratio(c_m: float, R: float, k1: float = 6.0) -> float:
-    """Thrust ratio under a ceiling at distance ``c_m`` above the rotor."""
-    c = max(c_m, 0.6 * R)
+    """Thrust ratio under a ceiling at distance ``c_m`` above the rotor,
+    held at its value one rotor radius under the roof (1.2) closer in."""
+    c = max(c_m, R)
     return 1.0 / (1.0 - (R / c) ** 2 / k1)
 
 

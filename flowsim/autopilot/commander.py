@@ -108,6 +108,7 @@ class Commander:
         self.hold_enu_m = self.home_enu_m.copy()
         self.hold_yaw_rad = 0.0
         self.t_armed = -math.inf
+        self.t_mode = 0.0
         self.t_landed = 0.0
         self.takeoff_alt_m = math.nan  # absolute ENU z target of AUTO.TAKEOFF
         self.ever_airborne_since_arm = False
@@ -190,6 +191,7 @@ class Commander:
         if mode is not self.mode:
             self._log(t_s, f"mode {self.mode.label} -> {mode.label}")
         self.mode = mode
+        self.t_mode = t_s
         self.failsafe = Failsafe.NONE
         self.hold_enu_m = np.array(pos_enu_m, dtype=float)
         self.hold_yaw_rad = yaw_rad
@@ -260,15 +262,17 @@ class Commander:
         keeps the motors at idle instead of running the position loop."""
         return self.landed and not self._wants_to_climb()
 
-    def active_setpoint(self, pos_enu_m) -> Setpoint:
+    def active_setpoint(self, pos_enu_m, t_s: float) -> Setpoint:
         m = self.mode
         if m is Mode.OFFBOARD and self.offboard_sp is not None:
             return self.offboard_sp
         if m is Mode.AUTO_TAKEOFF:
             sp = Setpoint.hold([self.hold_enu_m[0], self.hold_enu_m[1], self.takeoff_alt_m], self.hold_yaw_rad)
             if pos_enu_m[2] < self.takeoff_alt_m - 0.5:
+                # PX4's smooth takeoff: the climb rate ramps up over MPC_TKO_RAMP_T
+                ramp = max(self.p["MPC_TKO_RAMP_T"], 1e-3)
                 sp.pos_enu_m[2] = math.nan
-                sp.vel_enu_m_s[2] = self.p["MPC_TKO_SPEED"]
+                sp.vel_enu_m_s[2] = self.p["MPC_TKO_SPEED"] * min(1.0, (t_s - self.t_mode) / ramp)
             return sp
         if m is Mode.AUTO_LAND:
             sp = Setpoint.hold(self.hold_enu_m, self.hold_yaw_rad)

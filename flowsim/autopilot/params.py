@@ -56,6 +56,7 @@ PARAMS: dict[str, ParamSpec] = {
     "MPC_HTE_VZ_THR": ParamSpec(2.0, REAL32, "m/s", "HTE valid below this vertical speed (PX4 default)", 0.0, 10.0),
     "MPC_LAND_SPEED": ParamSpec(0.7, REAL32, "m/s", "landing descent speed (PX4 default)", 0.6, 4.0),
     "MPC_TKO_SPEED": ParamSpec(1.5, REAL32, "m/s", "takeoff climb speed (PX4 default)", 1.0, 5.0),
+    "MPC_TKO_RAMP_T": ParamSpec(3.0, REAL32, "s", "smooth takeoff ramp time (PX4 default)", 0.1, 1.0e1),
     "MIS_TAKEOFF_ALT": ParamSpec(2.5, REAL32, "m", "takeoff altitude (PX4 default)", 0.0, 80.0),
     # --- multicopter attitude and rate control (flowsim units, see dynamics) ---
     "MC_ROLL_P": ParamSpec(6.5, REAL32, "1/s", "roll attitude P (PX4 default)", 0.0, 12.0),

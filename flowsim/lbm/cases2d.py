@@ -59,7 +59,7 @@ def cavity(
     n: int = 129,
     *,
     u_lid: float = 0.1,
-    tol: float = 1e-6,
+    tol: float = 1e-5,
     max_steps: int | None = None,
     steps: int | None = None,
     progress: Callable[[str], None] | None = None,

@@ -15,12 +15,11 @@ reported:
 from __future__ import annotations
 
 import argparse
-import math
 from typing import Callable
 
 import numpy as np
 
-from ..scenes import Duct, Scene, get_scene
+from ..scenes import Scene, get_scene
 from ..vehicle.params import P600
 from . import references
 from .hover import build_hover, run_hover
@@ -200,5 +199,3 @@ def run(args: argparse.Namespace, progress) -> tuple[dict, bool]:
             raise ValueError(f"clearances {too_high} R put the rotors against the pipe's crown")
     return fn(tuple(args.distances), **kw)
 
-
-__all__ = ["ground_effect", "ceiling", "duct", "hover_sweep", "Duct", "math"]

@@ -23,7 +23,7 @@ import json
 import math
 import sys
 
-from . import cases2d
+from . import cases2d, cases3d
 
 
 def _positive_int(text: str) -> int:
@@ -64,8 +64,8 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--u-lid", type=_positive_float, default=0.1, help="lid speed, lattice units (default 0.1)")
     g = c.add_mutually_exclusive_group()
     g.add_argument("--steps", type=_positive_int, default=None, help="run exactly this many steps")
-    g.add_argument("--tol", type=_positive_float, default=1e-6,
-                   help="stop when max |du|/u_lid per lid transit falls below this (default 1e-6)")
+    g.add_argument("--tol", type=_positive_float, default=1e-5,
+                   help="stop when max |du|/u_lid per lid transit falls below this (default 1e-5)")
     common(c)
 
     c = sub.add_parser("poiseuille", help="body-force channel vs u = G y (H-y) / (2 nu)")
@@ -79,12 +79,7 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--nu", type=_positive_float, default=0.02, help="lattice viscosity (default 0.02)")
     common(c)
 
-    try:
-        from . import cases3d
-    except ImportError:  # pragma: no cover - cases3d ships with the package
-        cases3d = None
-    if cases3d is not None:
-        cases3d.add_parsers(sub, common, _positive_float, _positive_int)
+    cases3d.add_parsers(sub, common, _positive_float, _positive_int)
     return p
 
 
@@ -122,8 +117,6 @@ def main(argv: list[str] | None = None) -> int:
             res["target"] = 0.01
             ok = res["rel_error_nu"] <= res["target"]
         else:
-            from . import cases3d
-
             res, ok = cases3d.run(args, progress)
     except (ValueError, FloatingPointError) as exc:
         print(f"flowsim validate {args.case}: {exc}", file=sys.stderr)

@@ -2,7 +2,7 @@
 
 PX4 binds a local port (18570 for the GCS link, 14580 for the offboard/API
 link), sends to a default remote port on localhost (14550, 14540) and, once
-a client talks to it, answers to the sender's address. Each link has its own
+a client talks to it, answers to that first client's address. Each link has its own
 MAVLink sequence numbers and its own stream rates.
 
 Malformed input never raises out of here: bad datagrams and bad CRCs are
@@ -104,16 +104,19 @@ class UdpLink:
                 if m.get_type() == "BAD_DATA":
                     self._bad(getattr(m, "reason", "bad data"))
                     continue
+                if m.get_srcSystem() == 0:  # no valid sender has system id 0
+                    self._bad(f"{m.get_type()} from system id 0")
+                    continue
                 good = True
                 self.stats.rx_messages += 1
                 t = m.get_type()
                 self.stats.rx_by_type[t] = self.stats.rx_by_type.get(t, 0) + 1
                 out.append(m)
-            if good:
-                # PX4 answers to whoever talks to it
+            if good and self.client_sysid is None:
+                # PX4 locks its UDP link onto the first client that talks to it
                 self.remote = addr
-                if self.client_sysid is None:
-                    self.client_sysid = out[-1].get_srcSystem()
+                self.client_sysid = out[-1].get_srcSystem()
+                log.info("%s: client system %d at %s:%d", self.name, self.client_sysid, *addr)
             # drop any half frame left over: UDP datagrams carry whole frames
             if self.mav.buf_len() > 0:
                 self._bad("truncated frame")

@@ -31,6 +31,9 @@ IX_OMEGA = slice(10, 13)
 IX_ROTOR = slice(13, 17)
 STATE_LEN = 17
 
+# Distance from the centre of mass to the top of the propeller guards (m).
+ROOF_CLEARANCE_M = 0.12
+
 # Controller/integrator memory passed between calls (float64, length 6):
 # [0:3] rate-loop integrator (rad/s^2 * s), [3:6] previous rate error.
 CTRL_LEN = 6
@@ -166,6 +169,7 @@ def integrate(
     armed,  # bool: rotors spin only when armed
     f_ext_enu,  # (3,) residual force, N, held over the call
     floor_z_m,  # height of the floor under the vehicle (ENU z) or -inf
+    roof_z_m,  # height of the roof over it (ceiling, duct top) or +inf
     J, J_inv, mix, mix_inv, gains, scal, dt_s, n_steps,
     out_acc_enu,  # (3,) out: kinematic acceleration of the last step
 ):
@@ -257,6 +261,11 @@ def integrate(
             if state[5] < 0.0:
                 state[5] = 0.0
             contact = True
+        if state[2] > roof_z_m - ROOF_CLEARANCE_M:
+            # the propeller guards hit the roof: the climb stops there
+            state[2] = roof_z_m - ROOF_CLEARANCE_M
+            if state[5] > 0.0:
+                state[5] = 0.0
         om_dot = J_inv @ (tau_act - np.cross(om, Jom))
         for i in range(3):
             state[10 + i] += om_dot[i] * dt_s

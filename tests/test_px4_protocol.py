@@ -1,0 +1,194 @@
+"""flowsim looks like PX4 to a real MAVLink client (pymavlink over UDP)."""
+from __future__ import annotations
+
+import math
+import socket
+import struct
+import time
+
+from pymavlink import mavutil
+
+from conftest import command, connect, recv_type
+
+M = mavutil.mavlink
+
+
+def test_heartbeat_is_a_px4_quadrotor_with_named_modes(flowsim_rt):
+    m = connect(flowsim_rt.endpoint)
+    hb = recv_type(m, "HEARTBEAT")
+    assert hb.type == M.MAV_TYPE_QUADROTOR
+    assert hb.autopilot == M.MAV_AUTOPILOT_PX4
+    assert hb.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    assert hb.system_status == M.MAV_STATE_STANDBY
+    # pymavlink's (and so MAVProxy's) PX4 mode mapping names the boot mode
+    assert mavutil.mode_string_v10(hb) == "LOITER"
+    assert hb.custom_mode == 50593792  # AUTO.LOITER as PX4 encodes it
+    # the GCS link too
+    g = connect(flowsim_rt.gcs_endpoint)
+    assert recv_type(g, "HEARTBEAT").autopilot == M.MAV_AUTOPILOT_PX4
+
+
+def test_mode_changes_show_in_heartbeat_with_px4_names(flowsim_rt):
+    m = connect(flowsim_rt.endpoint)
+    assert command(m, M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 3, 0) == M.MAV_RESULT_ACCEPTED
+    hb = recv_type(m, "HEARTBEAT", cond=lambda h: h.custom_mode == 196608)
+    assert hb is not None and mavutil.mode_string_v10(hb) == "POSCTL"
+    # OFFBOARD without a setpoint stream is refused, as PX4 does
+    assert command(m, M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 6, 0) == M.MAV_RESULT_TEMPORARILY_REJECTED
+    # AUTO.LAND is always accepted
+    assert command(m, M.MAV_CMD_NAV_LAND) == M.MAV_RESULT_ACCEPTED
+    hb = recv_type(m, "HEARTBEAT", cond=lambda h: h.custom_mode == 100925440)
+    assert hb is not None and mavutil.mode_string_v10(hb) == "LAND"
+
+
+def test_requests_intervals_and_unsupported_commands(flowsim_rt):
+    m = connect(flowsim_rt.endpoint)
+    # REQUEST_MESSAGE: ACCEPTED, then the message
+    assert command(m, M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION) == M.MAV_RESULT_ACCEPTED
+    av = recv_type(m, "AUTOPILOT_VERSION")
+    assert av is not None
+    assert av.capabilities & M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+    assert av.capabilities & M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    assert not av.capabilities & M.MAV_PROTOCOL_CAPABILITY_FTP
+    assert command(m, M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION) == M.MAV_RESULT_ACCEPTED
+    assert recv_type(m, "HOME_POSITION") is not None
+    # an unknown command is answered, not ignored
+    assert command(m, M.MAV_CMD_DO_SET_SERVO, 1, 1500) == M.MAV_RESULT_UNSUPPORTED
+    # SET_MESSAGE_INTERVAL: LOCAL_POSITION_NED from 30 Hz to 100 Hz (vehicle time)
+    def rate(name, n=40):
+        first = recv_type(m, name)
+        t0 = first.time_boot_ms
+        for _ in range(n):
+            last = recv_type(m, name)
+        return n / ((last.time_boot_ms - t0) * 1e-3)
+    assert 25 < rate("LOCAL_POSITION_NED") < 35
+    assert command(m, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 10000) == M.MAV_RESULT_ACCEPTED
+    assert 95 < rate("LOCAL_POSITION_NED", 100) < 105
+
+
+def test_parameter_protocol_with_px4_int_packing(flowsim_rt):
+    m = connect(flowsim_rt.endpoint)
+    m.mav.param_request_read_send(1, 1, b"MPC_THR_HOVER", -1)
+    pv = recv_type(m, "PARAM_VALUE", cond=lambda p: p.param_id == "MPC_THR_HOVER")
+    assert pv is not None and abs(pv.param_value - 0.5) < 1e-6 and pv.param_type == M.MAV_PARAM_TYPE_REAL32
+    # INT32 values travel bytewise in the float field, as PX4 sends them
+    m.mav.param_request_read_send(1, 1, b"COM_OBL_RC_ACT", -1)
+    pv = recv_type(m, "PARAM_VALUE", cond=lambda p: p.param_id == "COM_OBL_RC_ACT")
+    assert pv.param_type == M.MAV_PARAM_TYPE_INT32
+    assert struct.unpack("<i", struct.pack("<f", pv.param_value))[0] == 0
+    packed = struct.unpack("<f", struct.pack("<i", 4))[0]
+    m.mav.param_set_send(1, 1, b"COM_OBL_RC_ACT", packed, M.MAV_PARAM_TYPE_INT32)
+    pv = recv_type(m, "PARAM_VALUE", cond=lambda p: p.param_id == "COM_OBL_RC_ACT")
+    assert struct.unpack("<i", struct.pack("<f", pv.param_value))[0] == 4
+    # the whole list, with count and indices
+    m.mav.param_request_list_send(1, 1)
+    seen = {}
+    deadline = time.monotonic() + 5
+    while time.monotonic() < deadline:
+        p = recv_type(m, "PARAM_VALUE", 1.0)
+        if p is None:
+            break
+        seen[p.param_index] = p
+        if len(seen) == p.param_count:
+            break
+    assert seen and len(seen) == next(iter(seen.values())).param_count
+    assert "MPC_Z_VEL_P_ACC" in {p.param_id for p in seen.values()}
+
+
+def test_garbage_datagrams_are_counted_and_flowsim_keeps_answering(flowsim_rt):
+    m = connect(flowsim_rt.endpoint)
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    target = ("127.0.0.1", flowsim_rt.ports.onboard_local)
+    good = M.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(M.MAVLink(None, 255, 190))
+    bad_crc = good[:-1] + bytes([good[-1] ^ 0xFF])
+    junk = [b"", b"\x00" * 300, b"\xfd" + b"\xff" * 40, good[:-3], bad_crc, bytes(range(256))]
+    for _ in range(20):
+        for j in junk:
+            s.sendto(j, target)
+    time.sleep(0.5)
+    st = recv_type(m, "SYS_STATUS", cond=lambda x: x.errors_comm > 0)
+    assert st is not None, "malformed input was not counted (SYS_STATUS.errors_comm)"
+    assert st.errors_comm >= 20
+    # still alive and answering commands
+    assert command(m, M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION) == M.MAV_RESULT_ACCEPTED
+    assert flowsim_rt.proc.poll() is None
+
+
+def _stream_setpoint(m, z_up, t_ms=0, type_mask=M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE, frame=M.MAV_FRAME_LOCAL_NED, afz=0.0):
+    m.mav.set_position_target_local_ned_send(t_ms, 1, 1, frame, type_mask, 0, 0, -z_up, 0, 0, 0, 0, 0, afz, 0, 0)
+
+
+def _drain(m, seconds):
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        m.recv_match(blocking=True, timeout=max(end - time.monotonic(), 0.001))
+
+
+def _fly_offboard(m, z_up, seconds, period_s=0.02):
+    """Stream setpoints at 50 Hz (wall); switch to OFFBOARD and arm (retrying
+    as a client must: PX4 refuses to arm before its estimator is ready);
+    then hold for `seconds` more."""
+    t0 = time.monotonic()
+    t_last_cmd = t0
+    t_armed = None
+    while t_armed is None or time.monotonic() - t_armed < seconds:
+        assert time.monotonic() - t0 < 20, "could not switch to OFFBOARD and arm"
+        _stream_setpoint(m, z_up)
+        hb = m.messages.get("HEARTBEAT")
+        now = time.monotonic()
+        if t_armed is None and now - t0 > 0.6 and now - t_last_cmd > 0.3:
+            t_last_cmd = now
+            if hb is None or hb.custom_mode != 393216:
+                m.mav.command_long_send(1, 1, M.MAV_CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0)
+            elif not hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED:
+                m.mav.command_long_send(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+            else:
+                t_armed = now
+        _drain(m, period_s)
+
+
+def test_offboard_loss_fails_safe_after_com_of_loss_t(flowsim_rt):
+    m = connect(flowsim_rt.endpoint)
+    _fly_offboard(m, 1.0, 3.0)  # 6 s of vehicle time at 2x
+    hb = recv_type(m, "HEARTBEAT")
+    assert hb.custom_mode == 393216 and hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
+    lp = recv_type(m, "LOCAL_POSITION_NED")
+    assert -lp.z > 0.6, "the offboard setpoint did not lift the vehicle"
+    t_stop_ms = lp.time_boot_ms
+    # stop streaming: PX4 holds position (COM_OBL_RC_ACT 0) after COM_OF_LOSS_T = 1 s
+    hb = recv_type(m, "HEARTBEAT", 6.0, cond=lambda h: h.custom_mode != 393216)
+    assert hb is not None, "no failsafe after the setpoints stopped"
+    assert hb.custom_mode == 196608  # POSCTL
+    assert hb.system_status == M.MAV_STATE_CRITICAL
+    lp2 = recv_type(m, "LOCAL_POSITION_NED")
+    elapsed = (lp2.time_boot_ms - t_stop_ms) * 1e-3
+    assert 1.0 <= elapsed <= 2.5, f"failsafe after {elapsed:.2f} s of vehicle time"
+    assert -lp2.z > 0.6, "the vehicle should hold, not fall"
+
+
+def test_setpoint_semantics_force_frame_and_acceleration_feedforward(flowsim_rt):
+    m = connect(flowsim_rt.endpoint)
+    command(m, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED, 20000)
+    _fly_offboard(m, 1.0, 1.5)
+    # a valid setpoint with an acceleration feedforward shows up in PX4's target
+    for _ in range(10):
+        _stream_setpoint(m, 1.2, afz=-0.5)
+        _drain(m, 0.02)
+    tgt = recv_type(m, "POSITION_TARGET_LOCAL_NED", cond=lambda t: abs(t.z + 1.2) < 0.05)
+    assert tgt is not None and abs(tgt.afz + 0.5) < 1e-3
+    # acceleration with the FORCE bit: PX4 drops the whole message (target unchanged)
+    for _ in range(10):
+        _stream_setpoint(m, 1.6, type_mask=M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE | M.POSITION_TARGET_TYPEMASK_FORCE_SET)
+        _stream_setpoint(m, 1.2, frame=M.MAV_FRAME_GLOBAL_INT)  # wrong frame: dropped too
+        _stream_setpoint(m, 1.2, afz=-0.5)
+        _drain(m, 0.02)
+    for _ in range(5):
+        tgt = recv_type(m, "POSITION_TARGET_LOCAL_NED")
+        assert abs(tgt.z + 1.2) < 0.05, "a FORCE+acceleration or wrong-frame setpoint was applied"
+    # ignore bits become "not set" (NaN in the target)
+    mask = M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE | M.POSITION_TARGET_TYPEMASK_AX_IGNORE | M.POSITION_TARGET_TYPEMASK_AY_IGNORE | M.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+    for _ in range(10):
+        _stream_setpoint(m, 1.3, type_mask=mask)
+        _drain(m, 0.02)
+    tgt = recv_type(m, "POSITION_TARGET_LOCAL_NED", cond=lambda t: abs(t.z + 1.3) < 0.05)
+    assert tgt is not None and tgt.type_mask & M.POSITION_TARGET_TYPEMASK_AZ_IGNORE and math.isnan(tgt.afz)

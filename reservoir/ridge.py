@@ -169,7 +169,8 @@ class Ridge:
         yc = y - self._yshift
         # upper triangle of sxx += w Xc^T Xc in place: sxx is C-ordered, so its
         # transpose is a Fortran array whose lower triangle is that upper one
-        out = blas.dsyrk(w, Xc, beta=1.0, c=self._sxx.T, trans=1, lower=1, overwrite_c=1)
+        # (Xc.T is Fortran-ordered too: no copy; trans=0 gives Xc.T @ Xc)
+        out = blas.dsyrk(w, Xc.T, beta=1.0, c=self._sxx.T, trans=0, lower=1, overwrite_c=1)
         if not np.shares_memory(out, self._sxx):  # pragma: no cover - BLAS copied
             self._sxx[:] = out.T
         self._sx += w * Xc.sum(axis=0)

@@ -123,6 +123,7 @@ class Flight:
         self.ticks = 0
         self.predict_errors = 0
         self.stale_events = 0
+        self.duplicate_ticks = 0
 
     def stop(self) -> None:
         """Ask for a landing (from a signal handler or another thread)."""
@@ -180,6 +181,9 @@ class Flight:
                     break
                 msg = link.recv(0.05)
                 if msg is not None and msg.get_type() == "LOCAL_POSITION_NED":
+                    if math.isfinite(self._t_prev) and link.state.t_s <= self._t_prev:
+                        self.duplicate_ticks += 1  # repeated or out-of-order telemetry
+                        continue
                     self._tick()
                 else:
                     self._check_stale()
@@ -200,6 +204,7 @@ class Flight:
                 "predict_errors": self.predict_errors,
                 "stale_events": self.stale_events,
                 "estimator_gaps": self.est.gaps,
+                "duplicate_ticks": self.duplicate_ticks,
             },
         )
 

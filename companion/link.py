@@ -285,7 +285,9 @@ class VehicleLink:
         """SET_POSITION_TARGET_LOCAL_NED with position, velocity, acceleration.
 
         PX4 adds the acceleration to its velocity loop's output as a
-        feedforward; up in ENU is negative z in NED.
+        feedforward; up in ENU is negative z in NED. ``time_boot_ms`` echoes
+        the vehicle time of the telemetry this answers (flowsim's lockstep
+        matches on it; PX4 ignores it).
         """
         p = np.asarray(pos_enu_m, dtype=float)
         v = np.asarray(vel_enu_m_s, dtype=float)
@@ -293,7 +295,7 @@ class VehicleLink:
         if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v)) and np.all(np.isfinite(a)) and math.isfinite(yaw_ned_rad)):
             raise ValueError(f"refusing to send a non-finite setpoint: p={p} v={v} a={a} yaw={yaw_ned_rad}")
         self.conn.mav.set_position_target_local_ned_send(
-            int(t_s * 1000) & 0xFFFFFFFF,
+            int(round(t_s * 1000)) & 0xFFFFFFFF,
             self.target_system,
             self.target_component,
             M.MAV_FRAME_LOCAL_NED,

@@ -4,14 +4,16 @@ Clock modes
 -----------
 - real time: one 10 ms control tick per 10 ms of wall clock;
 - ``speed`` X: X times real time (``speed=0``: as fast as the CPU allows);
-- lockstep: once the first setpoint arrives, each control tick waits until
-  a SET_POSITION_TARGET_LOCAL_NED has come in answer to the last tick's
-  telemetry, so that a flight is a deterministic function of the seeds (the
-  companion follows vehicle time and does not notice). If none arrives
-  within ``lockstep_timeout_s`` of wall clock, the clock runs on at the
-  ``speed`` pace until setpoints resume, so a dead companion still meets
-  the offboard-loss failsafe in vehicle time. Lockstep expects one setpoint
-  per tick: ask for LOCAL_POSITION_NED at 100 Hz and answer each.
+- lockstep: the clock holds at t = 0 (telemetry repeated at 10 Hz of wall
+  clock) until the first setpoint comes; then each control tick waits for
+  the SET_POSITION_TARGET_LOCAL_NED that answers the last tick, recognised
+  by its ``time_boot_ms`` echoing the tick's vehicle time (a companion that
+  follows vehicle time does this naturally; a real PX4 ignores the field).
+  A flight is then a deterministic function of the seeds. If no answer
+  comes within ``lockstep_timeout_s`` of wall clock, the clock runs on at
+  the ``speed`` pace until answers resume, so a dead companion still meets
+  the offboard-loss failsafe in vehicle time. Ask for LOCAL_POSITION_NED at
+  100 Hz and answer each one.
 
 The truth channel
 -----------------
@@ -189,21 +191,27 @@ class Runner:
         except (OSError, ValueError):
             time.sleep(min(timeout_s, 0.01))
 
-    def _wait_for_setpoint(self) -> bool:
-        """Lockstep: poll until a setpoint arrived; False on timeout."""
-        deadline = time.monotonic() + self.clock.lockstep_timeout_s
-        last_hb = time.monotonic()
+    def _wait_for_answer(self, t_ms: int, timeout_s: float | None) -> bool:
+        """Lockstep: poll until a setpoint answering the tick at ``t_ms`` came
+        (its time_boot_ms echoes the telemetry's); False on timeout. With no
+        timeout (the start), keep republishing the held telemetry so that a
+        client can find the vehicle and answer."""
+        start = time.monotonic()
+        last_pub = start
         while not self._stop:
             self.face.poll()
-            if self.face.setpoint_received:
+            if self.face.last_setpoint_time_ms >= t_ms:
                 return True
             now = time.monotonic()
-            if now >= deadline:
+            if timeout_s is not None and now - start >= timeout_s:
                 return False
-            if now - last_hb >= 1.0:
-                self.face.publish_heartbeat_only()
-                last_hb = now
-            self._wait(min(deadline - now, 0.05))
+            if timeout_s is None and now - last_pub >= 0.1:
+                self.face.republish(everything=True)
+                last_pub = now
+            elif now - last_pub >= 1.0:
+                self.face.republish()
+                last_pub = now
+            self._wait(0.05 if timeout_s is None else min(start + timeout_s - now, 0.05))
         return False
 
     def run(self, duration_s: float | None = None) -> RunStats:
@@ -212,17 +220,29 @@ class Runner:
         pace_t0 = t_wall0
         pace_tick0 = sim.tick
         end_tick = None if duration_s is None else sim.tick + int(round(duration_s / CONTROL_DT_S))
+        last_t_ms = None  # vehicle time of the last published tick
         try:
             while not self._stop and (end_tick is None or sim.tick < end_tick):
                 # ---- wait for the tick ----
-                if clock.lockstep and self._lockstep_engaged and not self._wait_for_setpoint():
-                    if self._stop:
-                        break
-                    self.stats.lockstep_timeouts += 1
-                    log.warning("lockstep: no setpoint for %.1f s, clock runs on until setpoints resume",
-                                clock.lockstep_timeout_s)
-                    self._lockstep_engaged = False
-                    pace_t0, pace_tick0 = time.monotonic(), sim.tick
+                if clock.lockstep and last_t_ms is not None:
+                    if not self._ever_engaged:
+                        # hold the clock at the first tick until the companion answers it
+                        if not self._wait_for_answer(last_t_ms, None):
+                            break
+                        self._ever_engaged = self._lockstep_engaged = True
+                        log.info("lockstep engaged at t=%.2f s", sim.t_s)
+                    elif self._lockstep_engaged:
+                        if not self._wait_for_answer(last_t_ms, clock.lockstep_timeout_s):
+                            if self._stop:
+                                break
+                            self.stats.lockstep_timeouts += 1
+                            log.warning("lockstep: no answer to t=%.2f s within %.1f s; the clock runs on "
+                                        "until setpoints echo the vehicle time again", sim.t_s, clock.lockstep_timeout_s)
+                            self._lockstep_engaged = False
+                            pace_t0, pace_tick0 = time.monotonic(), sim.tick
+                    elif face.last_setpoint_time_ms >= last_t_ms:
+                        self._lockstep_engaged = True
+                        log.info("lockstep re-engaged at t=%.2f s", sim.t_s)
                 if not (clock.lockstep and self._lockstep_engaged):
                     if clock.speed > 0:
                         target = pace_t0 + (sim.tick - pace_tick0) * CONTROL_DT_S / clock.speed
@@ -239,19 +259,15 @@ class Runner:
                         face.poll()
                 if self._stop:
                     break
-                if clock.lockstep and not self._lockstep_engaged and face.setpoint_received:
-                    self._lockstep_engaged = True
-                    if not self._ever_engaged:
-                        sim.reseed()
-                        self._ever_engaged = True
-                    log.info("lockstep engaged at t=%.2f s", sim.t_s)
-                face.setpoint_received = False
+                if last_t_ms is not None:
+                    sim.advance()
+                    self.stats.ticks += 1
                 # ---- scene changes ----
                 while self.scene_changes and self.scene_changes[0][0] <= sim.t_s + 1e-9:
                     _, name = self.scene_changes.pop(0)
                     sim.set_scene(name)
                     self._event(f"scene -> {name}")
-                # ---- the tick ----
+                # ---- the tick: control and telemetry at t_k; physics at the next wait ----
                 snap = sim.control()
                 for ev in sim.commander.pop_events():
                     self._event(ev.text, ev.t_s)
@@ -262,8 +278,7 @@ class Runner:
                     R = sim.R_body_to_enu
                     az_up = float((R @ snap.specific_force_flu_m_s2)[2] - 9.80665)
                     self.flog.write(snap, az_up)
-                sim.advance()
-                self.stats.ticks += 1
+                last_t_ms = int(round(snap.t_s * 1000))
         finally:
             self.stats.wall_s = time.monotonic() - t_wall0
         return self.stats

@@ -114,13 +114,6 @@ class Simulation:
         self._setpoint = Setpoint.hold(start)
         self._scal = self.model.scalars()
 
-    def reseed(self) -> None:
-        """Restart the noise sequences from the seed (lockstep does this when
-        it engages, so that a flight does not depend on how long the vehicle
-        sat on the ground before)."""
-        self.rng = np.random.default_rng(None if self.seed is None else self.seed + 7919)
-        self.residual.reset(self.seed)
-
     # ----- scene switching (mid-flight allowed) -----
     def set_scene(self, scene: Scene | str) -> None:
         self.scene = get_scene(scene) if isinstance(scene, str) else scene

@@ -23,9 +23,11 @@ def bounce_back(flat, dst, src, const, moving):  # pragma: no cover - jitted
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
-def pressure_outlet(flat, ghost, adj, face, inward, ncell, c, w):  # pragma: no cover - jitted
+def pressure_outlet(flat, ghost, adj, face, inward, face_axis, face_sign, ncell, c, w):  # pragma: no cover
     """Ghost cell <- zero-centred equilibrium at rest density with the
-    velocity of its adjacent fluid cell (incompressible equilibrium).
+    velocity of its adjacent fluid cell where that flow leaves the box
+    (outflow), and at rest where it enters (inflow from quiescent ambient
+    air: a face cannot feed a mean wind back into the box).
 
     Only the populations that enter the domain through the ghost cell's face
     (``inward[face[k], i]``) are written. Cells are split into contiguous
@@ -47,9 +49,13 @@ def pressure_outlet(flat, ghost, adj, face, inward, ncell, c, w):  # pragma: no 
                 fi = flat[i * ncell + a]
                 for j in range(d):
                     u[j] += c[i, j] * fi
+            fc = face[k]
+            if u[face_axis[fc]] * face_sign[fc] > 0.0:  # flowing into the box
+                u[0] = 0.0
+                u[1] = 0.0
+                u[2] = 0.0
             usq = u[0] * u[0] + u[1] * u[1] + u[2] * u[2]
             g = ghost[k]
-            fc = face[k]
             for i in range(q):
                 if inward[fc, i]:
                     cu = 0.0

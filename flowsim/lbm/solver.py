@@ -194,7 +194,7 @@ class LBMSolver:
     def _build_faces(self) -> None:
         faces = FACES[: 2 * self.d]
         self._periodic = []  # (axis, n)
-        ghost, adj, face_id, inward = [], [], [], []  # open faces
+        ghost, adj, face_id, inward, face_axis, face_sign = [], [], [], [], [], []  # open faces
         for a in range(self.d):
             lo, hi = faces[2 * a], faces[2 * a + 1]
             n = self.shape[a]
@@ -215,12 +215,16 @@ class LBMSolver:
                 adj.append(self._cell_flat(ca))
                 face_id.append(np.full(len(cg), len(inward)))
                 inward.append(self.st.c[:, a] == sign)
+                face_axis.append(a)
+                face_sign.append(sign)
         cat = lambda v: np.concatenate(v) if v else np.zeros(0, np.int64)  # noqa: E731
         order = np.argsort(cat(ghost), kind="stable")
         self._open_ghost = cat(ghost)[order]
         self._open_adj = cat(adj)[order]
         self._open_face = cat(face_id)[order]
         self._open_inward = np.array(inward, dtype=np.bool_).reshape(-1, self.st.q)
+        self._open_axis = np.array(face_axis, dtype=np.int64)
+        self._open_sign = np.array(face_sign, dtype=np.float64)
         self._c_f = self.st.c.astype(self.dtype)  # (q, d)
         self._w1 = self.st.w.astype(self.dtype)  # (q,)
 
@@ -310,7 +314,8 @@ class LBMSolver:
         flat = self._buf[self._cur].reshape(-1)
         if len(self._open_ghost):
             _bc.pressure_outlet(flat, self._open_ghost, self._open_adj, self._open_face,
-                                self._open_inward, self.ncell_pad, self._c_f, self._w1)
+                                self._open_inward, self._open_axis, self._open_sign, self.ncell_pad,
+                                self._c_f, self._w1)
         _bc.bounce_back(flat, self._link_dst, self._link_src, self._link_const, self._link_moving)
         for name, sel in self._bodies.items():
             # force on the body = -sum c_i (f_out + f_in), full populations

@@ -102,7 +102,8 @@ class Px4Face:
         self.stats = FaceStats()
         self.home_enu_m = sim.commander.home_enu_m.copy()
         self.last_snapshot: Snapshot | None = None
-        self.setpoint_received = False  # for lockstep: a setpoint arrived since the last tick
+        # lockstep: the vehicle time (ms) a setpoint's time_boot_ms echoed last
+        self.last_setpoint_time_ms = -1
         self._pending_once: list[tuple[UdpLink, str]] = []
 
     # ----- inbound -----
@@ -140,7 +141,7 @@ class Px4Face:
                 return
             self.stats.setpoints_accepted += 1
             sim.commander.on_setpoint(sim.t_s, sp)
-            self.setpoint_received = True
+            self.last_setpoint_time_ms = max(self.last_setpoint_time_ms, int(msg.time_boot_ms))
         elif t == "COMMAND_LONG":
             if self._for_us(msg):
                 self._command(link, msg, msg.command, [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7])
@@ -297,13 +298,21 @@ class Px4Face:
                     link.send(m)
         self._flush_once()
 
-    def publish_heartbeat_only(self) -> None:
-        """Heartbeats while the vehicle clock is held (lockstep, before start)."""
+    def republish(self, everything: bool = False) -> None:
+        """While the vehicle clock is held (lockstep): the heartbeat, or with
+        ``everything`` every active stream once, from the last snapshot."""
         if self.last_snapshot is None:
             return
         tm = streams.Telemetry(self.last_snapshot, self.home_enu_m)
         for link in self.links:
-            link.send(streams.build("HEARTBEAT", tm, link.mav, {}))
+            sched = self.schedules[id(link)]
+            names = sorted(n for n, iv in sched.interval_s.items() if iv > 0) if everything else ["HEARTBEAT"]
+            names.sort(key=lambda n: (n != "HEARTBEAT", n == "LOCAL_POSITION_NED"))
+            status = self._status(link)
+            for name in names:
+                m = streams.build(name, tm, link.mav, status)
+                if m is not None:
+                    link.send(m)
 
     def close(self) -> None:
         for l in self.links:

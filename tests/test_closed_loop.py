@@ -1,0 +1,88 @@
+"""The feedforward channel end to end: flowsim + companion over UDP, lockstep."""
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from companion.flight import Flight, FlightConfig, Phase
+from companion.link import VehicleLink
+from companion.predictors import make_predictor
+from companion.sitl import FlowsimProcess
+from companion.trajectory import band_above_home, make_trajectory
+from reservoir.dataset import read
+
+
+@pytest.mark.slow
+def test_demo_oracle_feedforward_cuts_confined_rmse_by_80_percent(tmp_path):
+    """`companion demo --predictor oracle --json`: the oracle (flowsim's true
+    residual) proves the channel, its sign and its timing."""
+    out = subprocess.run(
+        [sys.executable, "-m", "companion", "demo", "--predictor", "oracle", "--duration", "60",
+         "--out", str(tmp_path), "--json"],
+        capture_output=True, text=True, timeout=600,
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    r = json.loads(out.stdout)
+    assert r["rmse_no_ff_m"] > 0.01, "the confined scene should disturb the tracking"
+    assert r["rmse_ff_m"] <= 0.2 * r["rmse_no_ff_m"], r
+    assert r["max_error_ff_m"] < r["max_error_no_ff_m"]
+    # the datasets are readable without the project's code
+    data = np.genfromtxt(r["ff"]["dataset"], delimiter=",", names=True)
+    assert {"t_s", "z_up_m", "vz_up_m_s", "thrust_up_N", "residual_N", "prediction_N"} <= set(data.dtype.names)
+
+
+def _fly(tmp_path, label, duration_s=4.0, predictor="none", seed=3):
+    fs = FlowsimProcess("confined", lockstep=True, speed=0.0, seed=seed, log_dir=tmp_path / f"fs-{label}",
+                        stderr_path=tmp_path / f"fs-{label}.stderr")
+    lo, hi = band_above_home("confined")
+    traj = make_trajectory("multisine", lo, hi, duration_s)
+    with fs:
+        link = VehicleLink(fs.endpoint)
+        pred = make_predictor(predictor, truth_port=fs.ports.truth)
+        try:
+            res = Flight(link, traj, pred, FlightConfig(feedforward=predictor != "none"),
+                         dataset_path=tmp_path / f"{label}.csv").run(timeout_s=240)
+        finally:
+            link.close()
+    return res, fs
+
+
+def test_lockstep_flights_are_deterministic(tmp_path):
+    a, fa = _fly(tmp_path, "a")
+    b, fb = _fly(tmp_path, "b")
+    assert a.phase is Phase.DONE and b.phase is Phase.DONE, (a.reason, b.reason)
+    for col in ("z_up_m", "vz_up_m_s", "thrust_up_N", "residual_N"):
+        x, y = a.columns[col], b.columns[col]
+        assert len(x) == len(y)
+        np.testing.assert_array_equal(np.nan_to_num(x, nan=-999), np.nan_to_num(y, nan=-999), err_msg=col)
+    # flowsim logged the true residual for the same ticks
+    ta, tb = read(fa.log_file()), read(fb.log_file())
+    np.testing.assert_array_equal(ta["residual_true_N"], tb["residual_true_N"])
+    assert np.nanstd(ta["residual_true_N"]) > 0.1
+
+
+def test_offboard_sequence_and_timing(tmp_path):
+    """Setpoints stream before OFFBOARD; the feedforward acts one tick later
+    and with the right sign (NED z down): the oracle's prediction of an
+    upward residual makes PX4's thrust go down."""
+    res, fs = _fly(tmp_path, "oracle", duration_s=6.0, predictor="oracle")
+    assert res.phase is Phase.DONE, res.reason
+    c = res.columns
+    phases = c["phase"]
+    # streaming (1) precedes switching (2), arming (3), climbing (4)
+    first = {p: int(np.argmax(phases == p)) for p in (1, 2, 3, 4)}
+    assert first[1] < first[2] < first[3] < first[4]
+    assert (first[2] - first[1]) >= 99  # >= 1 s of setpoints before asking for OFFBOARD
+    m = c["tracking"] == 1
+    pred, ff = c["prediction_N"][m], c["ff_acc_up_m_s2"][m]
+    ok = np.isfinite(pred) & (np.abs(pred) > 0.5)
+    assert ok.sum() > 50
+    # a_ff = -prediction / m, up to the rate limit
+    np.testing.assert_allclose(ff[ok], -pred[ok] / 3.3, atol=0.15)
+    truth = read(fs.log_file())
+    assert math.isclose(np.nanmedian(np.abs(truth["residual_true_N"][truth["armed"] == 1])), np.nanmedian(np.abs(pred[ok])), rel_tol=0.6)

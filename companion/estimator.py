@@ -27,11 +27,12 @@ class Sample:
     az_up_m_s2: float
     thrust_norm: float
     thrust_up_N: float
+    thrust_fb_up_N: float  # thrust_up_N less the feedforward's share
 
     @property
     def u(self) -> tuple[float, float, float]:
-        """The reservoir input xi = [v_z, f_z, p_z]."""
-        return (self.vz_up_m_s, self.thrust_up_N, self.z_up_m)
+        """The reservoir input xi = [v_z, f_z, p_z], f_z the feedback's thrust."""
+        return (self.vz_up_m_s, self.thrust_fb_up_N, self.z_up_m)
 
     def finite(self) -> bool:
         return all(math.isfinite(x) for x in (self.t_s, self.z_up_m, self.vz_up_m_s, self.thrust_up_N))
@@ -55,9 +56,11 @@ class ResidualEstimator:
         self.gaps = 0
 
     def sample(self, t_s: float, z_up_m: float, vz_up_m_s: float, az_up_m_s2: float,
-               thrust_norm: float, r33: float) -> Sample:
+               thrust_norm: float, r33: float, ff_acc_up_m_s2: float = 0.0) -> Sample:
+        """``ff_acc_up_m_s2``: the feedforward in the setpoint PX4 flew this
+        tick with (sent the tick before); PX4 turns it into ``m a_ff`` of thrust."""
         f_up = float(thrust_up_from_norm(thrust_norm, self.hover_thrust_norm, self.mass_kg, r33))
-        return Sample(t_s, z_up_m, vz_up_m_s, az_up_m_s2, thrust_norm, f_up)
+        return Sample(t_s, z_up_m, vz_up_m_s, az_up_m_s2, thrust_norm, f_up, f_up - self.mass_kg * ff_acc_up_m_s2)
 
     def update(self, s: Sample) -> float:
         """Feed tick k+1; return the residual over [t_k, t_k+1] (N), NaN if unknown."""

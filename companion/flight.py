@@ -238,7 +238,8 @@ class Flight:
         # thrust and attitude must be from this tick (50 ms tolerance for a real PX4)
         thrust = st.thrust_norm if abs(st.t_thrust_s - t) <= 0.05 else math.nan
         az = st.accel_up_m_s2() if abs(st.t_imu_s - t) <= 0.05 else math.nan
-        sample = self.est.sample(t, st.pos_enu_m[2], st.vel_enu_m_s[2], az, thrust, st.r33)
+        # the thrust of this tick was computed from the setpoint sent last tick
+        sample = self.est.sample(t, st.pos_enu_m[2], st.vel_enu_m_s[2], az, thrust, st.r33, self.ff.acc_up_m_s2)
         residual_prev = self.est.update(sample)
         if self._pending is not None:
             self._pending["residual_N"] = residual_prev
@@ -343,6 +344,7 @@ class Flight:
             "az_up_m_s2": sample.az_up_m_s2,
             "thrust_norm": sample.thrust_norm,
             "thrust_up_N": sample.thrust_up_N,
+            "thrust_fb_up_N": sample.thrust_fb_up_N,
             "z_ref_up_m": ref_z,
             "vz_ref_up_m_s": ref_vz,
             "az_ref_up_m_s2": ref_az,

@@ -48,6 +48,7 @@ COLUMNS: dict[str, tuple[str, str]] = {
     "az_up_m_s2": ("m/s^2", "accelerometer, rotated to world ENU, gravity removed"),
     "thrust_norm": ("1", "normalised collective thrust command (ATTITUDE_TARGET.thrust)"),
     "thrust_up_N": ("N", "commanded thrust, world ENU z component"),
+    "thrust_fb_up_N": ("N", "the part of thrust_up_N the autopilot's feedback asked for: thrust_up_N minus the feedforward's share (m a_ff of the setpoint it flew)"),
     "z_ref_up_m": ("m", "altitude reference"),
     "vz_ref_up_m_s": ("m/s", "vertical velocity reference"),
     "az_ref_up_m_s2": ("m/s^2", "vertical acceleration reference (before feedforward)"),
@@ -58,8 +59,13 @@ COLUMNS: dict[str, tuple[str, str]] = {
     "readout_version": ("1", "version of the readout that made the prediction (0: none)"),
 }
 
-# The three reservoir inputs, in the paper's order xi = [v_z, f_z, p_z].
-INPUT_COLUMNS: tuple[str, str, str] = ("vz_up_m_s", "thrust_up_N", "z_up_m")
+# The three reservoir inputs, in the paper's order xi = [v_z, f_z, p_z]. The
+# thrust input is the feedback's thrust, not the total: with the feedforward
+# in the loop, the total carries the prediction back into the input (the
+# residual is largely what the thrust compensates) and the loop runs away.
+# Without feedforward both are the same; datasets without the column use
+# thrust_up_N.
+INPUT_COLUMNS: tuple[str, str, str] = ("vz_up_m_s", "thrust_fb_up_N", "z_up_m")
 TARGET_COLUMN = "residual_N"
 
 
@@ -100,8 +106,12 @@ class Dataset:
     @property
     def inputs(self) -> np.ndarray:
         """The reservoir inputs xi_k = [vz, f_z, z], shape (T, 3)."""
-        self.require(INPUT_COLUMNS)
-        return np.column_stack([self.columns[c] for c in INPUT_COLUMNS])
+        self.require(("vz_up_m_s", "thrust_up_N", "z_up_m"))
+        thrust = self.columns["thrust_up_N"]
+        fb = self.columns.get("thrust_fb_up_N")
+        if fb is not None:  # rows without the feedback's thrust fall back to the total
+            thrust = np.where(np.isfinite(fb), fb, thrust)
+        return np.column_stack([self.columns["vz_up_m_s"], thrust, self.columns["z_up_m"]])
 
     def slice(self, start: int | None = None, stop: int | None = None) -> "Dataset":
         return Dataset({k: v[start:stop] for k, v in self.columns.items()}, dict(self.meta))

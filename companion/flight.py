@@ -14,6 +14,7 @@ flowsim's lockstep waits for.
 """
 from __future__ import annotations
 
+import collections
 import enum
 import logging
 import math
@@ -124,6 +125,7 @@ class Flight:
         self.predict_errors = 0
         self.stale_events = 0
         self.duplicate_ticks = 0
+        self.tick_latency_s: collections.deque = collections.deque(maxlen=360_000)
 
     def stop(self) -> None:
         """Ask for a landing (from a signal handler or another thread)."""
@@ -185,6 +187,8 @@ class Flight:
                         self.duplicate_ticks += 1  # repeated or out-of-order telemetry
                         continue
                     self._tick()
+                    # telemetry in (parsed) -> setpoint out, wall clock
+                    self.tick_latency_s.append(time.time() - getattr(msg, "_timestamp", time.time()))
                 else:
                     self._check_stale()
         finally:

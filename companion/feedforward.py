@@ -53,5 +53,5 @@ class Feedforward:
         (stale telemetry), so any feedforward is gone within that time."""
         step = self.max_acc_m_s2 * max(dt_s, 0.0) / self.stale_ramp_s
         a = self.acc_up_m_s2
-        self.acc_up_m_s2 = 0.0 if abs(a) <= step else a - math.copysign(step, a)
+        self.acc_up_m_s2 = 0.0 if abs(a) <= step * (1 + 1e-9) else a - math.copysign(step, a)
         return self.acc_up_m_s2

@@ -8,7 +8,7 @@ import time
 
 from pymavlink import mavutil
 
-from conftest import command, connect, recv_type
+from mavclient import command, connect, recv_type
 
 M = mavutil.mavlink
 
@@ -78,8 +78,12 @@ def test_parameter_protocol_with_px4_int_packing(flowsim_rt):
     assert struct.unpack("<i", struct.pack("<f", pv.param_value))[0] == 0
     packed = struct.unpack("<f", struct.pack("<i", 4))[0]
     m.mav.param_set_send(1, 1, b"COM_OBL_RC_ACT", packed, M.MAV_PARAM_TYPE_INT32)
+    as_int = lambda p: struct.unpack("<i", struct.pack("<f", p.param_value))[0]  # noqa: E731
+    pv = recv_type(m, "PARAM_VALUE", cond=lambda p: p.param_id == "COM_OBL_RC_ACT" and as_int(p) == 4)
+    assert pv is not None, "PARAM_SET was not applied or not echoed"
+    m.mav.param_request_read_send(1, 1, b"COM_OBL_RC_ACT", -1)
     pv = recv_type(m, "PARAM_VALUE", cond=lambda p: p.param_id == "COM_OBL_RC_ACT")
-    assert struct.unpack("<i", struct.pack("<f", pv.param_value))[0] == 4
+    assert as_int(pv) == 4
     # the whole list, with count and indices
     m.mav.param_request_list_send(1, 1)
     seen = {}

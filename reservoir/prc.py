@@ -75,6 +75,7 @@ from dataclasses import asdict, dataclass, fields
 import numpy as np
 
 from . import _kernels as K
+from .predictor import check_series as _check_series
 
 __all__ = [
     "DeepPRC",
@@ -635,13 +636,3 @@ class DeepPRC:
 def default_map_params(n_layers: int) -> np.ndarray:
     """Uncalibrated map parameters (a plausible starting point)."""
     return np.tile(_map_row(a1=0.4, eta=0.3, c=(0.0, 0.6, 0.0, 0.0)), (n_layers, 1))
-
-
-def _check_series(U, n_inputs: int) -> np.ndarray:
-    a = np.asarray(U, dtype=np.float64)
-    if a.ndim != 2 or a.shape[1] != n_inputs:
-        raise ValueError(f"expected a series of shape (T, {n_inputs}), got {a.shape}")
-    if not np.all(np.isfinite(a)):
-        bad = np.argwhere(~np.isfinite(a))[0]
-        raise ValueError(f"input series contains NaN or inf (first at row {bad[0]})")
-    return a

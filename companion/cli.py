@@ -47,7 +47,8 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--seed", type=int, default=0)
     d.add_argument("--out", type=Path, default=Path("demo-out"), help="where datasets and logs go (default ./demo-out)")
     d.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
-    d.add_argument("--plot", action="store_true", help="also write demo.png (needs the plots extra)")
+    d.add_argument("--plot", action="store_true",
+                   help="write demo.png (default: written whenever the plots extra, matplotlib, is installed)")
 
     r = sub.add_parser("run", help="fly a trajectory against whatever PX4 answers on --connect, until stopped, then land")
     r.add_argument("--connect", default="udpin:0.0.0.0:14540", help="pymavlink endpoint (default udpin:0.0.0.0:14540)")
@@ -72,9 +73,9 @@ def _cmd_demo(args) -> int:
     from .demo import print_result, run_demo
 
     res = run_demo(args.scene, args.duration, args.predictor, args.seed, args.out, args.trajectory, quiet=args.json)
-    if args.plot:
-        from .plots import plot_demo
+    from .plots import have_matplotlib, plot_demo
 
+    if args.plot or have_matplotlib():
         res["plot"] = str(plot_demo(res, args.out / "demo.png"))
     print_result(res, args.json)
     return 0

@@ -142,6 +142,8 @@ def format_table(r: dict) -> str:
         lines.append(f"{name:<{w}}  {fx:>10}  {fy:>10}")
     lines.append(f"altitude RMSE reduced by {r['rmse_reduction'] * 100:.1f} %")
     lines.append(f"datasets: {a['dataset']}, {b['dataset']}")
+    if "plot" in r:
+        lines.append(f"plot: {r['plot']}")
     return "\n".join(lines)
 
 

@@ -20,6 +20,7 @@ from .flight import Flight, FlightConfig, Phase
 from .link import VehicleLink
 from .metrics import merge_truth, tracking_metrics
 from .predictors import make_predictor
+from .refit import RefitManager
 from .sitl import FlowsimProcess
 from .trajectory import band_above_home, make_trajectory
 
@@ -27,7 +28,7 @@ log = logging.getLogger("companion.demo")
 
 
 def fly_once(scene: str, duration_s: float, predictor, ff: bool, out_dir: Path, label: str, seed: int,
-             trajectory: str = "multisine", predictor_name: str = "none", progress=None) -> dict:
+             trajectory: str = "multisine", predictor_name: str = "none", progress=None, refit: bool = False) -> dict:
     z_lo, z_hi = band_above_home(scene)
     out_dir.mkdir(parents=True, exist_ok=True)
     sim_log = out_dir / f"flowsim-{label}"
@@ -41,9 +42,10 @@ def fly_once(scene: str, duration_s: float, predictor, ff: bool, out_dir: Path, 
     with fs:
         link = VehicleLink(fs.endpoint)
         try:
+            manager = RefitManager(predictor, state_dir=out_dir / f"state-{label}") if refit else None
             flight = Flight(link, traj, predictor, FlightConfig(feedforward=ff), dataset_path=dataset,
                             meta={"scene": scene, "trajectory": trajectory, "label": label, "seed": seed},
-                            on_tick=progress)
+                            on_tick=progress, refit=manager)
             res = flight.run(timeout_s=max(600.0, 20 * duration_s))
         finally:
             link.close()
@@ -58,11 +60,14 @@ def fly_once(scene: str, duration_s: float, predictor, ff: bool, out_dir: Path, 
         merge_truth(res.columns, t["t_s"], t["residual_true_N"])
     m = tracking_metrics(res.columns)
     m.update({"wall_s": wall, "dataset": str(dataset), "flowsim_log": str(truth_file), "link": res.stats})
+    if refit:
+        m["refits"] = res.stats["refits"]
     return m
 
 
 def run_demo(scene: str = "confined", duration_s: float = 60.0, predictor: str = "prc", seed: int = 0,
-             out_dir: str | Path = "demo-out", trajectory: str = "multisine", quiet: bool = False) -> dict:
+             out_dir: str | Path = "demo-out", trajectory: str = "multisine", quiet: bool = False,
+             refit: bool = False) -> dict:
     out = Path(out_dir)
 
     def progress_factory(label):
@@ -97,8 +102,9 @@ def run_demo(scene: str = "confined", duration_s: float = 60.0, predictor: str =
         pred_obj.fit_dataset(ds, horizon=1)
         fit_info = {"fit_s": time.perf_counter() - t0}
     say(f"flight 2/2: same trajectory, feedforward from {predictor}")
+    refit = refit and hasattr(pred_obj, "new_readout")
     ff = fly_once(scene, duration_s, pred_obj, True, out, "ff", seed, trajectory, predictor_name=predictor,
-                  progress=progress_factory("ff"))
+                  progress=progress_factory("ff"), refit=refit)
     say(f"  altitude RMSE {ff['rmse_m'] * 100:.2f} cm ({ff['wall_s']:.1f} s wall)")
     reduction = 1.0 - ff["rmse_m"] / base["rmse_m"] if base["rmse_m"] > 0 else math.nan
     return {
@@ -106,6 +112,7 @@ def run_demo(scene: str = "confined", duration_s: float = 60.0, predictor: str =
         "trajectory": trajectory,
         "duration_s": duration_s,
         "predictor": predictor,
+        "refit_in_flight": refit,
         "seed": seed,
         "rmse_no_ff_m": base["rmse_m"],
         "rmse_ff_m": ff["rmse_m"],

@@ -94,6 +94,7 @@ class Flight:
         dataset_path: str | Path | None = None,
         meta: dict | None = None,
         on_tick=None,
+        refit=None,
     ):
         self.link = link
         self.traj = trajectory
@@ -102,6 +103,7 @@ class Flight:
         self.dataset_path = Path(dataset_path) if dataset_path else None
         self.meta = dict(meta or {})
         self.on_tick = on_tick
+        self.refit = refit  # a RefitManager (in-flight readout refit), or None
         self.phase = Phase.CONNECTING
         self.reason = ""
         self._stop = threading.Event()
@@ -195,6 +197,8 @@ class Flight:
             self._flush(final=True)
             if self.writer is not None:
                 self.writer.close()
+            if self.refit is not None:
+                self.refit.close()
         cols = {k: np.array([r.get(k, math.nan) for r in self._rows], dtype=float) for k in DATASET_COLUMNS}
         return FlightResult(
             self.phase, self.reason, cols, self.dataset_path, self.ticks,
@@ -209,6 +213,8 @@ class Flight:
                 "stale_events": self.stale_events,
                 "estimator_gaps": self.est.gaps,
                 "duplicate_ticks": self.duplicate_ticks,
+                "refits": [(e.t_s, e.outcome.name, e.rmse_new_N, e.rmse_old_N, e.solve_ms) for e in self.refit.events]
+                if self.refit is not None else [],
             },
         )
 
@@ -329,7 +335,14 @@ class Flight:
         pred = math.nan
         if sample.finite():
             try:
-                pred = float(self.pred.predict_one(np.array(sample.u)))
+                u = np.array(sample.u)
+                if self.refit is not None:
+                    r = self.pred.features_one(u)
+                    pred = float(self.pred.predict_features(r))
+                    if self.phase in (Phase.SETTLING, Phase.TRACKING):
+                        self.refit.on_tick(t, r, residual_prev)
+                else:
+                    pred = float(self.pred.predict_one(u))
             except Exception as exc:
                 self.predict_errors += 1
                 if self.predict_errors <= 5:
@@ -356,7 +369,7 @@ class Flight:
             "residual_true_N": math.nan,
             "prediction_N": pred,
             "ff_acc_up_m_s2": a_ff,
-            "readout_version": float(getattr(self.pred, "readout_version", 0)),
+            "readout_version": float(self.refit.version if self.refit is not None else getattr(self.pred, "readout_version", 0)),
             "tracking": 1 if tracking else 0,
             "t_traj_s": t_traj,
             "phase": PHASE_CODES[self.phase],

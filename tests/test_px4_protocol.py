@@ -7,6 +7,7 @@ import struct
 import time
 
 from pymavlink import mavutil
+from pymavlink.generator.mavcrc import x25crc
 
 from mavclient import command, connect, recv_type
 
@@ -66,24 +67,43 @@ def test_requests_intervals_and_unsupported_commands(flowsim_rt):
     assert 95 < rate("LOCAL_POSITION_NED", 100) < 105
 
 
+def _raw_value(msg) -> bytes:
+    """The four bytes of PARAM_VALUE.param_value as they came on the wire."""
+    buf = msg.get_msgbuf()
+    hdr = 10 if buf[0] == 0xFD else 6
+    return bytes(buf[hdr:hdr + 4])
+
+
+def _param_set_int(m, name: bytes, value: int) -> None:
+    """PARAM_SET with an INT32 packed bytewise, built from bytes: a float
+    round trip would flush the denormal to zero in a process with FTZ on
+    (pytest has it once a -ffast-math kernel, e.g. lbmpy's, is loaded)."""
+    msg = M.MAVLink_param_set_message(1, 1, name, 0.0, M.MAV_PARAM_TYPE_INT32)
+    buf = bytearray(msg.pack(m.mav))
+    hdr = 10 if buf[0] == 0xFD else 6  # MAVLink 2 or 1 framing, whichever the client speaks
+    buf[hdr:hdr + 4] = struct.pack("<i", value)
+    crc = x25crc(bytes(buf[1:-2]))
+    crc.accumulate(bytes([M.MAVLink_param_set_message.crc_extra]))
+    buf[-2:] = struct.pack("<H", crc.crc)
+    m.write(bytes(buf))
+
+
 def test_parameter_protocol_with_px4_int_packing(flowsim_rt):
     m = connect(flowsim_rt.endpoint)
     m.mav.param_request_read_send(1, 1, b"MPC_THR_HOVER", -1)
     pv = recv_type(m, "PARAM_VALUE", cond=lambda p: p.param_id == "MPC_THR_HOVER")
     assert pv is not None and abs(pv.param_value - 0.5) < 1e-6 and pv.param_type == M.MAV_PARAM_TYPE_REAL32
     # INT32 values travel bytewise in the float field, as PX4 sends them
-    m.mav.param_request_read_send(1, 1, b"COM_OBL_RC_ACT", -1)
-    pv = recv_type(m, "PARAM_VALUE", cond=lambda p: p.param_id == "COM_OBL_RC_ACT")
+    m.mav.param_request_read_send(1, 1, b"SYS_AUTOSTART", -1)
+    pv = recv_type(m, "PARAM_VALUE", cond=lambda p: p.param_id == "SYS_AUTOSTART")
     assert pv.param_type == M.MAV_PARAM_TYPE_INT32
-    assert struct.unpack("<i", struct.pack("<f", pv.param_value))[0] == 0
-    packed = struct.unpack("<f", struct.pack("<i", 4))[0]
-    m.mav.param_set_send(1, 1, b"COM_OBL_RC_ACT", packed, M.MAV_PARAM_TYPE_INT32)
-    as_int = lambda p: struct.unpack("<i", struct.pack("<f", p.param_value))[0]  # noqa: E731
-    pv = recv_type(m, "PARAM_VALUE", cond=lambda p: p.param_id == "COM_OBL_RC_ACT" and as_int(p) == 4)
+    assert struct.unpack("<i", _raw_value(pv))[0] == 4001
+    _param_set_int(m, b"COM_OBL_RC_ACT", 4)
+    pv = recv_type(m, "PARAM_VALUE", cond=lambda p: p.param_id == "COM_OBL_RC_ACT" and _raw_value(p) == struct.pack("<i", 4))
     assert pv is not None, "PARAM_SET was not applied or not echoed"
     m.mav.param_request_read_send(1, 1, b"COM_OBL_RC_ACT", -1)
     pv = recv_type(m, "PARAM_VALUE", cond=lambda p: p.param_id == "COM_OBL_RC_ACT")
-    assert as_int(pv) == 4
+    assert struct.unpack("<i", _raw_value(pv))[0] == 4
     # the whole list, with count and indices
     m.mav.param_request_list_send(1, 1)
     seen = {}

@@ -76,6 +76,16 @@ PARAMS: dict[str, ParamSpec] = {
 }
 
 
+_INT_TYPES = (
+    mavlink.MAV_PARAM_TYPE_INT32,
+    mavlink.MAV_PARAM_TYPE_UINT32,
+    mavlink.MAV_PARAM_TYPE_INT16,
+    mavlink.MAV_PARAM_TYPE_UINT16,
+    mavlink.MAV_PARAM_TYPE_INT8,
+    mavlink.MAV_PARAM_TYPE_UINT8,
+)
+
+
 class ParamStore:
     """Current values; MAVLink-side get/set with PX4's INT32 byte packing."""
 
@@ -117,14 +127,17 @@ class ParamStore:
         return v
 
     @staticmethod
+    def from_wire_bytes(name: str, raw4: bytes, param_type: int) -> float:
+        """The value from the field's four raw bytes: INT32 parameters are
+        read as the integer they carry, without a float round trip (a
+        denormal float flushes to zero where FTZ/DAZ is on, e.g. once any
+        library built with -ffast-math is loaded)."""
+        if PARAMS[name].type == INT32 and param_type in _INT_TYPES:
+            return float(struct.unpack("<i", bytes(raw4))[0])
+        return float(struct.unpack("<f", bytes(raw4))[0])
+
+    @staticmethod
     def from_wire(name: str, wire: float, param_type: int) -> float:
-        if PARAMS[name].type == INT32 and param_type in (
-            mavlink.MAV_PARAM_TYPE_INT32,
-            mavlink.MAV_PARAM_TYPE_UINT32,
-            mavlink.MAV_PARAM_TYPE_INT16,
-            mavlink.MAV_PARAM_TYPE_UINT16,
-            mavlink.MAV_PARAM_TYPE_INT8,
-            mavlink.MAV_PARAM_TYPE_UINT8,
-        ):
+        if PARAMS[name].type == INT32 and param_type in _INT_TYPES:
             return float(struct.unpack("<i", struct.pack("<f", wire))[0])
         return float(wire)

@@ -161,7 +161,9 @@ class Px4Face:
         elif t == "PARAM_SET":
             if self._for_us(msg) and msg.param_id in PARAMS:
                 try:
-                    value = sim.params.from_wire(msg.param_id, msg.param_value, msg.param_type)
+                    buf = msg.get_msgbuf()
+                    hdr = 10 if buf[0] == 0xFD else 6  # MAVLink 2 / 1 header; param_value leads the payload
+                    value = sim.params.from_wire_bytes(msg.param_id, buf[hdr:hdr + 4], msg.param_type)
                     sim.params.set(msg.param_id, value)
                 except ValueError as exc:
                     log.warning("PARAM_SET %s refused: %s", msg.param_id, exc)

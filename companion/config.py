@@ -1,0 +1,489 @@
+"""The companion daemon's configuration: TOML files, drop-ins, overrides.
+
+Where it comes from, each layer overriding keys of the one before
+(mavlink-router's ``main.conf`` + ``config.d/`` pattern):
+
+1. the schema's defaults (``SCHEMA`` below: the one place a key is defined);
+2. the base file, ``/etc/prc-companion/companion.toml``, or the file named by
+   the ``path`` argument (the CLI's ``--config``), or else by the environment
+   variable ``PRC_COMPANION_CONFIG``; a missing *default* base file is fine
+   (defaults apply), a missing file that was asked for is an error;
+3. the drop-ins ``<base>.d/*.toml`` beside whichever base file is used, in
+   lexical order (``10-link.toml`` before ``20-refit.toml``);
+4. ``overrides``: a dict of dotted keys to values that the CLI passes
+   (``{"link.endpoint": "udpin:0.0.0.0:14540"}``); a string given for a
+   non-string key is parsed as a TOML value (``"57600"``, ``"true"``).
+
+Usage::
+
+    from companion.config import load_config, ConfigError
+    cfg = load_config()                      # or load_config("/path/x.toml", {"link.baud": 57600})
+    cfg.link.endpoint, cfg.refit.period_s    # frozen dataclasses, one per section
+    cfg.link.signing_key                     # bytes | None, from signing_key_hex
+    cfg.get("link.baud"); cfg.origin("link.baud")  # value / where it was set
+    cfg.to_dict()                            # {"link": {...}, ...}
+
+Every problem (TOML syntax, unknown section or key, wrong type, out of range,
+bad choice, malformed endpoint) raises ``ConfigError`` whose message names
+the file, the key and what is valid, e.g.
+``/etc/prc-companion/companion.toml.d/10-link.toml: [link] baud = 'fast': expected an integer``.
+
+``render_sample()`` writes the commented sample (``companion.sample.toml``,
+shipped as package data) from the schema: every key commented out at its
+default, with its unit, valid values and a one-line doc.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import re
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Mapping
+
+__all__ = [
+    "ConfigError", "Config", "Key", "SCHEMA", "DEFAULT_PATH", "ENV_VAR",
+    "load_config", "default_config", "render_sample", "config_files", "parse_override",
+]
+
+DEFAULT_PATH = Path("/etc/prc-companion/companion.toml")
+ENV_VAR = "PRC_COMPANION_CONFIG"
+OVERRIDE_SOURCE = "command line"
+DEFAULT_SOURCE = "default"
+
+
+class ConfigError(ValueError):
+    """A configuration file or override is invalid; the message says where and why."""
+
+
+# --------------------------------------------------------------------------- schema
+
+@dataclass(frozen=True)
+class Key:
+    """One configuration key: its type, default, valid values, unit and doc."""
+
+    type: type  # int, float, bool or str
+    default: Any
+    doc: str
+    unit: str = ""
+    min: float | None = None  # inclusive unless min_open
+    max: float | None = None  # inclusive unless max_open
+    min_open: bool = False
+    max_open: bool = False
+    choices: tuple[str, ...] = ()
+    check: Callable[[Any], str | None] | None = None  # returns a complaint or None
+    valid: str = ""  # how to describe valid values when check is set
+
+    def describe_valid(self) -> str:
+        if self.valid:
+            return self.valid
+        if self.choices:
+            return "one of " + ", ".join(f'"{c}"' for c in self.choices)
+        if self.type is bool:
+            return "true or false"
+        lo = hi = ""
+        if self.min is not None:
+            lo = f"{'>' if self.min_open else '>='} {_fmt_num(self.min)}"
+        if self.max is not None:
+            hi = f"{'<' if self.max_open else '<='} {_fmt_num(self.max)}"
+        if lo and hi:
+            if not self.min_open and not self.max_open:
+                return f"{_fmt_num(self.min)}..{_fmt_num(self.max)}"
+            return f"{lo} and {hi}"
+        return lo or hi or ("any string" if self.type is str else f"any {_TYPE_WORD[self.type]}")
+
+    def validate(self, value: Any) -> tuple[Any, str | None]:
+        """(normalised value, complaint or None)."""
+        t = self.type
+        if t is bool:
+            if not isinstance(value, bool):
+                return value, "expected true or false"
+        elif t is int:
+            if isinstance(value, bool) or not isinstance(value, int):
+                return value, "expected an integer"
+        elif t is float:
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                return value, "expected a number"
+            value = float(value)
+            if not math.isfinite(value):
+                return value, f"expected a finite number, {self.describe_valid()}"
+        elif t is str:
+            if not isinstance(value, str):
+                return value, "expected a string"
+        if self.choices and value not in self.choices:
+            return value, f"expected {self.describe_valid()}"
+        if t in (int, float):
+            bad = (
+                (self.min is not None and (value <= self.min if self.min_open else value < self.min))
+                or (self.max is not None and (value >= self.max if self.max_open else value > self.max))
+            )
+            if bad:
+                return value, f"out of range, expected {self.describe_valid()}"
+        if self.check is not None:
+            complaint = self.check(value)
+            if complaint:
+                return value, complaint
+        return value, None
+
+
+_TYPE_WORD = {int: "integer", float: "number", bool: "boolean", str: "string"}
+
+
+def _fmt_num(x: float) -> str:
+    return str(int(x)) if float(x).is_integer() else repr(float(x))
+
+
+# ----- checks for the keys a range cannot describe
+
+_ENDPOINT_VALID = ("udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT "
+                   "(PORT 1..65535) or a serial device path such as /dev/ttyTHS1")
+_NET_SCHEMES = ("udpin", "udpout", "tcp", "tcpin")
+_HOST_RE = re.compile(r"^[A-Za-z0-9]([A-Za-z0-9.\-]*[A-Za-z0-9])?$")
+
+
+def check_endpoint(value: str) -> str | None:
+    """None if ``value`` is a pymavlink endpoint the companion accepts, else why not."""
+    if value.startswith("/dev/"):
+        if len(value) > 5 and not re.search(r"\s", value):
+            return None
+        return f"malformed serial device path, expected {_ENDPOINT_VALID}"
+    parts = value.split(":")
+    scheme = parts[0]
+    if scheme not in _NET_SCHEMES:
+        hint = " (udp: is ambiguous here; use udpin: to listen or udpout: to send)" if scheme == "udp" else ""
+        return f"unknown endpoint form{hint}, expected {_ENDPOINT_VALID}"
+    if len(parts) != 3:
+        return f"expected {scheme}:HOST:PORT, i.e. {_ENDPOINT_VALID}"
+    host, port = parts[1], parts[2]
+    if not _HOST_RE.match(host):
+        return f"malformed host {host!r}, expected {_ENDPOINT_VALID}"
+    if not port.isdigit() or not 1 <= int(port) <= 65535:
+        return f"port {port!r} out of range, expected {_ENDPOINT_VALID}"
+    return None
+
+
+def check_signing_key(value: str) -> str | None:
+    if value == "" or re.fullmatch(r"[0-9A-Fa-f]{64}", value):
+        return None
+    return f"expected an empty string (signing off) or 64 hex digits (32 bytes), got {len(value)} characters"
+
+
+def check_nonempty(value: str) -> str | None:
+    return None if value.strip() else "expected a non-empty path"
+
+
+# The schema: section -> key -> Key. The sample, the dataclasses and the
+# validation are all generated from this one table.
+SCHEMA: dict[str, dict[str, Key]] = {
+    "link": {
+        "endpoint": Key(str, "udpin:0.0.0.0:14540", "MAVLink endpoint of the autopilot, in pymavlink syntax.",
+                        check=check_endpoint, valid=_ENDPOINT_VALID),
+        "baud": Key(int, 921600, "Serial baud rate (used only when endpoint is a serial device).",
+                    unit="bit/s", min=1),
+        "source_system": Key(int, 1, "MAVLink system id the companion sends as (same as the vehicle's).",
+                             min=1, max=255),
+        "source_component": Key(int, 191, "MAVLink component id the companion sends as (191 = MAV_COMP_ID_ONBOARD_COMPUTER).",
+                                min=1, max=255),
+        "target_system": Key(int, 0, "System id of the autopilot to fly; 0 = the first autopilot heard.",
+                             min=0, max=255),
+        "stale_s": Key(float, 0.1, "Telemetry older than this ramps the feedforward to zero.",
+                       unit="s", min=0, min_open=True),
+        "signing_key_hex": Key(str, "", "MAVLink 2 signing key as 64 hex digits (32 bytes); empty = signing off.",
+                               check=check_signing_key,
+                               valid='"" (off) or 64 hex digits'),
+        "require_signing": Key(bool, False, "Refuse unsigned messages from the autopilot (needs signing_key_hex)."),
+    },
+    "vehicle": {
+        "mass_kg": Key(float, 3.3, "Vehicle take-off mass (3.3 kg: the Amovlab P600).",
+                       unit="kg", min=0, min_open=True),
+        "hover_thrust": Key(float, 0.0, "Normalised hover thrust; 0 = read MPC_THR_HOVER from PX4.",
+                            unit="fraction of full thrust", min=0, max=1, max_open=True,
+                            valid="0 (read from PX4) or > 0 and < 1"),
+    },
+    "predictor": {
+        "name": Key(str, "prc", "Residual predictor that feeds the feedforward.",
+                    choices=("none", "prc", "prc-laser", "esn", "ground-effect")),
+        "model_path": Key(str, "", "Fitted model file (.npz) to start from; empty = start unfitted, refit in flight.",
+                          valid='a file path, or "" (none)'),
+        "residual_method": Key(str, "velocity", "Residual target: velocity = m((vz_t - vz_t-1)/Ts + g) - f_u, accel = m a_z - f_u.",
+                               choices=("velocity", "accel")),
+    },
+    "feedforward": {
+        "enabled": Key(bool, True, "Send the predicted residual as acceleration feedforward (false: predict and log only)."),
+        "max_fraction_of_weight": Key(float, 0.3, "Clamp of the feedforward force as a fraction of the vehicle's weight.",
+                                      unit="fraction of m g", min=0, max=1),
+        "rate_limit_m_s3": Key(float, 100.0, "Rate limit (jerk) of the feedforward acceleration.",
+                               unit="m/s^3", min=0, min_open=True),
+    },
+    "refit": {
+        "enabled": Key(bool, True, "Refit the predictor's readout in flight in a background thread."),
+        "period_s": Key(float, 10.0, "Time between refits, on the vehicle's clock.",
+                        unit="s (vehicle time)", min=0, min_open=True),
+        "window_s": Key(float, 10.0, "Length of the recent data each refit trains on.",
+                        unit="s (vehicle time)", min=0, min_open=True),
+        "holdout_fraction": Key(float, 0.2, "Trailing fraction of the window held out to validate a refit before it is swapped in.",
+                                min=0, max=0.5),
+        "alpha": Key(float, 1e-4, "Ridge regularisation of the readout.", min=0, min_open=True),
+    },
+    "trajectory": {
+        "name": Key(str, "multisine", "Altitude trajectory: the paper's multisine or its random walk.",
+                    choices=("multisine", "random")),
+        "band_min_m": Key(float, 0.15, "Lowest altitude of the trajectory, above home (default: flowsim's confined scene).",
+                          unit="m", min=0),
+        "band_max_m": Key(float, 2.0, "Highest altitude of the trajectory, above home; must exceed band_min_m.",
+                          unit="m", min=0, min_open=True),
+        "duration_s": Key(float, 0.0, "Trajectory length; 0 = fly until stopped.", unit="s", min=0),
+    },
+    "logging": {
+        "state_dir": Key(str, "/var/lib/prc-companion", "Where fitted models and state persist (systemd StateDirectory).",
+                         check=check_nonempty, valid="a directory path"),
+        "log_dir": Key(str, "/var/log/prc-companion", "Where flight datasets and tlogs go (systemd LogsDirectory).",
+                       check=check_nonempty, valid="a directory path"),
+        "rotate_mb": Key(int, 100, "Start a new log file when the current one reaches this size.",
+                         unit="MB", min=1),
+        "min_free_mb": Key(int, 200, "Stop writing logs when the log file system has less free space than this.",
+                           unit="MB", min=0),
+        "tlog": Key(bool, True, "Also record the raw MAVLink stream as a .tlog."),
+    },
+    "shutdown": {
+        "on_sigterm": Key(str, "land", "What SIGTERM (systemctl stop) does: land, hold position, or hand control back to PX4.",
+                          choices=("land", "hold", "handback")),
+    },
+}
+
+
+# --------------------------------------------------------------------------- the Config object
+
+def _signing_key(self) -> bytes | None:
+    return bytes.fromhex(self.signing_key_hex) if self.signing_key_hex else None
+
+
+_SECTION_EXTRAS: dict[str, dict[str, Any]] = {
+    "link": {"signing_key": property(_signing_key, doc="signing_key_hex as 32 bytes, or None when signing is off")},
+}
+
+
+def _section_class(name: str, keys: Mapping[str, Key]):
+    cls_name = "".join(p.capitalize() for p in name.split("_")) + "Section"
+    fields = [(k, key.type, dataclasses.field(default=key.default)) for k, key in keys.items()]
+    ns = dict(_SECTION_EXTRAS.get(name, {}))
+    ns["__doc__"] = f"The [{name}] section (generated from companion.config.SCHEMA)."
+    return dataclasses.make_dataclass(cls_name, fields, frozen=True, namespace=ns)
+
+
+SECTION_CLASSES = {name: _section_class(name, keys) for name, keys in SCHEMA.items()}
+
+
+@dataclass(frozen=True)
+class Config:
+    """The whole configuration: one frozen dataclass per section (equality: the values only).
+
+    ``cfg.link.endpoint``; ``cfg.get("link.endpoint")``; ``cfg.origin(...)``
+    says which file (or "default", "command line") set a key; ``cfg.files``
+    lists the files read, in order.
+    """
+
+    link: Any
+    vehicle: Any
+    predictor: Any
+    feedforward: Any
+    refit: Any
+    trajectory: Any
+    logging: Any
+    shutdown: Any
+    files: tuple[Path, ...] = dataclasses.field(default=(), compare=False)
+    origins: Mapping[str, str] = dataclasses.field(default_factory=dict, compare=False, repr=False)
+
+    def get(self, dotted: str) -> Any:
+        section, key = _split_dotted(dotted, OVERRIDE_SOURCE)
+        return getattr(getattr(self, section), key)
+
+    def origin(self, dotted: str) -> str:
+        _split_dotted(dotted, OVERRIDE_SOURCE)
+        return self.origins.get(dotted, DEFAULT_SOURCE)
+
+    def to_dict(self) -> dict[str, dict[str, Any]]:
+        return {s: dataclasses.asdict(getattr(self, s)) for s in SCHEMA}
+
+
+assert tuple(f.name for f in dataclasses.fields(Config))[: len(SCHEMA)] == tuple(SCHEMA), "Config fields follow SCHEMA"
+
+
+# --------------------------------------------------------------------------- loading
+
+def config_files(path: str | os.PathLike | None = None, env: Mapping[str, str] = os.environ) -> tuple[Path, bool, list[Path]]:
+    """(base file, whether it was asked for explicitly, drop-ins in lexical order)."""
+    if path is not None:
+        base, explicit = Path(path), True
+    elif env.get(ENV_VAR):
+        base, explicit = Path(env[ENV_VAR]), True
+    else:
+        base, explicit = DEFAULT_PATH, False
+    dropin_dir = base.with_name(base.name + ".d")
+    dropins = sorted(dropin_dir.glob("*.toml"), key=lambda p: p.name) if dropin_dir.is_dir() else []
+    return base, explicit, dropins
+
+
+def _split_dotted(dotted: str, source: str) -> tuple[str, str]:
+    section, _, key = dotted.partition(".")
+    if section not in SCHEMA:
+        raise ConfigError(f"{source}: unknown section [{section}]; known sections: {', '.join(SCHEMA)}")
+    if key not in SCHEMA[section]:
+        raise ConfigError(f"{source}: [{section}] unknown key {key!r}; known keys: {', '.join(SCHEMA[section])}")
+    return section, key
+
+
+def _read_toml(path: Path) -> dict:
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from None
+
+
+def _apply(values: dict[str, Any], origins: dict[str, str], data: Mapping[str, Any], source: str) -> None:
+    for section, table in data.items():
+        if section not in SCHEMA:
+            raise ConfigError(f"{source}: unknown section [{section}]; known sections: {', '.join(SCHEMA)}")
+        if not isinstance(table, dict):
+            raise ConfigError(f"{source}: {section} = {table!r}: expected a table [{section}]")
+        for key, value in table.items():
+            if key not in SCHEMA[section]:
+                raise ConfigError(f"{source}: [{section}] unknown key {key!r}; known keys: {', '.join(SCHEMA[section])}")
+            _set(values, origins, section, key, value, source)
+
+
+def _set(values, origins, section: str, key: str, value: Any, source: str) -> None:
+    spec = SCHEMA[section][key]
+    norm, complaint = spec.validate(value)
+    if complaint:
+        raise ConfigError(f"{source}: [{section}] {key} = {value!r}: {complaint}")
+    values[section][key] = norm
+    origins[f"{section}.{key}"] = source
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """``"link.baud=57600"`` -> ``("link.baud", 57600)``: for a CLI ``--set KEY=VALUE``.
+
+    The value is parsed by the key's type (a TOML value for numbers and
+    booleans, taken verbatim for strings); the key is checked against the schema.
+    """
+    dotted, eq, raw = text.partition("=")
+    dotted = dotted.strip()
+    if not eq:
+        raise ConfigError(f"{OVERRIDE_SOURCE}: {text!r}: expected SECTION.KEY=VALUE, e.g. link.baud=57600")
+    section, key = _split_dotted(dotted, OVERRIDE_SOURCE)
+    return dotted, _coerce(SCHEMA[section][key], raw.strip(), section, key)
+
+
+def _coerce(spec: Key, value: Any, section: str, key: str) -> Any:
+    if not isinstance(value, str) or spec.type is str:
+        return value
+    try:
+        return tomllib.loads(f"v = {value}")["v"]
+    except tomllib.TOMLDecodeError:
+        return value  # left as a string: validation names the expected type
+
+
+def load_config(
+    path: str | os.PathLike | None = None,
+    overrides: Mapping[str, Any] | None = None,
+    env: Mapping[str, str] = os.environ,
+) -> Config:
+    """Defaults, then the base file, its drop-ins in lexical order, then ``overrides``.
+
+    ``path`` (the CLI's ``--config``) wins over ``env[PRC_COMPANION_CONFIG]``,
+    which wins over ``/etc/prc-companion/companion.toml``. Raises ConfigError.
+    """
+    base, explicit, dropins = config_files(path, env)
+    values: dict[str, dict[str, Any]] = {s: {k: key.default for k, key in keys.items()} for s, keys in SCHEMA.items()}
+    origins: dict[str, str] = {}
+    files: list[Path] = []
+    if base.is_file() or explicit:
+        if not base.is_file():
+            how = "--config" if path is not None else f"${ENV_VAR}"
+            raise ConfigError(f"{base}: no such file (named by {how})")
+        _apply(values, origins, _read_toml(base), str(base))
+        files.append(base)
+    for f in dropins:
+        _apply(values, origins, _read_toml(f), str(f))
+        files.append(f)
+    for dotted, value in (overrides or {}).items():
+        section, key = _split_dotted(dotted, OVERRIDE_SOURCE)
+        _set(values, origins, section, key, _coerce(SCHEMA[section][key], value, section, key), OVERRIDE_SOURCE)
+    _check_together(values, origins)
+    sections = {s: SECTION_CLASSES[s](**values[s]) for s in SCHEMA}
+    return Config(**sections, files=tuple(files), origins=dict(origins))
+
+
+def _check_together(values, origins) -> None:
+    """Rules that involve two keys; the message names where each was set."""
+    def where(dotted):
+        return origins.get(dotted, DEFAULT_SOURCE)
+
+    t = values["trajectory"]
+    if not t["band_min_m"] < t["band_max_m"]:
+        raise ConfigError(
+            f"{where('trajectory.band_max_m')}: [trajectory] band_max_m = {t['band_max_m']!r}: "
+            f"must be greater than band_min_m = {t['band_min_m']!r} (set in {where('trajectory.band_min_m')})"
+        )
+    link = values["link"]
+    if link["require_signing"] and not link["signing_key_hex"]:
+        raise ConfigError(
+            f"{where('link.require_signing')}: [link] require_signing = true: "
+            f"needs signing_key_hex (64 hex digits), which is empty ({where('link.signing_key_hex')})"
+        )
+
+
+def default_config() -> Config:
+    """The schema's defaults, no file read."""
+    return Config(**{s: SECTION_CLASSES[s]() for s in SCHEMA})
+
+
+# --------------------------------------------------------------------------- the sample
+
+_SAMPLE_HEAD = """\
+# prc-companion configuration: the commented sample.
+#
+# Generated from the schema in companion/config.py (render_sample()); do not
+# edit by hand, regenerate with:
+#   python -c "from companion.config import render_sample; print(render_sample(), end='')" > companion/companion.sample.toml
+#
+# The daemon reads /etc/prc-companion/companion.toml (or the file named by
+# --config, or by the environment variable PRC_COMPANION_CONFIG), then every
+# *.toml in companion.toml.d/ beside it, in lexical order, each overriding
+# keys of the one before, then the command line's overrides.
+# Every key below stands commented out at its default: uncomment and change
+# what you need. Unknown sections or keys and invalid values are errors.
+"""
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    raise TypeError(f"no TOML form for {value!r}")
+
+
+def render_sample() -> str:
+    """The commented sample configuration, generated from SCHEMA."""
+    out = [_SAMPLE_HEAD]
+    for section, keys in SCHEMA.items():
+        out.append(f"\n[{section}]\n")
+        for i, (name, key) in enumerate(keys.items()):
+            if i:
+                out.append("\n")
+            out.append(f"# {key.doc}\n")
+            unit = f", unit: {key.unit}" if key.unit else ""
+            out.append(f"# type: {_TYPE_WORD[key.type]}{unit}; valid: {key.describe_valid()}\n")
+            out.append(f"# {name} = {_toml_value(key.default)}\n")
+    return "".join(out)

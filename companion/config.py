@@ -377,10 +377,10 @@ def parse_override(text: str) -> tuple[str, Any]:
     if not eq:
         raise ConfigError(f"{OVERRIDE_SOURCE}: {text!r}: expected SECTION.KEY=VALUE, e.g. link.baud=57600")
     section, key = _split_dotted(dotted, OVERRIDE_SOURCE)
-    return dotted, _coerce(SCHEMA[section][key], raw.strip(), section, key)
+    return dotted, _coerce(SCHEMA[section][key], raw.strip())
 
 
-def _coerce(spec: Key, value: Any, section: str, key: str) -> Any:
+def _coerce(spec: Key, value: Any) -> Any:
     if not isinstance(value, str) or spec.type is str:
         return value
     try:
@@ -414,7 +414,7 @@ def load_config(
         files.append(f)
     for dotted, value in (overrides or {}).items():
         section, key = _split_dotted(dotted, OVERRIDE_SOURCE)
-        _set(values, origins, section, key, _coerce(SCHEMA[section][key], value, section, key), OVERRIDE_SOURCE)
+        _set(values, origins, section, key, _coerce(SCHEMA[section][key], value), OVERRIDE_SOURCE)
     _check_together(values, origins)
     sections = {s: SECTION_CLASSES[s](**values[s]) for s in SCHEMA}
     return Config(**sections, files=tuple(files), origins=dict(origins))

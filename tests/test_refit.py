@@ -1,0 +1,72 @@
+"""The refit manager: windows of (features, target) pairs, a background
+solve, a swap only when the held-out error is not worse."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from companion.refit import RefitManager, RefitOutcome
+from reservoir import PRCPredictor
+
+
+def _series(n, seed, gain):
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) * 0.01
+    z = 1.0 + 0.4 * np.sin(2 * np.pi * 0.1 * t) + 0.3 * np.sin(2 * np.pi * 0.37 * t)
+    vz = np.gradient(z, 0.01)
+    f = 32.4 + rng.normal(0, 0.3, n)
+    U = np.column_stack([vz, f, z])
+    y = gain * np.exp(-z / 0.4) + 0.05 * rng.normal(size=n)  # a ground-effect-like residual
+    return U, y
+
+
+def _feed(mgr, pred, U, y, t0=0.0):
+    pred.reset()
+    for k in range(len(U)):
+        r = pred.features_one(U[k])
+        target = y[k - 1] if k >= 2 else np.nan  # residual_N[k-1] is known at tick k
+        mgr.on_tick(t0 + k * 0.01, r, target)
+
+
+def _wait(mgr, n_events, timeout_s=10):
+    deadline = time.monotonic() + timeout_s
+    while len(mgr.events) < n_events and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert len(mgr.events) >= n_events, "the refit did not happen"
+
+
+def test_refit_replaces_a_wrong_readout_and_keeps_a_good_one(tmp_path):
+    U, y = _series(3000, 0, gain=3.0)
+    pred = PRCPredictor(seed=0)
+    pred.fit(U, np.roll(y, -1))  # a good readout for this environment
+    U2, y2 = _series(3000, 1, gain=-3.0)  # the environment changed: residual flips sign
+    mgr = RefitManager(pred, period_s=10.0, state_dir=tmp_path)
+    _feed(mgr, pred, U2[:1005], y2[:1005])
+    _wait(mgr, 1)
+    ev = mgr.events[0]
+    assert ev.outcome is RefitOutcome.ACCEPTED and ev.rmse_new_N < 0.5 * ev.rmse_old_N
+    assert mgr.version == 2 and (tmp_path / "readout.npz").exists()
+    # a deliberately worse candidate: the window's training part comes from
+    # the old environment, its held-out part from the current one, which the
+    # flying readout already fits: the candidate must be rejected
+    good = pred.readout
+    mgr2 = RefitManager(pred, period_s=10.0)
+    Ua, ya = _series(805, 7, gain=3.0)
+    Ub, yb = _series(200, 8, gain=-3.0)
+    _feed(mgr2, pred, np.vstack([Ua, Ub]), np.concatenate([ya, yb]), t0=100.0)
+    _wait(mgr2, 1)
+    ev2 = mgr2.events[0]
+    assert ev2.outcome is RefitOutcome.REJECTED, ev2
+    assert ev2.rmse_new_N > ev2.rmse_old_N
+    assert pred.readout is good and mgr2.version == 1  # unchanged
+    mgr.close()
+    mgr2.close()
+
+
+def test_refit_needs_a_reservoir_predictor():
+    from companion.predictors import ZeroPredictor
+
+    with pytest.raises(TypeError, match="reservoir predictor"):
+        RefitManager(ZeroPredictor())

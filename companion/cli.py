@@ -68,7 +68,33 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--dataset", type=Path, default=None, help="where to record the flight (CSV)")
     r.add_argument("--mass", type=_positive, default=3.3, help="vehicle mass in kg (default 3.3, the P600)")
     r.add_argument("--seed", type=int, default=0)
+    dm = sub.add_parser("daemon", help="run as a service: configured from TOML, sd_notify, watchdog, logs")
+    dm.add_argument("--config", default=None,
+                    help="base config file (default /etc/prc-companion/companion.toml or $PRC_COMPANION_CONFIG); "
+                         "drop-ins from <file>.d/*.toml")
+    dm.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                    help="override one key (repeatable), e.g. --set link.endpoint=udpin:0.0.0.0:14540")
+    dm.add_argument("--check", action="store_true", help="load and validate the configuration, print it, exit")
     return ap
+
+
+def _cmd_daemon(args) -> int:
+    import json
+
+    from .config import ConfigError, load_config, parse_override
+
+    try:
+        overrides = dict(parse_override(s) for s in args.set)
+        cfg = load_config(args.config, overrides)
+    except ConfigError as exc:
+        print(f"companion: {exc}", file=sys.stderr)
+        return 2
+    if args.check:
+        print(json.dumps(cfg.to_dict(), indent=2, default=str))
+        return 0
+    from .daemon import run_daemon
+
+    return run_daemon(cfg)
 
 
 def _cmd_demo(args) -> int:
@@ -124,6 +150,8 @@ def main(argv: list[str] | None = None) -> int:
         return _cmd_demo(args)
     if args.cmd == "run":
         return _cmd_run(args)
+    if args.cmd == "daemon":
+        return _cmd_daemon(args)
     return 2
 
 

@@ -72,6 +72,7 @@ class FlightConfig:
     retry_s: float = 0.5
     max_retries: int = 10
     control_rate_hz: float = 100.0
+    connect_timeout_s: float = 10.0  # wait this long for PX4's heartbeat (inf: for ever)
 
 
 @dataclass
@@ -107,6 +108,7 @@ class Flight:
         self.phase = Phase.CONNECTING
         self.reason = ""
         self._stop = threading.Event()
+        self._abort_reason = ""
         self._rows: list[dict] = []
         self._pending: dict | None = None
         self.ff: Feedforward | None = None
@@ -133,6 +135,10 @@ class Flight:
         """Ask for a landing (from a signal handler or another thread)."""
         self._stop.set()
 
+    def abort(self, reason: str) -> None:
+        """Stop at once without landing: PX4 keeps (or fails safe to) its own mode."""
+        self._abort_reason = reason
+
     # ----- phase bookkeeping -----
     def _enter(self, phase: Phase, t_s: float, why: str = "") -> None:
         log.info("[t=%.2f] %s%s", t_s, phase.value, f": {why}" if why else "")
@@ -153,7 +159,7 @@ class Flight:
     # ----- main loop -----
     def run(self, timeout_s: float | None = None) -> FlightResult:
         link, cfg = self.link, self.cfg
-        link.wait_heartbeat()
+        link.wait_heartbeat(cfg.connect_timeout_s)
         link.request_control_streams(cfg.control_rate_hz)
         hover = cfg.hover_thrust_norm
         if hover is None:
@@ -180,6 +186,9 @@ class Flight:
         wall0 = time.monotonic()
         try:
             while self.phase not in (Phase.DONE, Phase.ABORTED):
+                if self._abort_reason:
+                    self._enter(Phase.ABORTED, link.state.t_s, self._abort_reason)
+                    break
                 if timeout_s is not None and time.monotonic() - wall0 > timeout_s:
                     self._enter(Phase.ABORTED, link.state.t_s, f"no completion within {timeout_s:g} s of wall clock")
                     break

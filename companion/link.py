@@ -14,11 +14,19 @@ from __future__ import annotations
 
 import logging
 import math
+import struct
 import time
 from dataclasses import dataclass, field
 
+import os
+
 import numpy as np
-from pymavlink import mavutil
+
+# PX4 speaks MAVLink 2 (and signing needs it): make pymavlink's mavutil use
+# the v2 dialects; it reads this variable when a connection is made.
+os.environ.setdefault("MAVLINK20", "1")
+
+from pymavlink import mavutil  # noqa: E402
 
 log = logging.getLogger("companion.link")
 
@@ -100,6 +108,7 @@ class VehicleLink:
         target_system: int | None = None,
         baud: int = 921600,
         signing_key: bytes | None = None,
+        allow_unsigned: bool = False,
         tlog_path: str | None = None,
     ):
         self.endpoint = endpoint
@@ -110,11 +119,18 @@ class VehicleLink:
             )
         except Exception as exc:
             raise ConnectionError(f"cannot open MAVLink endpoint {endpoint!r}: {exc}") from None
+        self._tlog_flushed = time.monotonic()
+        self._tlog = None
         if tlog_path:
-            self.conn.setup_logfile(tlog_path, mode="wb")
+            # a .tlog as pymavlink's tools read it: both directions, wall-clock
+            # stamped (written here: mavutil's UDP class logs nothing itself)
+            self._tlog = open(tlog_path, "wb")
+            self.conn.mav.set_send_callback(self._log)
         self.conn.mav.robust_parsing = True
         if signing_key is not None:
-            self.conn.setup_signing(signing_key, sign_outgoing=True, allow_unsigned_callback=lambda *a: False)
+            # MAVLink 2 signing: sign what we send; refuse unsigned input unless allowed
+            self.conn.setup_signing(signing_key, sign_outgoing=True,
+                                    allow_unsigned_callback=lambda *a: allow_unsigned)
         self.target_system = target_system
         self.target_component = 1
         self.state = VehicleState()
@@ -122,12 +138,26 @@ class VehicleLink:
         self.acks: dict[int, int] = {}
         self.last_rx_wall = math.nan
         self.params: dict[str, float] = {}
+        self.on_poll = None  # called on every receive poll (the daemon's watchdog ping)
+
+    def _log(self, msg) -> None:
+        if self._tlog is not None:
+            self._tlog.write(struct.pack(">Q", int(time.time() * 1e6)) + msg.get_msgbuf())
+
+    def _flush_tlog(self) -> None:
+        f = self._tlog
+        if f is not None and time.monotonic() - self._tlog_flushed >= 1.0:
+            f.flush()  # kill -9 loses at most about a second
+            self._tlog_flushed = time.monotonic()
 
     # ----- receive -----
     def recv(self, timeout_s: float = 0.1):
         """Next valid message from our autopilot, or None on timeout."""
         deadline = time.monotonic() + timeout_s
         while True:
+            if self.on_poll is not None:
+                self.on_poll()
+            self._flush_tlog()
             try:
                 msg = self.conn.recv_match(blocking=True, timeout=max(deadline - time.monotonic(), 0.0))
             except Exception as exc:  # pymavlink can raise on malformed frames
@@ -140,6 +170,8 @@ class VehicleLink:
             if msg is None:
                 return None
             t = msg.get_type()
+            if t != "BAD_DATA":
+                self._log(msg)
             if t == "BAD_DATA":
                 self.stats.rx_bad += 1
                 if self.stats.rx_bad <= 5 or self.stats.rx_bad % 1000 == 0:
@@ -318,6 +350,9 @@ class VehicleLink:
         self.command(M.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
 
     def close(self) -> None:
+        if self._tlog is not None:
+            self._tlog.close()
+            self._tlog = None
         try:
             self.conn.close()
         except Exception:

@@ -24,8 +24,11 @@ def notify(*fields: str, env=os.environ) -> bool:
         return False
     if addr[0] == "@":  # abstract namespace socket
         addr = "\0" + addr[1:]
-    with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC) as sock:
-        sock.sendto("\n".join(fields).encode(), addr)
+    try:
+        with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC) as sock:
+            sock.sendto("\n".join(fields).encode(), addr)
+    except OSError:  # systemd went away: never let a notification stop the flight
+        return False
     return True
 
 

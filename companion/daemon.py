@@ -1,0 +1,109 @@
+"""``companion daemon``: the flight loop as a systemd service.
+
+Configured from TOML (:mod:`companion.config`), it opens the link, tells
+systemd READY=1, pings the watchdog from the receive loop itself (so a
+stalled loop is caught), records every tick (dataset CSV, flushed every
+0.1 s and fsync'ed every second) and the raw MAVLink stream (``.tlog``) in
+the log directory, and on SIGTERM does what ``[shutdown] on_sigterm`` says
+(land by default), flushes and exits 0.
+"""
+from __future__ import annotations
+
+import logging
+import signal
+import time
+from pathlib import Path
+
+from . import sdnotify
+from .config import Config
+from .flight import Flight, FlightConfig, Phase
+from .link import VehicleLink
+from .predictors import make_predictor
+from .refit import RefitManager
+from .trajectory import make_trajectory
+
+log = logging.getLogger("companion.daemon")
+
+
+class Watchdog:
+    """Rate-limited WATCHDOG=1 at half the interval systemd asked for."""
+
+    def __init__(self):
+        iv = sdnotify.watchdog_interval_s()
+        self.period_s = iv / 2 if iv else None
+        self._last = 0.0
+
+    def ping(self) -> None:
+        if self.period_s is None:
+            return
+        now = time.monotonic()
+        if now - self._last >= self.period_s:
+            self._last = now
+            sdnotify.watchdog_ping()
+
+
+def run_daemon(cfg: Config) -> int:
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    log_dir = Path(cfg.logging.log_dir)
+    try:
+        log_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        log.error("cannot create the log directory %s: %s", log_dir, exc)
+        return 1
+    wd = Watchdog()
+    link = VehicleLink(
+        cfg.link.endpoint,
+        source_system=cfg.link.source_system,
+        source_component=cfg.link.source_component,
+        target_system=cfg.link.target_system or None,
+        baud=cfg.link.baud,
+        signing_key=cfg.link.signing_key,
+        allow_unsigned=not cfg.link.require_signing,
+        tlog_path=str(log_dir / f"companion-{stamp}.tlog") if cfg.logging.tlog else None,
+    )
+    link.on_poll = wd.ping
+    pred = make_predictor(cfg.predictor.name, cfg.predictor.model_path or None)
+    refit = None
+    if cfg.refit.enabled and hasattr(pred, "new_readout") and pred.readout is not None:
+        refit = RefitManager(pred, period_s=cfg.refit.period_s, holdout_fraction=cfg.refit.holdout_fraction,
+                             alpha=cfg.refit.alpha, state_dir=cfg.logging.state_dir)
+    duration = cfg.trajectory.duration_s or 24 * 3600.0
+    traj = make_trajectory(cfg.trajectory.name, cfg.trajectory.band_min_m, cfg.trajectory.band_max_m, duration)
+    fcfg = FlightConfig(
+        mass_kg=cfg.vehicle.mass_kg,
+        hover_thrust_norm=cfg.vehicle.hover_thrust or None,
+        feedforward=cfg.feedforward.enabled,
+        ff_max_fraction=cfg.feedforward.max_fraction_of_weight,
+        ff_rate_limit_m_s3=cfg.feedforward.rate_limit_m_s3,
+        stale_s=cfg.link.stale_s,
+        residual_method=cfg.predictor.residual_method,
+        connect_timeout_s=float("inf"),  # a daemon waits for the vehicle to power up
+    )
+    dataset = log_dir / f"companion-{stamp}.csv"
+    flight = Flight(link, traj, pred, fcfg, dataset_path=dataset, meta={"config_files": [str(p) for p in cfg.files]},
+                    refit=refit)
+    action = cfg.shutdown.on_sigterm
+
+    def on_term(signum, frame):
+        log.info("signal %d: %s", signum, action)
+        sdnotify.stopping()
+        if action == "land":
+            flight.stop()
+        else:
+            if action == "hold" and link.target_system is not None:
+                link.command(176, 1, 4, 3)  # DO_SET_MODE AUTO.LOITER (Hold)
+            flight.abort(f"stopped by signal {signum}: {action}")
+
+    signal.signal(signal.SIGTERM, on_term)
+    signal.signal(signal.SIGINT, on_term)
+    sdnotify.ready(f"link {cfg.link.endpoint}, predictor {pred.name}")
+    try:
+        res = flight.run()
+    except TimeoutError as exc:
+        log.error("%s", exc)
+        return 1
+    finally:
+        link.close()
+    log.info("%s%s; %d ticks; dataset %s", res.phase.value, f": {res.reason}" if res.reason else "", res.ticks, dataset)
+    stopped = res.reason.startswith(("stopped by signal", "stop requested"))
+    return 0 if res.phase is Phase.DONE or stopped else 1

@@ -45,8 +45,8 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--predictor", default="prc", choices=PREDICTORS,
                    help="feedforward source for the second flight (default prc; oracle = flowsim's truth, evaluation only)")
     d.add_argument("--seed", type=int, default=0)
-    d.add_argument("--refit", action="store_true",
-                   help="refit the readout every 10 s in flight 2 (experimental: see the README's known limits)")
+    d.add_argument("--no-refit", action="store_true",
+                   help="keep the readout fitted on flight 1 (default: refit it every 10 s of flight 2)")
     d.add_argument("--out", type=Path, default=Path("demo-out"), help="where datasets and logs go (default ./demo-out)")
     d.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     d.add_argument("--plot", action="store_true",
@@ -101,7 +101,7 @@ def _cmd_demo(args) -> int:
     from .demo import print_result, run_demo
 
     res = run_demo(args.scene, args.duration, args.predictor, args.seed, args.out, args.trajectory, quiet=args.json,
-                   refit=args.refit)
+                   refit=not args.no_refit)
     from .plots import have_matplotlib, plot_demo
 
     if args.plot or have_matplotlib():

@@ -14,7 +14,9 @@ import sys
 import time
 from pathlib import Path
 
-from reservoir.dataset import read as read_dataset
+import numpy as np
+
+from reservoir.dataset import read as read_dataset, training_pairs
 
 from .flight import Flight, FlightConfig, Phase
 from .link import VehicleLink
@@ -28,7 +30,8 @@ log = logging.getLogger("companion.demo")
 
 
 def fly_once(scene: str, duration_s: float, predictor, ff: bool, out_dir: Path, label: str, seed: int,
-             trajectory: str = "multisine", predictor_name: str = "none", progress=None, refit: bool = False) -> dict:
+             trajectory: str = "multisine", predictor_name: str = "none", progress=None, refit: bool = False,
+             seed_data=None) -> dict:
     z_lo, z_hi = band_above_home(scene)
     out_dir.mkdir(parents=True, exist_ok=True)
     sim_log = out_dir / f"flowsim-{label}"
@@ -42,7 +45,11 @@ def fly_once(scene: str, duration_s: float, predictor, ff: bool, out_dir: Path, 
     with fs:
         link = VehicleLink(fs.endpoint)
         try:
-            manager = RefitManager(predictor, state_dir=out_dir / f"state-{label}") if refit else None
+            manager = None
+            if refit:
+                manager = RefitManager(predictor, state_dir=out_dir / f"state-{label}")
+                if seed_data is not None:
+                    manager.seed(*seed_data)
             flight = Flight(link, traj, predictor, FlightConfig(feedforward=ff), dataset_path=dataset,
                             meta={"scene": scene, "trajectory": trajectory, "label": label, "seed": seed},
                             on_tick=progress, refit=manager)
@@ -67,7 +74,7 @@ def fly_once(scene: str, duration_s: float, predictor, ff: bool, out_dir: Path, 
 
 def run_demo(scene: str = "confined", duration_s: float = 60.0, predictor: str = "prc", seed: int = 0,
              out_dir: str | Path = "demo-out", trajectory: str = "multisine", quiet: bool = False,
-             refit: bool = False) -> dict:
+             refit: bool = True) -> dict:
     out = Path(out_dir)
 
     def progress_factory(label):
@@ -92,6 +99,7 @@ def run_demo(scene: str = "confined", duration_s: float = 60.0, predictor: str =
                     progress=progress_factory("no-ff"))
     say(f"  altitude RMSE {base['rmse_m'] * 100:.2f} cm ({base['wall_s']:.1f} s wall)")
     fit_info = {}
+    seed_data = None
     if predictor in ("none", "oracle"):
         pred_obj = make_predictor(predictor) if predictor == "none" else None
     else:
@@ -101,10 +109,14 @@ def run_demo(scene: str = "confined", duration_s: float = 60.0, predictor: str =
         t0 = time.perf_counter()
         pred_obj.fit_dataset(ds, horizon=1)
         fit_info = {"fit_s": time.perf_counter() - t0}
+        if refit and hasattr(pred_obj, "collect_features"):
+            U, y, _ = training_pairs(ds, 1)
+            ok = np.all(np.isfinite(U), axis=1)
+            seed_data = (pred_obj.collect_features(U[ok]), y[ok])
     say(f"flight 2/2: same trajectory, feedforward from {predictor}")
     refit = refit and hasattr(pred_obj, "new_readout")
     ff = fly_once(scene, duration_s, pred_obj, True, out, "ff", seed, trajectory, predictor_name=predictor,
-                  progress=progress_factory("ff"), refit=refit)
+                  progress=progress_factory("ff"), refit=refit, seed_data=seed_data)
     say(f"  altitude RMSE {ff['rmse_m'] * 100:.2f} cm ({ff['wall_s']:.1f} s wall)")
     reduction = 1.0 - ff["rmse_m"] / base["rmse_m"] if base["rmse_m"] > 0 else math.nan
     return {

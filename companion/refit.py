@@ -2,11 +2,18 @@
 
 The 100 Hz tick only appends one (features, target) row to a window buffer
 (the features of tick ``k`` pair with ``residual_N[k+1]``, known two ticks
-later). When a window closes, a background thread fits a new ridge readout
-on its first part, scores it and the readout flying on the held-out last
-part, and swaps the new one in only if it is not worse; the swap replaces
-the readout's weights as one tuple, so the tick never sees half a readout.
-Accepted readouts can be persisted (atomic ``.npz``) to a state directory.
+later). When a window closes, a background thread adds its first part to
+the readout's sufficient statistics (XᵀX, Xᵀy, sums), after an exponential
+forgetting of what came before (time constant ``forget_s``), solves (alpha
+by generalised cross-validation unless fixed), scores the candidate and the
+readout flying on the window's held-out last part, and swaps the candidate
+in only if it is not worse; the swap replaces the readout's weights as one
+tuple, so the tick never sees half a readout. The held-out rows join the
+statistics afterwards. Accepted readouts can be persisted (atomic ``.npz``).
+
+Fitting each 10 s window alone (1000 rows for 200 features) overfits: in
+closed loop such a readout once drove a flight into the floor. Keeping the
+older data, discounted, is what makes the refit safe.
 """
 from __future__ import annotations
 
@@ -48,14 +55,23 @@ class RefitEvent:
 
 class RefitManager:
     def __init__(self, predictor, period_s: float = 10.0, holdout_fraction: float = 0.2,
-                 alpha: float | None = None, state_dir: str | Path | None = None,
-                 control_dt_s: float = 0.01, min_samples: int = 200):
+                 alpha: float | str | None = "gcv", state_dir: str | Path | None = None,
+                 control_dt_s: float = 0.01, min_samples: int = 200, forget_s: float = 60.0,
+                 max_abs_target_N: float = 0.5 * 3.3 * 9.80665):
         if period_s <= 0 or not 0 < holdout_fraction < 0.5:
             raise ValueError("refit period must be > 0 s and the holdout fraction in (0, 0.5)")
         for attr in ("features_one", "predict_features", "new_readout", "set_readout"):
             if not hasattr(predictor, attr):
                 raise TypeError(f"in-flight refit needs a reservoir predictor (prc); {predictor.name!r} has no {attr}()")
+        if forget_s <= 0:
+            raise ValueError("the forgetting time constant must be > 0 s")
         self.pred = predictor
+        # a target beyond this is no aerodynamic residual (floor contact, a
+        # telemetry glitch): it would swamp the statistics, so it is left out
+        self.max_abs_target_N = max_abs_target_N
+        self.outliers = 0
+        self.forget = math.exp(-period_s / forget_s)
+        self._acc = predictor.new_readout(alpha)  # the statistics every refit solves from
         self.period_s = period_s
         self.holdout_fraction = holdout_fraction
         self.alpha = alpha
@@ -75,12 +91,21 @@ class RefitManager:
         self._thread = threading.Thread(target=self._worker, name="refit", daemon=True)
         self._thread.start()
 
+    def seed(self, features: np.ndarray, targets: np.ndarray) -> None:
+        """Start the statistics from earlier data (e.g. the initial fit's)."""
+        keep = np.isfinite(targets) & (np.abs(targets) <= self.max_abs_target_N) & np.all(np.isfinite(features), axis=1)
+        if keep.any():
+            self._acc.partial_fit(features[keep], targets[keep])
+
     # ----- the tick's side (must stay cheap) -----
     def on_tick(self, t_s: float, features: np.ndarray, target_for_two_ticks_ago: float) -> None:
         """Record this tick's features; pair the target that just became known
         (``residual_N[k-1]``) with the features of tick ``k-2``."""
         if math.isnan(self._t0):
             self._t0 = t_s
+        if math.isfinite(target_for_two_ticks_ago) and abs(target_for_two_ticks_ago) > self.max_abs_target_N:
+            self.outliers += 1
+            target_for_two_ticks_ago = math.nan
         if len(self._recent) == 2 and math.isfinite(target_for_two_ticks_ago) and self._n < self._cap:
             r_old = self._recent[0]
             if self._X is None:
@@ -115,33 +140,36 @@ class RefitManager:
         n_hold = max(int(round(n * self.holdout_fraction)), 1)
         n_train = n - n_hold
         old = self.pred.readout
+        acc = self._acc
         if n_train < self.min_samples:
             self._record(t_s, RefitOutcome.TOO_FEW, n_train, n_hold, math.nan, math.nan, 0.0)
             return
         t0 = time.perf_counter()
         try:
-            ridge = self.pred.new_readout(self.alpha)
-            ridge.fit(X[:n_train], y[:n_train])
+            acc.decay(self.forget)
+            acc.partial_fit(X[:n_train], y[:n_train])
+            acc.solve()
         except Exception as exc:  # a singular window must not end the flight
             log.warning("refit failed: %s", exc)
             self._record(t_s, RefitOutcome.FAILED, n_train, n_hold, math.nan, math.nan, 0.0)
             return
         solve_ms = (time.perf_counter() - t0) * 1e3
         Xh, yh = X[n_train:], y[n_train:]
-        rmse_new = float(np.sqrt(np.mean((ridge.predict(Xh).reshape(-1) - yh) ** 2)))
+        rmse_new = float(np.sqrt(np.mean((acc.predict(Xh).reshape(-1) - yh) ** 2)))
         rmse_old = float(np.sqrt(np.mean((old.predict(Xh).reshape(-1) - yh) ** 2))) if old is not None else math.inf
         if rmse_new <= rmse_old:
-            self.pred.set_readout(ridge)
+            self.pred.set_readout(acc)  # copies the weights: acc keeps accumulating
             self.version += 1
             if self.state_dir is not None:
                 try:
                     self.state_dir.mkdir(parents=True, exist_ok=True)
-                    ridge.save(self.state_dir / "readout.npz")
+                    self.pred.readout.save(self.state_dir / "readout.npz")
                 except OSError as exc:
                     log.warning("could not persist the readout: %s", exc)
             outcome = RefitOutcome.ACCEPTED
         else:
             outcome = RefitOutcome.REJECTED
+        acc.partial_fit(Xh, yh)  # the held-out rows count from the next refit on
         self._record(t_s, outcome, n_train, n_hold, rmse_new, rmse_old, solve_ms)
 
     def _record(self, t_s, outcome, n_train, n_hold, new, old, ms) -> None:

@@ -162,6 +162,19 @@ class Ridge:
 
     BATCH = 32
 
+    def decay(self, factor: float) -> "Ridge":
+        """Exponential forgetting: scale every accumulated sample's weight by
+        ``factor`` (0 < factor <= 1), so that older samples count less in the
+        next :meth:`solve` (a refit that adapts but keeps what it learnt)."""
+        if not 0.0 < factor <= 1.0:
+            raise ValueError(f"decay factor must be in (0, 1], got {factor}")
+        self._flush()
+        if self._sxx is not None:
+            for a in (self._sxx, self._sx, self._sxy, self._sy, self._syy):
+                a *= factor
+            self.n_seen *= factor
+        return self
+
     def _add(self, X, y, w):
         from scipy.linalg import blas
 

@@ -5,7 +5,9 @@ systemd READY=1, pings the watchdog from the receive loop itself (so a
 stalled loop is caught), records every tick (dataset CSV, flushed every
 0.1 s and fsync'ed every second) and the raw MAVLink stream (``.tlog``) in
 the log directory, and on SIGTERM does what ``[shutdown] on_sigterm`` says
-(land by default), flushes and exits 0.
+(land by default), flushes and exits 0. Accepted refits are persisted to the
+state directory (``readout.npz``) and reloaded on start and on SIGHUP; a
+corrupt or mismatched file is refused and the readout flying is kept.
 """
 from __future__ import annotations
 
@@ -42,6 +44,22 @@ class Watchdog:
             sdnotify.watchdog_ping()
 
 
+def reload_readout(pred, readout_file: Path, why: str) -> bool:
+    """Swap in the last accepted readout from the state directory, if it fits
+    the reservoir; a corrupt or mismatched file is refused and logged."""
+    if not hasattr(pred, "set_readout") or not readout_file.exists():
+        return False
+    from reservoir import Ridge
+
+    try:
+        pred.set_readout(Ridge.load(readout_file))
+    except (OSError, ValueError) as exc:
+        log.warning("%s: refused %s (%s); keeping the readout flying", why, readout_file, exc)
+        return False
+    log.info("%s: readout reloaded from %s", why, readout_file)
+    return True
+
+
 def run_daemon(cfg: Config) -> int:
     stamp = time.strftime("%Y%m%d-%H%M%S")
     log_dir = Path(cfg.logging.log_dir)
@@ -62,7 +80,15 @@ def run_daemon(cfg: Config) -> int:
         tlog_path=str(log_dir / f"companion-{stamp}.tlog") if cfg.logging.tlog else None,
     )
     link.on_poll = wd.ping
-    pred = make_predictor(cfg.predictor.name, cfg.predictor.model_path or None)
+    try:
+        pred = make_predictor(cfg.predictor.name, cfg.predictor.model_path or None)
+    except (OSError, ValueError) as exc:  # a corrupt or mismatched model file: refuse to start
+        log.error("cannot load the model %s: %s", cfg.predictor.model_path, exc)
+        link.close()
+        return 1
+    readout_file = Path(cfg.logging.state_dir) / "readout.npz"
+
+    reload_readout(pred, readout_file, "start")
     refit = None
     if cfg.refit.enabled and hasattr(pred, "new_readout") and pred.readout is not None:
         refit = RefitManager(pred, period_s=cfg.refit.period_s, holdout_fraction=cfg.refit.holdout_fraction,
@@ -96,6 +122,7 @@ def run_daemon(cfg: Config) -> int:
 
     signal.signal(signal.SIGTERM, on_term)
     signal.signal(signal.SIGINT, on_term)
+    signal.signal(signal.SIGHUP, lambda signum, frame: reload_readout(pred, readout_file, "SIGHUP"))
     sdnotify.ready(f"link {cfg.link.endpoint}, predictor {pred.name}")
     try:
         res = flight.run()

@@ -70,3 +70,30 @@ def test_refit_needs_a_reservoir_predictor():
 
     with pytest.raises(TypeError, match="reservoir predictor"):
         RefitManager(ZeroPredictor())
+
+
+def test_restart_reloads_the_last_accepted_readout_and_refuses_bad_files(tmp_path):
+    from companion.daemon import reload_readout
+
+    U, y = _series(3000, 0, gain=3.0)
+    pred = PRCPredictor(seed=0).fit(U, np.roll(y, -1))
+    U2, y2 = _series(1100, 1, gain=-3.0)
+    mgr = RefitManager(pred, period_s=10.0, state_dir=tmp_path)
+    _feed(mgr, pred, U2, y2)
+    _wait(mgr, 1)
+    mgr.close()
+    accepted = pred.readout
+    path = tmp_path / "readout.npz"
+    # a restarted daemon: the model file's readout, then the state directory's
+    fresh = PRCPredictor(seed=0).fit(U, np.roll(y, -1))
+    assert reload_readout(fresh, path, "start")
+    r = fresh.features_one(U2[0])
+    assert fresh.predict_features(r) == pytest.approx(accepted.predict_one(r))
+    # corrupt: refused, the readout flying stays
+    flying = fresh.readout
+    path.write_bytes(b"not an npz at all")
+    assert not reload_readout(fresh, path, "SIGHUP") and fresh.readout is flying
+    # another reservoir's readout (other seed, other masks): refused
+    other = PRCPredictor(seed=1).fit(U, np.roll(y, -1))
+    other.readout.save(path)
+    assert not reload_readout(fresh, path, "SIGHUP") and fresh.readout is flying

@@ -118,12 +118,13 @@ def _select(ds: Dataset, keep: np.ndarray) -> Dataset:
     idx = np.flatnonzero(keep)
     cols = {k: v[idx].copy() for k, v in ds.columns.items()}
     if len(idx):
-        starts = np.ones(len(idx), dtype=bool)
+        starts = np.ones(len(idx), dtype=bool)  # a removed row just before
+        starts[0] = idx[0] != 0
         starts[1:] = np.diff(idx) != 1
         cols[TARGET_COLUMN][starts] = np.nan
     meta = dict(ds.meta)
     meta["rows_dropped"] = int(len(keep) - len(idx)) + int(meta.get("rows_dropped", 0))
-    meta["segments"] = int(np.count_nonzero(starts)) if len(idx) else 0
+    meta["segments"] = int(np.count_nonzero(starts) + (idx[0] == 0)) if len(idx) else 0
     return Dataset(cols, meta)
 
 
@@ -631,6 +632,8 @@ def retrain(
         "rmse_train_N": float(np.sqrt(np.mean((yt - pt) ** 2))),
         "nrmse_last_known": _nrmse(yv[okl], lv[okl]) if okl.sum() > 1 else math.nan,
         "target_std_validate_N": float(np.std(yv)),
+        # NRMSE 1 is what predicting the validation mean scores
+        "better_than_mean": bool(_nrmse(yv, pv) < 1.0),
         "fit_s": fit_s,
         "source_kinds": sorted({s["kind"] for s in dataset.meta.get("sources", [])}),
         "sources": dataset.meta.get("sources", []),
@@ -708,6 +711,10 @@ def main(argv: Sequence[str] | None = None) -> int:
               f"{rep['n_validate']} validated: NRMSE {rep['nrmse']:.3f} (RMSE {rep['rmse_N']:.3f} N; "
               f"last known residual: NRMSE {rep['nrmse_last_known']:.3f})")
         print(f"model written to {rep['model']} ({rep['saved_fit']} rows)")
+    if not rep["better_than_mean"]:
+        print(f"companion retrain: warning: validation NRMSE {rep['nrmse']:.3g} >= 1, no better than "
+              f"predicting the mean; do not fly this readout (more or more varied data, or a larger --alpha)",
+              file=sys.stderr)
     return 0
 
 

@@ -104,6 +104,8 @@ def run_daemon(cfg: Config) -> int:
         stale_s=cfg.link.stale_s,
         residual_method=cfg.predictor.residual_method,
         connect_timeout_s=float("inf"),  # a daemon waits for the vehicle to power up
+        dataset_rotate_mb=cfg.logging.rotate_mb,
+        min_free_mb=cfg.logging.min_free_mb,
     )
     dataset = log_dir / f"companion-{stamp}.csv"
     flight = Flight(link, traj, pred, fcfg, dataset_path=dataset, meta={"config_files": [str(p) for p in cfg.files]},

@@ -18,6 +18,7 @@ import collections
 import enum
 import logging
 import math
+import os
 import threading
 import time
 from dataclasses import dataclass, field
@@ -37,6 +38,11 @@ from .trajectory import Ramp, Trajectory
 log = logging.getLogger("companion.flight")
 
 DATASET_COLUMNS = tuple(COLUMNS) + ("tracking", "t_traj_s", "phase")
+
+
+def free_space_mb(path) -> float:
+    st = os.statvfs(path)
+    return st.f_bavail * st.f_frsize / 1e6
 
 
 class Phase(enum.Enum):
@@ -73,6 +79,8 @@ class FlightConfig:
     max_retries: int = 10
     control_rate_hz: float = 100.0
     connect_timeout_s: float = 10.0  # wait this long for PX4's heartbeat (inf: for ever)
+    dataset_rotate_mb: float = 0.0  # start a new dataset file past this size (0: never)
+    min_free_mb: float = 0.0  # stop recording (not flying) when the disk has less free
 
 
 @dataclass
@@ -114,6 +122,8 @@ class Flight:
         self.ff: Feedforward | None = None
         self.est: ResidualEstimator | None = None
         self.writer: DatasetWriter | None = None
+        self.dataset_files: list[Path] = []
+        self._part = 0
         self._t_phase = math.nan
         self._tries = 0
         self._t_last_try = -math.inf
@@ -180,8 +190,9 @@ class Flight:
             "control_dt_s": 1.0 / cfg.control_rate_hz,
         }
         meta.update(self.meta)
+        self._meta = meta
         if self.dataset_path is not None:
-            self.writer = DatasetWriter(self.dataset_path, meta=meta, columns=DATASET_COLUMNS)
+            self._open_writer()
         self.pred.reset()
         wall0 = time.monotonic()
         try:
@@ -266,6 +277,8 @@ class Flight:
             if self.writer is not None:
                 self.writer.write(self._pending)
             self._pending = None
+        if self.ticks % 100 == 0 and self.dataset_path is not None:
+            self._check_storage()
 
         # ---- the sequence ----
         if self.phase is Phase.CONNECTING:
@@ -385,6 +398,32 @@ class Flight:
         }
         if self.on_tick is not None:
             self.on_tick(self, sample, pred, a_ff)
+
+    def _check_storage(self) -> None:
+        """Once a second: rotate the dataset past its size limit; pause the
+        recording (dataset and tlog) below the free-space floor, resume above."""
+        cfg = self.cfg
+        free_mb = free_space_mb(self.dataset_path.parent)
+        low = cfg.min_free_mb > 0 and free_mb < cfg.min_free_mb
+        if low and self.writer is not None:
+            log.warning("only %.0f MB free (floor %.0f MB): recording paused, flight goes on", free_mb, cfg.min_free_mb)
+            self.writer.close()
+            self.writer = None
+            self.link.pause_tlog(True)
+        elif not low and self.writer is None:
+            self._open_writer()
+            self.link.pause_tlog(False)
+        elif self.writer is not None and cfg.dataset_rotate_mb > 0:
+            if self.writer.path.stat().st_size > cfg.dataset_rotate_mb * 1e6:
+                self.writer.close()
+                self._open_writer()
+
+    def _open_writer(self) -> None:
+        """The next dataset file: the configured path, then ``stem.1.csv``, ..."""
+        p = self.dataset_path if self._part == 0 else self.dataset_path.with_suffix(f".{self._part}.csv")
+        self._part += 1
+        self.writer = DatasetWriter(p, meta=self._meta, columns=DATASET_COLUMNS)
+        self.dataset_files.append(p)
 
     def _flush(self, final: bool = False) -> None:
         if final and self._pending is not None:

@@ -121,6 +121,7 @@ class VehicleLink:
             raise ConnectionError(f"cannot open MAVLink endpoint {endpoint!r}: {exc}") from None
         self._tlog_flushed = time.monotonic()
         self._tlog = None
+        self._tlog_paused = False
         if tlog_path:
             # a .tlog as pymavlink's tools read it: both directions, wall-clock
             # stamped (written here: mavutil's UDP class logs nothing itself)
@@ -140,8 +141,14 @@ class VehicleLink:
         self.params: dict[str, float] = {}
         self.on_poll = None  # called on every receive poll (the daemon's watchdog ping)
 
+    def pause_tlog(self, paused: bool) -> None:
+        """Stop (or resume) writing the .tlog, e.g. below the disk-space floor."""
+        self._tlog_paused = paused
+        if paused and self._tlog is not None:
+            self._tlog.flush()
+
     def _log(self, msg) -> None:
-        if self._tlog is not None:
+        if self._tlog is not None and not self._tlog_paused:
             self._tlog.write(struct.pack(">Q", int(time.time() * 1e6)) + msg.get_msgbuf())
 
     def _flush_tlog(self) -> None:

@@ -86,3 +86,35 @@ def test_offboard_sequence_and_timing(tmp_path):
     np.testing.assert_allclose(ff[ok], -pred[ok] / 3.3, atol=0.15)
     truth = read(fs.log_file())
     assert math.isclose(np.nanmedian(np.abs(truth["residual_true_N"][truth["armed"] == 1])), np.nanmedian(np.abs(pred[ok])), rel_tol=0.6)
+
+
+def test_dataset_rotation_and_disk_floor(tmp_path, monkeypatch):
+    import companion.flight as flight_mod
+
+    fs = FlowsimProcess("confined", lockstep=True, speed=0.0, seed=5, stderr_path=tmp_path / "fs.stderr")
+    lo, hi = band_above_home("confined")
+    free = {"mb": 1e6}
+    monkeypatch.setattr(flight_mod, "free_space_mb", lambda path: free["mb"])
+
+    def on_tick(f, sample, pred, a_ff):
+        # the disk "fills up" for two seconds of the flight
+        free["mb"] = 10.0 if 600 <= f.ticks < 800 else 1e6
+
+    with fs:
+        link = VehicleLink(fs.endpoint)
+        try:
+            fl = Flight(link, make_trajectory("multisine", lo, hi, 4.0), make_predictor("none"),
+                        FlightConfig(feedforward=False, dataset_rotate_mb=0.1, min_free_mb=50),
+                        dataset_path=tmp_path / "rot.csv", on_tick=on_tick)
+            res = fl.run(timeout_s=120)
+        finally:
+            link.close()
+    assert res.phase is Phase.DONE
+    files = fl.dataset_files
+    assert len(files) >= 3, files
+    parts = [read(p) for p in files]
+    assert all(len(p) > 0 for p in parts)
+    t = np.concatenate([p["t_s"] for p in parts])
+    assert np.all(np.diff(t) > 0)  # in order across the files
+    # about two seconds (the low-disk spell) are missing, the rest is there
+    assert 150 <= res.ticks - len(t) <= 260, (res.ticks, len(t))

@@ -126,13 +126,29 @@ def test_csv_round_trip_reproduces_a_readout(tmp_path):
     assert np.sqrt(np.mean((yhat[v] - y[v]) ** 2)) == pytest.approx(rep["rmse_N"], rel=1e-6)
 
 
+def test_companion_csv_keeps_the_flown_phases(tmp_path):
+    from companion.flight import DATASET_COLUMNS, PHASE_CODES, Phase
+
+    path = tmp_path / "companion.csv"
+    phases = [Phase.ARMING] * 50 + [Phase.CLIMBING] * 50 + [Phase.SETTLING] * 100 + [Phase.TRACKING] * 300 + [Phase.LANDING] * 50
+    with DatasetWriter(path, meta={"mass_kg": 3.3}, columns=DATASET_COLUMNS) as w:
+        for k, ph in enumerate(phases):
+            w.write({"t_s": 0.01 * k, "z_up_m": 1.0, "vz_up_m_s": 0.0, "thrust_up_N": 32.0, "thrust_fb_up_N": 31.0,
+                     "residual_N": float(k), "phase": PHASE_CODES[ph]})
+    ds = rt.from_csv(path)
+    assert len(ds) == 400
+    assert ds["t_s"][0] == pytest.approx(1.0)
+    assert math.isnan(ds["residual_N"][0]) and ds["residual_N"][1] == 101.0
+    assert np.all(ds.inputs[:, 1] == 31.0)  # the feedback's thrust is the input
+
+
 # ---------------------------------------------------------------- MAVLink tlog
 
 def _quat_roll(phi):
     return np.array([math.cos(phi / 2), math.sin(phi / 2), 0.0, 0.0])
 
 
-def _write_tlog(path, n=600, hover=0.45, m=3.3, with_param=True, only_position=False):
+def _write_tlog(path, n=600, hover=0.45, m=3.3, with_param=True, only_position=False, ground_ticks=0):
     """A tlog at 100 Hz: level-ish flight with a known residual force."""
     from pymavlink.dialects.v20 import common as mav2
 
@@ -162,6 +178,9 @@ def _write_tlog(path, n=600, hover=0.45, m=3.3, with_param=True, only_position=F
         put(mav, mav.local_position_ned_encode(ms, 0.0, 0.0, -z_up[k], 0.0, 0.0, -vz_up[k]), wall)
         if k % 10 == 0:
             put(other, other.local_position_ned_encode(ms, 5.0, 5.0, -9.0, 0.0, 0.0, 3.0), wall)
+        if ground_ticks and k % 10 == 0:  # EXTENDED_SYS_STATE at 10 Hz, no vehicle time
+            state = mav2.MAV_LANDED_STATE_ON_GROUND if k < ground_ticks else mav2.MAV_LANDED_STATE_IN_AIR
+            put(mav, mav.extended_sys_state_encode(0, state), wall)
         if only_position:
             continue
         q = _quat_roll(phi[k])
@@ -192,6 +211,16 @@ def test_tlog_reconstructs_the_residual(tmp_path, method):
     ok = np.isfinite(r)
     assert ok.sum() >= len(r) - 1
     np.testing.assert_allclose(r[ok], res_true[ok], atol=5e-3)
+
+
+def test_tlog_drops_rows_on_the_ground(tmp_path):
+    path = tmp_path / "ground.tlog"
+    res_true, *_ = _write_tlog(path, n=300, ground_ticks=100)
+    ds = rt.from_tlog(path)
+    assert len(ds) == 200
+    assert ds["t_s"][0] == pytest.approx(1.0)
+    assert math.isnan(ds["residual_N"][0])  # the row before it was cut
+    np.testing.assert_allclose(ds["residual_N"][1:-1], res_true[101:-1], atol=5e-3)
 
 
 def test_tlog_hover_thrust_default_and_override(tmp_path):

@@ -45,7 +45,6 @@ import numpy as np
 from reservoir.dataset import (
     COLUMNS,
     G_M_S2,
-    INPUT_COLUMNS,
     TARGET_COLUMN,
     Dataset,
     DatasetError,
@@ -179,6 +178,8 @@ def _r3_ned_frd(q: np.ndarray) -> np.ndarray:
 def _interp(t_grid: np.ndarray, t: np.ndarray, x: np.ndarray, max_gap_s: float) -> np.ndarray:
     """Linear interpolation onto ``t_grid``; NaN outside the samples or where
     the nearest sample is farther than ``max_gap_s``."""
+    if len(t) < 2:
+        return np.full(len(t_grid), np.nan)
     out = np.interp(t_grid, t, x, left=np.nan, right=np.nan)
     j = np.clip(np.searchsorted(t, t_grid), 1, len(t) - 1)
     near = np.minimum(np.abs(t_grid - t[j - 1]), np.abs(t[j] - t_grid))

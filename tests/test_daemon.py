@@ -90,3 +90,41 @@ state_dir = "{tmp_path / 'state'}"
             break
         types.add(m.get_type())
     assert {"HEARTBEAT", "LOCAL_POSITION_NED", "SET_POSITION_TARGET_LOCAL_NED"} <= types
+
+
+def test_kill_9_mid_flight_leaves_readable_logs(tmp_path):
+    fs = FlowsimProcess("confined", lockstep=False, speed=1.0, seed=8, stderr_path=tmp_path / "fs.stderr")
+    logs = tmp_path / "logs"
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(f'[link]\nendpoint = "{fs.endpoint}"\n[predictor]\nname = "none"\n[refit]\nenabled = false\n'
+                   f'[logging]\nlog_dir = "{logs}"\nstate_dir = "{tmp_path / "state"}"\n')
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    env.pop("NOTIFY_SOCKET", None)
+    with fs:
+        p = subprocess.Popen([sys.executable, "-m", "companion", "daemon", "--config", str(cfg)],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+        # wait until it is flying (its dataset has a few seconds), then kill it
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            csvs = list(logs.glob("companion-*.csv")) if logs.exists() else []
+            if csvs and csvs[0].stat().st_size > 150_000:
+                break
+            time.sleep(0.2)
+        t_kill = time.time()
+        p.kill()  # SIGKILL: no handler, no flush
+        p.wait(10)
+    d = read(next(logs.glob("companion-*.csv")))
+    # at 100 Hz for a few seconds of flight; at most about a second lost
+    assert len(d) > 300
+    from pymavlink import mavutil
+
+    mlog = mavutil.mavlink_connection(str(next(logs.glob("companion-*.tlog"))))
+    last = None
+    n = 0
+    while True:
+        m = mlog.recv_match()
+        if m is None:
+            break
+        n += 1
+        last = m._timestamp
+    assert n > 1000 and t_kill - last < 1.6, (n, t_kill - last)

@@ -2,6 +2,8 @@
 
     companion demo [--predictor prc] [--duration 60] [--json]
     companion run --connect udpin:0.0.0.0:14540 --predictor none --scene-band 0.3:2.2
+    companion daemon --config /etc/prc-companion/companion.toml
+    companion retrain LOG... --out MODEL.npz [--json]
 """
 from __future__ import annotations
 
@@ -68,6 +70,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--dataset", type=Path, default=None, help="where to record the flight (CSV)")
     r.add_argument("--mass", type=_positive, default=3.3, help="vehicle mass in kg (default 3.3, the P600)")
     r.add_argument("--seed", type=int, default=0)
+    rt = sub.add_parser("retrain", add_help=False,
+                        help="fit a readout from recorded logs (own CSV, MAVLink .tlog, PX4 .ulg); see 'companion retrain --help'")
+    rt.add_argument("args", nargs=argparse.REMAINDER)
+
     dm = sub.add_parser("daemon", help="run as a service: configured from TOML, sd_notify, watchdog, logs")
     dm.add_argument("--config", default=None,
                     help="base config file (default /etc/prc-companion/companion.toml or $PRC_COMPANION_CONFIG); "
@@ -141,6 +147,15 @@ def _cmd_run(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    # 'companion [-v] retrain ...': the retrain tool parses its own arguments
+    first = next((i for i, a in enumerate(argv) if not a.startswith("-")), None)
+    if first is not None and argv[first] == "retrain":
+        from .retrain import main as retrain_main
+
+        logging.basicConfig(level=logging.WARNING - 10 * min(argv[:first].count("-v"), 2),
+                            format="%(asctime)s %(name)s %(levelname)s: %(message)s")
+        return retrain_main(argv[first + 1:])
     args = build_parser().parse_args(argv)
     logging.basicConfig(
         level=logging.WARNING - 10 * min(args.verbose, 2),
@@ -152,6 +167,7 @@ def main(argv: list[str] | None = None) -> int:
         return _cmd_run(args)
     if args.cmd == "daemon":
         return _cmd_daemon(args)
+
     return 2
 
 

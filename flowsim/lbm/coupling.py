@@ -26,14 +26,18 @@ Per tick:
    the lattice then decides the thrust at that speed from the inflow it
    delivers;
 3. the residual is the mean over the tick of what the vehicle feels (the
-   four BEM thrusts plus the airframe's momentum-exchange force) minus the
-   nominal free-air force for the same command, ``kappa * sum(T_cmd)``.
-   ``kappa`` is the ratio of the lattice's own free-air lift (rotors plus
-   airframe download) to the commanded thrust at hover, measured once on a
-   free-air box of the same size (or read from the shipped reduced-model
-   file when it was measured at the same resolution): a lattice that
-   under-resolves the rotor therefore shows zero residual in free air, not a
-   constant bias the autopilot would have to absorb.
+   four BEM thrusts plus the airframe's momentum-exchange force, ``L``)
+   minus the nominal free-air force for the same command:
+   ``L / kappa - sum(T_cmd)`` along z (and the airframe's horizontal force
+   ``/ kappa``). ``kappa`` is the ratio of the lattice's own free-air lift
+   (rotors plus airframe download) to the commanded thrust at hover,
+   measured once on a free-air box of the same size (or read from the
+   shipped reduced-model file when it was measured at the same resolution):
+   the lattice's forces are scaled so that its free air is the nominal
+   model, so an under-resolved rotor or the airframe's download shows as no
+   residual in free air, not as a constant bias, and the residual near a
+   surface is ``(eta - 1) sum(T_cmd)`` with ``eta`` the lattice's lift ratio
+   at equal rotor speed, the quantity the reduced model tabulates.
 
 Approximations (say them when quoting numbers):
 
@@ -70,7 +74,7 @@ import numpy as np
 
 from ..aero.base import AeroInput, ResidualModel
 from ..scenes import Scene
-from ..vehicle.params import P600, RHO_AIR_KG_M3
+from ..vehicle.params import P600
 from .geometry import Box, box_solid, face_kinds, scene_solid
 from .hover import BODY_HALF_EXTENT_M, SMAGORINSKY_C
 from .rotor import ActuatorDisks, BladeElementRotor
@@ -285,7 +289,8 @@ class LBMResidual(ResidualModel):
         body = body / n * self.units.force_unit_N
         self.steps_total += n
         lift = float(thrust.sum() + body[2])
-        f = np.array([body[0], body[1], lift - self.kappa * float(T_cmd.sum())])
+        k = self.kappa
+        f = np.array([body[0] / k, body[1] / k, lift / k - float(T_cmd.sum())])
         self.wall_s += time.perf_counter() - t0
         self.last = {"rotor_thrust_lbm_N": thrust, "body_force_N": body, "lift_N": lift,
                      "thrust_cmd_N": T_cmd, "steps": n, "kappa": self.kappa,
@@ -360,4 +365,4 @@ def free_air_kappa(units: LatticeUnits, half_width_m: float, above_m: float, bel
     return acc / m / (4.0 * blade.thrust_hover_N)
 
 
-__all__ = ["LBMResidual", "omega_for_thrust", "free_air_kappa", "RHO_AIR_KG_M3"]
+__all__ = ["LBMResidual", "omega_for_thrust", "free_air_kappa"]

@@ -1,0 +1,330 @@
+"""Derive the reduced residual model from LBM runs (issue 4, item 4).
+
+    python -m flowsim.lbm.derive --out flowsim/lbm/data/reduced-residual.npz [--quick]
+
+Runs, on the same lattice boxes the live coupling (:mod:`.coupling`) uses:
+
+1. a free-air hover (no surface within the box): the lattice's free-air lift
+   ``kappa`` (rotors + airframe download, per commanded newton);
+2. the **static map**: a hovering P600 (four BEM disks at the hover rotor
+   speed, airframe block) at every node of a grid of inverse clearances
+   ``(R/h, R/c, R/w)``: a floor h below the rotor plane, a roof c above it,
+   two side walls (a box culvert, vehicle centred) w from the hubs. Each
+   run's lift averaged over the end of the run gives ``eta`` (lift over the
+   free-air lift), its 100 Hz fluctuations give ``sigma`` (per axis);
+3. the **dynamic response**: at the floor nodes (roof and walls absent) the
+   settled flow gets a 20 % step in commanded thrust; the 100 Hz residual
+   after the step is fitted with ``a + g dT exp(-(k+1) dt / tau)``;
+4. the **unsteady part**: pooled lag-one autocorrelation of the mean-removed
+   100 Hz fluctuations of all static runs -> OU time constant ``tau_u``;
+5. **held-out runs** (nodes not on the grid, and a thrust step at a height
+   not on the dynamic grid): the reduced model's prediction against the LBM,
+   as NRMSE (RMS error / RMS of the LBM residual) and the mean error.
+
+It writes an ``.npz`` (no pickles) with the tables, their provenance (grid,
+dx, dt, run times, git commit, date, cases, runtime) and the held-out
+comparison, and prints the comparison. ``--quick`` runs a small, coarse
+sweep (0.08 m) for tests and trials; the shipped file is the default sweep.
+"""
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..scenes import Duct, Scene
+from ..vehicle.params import P600
+from .coupling import _Domain, omega_for_thrust
+from .hover import SMAGORINSKY_C
+from .reduced import FORMAT_VERSION, ReducedLBMResidual
+from .rotor import BladeElementRotor
+from .units import LatticeUnits
+
+R_M = float(P600["rotor_radius_m"])
+ROTOR_DZ_M = float(P600["rotor_pos_body_m"][0, 2])
+HUB_Y_M = float(abs(P600["rotor_pos_body_m"][0, 1]))
+TICK_S = 0.01
+
+FULL = dict(dx_m=0.04, r_over_h=(0.0, 0.25, 0.5, 1.0), r_over_c=(0.0, 0.5, 1.0), r_over_w=(0.0, 0.5),
+            t_s=0.22, average_s=0.10, step_s=0.12, step_frac=0.2, half_width_m=1.0, above_m=0.8, below_m=1.2,
+            heldout_static=((1.5, None, None), (3.0, None, None), (1.5, 1.5, None)),
+            heldout_step_h=1.5)
+QUICK = dict(FULL, dx_m=0.08, r_over_h=(0.0, 0.5, 1.0), r_over_c=(0.0, 1.0), r_over_w=(0.0,),
+             t_s=0.14, average_s=0.06, step_s=0.08, heldout_static=((1.5, None, None),), heldout_step_h=1.5)
+
+
+def node_scene(h_m: float | None, c_m: float | None, w_m: float | None) -> tuple[Scene, np.ndarray]:
+    """Scene and centre of mass for a level hover with rotor-plane clearances
+    h (floor), c (roof), w (hub to side wall; two walls, vehicle centred)."""
+    z_rot = h_m if h_m is not None else 10.0
+    duct = None
+    if w_m is not None:
+        duct = Duct("box", y_c_m=0.0, z_c_m=z_rot, half_width_m=HUB_Y_M + w_m, half_height_m=100.0)
+    scene = Scene("lbm-node", f"h={h_m} c={c_m} w={w_m}", ground_z_m=0.0 if h_m is not None else None,
+                  ceiling_z_m=(z_rot + c_m) if c_m is not None else None, duct=duct, z_min_m=0.0, z_max_m=20.0)
+    return scene, np.array([0.0, 0.0, z_rot - ROTOR_DZ_M])
+
+
+class Run:
+    """One hover on a coupling-style lattice box, sampled per 10 ms tick."""
+
+    def __init__(self, scene: Scene, com: np.ndarray, cfg: dict, units: LatticeUnits,
+                 blade: BladeElementRotor):
+        self.hubs = com + P600["rotor_pos_body_m"]
+        self.dom = _Domain(scene, com, self.hubs, units, cfg["half_width_m"], cfg["above_m"], cfg["below_m"],
+                           True, blade, SMAGORINSKY_C)
+        self.units, self.blade = units, blade
+        self.n_tick = max(1, int(round(TICK_S / units.dt_s)))
+        self.T_cmd = np.full(4, blade.thrust_hover_N)
+        self.set_thrust(self.T_cmd)
+
+    def set_thrust(self, T: np.ndarray) -> None:
+        self.T_cmd = np.asarray(T, dtype=float)
+        self.dom.disks.omega[:] = omega_for_thrust(self.T_cmd, self.blade)
+
+    def ticks(self, n: int) -> np.ndarray:
+        """Run n ticks; returns (n, 5): per-tick mean rotor-thrust sum, body x, y, z, lift."""
+        d = self.dom
+        out = np.zeros((n, 5))
+        fu = self.units.force_unit_N
+        for k in range(n):
+            acc = np.zeros(4)
+            for _ in range(self.n_tick):
+                d.disks.step_forces()
+                d.sim.step(1)
+                acc[0] += d.disks.thrust_N.sum()
+                acc[1:] += d.sim.body_force["airframe"] * fu
+            acc /= self.n_tick
+            out[k, :4] = acc
+            out[k, 4] = acc[0] + acc[3]
+        if not d.sim.is_finite():
+            raise FloatingPointError("the LBM flow diverged")
+        return out
+
+
+def _git_commit() -> str | None:
+    try:
+        r = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10,
+                           cwd=Path(__file__).resolve().parent)
+        return r.stdout.strip() or None if r.returncode == 0 else None
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def fit_step(r: np.ndarray, dT: float, dt_s: float = TICK_S) -> tuple[float, float, float]:
+    """Fit r_k = a + b exp(-(k+1) dt / tau) (least squares, tau on a grid);
+    returns (tau_s, gain = b / dT, a)."""
+    r = np.asarray(r, dtype=float)
+    k = np.arange(len(r)) + 1.0
+    best = (math.inf, 0.05, 0.0, float(r[-1]))
+    for tau in np.geomspace(0.004, 0.5, 240):
+        e = np.exp(-k * dt_s / tau)
+        A = np.stack([np.ones_like(e), e], axis=1)
+        coef, *_ = np.linalg.lstsq(A, r, rcond=None)
+        sse = float(((A @ coef - r) ** 2).sum())
+        if sse < best[0]:
+            best = (sse, float(tau), float(coef[1]), float(coef[0]))
+    _, tau, b, a = best
+    return tau, b / dT, a
+
+
+def nrmse(pred: np.ndarray, ref: np.ndarray) -> float:
+    ref = np.asarray(ref, dtype=float)
+    return float(np.sqrt(np.mean((np.asarray(pred) - ref) ** 2)) / max(np.sqrt(np.mean(ref ** 2)), 1e-12))
+
+
+def derive(cfg: dict, progress=print) -> dict:
+    t_start = time.perf_counter()
+    units = LatticeUnits(dx_m=cfg["dx_m"])
+    blade = BladeElementRotor()
+    n_run = int(round(cfg["t_s"] / TICK_S))
+    n_avg = int(round(cfg["average_s"] / TICK_S))
+    T_h = blade.thrust_hover_N
+    cases = []
+
+    def hover(h, c, w):
+        scene, com = node_scene(h, c, w)
+        run = Run(scene, com, cfg, units, blade)
+        t0 = time.perf_counter()
+        series = run.ticks(n_run)
+        cases.append({"h_m": h, "c_m": c, "w_m": w, "box": list(run.dom.box.shape),
+                      "wall_s": round(time.perf_counter() - t0, 2)})
+        return run, series
+
+    # 1. free air
+    _, free = hover(None, None, None)
+    L_free = float(free[-n_avg:, 4].mean())
+    kappa = L_free / (4 * T_h)
+    progress(f"free air: lift {L_free:.2f} N for {4 * T_h:.2f} N commanded (kappa {kappa:.3f}), "
+             f"box {cases[-1]['box']}, {cases[-1]['wall_s']} s")
+
+    ah, ac, aw = (np.array(cfg[k], dtype=float) for k in ("r_over_h", "r_over_c", "r_over_w"))
+    shape = (len(ah), len(ac), len(aw))
+    eta = np.ones(shape)
+    eta_t = np.ones(shape)
+    sigma = np.zeros(shape + (3,))
+    fluct = []
+    T_free = float(free[-n_avg:, 0].mean())
+    sigma[0, 0, 0] = free[-n_avg:, 1:4].std(axis=0) / kappa / (4 * T_h)
+    fluct.append(free[-n_avg:, 4] - free[-n_avg:, 4].mean())
+    dyn_x, dyn_tau, dyn_gain, steps = [], [], [], {}
+    inv = lambda s: None if s == 0 else R_M / s  # noqa: E731
+    for i, sh in enumerate(ah):
+        for j, sc in enumerate(ac):
+            for k, sw in enumerate(aw):
+                if sh == 0 and sc == 0 and sw == 0:
+                    run = None
+                else:
+                    run, s = hover(inv(sh), inv(sc), inv(sw))
+                    eta[i, j, k] = s[-n_avg:, 4].mean() / L_free
+                    eta_t[i, j, k] = s[-n_avg:, 0].mean() / T_free
+                    sigma[i, j, k] = s[-n_avg:, 1:4].std(axis=0) / kappa / (4 * T_h)
+                    fluct.append(s[-n_avg:, 4] - s[-n_avg:, 4].mean())
+                    progress(f"R/h {sh:g} R/c {sc:g} R/w {sw:g}: eta lift {eta[i, j, k]:.3f}, thrust "
+                             f"{eta_t[i, j, k]:.3f}, box {cases[-1]['box']}, {cases[-1]['wall_s']} s")
+                if sc == 0 and sw == 0 and sh > 0:
+                    tau, g, a, r = _step(run, cfg, kappa, T_h)
+                    dyn_x.append(sh)
+                    dyn_tau.append(tau)
+                    dyn_gain.append(g)
+                    steps[f"{sh:g}"] = r.tolist()
+                    progress(f"  thrust step at R/h {sh:g}: tau {tau * 1e3:.1f} ms, gain {g:.3f} N/N")
+    # the free-air step (R/h = 0): a fresh free-air run
+    run0, _ = hover(None, None, None)
+    tau, g, a, r = _step(run0, cfg, kappa, T_h)
+    dyn_x.insert(0, 0.0)
+    dyn_tau.insert(0, tau)
+    dyn_gain.insert(0, g)
+    steps["0"] = r.tolist()
+    progress(f"  thrust step in free air: tau {tau * 1e3:.1f} ms, gain {g:.3f} N/N")
+
+    # 4. unsteady: pooled lag-1 autocorrelation of the 100 Hz lift
+    num = sum(float((f[1:] * f[:-1]).sum()) for f in fluct)
+    den = sum(float((f * f).sum()) for f in fluct)
+    rho1 = num / den if den > 0 else 0.0
+    rho1 = min(max(rho1, 0.05), 0.98)
+    tau_u = -TICK_S / math.log(rho1)
+
+    prov = {
+        "what": "reduced residual model of the P600 (flowsim.lbm.derive)",
+        "dx_m": units.dx_m, "dt_s": units.dt_s, "tick_s": TICK_S, "lattice": "D3Q19 BGK+Smagorinsky "
+        f"C_s={SMAGORINSKY_C}, float32", "rotor": "BEM actuator disks, hover calibration 8.09 N at 5000 rpm",
+        "airframe": "0.24x0.24x0.12 m block, momentum exchange", "box": {k: cfg[k] for k in
+                                                                           ("half_width_m", "above_m", "below_m")},
+        "run_s": cfg["t_s"], "average_s": cfg["average_s"], "step_s": cfg["step_s"],
+        "step_frac": cfg["step_frac"], "git_commit": _git_commit(),
+        "date_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "cases": cases, "eta_definition": "lift (rotors + airframe) / free-air lift at equal rotor speed",
+        "tau_unsteady_from": f"pooled lag-1 autocorrelation {rho1:.3f} of 100 Hz lift over {len(fluct)} runs",
+        "command": " ".join(sys.argv),
+    }
+    tables = {
+        "format_version": np.array(FORMAT_VERSION),
+        "axis_r_over_h": ah, "axis_r_over_c": ac, "axis_r_over_w": aw,
+        "eta_lift": eta, "eta_thrust": eta_t, "sigma_xyz": sigma,
+        "tau_unsteady_s": np.array(tau_u),
+        "dyn_r_over_h": np.array(dyn_x), "dyn_tau_s": np.array(dyn_tau), "dyn_gain": np.array(dyn_gain),
+        "kappa_free_air": np.array(kappa), "dx_m": np.array(units.dx_m), "dt_s": np.array(units.dt_s),
+        "box_half_width_m": np.array(cfg["half_width_m"]), "body": np.array(True),
+        "step_responses_json": np.array(json.dumps(steps)),
+    }
+    tables["provenance_json"] = np.array(json.dumps(prov))
+    model = ReducedLBMResidual(dict(tables, provenance=prov), unsteady=False)
+
+    # 5. held-out comparison
+    held = {"static": [], "step": None}
+    errs, refs = [], []
+    for (hR, cR, wR) in cfg["heldout_static"]:
+        h, c, w = (None if v is None else v * R_M for v in (hR, cR, wR))
+        _, s = hover(h, c, w)
+        lbm_res = s[-n_avg:, 4] / kappa - 4 * T_h  # 100 Hz LBM residual, N
+        pred = (float(model.eta(h if h else math.inf, c if c else math.inf, w if w else math.inf)) - 1) * 4 * T_h
+        errs.append(pred - lbm_res.mean())
+        refs.append(lbm_res.mean())
+        held["static"].append({"h_over_r": hR, "c_over_r": cR, "w_over_r": wR, "lbm_mean_N": float(lbm_res.mean()),
+                               "lbm_std_N": float(lbm_res.std()), "reduced_N": pred,
+                               "nrmse_100hz": nrmse(np.full(len(lbm_res), pred), lbm_res)})
+        progress(f"held out h/R {hR} c/R {cR} w/R {wR}: LBM {lbm_res.mean():+.2f} N "
+                 f"(std {lbm_res.std():.2f}), reduced {pred:+.2f} N")
+    errs, refs = np.array(errs), np.array(refs)
+    held["static_mean_nrmse"] = float(np.sqrt(np.mean(errs ** 2)) / max(np.sqrt(np.mean(refs ** 2)), 1e-12))
+    held["static_rms_error_N"] = float(np.sqrt(np.mean(errs ** 2)))
+    hR = cfg["heldout_step_h"]
+    run_s, _ = hover(hR * R_M, None, None)
+    pre = run_s.ticks(3)[:, 4] / kappa - 4 * T_h
+    tau, g, a, r = _step(run_s, cfg, kappa, T_h)
+    T0, T1 = 4 * T_h, 4 * T_h * (1 + cfg["step_frac"])
+    model.reset(0)
+    scene, com = node_scene(hR * R_M, None, None)
+    from ..aero.base import AeroInput
+    hubs = com + P600["rotor_pos_body_m"]
+    model.step(AeroInput(0.0, com, np.zeros(3), np.eye(3), hubs, np.full(4, T0 / 4)), scene, TICK_S)
+    pred = np.array([model.step(AeroInput(0.0, com, np.zeros(3), np.eye(3), hubs, np.full(4, T1 / 4)),
+                                scene, TICK_S)[2] for _ in range(len(r))])
+    held["step"] = {"h_over_r": hR, "lbm_N": r.tolist(), "reduced_N": pred.tolist(), "nrmse": nrmse(pred, r),
+                    "lbm_tau_s": tau, "reduced_tau_s": model.dynamics_at(1 / hR)[0],
+                    "lbm_pre_step_N": float(pre.mean())}
+    progress(f"held out thrust step at h/R {hR}: NRMSE {held['step']['nrmse']:.3f} "
+             f"(LBM tau {tau * 1e3:.1f} ms, reduced {held['step']['reduced_tau_s'] * 1e3:.1f} ms)")
+    runtime = time.perf_counter() - t_start
+    prov["runtime_s"] = round(runtime, 1)
+    prov["heldout"] = held
+    tables["provenance_json"] = np.array(json.dumps(prov))
+    tables["heldout_json"] = np.array(json.dumps(held))
+    return tables
+
+
+def _step(run: Run, cfg: dict, kappa: float, T_h: float):
+    T1 = np.full(4, T_h * (1 + cfg["step_frac"]))
+    run.set_thrust(T1)
+    s = run.ticks(int(round(cfg["step_s"] / TICK_S)))
+    r = s[:, 4] / kappa - T1.sum()
+    tau, g, a = fit_step(r, float(T1.sum() - 4 * T_h))
+    return tau, g, a, r
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m flowsim.lbm.derive", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", type=Path, required=True, help="the .npz to write")
+    ap.add_argument("--quick", action="store_true", help="small coarse sweep (0.08 m) for tests and trials")
+    ap.add_argument("--dx", type=float, default=None, help="override the lattice spacing, m")
+    ap.add_argument("--threads", type=int, default=1,
+                    help="threads for the lattice (default 1: on a shared 2-core machine one is faster)")
+    ap.add_argument("--quiet", action="store_true")
+    args = ap.parse_args(argv)
+    os.environ["OMP_NUM_THREADS"] = str(args.threads)
+    try:
+        import numba
+
+        numba.set_num_threads(min(args.threads, numba.config.NUMBA_NUM_THREADS))
+    except Exception:  # pragma: no cover
+        pass
+    cfg = dict(QUICK if args.quick else FULL)
+    if args.dx:
+        cfg["dx_m"] = args.dx
+    say = (lambda *a, **k: None) if args.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
+    t0 = time.perf_counter()
+    tables = derive(cfg, say)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = args.out.with_name(args.out.name + ".tmp.npz")
+    np.savez_compressed(tmp, **tables)
+    os.replace(tmp, args.out)
+    held = json.loads(str(tables["heldout_json"]))
+    print(json.dumps({"out": str(args.out), "runtime_s": round(time.perf_counter() - t0, 1),
+                      "dx_m": cfg["dx_m"], "kappa_free_air": float(tables["kappa_free_air"]),
+                      "heldout_static_nrmse": held["static_mean_nrmse"],
+                      "heldout_static_rms_error_N": held["static_rms_error_N"],
+                      "heldout_step_nrmse": held["step"]["nrmse"]}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,231 @@
+"""The LBM-derived reduced residual model: a 100 Hz stand-in for the live flow.
+
+:class:`ReducedLBMResidual` reads the data file written by
+:mod:`flowsim.lbm.derive` (``flowsim/lbm/data/reduced-residual.npz`` ships
+with flowsim) and gives, like every :class:`~flowsim.aero.base.ResidualModel`,
+the residual force of one control tick:
+
+- **static map**: per rotor, the ratio ``eta`` of the lift the vehicle feels
+  (rotor thrust plus its share of the airframe's momentum-exchange force) to
+  the same vehicle's free-air lift at equal rotor speed, tabulated by the LBM
+  on a grid of inverse clearances ``(R/h, R/c, R/w)`` (floor, roof, side
+  wall; 0 = no such surface) and interpolated multilinearly
+  (:func:`multilinear`, checked against scipy's RegularGridInterpolator in
+  the tests); clearances closer than the
+  grid's nearest node are held at that node, farther ones go to free air.
+  Static residual ``sum_i (eta_i - 1) T_i`` with ``T_i`` the commanded
+  free-air thrusts;
+- **dynamic response**: a thrust change is not felt at once as its
+  quasi-static value: right after a step the inflow has not built up and the
+  rotors over-deliver, then relax. Identified from LBM thrust steps as a
+  first-order response: ``d = g (T_sum - T_lag)``, ``T_lag`` following
+  ``T_sum`` with time constant ``tau``; ``g`` and ``tau`` are tabulated
+  against ``R/h`` (nearest-floor clearance of the rotors, mean) and
+  interpolated linearly;
+- **unsteady part**: a seeded Ornstein-Uhlenbeck process per axis (the
+  first-order spectrum ``S(f) ~ 1 / (1 + (2 pi f tau_u)^2)`` fitted to the
+  LBM's 100 Hz lift fluctuations) with standard deviation ``sigma_k T_sum``,
+  ``sigma`` tabulated on the same grid as ``eta``.
+
+Frames: world ENU; the static and dynamic parts act along z.
+"""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from ..aero.base import AeroInput, ResidualModel
+from ..scenes import Scene
+from ..vehicle.params import P600
+
+FORMAT_VERSION = 1
+DEFAULT_PATH = Path(__file__).with_name("data") / "reduced-residual.npz"
+R_M = float(P600["rotor_radius_m"])
+
+REQUIRED = {
+    "format_version": (),
+    "axis_r_over_h": None,
+    "axis_r_over_c": None,
+    "axis_r_over_w": None,
+    "eta_lift": "grid",
+    "eta_thrust": "grid",
+    "sigma_xyz": "grid3",
+    "tau_unsteady_s": (),
+    "dyn_r_over_h": None,
+    "dyn_tau_s": "dyn",
+    "dyn_gain": "dyn",
+    "kappa_free_air": (),
+    "dx_m": (),
+    "provenance_json": (),
+}
+
+
+def multilinear(axes, values: np.ndarray, q) -> np.ndarray:
+    """Multilinear interpolation on a regular grid (what
+    ``scipy.interpolate.RegularGridInterpolator(method="linear")`` does inside
+    the grid, without its per-call overhead at 100 Hz); queries are clipped
+    to the grid. ``values`` has the grid's shape plus any trailing shape;
+    ``q`` is (n, d). An axis with a single node is constant."""
+    q = np.atleast_2d(np.asarray(q, dtype=float))
+    n = len(q)
+    idx, wts = [], []
+    for a, ax in enumerate(axes):
+        x = np.clip(q[:, a], ax[0], ax[-1])
+        if len(ax) == 1:
+            idx.append(np.zeros((n, 2), dtype=np.int64))
+            wts.append(np.stack([np.ones(n), np.zeros(n)], axis=1))
+            continue
+        i = np.clip(np.searchsorted(ax, x, side="right") - 1, 0, len(ax) - 2)
+        t = (x - ax[i]) / (ax[i + 1] - ax[i])
+        idx.append(np.stack([i, i + 1], axis=1))
+        wts.append(np.stack([1.0 - t, t], axis=1))
+    out = np.zeros((n,) + values.shape[len(axes):])
+    for corner in np.ndindex(*(2,) * len(axes)):
+        w = np.ones(n)
+        sel = []
+        for a, c in enumerate(corner):
+            w = w * wts[a][:, c]
+            sel.append(idx[a][:, c])
+        out += w.reshape((n,) + (1,) * (out.ndim - 1)) * values[tuple(sel)]
+    return out
+
+
+class ReducedModelFileError(ValueError):
+    """The reduced-model file is missing, corrupt or of another format."""
+
+
+def load_tables(path: str | Path) -> dict:
+    """Read and check a reduced-model file; returns its arrays (and provenance)."""
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            data = {k: np.array(z[k]) for k in z.files}
+    except FileNotFoundError:
+        raise ReducedModelFileError(f"reduced residual file {path} does not exist "
+                                    "(regenerate it: python -m flowsim.lbm.derive --out PATH)") from None
+    except Exception as exc:  # zipfile.BadZipFile, ValueError (pickled object), EOFError, ...
+        raise ReducedModelFileError(f"reduced residual file {path} is corrupt or not an .npz "
+                                    f"({type(exc).__name__}: {exc})") from None
+    missing = [k for k in REQUIRED if k not in data]
+    if missing:
+        raise ReducedModelFileError(f"reduced residual file {path} lacks {', '.join(missing)}")
+    if int(data["format_version"]) != FORMAT_VERSION:
+        raise ReducedModelFileError(f"reduced residual file {path} has format {int(data['format_version'])}, "
+                                    f"this flowsim reads {FORMAT_VERSION}")
+    axes = [data[k].astype(float) for k in ("axis_r_over_h", "axis_r_over_c", "axis_r_over_w")]
+    grid = tuple(len(a) for a in axes)
+    for name, a in zip(("axis_r_over_h", "axis_r_over_c", "axis_r_over_w"), axes):
+        if a.ndim != 1 or len(a) < 1 or a[0] != 0.0 or (len(a) > 1 and not (np.diff(a) > 0).all()):
+            raise ReducedModelFileError(f"{path}: {name} must start at 0 (free air) and increase, got {a}")
+    nd = len(data["dyn_r_over_h"])
+    shapes = {"grid": grid, "grid3": grid + (3,), "dyn": (nd,)}
+    for k, want in REQUIRED.items():
+        if want is None or k == "provenance_json":
+            continue
+        want = shapes.get(want, want)
+        if data[k].shape != want:
+            raise ReducedModelFileError(f"{path}: {k} has shape {data[k].shape}, expected {want}")
+        if data[k].dtype.kind in "fiu" and not np.isfinite(data[k]).all():
+            raise ReducedModelFileError(f"{path}: {k} holds non-finite values")
+    if (data["dyn_tau_s"] <= 0).any() or float(data["tau_unsteady_s"]) <= 0:
+        raise ReducedModelFileError(f"{path}: time constants must be positive")
+    if (data["eta_lift"] <= 0).any() or (data["sigma_xyz"] < 0).any():
+        raise ReducedModelFileError(f"{path}: eta must be > 0 and sigma >= 0")
+    try:
+        data["provenance"] = json.loads(str(data["provenance_json"]))
+    except json.JSONDecodeError as exc:
+        raise ReducedModelFileError(f"{path}: provenance_json is not JSON ({exc})") from None
+    return data
+
+
+class ReducedLBMResidual(ResidualModel):
+    """Static map + first-order dynamic response + OU unsteady part, from the LBM."""
+
+    name = "reduced-lbm"
+
+    def __init__(self, tables: dict, seed: int | None = 0, unsteady: bool = True):
+        self.tables = tables
+        self.axes = tuple(tables[k].astype(float) for k in ("axis_r_over_h", "axis_r_over_c", "axis_r_over_w"))
+        self.R = R_M
+        pts = self.axes
+
+        def interp(values):
+            return lambda q: multilinear(pts, values, q)
+
+        self._eta = interp(tables["eta_lift"].astype(float))
+        self._eta_thrust = interp(tables["eta_thrust"].astype(float))
+        self._sigma = interp(tables["sigma_xyz"].astype(float))
+        self.dyn_x = tables["dyn_r_over_h"].astype(float)
+        self.dyn_tau = tables["dyn_tau_s"].astype(float)
+        self.dyn_gain = tables["dyn_gain"].astype(float)
+        self.tau_u = float(tables["tau_unsteady_s"])
+        self.unsteady = unsteady
+        self.provenance = tables.get("provenance", {})
+        self.reset(seed)
+
+    @classmethod
+    def from_file(cls, path: str | Path = DEFAULT_PATH, seed: int | None = 0, **kw) -> "ReducedLBMResidual":
+        return cls(load_tables(path), seed=seed, **kw)
+
+    # ---- pieces (public so tests and the derivation can check them) -------
+    def coords(self, h_m, c_m, w_m) -> np.ndarray:
+        """Inverse clearances (R/h, R/c, R/w), clipped to the grid."""
+        out = []
+        for d, ax in zip((h_m, c_m, w_m), self.axes):
+            d = np.asarray(d, dtype=float)
+            with np.errstate(divide="ignore"):
+                s = np.where(np.isfinite(d) & (d > 0), self.R / np.maximum(d, 1e-9), np.where(d > 0, 0.0, ax[-1]))
+            out.append(np.clip(s, 0.0, ax[-1]))
+        return np.stack(np.broadcast_arrays(*out), axis=-1)
+
+    def eta(self, h_m, c_m=math.inf, w_m=math.inf) -> np.ndarray:
+        """Static lift ratio at clearances (m); arrays broadcast."""
+        q = self.coords(h_m, c_m, w_m)
+        return np.asarray(self._eta(q.reshape(-1, 3))).reshape(q.shape[:-1])
+
+    def eta_thrust(self, h_m, c_m=math.inf, w_m=math.inf) -> np.ndarray:
+        q = self.coords(h_m, c_m, w_m)
+        return np.asarray(self._eta_thrust(q.reshape(-1, 3))).reshape(q.shape[:-1])
+
+    def dynamics_at(self, r_over_h: float) -> tuple[float, float]:
+        """(tau_s, gain) of the thrust-step response at R/h."""
+        return (float(np.interp(r_over_h, self.dyn_x, self.dyn_tau)),
+                float(np.interp(r_over_h, self.dyn_x, self.dyn_gain)))
+
+    # ---- interface ----------------------------------------------------------
+    def reset(self, seed: int | None = None) -> None:
+        self.rng = np.random.default_rng(seed)
+        self.T_lag: float | None = None
+        self.ou = np.zeros(3)
+        self.last: dict = {}
+
+    def step(self, inp: AeroInput, scene: Scene, dt_s: float) -> np.ndarray:
+        T = np.maximum(np.asarray(inp.rotor_thrust_N, dtype=float), 0.0)
+        T_sum = float(T.sum())
+        cl = np.array([scene.clearances(*p) for p in np.asarray(inp.rotor_pos_enu_m, dtype=float)])
+        q = self.coords(cl[:, 0], cl[:, 1], cl[:, 2])
+        eta = np.asarray(self._eta(q))
+        static = float(((eta - 1.0) * T).sum())
+        tau, gain = self.dynamics_at(float(q[:, 0].mean()))
+        if self.T_lag is None:
+            self.T_lag = T_sum
+        self.T_lag += (1.0 - math.exp(-dt_s / tau)) * (T_sum - self.T_lag)
+        dyn = gain * (T_sum - self.T_lag)
+        f = np.array([0.0, 0.0, static + dyn])
+        unst = np.zeros(3)
+        if self.unsteady:
+            phi = math.exp(-dt_s / self.tau_u)
+            self.ou = phi * self.ou + math.sqrt(1.0 - phi * phi) * self.rng.standard_normal(3)
+            sigma = np.asarray(self._sigma(q.mean(axis=0)[None, :])).reshape(3)
+            unst = sigma * T_sum * self.ou
+            f += unst
+        self.last = {"static_N": static, "dynamic_N": dyn, "unsteady_N": unst, "eta": eta}
+        return f
+
+
+def load_default(seed: int | None = 0) -> ReducedLBMResidual:
+    """The shipped reduced model (what a ``--residual reduced`` choice would call)."""
+    return ReducedLBMResidual.from_file(DEFAULT_PATH, seed=seed)

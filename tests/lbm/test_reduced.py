@@ -1,0 +1,156 @@
+"""The LBM-derived reduced residual model (flowsim.lbm.reduced, .derive)."""
+import json
+import math
+
+import numpy as np
+import pytest
+
+from flowsim.aero.base import AeroInput
+from flowsim.lbm import derive
+from flowsim.lbm.reduced import DEFAULT_PATH, ReducedLBMResidual, ReducedModelFileError, load_tables
+from flowsim.scenes import Scene, get_scene
+from flowsim.vehicle.params import P600
+
+R = P600["rotor_radius_m"]
+DZ = P600["rotor_pos_body_m"][0, 2]
+T_H = 3.3 * 9.80665 / 4
+
+
+def _tables(tau=0.03, gain=0.8):
+    ah, ac, aw = np.array([0.0, 0.5, 1.0]), np.array([0.0, 1.0]), np.array([0.0, 0.5])
+    H, C, W = np.meshgrid(ah, ac, aw, indexing="ij")
+    eta = 1.0 + 0.2 * H**2 + 0.1 * C - 0.05 * W  # a known map
+    return {
+        "format_version": np.array(1),
+        "axis_r_over_h": ah, "axis_r_over_c": ac, "axis_r_over_w": aw,
+        "eta_lift": eta, "eta_thrust": eta, "sigma_xyz": np.full(eta.shape + (3,), 0.01),
+        "tau_unsteady_s": np.array(0.05),
+        "dyn_r_over_h": np.array([0.0, 1.0]), "dyn_tau_s": np.array([tau, tau]),
+        "dyn_gain": np.array([gain, gain]),
+        "kappa_free_air": np.array(0.95), "dx_m": np.array(0.04),
+        "provenance_json": np.array(json.dumps({"test": True})),
+    }
+
+
+def _write(tmp_path, **over):
+    t = _tables()
+    t.update(over)
+    p = tmp_path / "m.npz"
+    np.savez(p, **t)
+    return p
+
+
+def _inp(z_com, T=T_H):
+    com = np.array([0.0, 0.0, z_com])
+    return AeroInput(0.0, com, np.zeros(3), np.eye(3), com + P600["rotor_pos_body_m"], np.full(4, T))
+
+
+def test_loads_and_reproduces_the_map_at_its_nodes(tmp_path):
+    m = ReducedLBMResidual.from_file(_write(tmp_path), unsteady=False)
+    t = _tables()
+    for i, sh in enumerate(t["axis_r_over_h"]):
+        for j, sc in enumerate(t["axis_r_over_c"]):
+            for k, sw in enumerate(t["axis_r_over_w"]):
+                h, c, w = (math.inf if s == 0 else R / s for s in (sh, sc, sw))
+                assert float(m.eta(h, c, w)) == pytest.approx(t["eta_lift"][i, j, k], abs=1e-12)
+    # clearances beyond the grid: free air; closer than its nearest node: held
+    assert float(m.eta(100.0)) == pytest.approx(1.0, abs=1e-3)
+    assert float(m.eta(0.5 * R)) == pytest.approx(float(m.eta(R)))
+    # in a scene: static residual = sum (eta - 1) T at every rotor's own clearance
+    f = m.step(_inp(R - DZ), get_scene("ground"), 0.01)
+    assert f[2] == pytest.approx(0.2 * 4 * T_H, rel=1e-9)
+
+
+@pytest.mark.parametrize("mutate,msg", [
+    (lambda p: p.write_bytes(b"not a zip at all"), "corrupt"),
+    (lambda p: p.write_bytes(p.read_bytes()[:200]), "corrupt"),
+])
+def test_refuses_a_corrupt_file(tmp_path, mutate, msg):
+    p = _write(tmp_path)
+    mutate(p)
+    with pytest.raises(ReducedModelFileError, match=msg):
+        ReducedLBMResidual.from_file(p)
+
+
+@pytest.mark.parametrize("over,msg", [
+    ({"eta_lift": np.ones((2, 2, 2))}, "shape"),
+    ({"dyn_tau_s": np.array([0.03, -1.0])}, "positive"),
+    ({"format_version": np.array(99)}, "format"),
+    ({"sigma_xyz": np.full((3, 2, 2, 3), np.nan)}, "non-finite"),
+    ({"axis_r_over_h": np.array([0.2, 0.5, 1.0])}, "start at 0"),
+])
+def test_refuses_inconsistent_tables(tmp_path, over, msg):
+    with pytest.raises(ReducedModelFileError, match=msg):
+        load_tables(_write(tmp_path, **over))
+
+
+def test_missing_file_says_how_to_regenerate(tmp_path):
+    with pytest.raises(ReducedModelFileError, match="flowsim.lbm.derive"):
+        load_tables(tmp_path / "nope.npz")
+
+
+def test_step_response_has_the_identified_time_constant(tmp_path):
+    tau, gain = 0.03, 0.8
+    m = ReducedLBMResidual.from_file(_write(tmp_path), unsteady=False)
+    scene = Scene("free", "", ground_z_m=None)
+    z = 10.0
+    m.step(_inp(z, T_H), scene, 0.01)
+    d = np.array([m.step(_inp(z, 1.2 * T_H), scene, 0.01)[2] for _ in range(20)])
+    dT = 0.2 * 4 * T_H
+    k = np.arange(1, 21)
+    assert np.allclose(d, gain * dT * np.exp(-k * 0.01 / tau), rtol=1e-9)
+    # and derive's fit recovers it from such a response
+    tau_fit, g_fit, a = derive.fit_step(1.5 + d, dT)
+    assert tau_fit == pytest.approx(tau, rel=0.03) and g_fit == pytest.approx(gain, rel=0.03)
+
+
+def test_unsteady_part_is_seeded_and_has_its_std(tmp_path):
+    m = ReducedLBMResidual.from_file(_write(tmp_path), seed=3)
+    scene = Scene("free", "", ground_z_m=None)
+    inp = _inp(10.0)
+    a = np.array([m.step(inp, scene, 0.01) for _ in range(1500)])
+    m.reset(3)
+    b = np.array([m.step(inp, scene, 0.01) for _ in range(300)])
+    assert np.array_equal(a[:300], b)
+    assert a[:, 2].std() == pytest.approx(0.01 * 4 * T_H, rel=0.25)
+    r1 = np.mean([np.corrcoef(a[1:, k], a[:-1, k])[0, 1] for k in range(3)])
+    assert r1 == pytest.approx(math.exp(-0.01 / 0.05), abs=0.06)
+
+
+@pytest.mark.skipif(not DEFAULT_PATH.exists(), reason="shipped reduced model not generated")
+def test_shipped_file_is_sane():
+    m = ReducedLBMResidual.from_file(DEFAULT_PATH, unsteady=False)
+    p = m.provenance
+    for key in ("dx_m", "dt_s", "date_utc", "cases", "runtime_s", "heldout", "git_commit"):
+        assert key in p
+    eta = [float(m.eta(z * R)) for z in (1.0, 2.0, 4.0)]
+    # ground effect: more lift near the floor, falling with height, ~free air far away
+    assert eta[0] > eta[1] > eta[2] > 0.97 and eta[0] > 1.05
+    assert float(m.eta(math.inf)) == pytest.approx(1.0)
+
+
+def test_quick_derivation_end_to_end(tmp_path, monkeypatch):
+    # the smallest sweep derive can run: two floor nodes, no roof/walls
+    cfg = dict(derive.QUICK, r_over_h=(0.0, 1.0), r_over_c=(0.0,), r_over_w=(0.0,), t_s=0.06, average_s=0.03,
+               step_s=0.04, half_width_m=0.8, heldout_static=((2.0, None, None),), heldout_step_h=2.0)
+    tables = derive.derive(cfg, progress=lambda m: None)
+    p = tmp_path / "q.npz"
+    np.savez(p, **tables)
+    m = ReducedLBMResidual.from_file(p)
+    assert m.tables["eta_lift"].shape == (2, 1, 1)
+    assert float(m.tables["eta_lift"][1, 0, 0]) > 1.0  # floor at h = R lifts
+    held = json.loads(str(m.tables["heldout_json"]))
+    assert np.isfinite(held["static_mean_nrmse"]) and np.isfinite(held["step"]["nrmse"])
+
+
+def test_multilinear_matches_scipy():
+    from scipy.interpolate import RegularGridInterpolator
+
+    from flowsim.lbm.reduced import multilinear
+
+    rng = np.random.default_rng(1)
+    axes = (np.array([0.0, 0.25, 0.5, 1.0]), np.array([0.0, 0.5, 1.0]), np.array([0.0, 0.5]))
+    v = rng.normal(size=(4, 3, 2))
+    q = rng.uniform(0, 1, size=(50, 3)) * np.array([1.0, 1.0, 0.5])
+    ref = RegularGridInterpolator(axes, v)(q)
+    assert np.allclose(multilinear(axes, v, q), ref, atol=1e-12)

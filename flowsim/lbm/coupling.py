@@ -55,9 +55,11 @@ Approximations (say them when quoting numbers):
   replaces air's real viscosity; the box's open faces are pressure outlets
   that admit air at rest.
 
-Unsupported (a clear :class:`ValueError`): a rotor disk within one rotor
-radius of a floor, roof or wall (the disk would cut the surface at this
-resolution), a vehicle outside the scene's duct, and a tilt over 45 degrees.
+Unsupported (a clear :class:`ValueError`): a rotor disk that cuts a
+surface of the scene on the lattice (more than 2 % of its weight in solid
+cells, e.g. a hub closer than R to a duct wall sideways) or whose hub is
+less than one cell from a floor or roof, a rotor outside the scene's fluid,
+and a tilt over 45 degrees.
 
 Configuration without code: ``FLOWSIM_LBM_DX`` (lattice spacing, m) and
 ``FLOWSIM_LBM_HALF_WIDTH`` (box half width, m) are read when the arguments
@@ -75,7 +77,7 @@ import numpy as np
 from ..aero.base import AeroInput, ResidualModel
 from ..scenes import Scene
 from ..vehicle.params import P600
-from .geometry import Box, box_solid, face_kinds, scene_solid
+from .geometry import Box, box_solid, disk_weights, face_kinds, scene_solid
 from .hover import BODY_HALF_EXTENT_M, SMAGORINSKY_C
 from .rotor import ActuatorDisks, BladeElementRotor
 from .solver import LBMSolver
@@ -139,6 +141,8 @@ class _Domain:
         shape = (2 * n, 2 * n, max(4, k_hi - k_lo))
         self.box = Box((i0 * dx, j0 * dx, k_lo * dx), shape, dx)
         solid_pad = scene_solid(scene, self.box)
+        self.scene_solid = solid_pad[1:-1, 1:-1, 1:-1].copy()
+        self.scene_label = scene.name
         kinds = face_kinds(solid_pad)
         self.has_body = body
         if body:
@@ -151,8 +155,22 @@ class _Domain:
         if body:
             self.sim.add_body("airframe", body_mask)
         self.blade = blade
+        self.check_disks(hubs)
         self.disks = ActuatorDisks(self.sim, self.box, units, hubs, blade.omega_hover_rad_s, blade)
         self.hubs = hubs.copy()
+
+    def check_disks(self, hubs: np.ndarray) -> None:
+        """Refuse rotor disks that cut a surface of the scene (voxelised)."""
+        for i, h in enumerate(hubs):
+            try:
+                c, w = disk_weights(self.box, h, R_M)
+            except ValueError as exc:
+                raise ValueError(f"live LBM coupling: {exc}") from None
+            cut = float(w[self.scene_solid[tuple(c.T)]].sum() / w.sum())
+            if cut > 0.02:
+                raise ValueError(
+                    f"live LBM coupling: rotor {i + 1} at ({h[0]:.2f}, {h[1]:.2f}, {h[2]:.2f}) m cuts a surface "
+                    f"of scene {self.scene_label!r} ({100 * cut:.0f} % of its disk inside the wall): not supported")
 
     def contains(self, hubs: np.ndarray) -> bool:
         """True while every disk (hub +- R, one cell margin) lies inside the box."""
@@ -167,6 +185,7 @@ class _Domain:
         """Re-place the disks at new hub positions, keeping their inflow state."""
         if np.abs(hubs - self.hubs).max() < 0.25 * self.units.dx_m:
             return
+        self.check_disks(hubs)
         fz = self.sim.force[..., 2]
         for c in self.disks.cells:
             fz[tuple(c.T)] = 0.0
@@ -308,12 +327,10 @@ class LBMResidual(ResidualModel):
             if min(down, up) <= 0 or side <= 0:
                 raise ValueError(f"live LBM coupling: rotor {i + 1} at ({x:.2f}, {y:.2f}, {z:.2f}) m is "
                                  f"outside the fluid of scene {scene.name!r}")
-            near = min(down, up, side)
-            if near < R_M:
+            if min(down, up) < self.units.dx_m:
                 raise ValueError(
-                    f"live LBM coupling: rotor {i + 1} is {near:.3f} m from a surface of scene "
-                    f"{scene.name!r}, closer than one rotor radius ({R_M} m): the actuator disk would "
-                    "cut the surface at this resolution (not supported; fly higher or use --residual analytic)")
+                    f"live LBM coupling: rotor {i + 1} is {min(down, up):.3f} m from a floor or roof of scene "
+                    f"{scene.name!r}, less than one lattice cell ({self.units.dx_m} m): not supported")
 
     def _new_domain(self, scene: Scene, com: np.ndarray, hubs: np.ndarray) -> _Domain:
         return _Domain(scene, com, hubs, self.units, self.half_width_m, self.above_m, self.below_m,

@@ -66,12 +66,24 @@ def test_domain_follows_the_vehicle_and_keeps_the_flow():
     assert r.dom.disks.inflow_m_s.mean() > 1.0  # the wake survived the moves
 
 
-@pytest.mark.parametrize("com,msg", [((0.0, 0.0, 0.1), "closer than one rotor radius"),
-                                     ((0.0, 0.0, -0.5), "outside the fluid")])
-def test_unsupported_positions_raise_clear_errors(com, msg):
-    r = LBMResidual(dx_m=0.08, half_width_m=0.8, kappa=0.9)
+@pytest.mark.parametrize("scene,com,msg", [
+    ("ground", (0.0, 0.0, -0.03), "less than one lattice cell"),
+    ("ground", (0.0, 0.0, -0.5), "outside the fluid"),
+    ("duct", (0.0, 0.9, 1.2), "cuts a surface"),
+    ("duct", (0.0, 1.1, 1.2), "outside the fluid"),
+])
+def test_unsupported_positions_raise_clear_errors(scene, com, msg):
+    r = LBMResidual(dx_m=0.08, half_width_m=0.8, kappa=0.9, spinup_s=0.0)
     with pytest.raises(ValueError, match=msg):
-        r.step(_inp(com), get_scene("ground"), 0.01)
+        r.step(_inp(com), get_scene(scene), 0.01)
+
+
+def test_duct_takeoff_position_is_supported():
+    # landed in the round pipe the outer rotors are < R from the curved wall
+    # (Euclidean) but their disks lie in the air: the coupling runs
+    r = LBMResidual(dx_m=0.08, half_width_m=0.8, kappa=0.9, spinup_s=0.0)
+    f = r.step(_inp((0.0, 0.0, 0.2)), get_scene("duct"), 0.01)
+    assert np.isfinite(f).all()
 
 
 def test_bad_configuration_is_refused():

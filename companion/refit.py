@@ -51,6 +51,8 @@ class RefitEvent:
     rmse_old_N: float
     solve_ms: float
     version: int  # readout version flying after this event
+    wall_start: float = math.nan  # time.monotonic() when the worker began, and ended
+    wall_end: float = math.nan
 
 
 class RefitManager:
@@ -136,6 +138,7 @@ class RefitManager:
                 self._busy.clear()
 
     def _refit(self, t_s: float, X: np.ndarray, y: np.ndarray) -> None:
+        self._wall_start = time.monotonic()
         n = len(y)
         n_hold = max(int(round(n * self.holdout_fraction)), 1)
         n_train = n - n_hold
@@ -173,7 +176,8 @@ class RefitManager:
         self._record(t_s, outcome, n_train, n_hold, rmse_new, rmse_old, solve_ms)
 
     def _record(self, t_s, outcome, n_train, n_hold, new, old, ms) -> None:
-        ev = RefitEvent(t_s, outcome, n_train, n_hold, new, old, ms, self.version)
+        ev = RefitEvent(t_s, outcome, n_train, n_hold, new, old, ms, self.version,
+                        getattr(self, "_wall_start", math.nan), time.monotonic())
         self.events.append(ev)
         log.info("[t=%.2f] refit %s (train %d, holdout %d, RMSE new %.3f N vs flying %.3f N, fit %.2f ms, version %d)",
                  t_s, outcome.value, n_train, n_hold, new, old, ms, self.version)

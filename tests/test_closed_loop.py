@@ -118,3 +118,27 @@ def test_dataset_rotation_and_disk_floor(tmp_path, monkeypatch):
     assert np.all(np.diff(t) > 0)  # in order across the files
     # about two seconds (the low-disk spell) are missing, the rest is there
     assert 150 <= res.ticks - len(t) <= 260, (res.ticks, len(t))
+
+
+@pytest.mark.slow
+def test_refits_every_10_s_of_vehicle_time_show_in_the_log(tmp_path):
+    """Flight 1 without feedforward trains the PRC; flight 2 flies it with the
+    readout refit every 10 s: the versions in the log step at those times."""
+    from companion.demo import run_demo
+
+    r = run_demo("confined", 32.0, "prc", seed=0, out_dir=tmp_path, quiet=True, refit=True)
+    refits = r["ff"]["refits"]
+    assert len(refits) >= 2
+    t = [e[0] for e in refits]
+    assert np.allclose(np.diff(t), 10.0, atol=0.05)  # vehicle time
+    d = read(r["ff"]["dataset"])
+    v = d["readout_version"]
+    steps = np.flatnonzero(np.diff(v) > 0)
+    n_accepted = sum(e[1] == "ACCEPTED" for e in refits)
+    assert len(steps) == n_accepted >= 1
+    # each swap shows up soon after its window closed: the solve runs in the
+    # background while the loop flies on (in lockstep, at several times real
+    # time, a 0.2 s solve is most of a second of vehicle time)
+    for k in steps:
+        lag = min(d["t_s"][k + 1] - tt for tt in t if tt <= d["t_s"][k + 1] + 1e-9)
+        assert 0 <= lag < 2.0

@@ -106,6 +106,7 @@ def run_daemon(cfg: Config) -> int:
         connect_timeout_s=float("inf"),  # a daemon waits for the vehicle to power up
         dataset_rotate_mb=cfg.logging.rotate_mb,
         min_free_mb=cfg.logging.min_free_mb,
+        keep_rows=False,  # hours at 100 Hz: the rows go to the dataset file only
     )
     dataset = log_dir / f"companion-{stamp}.csv"
     flight = Flight(link, traj, pred, fcfg, dataset_path=dataset, meta={"config_files": [str(p) for p in cfg.files]},

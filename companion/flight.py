@@ -81,6 +81,7 @@ class FlightConfig:
     connect_timeout_s: float = 10.0  # wait this long for PX4's heartbeat (inf: for ever)
     dataset_rotate_mb: float = 0.0  # start a new dataset file past this size (0: never)
     min_free_mb: float = 0.0  # stop recording (not flying) when the disk has less free
+    keep_rows: bool = True  # also keep every row in memory (the result's columns); off for a daemon
 
 
 @dataclass
@@ -273,7 +274,8 @@ class Flight:
         residual_prev = self.est.update(sample)
         if self._pending is not None:
             self._pending["residual_N"] = residual_prev
-            self._rows.append(self._pending)
+            if cfg.keep_rows:
+                self._rows.append(self._pending)
             if self.writer is not None:
                 self.writer.write(self._pending)
             self._pending = None
@@ -427,7 +429,8 @@ class Flight:
 
     def _flush(self, final: bool = False) -> None:
         if final and self._pending is not None:
-            self._rows.append(self._pending)
+            if self.cfg.keep_rows:
+                self._rows.append(self._pending)
             if self.writer is not None:
                 self.writer.write(self._pending)
             self._pending = None

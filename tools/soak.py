@@ -9,8 +9,9 @@ refit every 10 s in a background thread. Reported: the tick latency from a
 LOCAL_POSITION_NED parsed to its setpoint sent (median, p99, max), split into
 ticks while a refit was running and ticks without; late ticks (a gap between
 consecutive ticks of more than 15 ms of wall clock); the companion's CPU use;
-its resident memory at the start and the end (growth per hour); refit solve
-times; and the ticks lost.
+its resident memory at the start and the end (growth per hour; the wall
+clock's tick times themselves are kept in memory for the statistics, 8 bytes
+a tick); refit solve times.
 """
 from __future__ import annotations
 
@@ -56,18 +57,22 @@ def main(argv=None) -> int:
     fs = FlowsimProcess("confined", lockstep=False, speed=1.0, seed=0)
     ticks_wall = []
     rss = []
+    t_vehicle = []
 
     def on_tick(flight, sample, p, a_ff):
         now = time.monotonic()
         ticks_wall.append(now)
+        if not t_vehicle:
+            t_vehicle.append(sample.t_s)
+        t_vehicle[1:] = [sample.t_s]
         if len(ticks_wall) % 6000 == 1:
             rss.append((now, rss_mb()))
 
     with fs:
         link = VehicleLink(fs.endpoint)
         mgr = RefitManager(pred, period_s=10.0)
-        flight = Flight(link, make_trajectory("multisine", lo, hi, duration), pred, FlightConfig(), on_tick=on_tick,
-                        refit=mgr)
+        flight = Flight(link, make_trajectory("multisine", lo, hi, duration), pred, FlightConfig(keep_rows=False),
+                        on_tick=on_tick, refit=mgr)
         c0, w0 = time.process_time(), time.monotonic()
         res = flight.run(timeout_s=duration * 1.5 + 120)
         cpu, wall = time.process_time() - c0, time.monotonic() - w0
@@ -82,7 +87,7 @@ def main(argv=None) -> int:
     solve = [e.solve_ms for e in mgr.events if e.solve_ms > 0]
     hours = (rss[-1][0] - rss[0][0]) / 3600.0
     out = {
-        "vehicle_s": float(np.nanmax(res.columns["t_s"]) - np.nanmin(res.columns["t_s"])),
+        "vehicle_s": t_vehicle[-1] - t_vehicle[0],
         "ticks": res.ticks,
         "latency_us": {
             "all": {"median": float(np.median(lat)), "p99": float(np.percentile(lat, 99)), "max": float(lat.max())},

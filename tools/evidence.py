@@ -1,0 +1,788 @@
+#!/usr/bin/env python
+"""Reproduce the paper's experiments end to end over MAVLink; write a report.
+
+    python tools/evidence.py [--quick] [--out DIR] [--trials N] [--duration S]
+        [--seeds 1,2,...] [--scheduler ADDRESS|local] [--workers N] [--sweep FILE.md]
+
+Every flight is a real flowsim (lockstep, on its own free loopback ports)
+and a real companion speaking MAVLink to it. Stages:
+
+1. data collection (tools/record_flight.py's ``record``): high altitude
+   (scene open, high multisine amplitudes; and random), near ground (scene
+   ground; multisine and random), confined (multisine); N trials each, one
+   seed per trial;
+2. prediction (Fig. 3): PRC, MLP, TCN and the ground-effect model per
+   regime, tools/bench_prediction.py's ``evaluate`` (first two thirds train,
+   last third validates, in time order), scored against flowsim's true
+   residual;
+3. closed loop (Fig. 4): companion/demo.py's ``run_demo`` with the PRC and
+   the in-flight refit, high altitude and confined, N trials;
+4. cost (Fig. 5): every installed predictor's training time, inference time,
+   MACs, history length and NRMSE (near-ground multisine data), radar plot;
+5. online adaptation (Fig. 6): a flight in the ground scene that becomes the
+   confined scene mid-trajectory (flowsim ``--scene-change``); the PRC flies
+   the feedforward and refits every 10 s (RefitManager); MLP, TCN and a
+   frozen copy of the PRC are fitted on a flight in the known scene and
+   evaluated offline on the same recorded inputs.
+
+DIR/report.md holds the tables, the figures (PNG beside it), the commands
+and seeds, and a "targets" section. Flights run in parallel: on a local
+process pool (``--workers``, default 2) or, with ``--scheduler``, as tasks
+on Dask distributed (``local`` starts a LocalCluster; ``tcp://host:8786`` a
+real one, whose workers need this project installed and DIR on a shared
+filesystem). Dask is the optional extra ``evidence``.
+
+``--quick`` (about 4-5 minutes on 2 cores): 15 s flights, one trial, MLP and
+TCN trained for 3 epochs instead of the paper's 200.
+"""
+from __future__ import annotations
+
+import os
+
+for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import math  # noqa: E402
+import platform  # noqa: E402
+import shlex  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "tools"))
+
+import numpy as np  # noqa: E402
+
+# name, scene, trajectory, amplitudes
+REGIMES = [
+    ("high-multisine", "open", "multisine", "high"),
+    ("high-random", "open", "random", "auto"),
+    ("ground-multisine", "ground", "multisine", "ground"),
+    ("ground-random", "ground", "random", "auto"),
+    ("confined-multisine", "confined", "multisine", "auto"),
+]
+FIG3_PREDICTORS = ("prc", "mlp", "tcn", "ground-effect")
+COST_REGIME = "ground-multisine"
+CLOSED_LOOP_SCENES = ("open", "confined")
+ADAPT_KNOWN, ADAPT_NEW = "ground", "confined"
+RECOVERY_FACTOR = 1.2
+ROLL_S = 2.0  # trailing window of the error-over-time curves
+
+
+def _paths(repo: str) -> None:
+    for p in (repo, os.path.join(repo, "tools")):
+        if p not in sys.path:
+            sys.path.insert(0, p)
+    for v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(v, "1")
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:
+        pass
+
+
+# ------------------------------------------------------------------ tasks
+# Top-level functions: they run in a worker process (local pool or Dask).
+
+def task_record(repo: str, regime: str, scene: str, trajectory: str, amplitudes: str, duration_s: float,
+                seed: int, out: str) -> dict:
+    _paths(repo)
+    from record_flight import record
+
+    t0 = time.monotonic()
+    n = record(scene, trajectory, duration_s, seed, out, amplitudes, True)
+    return {"regime": regime, "scene": scene, "trajectory": trajectory, "amplitudes": amplitudes,
+            "duration_s": duration_s, "seed": seed, "file": out, "rows": n, "wall_s": time.monotonic() - t0}
+
+
+def task_bench(repo: str, regime: str, files: list[str], predictors: list[str], epochs: int, figdir: str,
+               costdir: str | None = None) -> dict:
+    _paths(repo)
+    import bench_prediction as bp
+    from reservoir.registry import available_predictors
+
+    ds = bp.load(files)
+    avail = set(available_predictors())
+    res, skipped = [], {}
+    for n in predictors:
+        if n not in avail:
+            skipped[n] = "dependency not installed"
+            continue
+        kw = {"epochs": epochs} if n in ("mlp", "tcn") else {}
+        res.append(bp.evaluate(n, ds, kw, target="residual_true_N"))
+    fig3 = [r for r in res if r["name"] in FIG3_PREDICTORS]
+    figs = bp.figures(fig3, Path(figdir)) if fig3 else []
+    cost_figs = bp.figures(res, Path(costdir)) if costdir and res else []
+    public = [{k: v for k, v in r.items() if not k.startswith("_")} for r in res]
+    return {"regime": regime, "files": files, "rows": len(ds), "results": public, "skipped": skipped,
+            "figures": [f for f in figs if f.endswith("fig3.png")],
+            "cost_figures": [f for f in cost_figs if f.endswith("radar.png")]}
+
+
+def task_closed_loop(repo: str, scene: str, duration_s: float, seed: int, out_dir: str) -> dict:
+    _paths(repo)
+    from companion.demo import run_demo
+
+    r = run_demo(scene=scene, duration_s=duration_s, predictor="prc", seed=seed, out_dir=out_dir,
+                 trajectory="multisine", quiet=True, refit=True)
+    refits = r["ff"].get("refits", [])
+    return {"scene": scene, "seed": seed, "duration_s": duration_s,
+            "rmse_no_ff_m": r["rmse_no_ff_m"], "rmse_ff_m": r["rmse_ff_m"], "rmse_reduction": r["rmse_reduction"],
+            "max_error_no_ff_m": r["max_error_no_ff_m"], "max_error_ff_m": r["max_error_ff_m"],
+            "dataset_no_ff": r["no_ff"]["dataset"], "dataset_ff": r["ff"]["dataset"],
+            "prediction_nrmse_ff": r["ff"].get("prediction_nrmse", math.nan),
+            "refits": refits, "fit_s": r.get("fit_s", math.nan)}
+
+
+def _fly(scene: str, traj, predictor, ff: bool, out_dir: Path, label: str, seed: int, extra_args=None,
+         refit=None) -> tuple:
+    from companion.flight import Flight, FlightConfig, Phase
+    from companion.link import VehicleLink
+    from companion.metrics import merge_truth
+    from companion.sitl import FlowsimProcess
+    from reservoir.dataset import read
+
+    fs = FlowsimProcess(scene, lockstep=True, speed=0.0, seed=seed, log_dir=out_dir / f"flowsim-{label}",
+                        extra_args=extra_args, stderr_path=out_dir / f"flowsim-{label}.stderr")
+    dataset = out_dir / f"companion-{label}.csv"
+    with fs:
+        link = VehicleLink(fs.endpoint)
+        try:
+            res = Flight(link, traj, predictor, FlightConfig(feedforward=ff), dataset_path=dataset,
+                         meta={"scene": scene, "label": label, "seed": seed, "extra_args": extra_args or []},
+                         refit=refit).run(timeout_s=3600)
+        finally:
+            link.close()
+    if res.phase is not Phase.DONE:
+        raise RuntimeError(f"{label}: flight did not complete: {res.reason}")
+    truth = read(fs.log_file())
+    merge_truth(res.columns, truth["t_s"], truth["residual_true_N"])
+    return res, dataset, fs.args
+
+
+def task_adaptation(repo: str, duration_s: float, pre_s: float, seed: int, epochs: int, out_dir: str) -> dict:
+    """Known scene, then the confined one mid-trajectory; PRC refits in flight."""
+    _paths(repo)
+    from companion.refit import RefitManager
+    from companion.trajectory import band_above_home, make_trajectory
+    from reservoir.dataset import read, training_pairs
+    from reservoir.registry import available_predictors, make_predictor
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    lo_k, hi_k = band_above_home(ADAPT_KNOWN)
+    lo_n, hi_n = band_above_home(ADAPT_NEW)
+    lo, hi = max(lo_k, lo_n), min(hi_k, hi_n)  # a trajectory valid in both scenes
+    traj = make_trajectory("multisine", lo, hi, duration_s, seed=seed)
+    # flight A: the known scene only, no feedforward: training data, and the
+    # vehicle time at which tracking starts (lockstep: deterministic)
+    from companion.predictors import make_predictor as make_slot
+
+    resA, dsA_path, _ = _fly(ADAPT_KNOWN, traj, make_slot("none"), False, out, "known", seed)
+    colsA = resA.columns
+    trk = np.flatnonzero(colsA["tracking"] == 1)
+    t_track0_A = float(colsA["t_s"][trk[0]] - colsA["t_traj_s"][trk[0]])
+    dsA = read(dsA_path)
+    mA = dsA["tracking"] == 1
+    i0, i1 = int(np.flatnonzero(mA)[0]), int(np.flatnonzero(mA)[-1]) + 1
+    dsA_t = dsA.slice(i0, i1)
+    U, y, valid = training_pairs(dsA_t, 1)
+    ok = np.all(np.isfinite(U), axis=1) & valid
+    fitted = {}
+    fit_s = {}
+    for name in ("prc", "mlp", "tcn"):
+        if name not in available_predictors():
+            continue
+        p = make_predictor(name, **({"epochs": epochs} if name in ("mlp", "tcn") else {}))
+        t0 = time.perf_counter()
+        p.fit(U[ok], y[ok])
+        fit_s[name] = time.perf_counter() - t0
+        fitted[name] = p
+    # flight B: same trajectory, feedforward from a PRC fitted on A, refit on,
+    # the scene switches pre_s into the trajectory (vehicle time since start)
+    t_change = round(t_track0_A + pre_s, 2)
+    prc_fly = make_predictor("prc")
+    prc_fly.fit(U[ok], y[ok])
+    seed_feats = prc_fly.collect_features(U[ok])
+    mgr = RefitManager(prc_fly, state_dir=out / "state-adapt")
+    mgr.seed(seed_feats, y[ok])
+    extra = ["--scene-change", f"{t_change:g}:{ADAPT_NEW}"]
+    resB, dsB_path, argsB = _fly(ADAPT_KNOWN, traj, prc_fly, True, out, "adapt", seed, extra_args=extra, refit=mgr)
+    dsB = read(dsB_path)
+    mB = dsB["tracking"] == 1
+    j0, j1 = int(np.flatnonzero(mB)[0]), int(np.flatnonzero(mB)[-1]) + 1
+    dsB_t = dsB.slice(j0, j1)
+    UB, yB, validB = training_pairs(dsB_t, 1)
+    tB = dsB_t["t_s"]
+    t_track0_B = float(tB[0] - dsB_t["t_traj_s"][0])
+    preds = {"prc (refit in flight)": dsB_t["prediction_N"]}
+    for name, p in fitted.items():
+        p.reset()
+        pr = np.full(len(UB), np.nan)
+        for k in range(len(UB)):
+            if np.all(np.isfinite(UB[k])):
+                pr[k] = p.predict_one(UB[k])
+        preds[name + " (frozen)"] = pr
+    yB = np.where(validB, yB, np.nan)
+    return {
+        "known_scene": ADAPT_KNOWN, "new_scene": ADAPT_NEW, "duration_s": duration_s, "seed": seed,
+        "band_m": [lo, hi], "t_change_s": t_change, "t_track0_known_s": t_track0_A,
+        "t_track0_adapt_s": t_track0_B, "t_traj_at_change_s": t_change - t_track0_B, "pre_s": pre_s,
+        "flowsim_args": argsB, "fit_s": fit_s, "epochs": epochs,
+        "refits": resB.stats["refits"], "t_s": tB, "y": yB, "preds": preds,
+        "datasets": [str(dsA_path), str(dsB_path)],
+    }
+
+
+# ------------------------------------------------------------------ pool
+
+class Pool:
+    """A local process pool, or a Dask client: submit() and as_completed()."""
+
+    def __init__(self, scheduler: str | None, workers: int):
+        self.kind = "process-pool"
+        self.dask = None
+        if scheduler:
+            try:
+                from dask.distributed import Client, LocalCluster
+            except ImportError as exc:
+                raise SystemExit("--scheduler needs Dask: pip install 'prc-companion[evidence]' "
+                                 f"(dask[distributed], tqdm): {exc}")
+            if scheduler == "local":
+                self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                            dashboard_address=None)
+                self.dask = Client(self.cluster)
+                self.kind = f"dask LocalCluster ({workers} workers x 1 thread)"
+            else:
+                self.cluster = None
+                self.dask = Client(scheduler)
+                self.kind = f"dask scheduler {scheduler}"
+        else:
+            import concurrent.futures as cf
+            import multiprocessing as mp
+
+            self.ex = cf.ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("fork"))
+            self.kind = f"local process pool ({workers} workers)"
+
+    def submit(self, fn, *a, **kw):
+        if self.dask is not None:
+            return self.dask.submit(fn, *a, pure=False, **kw)
+        return self.ex.submit(fn, *a, **kw)
+
+    def as_completed(self, futs):
+        if self.dask is not None:
+            from dask.distributed import as_completed
+
+            return as_completed(futs)
+        import concurrent.futures as cf
+
+        return cf.as_completed(futs)
+
+    def close(self):
+        if self.dask is not None:
+            self.dask.close()
+            if self.cluster is not None:
+                self.cluster.close()
+        else:
+            self.ex.shutdown()
+
+
+def _bar(total: int, desc: str):
+    try:
+        from tqdm import tqdm
+
+        return tqdm(total=total, desc=desc, file=sys.stderr, dynamic_ncols=True)
+    except ImportError:
+        class _B:
+            n = 0
+
+            def update(self, k=1):
+                self.n += k
+                print(f"{desc}: {self.n}/{total}", file=sys.stderr, flush=True)
+
+            def set_postfix_str(self, s):
+                pass
+
+            def close(self):
+                pass
+        return _B()
+
+
+# ------------------------------------------------------------------ analysis
+
+def rolling_rmse(t: np.ndarray, e: np.ndarray, t_grid: np.ndarray, window_s: float, t_floor: float = -math.inf):
+    """Trailing RMSE over (max(t - window, t_floor), t] at each grid time."""
+    out = np.full(len(t_grid), np.nan)
+    ok = np.isfinite(e)
+    for i, tg in enumerate(t_grid):
+        m = ok & (t <= tg) & (t > max(tg - window_s, t_floor))
+        if m.sum() >= 20:
+            out[i] = math.sqrt(float(np.mean(e[m] ** 2)))
+    return out
+
+
+def adaptation_metrics(a: dict) -> dict:
+    t = a["t_s"] - a["t_change_s"]  # 0 = the scene change
+    y = a["y"]
+    grid = np.arange(math.ceil(t[0] * 4) / 4, t[-1] + 1e-9, 0.25)
+    out = {"grid": grid, "curves": {}, "table": []}
+    for name, p in a["preds"].items():
+        e = y - p
+        pre_m = (t < 0) & (t >= -10.0) & np.isfinite(e)
+        post_m = (t >= 0) & np.isfinite(e)
+        pre = math.sqrt(float(np.mean(e[pre_m] ** 2))) if pre_m.any() else math.nan
+        post = math.sqrt(float(np.mean(e[post_m] ** 2))) if post_m.any() else math.nan
+        curve_pre = rolling_rmse(t, e, grid[grid < 0], ROLL_S)
+        curve_post = rolling_rmse(t, e, grid[grid >= 0], ROLL_S, t_floor=0.0)
+        curve = np.r_[curve_pre, curve_post]
+        out["curves"][name] = curve
+        # recovery: first post-change time from which the trailing error stays
+        # within 1.2x the pre-change error for 5 s (or to the end of the flight)
+        g = grid[grid >= 0]
+        within = curve_post <= RECOVERY_FACTOR * pre
+        rec = math.nan
+        for i in range(len(g)):
+            if not np.isfinite(curve_post[i]):
+                continue
+            j = g <= g[i] + 5.0
+            jj = j & (g >= g[i]) & np.isfinite(curve_post)
+            if within[jj].all():
+                rec = float(g[i])
+                break
+        peak = float(np.nanmax(curve_post)) if np.isfinite(curve_post).any() else math.nan
+        last10 = (t >= t[-1] - 10.0) & (t >= 0) & np.isfinite(e)
+        out["table"].append({"predictor": name, "pre_rmse_N": pre, "post_rmse_N": post, "peak_rolling_N": peak,
+                             "last10_rmse_N": math.sqrt(float(np.mean(e[last10] ** 2))) if last10.any() else math.nan,
+                             "exceeded": bool(peak > RECOVERY_FACTOR * pre), "recovery_s": rec})
+    return out
+
+
+# ------------------------------------------------------------------ figures
+
+def _plt():
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        return plt
+    except ImportError:
+        return None
+
+
+def fig_closed_loop(cl: list[dict], path: Path) -> str | None:
+    plt = _plt()
+    if plt is None or not cl:
+        return None
+    from reservoir.dataset import read
+
+    scenes = [s for s in CLOSED_LOOP_SCENES if any(r["scene"] == s for r in cl)]
+    fig, ax = plt.subplots(2, len(scenes), figsize=(6 * len(scenes), 7), squeeze=False)
+    for j, s in enumerate(scenes):
+        r = next(r for r in cl if r["scene"] == s)
+        for lab, f, col in (("no ff", r["dataset_no_ff"], "tab:red"), ("PRC ff", r["dataset_ff"], "tab:blue")):
+            d = read(f)
+            m = d["tracking"] == 1
+            if lab == "no ff":
+                ax[0][j].plot(d["t_traj_s"][m], d["z_ref_up_m"][m], "k--", lw=1, label="reference")
+            ax[0][j].plot(d["t_traj_s"][m], d["z_up_m"][m], color=col, lw=0.8, label=lab)
+            ax[1][j].plot(d["t_traj_s"][m], (d["z_up_m"] - d["z_ref_up_m"])[m] * 100, color=col, lw=0.8, label=lab)
+            if lab == "PRC ff":
+                ax[0][j].set_title(f"{s} (seed {r['seed']}): RMSE {r['rmse_no_ff_m'] * 100:.2f} -> "
+                                   f"{r['rmse_ff_m'] * 100:.2f} cm")
+        ax[0][j].set_ylabel("altitude above home (m)")
+        ax[1][j].set_ylabel("tracking error (cm)")
+        ax[1][j].set_xlabel("trajectory time (s)")
+        ax[0][j].legend(fontsize=7)
+        ax[1][j].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return str(path)
+
+
+def fig_adaptation(a: dict, am: dict, path: Path) -> str | None:
+    plt = _plt()
+    if plt is None:
+        return None
+    t = a["t_s"] - a["t_change_s"]
+    fig, ax = plt.subplots(2, 1, figsize=(9, 7), sharex=True)
+    ax[0].plot(t, a["y"], "k", lw=0.8, label="residual target")
+    for name, p in a["preds"].items():
+        ax[0].plot(t, p, lw=0.7, label=name)
+        ax[1].plot(am["grid"], am["curves"][name], lw=1.2, label=name)
+    for ev in a["refits"]:
+        ax[1].axvline(ev[0] - a["t_change_s"], color="0.7", lw=0.6, ls=":")
+    for x in ax:
+        x.axvline(0, color="r", lw=1)
+    ax[0].set_ylabel("ΔF_z (N)")
+    ax[1].set_ylabel(f"trailing {ROLL_S:g} s RMSE (N)")
+    ax[1].set_xlabel(f"t (s) from entering the {a['new_scene']} scene (dotted: PRC refits)")
+    ax[0].legend(fontsize=7, ncol=2)
+    ax[1].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return str(path)
+
+
+# ------------------------------------------------------------------ report
+
+def _f(x, fmt="{:.3f}"):
+    try:
+        return fmt.format(x) if x is not None and math.isfinite(float(x)) else "–"
+    except (TypeError, ValueError):
+        return str(x)
+
+
+def _ms(vals):
+    v = np.asarray([x for x in vals if x is not None and math.isfinite(x)], dtype=float)
+    if not len(v):
+        return math.nan, math.nan
+    return float(v.mean()), float(v.std(ddof=1)) if len(v) > 1 else 0.0
+
+
+def _rel(p: str, out: Path) -> str:
+    try:
+        return str(Path(p).resolve().relative_to(out.resolve()))
+    except ValueError:
+        return str(p)
+
+
+def write_report(out: Path, cfg: dict, rec: list, bench: dict, cl: list, adapt: dict | None, am: dict | None,
+                 figs: dict, sweep_md: str | None, errors: list) -> tuple[Path, dict]:
+    L = []
+    w = L.append
+    w("# Evidence: the paper's experiments over MAVLink\n")
+    w(f"Generated {time.strftime('%Y-%m-%d %H:%M:%S')} on {platform.node()} ({platform.machine()}, "
+      f"{os.cpu_count()} CPUs, Python {platform.python_version()}), in {cfg['wall_s']:.0f} s wall; flights on "
+      f"a {cfg['pool']}.\n")
+    if cfg["quick"]:
+        w(f"**Quick mode**: {cfg['duration_s']:g} s flights (the paper: 200 s), {cfg['trials']} trial(s) per "
+          f"regime (the paper: 10), MLP and TCN trained for {cfg['epochs']} epochs (the paper: 200). The numbers "
+          "below exercise every stage; they are not the paper-scale measurement.\n")
+    w("## Commands and seeds\n")
+    w("```sh\n" + cfg["command"] + "\n```\n")
+    w(f"- seeds: {', '.join(str(s) for s in cfg['seeds'])} (trial i uses seed i for the flowsim noise and the "
+      "random trajectory); flowsim runs in lockstep, so a seed reproduces a flight exactly;")
+    w(f"- trajectory length {cfg['duration_s']:g} s per flight; adaptation flight {cfg['adapt_duration_s']:g} s;")
+    w(f"- MLP/TCN epochs {cfg['epochs']}; PRC: the registry default (map mode, 4 x 50 nodes, injection -5 dB, "
+      "feedback -30 dB, ridge alpha 1e-4);")
+    w("- each stage's code: `tools/record_flight.py:record`, `tools/bench_prediction.py:evaluate/figures`, "
+      "`companion/demo.py:run_demo`, `companion/refit.py:RefitManager`, flowsim `--scene-change`.\n")
+    if errors:
+        w("## Errors\n")
+        for e in errors:
+            w(f"- {e}")
+        w("")
+
+    w("## 1. Data collection\n")
+    w("| regime | scene | trajectory | amplitudes | seed | duration (s) | rows | file |")
+    w("|---|---|---|---|---|---|---|---|")
+    for r in sorted(rec, key=lambda r: (r["regime"], r["seed"])):
+        w(f"| {r['regime']} | {r['scene']} | {r['trajectory']} | {r['amplitudes']} | {r['seed']} | "
+          f"{r['duration_s']:g} | {r['rows']} | `{_rel(r['file'], out)}` |")
+    w("\nOne CSV per flight (tracking phase only), the companion's telemetry plus flowsim's true residual "
+      "(`residual_true_N`).\n")
+
+    w("## 2. Prediction comparison (Fig. 3)\n")
+    w("Per regime, the trials concatenated in seed order; first two thirds train, last third validates (time "
+      "order); predictors trained on the telemetry residual `residual_N[k+1]` and scored against flowsim's true "
+      "residual. NRMSE = RMSE / std(true residual over the validation third). The ground-effect model is the "
+      "paper's near-ground baseline; it is listed in every regime for completeness.\n")
+    names = list(FIG3_PREDICTORS)
+    w("| regime | rows | " + " | ".join(f"{n} NRMSE" for n in names) + " | " +
+      " | ".join(f"{n} RMSE (N)" for n in names) + " |")
+    w("|---|---|" + "---|" * (2 * len(names)))
+    for reg, *_ in REGIMES:
+        b = bench.get(reg)
+        if not b:
+            continue
+        by = {r["name"]: r for r in b["results"]}
+        w(f"| {reg} | {b['rows']} | " + " | ".join(_f(by.get(n, {}).get("nrmse")) for n in names) + " | " +
+          " | ".join(_f(by.get(n, {}).get("rmse_N")) for n in names) + " |")
+    w("\nError percentiles (N) of the validation third, p5 / p50 / p95:\n")
+    w("| regime | " + " | ".join(names) + " |")
+    w("|---|" + "---|" * len(names))
+    for reg, *_ in REGIMES:
+        b = bench.get(reg)
+        if not b:
+            continue
+        by = {r["name"]: r for r in b["results"]}
+        cells = []
+        for n in names:
+            pc = by.get(n, {}).get("error_percentiles_N")
+            cells.append(f"{pc['5']:+.2f} / {pc['50']:+.2f} / {pc['95']:+.2f}" if pc else "–")
+        w(f"| {reg} | " + " | ".join(cells) + " |")
+    w("")
+    for reg, *_ in REGIMES:
+        b = bench.get(reg)
+        if b and b["figures"]:
+            w(f"**{reg}**: truth vs predictions, error over time, error distribution\n")
+            w(f"![{reg}]({_rel(b['figures'][0], out)})\n")
+
+    w("## 3. Closed-loop tracking (Fig. 4)\n")
+    w("`run_demo`: per trial, one flight without feedforward, the PRC fitted on it, the same trajectory "
+      "flown again with the PRC feedforward and the in-flight refit every 10 s; multisine trajectory.\n")
+    w("| scene | seed | RMSE no ff (cm) | RMSE PRC ff (cm) | reduction | max err no ff (cm) | max err PRC ff (cm) | refits accepted/total |")
+    w("|---|---|---|---|---|---|---|---|")
+    for r in sorted(cl, key=lambda r: (r["scene"], r["seed"])):
+        acc = sum(1 for e in r["refits"] if e[1] == "ACCEPTED")
+        w(f"| {r['scene']} | {r['seed']} | {r['rmse_no_ff_m'] * 100:.2f} | {r['rmse_ff_m'] * 100:.2f} | "
+          f"{r['rmse_reduction'] * 100:.1f} % | {r['max_error_no_ff_m'] * 100:.2f} | {r['max_error_ff_m'] * 100:.2f} | "
+          f"{acc}/{len(r['refits'])} |")
+    w("\nMean ± standard deviation over trials:\n")
+    w("| scene | trials | RMSE no ff (cm) | RMSE PRC ff (cm) | reduction (%) | max err no ff (cm) | max err PRC ff (cm) |")
+    w("|---|---|---|---|---|---|---|")
+    cl_summary = {}
+    for s in CLOSED_LOOP_SCENES:
+        rs = [r for r in cl if r["scene"] == s]
+        if not rs:
+            continue
+        cols = {k: _ms([r[k] for r in rs]) for k in ("rmse_no_ff_m", "rmse_ff_m", "rmse_reduction",
+                                                       "max_error_no_ff_m", "max_error_ff_m")}
+        cl_summary[s] = cols
+        w(f"| {s} | {len(rs)} | " + " | ".join(f"{cols[k][0] * 100:.2f} ± {cols[k][1] * 100:.2f}" for k in cols) + " |")
+    w("")
+    if figs.get("closed_loop"):
+        w(f"![closed loop]({_rel(figs['closed_loop'], out)})\n")
+
+    w("## 4. Cost comparison (Fig. 5)\n")
+    cb = bench.get(COST_REGIME)
+    if cb:
+        w(f"Every installed predictor on the {COST_REGIME} data ({cb['rows']} rows). Training time: one fit on "
+          "the training two thirds, on this machine's CPU (the PRC is emulated in software, so its 'hardware "
+          "speed' feature extraction is a Python/numba loop here). Inference: median and p99 of one "
+          "`predict_one` call in a Python loop.\n")
+        w("| predictor | NRMSE | train (s) | step median (µs) | step p99 (µs) | MACs/step | trainable | history |")
+        w("|---|---|---|---|---|---|---|---|")
+        for r in cb["results"]:
+            w(f"| {r['name']} | {_f(r['nrmse'])} | {r['train_time_s']:.4f} | {r['step_median_us']:.1f} | "
+              f"{r['step_p99_us']:.1f} | {r['macs_per_step']} | {r['n_trainable']} | {r['history_len']} |")
+        for n, why in cb["skipped"].items():
+            w(f"| {n} | skipped: {why} | | | | | | |")
+        w("")
+        if cb["cost_figures"]:
+            w(f"![radar]({_rel(cb['cost_figures'][0], out)})\n")
+
+    w("## 5. Online adaptation (Fig. 6)\n")
+    if adapt:
+        w(f"Flight A: the {adapt['known_scene']} scene only, no feedforward, {adapt['duration_s']:g} s multisine "
+          f"in the band {adapt['band_m'][0]:.2f}–{adapt['band_m'][1]:.2f} m above home (valid in both scenes); "
+          f"tracking began at vehicle time {adapt['t_track0_known_s']:.2f} s. PRC, MLP and TCN "
+          f"({adapt['epochs']} epochs) are fitted on flight A.\n")
+        w(f"Flight B: same trajectory and seed ({adapt['seed']}), flowsim started with "
+          f"`--scene-change {adapt['t_change_s']:g}:{adapt['new_scene']}` (vehicle time since flowsim start), "
+          f"i.e. {adapt['pre_s']:g} s after flight A's tracking start; in flight B tracking began at "
+          f"{adapt['t_track0_adapt_s']:.2f} s, so the scene changed at trajectory time "
+          f"{adapt['t_traj_at_change_s']:.2f} s. The PRC flies the feedforward and refits every 10 s of vehicle "
+          "time (RefitManager, GCV alpha, seeded with flight A's statistics). **MLP, TCN and a frozen copy of "
+          "the PRC did not fly**: they were evaluated offline on flight B's recorded inputs (which were shaped "
+          "by the PRC's feedforward). Errors against the telemetry residual `residual_N[k+1]` (the quantity "
+          "the refit learns).\n")
+        w(f"| predictor | RMSE 10 s before (N) | RMSE after (N) | peak trailing {ROLL_S:g} s RMSE after (N) | "
+          "RMSE last 10 s (N) | rose above 1.2x? | back within 1.2x after (s) |")
+        w("|---|---|---|---|---|---|---|")
+        for r in am["table"]:
+            w(f"| {r['predictor']} | {_f(r['pre_rmse_N'])} | {_f(r['post_rmse_N'])} | {_f(r['peak_rolling_N'])} | "
+              f"{_f(r['last10_rmse_N'])} | {'yes' if r['exceeded'] else 'no'} | "
+              f"{_f(r['recovery_s'], '{:.2f}') if math.isfinite(r['recovery_s']) else 'not recovered'} |")
+        w(f"\n'Back within 1.2x': the first time after the change from which the trailing {ROLL_S:g} s RMSE "
+          "(post-change samples only) stays within 1.2x the RMSE of the 10 s before the change for 5 s (or "
+          "until the flight ends).\n")
+        w("Refit events (vehicle time from the scene change; solve = decay + accumulate + GCV solve):\n")
+        w("| t from change (s) | outcome | RMSE new (N) | RMSE flying (N) | solve (ms) |")
+        w("|---|---|---|---|---|")
+        for ev in adapt["refits"]:
+            w(f"| {ev[0] - adapt['t_change_s']:+.2f} | {ev[1]} | {_f(ev[2])} | {_f(ev[3])} | {_f(ev[4], '{:.2f}')} |")
+        w("")
+        if figs.get("adaptation"):
+            w(f"![adaptation]({_rel(figs['adaptation'], out)})\n")
+    else:
+        w("(not run)\n")
+
+    if sweep_md:
+        w("## 6. Parameter sweep\n")
+        w(sweep_md.strip() + "\n")
+
+    # ---------------- targets
+    w("## Targets\n")
+    targets = {}
+
+    def nr(reg, n):
+        b = bench.get(reg)
+        if not b:
+            return math.nan
+        return next((r["nrmse"] for r in b["results"] if r["name"] == n), math.nan)
+
+    for reg in ("ground-multisine", "ground-random"):
+        p, t, m, g = (nr(reg, n) for n in ("prc", "tcn", "mlp", "ground-effect"))
+        met = bool(p <= t and p < m and p < g)
+        targets[f"prediction {reg}"] = met
+        w(f"- **Near-ground prediction ({reg})**: PRC NRMSE {_f(p)} vs TCN {_f(t)}, MLP {_f(m)}, ground-effect "
+          f"{_f(g)} → PRC ≤ TCN: {'yes' if p <= t else 'no'}; < MLP: {'yes' if p < m else 'no'}; "
+          f"< ground-effect: {'yes' if p < g else 'no'}. **{'MET' if met else 'MISSED'}**.")
+    if "confined" in cl_summary:
+        red = cl_summary["confined"]["rmse_reduction"][0]
+        met = bool(red >= 0.5)
+        targets["closed loop confined"] = met
+        w(f"- **Confined closed loop**: altitude RMSE reduced by {red * 100:.1f} % on average (target ≥ 50 %). "
+          f"**{'MET' if met else 'MISSED'}**.")
+    if adapt:
+        r = next(r for r in am["table"] if r["predictor"].startswith("prc (refit"))
+        rec_s = r["recovery_s"]
+        met = bool(math.isfinite(rec_s) and rec_s <= 10.0)
+        targets["adaptation recovery"] = met
+        extra = "" if r["exceeded"] else " (the change never raised the PRC's trailing error above 1.2x: nothing to recover from)"
+        w(f"- **Adaptation**: PRC back within 1.2x its pre-change error after "
+          f"{_f(rec_s, '{:.2f}') if math.isfinite(rec_s) else 'never (within this flight)'} s (target ≤ 10 s)"
+          f"{extra}. **{'MET' if met else 'MISSED'}**.")
+        sol = [ev[4] for ev in adapt["refits"] if ev[4] and ev[4] > 0]
+        sol += [ev[4] for r2 in cl for ev in r2["refits"] if ev[4] and ev[4] > 0]
+        if sol:
+            mx = max(sol)
+            met = bool(mx < 1.0)
+            targets["refit under 1 ms"] = met
+            w(f"- **Refit solve time**: {len(sol)} refits (adaptation and closed-loop flights), median "
+              f"{np.median(sol):.2f} ms, max {mx:.2f} ms (target < 1 ms each). **{'MET' if met else 'MISSED'}**. "
+              "The refit selects alpha by generalised cross-validation over a grid (an eigendecomposition of "
+              "the 200x200 feature covariance per solve), which is what makes it tens of milliseconds; a "
+              "fixed-alpha Cholesky solve of the same statistics is the sub-millisecond path the paper's "
+              "claim corresponds to. The refit runs in a background thread, so the 100 Hz tick never waits "
+              "for it.")
+    w("")
+    (out / "report.md").write_text("\n".join(L), encoding="utf-8")
+    return out / "report.md", targets
+
+
+# ------------------------------------------------------------------ main
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true", help="short flights, one trial, few epochs (a few minutes)")
+    ap.add_argument("--out", default="evidence-out", help="output directory (default %(default)s)")
+    ap.add_argument("--trials", type=int, help="trials per regime (default 10; quick 1)")
+    ap.add_argument("--duration", type=float, help="trajectory length per flight in s (default 200; quick 15)")
+    ap.add_argument("--seeds", help="comma-separated seeds, one per trial (default 1..trials)")
+    ap.add_argument("--epochs", type=int, help="MLP/TCN epochs (default 200; quick 3)")
+    ap.add_argument("--adapt-duration", type=float, help="adaptation flight length in s (default 120; quick 36)")
+    ap.add_argument("--scheduler", help="Dask scheduler address (tcp://host:8786), or 'local' for a LocalCluster")
+    ap.add_argument("--workers", type=int, default=2, help="local workers (process pool or LocalCluster; default 2)")
+    ap.add_argument("--sweep", metavar="FILE.md", help="include this tools/sweep.py markdown section")
+    a = ap.parse_args(argv)
+    quick = a.quick
+    trials = a.trials or (1 if quick else 10)
+    seeds = [int(s) for s in a.seeds.split(",")] if a.seeds else list(range(1, trials + 1))
+    trials = len(seeds)
+    duration = a.duration or (15.0 if quick else 200.0)
+    epochs = a.epochs or (3 if quick else 200)
+    adapt_dur = a.adapt_duration or (36.0 if quick else 120.0)
+    pre_s = 12.0 if adapt_dur < 60 else 40.0
+    out = Path(a.out).resolve()
+    (out / "data").mkdir(parents=True, exist_ok=True)
+    (out / "figures").mkdir(parents=True, exist_ok=True)
+    cmd = "python tools/evidence.py " + " ".join(shlex.quote(x) for x in (argv if argv is not None else sys.argv[1:]))
+    repo = str(REPO)
+    t_start = time.monotonic()
+    pool = Pool(a.scheduler, a.workers)
+    print(f"evidence: {len(REGIMES)} regimes x {trials} trial(s), {duration:g} s flights, on a {pool.kind}",
+          file=sys.stderr)
+    errors: list[str] = []
+    rec, cl, bench = [], [], {}
+    adapt = None
+    try:
+        futs = {}
+        # the longest chain first
+        futs[pool.submit(task_adaptation, repo, adapt_dur, pre_s, seeds[0], epochs, str(out / "adapt"))] = ("adapt",)
+        for s in CLOSED_LOOP_SCENES:
+            for sd in seeds:
+                futs[pool.submit(task_closed_loop, repo, s, duration, sd, str(out / "closed-loop" / f"{s}-{sd}"))] = ("cl",)
+        for reg, scene, traj, amps in REGIMES:
+            for sd in seeds:
+                f = str(out / "data" / f"{reg}-seed{sd}.csv")
+                futs[pool.submit(task_record, repo, reg, scene, traj, amps, duration, sd, f)] = ("rec", reg)
+        pending_rec = {reg: trials for reg, *_ in REGIMES}
+        bar = _bar(len(futs) + len(REGIMES), "evidence tasks")
+        todo = set(futs)
+        ac = pool.as_completed(list(todo))
+        for fut in ac:
+            tag = futs[fut]
+            try:
+                r = fut.result()
+            except Exception as exc:  # one failed flight must not lose the rest
+                errors.append(f"{tag[0]} {tag[1:] or ''}: {type(exc).__name__}: {exc}")
+                r = None
+                if tag[0] == "rec":
+                    pending_rec[tag[1]] -= 1
+            if r is not None:
+                if tag[0] == "rec":
+                    rec.append(r)
+                    pending_rec[tag[1]] -= 1
+                elif tag[0] == "cl":
+                    cl.append(r)
+                elif tag[0] == "adapt":
+                    adapt = r
+                elif tag[0] == "bench":
+                    bench[r["regime"]] = r
+            if tag[0] == "rec" and pending_rec[tag[1]] == 0:
+                reg = tag[1]
+                files = [x["file"] for x in sorted(rec, key=lambda x: x["seed"]) if x["regime"] == reg]
+                if files:
+                    from reservoir.registry import PREDICTOR_NAMES
+
+                    preds = list(PREDICTOR_NAMES) if reg == COST_REGIME else list(FIG3_PREDICTORS)
+                    nf = pool.submit(task_bench, repo, reg, files, preds, epochs, str(out / "figures" / reg),
+                                     str(out / "figures" / "cost") if reg == COST_REGIME else None)
+                    futs[nf] = ("bench", reg)
+                    ac.add(nf) if hasattr(ac, "add") else None
+                    if not hasattr(ac, "add"):
+                        # concurrent.futures: wait for it at the end
+                        todo.add(nf)
+                else:
+                    bar.update(1)
+            bar.update(1)
+        # concurrent.futures' as_completed does not grow: collect the bench tasks it did not see
+        for fut, tag in list(futs.items()):
+            if tag[0] == "bench" and tag[1] not in bench and pool.dask is None:
+                try:
+                    bench[tag[1]] = fut.result()
+                except Exception as exc:
+                    errors.append(f"bench {tag[1]}: {type(exc).__name__}: {exc}")
+                bar.update(1)
+        bar.close()
+    finally:
+        pool.close()
+    figs = {}
+    figs["closed_loop"] = fig_closed_loop(cl, out / "figures" / "closed_loop_fig4.png")
+    am = None
+    if adapt is not None:
+        am = adaptation_metrics(adapt)
+        figs["adaptation"] = fig_adaptation(adapt, am, out / "figures" / "adaptation_fig6.png")
+    sweep_md = Path(a.sweep).read_text() if a.sweep else None
+    cfg = {"quick": quick, "trials": trials, "seeds": seeds, "duration_s": duration, "epochs": epochs,
+           "adapt_duration_s": adapt_dur, "pool": pool.kind, "command": cmd, "wall_s": time.monotonic() - t_start}
+    report, targets = write_report(out, cfg, rec, bench, cl, adapt, am, figs, sweep_md, errors)
+    summary = {"config": cfg, "targets": targets, "errors": errors,
+               "prediction": {reg: {r["name"]: {"nrmse": r["nrmse"], "rmse_N": r["rmse_N"]} for r in b["results"]}
+                              for reg, b in bench.items()},
+               "cost": bench.get(COST_REGIME, {}).get("results", []),
+               "closed_loop": [{k: v for k, v in r.items()} for r in cl],
+               "adaptation": None if am is None else {"table": am["table"], "refits": adapt["refits"],
+                                                      "t_change_s": adapt["t_change_s"],
+                                                      "t_traj_at_change_s": adapt["t_traj_at_change_s"]}}
+    (out / "summary.json").write_text(json.dumps(summary, indent=1, default=float))
+    print(f"report: {report} ({cfg['wall_s']:.0f} s)", file=sys.stderr)
+    for k, v in targets.items():
+        print(f"  target {k}: {'met' if v else 'missed'}", file=sys.stderr)
+    return 1 if errors else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

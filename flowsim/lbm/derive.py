@@ -21,6 +21,9 @@ Runs, on the same lattice boxes the live coupling (:mod:`.coupling`) uses:
    not on the dynamic grid): the reduced model's prediction against the LBM,
    as NRMSE (RMS error / RMS of the LBM residual) and the mean error.
 
+``--check-flight`` flies a held-out descent with the live coupling (the
+box following the vehicle) against an existing file's model.
+
 It writes an ``.npz`` (no pickles) with the tables, their provenance (grid,
 dx, dt, run times, git commit, date, cases, runtime) and the held-out
 comparison, and prints the comparison. ``--quick`` runs a small, coarse
@@ -291,9 +294,53 @@ def _step(run: Run, cfg: dict, kappa: float, T_h: float):
     return tau, g, a, r
 
 
+def heldout_flight(path: Path, dx_m: float, h0_over_r: float = 4.0, h1_over_r: float = 1.25,
+                   v_m_s: float = 0.5, hold_s: float = 0.2, progress=print) -> dict:
+    """A held-out *flight*: the live coupling (:class:`.coupling.LBMResidual`,
+    box following the vehicle) descending at ``v_m_s`` over the ground scene's
+    floor from ``h0`` to ``h1`` (rotor plane, in R), then holding, against the
+    reduced model in ``path`` (deterministic part) on the same inputs."""
+    from ..aero.base import AeroInput
+    from ..scenes import get_scene
+    from .coupling import LBMResidual
+
+    scene = get_scene("ground")
+    model = ReducedLBMResidual.from_file(path, unsteady=False)
+    t = model.tables
+    same_box = "box_half_width_m" in t and abs(float(t["box_half_width_m"]) - 1.0) < 1e-9
+    # the file's own free-air kappa when it was measured on the coupling's box
+    live = LBMResidual(dx_m=dx_m, half_width_m=1.0, kappa=float(t["kappa_free_air"]) if same_box else None)
+    T_h = BladeElementRotor().thrust_hover_N
+    z0, z1 = h0_over_r * R_M - ROTOR_DZ_M, h1_over_r * R_M - ROTOR_DZ_M
+    n_move = int(round((z0 - z1) / v_m_s / TICK_S))
+    n = n_move + int(round(hold_s / TICK_S))
+    t0 = time.perf_counter()
+    rows = []
+    for k in range(n):
+        z = z0 - v_m_s * TICK_S * min(k, n_move)
+        vz = -v_m_s if k < n_move else 0.0
+        com = np.array([0.0, 0.0, z])
+        inp = AeroInput(k * TICK_S, com, np.array([0.0, 0.0, vz]), np.eye(3), com + P600["rotor_pos_body_m"],
+                        np.full(4, T_h))
+        rows.append((z + ROTOR_DZ_M, live.step(inp, scene, TICK_S)[2], model.step(inp, scene, TICK_S)[2]))
+        if k % 20 == 0:
+            progress(f"flight tick {k}/{n}: h/R {(z + ROTOR_DZ_M) / R_M:.2f}, LBM {rows[-1][1]:+.2f} N, "
+                     f"reduced {rows[-1][2]:+.2f} N")
+    a = np.array(rows)
+    smooth = lambda x: np.convolve(x, np.ones(5) / 5, mode="valid")  # noqa: E731  (50 ms)
+    return {"case": f"descent {h0_over_r}R -> {h1_over_r}R at {v_m_s} m/s over the floor, then {hold_s} s hold",
+            "dx_m": dx_m, "kappa": live.kappa, "kappa_source": live.kappa_source,
+            "h_m": a[:, 0].tolist(), "lbm_N": a[:, 1].tolist(), "reduced_N": a[:, 2].tolist(),
+            "nrmse_100hz": nrmse(a[:, 2], a[:, 1]), "nrmse_50ms_mean": nrmse(smooth(a[:, 2]), smooth(a[:, 1])),
+            "mean_error_N": float((a[:, 2] - a[:, 1]).mean()), "wall_s": time.perf_counter() - t0,
+            "box_rebuilds": live.rebuilds}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m flowsim.lbm.derive", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--out", type=Path, required=True, help="the .npz to write")
+    ap.add_argument("--out", type=Path, required=True, help="the .npz to write (with --check-flight: to read)")
+    ap.add_argument("--check-flight", action="store_true",
+                    help="do not derive: fly the held-out descent with the live coupling against the model in --out")
     ap.add_argument("--quick", action="store_true", help="small coarse sweep (0.08 m) for tests and trials")
     ap.add_argument("--dx", type=float, default=None, help="override the lattice spacing, m")
     ap.add_argument("--threads", type=int, default=1,
@@ -311,6 +358,13 @@ def main(argv: list[str] | None = None) -> int:
     if args.dx:
         cfg["dx_m"] = args.dx
     say = (lambda *a, **k: None) if args.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
+    if args.check_flight:
+        from .reduced import load_tables
+
+        dx = float(load_tables(args.out)["dx_m"])
+        res = heldout_flight(args.out, dx, progress=say)
+        print(json.dumps({k: v for k, v in res.items() if not isinstance(v, list)}, indent=1))
+        return 0
     t0 = time.perf_counter()
     tables = derive(cfg, say)
     args.out.parent.mkdir(parents=True, exist_ok=True)

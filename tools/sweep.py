@@ -104,13 +104,19 @@ def sweep_task(repo: str, params: dict, seed: int, scene: str, duration_s: float
     import bench_prediction as bp
     from companion.demo import fly_once
     from companion.predictors import make_predictor as make_slot
-    from reservoir.dataset import read, training_pairs
+    from companion.metrics import merge_truth
+    from reservoir.dataset import Dataset, read, training_pairs
     from reservoir.registry import make_predictor
 
     t0 = time.monotonic()
     out = Path(out_dir)
     base = fly_once(scene, duration_s, make_slot("none"), False, out, "no-ff", seed, trajectory)
     ds = read(base["dataset"])
+    # the companion's CSV has no truth: merge flowsim's log in, on vehicle time
+    truth = read(base["flowsim_log"])
+    cols = dict(ds.columns)
+    merge_truth(cols, truth["t_s"], truth["residual_true_N"])
+    ds = Dataset(cols, ds.meta)
     m = ds["tracking"] == 1
     idx = np.flatnonzero(m)
     dtr = ds.slice(int(idx[0]), int(idx[-1]) + 1)

@@ -67,6 +67,9 @@ def test_sweep_two_tasks_on_local_cluster(tmp_path):
         assert r["rmse_no_ff_m"] > 0 and r["rmse_ff_m"] > 0
     md = (out / "sweep.md").read_text()
     assert "injection_db" in md and "| -10 |" in md
+    # prc-laser (the default): the injection ratio acts, so the two tasks differ
+    a, b = data["results"]
+    assert a["nrmse"] != b["nrmse"]
 
 
 def test_sweep_rejects_unknown_parameter(tmp_path):

@@ -5,7 +5,9 @@
         [--param injection_db=-10,-5,0] [--param feedback_db=-40,-30,-20]
         [--scene confined] [--duration 30] [--out sweep-out]
 
-Every combination of the ``--param`` values (a grid; names are
+The reservoir is ``--predictor prc-laser`` by default (the Lang-Kobayashi
+lasers, where ``injection_db`` and ``feedback_db`` act; the reduced map of
+``prc`` ignores them). Every combination of the ``--param`` values (a grid; names are
 :class:`reservoir.DeepPRC` constructor keywords, e.g. ``injection_db``,
 ``feedback_db``, ``n_nodes``, ``n_layers``, ``seed``, or ``alpha`` for the
 ridge readout), times ``--trials`` seeds, is one task. A task is a whole
@@ -94,7 +96,7 @@ def grid(params: dict[str, list]) -> list[dict]:
 
 
 def sweep_task(repo: str, params: dict, seed: int, scene: str, duration_s: float, trajectory: str,
-               out_dir: str) -> dict:
+               out_dir: str, predictor: str = "prc-laser") -> dict:
     """One experiment on its own flowsim/companion pair (runs on a Dask worker)."""
     for p in (repo, os.path.join(repo, "tools")):
         if p not in sys.path:
@@ -122,9 +124,9 @@ def sweep_task(repo: str, params: dict, seed: int, scene: str, duration_s: float
     dtr = ds.slice(int(idx[0]), int(idx[-1]) + 1)
     dtr_truth = dtr
     # offline one-step prediction (the benchmark's split and scoring)
-    ev = bp.evaluate("prc", dtr_truth, dict(params), target="residual_true_N")
+    ev = bp.evaluate(predictor, dtr_truth, dict(params), target="residual_true_N")
     # closed loop: fit on the whole no-ff flight, fly with feedforward + refit
-    pred = make_predictor("prc", **params)
+    pred = make_predictor(predictor, **params)
     pred.fit_dataset(dtr, horizon=1)
     U, y, valid = training_pairs(dtr, 1)
     ok = np.all(np.isfinite(U), axis=1) & valid
@@ -134,7 +136,7 @@ def sweep_task(repo: str, params: dict, seed: int, scene: str, duration_s: float
     refits = ff.get("refits", [])
     solve = [e[4] for e in refits if e[4] and e[4] > 0]
     return {
-        "params": params, "seed": seed, "scene": scene, "duration_s": duration_s, "trajectory": trajectory,
+        "params": params, "predictor": predictor, "seed": seed, "scene": scene, "duration_s": duration_s, "trajectory": trajectory,
         "nrmse": ev["nrmse"], "rmse_N": ev["rmse_N"], "train_time_s": ev["train_time_s"],
         "rmse_no_ff_m": base["rmse_m"], "rmse_ff_m": ff["rmse_m"],
         "rmse_reduction": 1.0 - ff["rmse_m"] / base["rmse_m"] if base["rmse_m"] > 0 else math.nan,
@@ -158,7 +160,8 @@ def markdown(results: list[dict], cfg: dict) -> str:
     keys = cfg["param_names"]
     L = [f"`{cfg['command']}`: {cfg['tasks']} tasks ({cfg['combinations']} parameter combinations × "
          f"{len(cfg['seeds'])} trial(s), seeds {', '.join(map(str, cfg['seeds']))}) on {cfg['cluster']}, "
-         f"{cfg['scene']} scene, {cfg['trajectory']} {cfg['duration_s']:g} s, {cfg['wall_s']:.0f} s wall. "
+         f"{cfg['scene']} scene, {cfg['trajectory']} {cfg['duration_s']:g} s, predictor {cfg['predictor']}, "
+         f"{cfg['wall_s']:.0f} s wall. "
          "Per combination, mean ± std over trials: the PRC's offline one-step NRMSE (vs flowsim's true "
          "residual), and the closed-loop altitude RMSE without and with its feedforward (in-flight refit on).",
          ""]
@@ -187,6 +190,9 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", help="comma-separated seeds (default 1..trials)")
     ap.add_argument("--param", action="append", default=[], metavar="NAME=v1,v2,...",
                     help="a DeepPRC keyword (or alpha) and its values; repeat for a grid")
+    ap.add_argument("--predictor", default="prc-laser", choices=["prc-laser", "prc"],
+                    help="prc-laser (Lang-Kobayashi lasers: injection_db/feedback_db act) or prc (the reduced "
+                         "map, which ignores injection_db/feedback_db); default %(default)s")
     ap.add_argument("--scene", default="confined")
     ap.add_argument("--trajectory", default="multisine", choices=["multisine", "random"])
     ap.add_argument("--duration", type=float, default=30.0, help="trajectory length per flight in s (default 30)")
@@ -194,6 +200,9 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     Client, LocalCluster, as_completed = _need_dask()
     params = parse_params(a.param)
+    if a.predictor == "prc" and {"injection_db", "feedback_db"} & set(params):
+        raise SystemExit("--predictor prc (map mode) ignores injection_db and feedback_db; sweep them with "
+                         "--predictor prc-laser (the default)")
     combos = grid(params)
     seeds = [int(s) for s in a.seeds.split(",")] if a.seeds else list(range(1, a.trials + 1))
     out = Path(a.out).resolve()
@@ -214,7 +223,8 @@ def main(argv=None) -> int:
         for i, p in enumerate(combos):
             for sd in seeds:
                 d = out / f"task-{i:03d}-seed{sd}"
-                f = client.submit(sweep_task, str(REPO), p, sd, a.scene, a.duration, a.trajectory, str(d), pure=False)
+                f = client.submit(sweep_task, str(REPO), p, sd, a.scene, a.duration, a.trajectory, str(d),
+                                  a.predictor, pure=False)
                 futs[f] = (p, sd)
         print(f"sweep: {len(futs)} tasks on {where}", file=sys.stderr)
         try:
@@ -240,7 +250,7 @@ def main(argv=None) -> int:
         if cluster is not None:
             cluster.close()
     cfg = {"command": cmd, "tasks": len(combos) * len(seeds), "combinations": len(combos), "seeds": seeds,
-           "cluster": where, "scene": a.scene, "trajectory": a.trajectory, "duration_s": a.duration,
+           "cluster": where, "predictor": a.predictor, "scene": a.scene, "trajectory": a.trajectory, "duration_s": a.duration,
            "param_names": list(params), "params": params, "wall_s": time.monotonic() - t0, "failed": failed}
     (out / "sweep.json").write_text(json.dumps({"config": cfg, "results": results}, indent=1, default=float))
     md = markdown(results, cfg)

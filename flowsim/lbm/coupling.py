@@ -13,8 +13,8 @@ Per tick:
    (cell faces at integer multiples of dx, so floors and ceilings on
    multiples of dx lie on cell faces), ``half_width_m`` either side of the
    centre of mass, from the floor (or ``below_m`` under the rotors) to the
-   roof (or ``above_m`` over them). When the centre of mass has moved a
-   whole cell from where the box was built, a new box is built around it and
+   roof (or ``above_m`` over them). When the centre of mass has moved 0.75
+   of a cell from where the box was built, a new box is built around it and
    the populations of every cell the two boxes share are carried over (the
    air keeps its motion; new cells start at rest, cells the airframe left
    start at rest);
@@ -338,7 +338,10 @@ class LBMResidual(ResidualModel):
 
     def _follow(self, scene: Scene, com: np.ndarray, hubs: np.ndarray) -> None:
         dom = self.dom
-        moved = dom is not None and np.abs(np.round(com / self.units.dx_m) * self.units.dx_m - dom.anchor).max() > 1e-9
+        # hysteresis: move the box (and the airframe block) once the centre of
+        # mass is 0.75 cell from where it was built, so hovering on a cell
+        # boundary does not rebuild every tick
+        moved = dom is not None and np.abs(com - dom.anchor).max() > 0.75 * self.units.dx_m
         if dom is not None and not moved and dom.scene_name == scene.name and dom.contains(hubs):
             return
         new = self._new_domain(scene, com, hubs)

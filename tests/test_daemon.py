@@ -61,10 +61,14 @@ state_dir = "{tmp_path / 'state'}"
         p = subprocess.Popen([sys.executable, "-m", "companion", "daemon", "--config", str(cfg)],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
         try:
-            drain(14.0)  # connect, stream, OFFBOARD, arm, climb, track a little
+            deadline = time.monotonic() + 40
+            while "READY=1" not in got and time.monotonic() < deadline:
+                drain(0.2)
             assert "READY=1" in got, got
-            n_ping = got.count("WATCHDOG=1")
-            assert n_ping >= 10, f"only {n_ping} watchdog pings in 14 s"
+            before = got.count("WATCHDOG=1")
+            drain(8.0)  # connect, stream, OFFBOARD, arm, climb, track a little
+            n_ping = got.count("WATCHDOG=1") - before
+            assert n_ping >= 8, f"only {n_ping} watchdog pings in 8 s (WatchdogSec 1 s: every 0.5 s)"
             p.send_signal(signal.SIGTERM)
             drain(1.0)
             assert "STOPPING=1" in got

@@ -639,11 +639,23 @@ def write_report(out: Path, cfg: dict, rec: list, bench: dict, cl: list, adapt: 
         r = next(r for r in am["table"] if r["predictor"].startswith("prc (refit"))
         rec_s = r["recovery_s"]
         met = bool(math.isfinite(rec_s) and rec_s <= 10.0)
+        # a pre-change reference that is itself blown up (the flying readout
+        # diverged before the change) makes "back within 1.2x" trivially true
+        fz = next((x for x in am["table"] if x["predictor"] == "prc (frozen)"), None)
+        degraded = bool(fz and math.isfinite(fz["pre_rmse_N"]) and r["pre_rmse_N"] > 1.5 * fz["pre_rmse_N"])
+        if degraded:
+            met = False
+            w(f"- **Adaptation: inconclusive**: the flying PRC's error in the 10 s before the change "
+              f"({_f(r['pre_rmse_N'])} N) is over 1.5x the frozen PRC's on the same inputs "
+              f"({_f(fz['pre_rmse_N'])} N): its readout diverged before the change, so the 1.2x test below "
+              "is not evidence of adaptation; counted as MISSED.")
         targets["adaptation recovery"] = met
         extra = "" if r["exceeded"] else " (the change never raised the PRC's trailing error above 1.2x: nothing to recover from)"
         w(f"- **Adaptation**: PRC back within 1.2x its pre-change error after "
           f"{_f(rec_s, '{:.2f}') if math.isfinite(rec_s) else 'never (within this flight)'} s (target ≤ 10 s)"
           f"{extra}. **{'MET' if met else 'MISSED'}**.")
+        w(f"  After the change the flying PRC's RMSE was {_f(r['post_rmse_N'])} N (last 10 s: "
+          f"{_f(r['last10_rmse_N'])} N) vs frozen PRC {_f(fz['post_rmse_N']) if fz else '–'} N.")
         sol = [ev[4] for ev in adapt["refits"] if ev[4] and ev[4] > 0]
         sol += [ev[4] for r2 in cl for ev in r2["refits"] if ev[4] and ev[4] > 0]
         if sol:

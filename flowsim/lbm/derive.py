@@ -295,11 +295,13 @@ def _step(run: Run, cfg: dict, kappa: float, T_h: float):
 
 
 def heldout_flight(path: Path, dx_m: float, h0_over_r: float = 4.0, h1_over_r: float = 1.25,
-                   v_m_s: float = 0.5, hold_s: float = 0.2, progress=print) -> dict:
+                   v_m_s: float = 0.5, hold_s: float = 0.2, settle_s: float = 0.25, progress=print) -> dict:
     """A held-out *flight*: the live coupling (:class:`.coupling.LBMResidual`,
     box following the vehicle) descending at ``v_m_s`` over the ground scene's
     floor from ``h0`` to ``h1`` (rotor plane, in R), then holding, against the
-    reduced model in ``path`` (deterministic part) on the same inputs."""
+    reduced model in ``path`` (deterministic part) on the same inputs. The
+    first ``settle_s`` hover at ``h0`` lets the live wake settle and is not
+    scored."""
     from ..aero.base import AeroInput
     from ..scenes import get_scene
     from .coupling import LBMResidual
@@ -313,22 +315,25 @@ def heldout_flight(path: Path, dx_m: float, h0_over_r: float = 4.0, h1_over_r: f
     T_h = BladeElementRotor().thrust_hover_N
     z0, z1 = h0_over_r * R_M - ROTOR_DZ_M, h1_over_r * R_M - ROTOR_DZ_M
     n_move = int(round((z0 - z1) / v_m_s / TICK_S))
-    n = n_move + int(round(hold_s / TICK_S))
+    n_settle = int(round(settle_s / TICK_S))
+    n = n_settle + n_move + int(round(hold_s / TICK_S))
     t0 = time.perf_counter()
     rows = []
-    for k in range(n):
+    for kk in range(n):
+        k = max(kk - n_settle, 0)
         z = z0 - v_m_s * TICK_S * min(k, n_move)
-        vz = -v_m_s if k < n_move else 0.0
+        vz = -v_m_s if (kk >= n_settle and k < n_move) else 0.0
         com = np.array([0.0, 0.0, z])
         inp = AeroInput(k * TICK_S, com, np.array([0.0, 0.0, vz]), np.eye(3), com + P600["rotor_pos_body_m"],
                         np.full(4, T_h))
         rows.append((z + ROTOR_DZ_M, live.step(inp, scene, TICK_S)[2], model.step(inp, scene, TICK_S)[2]))
-        if k % 20 == 0:
-            progress(f"flight tick {k}/{n}: h/R {(z + ROTOR_DZ_M) / R_M:.2f}, LBM {rows[-1][1]:+.2f} N, "
+        if kk % 20 == 0:
+            progress(f"flight tick {kk}/{n}: h/R {(z + ROTOR_DZ_M) / R_M:.2f}, LBM {rows[-1][1]:+.2f} N, "
                      f"reduced {rows[-1][2]:+.2f} N")
-    a = np.array(rows)
+    a = np.array(rows)[n_settle:]
     smooth = lambda x: np.convolve(x, np.ones(5) / 5, mode="valid")  # noqa: E731  (50 ms)
-    return {"case": f"descent {h0_over_r}R -> {h1_over_r}R at {v_m_s} m/s over the floor, then {hold_s} s hold",
+    return {"case": f"{settle_s} s hover at {h0_over_r}R (not scored), descent to {h1_over_r}R at {v_m_s} m/s "
+                    f"over the floor, then {hold_s} s hold",
             "dx_m": dx_m, "kappa": live.kappa, "kappa_source": live.kappa_source,
             "h_m": a[:, 0].tolist(), "lbm_N": a[:, 1].tolist(), "reduced_N": a[:, 2].tolist(),
             "nrmse_100hz": nrmse(a[:, 2], a[:, 1]), "nrmse_50ms_mean": nrmse(smooth(a[:, 2]), smooth(a[:, 1])),

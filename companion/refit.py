@@ -7,7 +7,8 @@ the readout's sufficient statistics (XᵀX, Xᵀy, sums), after an exponential
 forgetting of what came before (time constant ``forget_s``), solves (alpha
 by generalised cross-validation unless fixed), scores the candidate and the
 readout flying on the window's held-out last part, and swaps the candidate
-in only if it is not worse; the swap replaces the readout's weights as one
+in only if it is not worse and does better than the slice's mean (a
+readout with no skill is never swapped in, even over a worse one); the swap replaces the readout's weights as one
 tuple, so the tick never sees half a readout. The held-out rows join the
 statistics afterwards. Accepted readouts can be persisted (atomic ``.npz``).
 
@@ -37,6 +38,7 @@ class RefitOutcome(enum.Enum):
 
     ACCEPTED = "accepted: the new readout is not worse on the held-out slice"
     REJECTED = "rejected: the new readout is worse on the held-out slice than the one flying"
+    NO_SKILL = "rejected: the new readout predicts the held-out slice no better than its mean"
     TOO_FEW = "skipped: too few valid samples in the window"
     FAILED = "failed: the solve raised"
 
@@ -160,7 +162,8 @@ class RefitManager:
         Xh, yh = X[n_train:], y[n_train:]
         rmse_new = float(np.sqrt(np.mean((acc.predict(Xh).reshape(-1) - yh) ** 2)))
         rmse_old = float(np.sqrt(np.mean((old.predict(Xh).reshape(-1) - yh) ** 2))) if old is not None else math.inf
-        if rmse_new <= rmse_old:
+        skill_floor = float(np.std(yh))  # predicting the slice's mean does this well
+        if rmse_new <= rmse_old and rmse_new < skill_floor:
             self.pred.set_readout(acc)  # copies the weights: acc keeps accumulating
             self.version += 1
             if self.state_dir is not None:
@@ -170,6 +173,8 @@ class RefitManager:
                 except OSError as exc:
                     log.warning("could not persist the readout: %s", exc)
             outcome = RefitOutcome.ACCEPTED
+        elif rmse_new <= rmse_old:
+            outcome = RefitOutcome.NO_SKILL
         else:
             outcome = RefitOutcome.REJECTED
         acc.partial_fit(Xh, yh)  # the held-out rows count from the next refit on

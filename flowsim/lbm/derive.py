@@ -21,8 +21,11 @@ Runs, on the same lattice boxes the live coupling (:mod:`.coupling`) uses:
    not on the dynamic grid): the reduced model's prediction against the LBM,
    as NRMSE (RMS error / RMS of the LBM residual) and the mean error.
 
-``--check-flight`` flies a held-out descent with the live coupling (the
-box following the vehicle) against an existing file's model.
+``--check-flight`` flies a descent with the live coupling (the box
+following the vehicle) against an existing file's model;
+``--identify-flight`` identifies the model's flight terms (the static map's
+lag behind a height change, a climb-rate gain) from such a descent, scores
+them on a held-out climb and writes them into the file.
 
 It writes an ``.npz`` (no pickles) with the tables, their provenance (grid,
 dx, dt, run times, git commit, date, cases, runtime) and the held-out
@@ -294,14 +297,14 @@ def _step(run: Run, cfg: dict, kappa: float, T_h: float):
     return tau, g, a, r
 
 
-def heldout_flight(path: Path, dx_m: float, h0_over_r: float = 4.0, h1_over_r: float = 1.25,
-                   v_m_s: float = 0.5, hold_s: float = 0.2, settle_s: float = 0.25, progress=print) -> dict:
-    """A held-out *flight*: the live coupling (:class:`.coupling.LBMResidual`,
-    box following the vehicle) descending at ``v_m_s`` over the ground scene's
-    floor from ``h0`` to ``h1`` (rotor plane, in R), then holding, against the
-    reduced model in ``path`` (deterministic part) on the same inputs. The
-    first ``settle_s`` hover at ``h0`` lets the live wake settle and is not
-    scored."""
+def fly(path: Path, dx_m: float, h0_over_r: float, h1_over_r: float, v_m_s: float, hold_s: float = 0.2,
+        settle_s: float = 0.25, progress=print) -> dict:
+    """A prescribed flight with the live coupling (:class:`.coupling.LBMResidual`,
+    box following the vehicle) over the ground scene's floor: ``settle_s``
+    hover at ``h0`` (not scored: the live wake settles), a climb or descent
+    at ``v_m_s`` to ``h1`` (rotor plane, in R), ``hold_s`` hover there;
+    against the reduced model in ``path`` (deterministic part) on the same
+    inputs. Returns the scored series (h, v_z, LBM, reduced) and the errors."""
     from ..aero.base import AeroInput
     from ..scenes import get_scene
     from .coupling import LBMResidual
@@ -314,38 +317,114 @@ def heldout_flight(path: Path, dx_m: float, h0_over_r: float = 4.0, h1_over_r: f
     live = LBMResidual(dx_m=dx_m, half_width_m=1.0, kappa=float(t["kappa_free_air"]) if same_box else None)
     T_h = BladeElementRotor().thrust_hover_N
     z0, z1 = h0_over_r * R_M - ROTOR_DZ_M, h1_over_r * R_M - ROTOR_DZ_M
-    n_move = int(round((z0 - z1) / v_m_s / TICK_S))
+    sgn = 1.0 if z1 > z0 else -1.0
+    n_move = int(round(abs(z1 - z0) / v_m_s / TICK_S))
     n_settle = int(round(settle_s / TICK_S))
     n = n_settle + n_move + int(round(hold_s / TICK_S))
     t0 = time.perf_counter()
     rows = []
     for kk in range(n):
         k = max(kk - n_settle, 0)
-        z = z0 - v_m_s * TICK_S * min(k, n_move)
-        vz = -v_m_s if (kk >= n_settle and k < n_move) else 0.0
+        z = z0 + sgn * v_m_s * TICK_S * min(k, n_move)
+        vz = sgn * v_m_s if (kk >= n_settle and k < n_move) else 0.0
         com = np.array([0.0, 0.0, z])
-        inp = AeroInput(k * TICK_S, com, np.array([0.0, 0.0, vz]), np.eye(3), com + P600["rotor_pos_body_m"],
+        inp = AeroInput(kk * TICK_S, com, np.array([0.0, 0.0, vz]), np.eye(3), com + P600["rotor_pos_body_m"],
                         np.full(4, T_h))
-        rows.append((z + ROTOR_DZ_M, live.step(inp, scene, TICK_S)[2], model.step(inp, scene, TICK_S)[2]))
+        rows.append((z + ROTOR_DZ_M, vz, live.step(inp, scene, TICK_S)[2], model.step(inp, scene, TICK_S)[2],
+                     model.last["static_target_N"]))
         if kk % 20 == 0:
-            progress(f"flight tick {kk}/{n}: h/R {(z + ROTOR_DZ_M) / R_M:.2f}, LBM {rows[-1][1]:+.2f} N, "
-                     f"reduced {rows[-1][2]:+.2f} N")
+            progress(f"flight tick {kk}/{n}: h/R {(z + ROTOR_DZ_M) / R_M:.2f}, LBM {rows[-1][2]:+.2f} N, "
+                     f"reduced {rows[-1][3]:+.2f} N")
     a = np.array(rows)[n_settle:]
+    out = {"case": f"{settle_s} s hover at {h0_over_r}R (not scored), {'climb' if sgn > 0 else 'descent'} to "
+                   f"{h1_over_r}R at {v_m_s} m/s over the floor, then {hold_s} s hold",
+           "dx_m": dx_m, "kappa": live.kappa, "T_sum_N": 4 * T_h,
+           "h_m": a[:, 0].tolist(), "vz_m_s": a[:, 1].tolist(), "lbm_N": a[:, 2].tolist(),
+           "reduced_N": a[:, 3].tolist(), "static_target_N": a[:, 4].tolist(),
+           "wall_s": time.perf_counter() - t0, "box_rebuilds": live.rebuilds}
+    out.update(score(a[:, 3], a[:, 2]))
+    return out
+
+
+def score(pred, ref) -> dict:
+    pred, ref = np.asarray(pred), np.asarray(ref)
     smooth = lambda x: np.convolve(x, np.ones(5) / 5, mode="valid")  # noqa: E731  (50 ms)
-    return {"case": f"{settle_s} s hover at {h0_over_r}R (not scored), descent to {h1_over_r}R at {v_m_s} m/s "
-                    f"over the floor, then {hold_s} s hold",
-            "dx_m": dx_m, "kappa": live.kappa, "kappa_source": live.kappa_source,
-            "h_m": a[:, 0].tolist(), "lbm_N": a[:, 1].tolist(), "reduced_N": a[:, 2].tolist(),
-            "nrmse_100hz": nrmse(a[:, 2], a[:, 1]), "nrmse_50ms_mean": nrmse(smooth(a[:, 2]), smooth(a[:, 1])),
-            "mean_error_N": float((a[:, 2] - a[:, 1]).mean()), "wall_s": time.perf_counter() - t0,
-            "box_rebuilds": live.rebuilds}
+    return {"nrmse_100hz": nrmse(pred, ref), "nrmse_50ms_mean": nrmse(smooth(pred), smooth(ref)),
+            "mean_error_N": float((pred - ref).mean()), "rms_error_N": float(np.sqrt(np.mean((pred - ref) ** 2)))}
+
+
+def replay_flight_terms(static_target, vz, T_sum: float, tau_s: float, k_vz: float, v_i: float) -> np.ndarray:
+    """The reduced model's flight terms on a recorded flight (constant thrust):
+    the static map lagged with ``tau_s`` plus ``k_vz (v_z / v_i) T_sum``
+    (same discretisation as :meth:`ReducedLBMResidual.step`)."""
+    S = np.asarray(static_target, dtype=float)
+    out = np.empty_like(S)
+    lag = S[0]
+    a = 1.0 - math.exp(-TICK_S / tau_s) if tau_s > 0 else 1.0
+    for k, s in enumerate(S):
+        lag += a * (s - lag)
+        out[k] = lag
+    return out + k_vz * np.asarray(vz) / v_i * T_sum
+
+
+def identify_flight(path: Path, progress=print) -> dict:
+    """Identify the flight terms (height lag ``tau_s``, climb-rate gain
+    ``k_vz``) from a training descent flown with the live coupling, score them
+    on a held-out climb, and write them into ``path``."""
+    from ..vehicle.params import induced_velocity_hover_m_s
+    from .reduced import load_tables
+
+    tables = load_tables(path)
+    dx = float(tables["dx_m"])
+    v_i = induced_velocity_hover_m_s()
+    train = fly(path, dx, 4.0, 1.25, 0.5, progress=progress)
+    best = None
+    for tau in np.concatenate([[0.0], np.geomspace(0.01, 1.0, 40)]):
+        base = replay_flight_terms(train["static_target_N"], train["vz_m_s"], train["T_sum_N"], tau, 0.0, v_i)
+        x = np.asarray(train["vz_m_s"]) / v_i * train["T_sum_N"]
+        r = np.asarray(train["lbm_N"]) - base
+        k = float(x @ r / (x @ x)) if (x @ x) > 0 else 0.0
+        sse = float(((r - k * x) ** 2).sum())
+        if best is None or sse < best[0]:
+            best = (sse, float(tau), k)
+    _, tau, k = best
+    progress(f"training descent: tau_h {tau * 1e3:.0f} ms, k_vz {k:+.3f}; "
+             f"NRMSE without {train['nrmse_100hz']:.2f}")
+    fit_train = score(replay_flight_terms(train["static_target_N"], train["vz_m_s"], train["T_sum_N"], tau, k, v_i),
+                      train["lbm_N"])
+    test = fly(path, dx, 1.25, 3.5, 0.3, progress=progress)
+    pred = replay_flight_terms(test["static_target_N"], test["vz_m_s"], test["T_sum_N"], tau, k, v_i)
+    held = score(pred, test["lbm_N"])
+    progress(f"held-out climb: NRMSE {test['nrmse_100hz']:.2f} without the flight terms, {held['nrmse_100hz']:.2f} with")
+    result = {"train": {k_: v for k_, v in train.items() if not isinstance(v, list)},
+              "train_with_terms": fit_train,
+              "heldout_climb_without_terms": {k_: v for k_, v in test.items() if not isinstance(v, list)},
+              "heldout_climb_with_terms": held, "flight_tau_s": tau, "flight_k_vz": k,
+              "series": {"train": {q: train[q] for q in ("h_m", "vz_m_s", "lbm_N", "reduced_N")},
+                         "heldout": {q: test[q] for q in ("h_m", "vz_m_s", "lbm_N")} | {"reduced_N": pred.tolist()}}}
+    prov = tables["provenance"]
+    prov["flight_identification"] = {q: v for q, v in result.items() if q != "series"}
+    prov["flight_identification"]["date_utc"] = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+    prov["flight_identification"]["git_commit"] = _git_commit()
+    out = {q: v for q, v in tables.items() if q != "provenance"}
+    out["flight_tau_s"] = np.array(tau)
+    out["flight_k_vz"] = np.array(k)
+    out["flight_series_json"] = np.array(json.dumps(result["series"]))
+    out["provenance_json"] = np.array(json.dumps(prov))
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez_compressed(tmp, **out)
+    os.replace(tmp, path)
+    return result
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m flowsim.lbm.derive", description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", type=Path, required=True, help="the .npz to write (with --check-flight: to read)")
     ap.add_argument("--check-flight", action="store_true",
-                    help="do not derive: fly the held-out descent with the live coupling against the model in --out")
+                    help="do not derive: fly a descent with the live coupling against the model in --out")
+    ap.add_argument("--identify-flight", action="store_true",
+                    help="do not derive: identify the flight terms (height lag, climb rate) of the model in --out "
+                         "from a live-coupled descent, score them on a held-out climb, write them into --out")
     ap.add_argument("--quick", action="store_true", help="small coarse sweep (0.08 m) for tests and trials")
     ap.add_argument("--dx", type=float, default=None, help="override the lattice spacing, m")
     ap.add_argument("--threads", type=int, default=1,
@@ -367,8 +446,12 @@ def main(argv: list[str] | None = None) -> int:
         from .reduced import load_tables
 
         dx = float(load_tables(args.out)["dx_m"])
-        res = heldout_flight(args.out, dx, progress=say)
+        res = fly(args.out, dx, 4.0, 1.25, 0.5, progress=say)
         print(json.dumps({k: v for k, v in res.items() if not isinstance(v, list)}, indent=1))
+        return 0
+    if args.identify_flight:
+        res = identify_flight(args.out, progress=say)
+        print(json.dumps({k: v for k, v in res.items() if k != "series"}, indent=1))
         return 0
     t0 = time.perf_counter()
     tables = derive(cfg, say)

@@ -22,6 +22,11 @@ the residual force of one control tick:
   ``T_sum`` with time constant ``tau``; ``g`` and ``tau`` are tabulated
   against ``R/h`` (nearest-floor clearance of the rotors, mean) and
   interpolated linearly;
+- **flight terms** (when the file has them, from ``derive
+  --identify-flight``): the static map is felt through a first-order lag
+  ``flight_tau_s`` (the wake re-forms after a height change) and a climb
+  rate adds ``flight_k_vz (v_z / v_i) T_sum``; identified from a
+  live-coupled descent, scored on a held-out climb;
 - **unsteady part**: a seeded Ornstein-Uhlenbeck process per axis (the
   first-order spectrum ``S(f) ~ 1 / (1 + (2 pi f tau_u)^2)`` fitted to the
   LBM's 100 Hz lift fluctuations) with standard deviation ``sigma_k T_sum``,
@@ -132,6 +137,11 @@ def load_tables(path: str | Path) -> dict:
             raise ReducedModelFileError(f"{path}: {k} holds non-finite values")
     if (data["dyn_tau_s"] <= 0).any() or float(data["tau_unsteady_s"]) <= 0:
         raise ReducedModelFileError(f"{path}: time constants must be positive")
+    for k in ("flight_tau_s", "flight_k_vz"):  # optional flight terms
+        if k in data and (data[k].shape != () or not np.isfinite(data[k])):
+            raise ReducedModelFileError(f"{path}: {k} must be a finite scalar")
+    if "flight_tau_s" in data and float(data["flight_tau_s"]) < 0:
+        raise ReducedModelFileError(f"{path}: time constants must be positive")
     if (data["eta_lift"] <= 0).any() or (data["sigma_xyz"] < 0).any():
         raise ReducedModelFileError(f"{path}: eta must be > 0 and sigma >= 0")
     try:
@@ -162,6 +172,12 @@ class ReducedLBMResidual(ResidualModel):
         self.dyn_tau = tables["dyn_tau_s"].astype(float)
         self.dyn_gain = tables["dyn_gain"].astype(float)
         self.tau_u = float(tables["tau_unsteady_s"])
+        # flight terms (optional; 0 = off): static map lag, climb-rate gain
+        self.flight_tau = float(tables["flight_tau_s"]) if "flight_tau_s" in tables else 0.0
+        self.flight_k_vz = float(tables["flight_k_vz"]) if "flight_k_vz" in tables else 0.0
+        from ..vehicle.params import induced_velocity_hover_m_s
+
+        self.v_i = induced_velocity_hover_m_s()
         self.unsteady = unsteady
         self.provenance = tables.get("provenance", {})
         self.reset(seed)
@@ -199,6 +215,7 @@ class ReducedLBMResidual(ResidualModel):
     def reset(self, seed: int | None = None) -> None:
         self.rng = np.random.default_rng(seed)
         self.T_lag: float | None = None
+        self.S_lag: float | None = None
         self.ou = np.zeros(3)
         self.last: dict = {}
 
@@ -208,7 +225,12 @@ class ReducedLBMResidual(ResidualModel):
         cl = np.array([scene.clearances(*p) for p in np.asarray(inp.rotor_pos_enu_m, dtype=float)])
         q = self.coords(cl[:, 0], cl[:, 1], cl[:, 2])
         eta = np.asarray(self._eta(q))
-        static = float(((eta - 1.0) * T).sum())
+        target = float(((eta - 1.0) * T).sum())
+        if self.S_lag is None:
+            self.S_lag = target
+        a = 1.0 - math.exp(-dt_s / self.flight_tau) if self.flight_tau > 0 else 1.0
+        self.S_lag += a * (target - self.S_lag)
+        static = self.S_lag + self.flight_k_vz * float(inp.vel_enu_m_s[2]) / self.v_i * T_sum
         tau, gain = self.dynamics_at(float(q[:, 0].mean()))
         if self.T_lag is None:
             self.T_lag = T_sum
@@ -222,7 +244,7 @@ class ReducedLBMResidual(ResidualModel):
             sigma = np.asarray(self._sigma(q.mean(axis=0)[None, :])).reshape(3)
             unst = sigma * T_sum * self.ou
             f += unst
-        self.last = {"static_N": static, "dynamic_N": dyn, "unsteady_N": unst, "eta": eta}
+        self.last = {"static_N": static, "static_target_N": target, "dynamic_N": dyn, "unsteady_N": unst, "eta": eta}
         return f
 
 

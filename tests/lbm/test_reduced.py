@@ -154,3 +154,26 @@ def test_multilinear_matches_scipy():
     q = rng.uniform(0, 1, size=(50, 3)) * np.array([1.0, 1.0, 0.5])
     ref = RegularGridInterpolator(axes, v)(q)
     assert np.allclose(multilinear(axes, v, q), ref, atol=1e-12)
+
+
+def test_flight_terms_lag_the_map_and_add_the_climb_rate(tmp_path):
+    tau, k_vz = 0.08, 0.05
+    m = ReducedLBMResidual.from_file(_write(tmp_path, flight_tau_s=np.array(tau), flight_k_vz=np.array(k_vz)),
+                                     unsteady=False)
+    scene = get_scene("ground")
+    m.step(_inp(10.0), Scene("free", "", ground_z_m=None), 0.01)  # free air: eta = 1
+    # jump to h = R: the static residual approaches 0.2 * T_sum with tau
+    f = np.array([m.step(_inp(R - DZ), scene, 0.01)[2] for _ in range(30)])
+    k = np.arange(1, 31)
+    assert np.allclose(f, 0.2 * 4 * T_H * (1 - np.exp(-k * 0.01 / tau)), rtol=1e-9)
+    # a climb rate adds k_vz (v_z / v_i) T_sum
+    com = np.array([0.0, 0.0, R - DZ])
+    climb = AeroInput(0.0, com, np.array([0.0, 0.0, 1.0]), np.eye(3), com + P600["rotor_pos_body_m"],
+                      np.full(4, T_H))
+    for _ in range(200):
+        m.step(_inp(R - DZ), scene, 0.01)
+    f_hold = m.step(_inp(R - DZ), scene, 0.01)[2]
+    f_climb = m.step(climb, scene, 0.01)[2]
+    assert f_climb - f_hold == pytest.approx(k_vz / m.v_i * 4 * T_H, rel=1e-6)
+    with pytest.raises(ReducedModelFileError, match="positive"):
+        load_tables(_write(tmp_path, flight_tau_s=np.array(-1.0)))

@@ -136,6 +136,7 @@ class Flight:
         self._last_ref = (0.0, 0.0, 0.0)
         self._t_prev = math.nan
         self._wall_last_tick = math.nan
+        self._wall_last_decay = math.nan  # last stale-decay step (or tick), wall clock
         self.ticks = 0
         self.predict_errors = 0
         self.stale_events = 0
@@ -215,7 +216,7 @@ class Flight:
                 else:
                     self._check_stale()
         finally:
-            self._flush(final=True)
+            self._flush_pending()
             if self.writer is not None:
                 self.writer.close()
             if self.refit is not None:
@@ -252,7 +253,7 @@ class Flight:
             if self.stale_events == 0 or gap < self.cfg.stale_s + 0.06:
                 log.warning("telemetry stale for %.0f ms: feedforward ramps to zero", gap * 1e3)
             self.stale_events += 1
-        a_ff = self.ff.decay(now - getattr(self, "_wall_last_decay", self._wall_last_tick))
+        a_ff = self.ff.decay(now - self._wall_last_decay)
         self._wall_last_decay = now
         st = self.link.state
         z, vz, az = self._last_ref
@@ -427,8 +428,9 @@ class Flight:
         self.writer = DatasetWriter(p, meta=self._meta, columns=DATASET_COLUMNS)
         self.dataset_files.append(p)
 
-    def _flush(self, final: bool = False) -> None:
-        if final and self._pending is not None:
+    def _flush_pending(self) -> None:
+        """The last row, whose residual target never became known."""
+        if self._pending is not None:
             if self.cfg.keep_rows:
                 self._rows.append(self._pending)
             if self.writer is not None:

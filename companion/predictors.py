@@ -16,7 +16,6 @@ import logging
 import math
 import socket
 
-import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from reservoir.predictor import Predictor, PredictorCost, check_sample
@@ -110,14 +109,3 @@ def _load(name: str, path: str) -> Predictor:
     if name not in ("prc", "prc-laser"):
         raise ValueError(f"loading a saved model is supported for prc only, not {name!r}")
     return PRCPredictor.load(path)
-
-
-def is_fitted(p: Predictor) -> bool:
-    if isinstance(p, (ZeroPredictor, OraclePredictor)):
-        return True
-    try:
-        p.predict_one(np.zeros(3))
-        p.reset()
-        return True
-    except Exception:
-        return False

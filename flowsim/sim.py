@@ -90,7 +90,6 @@ class Simulation:
         self.residual.reset(seed)
         self.params = params or ParamStore()
         self.model = dyn.VehicleModel(vehicle_params)
-        self.seed = seed
         self.rng = np.random.default_rng(None if seed is None else seed + 7919)
         self.noise = sensor_noise or SensorNoise()
         floor = self.scene.floor_z_m

@@ -118,14 +118,6 @@ class ParamStore:
         self._values[name] = v
         return v
 
-    # PX4 sends INT32 parameters with the integer's bytes in the float field.
-    def wire_value(self, name: str) -> float:
-        spec = PARAMS[name]
-        v = self._values[name]
-        if spec.type == INT32:
-            return struct.unpack("<f", struct.pack("<i", int(v)))[0]
-        return v
-
     @staticmethod
     def from_wire_bytes(name: str, raw4: bytes, param_type: int) -> float:
         """The value from the field's four raw bytes: INT32 parameters are
@@ -135,9 +127,3 @@ class ParamStore:
         if PARAMS[name].type == INT32 and param_type in _INT_TYPES:
             return float(struct.unpack("<i", bytes(raw4))[0])
         return float(struct.unpack("<f", bytes(raw4))[0])
-
-    @staticmethod
-    def from_wire(name: str, wire: float, param_type: int) -> float:
-        if PARAMS[name].type == INT32 and param_type in _INT_TYPES:
-            return float(struct.unpack("<i", struct.pack("<f", wire))[0])
-        return float(wire)

@@ -62,10 +62,14 @@ class UdpLink:
         return self.sock.fileno()
 
     def send(self, msg) -> None:
+        if self.remote is not None:
+            self.send_raw(msg.pack(self.mav))
+
+    def send_raw(self, buf: bytes) -> None:
+        """A frame already packed with this link's sequence numbers."""
         if self.remote is None:
             return
         try:
-            buf = msg.pack(self.mav)
             self.sock.sendto(buf, self.remote)
             self.stats.tx_messages += 1
         except OSError as exc:

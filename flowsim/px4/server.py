@@ -10,13 +10,15 @@ from __future__ import annotations
 
 import logging
 import math
+import struct
 from dataclasses import dataclass
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
+from pymavlink.generator.mavcrc import x25crc
 
 from ..autopilot.commander import Mode, Result
-from ..autopilot.params import PARAMS
+from ..autopilot.params import INT32, PARAMS
 from ..autopilot.position_control import Setpoint
 from ..sim import Simulation, Snapshot
 from . import frames, streams
@@ -197,11 +199,25 @@ class Px4Face:
 
     def _send_param(self, link: UdpLink, name: str, index: int | None = None) -> None:
         p = self.sim.params
-        link.send(
-            M.MAVLink_param_value_message(
-                name.encode(), p.wire_value(name), PARAMS[name].type, len(p.names()), p.index(name) if index is None else index
-            )
+        spec = PARAMS[name]
+        msg = M.MAVLink_param_value_message(
+            name.encode(), 0.0 if spec.type == INT32 else p[name], spec.type, len(p.names()),
+            p.index(name) if index is None else index,
         )
+        if spec.type != INT32:
+            link.send(msg)
+            return
+        # PX4 sends an INT32 as its four bytes in the float field. Written as
+        # bytes, not through a float: small integers are denormal floats, which
+        # a process with FTZ/DAZ on (any -ffast-math library loaded, e.g. the
+        # LBM's kernels) would flush to zero.
+        buf = bytearray(msg.pack(link.mav))
+        hdr = 10 if buf[0] == 0xFD else 6
+        buf[hdr:hdr + 4] = struct.pack("<i", int(p[name]))
+        crc = x25crc(bytes(buf[1:-2]))
+        crc.accumulate(bytes([M.MAVLink_param_value_message.crc_extra]))
+        buf[-2:] = struct.pack("<H", crc.crc)
+        link.send_raw(bytes(buf))
 
     def _ack(self, link: UdpLink, msg, command: int, result: int) -> None:
         link.send(M.MAVLink_command_ack_message(command, int(result), 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))

@@ -221,11 +221,15 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "enabled": Key(bool, True, "Refit the predictor's readout in flight in a background thread."),
         "period_s": Key(float, 10.0, "Time between refits, on the vehicle's clock.",
                         unit="s (vehicle time)", min=0, min_open=True),
-        "window_s": Key(float, 10.0, "Length of the recent data each refit trains on.",
+        "window_s": Key(float, 60.0, "Memory of the refit: each refit keeps the earlier data, discounted by exp(-period/window) per refit (a window alone overfits).",
                         unit="s (vehicle time)", min=0, min_open=True),
         "holdout_fraction": Key(float, 0.2, "Trailing fraction of the window held out to validate a refit before it is swapped in.",
                                 min=0, max=0.5),
-        "alpha": Key(float, 1e-4, "Ridge regularisation of the readout.", min=0, min_open=True),
+        "alpha": Key(float, 0.0, "Ridge regularisation of the refit readout; 0 = chosen by generalised cross-validation each refit.",
+                     min=0, valid="0 (GCV) or > 0"),
+    },
+    "flight": {
+        "auto_arm": Key(bool, False, "Let the companion switch PX4 to OFFBOARD and arm it; false: stream setpoints that hold the vehicle where it is and wait for the pilot to arm and select OFFBOARD."),
     },
     "trajectory": {
         "name": Key(str, "multisine", "Altitude trajectory: the paper's multisine or its random walk.",
@@ -290,6 +294,7 @@ class Config:
     predictor: Any
     feedforward: Any
     refit: Any
+    flight: Any
     trajectory: Any
     logging: Any
     shutdown: Any

@@ -92,7 +92,8 @@ def run_daemon(cfg: Config) -> int:
     refit = None
     if cfg.refit.enabled and hasattr(pred, "new_readout") and pred.readout is not None:
         refit = RefitManager(pred, period_s=cfg.refit.period_s, holdout_fraction=cfg.refit.holdout_fraction,
-                             alpha=cfg.refit.alpha, state_dir=cfg.logging.state_dir)
+                             alpha=cfg.refit.alpha or "gcv", forget_s=cfg.refit.window_s,
+                             state_dir=cfg.logging.state_dir)
     duration = cfg.trajectory.duration_s or 24 * 3600.0
     traj = make_trajectory(cfg.trajectory.name, cfg.trajectory.band_min_m, cfg.trajectory.band_max_m, duration)
     fcfg = FlightConfig(
@@ -107,6 +108,7 @@ def run_daemon(cfg: Config) -> int:
         dataset_rotate_mb=cfg.logging.rotate_mb,
         min_free_mb=cfg.logging.min_free_mb,
         keep_rows=False,  # hours at 100 Hz: the rows go to the dataset file only
+        auto_arm=cfg.flight.auto_arm,
     )
     dataset = log_dir / f"companion-{stamp}.csv"
     flight = Flight(link, traj, pred, fcfg, dataset_path=dataset, meta={"config_files": [str(p) for p in cfg.files]},

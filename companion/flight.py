@@ -2,7 +2,10 @@
 
 Sequence (vehicle time): stream setpoints for 1 s -> switch to OFFBOARD ->
 arm -> climb to the trajectory's start -> settle -> track the trajectory
-(feedforward on, if asked) -> land (AUTO.LAND) -> done when disarmed.
+(feedforward on, if asked) -> land (AUTO.LAND) -> done when disarmed. With
+``auto_arm`` off (the daemon's default) the companion never switches modes
+or arms: its setpoints hold the vehicle where it is until the pilot (or a
+ground station) arms and selects OFFBOARD, and then it climbs and flies.
 
 Each tick is driven by a LOCAL_POSITION_NED (flowsim sends it last in its
 tick; a real PX4 sends it at the requested 100 Hz). It reads the state,
@@ -82,6 +85,7 @@ class FlightConfig:
     dataset_rotate_mb: float = 0.0  # start a new dataset file past this size (0: never)
     min_free_mb: float = 0.0  # stop recording (not flying) when the disk has less free
     keep_rows: bool = True  # also keep every row in memory (the result's columns); off for a daemon
+    auto_arm: bool = True  # switch PX4 to OFFBOARD and arm it; False: wait for the pilot to
 
 
 @dataclass
@@ -287,7 +291,6 @@ class Flight:
         if self.phase is Phase.CONNECTING:
             self._hold_xy = st.pos_enu_m[:2].copy()
             self._yaw_ned = st.yaw_ned_rad if math.isfinite(st.yaw_ned_rad) else 0.0
-            self._ground_z = st.pos_enu_m[2]
             self._enter(Phase.STREAMING, t)
         if self._stop.is_set() and self.phase not in (Phase.LANDING, Phase.DONE, Phase.ABORTED):
             if st.armed:
@@ -298,23 +301,32 @@ class Flight:
         tracking = False
         t_traj = math.nan
         ph = self.phase
+        if ph in (Phase.STREAMING, Phase.SWITCHING, Phase.ARMING) and not (st.in_offboard and st.armed):
+            # until the companion has the vehicle, the setpoint holds it where
+            # it is: a pilot may select OFFBOARD while hovering
+            self._hold_xy = st.pos_enu_m[:2].copy()
+            if math.isfinite(st.yaw_ned_rad):
+                self._yaw_ned = st.yaw_ned_rad
         if ph is Phase.STREAMING:
-            ref_z = self._ground_z
             if t - self._t_phase >= cfg.stream_s:
-                self._enter(Phase.SWITCHING, t)
+                self._enter(Phase.SWITCHING, t, "" if cfg.auto_arm else "waiting for the pilot to select OFFBOARD")
         elif ph is Phase.SWITCHING:
-            ref_z = self._ground_z
             if st.in_offboard:
-                self._enter(Phase.ARMING, t)
+                self._enter(Phase.ARMING, t, "" if cfg.auto_arm else "waiting for the pilot to arm")
+            elif not cfg.auto_arm:
+                pass
             elif self._tries >= cfg.max_retries:
                 self._enter(Phase.ABORTED, t, f"PX4 refused OFFBOARD {cfg.max_retries} times")
             elif self._retry_due(t):
                 link.set_mode_offboard()
         elif ph is Phase.ARMING:
-            ref_z = self._ground_z
-            if st.armed:
+            if not st.in_offboard and not cfg.auto_arm:
+                self._enter(Phase.SWITCHING, t, "the pilot left OFFBOARD before arming")
+            elif st.armed:
                 self._ramp = Ramp(st.pos_enu_m[2], self.traj.start_z_m(), cfg.climb_speed_m_s)
                 self._enter(Phase.CLIMBING, t)
+            elif not cfg.auto_arm:
+                pass
             elif self._tries >= cfg.max_retries:
                 self._enter(Phase.ABORTED, t, f"PX4 refused to arm {cfg.max_retries} times")
             elif self._retry_due(t):

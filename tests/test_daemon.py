@@ -27,6 +27,8 @@ endpoint = "{fs.endpoint}"
 name = "none"
 [refit]
 enabled = false
+[flight]
+auto_arm = true
 [trajectory]
 band_min_m = 0.3
 band_max_m = 1.5
@@ -100,7 +102,7 @@ def test_kill_9_mid_flight_leaves_readable_logs(tmp_path):
     fs = FlowsimProcess("confined", lockstep=False, speed=1.0, seed=8, stderr_path=tmp_path / "fs.stderr")
     logs = tmp_path / "logs"
     cfg = tmp_path / "c.toml"
-    cfg.write_text(f'[link]\nendpoint = "{fs.endpoint}"\n[predictor]\nname = "none"\n[refit]\nenabled = false\n'
+    cfg.write_text(f'[link]\nendpoint = "{fs.endpoint}"\n[predictor]\nname = "none"\n[refit]\nenabled = false\n[flight]\nauto_arm = true\n'
                    f'[logging]\nlog_dir = "{logs}"\nstate_dir = "{tmp_path / "state"}"\n')
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     env.pop("NOTIFY_SOCKET", None)

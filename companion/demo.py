@@ -47,7 +47,8 @@ def fly_once(scene: str, duration_s: float, predictor, ff: bool, out_dir: Path, 
         try:
             manager = None
             if refit:
-                manager = RefitManager(predictor, state_dir=out_dir / f"state-{label}")
+                # flowsim runs in lockstep here: solve in the tick, so the run repeats exactly
+                manager = RefitManager(predictor, state_dir=out_dir / f"state-{label}", synchronous=True)
                 if seed_data is not None:
                     manager.seed(*seed_data)
             flight = Flight(link, traj, predictor, FlightConfig(feedforward=ff), dataset_path=dataset,

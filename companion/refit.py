@@ -61,7 +61,7 @@ class RefitManager:
     def __init__(self, predictor, period_s: float = 10.0, holdout_fraction: float = 0.2,
                  alpha: float | str | None = "gcv", state_dir: str | Path | None = None,
                  control_dt_s: float = 0.01, min_samples: int = 200, forget_s: float = 60.0,
-                 max_abs_target_N: float = 0.5 * 3.3 * 9.80665):
+                 max_abs_target_N: float = 0.5 * 3.3 * 9.80665, synchronous: bool = False):
         if period_s <= 0 or not 0 < holdout_fraction < 0.5:
             raise ValueError("refit period must be > 0 s and the holdout fraction in (0, 0.5)")
         for attr in ("features_one", "predict_features", "new_readout", "set_readout"):
@@ -70,6 +70,10 @@ class RefitManager:
         if forget_s <= 0:
             raise ValueError("the forgetting time constant must be > 0 s")
         self.pred = predictor
+        # synchronous: solve in the tick that closes the window (for lockstep
+        # experiments, where flowsim waits: the swap then lands on the same
+        # tick every run); never on a vehicle, where it would stall the loop
+        self.synchronous = synchronous
         # a target beyond this is no aerodynamic residual (floor contact, a
         # telemetry glitch): it would swamp the statistics, so it is left out
         self.max_abs_target_N = max_abs_target_N
@@ -122,7 +126,9 @@ class RefitManager:
             self._close_window(t_s)
 
     def _close_window(self, t_s: float) -> None:
-        if self._n and not self._busy.is_set():
+        if self._n and self.synchronous:
+            self._refit(t_s, self._X[: self._n].copy(), self._y[: self._n].copy())
+        elif self._n and not self._busy.is_set():
             self._busy.set()
             self._q.put((t_s, self._X[: self._n].copy(), self._y[: self._n].copy()))
         self._n = 0

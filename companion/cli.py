@@ -66,6 +66,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--predictor", default="none", choices=PREDICTORS)
     r.add_argument("--model", default=None, help="fitted model file (.npz) for the predictor")
     r.add_argument("--no-feedforward", action="store_true", help="predict and log, but send no feedforward")
+    r.add_argument("--wait-for-pilot", action="store_true",
+                   help="never arm or switch modes: hold the vehicle until the pilot arms and selects OFFBOARD")
     r.add_argument("--truth-port", type=int, default=14650, help="flowsim's truth port, for --predictor oracle only")
     r.add_argument("--dataset", type=Path, default=None, help="where to record the flight (CSV)")
     r.add_argument("--mass", type=_positive, default=3.3, help="vehicle mass in kg (default 3.3, the P600)")
@@ -131,7 +133,8 @@ def _cmd_run(args) -> int:
     except ConnectionError as exc:
         print(f"companion: {exc}", file=sys.stderr)
         return 1
-    flight = Flight(link, traj, pred, FlightConfig(mass_kg=args.mass, feedforward=not args.no_feedforward),
+    flight = Flight(link, traj, pred, FlightConfig(mass_kg=args.mass, feedforward=not args.no_feedforward,
+                                                   auto_arm=not args.wait_for_pilot),
                     dataset_path=args.dataset)
     signal.signal(signal.SIGINT, lambda *a: flight.stop())
     signal.signal(signal.SIGTERM, lambda *a: flight.stop())

@@ -47,3 +47,17 @@ def test_companion_daemon_check_and_bad_config(tmp_path):
     assert r.returncode == 0 and "--out" in r.stdout
     r = run("companion", "demo", "--duration", "-1")
     assert r.returncode == 2
+
+
+def test_companion_run_flies_a_trajectory_against_flowsim_and_lands(tmp_path):
+    from companion.sitl import FlowsimProcess
+    from reservoir.dataset import read
+
+    with FlowsimProcess("ground", lockstep=True, speed=0.0, seed=3, stderr_path=tmp_path / "fs.err") as fs:
+        r = run("companion", "run", "--connect", fs.endpoint, "--duration", "3", "--scene-band", "0.3:1.0",
+                "--dataset", str(tmp_path / "run.csv"), timeout=180)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "landed and disarmed" in r.stderr
+    d = read(tmp_path / "run.csv")
+    m = d["tracking"] == 1
+    assert m.sum() >= 290 and 0.25 < d["z_up_m"][m].min() and d["z_up_m"][m].max() < 1.05

@@ -11,7 +11,7 @@ import numpy as np
 
 from . import _kernels as K
 from .predictor import NotFittedError, Predictor, PredictorCost, check_series
-from .ridge import Ridge
+from .ridge import Ridge, fit_after_washout
 
 __all__ = ["EchoStateNetwork", "ESNPredictor"]
 
@@ -118,9 +118,7 @@ class ESNPredictor(Predictor):
             self.esn.fit_scaling(U)
         self.esn.reset()
         R = self.esn.run(U)
-        keep = np.isfinite(y)
-        keep[: self.washout] = False
-        self.readout = Ridge(alpha=self.alpha).fit(R[keep], y[keep])
+        self.readout = fit_after_washout(Ridge(alpha=self.alpha), R, y, self.washout)
         return self
 
     def predict_one(self, u) -> float:

@@ -33,6 +33,7 @@ from .ridge import (
     Ridge,
     _atomic_savez,
     _open_npz,
+    fit_after_washout,
 )
 
 __all__ = ["PRCPredictor"]
@@ -156,13 +157,7 @@ class PRCPredictor(Predictor):
         if fit_scaling or (fit_scaling is None and not self.reservoir.scaling_fitted):
             self.reservoir.fit_scaling(U)
         R = self.collect_features(U)
-        keep = np.isfinite(y)
-        keep[: self.washout] = False
-        if keep.sum() < 2:
-            raise ValueError("fewer than 2 rows with a finite target after the washout")
-        ridge = self.new_readout()
-        ridge.fit(R[keep], y[keep])
-        self.set_readout(ridge)
+        self.set_readout(fit_after_washout(self.new_readout(), R, y, self.washout))
         return self
 
     def collect_features(self, U) -> np.ndarray:

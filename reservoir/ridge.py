@@ -24,7 +24,7 @@ import numpy as np
 
 from . import _kernels as K
 
-__all__ = ["Ridge", "ReadoutMismatchError", "ReadoutFileError"]
+__all__ = ["Ridge", "ReadoutMismatchError", "ReadoutFileError", "fit_after_washout"]
 
 FORMAT = "prc-companion/ridge"
 FORMAT_VERSION = 1
@@ -498,3 +498,14 @@ class _SafeNpz:
             return self._z[k]
         except (zipfile.BadZipFile, ValueError, OSError, EOFError) as exc:
             raise ReadoutFileError(f"{self._path}: entry {k!r} is damaged ({exc})") from None
+
+
+def fit_after_washout(ridge: "Ridge", R: np.ndarray, y: np.ndarray, washout: int) -> "Ridge":
+    """Fit ``ridge`` on the reservoir features ``R`` (T, n) and targets ``y``
+    (T,), leaving out the first ``washout`` rows (the reservoir's start-up
+    transient) and the rows without a finite target."""
+    keep = np.isfinite(y)
+    keep[:washout] = False
+    if keep.sum() < 2:
+        raise ValueError("fewer than 2 rows with a finite target after the washout")
+    return ridge.fit(R[keep], y[keep])

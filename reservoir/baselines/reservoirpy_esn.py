@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..predictor import NotFittedError, Predictor, PredictorCost, check_series
-from ..ridge import Ridge
+from ..ridge import Ridge, fit_after_washout
 
 __all__ = ["ReservoirpyESNPredictor", "require_reservoirpy", "make_reservoirpy_reservoir"]
 
@@ -63,9 +63,7 @@ class ReservoirpyESNPredictor(Predictor):
         self.inv_half = 2.0 / (1.1 * span)
         self.reset()
         R = self.res.run(self._scale(U))
-        keep = np.isfinite(y)
-        keep[: self.washout] = False
-        self.readout = Ridge(alpha=self.alpha).fit(R[keep], y[keep])
+        self.readout = fit_after_washout(Ridge(alpha=self.alpha), R, y, self.washout)
         return self
 
     def predict_one(self, u) -> float:

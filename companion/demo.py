@@ -18,12 +18,9 @@ import numpy as np
 
 from reservoir.dataset import read as read_dataset, training_pairs
 
-from .flight import Flight, FlightConfig, Phase
-from .link import VehicleLink
-from .metrics import merge_truth, tracking_metrics
+from .lockstep import fly_lockstep
 from .predictors import make_predictor
 from .refit import RefitManager
-from .sitl import FlowsimProcess
 from .trajectory import band_above_home, make_trajectory
 
 log = logging.getLogger("companion.demo")
@@ -32,47 +29,22 @@ log = logging.getLogger("companion.demo")
 def fly_once(scene: str, duration_s: float, predictor, ff: bool, out_dir: Path, label: str, seed: int,
              trajectory: str = "multisine", predictor_name: str = "none", progress=None, refit: bool = False,
              seed_data=None, flowsim_args: list[str] | None = None) -> dict:
+    """One lockstep flight of the named trajectory across the scene's band;
+    with ``refit``, the readout re-fits in flight (solved in the tick, so the
+    run repeats exactly), seeded with ``seed_data = (features, targets)``.
+    Returns :meth:`LockstepFlight.summary`."""
     z_lo, z_hi = band_above_home(scene)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    sim_log = out_dir / f"flowsim-{label}"
-    fs = FlowsimProcess(scene, lockstep=True, speed=0.0, seed=seed, log_dir=sim_log,
-                        stderr_path=out_dir / f"flowsim-{label}.stderr", extra_args=flowsim_args)
-    if predictor_name == "oracle":
-        predictor = make_predictor("oracle", truth_port=fs.ports.truth)
     traj = make_trajectory(trajectory, z_lo, z_hi, duration_s, seed=seed)
-    dataset = out_dir / f"companion-{label}.csv"
-    t0 = time.monotonic()
-    with fs:
-        link = VehicleLink(fs.endpoint)
-        try:
-            manager = None
-            if refit:
-                # flowsim runs in lockstep here: solve in the tick, so the run repeats exactly
-                manager = RefitManager(predictor, state_dir=out_dir / f"state-{label}", synchronous=True)
-                if seed_data is not None:
-                    manager.seed(*seed_data)
-            # lockstep: flowsim waits for each setpoint, so a wall-clock gap is this machine's load,
-            # not a stale link; reacting to it would make the flight depend on the load
-            flight = Flight(link, traj, predictor, FlightConfig(feedforward=ff, stale_s=math.inf), dataset_path=dataset,
-                            meta={"scene": scene, "trajectory": trajectory, "label": label, "seed": seed},
-                            on_tick=progress, refit=manager)
-            res = flight.run(timeout_s=max(600.0, 20 * duration_s))
-        finally:
-            link.close()
-            if hasattr(predictor, "close"):
-                predictor.close()
-    wall = time.monotonic() - t0
-    if res.phase is not Phase.DONE:
-        raise RuntimeError(f"{label} flight did not complete: {res.phase.value} ({res.reason}); see {out_dir}")
-    truth_file = fs.log_file()
-    if truth_file is not None:
-        t = read_dataset(truth_file)
-        merge_truth(res.columns, t["t_s"], t["residual_true_N"])
-    m = tracking_metrics(res.columns)
-    m.update({"wall_s": wall, "dataset": str(dataset), "flowsim_log": str(truth_file), "link": res.stats})
+    if predictor_name == "oracle":
+        predictor = lambda ports: make_predictor("oracle", truth_port=ports.truth)  # noqa: E731
+    manager = None
     if refit:
-        m["refits"] = res.stats["refits"]
-    return m
+        manager = RefitManager(predictor, state_dir=Path(out_dir) / f"state-{label}", synchronous=True)
+        if seed_data is not None:
+            manager.seed(*seed_data)
+    f = fly_lockstep(scene, traj, predictor, out_dir=out_dir, label=label, seed=seed, feedforward=ff,
+                     flowsim_args=flowsim_args, refit=manager, on_tick=progress, meta={"trajectory": trajectory})
+    return f.summary()
 
 
 def run_demo(scene: str = "confined", duration_s: float = 60.0, predictor: str = "prc", seed: int = 0,

@@ -145,36 +145,10 @@ def task_closed_loop(repo: str, scene: str, duration_s: float, seed: int, out_di
             "refits": refits, "fit_s": r.get("fit_s", math.nan)}
 
 
-def _fly(scene: str, traj, predictor, ff: bool, out_dir: Path, label: str, seed: int, extra_args=None,
-         refit=None) -> tuple:
-    from companion.flight import Flight, FlightConfig, Phase
-    from companion.link import VehicleLink
-    from companion.metrics import merge_truth
-    from companion.sitl import FlowsimProcess
-    from reservoir.dataset import read
-
-    fs = FlowsimProcess(scene, lockstep=True, speed=0.0, seed=seed, log_dir=out_dir / f"flowsim-{label}",
-                        extra_args=extra_args, stderr_path=out_dir / f"flowsim-{label}.stderr")
-    dataset = out_dir / f"companion-{label}.csv"
-    with fs:
-        link = VehicleLink(fs.endpoint)
-        try:
-            # lockstep: a wall-clock gap is the machine's load, not a stale link (see companion.demo)
-            res = Flight(link, traj, predictor, FlightConfig(feedforward=ff, stale_s=math.inf), dataset_path=dataset,
-                         meta={"scene": scene, "label": label, "seed": seed, "extra_args": extra_args or []},
-                         refit=refit).run(timeout_s=3600)
-        finally:
-            link.close()
-    if res.phase is not Phase.DONE:
-        raise RuntimeError(f"{label}: flight did not complete: {res.reason}")
-    truth = read(fs.log_file())
-    merge_truth(res.columns, truth["t_s"], truth["residual_true_N"])
-    return res, dataset, fs.args
-
-
 def task_adaptation(repo: str, duration_s: float, pre_s: float, seed: int, epochs: int, out_dir: str) -> dict:
     """Known scene, then the confined one mid-trajectory; PRC refits in flight."""
     _paths(repo)
+    from companion.lockstep import fly_lockstep
     from companion.refit import RefitManager
     from companion.trajectory import band_above_home, make_trajectory
     from reservoir.dataset import read, training_pairs
@@ -190,8 +164,10 @@ def task_adaptation(repo: str, duration_s: float, pre_s: float, seed: int, epoch
     # vehicle time at which tracking starts (lockstep: deterministic)
     from companion.predictors import make_predictor as make_slot
 
-    resA, dsA_path, _ = _fly(ADAPT_KNOWN, traj, make_slot("none"), False, out, "known", seed)
-    colsA = resA.columns
+    fA = fly_lockstep(ADAPT_KNOWN, traj, make_slot("none"), out_dir=out, label="known", seed=seed, feedforward=False,
+                      timeout_s=3600)
+    dsA_path = fA.dataset
+    colsA = fA.columns
     trk = np.flatnonzero(colsA["tracking"] == 1)
     t_track0_A = float(colsA["t_s"][trk[0]] - colsA["t_traj_s"][trk[0]])
     dsA = read(dsA_path)
@@ -219,7 +195,9 @@ def task_adaptation(repo: str, duration_s: float, pre_s: float, seed: int, epoch
     mgr = RefitManager(prc_fly, state_dir=out / "state-adapt", synchronous=True)  # lockstep: repeatable
     mgr.seed(seed_feats, y[ok])
     extra = ["--scene-change", f"{t_change:g}:{ADAPT_NEW}"]
-    resB, dsB_path, argsB = _fly(ADAPT_KNOWN, traj, prc_fly, True, out, "adapt", seed, extra_args=extra, refit=mgr)
+    fB = fly_lockstep(ADAPT_KNOWN, traj, prc_fly, out_dir=out, label="adapt", seed=seed, flowsim_args=extra,
+                      refit=mgr, timeout_s=3600)
+    dsB_path, argsB = fB.dataset, fB.flowsim_args
     dsB = read(dsB_path)
     mB = dsB["tracking"] == 1
     j0, j1 = int(np.flatnonzero(mB)[0]), int(np.flatnonzero(mB)[-1]) + 1
@@ -256,7 +234,7 @@ def task_adaptation(repo: str, duration_s: float, pre_s: float, seed: int, epoch
         "band_m": [lo, hi], "t_change_s": t_change, "t_track0_known_s": t_track0_A,
         "t_track0_adapt_s": t_track0_B, "t_traj_at_change_s": t_change - t_track0_B, "pre_s": pre_s,
         "flowsim_args": argsB, "fit_s": fit_s, "epochs": epochs,
-        "refits": resB.stats["refits"], "t_s": tB, "y": yB, "preds": preds, "floor_N": floor,
+        "refits": fB.stats["refits"], "t_s": tB, "y": yB, "preds": preds, "floor_N": floor,
         "changes_detected": list(mgr.changes),
         "datasets": [str(dsA_path), str(dsB_path)],
     }

@@ -6,7 +6,9 @@ flowsim runs the lattice-Boltzmann flow coupled to the vehicle in lockstep
 speeds; the airframe's momentum exchange), the companion flies take-off, a
 multisine in the scene's band and the landing over MAVLink, following vehicle
 time, so it does not notice that each 10 ms tick takes a fifth of a second of
-wall time. Prints the flight's vehicle and wall time, real-time factor,
+wall time. With ``--ff`` it flies the demo: once without feedforward, then
+with the PRC fitted on that flight and refitting in flight. Prints each
+flight's vehicle and wall time, real-time factor,
 altitude RMSE and the true residual the flow produced.
 
     python tools/fly_lbm.py [--scene ground] [--duration 8] [--ff] [--out lbm-flight] [--json]
@@ -18,57 +20,72 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import sys
-import time
 from pathlib import Path
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
 
-def fly(scene: str, duration_s: float, out: Path, seed: int = 1, band_m: float = 1.0) -> dict:
+LBM_ARGS = ["--residual", "lbm", "--lockstep-timeout", "30"]  # a tick can take most of a second
+
+
+def _traj(scene: str, duration_s: float, seed: int, band_m: float):
+    from companion.trajectory import band_above_home, make_trajectory
+
+    lo, hi = band_above_home(scene)
+    return make_trajectory("multisine", lo, min(hi, lo + band_m), duration_s, seed=seed)
+
+
+def _report(f, scene: str, duration_s: float) -> dict:
     import numpy as np
 
-    from companion.flight import Flight, FlightConfig, Phase
-    from companion.link import VehicleLink
-    from companion.metrics import merge_truth, tracking_metrics
-    from companion.predictors import make_predictor
-    from companion.sitl import FlowsimProcess
-    from companion.trajectory import band_above_home, make_trajectory
-    from reservoir.dataset import read
-
-    out.mkdir(parents=True, exist_ok=True)
-    lo, hi = band_above_home(scene)
-    traj = make_trajectory("multisine", lo, min(hi, lo + band_m), duration_s, seed=seed)
-    # a tick can take most of a second: flowsim waits up to 30 s for a setpoint
-    fs = FlowsimProcess(scene, lockstep=True, speed=0.0, seed=seed, log_dir=out / "flowsim",
-                        extra_args=["--residual", "lbm", "--lockstep-timeout", "30"],
-                        stderr_path=out / "flowsim.stderr")
-    t0 = time.monotonic()
-    with fs:
-        link = VehicleLink(fs.endpoint)
-        try:
-            # lockstep: wall-clock gaps are the lattice's cost, not a stale link
-            res = Flight(link, traj, make_predictor("none"), FlightConfig(feedforward=False, stale_s=math.inf),
-                         dataset_path=out / "companion.csv").run(timeout_s=3600 + 60 * duration_s)
-        finally:
-            link.close()
-    wall = time.monotonic() - t0
-    if res.phase is not Phase.DONE:
-        raise RuntimeError(f"the flight did not complete: {res.phase.value} ({res.reason}); see {out}")
-    truth = read(fs.log_file())
-    merge_truth(res.columns, truth["t_s"], truth["residual_true_N"])
-    m = tracking_metrics(res.columns)
-    c = res.columns
+    c = f.columns
     trk = c["tracking"] == 1
-    vehicle_s = float(c["t_s"][-1] - c["t_s"][0])
-    return {"scene": scene, "duration_s": duration_s, "phase": res.phase.value, "vehicle_s": vehicle_s,
-            "wall_s": wall, "real_time_factor": vehicle_s / wall, "rmse_m": m["rmse_m"],
-            "max_abs_error_m": m["max_abs_error_m"],
+    return {"scene": scene, "duration_s": duration_s, "label": f.label, "vehicle_s": f.vehicle_s,
+            "wall_s": f.wall_s, "real_time_factor": f.vehicle_s / f.wall_s, "rmse_m": f.metrics["rmse_m"],
+            "max_abs_error_m": f.metrics["max_abs_error_m"],
             "residual_true_tracking_mean_N": float(np.nanmean(c["residual_true_N"][trk])),
             "residual_true_tracking_std_N": float(np.nanstd(c["residual_true_N"][trk])),
-            "dataset": str(out / "companion.csv"), "flowsim_log": str(fs.log_file())}
+            "prediction_nrmse": f.metrics.get("prediction_nrmse", float("nan")),
+            "refits": [e[1] for e in f.stats.get("refits", ())],
+            "dataset": str(f.dataset), "flowsim_log": str(f.flowsim_log)}
+
+
+def fly(scene: str, duration_s: float, out: Path, seed: int = 1, band_m: float = 1.0) -> dict:
+    """One flight without feedforward against the live LBM."""
+    from companion.lockstep import fly_lockstep
+    from companion.predictors import make_predictor
+
+    f = fly_lockstep(scene, _traj(scene, duration_s, seed, band_m), make_predictor("none"), out_dir=out,
+                     label="no-ff", seed=seed, feedforward=False, flowsim_args=LBM_ARGS,
+                     timeout_s=3600 + 60 * duration_s)
+    return _report(f, scene, duration_s)
+
+
+def fly_ff(scene: str, duration_s: float, out: Path, seed: int = 1, band_m: float = 1.0) -> dict:
+    """The demo against the live LBM: a flight without feedforward, the PRC
+    fitted on its data, then the same trajectory with the PRC's feedforward
+    and the readout re-fitting in flight."""
+    import numpy as np
+
+    from companion.lockstep import fly_lockstep
+    from companion.refit import RefitManager
+    from reservoir.dataset import read, training_pairs
+    from reservoir.registry import make_predictor
+
+    base = fly(scene, duration_s, out, seed, band_m)
+    ds = read(base["dataset"])
+    pred = make_predictor("prc")
+    pred.fit_dataset(ds, horizon=1)
+    U, y, _ = training_pairs(ds, 1)
+    ok = np.all(np.isfinite(U), axis=1) & np.isfinite(y)
+    mgr = RefitManager(pred, state_dir=out / "state-ff", synchronous=True)  # lockstep: repeatable
+    mgr.seed(pred.collect_features(U[ok]), y[ok])
+    f = fly_lockstep(scene, _traj(scene, duration_s, seed, band_m), pred, out_dir=out, label="ff", seed=seed,
+                     flowsim_args=LBM_ARGS, refit=mgr, timeout_s=3600 + 60 * duration_s)
+    r = _report(f, scene, duration_s)
+    return {"no_ff": base, "ff": r, "rmse_reduction": 1.0 - r["rmse_m"] / base["rmse_m"]}
 
 
 def main(argv=None) -> int:
@@ -77,18 +94,26 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=float, default=8.0, help="multisine length, vehicle s (default 8)")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--out", type=Path, default=Path("lbm-flight"), help="datasets and logs (default ./lbm-flight)")
+    ap.add_argument("--ff", action="store_true",
+                    help="fly twice: without feedforward, then with the PRC fitted on the first flight and refitting "
+                         "in flight (doubles the time)")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     a = ap.parse_args(argv)
     if not a.duration > 0:
         ap.error("--duration must be > 0")
-    print(f"flying {a.duration:g} s in the {a.scene} scene against the live LBM (minutes; "
-          f"progress in {a.out / 'flowsim.stderr'})", file=sys.stderr)
-    r = fly(a.scene, a.duration, a.out, a.seed)
+    n = 2 if a.ff else 1
+    print(f"flying {n} x {a.duration:g} s in the {a.scene} scene against the live LBM (minutes; "
+          f"progress in {a.out}/flowsim-*.stderr)", file=sys.stderr)
+    r = (fly_ff if a.ff else fly)(a.scene, a.duration, a.out, a.seed)
     if a.json:
         print(json.dumps(r))
-    else:
-        for k, v in r.items():
+        return 0
+    for part in ((r["no_ff"], r["ff"]) if a.ff else (r,)):
+        print(f"--- {part['label']}")
+        for k, v in part.items():
             print(f"{k:>30}: {v:.4g}" if isinstance(v, float) else f"{k:>30}: {v}")
+    if a.ff:
+        print(f"altitude RMSE reduced by {r['rmse_reduction'] * 100:.1f} %")
     return 0
 
 

@@ -241,6 +241,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
                              min=0, max=1, min_open=True),
         "adapt_period_s": Key(float, 3.0, "Refit period for one refit period after a detected change.",
                               unit="s (vehicle time)", min=0, min_open=True),
+        "offset_tau_s": Key(float, 1.0, "Time constant of the offset tracker: the prediction's recent mean error, added to the next prediction, so that a changed flow's offset is gone within seconds, not at the next refit; 0 = off.",
+                            unit="s (vehicle time)", min=0),
     },
     "flight": {
         "auto_arm": Key(bool, False, "Let the companion switch PX4 to OFFBOARD and arm it; false: stream setpoints that hold the vehicle where it is and wait for the pilot to arm and select OFFBOARD."),

@@ -105,6 +105,7 @@ def run_daemon(cfg: Config) -> int:
                              alpha=cfg.refit.alpha or "gcv", forget_s=cfg.refit.window_s,
                              change_ratio=cfg.refit.change_ratio, change_forget=cfg.refit.change_forget,
                              adapt_period_s=min(cfg.refit.adapt_period_s, cfg.refit.period_s),
+                             offset_tau_s=cfg.refit.offset_tau_s,
                              state_dir=cfg.logging.state_dir)
     duration = cfg.trajectory.duration_s or 24 * 3600.0
     traj = make_trajectory(cfg.trajectory.name, cfg.trajectory.band_min_m, cfg.trajectory.band_max_m, duration)

@@ -28,10 +28,11 @@ log = logging.getLogger("companion.demo")
 
 def fly_once(scene: str, duration_s: float, predictor, ff: bool, out_dir: Path, label: str, seed: int,
              trajectory: str = "multisine", predictor_name: str = "none", progress=None, refit: bool = False,
-             seed_data=None, flowsim_args: list[str] | None = None) -> dict:
+             seed_data=None, flowsim_args: list[str] | None = None, refit_kw: dict | None = None) -> dict:
     """One lockstep flight of the named trajectory across the scene's band;
     with ``refit``, the readout re-fits in flight (solved in the tick, so the
-    run repeats exactly), seeded with ``seed_data = (features, targets)``.
+    run repeats exactly), seeded with ``seed_data = (features, targets)``;
+    ``refit_kw`` goes to :class:`RefitManager`.
     Returns :meth:`LockstepFlight.summary`."""
     z_lo, z_hi = band_above_home(scene)
     traj = make_trajectory(trajectory, z_lo, z_hi, duration_s, seed=seed)
@@ -39,7 +40,8 @@ def fly_once(scene: str, duration_s: float, predictor, ff: bool, out_dir: Path, 
         predictor = lambda ports: make_predictor("oracle", truth_port=ports.truth)  # noqa: E731
     manager = None
     if refit:
-        manager = RefitManager(predictor, state_dir=Path(out_dir) / f"state-{label}", synchronous=True)
+        manager = RefitManager(predictor, state_dir=Path(out_dir) / f"state-{label}", synchronous=True,
+                               **(refit_kw or {}))
         if seed_data is not None:
             manager.seed(*seed_data)
     f = fly_lockstep(scene, traj, predictor, out_dir=out_dir, label=label, seed=seed, feedforward=ff,
@@ -49,7 +51,7 @@ def fly_once(scene: str, duration_s: float, predictor, ff: bool, out_dir: Path, 
 
 def run_demo(scene: str = "confined", duration_s: float = 60.0, predictor: str = "prc", seed: int = 0,
              out_dir: str | Path = "demo-out", trajectory: str = "multisine", quiet: bool = False,
-             refit: bool = True, flowsim_args: list[str] | None = None) -> dict:
+             refit: bool = True, flowsim_args: list[str] | None = None, refit_kw: dict | None = None) -> dict:
     out = Path(out_dir)
 
     def progress_factory(label):
@@ -91,7 +93,8 @@ def run_demo(scene: str = "confined", duration_s: float = 60.0, predictor: str =
     say(f"flight 2/2: same trajectory, feedforward from {predictor}")
     refit = refit and hasattr(pred_obj, "new_readout")
     ff = fly_once(scene, duration_s, pred_obj, True, out, "ff", seed, trajectory, predictor_name=predictor,
-                  progress=progress_factory("ff"), refit=refit, seed_data=seed_data, flowsim_args=flowsim_args)
+                  progress=progress_factory("ff"), refit=refit, seed_data=seed_data, flowsim_args=flowsim_args,
+                  refit_kw=refit_kw)
     say(f"  altitude RMSE {ff['rmse_m'] * 100:.2f} cm ({ff['wall_s']:.1f} s wall)")
     reduction = 1.0 - ff["rmse_m"] / base["rmse_m"] if base["rmse_m"] > 0 else math.nan
     return {

@@ -241,6 +241,7 @@ class Flight:
                 "estimator_gaps": self.est.gaps,
                 "duplicate_ticks": self.duplicate_ticks,
                 # (vehicle time, outcome, held-out RMSE new / flying (N), solve ms, to-flying ms, trigger)
+                "refit_offset_N": float(self.refit.offset_N) if self.refit is not None else 0.0,
                 "refits": [(e.t_s, e.outcome.name, e.rmse_new_N, e.rmse_old_N, e.solve_ms, e.refit_ms, e.trigger)
                            for e in self.refit.events]
                 if self.refit is not None else [],
@@ -380,7 +381,8 @@ class Flight:
                     r = self.pred.features_one(u)
                     pred = float(self.pred.predict_features(r))
                     if self.phase in (Phase.SETTLING, Phase.TRACKING):
-                        self.refit.on_tick(t, r, residual_prev)
+                        self.refit.on_tick(t, r, residual_prev, pred)
+                    pred += self.refit.offset_N
                 else:
                     pred = float(self.pred.predict_one(u))
             except Exception as exc:

@@ -29,6 +29,18 @@ rows of the current window join the history, the history is discounted by
 seconds rather than at the next 10 s boundary with the old flow's data
 outweighing it.
 
+**Offset tracker.** Between refits, the flown prediction's error (known two
+ticks later) is averaged exponentially over ``offset_tau_s`` (1 s) and added
+to the next prediction (:attr:`RefitManager.offset_N`, bounded by
+``offset_max_N``); an accepted refit restarts it from the new readout's mean
+error on the held-out tail. When the flow changes, most of the new error is
+an offset (entering the confined scene: the readout under-predicted by
+0.6-0.9 N while the spread of its error stayed at the old 0.47 N), and a 10 s
+refit cannot remove it while the discounted history still outweighs the new
+rows. Replayed on that flight, the error after the change fell from 0.772 to
+0.496 N with the tracker (0.472 N before the change), and it cost nothing
+before it.
+
 Lessons from flying it: a 10 s window fitted alone (1000 rows for 200
 features) overfits (such a readout once drove a flight into the floor), so
 the history is kept, discounted. The penalty: the confined-scene demo tracks
@@ -59,6 +71,49 @@ log = logging.getLogger("companion.refit")
 
 #: default ridge penalty of the in-flight refit (see the module docstring)
 REFIT_ALPHA = 1e-5
+#: default time constant of the offset tracker (see the module docstring)
+OFFSET_TAU_S = 1.0
+
+
+class OffsetTracker:
+    """The offset tracker (see the module docstring): an exponential average,
+    over ``tau_s``, of a prediction's error, bounded by ``max_N``; add
+    :attr:`value` to the next prediction. ``tau_s=0``: off (stays 0)."""
+
+    def __init__(self, tau_s: float = 1.0, max_N: float = 5.0, dt_s: float = 0.01):
+        if not (tau_s >= 0 and max_N >= 0 and dt_s > 0):
+            raise ValueError(f"offset tracker: tau_s and max_N must be >= 0 (0: off), dt_s > 0; "
+                             f"got {tau_s}, {max_N}, {dt_s}")
+        self.tau_s, self.max_N, self.dt_s = float(tau_s), float(max_N), float(dt_s)
+        self.value = 0.0
+        self._next: float | None = None
+
+    def restart(self, value: float) -> None:
+        """Start again from ``value`` at the next update (safe from another thread)."""
+        if self.tau_s > 0:
+            self._next = min(max(float(value), -self.max_N), self.max_N)
+
+    def update(self, err_N: float) -> float:
+        """Fold in the error (target - prediction, N) that just became known."""
+        if self._next is not None:
+            self.value, self._next = self._next, None
+        if self.tau_s > 0 and math.isfinite(err_N):
+            v = self.value + (self.dt_s / self.tau_s) * (err_N - self.value)
+            self.value = min(max(v, -self.max_N), self.max_N)
+        return self.value
+
+
+def track_offset(prediction_N: np.ndarray, target_N: np.ndarray, tau_s: float = 1.0, max_N: float = 5.0,
+                 dt_s: float = 0.01) -> np.ndarray:
+    """Offline: ``prediction_N[k]`` (of ``target_N[k]``) plus the tracker's
+    offset as a flight would have had it, from errors known two ticks later."""
+    tr = OffsetTracker(tau_s, max_N, dt_s)
+    out = np.array(prediction_N, dtype=float)
+    for k in range(len(out)):
+        if k >= 2:
+            tr.update(float(target_N[k - 2] - prediction_N[k - 2]))
+        out[k] += tr.value
+    return out
 
 
 class RefitOutcome(enum.Enum):
@@ -109,7 +164,8 @@ class RefitManager:
                  alpha: float | str | None = REFIT_ALPHA, state_dir: str | Path | None = None,
                  control_dt_s: float = 0.01, min_samples: int = 200, forget_s: float = 60.0,
                  max_abs_target_N: float = 0.5 * 3.3 * 9.80665, synchronous: bool = False,
-                 change_ratio: float = 2.5, change_forget: float = 0.03, adapt_period_s: float = 3.0):
+                 change_ratio: float = 2.5, change_forget: float = 0.03, adapt_period_s: float = 3.0,
+                 offset_tau_s: float = OFFSET_TAU_S, offset_max_N: float = 5.0):
         if period_s <= 0 or not 0 < holdout_fraction < 0.5:
             raise ValueError("refit period must be > 0 s and the holdout fraction in (0, 0.5)")
         for attr in ("features_one", "predict_features", "new_readout", "set_readout"):
@@ -150,6 +206,10 @@ class RefitManager:
         self._win: _Window | None = None
         self._prev: np.ndarray | None = None  # features of tick k-1
         self._prev2: np.ndarray | None = None  # features of tick k-2
+        # offset tracker on the flown prediction's error
+        self.offset = OffsetTracker(offset_tau_s, offset_max_N, control_dt_s)
+        self._p_prev = math.nan  # prediction flown at tick k-1 (without the offset)
+        self._p_prev2 = math.nan  # ... and at k-2
         # change detector: exponential averages of the flying readout's squared error
         self._e_fast = math.nan
         self._e_slow = math.nan
@@ -189,9 +249,16 @@ class RefitManager:
             w.acc.partial_fit(w.X[w.n_acc], w.y[w.n_acc])
             w.n_acc += 1
 
-    def on_tick(self, t_s: float, features: np.ndarray, target_for_two_ticks_ago: float) -> None:
-        """Record this tick's features; pair the target that just became known
-        (``residual_N[k-1]``) with the features of tick ``k-2``."""
+    @property
+    def offset_N(self) -> float:
+        """Add this to the readout's prediction (N); 0 when the tracker is off."""
+        return self.offset.value
+
+    def on_tick(self, t_s: float, features: np.ndarray, target_for_two_ticks_ago: float,
+                prediction_N: float = math.nan) -> None:
+        """Record this tick's features (and ``prediction_N``, the prediction
+        flown from them, before :attr:`offset_N`); pair the target that just
+        became known (``residual_N[k-1]``) with the features of tick ``k-2``."""
         if self._win is None:
             self._n_feat = features.shape[0]
             self._win = self._new_window(t_s, self.period_s, math.exp(-self.period_s / self.forget_s), "period")
@@ -210,7 +277,9 @@ class RefitManager:
             ro = self.pred.readout
             if self.change_ratio and ro is not None:
                 self._watch(t_s, y - ro.predict_one(r_old))  # the readout itself, not its guard
+            self.offset.update(y - self._p_prev2)
         self._prev2, self._prev = self._prev, features
+        self._p_prev2, self._p_prev = self._p_prev, float(prediction_N)
         if self._win is w and t_s - w.t0 >= w.length_s:
             self._close_window(t_s)
 
@@ -335,15 +404,21 @@ class RefitManager:
             self._record(t_s, RefitOutcome.FAILED, n_train, n_hold, math.nan, math.nan, 0.0, 0.0, w.trigger)
             return
         solve_ms = (time.perf_counter() - t0) * 1e3
-        rmse_new = float(np.sqrt(np.mean((acc.predict(Xh).reshape(-1) - yh) ** 2)))
+        e_new = yh - acc.predict(Xh).reshape(-1)
+        rmse_new = float(np.sqrt(np.mean(e_new**2)))
         rmse_old = float(np.sqrt(np.mean((old.predict(Xh).reshape(-1) - yh) ** 2))) if old is not None else math.inf
         # no skill: predicting the training rows' mean does as well (the
-        # slice's own mean would be an oracle, unfair on a short slice)
+        # slice's own mean would be an oracle, unfair on a short slice).
+        # Scored without the offset tracker: replayed on the scene-change
+        # flight, scoring the spread of the error instead (what the tracker
+        # cannot remove) accepted more refits and did slightly worse (0.506
+        # vs 0.496 N after the change)
         skill_floor = float(np.sqrt(np.mean((yh - w.y[:n_train].mean()) ** 2)))
         if rmse_new <= rmse_old and rmse_new < skill_floor:
             self.pred.set_readout(acc)  # copies the weights: acc keeps accumulating
             self.version += 1
             outcome = RefitOutcome.ACCEPTED
+            self.offset.restart(float(np.mean(e_new)))  # the new readout's own bias, from the next tick
         elif rmse_new <= rmse_old:
             outcome = RefitOutcome.NO_SKILL
         else:

@@ -120,6 +120,59 @@ def test_a_change_of_flow_is_detected_and_refitted_within_seconds():
     mgr.close()
 
 
+def _fly_offset(pred, mgr, U, y):
+    """Drive the manager as the Flight does; the error of what flew."""
+    pred.reset()
+    err = np.full(len(U), np.nan)
+    for k in range(len(U) - 1):
+        r = pred.features_one(U[k])
+        base = pred.predict_features(r)
+        mgr.on_tick(k * 0.01, r, y[k - 1] if k >= 2 else np.nan, base)
+        err[k] = y[k + 1] - (base + mgr.offset_N)
+    return err
+
+
+@pytest.mark.parametrize("tau_s", [0.0, 1.0])
+def test_the_offset_tracker_removes_a_new_flows_offset_within_seconds(tau_s):
+    """The flow gains a constant +1.5 N (a ceiling comes near) and no refit is
+    due: with the tracker the error is back to its noise 3 s later; with it off
+    the offset stays."""
+    U, y = _series(3000, 0, gain=3.0)
+    pred = PRCPredictor(seed=0).fit(U, np.roll(y, -1))
+    mgr = RefitManager(pred, period_s=100.0, synchronous=True, change_ratio=0, offset_tau_s=tau_s)
+    Ua, ya = _series(2000, 5, gain=3.0)
+    yb = ya.copy()
+    yb[1000:] += 1.5
+    err = _fly_offset(pred, mgr, Ua, yb)
+    before = np.sqrt(np.nanmean(err[500:1000] ** 2))
+    after = np.sqrt(np.nanmean(err[1300:1990] ** 2))
+    assert before < 0.2, before
+    if tau_s:
+        assert after < 1.5 * before + 0.02, (before, after)
+        assert mgr.offset_N == pytest.approx(1.5, abs=0.1)
+    else:
+        assert after > 1.4 and mgr.offset_N == 0.0
+    assert not mgr.events  # nothing was refitted: the tracker alone did it
+    mgr.close()
+
+
+def test_an_accepted_refit_restarts_the_offset_from_its_own_bias():
+    U, y = _series(3000, 0, gain=3.0)
+    pred = PRCPredictor(seed=0).fit(U, np.roll(y, -1))
+    mgr = RefitManager(pred, period_s=10.0, synchronous=True, change_ratio=0, offset_tau_s=1.0)
+    Ua, ya = _series(1500, 5, gain=3.0)
+    ya = ya + 0.8  # an offset the refit learns (unseeded: the window alone)
+    _fly_offset(pred, mgr, Ua, ya)
+    ev = [e for e in mgr.events if e.outcome is RefitOutcome.ACCEPTED]
+    assert ev, mgr.events
+    # the tracker carries only what the new readout still misses, not the 0.8 N it learnt
+    pred.reset()
+    F = pred.collect_features(Ua)
+    resid = np.mean(ya[1101:1499] - pred.readout.predict(F[1100:1498]).reshape(-1))
+    assert abs(mgr.offset_N - resid) < 0.1, (mgr.offset_N, resid)
+    mgr.close()
+
+
 def test_refit_needs_a_reservoir_predictor():
     from companion.predictors import ZeroPredictor
 

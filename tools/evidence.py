@@ -214,6 +214,12 @@ def task_adaptation(repo: str, duration_s: float, pre_s: float, seed: int, epoch
                 pr[k] = p.predict_one(UB[k])
         preds[name + " (frozen)"] = pr
     yB = np.where(validB, yB, np.nan)
+    # the flying PRC's prediction carries the offset tracker; the frozen ones
+    # again with the same tracker, offline, to tell its part from the refit's
+    from companion.refit import OFFSET_TAU_S, track_offset
+
+    for name in [n for n in preds if n.endswith("(frozen)")]:
+        preds[name + " + offset"] = track_offset(preds[name], yB, OFFSET_TAU_S)
     # the new flow's floor: what a readout of this reservoir, fitted on the
     # new scene's own rows (in sample, after a 5 s transient), achieves there
     from companion.refit import REFIT_ALPHA
@@ -233,7 +239,7 @@ def task_adaptation(repo: str, duration_s: float, pre_s: float, seed: int, epoch
         "known_scene": ADAPT_KNOWN, "new_scene": ADAPT_NEW, "duration_s": duration_s, "seed": seed,
         "band_m": [lo, hi], "t_change_s": t_change, "t_track0_known_s": t_track0_A,
         "t_track0_adapt_s": t_track0_B, "t_traj_at_change_s": t_change - t_track0_B, "pre_s": pre_s,
-        "flowsim_args": argsB, "fit_s": fit_s, "epochs": epochs,
+        "flowsim_args": argsB, "fit_s": fit_s, "epochs": epochs, "offset_tau_s": OFFSET_TAU_S,
         "refits": fB.stats["refits"], "t_s": tB, "y": yB, "preds": preds, "floor_N": floor,
         "changes_detected": list(mgr.changes),
         "datasets": [str(dsA_path), str(dsB_path)],
@@ -431,6 +437,8 @@ def fig_adaptation(a: dict, am: dict, path: Path) -> str | None:
     fig, ax = plt.subplots(2, 1, figsize=(9, 7), sharex=True)
     ax[0].plot(t, a["y"], "k", lw=0.8, label="residual target")
     for name, p in a["preds"].items():
+        if name.endswith("+ offset") and not name.startswith("prc"):
+            continue  # in the table; the figure keeps one of them
         ax[0].plot(t, p, lw=0.7, label=name)
         ax[1].plot(am["grid"], am["curves"][name], lw=1.2, label=name)
     for ev in a["refits"]:
@@ -622,6 +630,10 @@ def write_report(out: Path, cfg: dict, rec: list, bench: dict, cl: list, adapt: 
           "the PRC did not fly**: they were evaluated offline on flight B's recorded inputs (which were shaped "
           "by the PRC's feedforward). Errors against the telemetry residual `residual_N[k+1]` (the quantity "
           "the refit learns).\n")
+        w(f"The flying PRC's prediction includes the offset tracker (its error's exponential mean over "
+          f"{adapt.get('offset_tau_s', math.nan):g} s, added to the next prediction; `companion.refit.OffsetTracker`). "
+          "The frozen predictors appear without it and, offline, with the same tracker ('+ offset'): the "
+          "difference between 'prc (frozen) + offset' and the flying PRC is what the refit adds.\n")
         fl = adapt.get("floor_N", math.nan)
         w(f"The new flow's floor: a readout of the same reservoir fitted on flight B's own post-change rows "
           f"(from +5 s, in sample) has RMSE {_f(fl)} N there, {_f(fl / am['table'][0]['pre_rmse_N'], '{:.2f}')}x "
@@ -706,6 +718,11 @@ def write_report(out: Path, cfg: dict, rec: list, bench: dict, cl: list, adapt: 
           f"the PRC was within 1.2x of that floor {_f(rf, '{:.2f}') + ' s after the change' if math.isfinite(rf) else 'never'}.")
         w(f"  After the change the flying PRC's RMSE was {_f(r['post_rmse_N'])} N (last 10 s: "
           f"{_f(r['last10_rmse_N'])} N) vs frozen PRC {_f(fz['post_rmse_N']) if fz else '–'} N.")
+        fo = next((x for x in am["table"] if x["predictor"] == "prc (frozen) + offset"), None)
+        if fo:
+            w(f"  The offset tracker's part: the frozen PRC with the tracker alone has RMSE {_f(fo['post_rmse_N'])} N "
+              f"after the change (last 10 s: {_f(fo['last10_rmse_N'])} N) and is back within 1.2x after "
+              f"{nv(fo['recovery_s'])} s.")
         sol = [ev[5] for ev in adapt["refits"] if len(ev) > 5 and ev[5] and ev[5] > 0]
         sol += [ev[5] for r2 in cl for ev in r2["refits"] if len(ev) > 5 and ev[5] and ev[5] > 0]
         if sol:

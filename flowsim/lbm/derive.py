@@ -21,6 +21,10 @@ Runs, on the same lattice boxes the live coupling (:mod:`.coupling`) uses:
    not on the dynamic grid): the reduced model's prediction against the LBM,
    as NRMSE (RMS error / RMS of the LBM residual) and the mean error.
 
+``--check-envelope`` hovers the LBM where the grid has no node (off centre
+in the confined scene's culvert, under its roof, at 0.8 and 1.25 x hover
+thrust) and compares the vertical residual with the model's, and reports
+the force across the duct that the LBM finds there (the model has none).
 ``--check-flight`` flies a descent with the live coupling (the box
 following the vehicle) against an existing file's model;
 ``--identify-flight`` identifies the model's flight terms (the static map's
@@ -297,6 +301,77 @@ def _step(run: Run, cfg: dict, kappa: float, T_h: float):
     return tau, g, a, r
 
 
+#: held-out hovers off the static map's grid: (label, scene, y_m, z_com_m, thrust factor).
+#: The map was built with the vehicle centred between two walls, at hover thrust;
+#: these put it off centre in the confined scene's culvert (one wall near, the
+#: roof near) and at other thrusts over the floor.
+ENVELOPE = (
+    ("culvert, centred, 0.8 m up", "confined", 0.0, 0.8, 1.0),
+    ("culvert, 0.5 m off centre", "confined", 0.5, 0.8, 1.0),
+    ("culvert, 0.7 m off centre", "confined", 0.7, 0.8, 1.0),
+    ("culvert, 0.5 m off centre, under the roof", "confined", 0.5, 2.1, 1.0),
+    ("floor at 1.5 R, 0.8 x hover thrust", "ground", 0.0, 1.5 * R_M - ROTOR_DZ_M, 0.8),
+    ("floor at 1.5 R, 1.25 x hover thrust", "ground", 0.0, 1.5 * R_M - ROTOR_DZ_M, 1.25),
+)
+QUICK_ENVELOPE = (ENVELOPE[1], ENVELOPE[5])
+
+
+def check_envelope(path: Path, cfg: dict, cases=ENVELOPE, progress=print) -> dict:
+    """Hover the LBM at ``cases`` (positions in a duct and thrusts the map's
+    grid does not hold) and compare the vertical residual with the reduced
+    model in ``path`` (its deterministic static part), and report the lateral
+    force the LBM finds there (the reduced model has none)."""
+    from ..aero.base import AeroInput
+    from ..scenes import get_scene
+
+    model = ReducedLBMResidual.from_file(path, unsteady=False)
+    units = LatticeUnits(dx_m=cfg["dx_m"])
+    blade = BladeElementRotor()
+    T_h = blade.thrust_hover_N
+    n_run = int(round(cfg["t_s"] / TICK_S))
+    n_avg = int(round(cfg["average_s"] / TICK_S))
+    t0 = time.perf_counter()
+    kappa: dict[float, float] = {}  # free-air lift per commanded newton, by thrust factor
+
+    def run_hover(scene, com, factor):
+        run = Run(scene, com, cfg, units, blade)
+        run.set_thrust(np.full(4, factor * T_h))
+        return run.ticks(n_run)[-n_avg:]
+
+    rows = []
+    for label, scene_name, y_m, z_m, factor in cases:
+        if factor not in kappa:
+            free, free_com = node_scene(None, None, None)
+            s = run_hover(free, free_com, factor)
+            kappa[factor] = float(s[:, 4].mean()) / (4 * factor * T_h)
+        scene = get_scene(scene_name)
+        com = np.array([0.0, y_m, z_m])
+        hubs = com + P600["rotor_pos_body_m"]
+        T = np.full(4, factor * T_h)
+        s = run_hover(scene, com, factor)
+        lbm_z = s[:, 4] / kappa[factor] - T.sum()
+        lbm_y = s[:, 2]  # the airframe's momentum-exchange force across the duct
+        model.reset(0)
+        red = model.step(AeroInput(0.0, com, np.zeros(3), np.eye(3), hubs, T), scene, TICK_S)
+        cl = np.array([scene.clearances(*h) for h in hubs])
+        rows.append({"case": label, "scene": scene_name, "y_m": y_m, "z_com_m": z_m, "thrust_factor": factor,
+                     "min_clearance_over_r": {"floor": float(cl[:, 0].min() / R_M), "roof": float(cl[:, 1].min() / R_M),
+                                              "wall": float(cl[:, 2].min() / R_M)},
+                     "lbm_z_mean_N": float(lbm_z.mean()), "lbm_z_std_N": float(lbm_z.std()),
+                     "reduced_z_N": float(red[2]), "error_z_N": float(red[2] - lbm_z.mean()),
+                     "lbm_y_mean_N": float(lbm_y.mean()), "lbm_y_std_N": float(lbm_y.std()),
+                     "reduced_y_N": float(red[1]), "kappa": kappa[factor]})
+        progress(f"{label}: LBM {lbm_z.mean():+.2f} N (std {lbm_z.std():.2f}), reduced {red[2]:+.2f} N; "
+                 f"across the duct LBM {lbm_y.mean():+.2f} N, reduced {red[1]:+.2f} N")
+    err = np.array([r["error_z_N"] for r in rows])
+    ref = np.array([r["lbm_z_mean_N"] for r in rows])
+    return {"cases": rows, "dx_m": cfg["dx_m"], "run_s": cfg["t_s"], "average_s": cfg["average_s"],
+            "rms_error_z_N": float(np.sqrt(np.mean(err ** 2))),
+            "nrmse_z": float(np.sqrt(np.mean(err ** 2)) / max(np.sqrt(np.mean(ref ** 2)), 1e-12)),
+            "max_abs_lbm_y_N": float(np.max(np.abs([r["lbm_y_mean_N"] for r in rows]))),
+            "wall_s": round(time.perf_counter() - t0, 1)}
+
+
 def fly(path: Path, dx_m: float, h0_over_r: float, h1_over_r: float, v_m_s: float, hold_s: float = 0.2,
         settle_s: float = 0.25, progress=print) -> dict:
     """A prescribed flight with the live coupling (:class:`.coupling.LBMResidual`,
@@ -425,6 +500,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--identify-flight", action="store_true",
                     help="do not derive: identify the flight terms (height lag, climb rate) of the model in --out "
                          "from a live-coupled descent, score them on a held-out climb, write them into --out")
+    ap.add_argument("--check-envelope", action="store_true",
+                    help="do not derive: hover the LBM where the map's grid has no node (off centre in the "
+                         "confined culvert, under its roof, other thrusts) and compare with the model in --out")
     ap.add_argument("--quick", action="store_true", help="small coarse sweep (0.08 m) for tests and trials")
     ap.add_argument("--dx", type=float, default=None, help="override the lattice spacing, m")
     ap.add_argument("--threads", type=int, default=1,
@@ -448,6 +526,10 @@ def main(argv: list[str] | None = None) -> int:
         dx = float(load_tables(args.out)["dx_m"])
         res = fly(args.out, dx, 4.0, 1.25, 0.5, progress=say)
         print(json.dumps({k: v for k, v in res.items() if not isinstance(v, list)}, indent=1))
+        return 0
+    if args.check_envelope:
+        res = check_envelope(args.out, cfg, QUICK_ENVELOPE if args.quick else ENVELOPE, progress=say)
+        print(json.dumps(res, indent=1))
         return 0
     if args.identify_flight:
         res = identify_flight(args.out, progress=say)

@@ -141,6 +141,13 @@ def test_quick_derivation_end_to_end(tmp_path, monkeypatch):
     assert float(m.tables["eta_lift"][1, 0, 0]) > 1.0  # floor at h = R lifts
     held = json.loads(str(m.tables["heldout_json"]))
     assert np.isfinite(held["static_mean_nrmse"]) and np.isfinite(held["step"]["nrmse"])
+    # the envelope check hovers the LBM off the grid (off centre in the culvert) against that file
+    env = derive.check_envelope(p, cfg, cases=(derive.ENVELOPE[1],), progress=lambda m: None)
+    (case,) = env["cases"]
+    assert case["min_clearance_over_r"]["wall"] == pytest.approx((1.2 - 0.5 - derive.HUB_Y_M) / derive.R_M)
+    assert case["error_z_N"] == pytest.approx(case["reduced_z_N"] - case["lbm_z_mean_N"])
+    assert case["reduced_y_N"] == 0.0 and np.isfinite(case["lbm_y_mean_N"]) and case["lbm_z_std_N"] > 0
+    assert env["rms_error_z_N"] == pytest.approx(abs(case["error_z_N"]))
 
 
 def test_multilinear_matches_scipy():

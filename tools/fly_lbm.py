@@ -28,6 +28,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 
 
 LBM_ARGS = ["--residual", "lbm", "--lockstep-timeout", "30"]  # a tick can take most of a second
+CONNECT_S = 600.0  # flowsim builds and compiles the lattice before its first heartbeat: a minute or more when loaded
 
 
 def _traj(scene: str, duration_s: float, seed: int, band_m: float):
@@ -59,7 +60,7 @@ def fly(scene: str, duration_s: float, out: Path, seed: int = 1, band_m: float =
 
     f = fly_lockstep(scene, _traj(scene, duration_s, seed, band_m), make_predictor("none"), out_dir=out,
                      label="no-ff", seed=seed, feedforward=False, flowsim_args=LBM_ARGS,
-                     timeout_s=3600 + 60 * duration_s)
+                     timeout_s=3600 + 60 * duration_s, connect_timeout_s=CONNECT_S)
     return _report(f, scene, duration_s)
 
 
@@ -83,7 +84,7 @@ def fly_ff(scene: str, duration_s: float, out: Path, seed: int = 1, band_m: floa
     mgr = RefitManager(pred, state_dir=out / "state-ff", synchronous=True)  # lockstep: repeatable
     mgr.seed(pred.collect_features(U[ok]), y[ok])
     f = fly_lockstep(scene, _traj(scene, duration_s, seed, band_m), pred, out_dir=out, label="ff", seed=seed,
-                     flowsim_args=LBM_ARGS, refit=mgr, timeout_s=3600 + 60 * duration_s)
+                     flowsim_args=LBM_ARGS, refit=mgr, timeout_s=3600 + 60 * duration_s, connect_timeout_s=CONNECT_S)
     r = _report(f, scene, duration_s)
     return {"no_ff": base, "ff": r, "rmse_reduction": 1.0 - r["rmse_m"] / base["rmse_m"]}
 

@@ -718,11 +718,15 @@ def write_report(out: Path, cfg: dict, rec: list, bench: dict, cl: list, adapt: 
           f"the PRC was within 1.2x of that floor {_f(rf, '{:.2f}') + ' s after the change' if math.isfinite(rf) else 'never'}.")
         w(f"  After the change the flying PRC's RMSE was {_f(r['post_rmse_N'])} N (last 10 s: "
           f"{_f(r['last10_rmse_N'])} N) vs frozen PRC {_f(fz['post_rmse_N']) if fz else '–'} N.")
-        fo = next((x for x in am["table"] if x["predictor"] == "prc (frozen) + offset"), None)
+        fo = {x["predictor"][:-len(" (frozen) + offset")]: x for x in am["table"]
+              if x["predictor"].endswith("(frozen) + offset")}
         if fo:
-            w(f"  The offset tracker's part: the frozen PRC with the tracker alone has RMSE {_f(fo['post_rmse_N'])} N "
-              f"after the change (last 10 s: {_f(fo['last10_rmse_N'])} N) and is back within 1.2x after "
-              f"{nv(fo['recovery_s'])} s.")
+            w("  The offset tracker's part, each frozen predictor with the tracker alone (offline): "
+              + "; ".join(f"{n} RMSE after {_f(x['post_rmse_N'])} N (last 10 s {_f(x['last10_rmse_N'])} N), back "
+                          f"within 1.2x after {nv(x['recovery_s'])} s" for n, x in fo.items()) + ".")
+            if "prc" in fo and fo["prc"]["post_rmse_N"] <= 1.05 * r["post_rmse_N"]:
+                w("  So the recovery is the tracker's, not the refit's: the frozen PRC with the tracker does "
+                  "as well after the change as the refitting one.")
         sol = [ev[5] for ev in adapt["refits"] if len(ev) > 5 and ev[5] and ev[5] > 0]
         sol += [ev[5] for r2 in cl for ev in r2["refits"] if len(ev) > 5 and ev[5] and ev[5] > 0]
         if sol:

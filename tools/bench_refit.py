@@ -54,6 +54,7 @@ def run(alpha, refits: int, synchronous: bool, seed: int = 0, idle_s: float = 0.
     U2, y2 = _series(n, seed + 1)
     pred.reset()
     R = pred.collect_features(U2)  # the reservoir's cost is not the refit's
+    P = pred.readout.predict(R).reshape(-1)  # nor the readout's: the flown predictions, for the offset tracker
     mgr = RefitManager(pred, period_s=10.0, alpha=alpha, synchronous=synchronous, change_ratio=0)
     mgr.seed(pred.collect_features(U), np.roll(y, -1))
     tick_ns = np.empty(n)
@@ -62,7 +63,7 @@ def run(alpha, refits: int, synchronous: bool, seed: int = 0, idle_s: float = 0.
         tgt = y2[k - 1] if k >= 2 else math.nan
         before = len(mgr.events)
         t0 = time.perf_counter_ns()
-        mgr.on_tick(k * 0.01, R[k], tgt)
+        mgr.on_tick(k * 0.01, R[k], tgt, P[k])
         tick_ns[k] = time.perf_counter_ns() - t0
         if mgr._win is not None and mgr._win.n == 0 and k > 10:  # this tick closed a window
             closes.append((k, time.monotonic()))

@@ -86,17 +86,21 @@ class OffsetTracker:
                              f"got {tau_s}, {max_N}, {dt_s}")
         self.tau_s, self.max_N, self.dt_s = float(tau_s), float(max_N), float(dt_s)
         self.value = 0.0
-        self._next: float | None = None
+        # (sequence number, value) of the latest restart, replaced as one tuple:
+        # the refit worker writes it, the tick applies each new one once
+        self._restart: tuple[int, float] = (0, 0.0)
+        self._applied = 0
 
     def restart(self, value: float) -> None:
         """Start again from ``value`` at the next update (safe from another thread)."""
         if self.tau_s > 0:
-            self._next = min(max(float(value), -self.max_N), self.max_N)
+            self._restart = (self._restart[0] + 1, min(max(float(value), -self.max_N), self.max_N))
 
     def update(self, err_N: float) -> float:
         """Fold in the error (target - prediction, N) that just became known."""
-        if self._next is not None:
-            self.value, self._next = self._next, None
+        seq, value = self._restart
+        if seq != self._applied:
+            self._applied, self.value = seq, value
         if self.tau_s > 0 and math.isfinite(err_N):
             v = self.value + (self.dt_s / self.tau_s) * (err_N - self.value)
             self.value = min(max(v, -self.max_N), self.max_N)

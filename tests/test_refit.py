@@ -208,3 +208,22 @@ def test_restart_reloads_the_last_accepted_readout_and_refuses_bad_files(tmp_pat
     other = PRCPredictor(seed=1).fit(U, np.roll(y, -1))
     other.readout.save(path)
     assert not reload_readout(fresh, path, "SIGHUP") and fresh.readout is flying
+
+
+def test_offset_tracker_restart_and_offline_replay_agree():
+    from companion.refit import OffsetTracker, track_offset
+
+    tr = OffsetTracker(tau_s=1.0, max_N=5.0)
+    tr.restart(9.0)  # clamped to the bound, applied once at the next update
+    assert tr.update(float("nan")) == 5.0 and tr.update(float("nan")) == 5.0
+    assert OffsetTracker(tau_s=0.0).update(3.0) == 0.0  # off
+    off = OffsetTracker(tau_s=0.0)
+    off.restart(2.0)
+    assert off.update(1.0) == 0.0  # off stays off, whatever a refit says
+    y = np.full(1000, 2.0)  # the flow has +2 N that the predictor misses
+    p = np.zeros(1000)
+    q = track_offset(p, y, tau_s=1.0)
+    assert q[1] == 0.0 and q[500] == pytest.approx(2.0 * (1 - 0.99**499), rel=1e-9)
+    assert abs(q[-1] - 2.0) < 1e-3
+    with pytest.raises(ValueError):
+        OffsetTracker(tau_s=-1.0)

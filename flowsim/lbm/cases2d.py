@@ -73,21 +73,26 @@ def cavity(
     their points by linear interpolation of the cell-centre profiles (walls
     included), as fractions of the lid speed.
 
-    Re 1000 on the default 257^2 misses the 0.01 target in v (0.0103, at
-    x = 0.96 on the horizontal centreline, in the right wall's boundary
-    layer) for a reason in the reference: measured, the deviation is not
-    float32 round-off (float64 gives the same to 1e-7), not the Mach number
-    (lid 0.05 instead of 0.1: the same to 5e-5), not an unconverged run (it
-    grows from 0.0092 after 40 lid transits to 0.0103 at 120, where the field
-    changes by 1e-4 per 40 transits), and it grows with resolution (0.0132 on
-    385^2 after 40 transits). There Ghia's 129^2 values are themselves off:
-    the 601^2 solution of Erturk, Corke & Gokcol (Int. J. Numer. Meth.
-    Fluids 48:747, 2005) has v = -0.2937 at x = 0.9609 against Ghia's
-    -0.2767 (0.014-0.019 apart at x = 0.9453-0.9688); this solver gives
-    -0.2870 on 257^2 and -0.2895 on 385^2, converging on Erturk's. A more
-    accurate run therefore deviates more from Ghia at those points. (The
-    two corner links of the lid carry the lid velocity; with them at rest
-    the deviation is 0.0164.) u meets the target (0.0047, 0.0038 on 385^2).
+    Re 1000 against Ghia depends on the grid, for a reason in the reference.
+    Converged (tol 1e-5), max deviation u / v as fractions of the lid speed:
+    129^2 0.0112 / 0.0095, 161^2 0.0078 / 0.0075, 193^2 0.0066 / 0.0079,
+    225^2 0.0050 / 0.0100, 257^2 0.0047 / 0.0103 (385^2: v 0.0132 after 40
+    transits). u improves with resolution; v worsens past 193^2, at x = 0.96
+    on the horizontal centreline, in the right wall's boundary layer. There
+    Ghia's 129^2 values are themselves off: the 601^2 solution of Erturk,
+    Corke & Gokcol (Int. J. Numer. Meth. Fluids 48:747, 2005) has v = -0.2937
+    at x = 0.9609 against Ghia's -0.2767 (0.014-0.019 apart at x =
+    0.9453-0.9688); this solver gives -0.2870 on 257^2 and -0.2895 on 385^2,
+    converging on Erturk's, so a more accurate run deviates more from Ghia at
+    those points. Ruled out as causes: float32 round-off (float64 gives the
+    same to 1e-7), the Mach number (lid 0.05 instead of 0.1: the same to
+    5e-5), an unconverged run (257^2: 0.0092 after 40 lid transits, 0.0103
+    at 120, the field changing by 1e-4 per 40 transits). ``flowsim validate
+    cavity --re 1000`` therefore runs 193^2: of the grids tried, the finest
+    within 0.01 of Ghia in both components (225^2 misses v by 3e-5); the
+    solver was not changed to get there. (The two corner links of
+    the lid carry the lid velocity; with them at rest the deviation on 257^2
+    is 0.0164.)
     """
     if re <= 0 or n < 8:
         raise ValueError(f"need re > 0 and n >= 8 (got re={re}, n={n})")

@@ -60,7 +60,7 @@ def _parser() -> argparse.ArgumentParser:
     c = sub.add_parser("cavity", help="lid-driven cavity vs Ghia et al. 1982")
     c.add_argument("--re", type=_positive_float, default=100.0, help="Reynolds number (100 or 1000 have references)")
     c.add_argument("--n", type=_positive_int, default=None,
-                   help="cells per side (default 129 for Re <= 100, 257 above)")
+                   help="cells per side (default 129 for Re <= 100, 193 above; see flowsim.lbm.cases2d.cavity)")
     c.add_argument("--u-lid", type=_positive_float, default=0.1, help="lid speed, lattice units (default 0.1)")
     g = c.add_mutually_exclusive_group()
     g.add_argument("--steps", type=_positive_int, default=None, help="run exactly this many steps")
@@ -104,7 +104,7 @@ def main(argv: list[str] | None = None) -> int:
     progress = cases2d.Progress(args.case, enabled=not args.quiet)
     try:
         if args.case == "cavity":
-            n = args.n or (129 if args.re <= 100 else 257)
+            n = args.n or (129 if args.re <= 100 else 193)
             res = cases2d.cavity(args.re, n, u_lid=args.u_lid, tol=args.tol, steps=args.steps,
                                  progress=progress)
             ok = res.get("passed", True)

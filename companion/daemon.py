@@ -112,6 +112,7 @@ def run_daemon(cfg: Config) -> int:
     fcfg = FlightConfig(
         mass_kg=cfg.vehicle.mass_kg,
         hover_thrust_norm=cfg.vehicle.hover_thrust or None,
+        motor_tau_s=cfg.vehicle.motor_tau_s,
         feedforward=cfg.feedforward.enabled,
         ff_max_fraction=cfg.feedforward.max_fraction_of_weight,
         ff_rate_limit_m_s3=cfg.feedforward.rate_limit_m_s3,

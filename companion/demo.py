@@ -28,11 +28,12 @@ log = logging.getLogger("companion.demo")
 
 def fly_once(scene: str, duration_s: float, predictor, ff: bool, out_dir: Path, label: str, seed: int,
              trajectory: str = "multisine", predictor_name: str = "none", progress=None, refit: bool = False,
-             seed_data=None, flowsim_args: list[str] | None = None, refit_kw: dict | None = None) -> dict:
+             seed_data=None, flowsim_args: list[str] | None = None, refit_kw: dict | None = None,
+             flight_kw: dict | None = None) -> dict:
     """One lockstep flight of the named trajectory across the scene's band;
     with ``refit``, the readout re-fits in flight (solved in the tick, so the
     run repeats exactly), seeded with ``seed_data = (features, targets)``;
-    ``refit_kw`` goes to :class:`RefitManager`.
+    ``refit_kw`` goes to :class:`RefitManager`, ``flight_kw`` to the FlightConfig.
     Returns :meth:`LockstepFlight.summary`."""
     z_lo, z_hi = band_above_home(scene)
     traj = make_trajectory(trajectory, z_lo, z_hi, duration_s, seed=seed)
@@ -45,13 +46,15 @@ def fly_once(scene: str, duration_s: float, predictor, ff: bool, out_dir: Path, 
         if seed_data is not None:
             manager.seed(*seed_data)
     f = fly_lockstep(scene, traj, predictor, out_dir=out_dir, label=label, seed=seed, feedforward=ff,
-                     flowsim_args=flowsim_args, refit=manager, on_tick=progress, meta={"trajectory": trajectory})
+                     flowsim_args=flowsim_args, refit=manager, on_tick=progress, meta={"trajectory": trajectory},
+                     flight_kw=flight_kw)
     return f.summary()
 
 
 def run_demo(scene: str = "confined", duration_s: float = 60.0, predictor: str = "prc", seed: int = 0,
              out_dir: str | Path = "demo-out", trajectory: str = "multisine", quiet: bool = False,
-             refit: bool = True, flowsim_args: list[str] | None = None, refit_kw: dict | None = None) -> dict:
+             refit: bool = True, flowsim_args: list[str] | None = None, refit_kw: dict | None = None,
+             flight_kw: dict | None = None) -> dict:
     out = Path(out_dir)
 
     def progress_factory(label):
@@ -73,7 +76,7 @@ def run_demo(scene: str = "confined", duration_s: float = 60.0, predictor: str =
 
     say(f"flight 1/2: {scene} scene, {trajectory} {duration_s:g} s, no feedforward")
     base = fly_once(scene, duration_s, make_predictor("none"), False, out, "no-ff", seed, trajectory,
-                    progress=progress_factory("no-ff"), flowsim_args=flowsim_args)
+                    progress=progress_factory("no-ff"), flowsim_args=flowsim_args, flight_kw=flight_kw)
     say(f"  altitude RMSE {base['rmse_m'] * 100:.2f} cm ({base['wall_s']:.1f} s wall)")
     fit_info = {}
     seed_data = None
@@ -94,7 +97,7 @@ def run_demo(scene: str = "confined", duration_s: float = 60.0, predictor: str =
     refit = refit and hasattr(pred_obj, "new_readout")
     ff = fly_once(scene, duration_s, pred_obj, True, out, "ff", seed, trajectory, predictor_name=predictor,
                   progress=progress_factory("ff"), refit=refit, seed_data=seed_data, flowsim_args=flowsim_args,
-                  refit_kw=refit_kw)
+                  refit_kw=refit_kw, flight_kw=flight_kw)
     say(f"  altitude RMSE {ff['rmse_m'] * 100:.2f} cm ({ff['wall_s']:.1f} s wall)")
     reduction = 1.0 - ff["rmse_m"] / base["rmse_m"] if base["rmse_m"] > 0 else math.nan
     return {

@@ -6,13 +6,20 @@ f_u(k)``, with ``f_u`` the world-z thrust commanded at tick ``k``
 projected by the attitude). The accelerometer variant ``m (a_z + g) - f_u``
 is less noisy. Both are pure functions in :mod:`reservoir.dataset`; this
 module holds the one tick of memory they need and refuses bad samples.
+
+With ``motor_tau_s > 0`` the thrust subtracted is what the motors deliver
+over the tick (first-order lag behind the command, :func:`motor_lag_step`),
+not the command: on flowsim's random trajectories (motor lag 30 ms) the
+paper's target correlates 0.65 with the true residual and this one 0.91,
+and a PRC trained on it predicts the true residual with NRMSE 0.156 instead
+of 0.735 (ground, random; 0.103 vs 0.156 on the multisine).
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
 
-from reservoir.dataset import residual_accelerometer, residual_velocity_difference, thrust_up_from_norm
+from reservoir.dataset import motor_lag_step, residual_accelerometer, residual_velocity_difference, thrust_up_from_norm
 
 METHODS = ("velocity", "accel")
 
@@ -42,11 +49,15 @@ class ResidualEstimator:
     """Turns consecutive samples into the residual over the previous tick."""
 
     def __init__(self, mass_kg: float, hover_thrust_norm: float, method: str = "velocity",
-                 nominal_dt_s: float = 0.01, max_gap_s: float = 0.05):
+                 nominal_dt_s: float = 0.01, max_gap_s: float = 0.05, motor_tau_s: float = 0.0):
         if method not in METHODS:
             raise ValueError(f"residual method must be one of {METHODS}, not {method!r}")
         if not (mass_kg > 0 and 0 < hover_thrust_norm < 1):
             raise ValueError("mass must be > 0 and the hover thrust in (0, 1)")
+        if not motor_tau_s >= 0:
+            raise ValueError(f"the motor time constant must be >= 0 s (0: the commanded thrust), got {motor_tau_s}")
+        self.motor_tau_s = float(motor_tau_s)
+        self._thrust_now = math.nan  # what the motors deliver at the start of the tick (motor_tau_s > 0)
         self.mass_kg = mass_kg
         self.hover_thrust_norm = hover_thrust_norm
         self.method = method
@@ -70,12 +81,18 @@ class ResidualEstimator:
         dt = s.t_s - prev.t_s
         if not (0 < dt <= self.max_gap_s):
             self.gaps += 1
+            self._thrust_now = math.nan
             return math.nan
+        thrust = prev.thrust_up_N
+        if self.motor_tau_s > 0:
+            now = self._thrust_now if math.isfinite(self._thrust_now) else thrust  # after a gap: settled
+            thrust, self._thrust_now = motor_lag_step(thrust, now, self.motor_tau_s, dt)
         if self.method == "velocity":
-            return float(residual_velocity_difference(prev.vz_up_m_s, s.vz_up_m_s, prev.thrust_up_N, self.mass_kg, dt))
+            return float(residual_velocity_difference(prev.vz_up_m_s, s.vz_up_m_s, thrust, self.mass_kg, dt))
         if not math.isfinite(prev.az_up_m_s2):
             return math.nan
-        return float(residual_accelerometer(prev.az_up_m_s2, prev.thrust_up_N, self.mass_kg))
+        return float(residual_accelerometer(prev.az_up_m_s2, thrust, self.mass_kg))
 
     def reset(self) -> None:
         self._prev = None
+        self._thrust_now = math.nan

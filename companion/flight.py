@@ -75,6 +75,7 @@ class FlightConfig:
     ff_rate_limit_m_s3: float = 100.0
     stale_s: float = 0.1  # telemetry older than this: the feedforward ramps to zero
     residual_method: str = "velocity"
+    motor_tau_s: float = 0.0  # > 0: the residual subtracts the motors' lagged thrust, not the command
     stream_s: float = 1.0
     settle_s: float = 2.0  # hold at the start until settled this long
     climb_speed_m_s: float = 1.0
@@ -184,13 +185,15 @@ class Flight:
                 log.warning("could not read MPC_THR_HOVER (%s); assuming 0.5", hover)
                 hover = 0.5
         self.hover_thrust_norm = float(hover)
-        self.est = ResidualEstimator(cfg.mass_kg, self.hover_thrust_norm, cfg.residual_method)
+        self.est = ResidualEstimator(cfg.mass_kg, self.hover_thrust_norm, cfg.residual_method,
+                                     motor_tau_s=cfg.motor_tau_s)
         self.ff = Feedforward(cfg.mass_kg, cfg.ff_max_fraction, cfg.ff_rate_limit_m_s3, cfg.stale_s)
         meta = {
             "source": "companion",
             "mass_kg": cfg.mass_kg,
             "hover_thrust_norm": self.hover_thrust_norm,
             "residual_method": cfg.residual_method,
+            "motor_tau_s": cfg.motor_tau_s,
             "predictor": self.pred.name,
             "feedforward": cfg.feedforward,
             "control_dt_s": 1.0 / cfg.control_rate_hz,

@@ -72,6 +72,7 @@ def fly_lockstep(
     meta: dict | None = None,
     timeout_s: float | None = None,
     connect_timeout_s: float | None = None,
+    flight_kw: dict | None = None,
 ) -> LockstepFlight:
     """Fly ``trajectory`` in ``scene`` against a flowsim of its own.
 
@@ -81,7 +82,8 @@ def fly_lockstep(
     ``timeout_s`` bounds the wall time of the flight (default: 20 s per
     second of trajectory, at least 600 s); ``connect_timeout_s`` how long
     to wait for flowsim's first heartbeat (default FlightConfig's; a flowsim
-    that compiles its lattice first needs longer). Writes ``companion-LABEL.csv``,
+    that compiles its lattice first needs longer); ``flight_kw`` sets other
+    :class:`FlightConfig` fields (e.g. ``motor_tau_s``). Writes ``companion-LABEL.csv``,
     ``flowsim-LABEL/`` (flowsim's log) and ``flowsim-LABEL.stderr`` into
     ``out_dir``. Raises RuntimeError, naming the files, if the flight does
     not end landed and disarmed.
@@ -101,7 +103,7 @@ def fly_lockstep(
     with fs:
         link = VehicleLink(fs.endpoint)
         try:
-            cfg = FlightConfig(feedforward=feedforward, stale_s=math.inf)
+            cfg = FlightConfig(**{**(flight_kw or {}), "feedforward": feedforward, "stale_s": math.inf})
             if connect_timeout_s is not None:
                 cfg.connect_timeout_s = float(connect_timeout_s)
             flight = Flight(link, trajectory, predictor, cfg,

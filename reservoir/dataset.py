@@ -278,6 +278,23 @@ def residual_velocity_difference(vz_up_k, vz_up_k1, thrust_up_N_k, mass_kg: floa
     return mass_kg * ((np.asarray(vz_up_k1) - np.asarray(vz_up_k)) / dt_s + G_M_S2) - np.asarray(thrust_up_N_k)
 
 
+def motor_lag_step(thrust_cmd_N: float, thrust_now_N: float, motor_tau_s: float, dt_s: float) -> tuple[float, float]:
+    """One tick of first-order motor lag: with the command ``thrust_cmd_N``
+    held over the tick and the motors delivering ``thrust_now_N`` at its
+    start, returns (the mean thrust they deliver over the tick, the thrust at
+    its end). ``motor_tau_s = 0``: the command itself (the paper's target).
+
+    The paper's target subtracts the commanded thrust; the motors deliver it
+    about ``motor_tau_s`` later, so on a fast-changing command (the random
+    trajectories) the target carries ``-tau dT/dt`` that no flow produced.
+    """
+    if motor_tau_s <= 0:
+        return float(thrust_cmd_N), float(thrust_cmd_N)
+    e = math.exp(-dt_s / motor_tau_s)
+    d = thrust_now_N - thrust_cmd_N
+    return float(thrust_cmd_N + d * (motor_tau_s / dt_s) * (1.0 - e)), float(thrust_cmd_N + d * e)
+
+
 def residual_accelerometer(az_up_m_s2, thrust_up_N, mass_kg: float) -> np.ndarray:
     """The less noisy variant: ``m (a_z + g) - f_u``, ``a_z`` the world-frame
     kinematic acceleration from the accelerometer (gravity removed), so that

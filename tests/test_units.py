@@ -92,6 +92,31 @@ def test_residual_target_recovers_a_known_force():
     assert math.isnan(est.update(est.sample(5.01, 1.0, math.nan, 0.0, 0.5, 1.0)))
 
 
+def test_motor_lag_aware_target_sees_no_residual_in_a_thrust_step():
+    """Free air, no residual: the command steps up 20 % and the motors follow
+    with a 30 ms lag (integrated finely here). The paper's target shows a
+    spurious negative residual of -tau dT/dt; with motor_tau_s it stays ~0."""
+    m, h, tau, dt = 3.3, 0.5, 0.03, 0.01
+    g = 9.80665
+    paper = ResidualEstimator(m, h, "velocity")
+    lagged = ResidualEstimator(m, h, "velocity", motor_tau_s=tau)
+    vz, T_act, sub = 0.0, m * g, 100
+    r_paper, r_lag = [], []
+    for k in range(40):
+        u = h if k < 10 else 1.2 * h  # normalised command, held over the tick
+        for est, out in ((paper, r_paper), (lagged, r_lag)):
+            out.append(est.update(est.sample(k * dt, 1.0, vz, 0.0, u, 1.0)))
+        T_cmd = u / h * m * g
+        for _ in range(sub):  # the vehicle: motors lag the command, no residual force
+            T_act += (T_cmd - T_act) * (1 - math.exp(-dt / sub / tau))
+            vz += (T_act / m - g) * dt / sub
+    r_paper, r_lag = np.array(r_paper[1:]), np.array(r_lag[1:])
+    assert r_paper.min() < -3.0  # the step looks like a 3+ N downward residual
+    assert np.abs(r_lag).max() < 0.05
+    with pytest.raises(ValueError):
+        ResidualEstimator(m, h, motor_tau_s=-0.01)
+
+
 def test_feedforward_sign_clamp_rate_limit_nan_and_stale_ramp():
     ff = Feedforward(3.3, max_fraction_of_weight=0.3, rate_limit_m_s3=100.0, stale_ramp_s=0.1)
     # an upward residual needs less thrust: negative (downward) feedforward

@@ -82,3 +82,25 @@ def test_bench_reservoir_small(capsys):
         assert out["steps"][k]["median_us"] > 0
     assert out["ridge"]["solve_1000x200"]["median_ms"] > 0
     assert "targets_met" in out
+
+
+def test_retarget_motor_lag_reproduces_the_papers_target_at_zero_and_reads_back(tmp_path):
+    f = write_synthetic(tmp_path / "flight.csv")
+    ds = dataset.read(f)
+    # make the recorded target the paper's, from the same columns
+    vz, T = ds["vz_up_m_s"], ds["thrust_up_N"]
+    paper = np.full(len(T), np.nan)
+    paper[:-1] = dataset.residual_velocity_difference(vz[:-1], vz[1:], T[:-1], 3.3, 0.01)
+    mod = _load("retarget_motor_lag")
+    out0, out3 = tmp_path / "tau0.csv", tmp_path / "tau30.csv"
+    assert mod.main([str(f), str(out0), "--motor-tau", "0"]) == 0
+    assert mod.main([str(f), str(out3)]) == 0
+    r0, r3 = dataset.read(out0)["residual_N"], dataset.read(out3)["residual_N"]
+    np.testing.assert_allclose(r0[:-1], paper[:-1], rtol=1e-9, atol=1e-9)
+    assert np.isnan(r0[-1])
+    d = r3[:-1] - r0[:-1]
+    # the lagged thrust differs where the command moves (here a 0.8 Hz sine plus noise)
+    assert 0.01 < np.sqrt(np.mean(d**2)) < 1.0
+    assert dataset.read(out3).meta["residual_target"]["motor_tau_s"] == 0.03
+    with pytest.raises(SystemExit):
+        mod.main([str(f), str(f)])  # never overwrite the recording

@@ -77,6 +77,7 @@ class ResidualEstimator:
         """Feed tick k+1; return the residual over [t_k, t_k+1] (N), NaN if unknown."""
         prev, self._prev = self._prev, (s if s.finite() else None)
         if prev is None or not s.finite():
+            self._thrust_now = math.nan  # the motors' state is unknown across the hole: settled on the next command
             return math.nan
         dt = s.t_s - prev.t_s
         if not (0 < dt <= self.max_gap_s):

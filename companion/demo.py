@@ -14,13 +14,11 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
-from reservoir.dataset import read as read_dataset, training_pairs
+from reservoir.dataset import read as read_dataset
 
 from .lockstep import fly_lockstep
 from .predictors import make_predictor
-from .refit import RefitManager
+from .refit import RefitManager, seed_rows
 from .trajectory import band_above_home, make_trajectory
 
 log = logging.getLogger("companion.demo")
@@ -90,9 +88,7 @@ def run_demo(scene: str = "confined", duration_s: float = 60.0, predictor: str =
         pred_obj.fit_dataset(ds, horizon=1)
         fit_info = {"fit_s": time.perf_counter() - t0}
         if refit and hasattr(pred_obj, "collect_features"):
-            U, y, _ = training_pairs(ds, 1)
-            ok = np.all(np.isfinite(U), axis=1)
-            seed_data = (pred_obj.collect_features(U[ok]), y[ok])
+            seed_data = seed_rows(pred_obj, ds)
     say(f"flight 2/2: same trajectory, feedforward from {predictor}")
     refit = refit and hasattr(pred_obj, "new_readout")
     ff = fly_once(scene, duration_s, pred_obj, True, out, "ff", seed, trajectory, predictor_name=predictor,

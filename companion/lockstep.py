@@ -71,7 +71,6 @@ def fly_lockstep(
     on_tick=None,
     meta: dict | None = None,
     timeout_s: float | None = None,
-    connect_timeout_s: float | None = None,
     flight_kw: dict | None = None,
 ) -> LockstepFlight:
     """Fly ``trajectory`` in ``scene`` against a flowsim of its own.
@@ -80,10 +79,9 @@ def fly_lockstep(
     :class:`SitlPorts` and returns one (the oracle reads flowsim's truth
     port). ``refit`` is a :class:`~companion.refit.RefitManager` or None.
     ``timeout_s`` bounds the wall time of the flight (default: 20 s per
-    second of trajectory, at least 600 s); ``connect_timeout_s`` how long
-    to wait for flowsim's first heartbeat (default FlightConfig's; a flowsim
-    that compiles its lattice first needs longer); ``flight_kw`` sets other
-    :class:`FlightConfig` fields (e.g. ``motor_tau_s``). Writes ``companion-LABEL.csv``,
+    second of trajectory, at least 600 s); ``flight_kw`` sets other
+    :class:`FlightConfig` fields (``motor_tau_s``; ``connect_timeout_s``,
+    for a flowsim that builds its lattice before its first heartbeat). Writes ``companion-LABEL.csv``,
     ``flowsim-LABEL/`` (flowsim's log) and ``flowsim-LABEL.stderr`` into
     ``out_dir``. Raises RuntimeError, naming the files, if the flight does
     not end landed and disarmed.
@@ -104,8 +102,6 @@ def fly_lockstep(
         link = VehicleLink(fs.endpoint)
         try:
             cfg = FlightConfig(**{**(flight_kw or {}), "feedforward": feedforward, "stale_s": math.inf})
-            if connect_timeout_s is not None:
-                cfg.connect_timeout_s = float(connect_timeout_s)
             flight = Flight(link, trajectory, predictor, cfg,
                             dataset_path=dataset, meta=info, on_tick=on_tick, refit=refit)
             res = flight.run(timeout_s=timeout_s)

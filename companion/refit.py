@@ -80,7 +80,7 @@ class OffsetTracker:
     over ``tau_s``, of a prediction's error, bounded by ``max_N``; add
     :attr:`value` to the next prediction. ``tau_s=0``: off (stays 0)."""
 
-    def __init__(self, tau_s: float = 1.0, max_N: float = 5.0, dt_s: float = 0.01):
+    def __init__(self, tau_s: float = OFFSET_TAU_S, max_N: float = 5.0, dt_s: float = 0.01):
         if not (tau_s >= 0 and max_N >= 0 and dt_s > 0):
             raise ValueError(f"offset tracker: tau_s and max_N must be >= 0 (0: off), dt_s > 0; "
                              f"got {tau_s}, {max_N}, {dt_s}")
@@ -107,7 +107,7 @@ class OffsetTracker:
         return self.value
 
 
-def track_offset(prediction_N: np.ndarray, target_N: np.ndarray, tau_s: float = 1.0, max_N: float = 5.0,
+def track_offset(prediction_N: np.ndarray, target_N: np.ndarray, tau_s: float = OFFSET_TAU_S, max_N: float = 5.0,
                  dt_s: float = 0.01) -> np.ndarray:
     """Offline: ``prediction_N[k]`` (of ``target_N[k]``) plus the tracker's
     offset as a flight would have had it, from errors known two ticks later."""
@@ -118,6 +118,18 @@ def track_offset(prediction_N: np.ndarray, target_N: np.ndarray, tau_s: float = 
             tr.update(float(target_N[k - 2] - prediction_N[k - 2]))
         out[k] += tr.value
     return out
+
+
+def seed_rows(predictor, ds) -> tuple[np.ndarray, np.ndarray]:
+    """(features, one-step targets) of a flight's dataset, to
+    :meth:`RefitManager.seed` a refit with what the predictor was fitted on:
+    the reservoir driven through every row with a finite input (the seed drops
+    the rows whose target is unknown)."""
+    from reservoir.dataset import training_pairs
+
+    U, y, _ = training_pairs(ds, 1)
+    ok = np.all(np.isfinite(U), axis=1)
+    return predictor.collect_features(U[ok]), y[ok]
 
 
 class RefitOutcome(enum.Enum):

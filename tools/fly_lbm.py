@@ -60,7 +60,7 @@ def fly(scene: str, duration_s: float, out: Path, seed: int = 1, band_m: float =
 
     f = fly_lockstep(scene, _traj(scene, duration_s, seed, band_m), make_predictor("none"), out_dir=out,
                      label="no-ff", seed=seed, feedforward=False, flowsim_args=LBM_ARGS,
-                     timeout_s=3600 + 60 * duration_s, connect_timeout_s=CONNECT_S)
+                     timeout_s=3600 + 60 * duration_s, flight_kw={"connect_timeout_s": CONNECT_S})
     return _report(f, scene, duration_s)
 
 
@@ -68,23 +68,20 @@ def fly_ff(scene: str, duration_s: float, out: Path, seed: int = 1, band_m: floa
     """The demo against the live LBM: a flight without feedforward, the PRC
     fitted on its data, then the same trajectory with the PRC's feedforward
     and the readout re-fitting in flight."""
-    import numpy as np
-
     from companion.lockstep import fly_lockstep
-    from companion.refit import RefitManager
-    from reservoir.dataset import read, training_pairs
+    from companion.refit import RefitManager, seed_rows
+    from reservoir.dataset import read
     from reservoir.registry import make_predictor
 
     base = fly(scene, duration_s, out, seed, band_m)
     ds = read(base["dataset"])
     pred = make_predictor("prc")
     pred.fit_dataset(ds, horizon=1)
-    U, y, _ = training_pairs(ds, 1)
-    ok = np.all(np.isfinite(U), axis=1) & np.isfinite(y)
     mgr = RefitManager(pred, state_dir=out / "state-ff", synchronous=True)  # lockstep: repeatable
-    mgr.seed(pred.collect_features(U[ok]), y[ok])
+    mgr.seed(*seed_rows(pred, ds))
     f = fly_lockstep(scene, _traj(scene, duration_s, seed, band_m), pred, out_dir=out, label="ff", seed=seed,
-                     flowsim_args=LBM_ARGS, refit=mgr, timeout_s=3600 + 60 * duration_s, connect_timeout_s=CONNECT_S)
+                     flowsim_args=LBM_ARGS, refit=mgr, timeout_s=3600 + 60 * duration_s,
+                     flight_kw={"connect_timeout_s": CONNECT_S})
     r = _report(f, scene, duration_s)
     return {"no_ff": base, "ff": r, "rmse_reduction": 1.0 - r["rmse_m"] / base["rmse_m"]}
 

@@ -26,31 +26,23 @@ from pathlib import Path
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from reservoir.dataset import motor_lag_step, residual_velocity_difference  # noqa: E402
+from companion.estimator import ResidualEstimator, Sample  # noqa: E402
 
-MAX_GAP_S = 0.05
+MAX_GAP_S = 0.05  # the estimator's default: a longer telemetry gap gives no target
+# Sample's fields, in its order, from the dataset's columns
+SAMPLE_COLUMNS = ("t_s", "z_up_m", "vz_up_m_s", "az_up_m_s2", "thrust_norm", "thrust_up_N", "thrust_fb_up_N")
 
 
 def retarget(rows: list[dict], motor_tau_s: float, mass_kg: float) -> int:
-    """Rewrite ``residual_N`` in ``rows`` (in place); returns how many changed."""
-    now = math.nan
-    new = []
-    for k in range(len(rows)):
-        if k + 1 >= len(rows):
-            new.append(math.nan)
-            break
-        a, b = rows[k], rows[k + 1]
-        T = float(a["thrust_up_N"])
-        dt = float(b["t_s"]) - float(a["t_s"])
-        if not (math.isfinite(T) and 0 < dt <= MAX_GAP_S):
-            now = math.nan
-            new.append(math.nan)
-            continue
-        if not math.isfinite(now):
-            now = T
-        T_felt, now = motor_lag_step(T, now, motor_tau_s, dt)
-        new.append(float(residual_velocity_difference(float(a["vz_up_m_s"]), float(b["vz_up_m_s"]), T_felt,
-                                                      mass_kg, dt)))
+    """Rewrite ``residual_N`` in ``rows`` (in place) with the companion's own
+    estimator, fed the rows as its ticks; returns how many changed."""
+    # the hover thrust only scales a normalised thrust; the rows carry thrust_up_N itself
+    est = ResidualEstimator(mass_kg, 0.5, "velocity", max_gap_s=MAX_GAP_S, motor_tau_s=motor_tau_s)
+    new = [math.nan] * len(rows)
+    for k, r in enumerate(rows):
+        v = est.update(Sample(*(float(r.get(c) or math.nan) for c in SAMPLE_COLUMNS)))
+        if k:
+            new[k - 1] = v  # the residual over [t_{k-1}, t_k] is row k-1's target
     changed = 0
     for r, v in zip(rows, new):
         old = r.get("residual_N", "")

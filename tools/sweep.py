@@ -108,7 +108,8 @@ def sweep_task(repo: str, params: dict, seed: int, scene: str, duration_s: float
     from companion.demo import fly_once
     from companion.predictors import make_predictor as make_slot
     from companion.metrics import merge_truth
-    from reservoir.dataset import Dataset, read, training_pairs
+    from companion.refit import seed_rows
+    from reservoir.dataset import Dataset, read
     from reservoir.registry import make_predictor
 
     t0 = time.monotonic()
@@ -129,9 +130,7 @@ def sweep_task(repo: str, params: dict, seed: int, scene: str, duration_s: float
     # closed loop: fit on the whole no-ff flight, fly with feedforward + refit
     pred = make_predictor(predictor, **params)
     pred.fit_dataset(dtr, horizon=1)
-    U, y, valid = training_pairs(dtr, 1)
-    ok = np.all(np.isfinite(U), axis=1) & valid
-    seed_data = (pred.collect_features(U[ok]), y[ok])
+    seed_data = seed_rows(pred, dtr)
     ff = fly_once(scene, duration_s, pred, True, out, "ff", seed, trajectory, predictor_name="prc", refit=True,
                   seed_data=seed_data)
     refits = ff.get("refits", [])

@@ -12,19 +12,23 @@ Runs, on the same lattice boxes the live coupling (:mod:`.coupling`) uses:
    two side walls (a box culvert, vehicle centred) w from the hubs. Each
    run's lift averaged over the end of the run gives ``eta`` (lift over the
    free-air lift), its 100 Hz fluctuations give ``sigma`` (per axis);
-3. the **dynamic response**: at the floor nodes (roof and walls absent) the
+3. the **lateral force**: the same hover beside a single side wall (on the
+   +y side, the near hubs w from it, over each floor node): the airframe's
+   force towards the wall, per rotor and commanded newton, fitted as a
+   coefficient of each rotor's own wall clearance (:func:`fit_lateral`);
+4. the **dynamic response**: at the floor nodes (roof and walls absent) the
    settled flow gets a 20 % step in commanded thrust; the 100 Hz residual
    after the step is fitted with ``a + g dT exp(-(k+1) dt / tau)``;
-4. the **unsteady part**: pooled lag-one autocorrelation of the mean-removed
+5. the **unsteady part**: pooled lag-one autocorrelation of the mean-removed
    100 Hz fluctuations of all static runs -> OU time constant ``tau_u``;
-5. **held-out runs** (nodes not on the grid, and a thrust step at a height
+6. **held-out runs** (nodes not on the grid, and a thrust step at a height
    not on the dynamic grid): the reduced model's prediction against the LBM,
    as NRMSE (RMS error / RMS of the LBM residual) and the mean error.
 
 ``--check-envelope`` hovers the LBM where the grid has no node (off centre
 in the confined scene's culvert, under its roof, at 0.8 and 1.25 x hover
-thrust) and compares the vertical residual with the model's, and reports
-the force across the duct that the LBM finds there (the model has none).
+thrust) and compares the vertical residual and the force across the duct
+with the model's.
 ``--check-flight`` flies a descent with the live coupling (the box
 following the vehicle) against an existing file's model;
 ``--identify-flight`` identifies the model's flight terms (the static map's
@@ -63,20 +67,30 @@ ROTOR_DZ_M = float(P600["rotor_pos_body_m"][0, 2])
 HUB_Y_M = float(abs(P600["rotor_pos_body_m"][0, 1]))
 TICK_S = 0.01
 
-FULL = dict(dx_m=0.04, r_over_h=(0.0, 0.25, 0.5, 1.0), r_over_c=(0.0, 0.5, 1.0), r_over_w=(0.0, 0.5),
+FULL = dict(dx_m=0.04, r_over_h=(0.0, 0.25, 0.5, 1.0), r_over_c=(0.0, 0.25, 0.5, 1.0), r_over_w=(0.0, 0.25, 0.5),
+            lat_r_over_w=(0.0, 0.25, 0.5, 1.0),
             t_s=0.22, average_s=0.10, step_s=0.12, step_frac=0.2, half_width_m=1.0, above_m=0.8, below_m=1.2,
             heldout_static=((1.5, None, None), (3.0, None, None), (1.5, 1.5, None)),
             heldout_step_h=1.5)
-QUICK = dict(FULL, dx_m=0.08, r_over_h=(0.0, 0.5, 1.0), r_over_c=(0.0, 1.0), r_over_w=(0.0,),
+QUICK = dict(FULL, dx_m=0.08, r_over_h=(0.0, 0.5, 1.0), r_over_c=(0.0, 1.0), r_over_w=(0.0,), lat_r_over_w=(0.0, 0.5),
              t_s=0.14, average_s=0.06, step_s=0.08, heldout_static=((1.5, None, None),), heldout_step_h=1.5)
 
 
-def node_scene(h_m: float | None, c_m: float | None, w_m: float | None) -> tuple[Scene, np.ndarray]:
+#: half-width of the far-off duct that makes a single side wall (its other wall is out of every box)
+_ONE_WALL_HALF_WIDTH_M = 5.0
+
+
+def node_scene(h_m: float | None, c_m: float | None, w_m: float | None,
+               one_wall: bool = False) -> tuple[Scene, np.ndarray]:
     """Scene and centre of mass for a level hover with rotor-plane clearances
-    h (floor), c (roof), w (hub to side wall; two walls, vehicle centred)."""
+    h (floor), c (roof), w (hub to side wall; two walls, vehicle centred, or
+    with ``one_wall`` a single wall on the +y side, w from the near hubs)."""
     z_rot = h_m if h_m is not None else 10.0
     duct = None
-    if w_m is not None:
+    if w_m is not None and one_wall:
+        duct = Duct("box", y_c_m=HUB_Y_M + w_m - _ONE_WALL_HALF_WIDTH_M, z_c_m=z_rot,
+                    half_width_m=_ONE_WALL_HALF_WIDTH_M, half_height_m=100.0)
+    elif w_m is not None:
         duct = Duct("box", y_c_m=0.0, z_c_m=z_rot, half_width_m=HUB_Y_M + w_m, half_height_m=100.0)
     scene = Scene("lbm-node", f"h={h_m} c={c_m} w={w_m}", ground_z_m=0.0 if h_m is not None else None,
                   ceiling_z_m=(z_rot + c_m) if c_m is not None else None, duct=duct, z_min_m=0.0, z_max_m=20.0)
@@ -120,6 +134,37 @@ class Run:
         return out
 
 
+def box_for(cfg: dict, w_m: float | None) -> dict:
+    """``cfg`` with the lattice box widened, where needed, to hold a side wall
+    w from the hubs (plus two cells), so that a wall node measures its wall."""
+    if w_m is None:
+        return cfg
+    need = HUB_Y_M + w_m + 2 * cfg["dx_m"]
+    return cfg if need <= cfg["half_width_m"] else dict(cfg, half_width_m=need)
+
+
+def fit_lateral(x_near: np.ndarray, f_per_hub: np.ndarray, axis: np.ndarray) -> np.ndarray:
+    """Per-rotor lateral coefficients ``l`` on ``axis`` (R/w; ``l(0) = 0``) from
+    single-wall hovers: the run with its near hubs at ``x_near[k]`` (R/w) felt
+    ``f_per_hub[k]`` (lateral force over the hover thrust of one rotor), the
+    sum of ``l`` over its rotors, two at ``x_near`` and two at the far hubs'
+    ``R / (w + 2 hub_y)``; ``l`` linear between the nodes. Least squares."""
+    axis = np.asarray(axis, dtype=float)
+
+    def row(x):
+        r = np.zeros(len(axis))
+        x = min(max(x, 0.0), axis[-1])
+        i = min(int(np.searchsorted(axis, x, side="right")) - 1, len(axis) - 2)
+        t = (x - axis[i]) / (axis[i + 1] - axis[i])
+        r[i] += 1 - t
+        r[i + 1] += t
+        return r
+
+    A = np.array([2 * row(x) + 2 * row(R_M / (R_M / x + 2 * HUB_Y_M)) for x in x_near])[:, 1:]
+    coef, *_ = np.linalg.lstsq(A, np.asarray(f_per_hub, dtype=float), rcond=None)
+    return np.r_[0.0, coef]
+
+
 def _git_commit() -> str | None:
     try:
         r = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10,
@@ -160,12 +205,12 @@ def derive(cfg: dict, progress=print) -> dict:
     T_h = blade.thrust_hover_N
     cases = []
 
-    def hover(h, c, w):
-        scene, com = node_scene(h, c, w)
-        run = Run(scene, com, cfg, units, blade)
+    def hover(h, c, w, one_wall=False):
+        scene, com = node_scene(h, c, w, one_wall)
+        run = Run(scene, com, box_for(cfg, w), units, blade)
         t0 = time.perf_counter()
         series = run.ticks(n_run)
-        cases.append({"h_m": h, "c_m": c, "w_m": w, "box": list(run.dom.box.shape),
+        cases.append({"h_m": h, "c_m": c, "w_m": w, "one_wall": one_wall, "box": list(run.dom.box.shape),
                       "wall_s": round(time.perf_counter() - t0, 2)})
         return run, series
 
@@ -216,6 +261,23 @@ def derive(cfg: dict, progress=print) -> dict:
     steps["0"] = r.tolist()
     progress(f"  thrust step in free air: tau {tau * 1e3:.1f} ms, gain {g:.3f} N/N")
 
+    # 3b. lateral: one side wall at the near hubs' R/w, over every floor node
+    al = np.array(cfg.get("lat_r_over_w", (0.0,)), dtype=float)
+    lat = np.zeros((len(ah), len(al)))
+    lat_runs = []
+    if len(al) > 1:
+        for i, sh in enumerate(ah):
+            f_hub = []
+            for sw in al[1:]:
+                _, s = hover(inv(sh), None, inv(sw), one_wall=True)
+                f_y = float(s[-n_avg:, 2].mean())
+                f_hub.append(f_y / T_h)
+                lat_runs.append({"r_over_h": float(sh), "r_over_w_near": float(sw), "f_y_N": f_y,
+                                 "f_y_std_N": float(s[-n_avg:, 2].std())})
+                progress(f"one wall at R/w {sw:g}, R/h {sh:g}: {f_y:+.3f} N towards the wall, box {cases[-1]['box']}, "
+                         f"{cases[-1]['wall_s']} s")
+            lat[i] = fit_lateral(al[1:], np.array(f_hub), al)
+
     # 4. unsteady: pooled lag-1 autocorrelation of the 100 Hz lift
     num = sum(float((f[1:] * f[:-1]).sum()) for f in fluct)
     den = sum(float((f * f).sum()) for f in fluct)
@@ -235,6 +297,9 @@ def derive(cfg: dict, progress=print) -> dict:
         "cases": cases, "eta_definition": "lift (rotors + airframe) / free-air lift at equal rotor speed",
         "tau_unsteady_from": f"pooled lag-1 autocorrelation {rho1:.3f} of 100 Hz lift over {len(fluct)} runs",
         "command": " ".join(sys.argv),
+        "lateral_runs": lat_runs,
+        "lateral_definition": "per-rotor force towards the nearest side wall over its commanded thrust, "
+                              "fitted to single-wall hovers (fit_lateral)",
     }
     tables = {
         "format_version": np.array(FORMAT_VERSION),
@@ -246,6 +311,9 @@ def derive(cfg: dict, progress=print) -> dict:
         "box_half_width_m": np.array(cfg["half_width_m"]), "body": np.array(True),
         "step_responses_json": np.array(json.dumps(steps)),
     }
+    if len(al) > 1:
+        tables["lat_r_over_w"] = al
+        tables["lat_coef"] = lat
     tables["provenance_json"] = np.array(json.dumps(prov))
     model = ReducedLBMResidual(dict(tables, provenance=prov), unsteady=False)
 
@@ -318,9 +386,9 @@ QUICK_ENVELOPE = (ENVELOPE[1], ENVELOPE[5])
 
 def check_envelope(path: Path, cfg: dict, cases=ENVELOPE, progress=print) -> dict:
     """Hover the LBM at ``cases`` (positions in a duct and thrusts the map's
-    grid does not hold) and compare the vertical residual with the reduced
-    model in ``path`` (its deterministic static part), and report the lateral
-    force the LBM finds there (the reduced model has none)."""
+    grid does not hold) and compare the vertical and the lateral residual
+    with the reduced model in ``path`` (its deterministic static part). The
+    lattice box is widened to hold the nearest side wall (:func:`box_for`)."""
     from ..aero.base import AeroInput
     from ..scenes import get_scene
 
@@ -334,7 +402,8 @@ def check_envelope(path: Path, cfg: dict, cases=ENVELOPE, progress=print) -> dic
     kappa: dict[float, float] = {}  # free-air lift per commanded newton, by thrust factor
 
     def run_hover(scene, com, factor):
-        run = Run(scene, com, cfg, units, blade)
+        side = min(scene.clearances(*h)[2] for h in com + P600["rotor_pos_body_m"])
+        run = Run(scene, com, box_for(cfg, side if side < 2.0 else None), units, blade)
         run.set_thrust(np.full(4, factor * T_h))
         return run.ticks(n_run)[-n_avg:]
 
@@ -360,7 +429,8 @@ def check_envelope(path: Path, cfg: dict, cases=ENVELOPE, progress=print) -> dic
                      "lbm_z_mean_N": float(lbm_z.mean()), "lbm_z_std_N": float(lbm_z.std()),
                      "reduced_z_N": float(red[2]), "error_z_N": float(red[2] - lbm_z.mean()),
                      "lbm_y_mean_N": float(lbm_y.mean()), "lbm_y_std_N": float(lbm_y.std()),
-                     "reduced_y_N": float(red[1]), "kappa": kappa[factor]})
+                     "reduced_y_N": float(red[1]), "error_y_N": float(red[1] - lbm_y.mean()),
+                     "kappa": kappa[factor]})
         progress(f"{label}: LBM {lbm_z.mean():+.2f} N (std {lbm_z.std():.2f}), reduced {red[2]:+.2f} N; "
                  f"across the duct LBM {lbm_y.mean():+.2f} N, reduced {red[1]:+.2f} N")
     err = np.array([r["error_z_N"] for r in rows])
@@ -369,6 +439,7 @@ def check_envelope(path: Path, cfg: dict, cases=ENVELOPE, progress=print) -> dic
             "rms_error_z_N": float(np.sqrt(np.mean(err ** 2))),
             "nrmse_z": float(np.sqrt(np.mean(err ** 2)) / max(np.sqrt(np.mean(ref ** 2)), 1e-12)),
             "max_abs_lbm_y_N": float(np.max(np.abs([r["lbm_y_mean_N"] for r in rows]))),
+            "rms_error_y_N": float(np.sqrt(np.mean([r["error_y_N"] ** 2 for r in rows]))),
             "wall_s": round(time.perf_counter() - t0, 1)}
 
 

@@ -27,12 +27,19 @@ the residual force of one control tick:
   ``flight_tau_s`` (the wake re-forms after a height change) and a climb
   rate adds ``flight_k_vz (v_z / v_i) T_sum``; identified from a
   live-coupled descent, scored on a held-out climb;
+- **lateral force** (when the file has ``lat_r_over_w``/``lat_coef``): each
+  rotor is pulled towards its nearest side wall with ``l(R/h, R/w) T_i``,
+  ``l`` fitted to the LBM's single-wall hovers (``derive.fit_lateral``) and
+  interpolated bilinearly; the wall's direction is the horizontal gradient
+  of the scene's side clearance at the hub, so a vehicle centred between
+  two walls feels none;
 - **unsteady part**: a seeded Ornstein-Uhlenbeck process per axis (the
   first-order spectrum ``S(f) ~ 1 / (1 + (2 pi f tau_u)^2)`` fitted to the
   LBM's 100 Hz lift fluctuations) with standard deviation ``sigma_k T_sum``,
   ``sigma`` tabulated on the same grid as ``eta``.
 
-Frames: world ENU; the static and dynamic parts act along z.
+Frames: world ENU; the static and dynamic parts act along z, the lateral
+part in the horizontal plane.
 """
 from __future__ import annotations
 
@@ -98,6 +105,17 @@ def multilinear(axes, values: np.ndarray, q) -> np.ndarray:
     return out
 
 
+def wall_direction(scene: Scene, p_enu_m, eps_m: float = 1e-3) -> np.ndarray:
+    """Unit horizontal (x, y) vector from ``p`` towards its nearest side wall:
+    minus the central-difference gradient of the scene's side clearance;
+    zero where that gradient vanishes (midway between two walls)."""
+    x, y, z = (float(v) for v in p_enu_m)
+    g = np.array([scene.clearances(x + eps_m, y, z)[2] - scene.clearances(x - eps_m, y, z)[2],
+                  scene.clearances(x, y + eps_m, z)[2] - scene.clearances(x, y - eps_m, z)[2]]) / (2 * eps_m)
+    n = float(np.hypot(*g)) if np.isfinite(g).all() else 0.0
+    return -g / n if n > 1e-6 else np.zeros(2)
+
+
 class ReducedModelFileError(ValueError):
     """The reduced-model file is missing, corrupt or of another format."""
 
@@ -142,6 +160,14 @@ def load_tables(path: str | Path) -> dict:
             raise ReducedModelFileError(f"{path}: {k} must be a finite scalar")
     if "flight_tau_s" in data and float(data["flight_tau_s"]) < 0:
         raise ReducedModelFileError(f"{path}: time constants must be positive")
+    if ("lat_r_over_w" in data) != ("lat_coef" in data):
+        raise ReducedModelFileError(f"{path}: lat_r_over_w and lat_coef come together")
+    if "lat_r_over_w" in data:
+        al = data["lat_r_over_w"].astype(float)
+        if al.ndim != 1 or len(al) < 2 or al[0] != 0.0 or not (np.diff(al) > 0).all():
+            raise ReducedModelFileError(f"{path}: lat_r_over_w must start at 0 and increase, got {al}")
+        if data["lat_coef"].shape != (grid[0], len(al)) or not np.isfinite(data["lat_coef"]).all():
+            raise ReducedModelFileError(f"{path}: lat_coef must be finite with shape {(grid[0], len(al))}")
     if (data["eta_lift"] <= 0).any() or (data["sigma_xyz"] < 0).any():
         raise ReducedModelFileError(f"{path}: eta must be > 0 and sigma >= 0")
     try:
@@ -172,6 +198,13 @@ class ReducedLBMResidual(ResidualModel):
         self.dyn_tau = tables["dyn_tau_s"].astype(float)
         self.dyn_gain = tables["dyn_gain"].astype(float)
         self.tau_u = float(tables["tau_unsteady_s"])
+        # lateral (optional): per-rotor pull towards the nearest side wall
+        if "lat_coef" in tables:
+            lat_axes = (self.axes[0], tables["lat_r_over_w"].astype(float))
+            lat_values = tables["lat_coef"].astype(float)
+            self._lat = lambda q: multilinear(lat_axes, lat_values, q)
+        else:
+            self._lat = None
         # flight terms (optional; 0 = off): static map lag, climb-rate gain
         self.flight_tau = float(tables["flight_tau_s"]) if "flight_tau_s" in tables else 0.0
         self.flight_k_vz = float(tables["flight_k_vz"]) if "flight_k_vz" in tables else 0.0
@@ -237,6 +270,14 @@ class ReducedLBMResidual(ResidualModel):
         self.T_lag += (1.0 - math.exp(-dt_s / tau)) * (T_sum - self.T_lag)
         dyn = gain * (T_sum - self.T_lag)
         f = np.array([0.0, 0.0, static + dyn])
+        lateral = np.zeros(2)
+        if self._lat is not None and np.isfinite(cl[:, 2]).any():
+            pos = np.asarray(inp.rotor_pos_enu_m, dtype=float)
+            l = np.asarray(self._lat(q[:, [0, 2]]))
+            for i in range(len(T)):
+                if l[i] != 0.0 and np.isfinite(cl[i, 2]):
+                    lateral += l[i] * T[i] * wall_direction(scene, pos[i])
+            f[:2] += lateral
         unst = np.zeros(3)
         if self.unsteady:
             phi = math.exp(-dt_s / self.tau_u)
@@ -244,7 +285,8 @@ class ReducedLBMResidual(ResidualModel):
             sigma = np.asarray(self._sigma(q.mean(axis=0)[None, :])).reshape(3)
             unst = sigma * T_sum * self.ou
             f += unst
-        self.last = {"static_N": static, "static_target_N": target, "dynamic_N": dyn, "unsteady_N": unst, "eta": eta}
+        self.last = {"static_N": static, "static_target_N": target, "dynamic_N": dyn, "unsteady_N": unst, "eta": eta,
+                     "lateral_N": lateral}
         return f
 
 

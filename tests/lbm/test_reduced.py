@@ -139,6 +139,9 @@ def test_quick_derivation_end_to_end(tmp_path, monkeypatch):
     m = ReducedLBMResidual.from_file(p)
     assert m.tables["eta_lift"].shape == (2, 1, 1)
     assert float(m.tables["eta_lift"][1, 0, 0]) > 1.0  # floor at h = R lifts
+    # one side wall 2 R from the near hubs, at both floor nodes: the lateral table
+    assert m.tables["lat_coef"].shape == (2, 2) and m.tables["lat_coef"][:, 0].tolist() == [0.0, 0.0]
+    assert len(m.provenance["lateral_runs"]) == 2 and np.isfinite(m.tables["lat_coef"]).all()
     held = json.loads(str(m.tables["heldout_json"]))
     assert np.isfinite(held["static_mean_nrmse"]) and np.isfinite(held["step"]["nrmse"])
     # the envelope check hovers the LBM off the grid (off centre in the culvert) against that file
@@ -146,7 +149,8 @@ def test_quick_derivation_end_to_end(tmp_path, monkeypatch):
     (case,) = env["cases"]
     assert case["min_clearance_over_r"]["wall"] == pytest.approx((1.2 - 0.5 - derive.HUB_Y_M) / derive.R_M)
     assert case["error_z_N"] == pytest.approx(case["reduced_z_N"] - case["lbm_z_mean_N"])
-    assert case["reduced_y_N"] == 0.0 and np.isfinite(case["lbm_y_mean_N"]) and case["lbm_z_std_N"] > 0
+    assert case["error_y_N"] == pytest.approx(case["reduced_y_N"] - case["lbm_y_mean_N"])
+    assert np.isfinite(case["lbm_y_mean_N"]) and case["lbm_z_std_N"] > 0
     assert env["rms_error_z_N"] == pytest.approx(abs(case["error_z_N"]))
 
 
@@ -184,3 +188,38 @@ def test_flight_terms_lag_the_map_and_add_the_climb_rate(tmp_path):
     assert f_climb - f_hold == pytest.approx(k_vz / m.v_i * 4 * T_H, rel=1e-6)
     with pytest.raises(ReducedModelFileError, match="positive"):
         load_tables(_write(tmp_path, flight_tau_s=np.array(-1.0)))
+
+
+def test_lateral_pull_towards_the_near_wall_and_none_midway(tmp_path):
+    al = np.array([0.0, 0.25, 0.5, 1.0])
+    lat = np.array([[0.0, 0.01, 0.03, 0.08]] * 3)  # per rotor, per commanded newton; same at every R/h
+    m = ReducedLBMResidual.from_file(_write(tmp_path, lat_r_over_w=al, lat_coef=lat), unsteady=False)
+    scene = get_scene("confined")  # box culvert, walls at y = +-1.2 m
+    centred = m.step(_inp(1.0), scene, 0.01)
+    assert centred[:2] == pytest.approx([0.0, 0.0], abs=1e-12)
+    # 0.6 m towards +y: every rotor is pulled to the +y wall, by l at its own clearance
+    com = np.array([0.0, 0.6, 1.0])
+    hubs = com + P600["rotor_pos_body_m"]
+    f = m.step(AeroInput(0.0, com, np.zeros(3), np.eye(3), hubs, np.full(4, T_H)), scene, 0.01)
+    want = sum(np.interp(R / (1.2 - h[1]), al, lat[0]) * T_H for h in hubs)
+    assert f[0] == pytest.approx(0.0, abs=1e-9) and f[1] == pytest.approx(want, rel=1e-9) and want > 0.1
+    # and mirrored
+    com[1] = -0.6
+    f = m.step(AeroInput(0.0, com, np.zeros(3), np.eye(3), com + P600["rotor_pos_body_m"], np.full(4, T_H)),
+               scene, 0.01)
+    assert f[1] == pytest.approx(-want, rel=1e-9)
+    # no side wall in the scene: no lateral force
+    assert m.step(_inp(1.0), get_scene("ground"), 0.01)[:2] == pytest.approx([0.0, 0.0], abs=1e-12)
+    with pytest.raises(ReducedModelFileError, match="come together"):
+        load_tables(_write(tmp_path, lat_r_over_w=al))
+    with pytest.raises(ReducedModelFileError, match="lat_coef"):
+        load_tables(_write(tmp_path, lat_r_over_w=al, lat_coef=lat[:, :2]))
+
+
+def test_fit_lateral_recovers_per_rotor_coefficients():
+    al = np.array([0.0, 0.25, 0.5, 1.0])
+    truth = np.array([0.0, 0.01, 0.03, 0.08])
+    # the single-wall hover at x feels two rotors at x and two at the far hubs' clearance
+    far = lambda x: R / (R / x + 2 * derive.HUB_Y_M)  # noqa: E731
+    f = [2 * np.interp(x, al, truth) + 2 * np.interp(far(x), al, truth) for x in al[1:]]
+    assert derive.fit_lateral(al[1:], np.array(f), al) == pytest.approx(truth, abs=1e-12)

@@ -207,7 +207,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "hover_thrust": Key(float, 0.0, "Normalised hover thrust; 0 = read MPC_THR_HOVER from PX4.",
                             unit="fraction of full thrust", min=0, max=1, max_open=True,
                             valid="0 (read from PX4) or > 0 and < 1"),
-        "motor_tau_s": Key(float, 0.0, "Motor time constant for the residual target: > 0 subtracts the thrust the motors deliver (first-order lag behind the command) instead of the command, which removes -tau dT/dt from the target (flowsim's P600: 0.03; on its random trajectories the PRC's error against the true residual falls from 0.74 to 0.16 NRMSE); 0 = the paper's target, the commanded thrust.",
+        "motor_tau_s": Key(float, 0.03, "Motor time constant for the residual target: > 0 subtracts the thrust the motors deliver (first-order lag behind the command) instead of the command, which removes -tau dT/dt from the target (0.03 s: the P600's motors as flowsim models them; on its random trajectories the PRC's error against the true residual falls from 0.76 to 0.15 NRMSE); 0 = the paper's target, the commanded thrust.",
                            unit="s", min=0),
     },
     "predictor": {

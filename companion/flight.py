@@ -75,7 +75,7 @@ class FlightConfig:
     ff_rate_limit_m_s3: float = 100.0
     stale_s: float = 0.1  # telemetry older than this: the feedforward ramps to zero
     residual_method: str = "velocity"
-    motor_tau_s: float = 0.0  # > 0: the residual subtracts the motors' lagged thrust, not the command
+    motor_tau_s: float = 0.03  # the P600's motors; > 0: the residual subtracts their lagged thrust; 0: the command
     stream_s: float = 1.0
     settle_s: float = 2.0  # hold at the start until settled this long
     climb_speed_m_s: float = 1.0

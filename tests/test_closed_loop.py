@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import json
-import math
 import subprocess
 import sys
 
@@ -11,6 +10,7 @@ import pytest
 
 from companion.flight import Flight, FlightConfig, Phase
 from companion.link import VehicleLink
+from companion.metrics import merge_truth
 from companion.predictors import make_predictor
 from companion.sitl import FlowsimProcess
 from companion.trajectory import band_above_home, make_trajectory
@@ -84,8 +84,13 @@ def test_offboard_sequence_and_timing(tmp_path):
     assert ok.sum() > 50
     # a_ff = -prediction / m, up to the rate limit
     np.testing.assert_allclose(ff[ok], -pred[ok] / 3.3, atol=0.15)
+    # the oracle's prediction at tick k is the residual flowsim applies over [t_k, t_k+1], matched on vehicle time
     truth = read(fs.log_file())
-    assert math.isclose(np.nanmedian(np.abs(truth["residual_true_N"][truth["armed"] == 1])), np.nanmedian(np.abs(pred[ok])), rel_tol=0.6)
+    cols = {"t_s": c["t_s"][m]}
+    merge_truth(cols, truth["t_s"], truth["residual_true_N"])
+    both = np.isfinite(pred) & np.isfinite(cols["residual_true_N"])
+    assert both.sum() > 0.9 * m.sum()
+    np.testing.assert_allclose(pred[both], cols["residual_true_N"][both], atol=1e-3)
 
 
 def test_dataset_rotation_and_disk_floor(tmp_path, monkeypatch):

@@ -13,13 +13,19 @@ not the command: on flowsim's random trajectories (motor lag 30 ms) the
 paper's target correlates 0.65 with the true residual and this one 0.91,
 and a PRC trained on it predicts the true residual with NRMSE 0.156 instead
 of 0.735 (ground, random; 0.103 vs 0.156 on the multisine).
+
+:class:`LateralResidualEstimator` (beyond the paper) does the same across
+world ENU x and y: ``m (v[k+1] - v[k]) / Ts - T[k] b[k]``, with ``T`` the
+thrust magnitude (the same free-air scaling, the same motor lag) and ``b``
+the horizontal part of the thrust axis from ATTITUDE_QUATERNION.
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
 
-from reservoir.dataset import motor_lag_step, residual_accelerometer, residual_velocity_difference, thrust_up_from_norm
+from reservoir.dataset import (G_M_S2, motor_lag_step, residual_accelerometer, residual_velocity_difference,
+                               thrust_up_from_norm)
 
 METHODS = ("velocity", "accel")
 
@@ -97,3 +103,66 @@ class ResidualEstimator:
     def reset(self) -> None:
         self._prev = None
         self._thrust_now = math.nan
+
+
+def thrust_axis_enu(q_ned_frd) -> tuple[float, float, float]:
+    """Unit vector along which the rotors push (body -z FRD = body +z FLU), in
+    world ENU, from a NED/FRD attitude quaternion (w, x, y, z). Plain floats:
+    it runs every tick."""
+    w, x, y, z = q_ned_frd
+    # minus the third column of R_ned<-frd, then NED -> ENU (x_e = y_n, y_e = x_n, z_e = -z_n)
+    return (-2.0 * (y * z - w * x), -2.0 * (x * z + w * y), 1.0 - 2.0 * (x * x + y * y))
+
+
+class LateralResidualEstimator:
+    """The residual force across world ENU x and y over the previous tick
+    (beyond the paper, which models z only): velocity difference less the
+    horizontal part of the thrust, the thrust magnitude scaled from the
+    command as for z and lagged by ``motor_tau_s`` as for z."""
+
+    def __init__(self, mass_kg: float, hover_thrust_norm: float, max_gap_s: float = 0.05,
+                 motor_tau_s: float = 0.0):
+        if not (mass_kg > 0 and 0 < hover_thrust_norm < 1):
+            raise ValueError("mass must be > 0 and the hover thrust in (0, 1)")
+        if not motor_tau_s >= 0:
+            raise ValueError(f"the motor time constant must be >= 0 s (0: the commanded thrust), got {motor_tau_s}")
+        self.mass_kg = float(mass_kg)
+        self.hover_thrust_norm = float(hover_thrust_norm)
+        self.max_gap_s = float(max_gap_s)
+        self.motor_tau_s = float(motor_tau_s)
+        self.reset()
+
+    def reset(self) -> None:
+        self._prev: tuple | None = None  # t, vx, vy, thrust_norm, commanded thrust x, y
+        self._norm_now = math.nan  # what the motors deliver at the start of the tick, normalised
+
+    def thrust_xy_N(self, thrust_norm: float, q_ned_frd) -> tuple[float, float]:
+        """Commanded horizontal thrust (N, ENU x, y) of one tick."""
+        mag = thrust_norm / self.hover_thrust_norm * self.mass_kg * G_M_S2
+        bx, by, _ = thrust_axis_enu(q_ned_frd)
+        return mag * bx, mag * by
+
+    def update(self, t_s: float, vx_enu_m_s: float, vy_enu_m_s: float, thrust_norm: float,
+               thrust_xy_N: tuple[float, float]) -> tuple[float, float]:
+        """Feed tick k+1 (its velocity, its command and that command's
+        horizontal thrust, :meth:`thrust_xy_N`); returns the (x, y) residual
+        over [t_k, t_k+1] (N), NaN if unknown."""
+        fx, fy = thrust_xy_N
+        ok = all(math.isfinite(v) for v in (t_s, vx_enu_m_s, vy_enu_m_s, thrust_norm, fx, fy))
+        prev = self._prev
+        self._prev = (t_s, vx_enu_m_s, vy_enu_m_s, thrust_norm, fx, fy) if ok else None
+        if prev is None or not ok:
+            self._norm_now = math.nan
+            return (math.nan, math.nan)
+        t0, vx0, vy0, norm0, fx0, fy0 = prev
+        dt = t_s - t0
+        if not 0 < dt <= self.max_gap_s:
+            self._norm_now = math.nan
+            return (math.nan, math.nan)
+        scale = 1.0
+        if self.motor_tau_s > 0 and norm0 > 0:
+            now = self._norm_now if math.isfinite(self._norm_now) else norm0
+            delivered, self._norm_now = motor_lag_step(norm0, now, self.motor_tau_s, dt)
+            scale = delivered / norm0
+        m = self.mass_kg
+        return (m * (vx_enu_m_s - vx0) / dt - scale * fx0, m * (vy_enu_m_s - vy0) / dt - scale * fy0)

@@ -32,7 +32,7 @@ import numpy as np
 from reservoir.dataset import COLUMNS, DatasetWriter
 from reservoir.predictor import Predictor
 
-from .estimator import ResidualEstimator
+from .estimator import LateralResidualEstimator, ResidualEstimator
 from .feedforward import Feedforward
 from .link import PX4_AUTO_LAND, VehicleLink
 from .predictors import ZeroPredictor
@@ -187,6 +187,7 @@ class Flight:
         self.hover_thrust_norm = float(hover)
         self.est = ResidualEstimator(cfg.mass_kg, self.hover_thrust_norm, cfg.residual_method,
                                      motor_tau_s=cfg.motor_tau_s)
+        self.lat_est = LateralResidualEstimator(cfg.mass_kg, self.hover_thrust_norm, motor_tau_s=cfg.motor_tau_s)
         self.ff = Feedforward(cfg.mass_kg, cfg.ff_max_fraction, cfg.ff_rate_limit_m_s3, cfg.stale_s)
         meta = {
             "source": "companion",
@@ -284,8 +285,14 @@ class Flight:
         # the thrust of this tick was computed from the setpoint sent last tick
         sample = self.est.sample(t, st.pos_enu_m[2], st.vel_enu_m_s[2], az, thrust, st.r33, self.ff.acc_up_m_s2)
         residual_prev = self.est.update(sample)
+        # across the flow (beyond the paper): the attitude must be from this tick too
+        thrust_xy = self.lat_est.thrust_xy_N(thrust, st.q_ned_frd) if abs(st.t_att_s - t) <= 0.05 \
+            else (math.nan, math.nan)
+        vel = st.vel_enu_m_s
+        lateral_prev = self.lat_est.update(t, float(vel[0]), float(vel[1]), thrust, thrust_xy)
         if self._pending is not None:
             self._pending["residual_N"] = residual_prev
+            self._pending["residual_x_N"], self._pending["residual_y_N"] = lateral_prev
             if cfg.keep_rows:
                 self._rows.append(self._pending)
             if self.writer is not None:
@@ -401,6 +408,14 @@ class Flight:
             )
         self._pending = {
             "t_s": t,
+            "x_enu_m": st.pos_enu_m[0],
+            "y_enu_m": st.pos_enu_m[1],
+            "vx_enu_m_s": st.vel_enu_m_s[0],
+            "vy_enu_m_s": st.vel_enu_m_s[1],
+            "thrust_x_N": thrust_xy[0],
+            "thrust_y_N": thrust_xy[1],
+            "residual_x_N": math.nan,
+            "residual_y_N": math.nan,
             "z_up_m": sample.z_up_m,
             "vz_up_m_s": sample.vz_up_m_s,
             "az_up_m_s2": sample.az_up_m_s2,

@@ -117,7 +117,9 @@ def fly_lockstep(
     cols = res.columns
     if truth_file is not None:
         t = read_dataset(truth_file)
-        merge_truth(cols, t["t_s"], t["residual_true_N"])
+        for col in ("residual_true_N", "residual_true_x_N", "residual_true_y_N"):
+            if col in t.columns:
+                merge_truth(cols, t["t_s"], t[col], col)
     return LockstepFlight(label=label, columns=cols, stats=res.stats, dataset=dataset, flowsim_log=truth_file,
                           flowsim_args=fs.args, wall_s=wall, metrics=tracking_metrics(cols))
 

@@ -45,12 +45,13 @@ def tracking_metrics(cols: dict[str, np.ndarray]) -> dict:
     return out
 
 
-def merge_truth(cols: dict[str, np.ndarray], truth_t_s: np.ndarray, truth_N: np.ndarray) -> None:
-    """Fill ``residual_true_N`` from flowsim's log, matched on vehicle time."""
+def merge_truth(cols: dict[str, np.ndarray], truth_t_s: np.ndarray, truth_N: np.ndarray,
+                column: str = "residual_true_N") -> None:
+    """Fill ``column`` (default ``residual_true_N``) from flowsim's log, matched on vehicle time."""
     idx = {round(float(t), 3): i for i, t in enumerate(truth_t_s)}
     out = np.full(len(cols["t_s"]), np.nan)
     for k, t in enumerate(cols["t_s"]):
         i = idx.get(round(float(t), 3))
         if i is not None:
             out[k] = truth_N[i]
-    cols["residual_true_N"] = out
+    cols[column] = out

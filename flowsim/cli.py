@@ -18,7 +18,7 @@ import sys
 from pathlib import Path
 
 from . import __version__
-from .scenes import SCENES
+from .scenes import SCENES, get_scene
 
 
 def default_log_dir() -> Path:
@@ -72,6 +72,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--scene-change", type=_scene_change, action="append", default=[], metavar="TIME:SCENE",
         help="switch scene at vehicle time TIME s (repeatable), e.g. 60:confined",
     )
+    ap.add_argument("--start-y", type=float, default=None, metavar="M",
+                    help="take off M metres off the scene's centre line (world ENU y), e.g. beside a duct's wall "
+                         "(default: the scene's start)")
     ap.add_argument("--residual", default="reduced", choices=["analytic", "reduced", "none", "lbm"],
                     help="residual-force model: reduced (derived from LBM sweeps, flowsim/lbm/data; default), "
                          "analytic (the reference curves), none (free air), lbm (live LBM, run with --lockstep)")
@@ -99,6 +102,27 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--no-log", action="store_true", help="write no log")
     ap.add_argument("-v", "--verbose", action="count", default=0, help="more output (-vv for debug)")
     return ap
+
+
+def scene_started_at_y(scene, y_m: float):
+    """``scene`` with its take-off point moved to ENU y = ``y_m``; refuses a
+    point where a rotor would touch a wall of the scene's duct."""
+    import dataclasses
+    import math
+
+    from .vehicle.params import P600
+
+    if not math.isfinite(y_m):
+        raise ValueError(f"must be finite, got {y_m}")
+    x0, _, z0 = scene.start_enu_m
+    moved = dataclasses.replace(scene, start_enu_m=(x0, float(y_m), z0))
+    z_check = scene.z_min_m  # the lowest height trajectories use
+    for hub in P600["rotor_pos_body_m"]:
+        side = moved.clearances(x0 + hub[0], y_m + hub[1], z_check + hub[2])[2]
+        if not side > P600["rotor_radius_m"]:
+            raise ValueError(f"a rotor at y = {y_m + hub[1]:.2f} m would be within one rotor radius of the "
+                             f"{scene.name} scene's wall")
+    return moved
 
 
 def make_residual(name: str, seed: int):
@@ -156,10 +180,17 @@ def main(argv: list[str] | None = None) -> int:
     from .runner import Clock, FlowsimLog, Runner, TruthPublisher
     from .sim import SensorNoise, Simulation
 
+    scene = get_scene(args.scene)
+    if args.start_y is not None:
+        try:
+            scene = scene_started_at_y(scene, args.start_y)
+        except ValueError as exc:
+            print(f"flowsim: --start-y: {exc}", file=sys.stderr)
+            return 2
     params = ParamStore(dict(args.param))
     params.set("MAV_SYS_ID", args.sysid)
     sim = Simulation(
-        args.scene,
+        scene,
         residual=make_residual(args.residual, args.seed),
         params=params,
         seed=args.seed,
@@ -188,6 +219,7 @@ def main(argv: list[str] | None = None) -> int:
             "control_dt_s": 0.01,
             "hover_thrust_norm": params["MPC_THR_HOVER"],
             "scene_changes": args.scene_change,
+            "start_enu_m": list(scene.start_enu_m),
         }
         try:
             flog = FlowsimLog(log_dir, meta, sim.model.mass_kg, params["MPC_THR_HOVER"])

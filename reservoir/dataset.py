@@ -57,6 +57,17 @@ COLUMNS: dict[str, tuple[str, str]] = {
     "prediction_N": ("N", "predicted residual_N[k+1], made at t_k"),
     "ff_acc_up_m_s2": ("m/s^2", "feedforward acceleration sent at t_k (-prediction/m, clamped)"),
     "readout_version": ("1", "version of the readout that made the prediction (0: none)"),
+    # across the flow (beyond the paper, which models z only); world ENU
+    "x_enu_m": ("m", "position, world ENU x"),
+    "y_enu_m": ("m", "position, world ENU y"),
+    "vx_enu_m_s": ("m/s", "velocity, world ENU x"),
+    "vy_enu_m_s": ("m/s", "velocity, world ENU y"),
+    "thrust_x_N": ("N", "commanded thrust, world ENU x component"),
+    "thrust_y_N": ("N", "commanded thrust, world ENU y component"),
+    "residual_x_N": ("N", "residual force along world ENU x over [t_k, t_k+1] from telemetry"),
+    "residual_y_N": ("N", "residual force along world ENU y over [t_k, t_k+1] from telemetry"),
+    "residual_true_x_N": ("N", "residual the simulator applied along x (flowsim only, NaN otherwise)"),
+    "residual_true_y_N": ("N", "residual the simulator applied along y (flowsim only, NaN otherwise)"),
 }
 
 # The three reservoir inputs, in the paper's order xi = [v_z, f_z, p_z]. The
@@ -145,6 +156,38 @@ def training_pairs(ds: Dataset, horizon: int = 1) -> tuple[np.ndarray, np.ndarra
     elif len(r) > horizon:
         y[:-horizon] = r[horizon:]
     valid = np.isfinite(y) & np.all(np.isfinite(U), axis=1)
+    return U, y, valid
+
+
+#: per axis of world ENU: the inputs (velocity, commanded thrust, position)
+#: and the target, the paper's triple carried over to x and y
+AXIS_COLUMNS: dict[str, tuple[tuple[str, str, str], str]] = {
+    "x": (("vx_enu_m_s", "thrust_x_N", "x_enu_m"), "residual_x_N"),
+    "y": (("vy_enu_m_s", "thrust_y_N", "y_enu_m"), "residual_y_N"),
+}
+
+
+def axis_pairs(ds: Dataset, axis: str = "z", horizon: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`training_pairs` for one world axis: ``"z"`` is the paper's
+    (inputs [v_z, f_z, p_z], target ``residual_N``); ``"x"``/``"y"`` use that
+    axis's velocity, commanded thrust and position and ``residual_x_N`` /
+    ``residual_y_N`` (beyond the paper)."""
+    if axis == "z":
+        return training_pairs(ds, horizon)
+    if axis not in AXIS_COLUMNS:
+        raise ValueError(f"axis must be x, y or z, not {axis!r}")
+    if horizon < 0:
+        raise ValueError("horizon must be >= 0")
+    names, target = AXIS_COLUMNS[axis]
+    ds.require(names + (target,))
+    U = np.column_stack([ds[n] for n in names])
+    r = ds[target]
+    y = np.full(len(r), np.nan)
+    y[: len(r) - horizon] = r[horizon:]
+    valid = np.isfinite(y) & np.all(np.isfinite(U), axis=1)
+    if not valid.any():
+        raise DatasetError(f"no row has finite {', '.join(names + (target,))}: this flight was not recorded "
+                           "with the lateral columns (the companion logs them since 2026-12-14)")
     return U, y, valid
 
 

@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from companion.estimator import ResidualEstimator
+from companion.estimator import LateralResidualEstimator, ResidualEstimator, thrust_axis_enu
 from companion.feedforward import Feedforward
 from companion.trajectory import A_MAX_M_S2, AMPS_GROUND_M, FREQS_HZ, V_MAX_M_S, LeadIn, Multisine, RandomWalk, make_trajectory
 from flowsim.aero.analytic import ProximityResidual
@@ -115,6 +115,38 @@ def test_motor_lag_aware_target_sees_no_residual_in_a_thrust_step():
     assert np.abs(r_lag).max() < 0.05
     with pytest.raises(ValueError):
         ResidualEstimator(m, h, motor_tau_s=-0.01)
+
+
+def test_lateral_residual_from_a_tilted_thrust():
+    """Beyond the paper: across world x/y. Level, the thrust has no horizontal
+    part; rolled by phi (right wing down, facing north) it pushes east (ENU
+    +x), so a vehicle that holds still while tilted is being pushed back by a
+    residual force of T sin(phi) the other way."""
+    level = thrust_axis_enu((1.0, 0.0, 0.0, 0.0))
+    assert level == pytest.approx([0.0, 0.0, 1.0])
+    phi = 0.1
+    q_roll = (math.cos(phi / 2), math.sin(phi / 2), 0.0, 0.0)  # roll about the FRD x (north) axis
+    b = thrust_axis_enu(q_roll)
+    # right wing down, facing north: the thrust tilts east (ENU +x)
+    assert b == pytest.approx([math.sin(phi), 0.0, math.cos(phi)], abs=1e-12)
+    m, h, g = 3.3, 0.5, 9.80665
+    est = LateralResidualEstimator(m, h)
+    thrust = h / math.cos(phi)  # enough to hold the height while tilted
+    T = thrust / h * m * g
+    f_tilt = est.thrust_xy_N(thrust, q_roll)
+    assert f_tilt == pytest.approx((T * math.sin(phi), 0.0), abs=1e-9)
+    assert math.isnan(est.update(0.0, 0.0, 0.0, thrust, f_tilt)[0])  # first tick: nothing to difference
+    assert est.update(0.01, 0.0, 0.0, thrust, f_tilt) == pytest.approx((-T * math.sin(phi), 0.0), abs=1e-9)
+    # accelerating east at 0.2 m/s^2 with a level thrust: a residual of m a pushed it
+    est.reset()
+    level_f = est.thrust_xy_N(h, (1.0, 0.0, 0.0, 0.0))
+    est.update(1.0, 0.0, 0.0, h, level_f)
+    assert est.update(1.01, 0.002, 0.0, h, level_f) == pytest.approx((m * 0.2, 0.0))
+    # a gap, or a NaN attitude: no target
+    assert np.isnan(est.update(1.5, 0.0, 0.0, h, level_f)).all()
+    assert np.isnan(est.update(1.51, 0.0, 0.0, h, est.thrust_xy_N(h, (math.nan, 0.0, 0.0, 0.0)))).all()
+    with pytest.raises(ValueError):
+        LateralResidualEstimator(m, h, motor_tau_s=-1.0)
 
 
 def test_feedforward_sign_clamp_rate_limit_nan_and_stale_ramp():

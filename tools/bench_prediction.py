@@ -16,7 +16,12 @@ paper's Figs 3 and 5 when matplotlib is installed.
         [--predictors prc,esn,mlp,tcn,ground-effect] [--epochs 200] [--json]
 
 With ``--target residual_true_N`` the errors are measured against the
-simulator's true residual (training still uses ``residual_N``).
+simulator's true residual (training still uses ``residual_N``). ``--train-on
+residual_true_N`` trains on the truth itself; ``--train-seeds 0,1,2``
+trains the MLP and TCN once per seed. ``--axis
+y`` (or x) does the same across the flow, beyond the paper: inputs that
+axis's velocity, commanded thrust and position, target ``residual_y_N``,
+truth ``residual_true_y_N``.
 """
 from __future__ import annotations
 
@@ -46,15 +51,29 @@ def load(paths) -> dsmod.Dataset:
     return dsmod.Dataset.concat(parts) if len(parts) > 1 else parts[0]
 
 
-def evaluate(name: str, ds: dsmod.Dataset, kw: dict, target: str = "residual_N", max_timed: int = 2000) -> dict:
-    U, y, valid = dsmod.training_pairs(ds, horizon=1)
+def _next(ds: dsmod.Dataset, column: str) -> np.ndarray:
+    """``column[k + 1]`` at row k (NaN on the last row)."""
+    ds.require([column])
+    out = np.full(len(ds), np.nan)
+    out[:-1] = ds[column][1:]
+    return out
+
+
+def evaluate(name: str, ds: dsmod.Dataset, kw: dict, target: str | None = None, max_timed: int = 2000,
+             axis: str = "z", train_on: str | None = None) -> dict:
+    """Train on ``train_on`` (default the axis's telemetry residual); score
+    against ``target`` (default the training column)."""
+    U, y, valid = dsmod.axis_pairs(ds, axis, horizon=1)
+    trained_on = dsmod.AXIS_COLUMNS[axis][1] if axis in dsmod.AXIS_COLUMNS else dsmod.TARGET_COLUMN
+    if train_on and train_on != trained_on:
+        y = _next(ds, train_on)
+        valid = np.isfinite(y) & np.all(np.isfinite(U), axis=1)
+        trained_on = train_on
+    target = target or trained_on
     keep = np.all(np.isfinite(U), axis=1)
     U, y, valid = U[keep], y[keep], valid[keep]
-    if target != "residual_N":
-        ds.require([target])
-        yt = np.full(len(ds), np.nan)
-        yt[:-1] = ds[target][1:]
-        y_eval = yt[keep]
+    if target != trained_on:
+        y_eval = _next(ds, target)[keep]
     else:
         y_eval = y
     T = len(U)
@@ -80,7 +99,8 @@ def evaluate(name: str, ds: dsmod.Dataset, kw: dict, target: str = "residual_N",
     c = p.cost()
     tsu = np.asarray(ts) * 1e6
     return {
-        "name": name,
+        "name": name + (f"[seed={kw['seed']}]" if "seed" in kw else ""),
+        "trained_on": trained_on,
         "n_train": int(n_tr),
         "n_validate": int(ok.sum()),
         "rmse_N": rmse,
@@ -158,7 +178,17 @@ def main(argv=None) -> int:
     ap.add_argument("--predictors", default=",".join(DEFAULT),
                     help="comma-separated names (default: all installed of %(default)s)")
     ap.add_argument("--epochs", type=int, default=200, help="MLP/TCN epochs (paper: 200)")
-    ap.add_argument("--target", default="residual_N", help="column to score against (residual_N or residual_true_N)")
+    ap.add_argument("--axis", default="z", choices=("x", "y", "z"),
+                    help="world ENU axis: z is the paper's; x, y use that axis's velocity, thrust and position "
+                         "and residual_x_N / residual_y_N (default z)")
+    ap.add_argument("--target", default=None,
+                    help="column to score against (default: the axis's telemetry residual, residual_N for z; "
+                         "residual_true_N, residual_true_x_N, residual_true_y_N: flowsim's truth)")
+    ap.add_argument("--train-on", default=None, metavar="COLUMN",
+                    help="column to train on (default: the axis's telemetry residual; residual_true_N: the truth)")
+    ap.add_argument("--train-seeds", default=None, metavar="S,S,...",
+                    help="train the MLP and TCN once per seed (torch seed and shuffling), one row each "
+                         "(default: one run, seed 0); their spread is what a single run's figure is worth")
     ap.add_argument("--figures", metavar="DIR", help="write PNG figures there (needs matplotlib)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
@@ -168,6 +198,12 @@ def main(argv=None) -> int:
         threadpool_limits(limits=1)
     except ImportError:
         pass
+    if a.target is None:
+        a.target = dsmod.AXIS_COLUMNS[a.axis][1] if a.axis in dsmod.AXIS_COLUMNS else dsmod.TARGET_COLUMN
+    try:
+        seeds = [int(v) for v in a.train_seeds.split(",")] if a.train_seeds else []
+    except ValueError:
+        ap.error(f"--train-seeds takes comma-separated integers, got {a.train_seeds!r}")
     ds = load(a.datasets)
     names = [n.strip() for n in a.predictors.split(",") if n.strip()]
     avail = set(available_predictors())
@@ -176,22 +212,30 @@ def main(argv=None) -> int:
         if n not in avail:
             skipped[n] = "dependency not installed"
             continue
-        kw = {"epochs": a.epochs} if n in ("mlp", "tcn") else {}
-        results.append(evaluate(n, ds, kw, target=a.target))
+        if n == "ground-effect" and a.axis != "z":
+            skipped[n] = "models the vertical force only"
+            continue
+        if n in ("mlp", "tcn"):
+            kws = [{"epochs": a.epochs, "seed": sd} for sd in seeds] if seeds else [{"epochs": a.epochs}]
+        else:
+            kws = [{}]
+        for kw in kws:
+            results.append(evaluate(n, ds, kw, target=a.target, axis=a.axis, train_on=a.train_on))
     figs = figures(results, Path(a.figures)) if a.figures and results else []
     public = [{k: v for k, v in r.items() if not k.startswith("_")} for r in results]
     out = {"datasets": [str(p) for p in a.datasets], "rows": len(ds), "split": "first 2/3 train, last 1/3 validate",
-           "target": a.target, "epochs": a.epochs, "results": public, "skipped": skipped, "figures": figs}
+           "axis": a.axis, "target": a.target, "train_on": a.train_on, "train_seeds": seeds, "epochs": a.epochs, "results": public, "skipped": skipped, "figures": figs}
     if a.json:
         print(json.dumps(out, indent=1))
         return 0
-    print(f"# {len(ds)} rows from {len(a.datasets)} file(s); {out['split']}; target {a.target}")
+    print(f"# {len(ds)} rows from {len(a.datasets)} file(s); {out['split']}; trained on "
+          f"{public[0]['trained_on'] if public else '-'}; scored against {a.target}")
     hdr = f"{'predictor':16s} {'NRMSE':>7s} {'RMSE N':>8s} {'p5 N':>8s} {'p95 N':>8s} {'train s':>9s} " \
           f"{'step us':>8s} {'p99 us':>8s} {'MACs':>7s} {'hist':>4s}"
     print(hdr)
     for r in public:
         pc = r["error_percentiles_N"]
-        print(f"{r['name']:16s} {r['nrmse']:7.3f} {r['rmse_N']:8.3f} {pc['5']:8.3f} {pc['95']:8.3f} "
+        print(f"{r['name']:16.16s} {r['nrmse']:7.3f} {r['rmse_N']:8.3f} {pc['5']:8.3f} {pc['95']:8.3f} "
               f"{r['train_time_s']:9.3f} {r['step_median_us']:8.1f} {r['step_p99_us']:8.1f} "
               f"{r['macs_per_step']:7d} {r['history_len']:4d}")
     for n, why in skipped.items():

@@ -64,6 +64,47 @@ def test_bench_prediction_json(tmp_path, capsys):
     assert "ground-effect" in capsys.readouterr().out
 
 
+def test_bench_prediction_trains_on_the_truth_per_seed_and_across_the_flow(tmp_path, capsys):
+    f = write_synthetic(tmp_path / "flight.csv")
+    mod = _load("bench_prediction")
+    # trained on the truth itself, scored against it
+    assert mod.main([str(f), "--predictors", "prc", "--train-on", "residual_true_N", "--target", "residual_true_N",
+                     "--json"]) == 0
+    truth = json.loads(capsys.readouterr().out)["results"][0]
+    assert truth["trained_on"] == "residual_true_N"
+    assert mod.main([str(f), "--predictors", "prc", "--target", "residual_true_N", "--json"]) == 0
+    meas = json.loads(capsys.readouterr().out)["results"][0]
+    assert meas["trained_on"] == "residual_N" and truth["nrmse"] != meas["nrmse"]
+    if importlib.util.find_spec("torch") is not None:
+        assert mod.main([str(f), "--predictors", "mlp", "--epochs", "1", "--train-seeds", "0,1", "--json"]) == 0
+        rows = json.loads(capsys.readouterr().out)["results"]
+        assert [r["name"] for r in rows] == ["mlp[seed=0]", "mlp[seed=1]"] and rows[0]["nrmse"] != rows[1]["nrmse"]
+    with pytest.raises(SystemExit):
+        mod.main([str(f), "--train-seeds", "a,b"])
+    capsys.readouterr()
+    # across the flow: a flight without the lateral columns is refused by name
+    with pytest.raises(dataset.DatasetError, match="no row has finite vy_enu_m_s"):
+        mod.main([str(f), "--predictors", "prc", "--axis", "y"])
+    # with them: the y residual is learned, the ground-effect model (vertical only) is skipped
+    d = dataset.read(f)
+    rng = np.random.default_rng(3)
+    n = len(d)
+    t = d["t_s"]
+    y = 0.3 * np.sin(2 * np.pi * 0.3 * t) + 0.1 * np.sin(2 * np.pi * 0.9 * t)
+    vy = np.gradient(y, 0.01)
+    res_y = 0.5 * np.tanh(3 * y) + 0.05 * rng.normal(size=n)
+    g = tmp_path / "lateral.csv"
+    with DatasetWriter(g, meta={"source": "test synthetic"}) as w:
+        for k in range(n):
+            w.write({"t_s": d["t_s"][k], "z_up_m": d["z_up_m"][k], "vz_up_m_s": d["vz_up_m_s"][k],
+                     "thrust_up_N": d["thrust_up_N"][k], "residual_N": d["residual_N"][k],
+                     "y_enu_m": y[k], "vy_enu_m_s": vy[k], "thrust_y_N": -res_y[k], "residual_y_N": res_y[k]})
+    assert mod.main([str(g), "--predictors", "prc,ground-effect", "--axis", "y", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["axis"] == "y" and out["target"] == "residual_y_N" and "ground-effect" in out["skipped"]
+    assert out["results"][0]["trained_on"] == "residual_y_N" and out["results"][0]["nrmse"] < 0.8
+
+
 def test_narma_tool_small(capsys, monkeypatch):
     mod = _load("narma")
     monkeypatch.setattr(mod, "N_TRAIN", 600)

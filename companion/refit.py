@@ -237,8 +237,38 @@ class RefitManager:
         self._q: queue.Queue = queue.Queue()
         self._pending = 0  # jobs queued or running (tick thread increments, worker decrements)
         self._lock = threading.Lock()
+        self.warm_up_s = self._warm_up()
         self._thread = threading.Thread(target=self._worker, name="refit", daemon=True)
         self._thread.start()
+
+    def _warm_up(self) -> float:
+        """Run every readout operation a refit uses once, on a throw-away
+        problem, and return the seconds it took. The ridge's numba kernels
+        compile (or load numba's cache) on first use: in a fresh install
+        that is seconds, in the tick of the first refit, when PX4 drops
+        OFFBOARD after 1 s without setpoints (it happened: the evidence's
+        adaptation flight, on a checkout without numba's cache, failsafed at
+        its first refit). Here it happens before the vehicle is flown."""
+        t0 = time.perf_counter()
+        acc = self.pred.new_readout(self.alpha)
+        n_rows = getattr(acc, "BATCH", 16) + 3  # one full batch of ticks and a partial one (two kernels)
+        rng = np.random.default_rng(0)
+        X = rng.normal(size=(n_rows + 16, 8))
+        y = X @ rng.normal(size=8) + 0.01 * rng.normal(size=len(X))
+        win = acc.empty_like()
+        for k in range(n_rows):  # one row per tick, as _accumulate feeds a window
+            win.partial_fit(X[k], y[k])
+        acc.decay(0.5)
+        acc.merge(win)
+        acc.solve()
+        acc.predict(X[n_rows:])
+        acc.predict_one(X[n_rows])
+        acc.partial_fit(X[n_rows:], y[n_rows:])
+        if getattr(self.pred, "guard_N", 0) > 0:
+            acc.solved_at(self.pred.guard_alpha)
+        dt = time.perf_counter() - t0
+        log.debug("refit kernels ready in %.3f s", dt)
+        return dt
 
     def seed(self, features: np.ndarray, targets: np.ndarray) -> None:
         """Start the statistics from earlier data (e.g. the initial fit's)."""

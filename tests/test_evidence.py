@@ -51,6 +51,23 @@ def test_evidence_quick_writes_every_stage(tmp_path):
     assert "MET" in report or "MISSED" in report
 
 
+def test_evidence_one_stage_only(tmp_path):
+    """--stages redoes one stage (here the closed loop, one short trial) and
+    says 'not run' for the others; a bad stage name is refused."""
+    out = tmp_path / "ev"
+    cmd = [sys.executable, str(REPO / "tools" / "evidence.py"), "--quick", "--out", str(out), "--duration", "8",
+           "--stages", "closed-loop", "--workers", "1"]
+    p = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["config"]["stages"] == ["closed-loop"]
+    assert {r["scene"] for r in summary["closed_loop"]} == {"open", "confined"}
+    assert summary["prediction"] == {} and summary["adaptation"] is None
+    assert "(not run)" in (out / "report.md").read_text()
+    p = subprocess.run(cmd[:-4] + ["--stages", "landing"], cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2 and "--stages" in p.stderr
+
+
 def test_sweep_two_tasks_on_local_cluster(tmp_path):
     if importlib.util.find_spec("dask") is None or importlib.util.find_spec("distributed") is None:
         pytest.skip("dask[distributed] not installed: pip install 'prc-companion[evidence]'")

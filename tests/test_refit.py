@@ -227,3 +227,38 @@ def test_offset_tracker_restart_and_offline_replay_agree():
     assert abs(q[-1] - 2.0) < 1e-3
     with pytest.raises(ValueError):
         OffsetTracker(tau_s=-1.0)
+
+
+def test_the_readout_kernels_are_ready_before_the_first_refit():
+    """numba compiles on first use; in flight that would be the tick of the
+    first refit (seconds in a fresh install, past PX4's offboard timeout).
+    The manager runs them at construction: in a fresh process, where nothing
+    was compiled yet, a real refit adds no compilation."""
+    import subprocess
+    import sys
+
+    script = """
+import numpy as np
+from reservoir import PRCPredictor, _kernels as K
+from companion.refit import RefitManager, RefitOutcome
+rng = np.random.default_rng(3)
+t = np.arange(1800) * 0.01
+z = 1.0 + 0.4 * np.sin(2 * np.pi * 0.1 * t)
+U = np.column_stack([np.gradient(z, 0.01), 32.4 + rng.normal(0, 0.3, len(t)), z])
+y = 3.0 * np.exp(-z / 0.4) + 0.05 * rng.normal(size=len(t))
+pred = PRCPredictor(seed=0)
+pred.fit(U[:1200], np.roll(y, -1)[:1200])
+kernels = [K.syr_update, K.centred_upper]
+before = [len(k.signatures) for k in kernels]
+mgr = RefitManager(pred, period_s=5.0, synchronous=True, change_ratio=0)
+ready = [len(k.signatures) for k in kernels]
+pred.reset()
+for k in range(1200, 1800):
+    mgr.on_tick(k * 0.01, pred.features_one(U[k]), y[k - 1])
+assert mgr.events and mgr.events[0].outcome is not RefitOutcome.TOO_FEW, mgr.events
+after = [len(k.signatures) for k in kernels]
+print(before, ready, after)
+assert min(ready) >= 1 and after == ready, (before, ready, after)
+"""
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]

@@ -68,6 +68,8 @@ REGIMES = [
 FIG3_PREDICTORS = ("prc", "mlp", "tcn", "ground-effect")
 COST_REGIME = "ground-multisine"
 CLOSED_LOOP_SCENES = ("open", "confined")
+#: what one run does (--stages): data + prediction + cost, closed loop (with HTE off), adaptation
+STAGES = ("prediction", "closed-loop", "adaptation")
 HTE_SCENE = "confined"
 ADAPT_KNOWN, ADAPT_NEW = "ground", "confined"
 RECOVERY_FACTOR = 1.2
@@ -757,7 +759,12 @@ def main(argv=None) -> int:
     ap.add_argument("--scheduler", help="Dask scheduler address (tcp://host:8786), or 'local' for a LocalCluster")
     ap.add_argument("--workers", type=int, default=2, help="local workers (process pool or LocalCluster; default 2)")
     ap.add_argument("--sweep", metavar="FILE.md", help="include this tools/sweep.py markdown section")
+    ap.add_argument("--stages", default=",".join(STAGES), metavar="S,S",
+                    help="run only these of %(default)s (to redo one that failed; the others read 'not run')")
     a = ap.parse_args(argv)
+    stages = {x.strip() for x in a.stages.split(",") if x.strip()}
+    if not stages or stages - set(STAGES):
+        ap.error(f"--stages takes a comma-separated subset of {', '.join(STAGES)}, got {a.stages!r}")
     quick = a.quick
     trials = a.trials or (1 if quick else 10)
     seeds = [int(s) for s in a.seeds.split(",")] if a.seeds else list(range(1, trials + 1))
@@ -781,19 +788,21 @@ def main(argv=None) -> int:
     try:
         futs = {}
         # the longest chain first
-        futs[pool.submit(task_adaptation, repo, adapt_dur, pre_s, seeds[0], epochs, str(out / "adapt"))] = ("adapt",)
-        for s in CLOSED_LOOP_SCENES:
+        if "adaptation" in stages:
+            futs[pool.submit(task_adaptation, repo, adapt_dur, pre_s, seeds[0], epochs, str(out / "adapt"))] = ("adapt",)
+        for s in CLOSED_LOOP_SCENES if "closed-loop" in stages else ():
             for sd in seeds:
                 futs[pool.submit(task_closed_loop, repo, s, duration, sd, str(out / "closed-loop" / f"{s}-{sd}"))] = ("cl",)
-        for sd in seeds:  # beyond the paper: the same confined flights with PX4's hover-thrust estimator off
+        for sd in seeds if "closed-loop" in stages else ():  # beyond the paper: confined with PX4's HTE off
             futs[pool.submit(task_closed_loop, repo, HTE_SCENE, duration, sd,
                              str(out / "closed-loop" / f"{HTE_SCENE}-{sd}-hte0"), 0)] = ("cl",)
-        for reg, scene, traj, amps in REGIMES:
+        regimes = REGIMES if "prediction" in stages else ()
+        for reg, scene, traj, amps in regimes:
             for sd in seeds:
                 f = str(out / "data" / f"{reg}-seed{sd}.csv")
                 futs[pool.submit(task_record, repo, reg, scene, traj, amps, duration, sd, f)] = ("rec", reg)
-        pending_rec = {reg: trials for reg, *_ in REGIMES}
-        bar = _bar(len(futs) + len(REGIMES), "evidence tasks")
+        pending_rec = {reg: trials for reg, *_ in regimes}
+        bar = _bar(len(futs) + len(regimes), "evidence tasks")
         todo = set(futs)
         ac = pool.as_completed(list(todo))
         for fut in ac:
@@ -850,7 +859,7 @@ def main(argv=None) -> int:
         am = adaptation_metrics(adapt)
         figs["adaptation"] = fig_adaptation(adapt, am, out / "figures" / "adaptation_fig6.png")
     sweep_md = Path(a.sweep).read_text() if a.sweep else None
-    cfg = {"quick": quick, "trials": trials, "seeds": seeds, "duration_s": duration, "epochs": epochs,
+    cfg = {"quick": quick, "stages": sorted(stages), "trials": trials, "seeds": seeds, "duration_s": duration, "epochs": epochs,
            "adapt_duration_s": adapt_dur, "pool": pool.kind, "command": cmd, "wall_s": time.monotonic() - t_start}
     report, targets = write_report(out, cfg, rec, bench, cl, adapt, am, figs, sweep_md, errors)
     summary = {"config": cfg, "targets": targets, "errors": errors,

@@ -63,7 +63,9 @@ def test_evidence_one_stage_only(tmp_path):
     assert summary["config"]["stages"] == ["closed-loop"]
     assert {r["scene"] for r in summary["closed_loop"]} == {"open", "confined"}
     assert summary["prediction"] == {} and summary["adaptation"] is None
-    assert "(not run)" in (out / "report.md").read_text()
+    report = (out / "report.md").read_text()
+    assert "(not run)" in report and "Near-ground prediction" not in report
+    assert set(summary["targets"]) == {"closed loop confined"}
     p = subprocess.run(cmd[:-4] + ["--stages", "landing"], cwd=REPO, capture_output=True, text=True, timeout=60)
     assert p.returncode == 2 and "--stages" in p.stderr
 

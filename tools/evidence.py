@@ -681,6 +681,8 @@ def write_report(out: Path, cfg: dict, rec: list, bench: dict, cl: list, adapt: 
         return next((r["nrmse"] for r in b["results"] if r["name"] == n), math.nan)
 
     for reg in ("ground-multisine", "ground-random"):
+        if reg not in bench:  # stage not run (or failed: see Errors)
+            continue
         p, t, m, g = (nr(reg, n) for n in ("prc", "tcn", "mlp", "ground-effect"))
         met = bool(p <= t and p < m and p < g)
         targets[f"prediction {reg}"] = met
@@ -780,8 +782,8 @@ def main(argv=None) -> int:
     repo = str(REPO)
     t_start = time.monotonic()
     pool = Pool(a.scheduler, a.workers)
-    print(f"evidence: {len(REGIMES)} regimes x {trials} trial(s), {duration:g} s flights, on a {pool.kind}",
-          file=sys.stderr)
+    print(f"evidence: {', '.join(st for st in STAGES if st in stages)}; {len(REGIMES)} regimes x {trials} trial(s), "
+          f"{duration:g} s flights, on a {pool.kind}", file=sys.stderr)
     errors: list[str] = []
     rec, cl, bench = [], [], {}
     adapt = None

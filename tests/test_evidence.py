@@ -68,6 +68,8 @@ def test_evidence_one_stage_only(tmp_path):
     assert set(summary["targets"]) == {"closed loop confined"}
     p = subprocess.run(cmd[:-4] + ["--stages", "landing"], cwd=REPO, capture_output=True, text=True, timeout=60)
     assert p.returncode == 2 and "--stages" in p.stderr
+    p = subprocess.run(cmd + ["--adapt-scenes", "ground:cave"], cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2 and "--adapt-scenes" in p.stderr
 
 
 def test_sweep_two_tasks_on_local_cluster(tmp_path):

@@ -147,8 +147,9 @@ def task_closed_loop(repo: str, scene: str, duration_s: float, seed: int, out_di
             "refits": refits, "fit_s": r.get("fit_s", math.nan)}
 
 
-def task_adaptation(repo: str, duration_s: float, pre_s: float, seed: int, epochs: int, out_dir: str) -> dict:
-    """Known scene, then the confined one mid-trajectory; PRC refits in flight."""
+def task_adaptation(repo: str, duration_s: float, pre_s: float, seed: int, epochs: int, out_dir: str,
+                    known: str = ADAPT_KNOWN, new: str = ADAPT_NEW) -> dict:
+    """Known scene, then the new one mid-trajectory; PRC refits in flight."""
     _paths(repo)
     from companion.lockstep import fly_lockstep
     from companion.refit import RefitManager
@@ -158,15 +159,15 @@ def task_adaptation(repo: str, duration_s: float, pre_s: float, seed: int, epoch
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    lo_k, hi_k = band_above_home(ADAPT_KNOWN)
-    lo_n, hi_n = band_above_home(ADAPT_NEW)
+    lo_k, hi_k = band_above_home(known)
+    lo_n, hi_n = band_above_home(new)
     lo, hi = max(lo_k, lo_n), min(hi_k, hi_n)  # a trajectory valid in both scenes
     traj = make_trajectory("multisine", lo, hi, duration_s, seed=seed)
     # flight A: the known scene only, no feedforward: training data, and the
     # vehicle time at which tracking starts (lockstep: deterministic)
     from companion.predictors import make_predictor as make_slot
 
-    fA = fly_lockstep(ADAPT_KNOWN, traj, make_slot("none"), out_dir=out, label="known", seed=seed, feedforward=False,
+    fA = fly_lockstep(known, traj, make_slot("none"), out_dir=out, label="known", seed=seed, feedforward=False,
                       timeout_s=3600)
     dsA_path = fA.dataset
     colsA = fA.columns
@@ -196,8 +197,8 @@ def task_adaptation(repo: str, duration_s: float, pre_s: float, seed: int, epoch
     seed_feats = prc_fly.collect_features(U[ok])
     mgr = RefitManager(prc_fly, state_dir=out / "state-adapt", synchronous=True)  # lockstep: repeatable
     mgr.seed(seed_feats, y[ok])
-    extra = ["--scene-change", f"{t_change:g}:{ADAPT_NEW}"]
-    fB = fly_lockstep(ADAPT_KNOWN, traj, prc_fly, out_dir=out, label="adapt", seed=seed, flowsim_args=extra,
+    extra = ["--scene-change", f"{t_change:g}:{new}"]
+    fB = fly_lockstep(known, traj, prc_fly, out_dir=out, label="adapt", seed=seed, flowsim_args=extra,
                       refit=mgr, timeout_s=3600)
     dsB_path, argsB = fB.dataset, fB.flowsim_args
     dsB = read(dsB_path)
@@ -238,7 +239,7 @@ def task_adaptation(repo: str, duration_s: float, pre_s: float, seed: int, epoch
         rf = Ridge(REFIT_ALPHA).fit(FB[post], yB[okB][post])
         floor = float(np.sqrt(np.mean((rf.predict(FB[post]).reshape(-1) - yB[okB][post]) ** 2)))
     return {
-        "known_scene": ADAPT_KNOWN, "new_scene": ADAPT_NEW, "duration_s": duration_s, "seed": seed,
+        "known_scene": known, "new_scene": new, "duration_s": duration_s, "seed": seed,
         "band_m": [lo, hi], "t_change_s": t_change, "t_track0_known_s": t_track0_A,
         "t_track0_adapt_s": t_track0_B, "t_traj_at_change_s": t_change - t_track0_B, "pre_s": pre_s,
         "flowsim_args": argsB, "fit_s": fit_s, "epochs": epochs, "offset_tau_s": OFFSET_TAU_S,
@@ -761,6 +762,8 @@ def main(argv=None) -> int:
     ap.add_argument("--scheduler", help="Dask scheduler address (tcp://host:8786), or 'local' for a LocalCluster")
     ap.add_argument("--workers", type=int, default=2, help="local workers (process pool or LocalCluster; default 2)")
     ap.add_argument("--sweep", metavar="FILE.md", help="include this tools/sweep.py markdown section")
+    ap.add_argument("--adapt-scenes", default=f"{ADAPT_KNOWN}:{ADAPT_NEW}", metavar="KNOWN:NEW",
+                    help="the adaptation flight's scenes: it flies KNOWN, then NEW mid-trajectory (default %(default)s)")
     ap.add_argument("--stages", default=",".join(STAGES), metavar="S,S",
                     help="run only these of %(default)s (to redo one that failed; the others read 'not run')")
     a = ap.parse_args(argv)
@@ -768,6 +771,12 @@ def main(argv=None) -> int:
     if not stages or stages - set(STAGES):
         ap.error(f"--stages takes a comma-separated subset of {', '.join(STAGES)}, got {a.stages!r}")
     quick = a.quick
+    from flowsim.scenes import SCENES
+
+    known, _, new = a.adapt_scenes.partition(":")
+    if known not in SCENES or new not in SCENES or known == new:
+        ap.error(f"--adapt-scenes takes KNOWN:NEW, two different scenes of {', '.join(sorted(SCENES))}; "
+                 f"got {a.adapt_scenes!r}")
     trials = a.trials or (1 if quick else 10)
     seeds = [int(s) for s in a.seeds.split(",")] if a.seeds else list(range(1, trials + 1))
     trials = len(seeds)
@@ -791,7 +800,8 @@ def main(argv=None) -> int:
         futs = {}
         # the longest chain first
         if "adaptation" in stages:
-            futs[pool.submit(task_adaptation, repo, adapt_dur, pre_s, seeds[0], epochs, str(out / "adapt"))] = ("adapt",)
+            futs[pool.submit(task_adaptation, repo, adapt_dur, pre_s, seeds[0], epochs, str(out / "adapt"),
+                             known, new)] = ("adapt",)
         for s in CLOSED_LOOP_SCENES if "closed-loop" in stages else ():
             for sd in seeds:
                 futs[pool.submit(task_closed_loop, repo, s, duration, sd, str(out / "closed-loop" / f"{s}-{sd}"))] = ("cl",)

@@ -203,6 +203,7 @@ class ReducedLBMResidual(ResidualModel):
             lat_axes = (self.axes[0], tables["lat_r_over_w"].astype(float))
             lat_values = tables["lat_coef"].astype(float)
             self._lat = lambda q: multilinear(lat_axes, lat_values, q)
+            self._lat_max = float(lat_axes[1][-1])
         else:
             self._lat = None
         # flight terms (optional; 0 = off): static map lag, climb-rate gain
@@ -273,7 +274,10 @@ class ReducedLBMResidual(ResidualModel):
         lateral = np.zeros(2)
         if self._lat is not None and np.isfinite(cl[:, 2]).any():
             pos = np.asarray(inp.rotor_pos_enu_m, dtype=float)
-            l = np.asarray(self._lat(q[:, [0, 2]]))
+            # the lateral table's own R/w axis reaches closer to the wall than the static map's
+            with np.errstate(divide="ignore"):
+                w_inv = np.where(cl[:, 2] > 0, self.R / np.maximum(cl[:, 2], 1e-9), np.inf)
+            l = np.asarray(self._lat(np.column_stack([q[:, 0], np.clip(w_inv, 0.0, self._lat_max)])))
             for i in range(len(T)):
                 if l[i] != 0.0 and np.isfinite(cl[i, 2]):
                     lateral += l[i] * T[i] * wall_direction(scene, pos[i])

@@ -203,8 +203,16 @@ def test_lateral_pull_towards_the_near_wall_and_none_midway(tmp_path):
     f = m.step(AeroInput(0.0, com, np.zeros(3), np.eye(3), hubs, np.full(4, T_H)), scene, 0.01)
     want = sum(np.interp(R / (1.2 - h[1]), al, lat[0]) * T_H for h in hubs)
     assert f[0] == pytest.approx(0.0, abs=1e-9) and f[1] == pytest.approx(want, rel=1e-9) and want > 0.1
+    # closer to the wall than the static map's last R/w node (0.5 here): the lateral table's own axis
+    com = np.array([0.0, 0.85, 1.0])
+    hubs = com + P600["rotor_pos_body_m"]
+    f = m.step(AeroInput(0.0, com, np.zeros(3), np.eye(3), hubs, np.full(4, T_H)), scene, 0.01)
+    near = [R / (1.2 - h[1]) for h in hubs]
+    assert max(near) > 0.5
+    want_near = sum(np.interp(x, al, lat[0]) * T_H for x in near)
+    assert f[1] == pytest.approx(want_near, rel=1e-9)
     # and mirrored
-    com[1] = -0.6
+    com = np.array([0.0, -0.6, 1.0])
     f = m.step(AeroInput(0.0, com, np.zeros(3), np.eye(3), com + P600["rotor_pos_body_m"], np.full(4, T_H)),
                scene, 0.01)
     assert f[1] == pytest.approx(-want, rel=1e-9)

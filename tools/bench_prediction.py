@@ -182,8 +182,8 @@ def main(argv=None) -> int:
                     help="world ENU axis: z is the paper's; x, y use that axis's velocity, thrust and position "
                          "and residual_x_N / residual_y_N (default z)")
     ap.add_argument("--target", default=None,
-                    help="column to score against (default: the axis's telemetry residual, residual_N for z; "
-                         "residual_true_N, residual_true_x_N, residual_true_y_N: flowsim's truth)")
+                    help="column to score against (default: the training column; residual_true_N, "
+                         "residual_true_x_N, residual_true_y_N: flowsim's truth)")
     ap.add_argument("--train-on", default=None, metavar="COLUMN",
                     help="column to train on (default: the axis's telemetry residual; residual_true_N: the truth)")
     ap.add_argument("--train-seeds", default=None, metavar="S,S,...",
@@ -198,8 +198,9 @@ def main(argv=None) -> int:
         threadpool_limits(limits=1)
     except ImportError:
         pass
-    if a.target is None:
-        a.target = dsmod.AXIS_COLUMNS[a.axis][1] if a.axis in dsmod.AXIS_COLUMNS else dsmod.TARGET_COLUMN
+    if a.target is None:  # score against what is trained on
+        a.target = a.train_on or (dsmod.AXIS_COLUMNS[a.axis][1] if a.axis in dsmod.AXIS_COLUMNS
+                                  else dsmod.TARGET_COLUMN)
     try:
         seeds = [int(v) for v in a.train_seeds.split(",")] if a.train_seeds else []
     except ValueError:

@@ -261,7 +261,7 @@ def derive(cfg: dict, progress=print) -> dict:
     steps["0"] = r.tolist()
     progress(f"  thrust step in free air: tau {tau * 1e3:.1f} ms, gain {g:.3f} N/N")
 
-    # 3b. lateral: one side wall at the near hubs' R/w, over every floor node
+    # 3. lateral: one side wall at the near hubs' R/w, over every floor node
     al = np.array(cfg.get("lat_r_over_w", (0.0,)), dtype=float)
     lat = np.zeros((len(ah), len(al)))
     lat_runs = []
@@ -278,7 +278,7 @@ def derive(cfg: dict, progress=print) -> dict:
                          f"{cases[-1]['wall_s']} s")
             lat[i] = fit_lateral(al[1:], np.array(f_hub), al)
 
-    # 4. unsteady: pooled lag-1 autocorrelation of the 100 Hz lift
+    # 5. unsteady: pooled lag-1 autocorrelation of the 100 Hz lift
     num = sum(float((f[1:] * f[:-1]).sum()) for f in fluct)
     den = sum(float((f * f).sum()) for f in fluct)
     rho1 = num / den if den > 0 else 0.0
@@ -317,7 +317,7 @@ def derive(cfg: dict, progress=print) -> dict:
     tables["provenance_json"] = np.array(json.dumps(prov))
     model = ReducedLBMResidual(dict(tables, provenance=prov), unsteady=False)
 
-    # 5. held-out comparison
+    # 6. held-out comparison
     held = {"static": [], "step": None}
     errs, refs = [], []
     for (hR, cR, wR) in cfg["heldout_static"]:

@@ -51,6 +51,13 @@ class Sample:
         return all(math.isfinite(x) for x in (self.t_s, self.z_up_m, self.vz_up_m_s, self.thrust_up_N))
 
 
+def _check_vehicle(mass_kg: float, hover_thrust_norm: float, motor_tau_s: float) -> None:
+    if not (mass_kg > 0 and 0 < hover_thrust_norm < 1):
+        raise ValueError("mass must be > 0 and the hover thrust in (0, 1)")
+    if not motor_tau_s >= 0:
+        raise ValueError(f"the motor time constant must be >= 0 s (0: the commanded thrust), got {motor_tau_s}")
+
+
 class ResidualEstimator:
     """Turns consecutive samples into the residual over the previous tick."""
 
@@ -58,10 +65,7 @@ class ResidualEstimator:
                  nominal_dt_s: float = 0.01, max_gap_s: float = 0.05, motor_tau_s: float = 0.0):
         if method not in METHODS:
             raise ValueError(f"residual method must be one of {METHODS}, not {method!r}")
-        if not (mass_kg > 0 and 0 < hover_thrust_norm < 1):
-            raise ValueError("mass must be > 0 and the hover thrust in (0, 1)")
-        if not motor_tau_s >= 0:
-            raise ValueError(f"the motor time constant must be >= 0 s (0: the commanded thrust), got {motor_tau_s}")
+        _check_vehicle(mass_kg, hover_thrust_norm, motor_tau_s)
         self.motor_tau_s = float(motor_tau_s)
         self._thrust_now = math.nan  # what the motors deliver at the start of the tick (motor_tau_s > 0)
         self.mass_kg = mass_kg
@@ -122,10 +126,7 @@ class LateralResidualEstimator:
 
     def __init__(self, mass_kg: float, hover_thrust_norm: float, max_gap_s: float = 0.05,
                  motor_tau_s: float = 0.0):
-        if not (mass_kg > 0 and 0 < hover_thrust_norm < 1):
-            raise ValueError("mass must be > 0 and the hover thrust in (0, 1)")
-        if not motor_tau_s >= 0:
-            raise ValueError(f"the motor time constant must be >= 0 s (0: the commanded thrust), got {motor_tau_s}")
+        _check_vehicle(mass_kg, hover_thrust_norm, motor_tau_s)
         self.mass_kg = float(mass_kg)
         self.hover_thrust_norm = float(hover_thrust_norm)
         self.max_gap_s = float(max_gap_s)

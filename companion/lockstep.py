@@ -23,7 +23,7 @@ from reservoir.dataset import read as read_dataset
 
 from .flight import Flight, FlightConfig, Phase
 from .link import VehicleLink
-from .metrics import merge_truth, tracking_metrics
+from .metrics import merge_truth_columns, tracking_metrics
 from .sitl import FlowsimProcess, SitlPorts
 from .trajectory import Trajectory
 
@@ -117,9 +117,7 @@ def fly_lockstep(
     cols = res.columns
     if truth_file is not None:
         t = read_dataset(truth_file)
-        for col in ("residual_true_N", "residual_true_x_N", "residual_true_y_N"):
-            if col in t.columns:
-                merge_truth(cols, t["t_s"], t[col], col)
+        merge_truth_columns(cols, t.columns)
     return LockstepFlight(label=label, columns=cols, stats=res.stats, dataset=dataset, flowsim_log=truth_file,
                           flowsim_args=fs.args, wall_s=wall, metrics=tracking_metrics(cols))
 

@@ -45,13 +45,27 @@ def tracking_metrics(cols: dict[str, np.ndarray]) -> dict:
     return out
 
 
+#: flowsim's truth columns a flight merges in (vertical, then across the flow)
+TRUTH_COLUMNS = ("residual_true_N", "residual_true_x_N", "residual_true_y_N")
+
+
+def merge_truth_columns(cols: dict[str, np.ndarray], truth, names=TRUTH_COLUMNS) -> None:
+    """Fill each of ``names`` that flowsim's log ``truth`` (a mapping with
+    ``t_s`` and those columns) has, matched on vehicle time (one index for
+    all of them)."""
+    present = [n for n in names if n in truth]
+    if not present:
+        return
+    idx = {round(float(t), 3): i for i, t in enumerate(truth["t_s"])}
+    rows = np.array([idx.get(round(float(t), 3), -1) for t in cols["t_s"]], dtype=np.int64)
+    hit = rows >= 0
+    for n in present:
+        out = np.full(len(rows), np.nan)
+        out[hit] = np.asarray(truth[n])[rows[hit]]
+        cols[n] = out
+
+
 def merge_truth(cols: dict[str, np.ndarray], truth_t_s: np.ndarray, truth_N: np.ndarray,
                 column: str = "residual_true_N") -> None:
     """Fill ``column`` (default ``residual_true_N``) from flowsim's log, matched on vehicle time."""
-    idx = {round(float(t), 3): i for i, t in enumerate(truth_t_s)}
-    out = np.full(len(cols["t_s"]), np.nan)
-    for k, t in enumerate(cols["t_s"]):
-        i = idx.get(round(float(t), 3))
-        if i is not None:
-            out[k] = truth_N[i]
-    cols[column] = out
+    merge_truth_columns(cols, {"t_s": truth_t_s, column: truth_N}, (column,))

@@ -146,17 +146,21 @@ def training_pairs(ds: Dataset, horizon: int = 1) -> tuple[np.ndarray, np.ndarra
     shape (T,) (NaN where the target is unknown) and ``valid`` a boolean mask
     of the rows with a finite input and target.
     """
-    if horizon < 0:
-        raise ValueError("horizon must be >= 0")
     U = ds.inputs
-    r = ds[TARGET_COLUMN]
-    y = np.full(len(r), np.nan)
-    if horizon == 0:
-        y[:] = r
-    elif len(r) > horizon:
-        y[:-horizon] = r[horizon:]
+    y = ahead(ds[TARGET_COLUMN], horizon)
     valid = np.isfinite(y) & np.all(np.isfinite(U), axis=1)
     return U, y, valid
+
+
+def ahead(values, horizon: int = 1) -> np.ndarray:
+    """``values[k + horizon]`` at row k, NaN where that row does not exist."""
+    if horizon < 0:
+        raise ValueError("horizon must be >= 0")
+    r = np.asarray(values, dtype=float)
+    y = np.full(len(r), np.nan)
+    if len(r) > horizon:
+        y[: len(r) - horizon] = r[horizon:]
+    return y
 
 
 #: per axis of world ENU: the inputs (velocity, commanded thrust, position)
@@ -176,14 +180,10 @@ def axis_pairs(ds: Dataset, axis: str = "z", horizon: int = 1) -> tuple[np.ndarr
         return training_pairs(ds, horizon)
     if axis not in AXIS_COLUMNS:
         raise ValueError(f"axis must be x, y or z, not {axis!r}")
-    if horizon < 0:
-        raise ValueError("horizon must be >= 0")
     names, target = AXIS_COLUMNS[axis]
     ds.require(names + (target,))
     U = np.column_stack([ds[n] for n in names])
-    r = ds[target]
-    y = np.full(len(r), np.nan)
-    y[: len(r) - horizon] = r[horizon:]
+    y = ahead(ds[target], horizon)
     valid = np.isfinite(y) & np.all(np.isfinite(U), axis=1)
     if not valid.any():
         raise DatasetError(f"no row has finite {', '.join(names + (target,))}: this flight was not recorded "

@@ -51,14 +51,6 @@ def load(paths) -> dsmod.Dataset:
     return dsmod.Dataset.concat(parts) if len(parts) > 1 else parts[0]
 
 
-def _next(ds: dsmod.Dataset, column: str) -> np.ndarray:
-    """``column[k + 1]`` at row k (NaN on the last row)."""
-    ds.require([column])
-    out = np.full(len(ds), np.nan)
-    out[:-1] = ds[column][1:]
-    return out
-
-
 def evaluate(name: str, ds: dsmod.Dataset, kw: dict, target: str | None = None, max_timed: int = 2000,
              axis: str = "z", train_on: str | None = None) -> dict:
     """Train on ``train_on`` (default the axis's telemetry residual); score
@@ -66,14 +58,16 @@ def evaluate(name: str, ds: dsmod.Dataset, kw: dict, target: str | None = None, 
     U, y, valid = dsmod.axis_pairs(ds, axis, horizon=1)
     trained_on = dsmod.AXIS_COLUMNS[axis][1] if axis in dsmod.AXIS_COLUMNS else dsmod.TARGET_COLUMN
     if train_on and train_on != trained_on:
-        y = _next(ds, train_on)
+        ds.require([train_on])
+        y = dsmod.ahead(ds[train_on])
         valid = np.isfinite(y) & np.all(np.isfinite(U), axis=1)
         trained_on = train_on
     target = target or trained_on
     keep = np.all(np.isfinite(U), axis=1)
     U, y, valid = U[keep], y[keep], valid[keep]
     if target != trained_on:
-        y_eval = _next(ds, target)[keep]
+        ds.require([target])
+        y_eval = dsmod.ahead(ds[target])[keep]
     else:
         y_eval = y
     T = len(U)

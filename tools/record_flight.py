@@ -24,7 +24,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from companion.flight import DATASET_COLUMNS, Flight, FlightConfig, Phase  # noqa: E402
 from companion.link import VehicleLink  # noqa: E402
-from companion.metrics import merge_truth  # noqa: E402
+from companion.metrics import merge_truth_columns  # noqa: E402
 from companion.predictors import make_predictor  # noqa: E402
 from companion.sitl import FlowsimProcess  # noqa: E402
 from companion.trajectory import band_above_home, make_trajectory  # noqa: E402
@@ -49,8 +49,7 @@ def record(scene: str, trajectory: str, duration_s: float, seed: int, out: str, 
             raise SystemExit(f"record_flight: the flight did not complete: {res.reason}")
         truth = read(fs.log_file())
     cols = res.columns
-    for col in ("residual_true_N", "residual_true_x_N", "residual_true_y_N"):
-        merge_truth(cols, truth["t_s"], truth[col], col)
+    merge_truth_columns(cols, truth.columns)
     keep = cols["tracking"] == 1 if tracking_only else slice(None)
     meta = {"source": "companion+flowsim", "scene": scene, "trajectory": trajectory, "amplitudes": amplitudes,
             "duration_s": duration_s, "seed": seed, "mass_kg": 3.3, "control_dt_s": 0.01, "start_y_m": start_y_m}

@@ -130,6 +130,19 @@ SCENES: dict[str, Scene] = {
             z_min_m=0.30,
             z_max_m=2.15,
         ),
+        Scene(
+            "low-culvert",
+            "ground plane plus a low box culvert 2.4 m wide and 1.3 m high over it "
+            "(cluttered: ground effect and roof suction at once; the adaptation scene)",
+            ground_z_m=0.0,
+            duct=Duct("box", y_c_m=0.0, z_c_m=0.65, half_width_m=1.2, half_height_m=0.65),
+            # the top of the band keeps the rotor plane (0.06 m above the
+            # centre of mass) 0.35 m under the roof: closer, the reduced model's
+            # roof suction grows faster with height (10.7 N/m at 0.35 m) than
+            # the position loop's stiffness (about 13 N/m)
+            z_min_m=0.30,
+            z_max_m=0.89,
+        ),
     )
 }
 

@@ -48,6 +48,11 @@ def test_evidence_quick_writes_every_stage(tmp_path):
     assert set(summary["prediction"]) >= {"high-multisine", "ground-multisine", "confined-multisine"}
     assert {r["scene"] for r in summary["closed_loop"]} == {"open", "confined"}
     assert summary["adaptation"]["refits"], "the PRC refit in flight"
+    # scored against flowsim's truth too; entering the low culvert is felt:
+    # the frozen PRC's error against the truth rises after the change
+    assert summary["adaptation"]["scenes"] == ["ground", "low-culvert"]
+    frozen = next(r for r in summary["adaptation"]["table_true"] if r["predictor"] == "prc (frozen)")
+    assert frozen["post_rmse_N"] > 1.5 * frozen["pre_rmse_N"], frozen
     assert "MET" in report or "MISSED" in report
 
 

@@ -186,7 +186,7 @@ def test_scene_clearances():
     assert math.isinf(o.clearances(0, 0, 10)[1])
     with pytest.raises(ValueError, match="unknown scene"):
         get_scene("cave")
-    assert set(SCENES) == {"open", "ground", "ceiling", "duct", "confined"}
+    assert set(SCENES) == {"open", "ground", "ceiling", "duct", "confined", "low-culvert"}
 
 
 def _aero(z, vz=0.0, T=8.09):

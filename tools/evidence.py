@@ -71,7 +71,7 @@ CLOSED_LOOP_SCENES = ("open", "confined")
 #: what one run does (--stages): data + prediction + cost, closed loop (with HTE off), adaptation
 STAGES = ("prediction", "closed-loop", "adaptation")
 HTE_SCENE = "confined"
-ADAPT_KNOWN, ADAPT_NEW = "ground", "confined"
+ADAPT_KNOWN, ADAPT_NEW = "ground", "low-culvert"
 RECOVERY_FACTOR = 1.2
 ROLL_S = 2.0  # trailing window of the error-over-time curves
 RECOVERY_BLOCK_S = 5.0  # "back within 1.2x": the error over this long a block that starts then
@@ -217,6 +217,13 @@ def task_adaptation(repo: str, duration_s: float, pre_s: float, seed: int, epoch
                 pr[k] = p.predict_one(UB[k])
         preds[name + " (frozen)"] = pr
     yB = np.where(validB, yB, np.nan)
+    # flowsim's true residual at k+1: the telemetry target carries ~0.5 N of
+    # per-tick noise, which hides a change of the flow smaller than that
+    from reservoir.dataset import ahead
+
+    # (lockstep merges it into the flight's columns, row for row with the dataset file)
+    true_col = np.asarray(fB.columns.get("residual_true_N", []), dtype=float)
+    y_trueB = ahead(true_col[j0:j1], 1) if len(true_col) == len(dsB) else np.full(len(yB), np.nan)
     # the flying PRC's prediction carries the offset tracker; the frozen ones
     # again with the same tracker, offline, to tell its part from the refit's
     from companion.refit import OFFSET_TAU_S, track_offset
@@ -234,16 +241,21 @@ def task_adaptation(repo: str, duration_s: float, pre_s: float, seed: int, epoch
     probe.reset()
     FB = probe.collect_features(UB[okB])
     post = (tB[okB] - t_change) >= 5.0
-    floor = math.nan
+    floor = floor_true = math.nan
     if post.sum() > 2 * FB.shape[1]:
         rf = Ridge(REFIT_ALPHA).fit(FB[post], yB[okB][post])
-        floor = float(np.sqrt(np.mean((rf.predict(FB[post]).reshape(-1) - yB[okB][post]) ** 2)))
+        p_floor = rf.predict(FB[post]).reshape(-1)
+        floor = float(np.sqrt(np.mean((p_floor - yB[okB][post]) ** 2)))
+        e_true = p_floor - y_trueB[okB][post]
+        if np.isfinite(e_true).any():
+            floor_true = float(np.sqrt(np.nanmean(e_true ** 2)))
     return {
         "known_scene": known, "new_scene": new, "duration_s": duration_s, "seed": seed,
         "band_m": [lo, hi], "t_change_s": t_change, "t_track0_known_s": t_track0_A,
         "t_track0_adapt_s": t_track0_B, "t_traj_at_change_s": t_change - t_track0_B, "pre_s": pre_s,
         "flowsim_args": argsB, "fit_s": fit_s, "epochs": epochs, "offset_tau_s": OFFSET_TAU_S,
-        "refits": fB.stats["refits"], "t_s": tB, "y": yB, "preds": preds, "floor_N": floor,
+        "refits": fB.stats["refits"], "t_s": tB, "y": yB, "y_true": y_trueB, "preds": preds,
+        "floor_N": floor, "floor_true_N": floor_true,
         "changes_detected": list(mgr.changes),
         "datasets": [str(dsA_path), str(dsB_path)],
     }
@@ -357,12 +369,10 @@ def _recovery(t: np.ndarray, e: np.ndarray, level: float, step_s: float = 0.25, 
     return float(starts[i[0]]) if len(i) else math.nan
 
 
-def adaptation_metrics(a: dict) -> dict:
-    t = a["t_s"] - a["t_change_s"]  # 0 = the scene change
-    y = a["y"]
-    grid = np.arange(math.ceil(t[0] * 4) / 4, t[-1] + 1e-9, 0.25)
-    out = {"grid": grid, "curves": {}, "table": []}
-    for name, p in a["preds"].items():
+def _adaptation_table(t: np.ndarray, y: np.ndarray, preds: dict, grid: np.ndarray, floor: float):
+    """Per predictor: error before / after the change, its trailing curve, recovery times."""
+    curves, table = {}, []
+    for name, p in preds.items():
         e = y - p
         pre_m = (t < 0) & (t >= -10.0) & np.isfinite(e)
         post_m = (t >= 0) & np.isfinite(e)
@@ -371,19 +381,34 @@ def adaptation_metrics(a: dict) -> dict:
         curve_pre = rolling_rmse(t, e, grid[grid < 0], ROLL_S)
         curve_post = rolling_rmse(t, e, grid[grid >= 0], ROLL_S, t_floor=0.0)
         curve = np.r_[curve_pre, curve_post]
-        out["curves"][name] = curve
+        curves[name] = curve
         # recovery: the first post-change time t from which the error over the
         # next RECOVERY_BLOCK_S seconds is within 1.2x the reference (the
         # 10 s before the change; the new flow's floor)
         rec = _recovery(t, e, RECOVERY_FACTOR * pre)
-        rec_floor = _recovery(t, e, RECOVERY_FACTOR * a.get("floor_N", math.nan))
+        rec_floor = _recovery(t, e, RECOVERY_FACTOR * floor)
         rec_stay = _recovery(t, e, RECOVERY_FACTOR * pre, sustained=True)
         peak = float(np.nanmax(curve_post)) if np.isfinite(curve_post).any() else math.nan
         last10 = (t >= t[-1] - 10.0) & (t >= 0) & np.isfinite(e)
-        out["table"].append({"predictor": name, "pre_rmse_N": pre, "post_rmse_N": post, "peak_rolling_N": peak,
-                             "last10_rmse_N": math.sqrt(float(np.mean(e[last10] ** 2))) if last10.any() else math.nan,
-                             "exceeded": bool(peak > RECOVERY_FACTOR * pre), "recovery_s": rec,
-                             "recovery_floor_s": rec_floor, "recovery_sustained_s": rec_stay})
+        table.append({"predictor": name, "pre_rmse_N": pre, "post_rmse_N": post, "peak_rolling_N": peak,
+                      "last10_rmse_N": math.sqrt(float(np.mean(e[last10] ** 2))) if last10.any() else math.nan,
+                      "exceeded": bool(peak > RECOVERY_FACTOR * pre), "recovery_s": rec,
+                      "recovery_floor_s": rec_floor, "recovery_sustained_s": rec_stay})
+    return curves, table
+
+
+def adaptation_metrics(a: dict) -> dict:
+    """The adaptation flight's errors against the telemetry target (what the
+    refit learns; ``table``) and against flowsim's true residual
+    (``table_true``, where the flight recorded it)."""
+    t = a["t_s"] - a["t_change_s"]  # 0 = the scene change
+    grid = np.arange(math.ceil(t[0] * 4) / 4, t[-1] + 1e-9, 0.25)
+    curves, table = _adaptation_table(t, a["y"], a["preds"], grid, a.get("floor_N", math.nan))
+    out = {"grid": grid, "curves": curves, "table": table, "curves_true": {}, "table_true": []}
+    y_true = a.get("y_true")
+    if y_true is not None and np.isfinite(y_true).any():
+        out["curves_true"], out["table_true"] = _adaptation_table(t, y_true, a["preds"], grid,
+                                                                  a.get("floor_true_N", math.nan))
     return out
 
 
@@ -437,20 +462,28 @@ def fig_adaptation(a: dict, am: dict, path: Path) -> str | None:
     if plt is None:
         return None
     t = a["t_s"] - a["t_change_s"]
-    fig, ax = plt.subplots(2, 1, figsize=(9, 7), sharex=True)
-    ax[0].plot(t, a["y"], "k", lw=0.8, label="residual target")
+    truth = bool(am.get("curves_true"))
+    fig, ax = plt.subplots(3 if truth else 2, 1, figsize=(9, 9.5 if truth else 7), sharex=True)
+    ax[0].plot(t, a["y"], color="0.6", lw=0.6, label="telemetry target")
+    if truth:
+        ax[0].plot(t, a["y_true"], "k", lw=0.9, label="true residual")
     for name, p in a["preds"].items():
         if name.endswith("+ offset") and not name.startswith("prc"):
             continue  # in the table; the figure keeps one of them
         ax[0].plot(t, p, lw=0.7, label=name)
         ax[1].plot(am["grid"], am["curves"][name], lw=1.2, label=name)
+        if truth:
+            ax[2].plot(am["grid"], am["curves_true"][name], lw=1.2, label=name)
     for ev in a["refits"]:
-        ax[1].axvline(ev[0] - a["t_change_s"], color="0.7", lw=0.6, ls=":")
+        for x in ax[1:]:
+            x.axvline(ev[0] - a["t_change_s"], color="0.7", lw=0.6, ls=":")
     for x in ax:
         x.axvline(0, color="r", lw=1)
     ax[0].set_ylabel("ΔF_z (N)")
-    ax[1].set_ylabel(f"trailing {ROLL_S:g} s RMSE (N)")
-    ax[1].set_xlabel(f"t (s) from entering the {a['new_scene']} scene (dotted: PRC refits)")
+    ax[1].set_ylabel(f"trailing {ROLL_S:g} s RMSE\nvs telemetry (N)")
+    if truth:
+        ax[2].set_ylabel(f"trailing {ROLL_S:g} s RMSE\nvs true residual (N)")
+    ax[-1].set_xlabel(f"t (s) from entering the {a['new_scene']} scene (dotted: PRC refits)")
     ax[0].legend(fontsize=7, ncol=2)
     ax[1].legend(fontsize=7)
     fig.tight_layout()
@@ -480,6 +513,46 @@ def _rel(p: str, out: Path) -> str:
         return str(Path(p).resolve().relative_to(out.resolve()))
     except ValueError:
         return str(p)
+
+
+def _adaptation_target(w, adapt: dict, table: list, against: str, fl: float) -> bool:
+    """Write the adaptation target's lines for one error table; True if met."""
+    nv = lambda x: _f(x, "{:.2f}") if math.isfinite(x) else "never"  # noqa: E731
+    r = next(r for r in table if r["predictor"].startswith("prc (refit"))
+    rec_s = r["recovery_s"]
+    met = bool(math.isfinite(rec_s) and rec_s <= 10.0)
+    # a pre-change reference that is itself blown up (the flying readout
+    # diverged before the change) makes "back within 1.2x" trivially true
+    fz = next((x for x in table if x["predictor"] == "prc (frozen)"), None)
+    degraded = bool(fz and math.isfinite(fz["pre_rmse_N"]) and r["pre_rmse_N"] > 1.5 * fz["pre_rmse_N"])
+    if degraded:
+        met = False
+        w(f"- **Adaptation, against the {against}: inconclusive**: the flying PRC's error in the 10 s before the "
+          f"change ({_f(r['pre_rmse_N'])} N) is over 1.5x the frozen PRC's on the same inputs "
+          f"({_f(fz['pre_rmse_N'])} N): its readout diverged before the change, so the 1.2x test below "
+          "is not evidence of adaptation; counted as MISSED.")
+    extra = "" if r["exceeded"] else " (the change never raised the PRC's trailing error above 1.2x: nothing to recover from)"
+    stay = r.get("recovery_sustained_s", math.nan)
+    w(f"- **Adaptation, against the {against}**: PRC back within 1.2x its pre-change error (over a "
+      f"{RECOVERY_BLOCK_S:g} s block) after {_f(rec_s, '{:.2f}') + ' s' if math.isfinite(rec_s) else 'never (within this flight)'} "
+      f"(target ≤ 10 s){extra}. **{'MET' if met else 'MISSED'}**. Sustained to the end of the flight: "
+      f"{_f(stay, '{:.2f}') + ' s after the change' if math.isfinite(stay) else 'no'}.")
+    rf = r.get("recovery_floor_s", math.nan)
+    w(f"  The new flow's floor is {_f(fl)} N ({_f(fl / r['pre_rmse_N'], '{:.2f}')}x the pre-change error); "
+      f"the PRC was within 1.2x of that floor {_f(rf, '{:.2f}') + ' s after the change' if math.isfinite(rf) else 'never'}.")
+    if fz:
+        w(f"  After the change the flying PRC's RMSE was {_f(r['post_rmse_N'])} N (last 10 s: "
+          f"{_f(r['last10_rmse_N'])} N) vs frozen PRC {_f(fz['post_rmse_N'])} N "
+          f"({_f(fz['post_rmse_N'] / fz['pre_rmse_N'], '{:.2f}')}x its own error before the change).")
+    fo = {x["predictor"][:-len(" (frozen) + offset")]: x for x in table if x["predictor"].endswith("(frozen) + offset")}
+    if fo:
+        w("  The offset tracker's part, each frozen predictor with the tracker alone (offline): "
+          + "; ".join(f"{n} RMSE after {_f(x['post_rmse_N'])} N (last 10 s {_f(x['last10_rmse_N'])} N), back "
+                      f"within 1.2x after {nv(x['recovery_s'])} s" for n, x in fo.items()) + ".")
+        if "prc" in fo and fo["prc"]["post_rmse_N"] <= 1.05 * r["post_rmse_N"]:
+            w("  So the recovery is the tracker's, not the refit's: the frozen PRC with the tracker does "
+              "as well after the change as the refitting one.")
+    return met
 
 
 def write_report(out: Path, cfg: dict, rec: list, bench: dict, cl: list, adapt: dict | None, am: dict | None,
@@ -642,14 +715,24 @@ def write_report(out: Path, cfg: dict, rec: list, bench: dict, cl: list, adapt: 
           f"(from +5 s, in sample) has RMSE {_f(fl)} N there, {_f(fl / am['table'][0]['pre_rmse_N'], '{:.2f}')}x "
           "the flying PRC's error before the change: no readout of this reservoir gets closer to the "
           "pre-change error in this flow.\n")
-        w(f"| predictor | RMSE 10 s before (N) | RMSE after (N) | peak trailing {ROLL_S:g} s RMSE after (N) | "
-          "RMSE last 10 s (N) | back within 1.2x of before (s) | ... and stays (s) | within 1.2x of the floor (s) |")
-        w("|---|---|---|---|---|---|---|---|")
         nv = lambda x: _f(x, "{:.2f}") if math.isfinite(x) else "never"  # noqa: E731
-        for r in am["table"]:
-            w(f"| {r['predictor']} | {_f(r['pre_rmse_N'])} | {_f(r['post_rmse_N'])} | {_f(r['peak_rolling_N'])} | "
-              f"{_f(r['last10_rmse_N'])} | {nv(r['recovery_s'])} | {nv(r.get('recovery_sustained_s', math.nan))} | "
-              f"{nv(r.get('recovery_floor_s', math.nan))} |")
+
+        def adapt_table(rows):
+            w(f"| predictor | RMSE 10 s before (N) | RMSE after (N) | peak trailing {ROLL_S:g} s RMSE after (N) | "
+              "RMSE last 10 s (N) | back within 1.2x of before (s) | ... and stays (s) | within 1.2x of the floor (s) |")
+            w("|---|---|---|---|---|---|---|---|")
+            for r in rows:
+                w(f"| {r['predictor']} | {_f(r['pre_rmse_N'])} | {_f(r['post_rmse_N'])} | {_f(r['peak_rolling_N'])} | "
+                  f"{_f(r['last10_rmse_N'])} | {nv(r['recovery_s'])} | {nv(r.get('recovery_sustained_s', math.nan))} | "
+                  f"{nv(r.get('recovery_floor_s', math.nan))} |")
+
+        w("Against the telemetry target `residual_N[k+1]`:\n")
+        adapt_table(am["table"])
+        if am.get("table_true"):
+            w(f"\nAgainst flowsim's true residual at k+1 (the floor: the same in-sample readout, {_f(adapt.get('floor_true_N', math.nan))} N "
+              "against the truth). The telemetry target's per-tick noise, about 0.5 N, sits in every error above "
+              "and hides a change of the flow smaller than that; this table does not carry it:\n")
+            adapt_table(am["table_true"])
         w(f"\n'Back within 1.2x': the first time after the change from which the RMSE over the next "
           f"{RECOVERY_BLOCK_S:g} s is within 1.2x the reference (the RMSE of the 10 s before the change; the "
           f"floor); '... and stays': from which every later {RECOVERY_BLOCK_S:g} s block to the end of the "
@@ -697,41 +780,16 @@ def write_report(out: Path, cfg: dict, rec: list, bench: dict, cl: list, adapt: 
         w(f"- **Confined closed loop**: altitude RMSE reduced by {red * 100:.1f} % on average (target ≥ 50 %). "
           f"**{'MET' if met else 'MISSED'}**.")
     if adapt:
-        r = next(r for r in am["table"] if r["predictor"].startswith("prc (refit"))
-        rec_s = r["recovery_s"]
-        met = bool(math.isfinite(rec_s) and rec_s <= 10.0)
-        # a pre-change reference that is itself blown up (the flying readout
-        # diverged before the change) makes "back within 1.2x" trivially true
-        fz = next((x for x in am["table"] if x["predictor"] == "prc (frozen)"), None)
-        degraded = bool(fz and math.isfinite(fz["pre_rmse_N"]) and r["pre_rmse_N"] > 1.5 * fz["pre_rmse_N"])
-        if degraded:
-            met = False
-            w(f"- **Adaptation: inconclusive**: the flying PRC's error in the 10 s before the change "
-              f"({_f(r['pre_rmse_N'])} N) is over 1.5x the frozen PRC's on the same inputs "
-              f"({_f(fz['pre_rmse_N'])} N): its readout diverged before the change, so the 1.2x test below "
-              "is not evidence of adaptation; counted as MISSED.")
-        targets["adaptation recovery"] = met
-        extra = "" if r["exceeded"] else " (the change never raised the PRC's trailing error above 1.2x: nothing to recover from)"
-        stay = r.get("recovery_sustained_s", math.nan)
-        w(f"- **Adaptation**: PRC back within 1.2x its pre-change error (over a {RECOVERY_BLOCK_S:g} s block) "
-          f"after {_f(rec_s, '{:.2f}') + ' s' if math.isfinite(rec_s) else 'never (within this flight)'} "
-          f"(target ≤ 10 s){extra}. **{'MET' if met else 'MISSED'}**. Sustained to the end of the flight: "
-          f"{_f(stay, '{:.2f}') + ' s after the change' if math.isfinite(stay) else 'no'}.")
-        fl = adapt.get("floor_N", math.nan)
-        rf = r.get("recovery_floor_s", math.nan)
-        w(f"  The new flow's floor is {_f(fl)} N ({_f(fl / r['pre_rmse_N'], '{:.2f}')}x the pre-change error); "
-          f"the PRC was within 1.2x of that floor {_f(rf, '{:.2f}') + ' s after the change' if math.isfinite(rf) else 'never'}.")
-        w(f"  After the change the flying PRC's RMSE was {_f(r['post_rmse_N'])} N (last 10 s: "
-          f"{_f(r['last10_rmse_N'])} N) vs frozen PRC {_f(fz['post_rmse_N']) if fz else '–'} N.")
-        fo = {x["predictor"][:-len(" (frozen) + offset")]: x for x in am["table"]
-              if x["predictor"].endswith("(frozen) + offset")}
-        if fo:
-            w("  The offset tracker's part, each frozen predictor with the tracker alone (offline): "
-              + "; ".join(f"{n} RMSE after {_f(x['post_rmse_N'])} N (last 10 s {_f(x['last10_rmse_N'])} N), back "
-                          f"within 1.2x after {nv(x['recovery_s'])} s" for n, x in fo.items()) + ".")
-            if "prc" in fo and fo["prc"]["post_rmse_N"] <= 1.05 * r["post_rmse_N"]:
-                w("  So the recovery is the tracker's, not the refit's: the frozen PRC with the tracker does "
-                  "as well after the change as the refitting one.")
+        # judged against the true residual where the flight recorded it (as
+        # section 2 is); the telemetry target's noise is in both references
+        judged = "table_true" if am.get("table_true") else "table"
+        for key in ("table", "table_true"):
+            if am.get(key):
+                m = _adaptation_target(w, adapt, am[key], "true residual" if key == "table_true" else "telemetry target",
+                                       adapt.get("floor_true_N" if key == "table_true" else "floor_N", math.nan))
+                if key == judged:
+                    targets["adaptation recovery"] = m
+        w(f"  (The target is judged against the {'true residual' if judged == 'table_true' else 'telemetry target'}.)")
         sol = [ev[5] for ev in adapt["refits"] if len(ev) > 5 and ev[5] and ev[5] > 0]
         sol += [ev[5] for r2 in cl for ev in r2["refits"] if len(ev) > 5 and ev[5] and ev[5] > 0]
         if sol:
@@ -879,7 +937,10 @@ def main(argv=None) -> int:
                               for reg, b in bench.items()},
                "cost": bench.get(COST_REGIME, {}).get("results", []),
                "closed_loop": [{k: v for k, v in r.items()} for r in cl],
-               "adaptation": None if am is None else {"table": am["table"], "refits": adapt["refits"],
+               "adaptation": None if am is None else {"table": am["table"], "table_true": am["table_true"],
+                                                      "floor_N": adapt["floor_N"], "floor_true_N": adapt["floor_true_N"],
+                                                      "scenes": [adapt["known_scene"], adapt["new_scene"]],
+                                                      "refits": adapt["refits"],
                                                       "t_change_s": adapt["t_change_s"],
                                                       "t_traj_at_change_s": adapt["t_traj_at_change_s"]}}
     (out / "summary.json").write_text(json.dumps(summary, indent=1, default=float))

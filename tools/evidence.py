@@ -152,7 +152,7 @@ def task_adaptation(repo: str, duration_s: float, pre_s: float, seed: int, epoch
     """Known scene, then the new one mid-trajectory; PRC refits in flight."""
     _paths(repo)
     from companion.lockstep import fly_lockstep
-    from companion.refit import RefitManager
+    from companion.refit import RefitManager, seed_rows
     from companion.trajectory import band_above_home, make_trajectory
     from reservoir.dataset import read, training_pairs
     from reservoir.registry import available_predictors, make_predictor
@@ -194,9 +194,8 @@ def task_adaptation(repo: str, duration_s: float, pre_s: float, seed: int, epoch
     t_change = round(t_track0_A + pre_s, 2)
     prc_fly = make_predictor("prc")
     prc_fly.fit(U[ok], y[ok])
-    seed_feats = prc_fly.collect_features(U[ok])
     mgr = RefitManager(prc_fly, state_dir=out / "state-adapt", synchronous=True)  # lockstep: repeatable
-    mgr.seed(seed_feats, y[ok])
+    mgr.seed(*seed_rows(prc_fly, dsA_t))  # as the demo and the daemon seed theirs
     extra = ["--scene-change", f"{t_change:g}:{new}"]
     fB = fly_lockstep(known, traj, prc_fly, out_dir=out, label="adapt", seed=seed, flowsim_args=extra,
                       refit=mgr, timeout_s=3600)
@@ -289,7 +288,7 @@ class Pool:
             import multiprocessing as mp
 
             self.ex = cf.ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("fork"))
-            self.kind = f"local process pool ({workers} workers)"
+            self.kind = f"local process pool ({workers} worker{'' if workers == 1 else 's'})"
 
     def submit(self, fn, *a, **kw):
         if self.dask is not None:
@@ -849,8 +848,17 @@ def main(argv=None) -> int:
     repo = str(REPO)
     t_start = time.monotonic()
     pool = Pool(a.scheduler, a.workers)
-    print(f"evidence: {', '.join(st for st in STAGES if st in stages)}; {len(REGIMES)} regimes x {trials} trial(s), "
-          f"{duration:g} s flights, on a {pool.kind}", file=sys.stderr)
+    what = []
+    if "prediction" in stages:
+        what.append(f"{len(REGIMES)} regimes x {trials} trial(s)")
+    if "closed-loop" in stages:
+        what.append(f"{len(CLOSED_LOOP_SCENES) + 1} closed-loop cases x {trials} trial(s)")
+    if {"prediction", "closed-loop"} & stages:
+        what.append(f"{duration:g} s flights")
+    if "adaptation" in stages:
+        what.append(f"a {adapt_dur:g} s adaptation flight ({known} to {new})")
+    print(f"evidence: {', '.join(st for st in STAGES if st in stages)}; {', '.join(what)}, on a {pool.kind}",
+          file=sys.stderr)
     errors: list[str] = []
     rec, cl, bench = [], [], {}
     adapt = None

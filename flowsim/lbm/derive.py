@@ -372,16 +372,19 @@ def _step(run: Run, cfg: dict, kappa: float, T_h: float):
 #: held-out hovers off the static map's grid: (label, scene, y_m, z_com_m, thrust factor).
 #: The map was built with the vehicle centred between two walls, at hover thrust;
 #: these put it off centre in the confined scene's culvert (one wall near, the
-#: roof near) and at other thrusts over the floor.
+#: roof near), under the low culvert's roof (between the roof nodes R/c 0.5
+#: and 1) and at other thrusts over the floor.
 ENVELOPE = (
     ("culvert, centred, 0.8 m up", "confined", 0.0, 0.8, 1.0),
     ("culvert, 0.5 m off centre", "confined", 0.5, 0.8, 1.0),
     ("culvert, 0.7 m off centre", "confined", 0.7, 0.8, 1.0),
     ("culvert, 0.5 m off centre, under the roof", "confined", 0.5, 2.1, 1.0),
+    ("low culvert, centred, mid band", "low-culvert", 0.0, 0.6, 1.0),
+    ("low culvert, centred, top of the band", "low-culvert", 0.0, 0.89, 1.0),
     ("floor at 1.5 R, 0.8 x hover thrust", "ground", 0.0, 1.5 * R_M - ROTOR_DZ_M, 0.8),
     ("floor at 1.5 R, 1.25 x hover thrust", "ground", 0.0, 1.5 * R_M - ROTOR_DZ_M, 1.25),
 )
-QUICK_ENVELOPE = (ENVELOPE[1], ENVELOPE[5])
+QUICK_ENVELOPE = (ENVELOPE[1], ENVELOPE[7])
 
 
 def check_envelope(path: Path, cfg: dict, cases=ENVELOPE, progress=print) -> dict:

@@ -231,3 +231,20 @@ def test_fit_lateral_recovers_per_rotor_coefficients():
     far = lambda x: R / (R / x + 2 * derive.HUB_Y_M)  # noqa: E731
     f = [2 * np.interp(x, al, truth) + 2 * np.interp(far(x), al, truth) for x in al[1:]]
     assert derive.fit_lateral(al[1:], np.array(f), al) == pytest.approx(truth, abs=1e-12)
+
+
+def test_low_culvert_adds_roof_suction_at_the_top_of_its_band_only():
+    """The adaptation scene: the shipped model's roof suction lifts the vehicle
+    at the top of the low culvert's band well above the ground scene's ground
+    effect at the same height, and hardly at the bottom."""
+    m = ReducedLBMResidual.from_file(DEFAULT_PATH, unsteady=False)
+    low, ground = get_scene("low-culvert"), get_scene("ground")
+
+    def static(scene, z):
+        m.reset(0)
+        return float(m.step(_inp(z), scene, 0.01)[2])
+
+    top, bottom = low.z_max_m, low.z_min_m
+    assert low.clearances(0, 0, top + DZ)[1] == pytest.approx(0.35, abs=1e-9)  # rotor plane to roof
+    assert static(low, top) - static(ground, top) > 1.0
+    assert abs(static(low, bottom) - static(ground, bottom)) < 0.2

@@ -20,10 +20,11 @@ and a real companion speaking MAVLink to it. Stages:
 4. cost (Fig. 5): every installed predictor's training time, inference time,
    MACs, history length and NRMSE (near-ground multisine data), radar plot;
 5. online adaptation (Fig. 6): a flight in the ground scene that becomes the
-   confined scene mid-trajectory (flowsim ``--scene-change``); the PRC flies
-   the feedforward and refits every 10 s (RefitManager); MLP, TCN and a
-   frozen copy of the PRC are fitted on a flight in the known scene and
-   evaluated offline on the same recorded inputs.
+   low culvert (1.3 m roof) mid-trajectory (flowsim ``--scene-change``); the
+   PRC flies the feedforward and refits every 10 s (RefitManager); MLP, TCN
+   and a frozen copy of the PRC are fitted on a flight in the known scene and
+   evaluated offline on the same recorded inputs; errors against the
+   telemetry target and against flowsim's true residual.
 
 DIR/report.md holds the tables, the figures (PNG beside it), the commands
 and seeds, and a "targets" section. Flights run in parallel: on a local

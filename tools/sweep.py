@@ -124,9 +124,8 @@ def sweep_task(repo: str, params: dict, seed: int, scene: str, duration_s: float
     m = ds["tracking"] == 1
     idx = np.flatnonzero(m)
     dtr = ds.slice(int(idx[0]), int(idx[-1]) + 1)
-    dtr_truth = dtr
     # offline one-step prediction (the benchmark's split and scoring)
-    ev = bp.evaluate(predictor, dtr_truth, dict(params), target="residual_true_N")
+    ev = bp.evaluate(predictor, dtr, dict(params), target="residual_true_N")
     # closed loop: fit on the whole no-ff flight, fly with feedforward + refit
     pred = make_predictor(predictor, **params)
     pred.fit_dataset(dtr, horizon=1)

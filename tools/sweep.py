@@ -253,7 +253,7 @@ def main(argv=None) -> int:
     else:
         cluster = LocalCluster(n_workers=a.workers, threads_per_worker=1, processes=True, dashboard_address=None)
         client = Client(cluster)
-        where = f"a Dask LocalCluster ({a.workers} workers × 1 thread)"
+        where = f"a Dask LocalCluster ({a.workers} worker{'' if a.workers == 1 else 's'} × 1 thread)"
     results, failed = [], []
     try:
         futs = {}

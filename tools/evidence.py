@@ -552,6 +552,10 @@ def _adaptation_target(w, adapt: dict, table: list, against: str, fl: float) -> 
         if "prc" in fo and fo["prc"]["post_rmse_N"] <= 1.05 * r["post_rmse_N"]:
             w("  So the recovery is the tracker's, not the refit's: the frozen PRC with the tracker does "
               "as well after the change as the refitting one.")
+        better = [n for n, x in fo.items() if n != "prc" and x["post_rmse_N"] < r["post_rmse_N"]]
+        if better:
+            w(f"  Frozen, with the tracker alone, {' and '.join(better)} did better after the change than the "
+              "refitting PRC.")
     return met
 
 
@@ -705,7 +709,7 @@ def write_report(out: Path, cfg: dict, rec: list, bench: dict, cl: list, adapt: 
           + " from the scene change). **MLP, TCN and a frozen copy of "
           "the PRC did not fly**: they were evaluated offline on flight B's recorded inputs (which were shaped "
           "by the PRC's feedforward). Errors against the telemetry residual `residual_N[k+1]` (the quantity "
-          "the refit learns).\n")
+          "the refit learns) and against flowsim's true residual.\n")
         w(f"The flying PRC's prediction includes the offset tracker (its error's exponential mean over "
           f"{adapt.get('offset_tau_s', math.nan):g} s, added to the next prediction; `companion.refit.OffsetTracker`). "
           "The frozen predictors appear without it and, offline, with the same tracker ('+ offset'): the "

@@ -137,9 +137,9 @@ SCENES: dict[str, Scene] = {
             ground_z_m=0.0,
             duct=Duct("box", y_c_m=0.0, z_c_m=0.65, half_width_m=1.2, half_height_m=0.65),
             # the top of the band keeps the rotor plane (0.06 m above the
-            # centre of mass) 0.35 m under the roof: closer, the reduced model's
-            # roof suction grows faster with height (10.7 N/m at 0.35 m) than
-            # the position loop's stiffness (about 13 N/m)
+            # centre of mass) 0.35 m under the roof: there the reduced model's
+            # roof suction grows with height by 10.7 N/m, closer (14.6 N/m at
+            # 0.30 m) by more than the position loop's stiffness (about 13 N/m)
             z_min_m=0.30,
             z_max_m=0.89,
         ),

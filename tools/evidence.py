@@ -155,7 +155,7 @@ def task_adaptation(repo: str, duration_s: float, pre_s: float, seed: int, epoch
     from companion.lockstep import fly_lockstep
     from companion.refit import RefitManager, seed_rows
     from companion.trajectory import band_above_home, make_trajectory
-    from reservoir.dataset import read, training_pairs
+    from reservoir.dataset import ahead, read, training_pairs
     from reservoir.registry import available_predictors, make_predictor
 
     out = Path(out_dir)
@@ -219,8 +219,6 @@ def task_adaptation(repo: str, duration_s: float, pre_s: float, seed: int, epoch
     yB = np.where(validB, yB, np.nan)
     # flowsim's true residual at k+1: the telemetry target carries ~0.5 N of
     # per-tick noise, which hides a change of the flow smaller than that
-    from reservoir.dataset import ahead
-
     # (lockstep merges it into the flight's columns, row for row with the dataset file)
     true_col = np.asarray(fB.columns.get("residual_true_N", []), dtype=float)
     y_trueB = ahead(true_col[j0:j1], 1) if len(true_col) == len(dsB) else np.full(len(yB), np.nan)
@@ -515,9 +513,13 @@ def _rel(p: str, out: Path) -> str:
         return str(p)
 
 
+def _never(x) -> str:
+    """A recovery time (s), or 'never'."""
+    return _f(x, "{:.2f}") if math.isfinite(x) else "never"
+
+
 def _adaptation_target(w, adapt: dict, table: list, against: str, fl: float) -> bool:
     """Write the adaptation target's lines for one error table; True if met."""
-    nv = lambda x: _f(x, "{:.2f}") if math.isfinite(x) else "never"  # noqa: E731
     r = next(r for r in table if r["predictor"].startswith("prc (refit"))
     rec_s = r["recovery_s"]
     met = bool(math.isfinite(rec_s) and rec_s <= 10.0)
@@ -548,7 +550,7 @@ def _adaptation_target(w, adapt: dict, table: list, against: str, fl: float) -> 
     if fo:
         w("  The offset tracker's part, each frozen predictor with the tracker alone (offline): "
           + "; ".join(f"{n} RMSE after {_f(x['post_rmse_N'])} N (last 10 s {_f(x['last10_rmse_N'])} N), back "
-                      f"within 1.2x after {nv(x['recovery_s'])} s" for n, x in fo.items()) + ".")
+                      f"within 1.2x after {_never(x['recovery_s'])} s" for n, x in fo.items()) + ".")
         if "prc" in fo and fo["prc"]["post_rmse_N"] <= 1.05 * r["post_rmse_N"]:
             w("  So the recovery is the tracker's, not the refit's: the frozen PRC with the tracker does "
               "as well after the change as the refitting one.")
@@ -719,7 +721,6 @@ def write_report(out: Path, cfg: dict, rec: list, bench: dict, cl: list, adapt: 
           f"(from +5 s, in sample) has RMSE {_f(fl)} N there, {_f(fl / am['table'][0]['pre_rmse_N'], '{:.2f}')}x "
           "the flying PRC's error before the change: no readout of this reservoir gets closer to the "
           "pre-change error in this flow.\n")
-        nv = lambda x: _f(x, "{:.2f}") if math.isfinite(x) else "never"  # noqa: E731
 
         def adapt_table(rows):
             w(f"| predictor | RMSE 10 s before (N) | RMSE after (N) | peak trailing {ROLL_S:g} s RMSE after (N) | "
@@ -727,8 +728,8 @@ def write_report(out: Path, cfg: dict, rec: list, bench: dict, cl: list, adapt: 
             w("|---|---|---|---|---|---|---|---|")
             for r in rows:
                 w(f"| {r['predictor']} | {_f(r['pre_rmse_N'])} | {_f(r['post_rmse_N'])} | {_f(r['peak_rolling_N'])} | "
-                  f"{_f(r['last10_rmse_N'])} | {nv(r['recovery_s'])} | {nv(r.get('recovery_sustained_s', math.nan))} | "
-                  f"{nv(r.get('recovery_floor_s', math.nan))} |")
+                  f"{_f(r['last10_rmse_N'])} | {_never(r['recovery_s'])} | {_never(r.get('recovery_sustained_s', math.nan))} | "
+                  f"{_never(r.get('recovery_floor_s', math.nan))} |")
 
         w("Against the telemetry target `residual_N[k+1]`:\n")
         adapt_table(am["table"])

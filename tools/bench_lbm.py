@@ -6,8 +6,10 @@ the median of --repeats timings of --steps steps. The measures are timed in
 turns (one block of each, then the next round), so that a neighbour's load on
 this shared machine hits them alike; the load average is printed with them.
 
-- ``bare_kernel``: lbmpy's plain BGK stream-collide sweep (no LES, no force),
-  the configuration the project's reference speed table quotes;
+- ``bare_kernel``: lbmpy's plain BGK stream-collide sweep (no LES, no force)
+  with two arrays, the configuration the project's reference speed table
+  quotes; ``bare_kernel_aa``: the same collision as lbmpy's in-place AA pair
+  of steps on one array (the streaming the solver runs by default);
 - ``kernel``: flowsim's collision as a step runs it: the BGK + Smagorinsky
   sweep of the whole box plus, where the force is limited to boxes (the
   rotor disks, see ``LBMSolver.limit_force_to``), the forced sweep of those
@@ -18,10 +20,19 @@ this shared machine hits them alike; the load average is printed with them.
   momentum exchange on the registered bodies (rate = cells / its time);
 - ``disks`` (D3Q19): four BEM actuator disks sampling the inflow and writing
   their force;
-- ``whole_step``: all of it, as ``HoverRig.step`` / ``LBMSolver.step`` runs it.
+- ``whole_step``: all of it, as ``HoverRig.step`` / ``LBMSolver.step`` runs it;
+  ``whole_step_pull``: the same with the two-array pull scheme
+  (``LBMSolver(streaming="pull")``), side by side.
 
 D3Q19 float32 on a 96^3 box (a P600 hovering 0.19 m over a floor, open sides
 and top, at 0.04 m cells); D2Q9 float32 on 512^2 (the lid-driven cavity).
+
+The roofline is measured here too (``roofline_here``): a parallel copy gives
+the memory bandwidth, counting the write-allocate, and a sweep moves
+3 arrays' worth of populations per cell with two arrays (read, write-allocate,
+write) and 2 with AA (read and write back the same lines). The reference's
+table (``roofline_mlups``, ``lbmpy_reference_mlups``) is from an AVX-512
+machine.
 
     python tools/bench_lbm.py [--json] [--n3 96] [--n2 512] [--steps 20] [--repeats 5]
 """
@@ -37,7 +48,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from flowsim.lbm.kernels import empty_field, stream_collide_kernel  # noqa: E402
+from flowsim.lbm.kernels import cpu_vector_isa, empty_field, stream_collide_kernel  # noqa: E402
 from flowsim.lbm.solver import LBMSolver  # noqa: E402
 
 ROOFLINE = {"D2Q9": 370.0, "D3Q19": 175.0}  # MLUPS, aero-and-lbm.md (2 threads, f32)
@@ -64,26 +75,36 @@ def _timed(fns: dict, cells: int, steps: int, repeats: int) -> dict:
     return out
 
 
-def _bare(stencil: str, shape):
-    build = stream_collide_kernel(stencil, "float32", force=False, smagorinsky=False)
+def _bare(stencil: str, shape, streaming: str = "pull"):
     q = 9 if stencil == "D2Q9" else 19
     pshape = tuple(n + 2 for n in shape)
     _, a = empty_field(pshape, q, np.float32)
-    _, b = empty_field(pshape, q, np.float32)
-    kw = [dict(src=a, dst=b, omega=np.float32(1.8)), dict(src=b, dst=a, omega=np.float32(1.8))]
+    om = np.float32(1.8)
+    if streaming == "pull":
+        build = stream_collide_kernel(stencil, "float32", force=False, smagorinsky=False)
+        _, b = empty_field(pshape, q, np.float32)
+        calls = [(build.fn, dict(src=a, dst=b, omega=om)), (build.fn, dict(src=b, dst=a, omega=om))]
+    else:
+        calls = [(stream_collide_kernel(stencil, "float32", force=False, smagorinsky=False,
+                                        streaming=k).fn, dict(f=a, omega=om)) for k in ("aa-local", "aa-push")]
     state = [0]
 
     def one():
-        build.fn(**kw[state[0]])
+        fn, kw = calls[state[0]]
+        fn(**kw)
         state[0] ^= 1
 
     return one
 
 
 def _solver_fns(sim) -> dict:
+    def forced_whole_box():
+        sim._builds[sim._parity].fn(**sim._kw[sim._parity])
+        sim._parity ^= 1  # alternate the AA steps as a run does (no boundaries)
+
     return {
-        "kernel": sim.collide_stream,
-        "kernel_forced_whole_box": lambda: sim.build.fn(**sim._kw[sim._cur]),
+        "kernel": lambda: (sim.collide_stream(), sim._aa and setattr(sim, "_parity", 1 - sim._parity)),
+        "kernel_forced_whole_box": forced_whole_box,
         "boundaries": sim._apply_boundaries,
     }
 
@@ -95,23 +116,56 @@ def bench_d3q19(n: int, steps: int, repeats: int) -> dict:
 
     dx = 0.04
     half = n * dx / 2
-    rig = build_hover(get_scene("ground"), (0.0, 0.0, 0.19 - 0.06), units=LatticeUnits(dx_m=dx),
-                      half_width_m=half, above_m=n * dx - 0.19)
+    rigs = [build_hover(get_scene("ground"), (0.0, 0.0, 0.19 - 0.06), units=LatticeUnits(dx_m=dx),
+                        half_width_m=half, above_m=n * dx - 0.19, streaming=s) for s in ("aa", "pull")]
+    rig, rig_pull = rigs
     shape = rig.box.shape
     sim = rig.sim
-    rig.step(20)  # some flow, so the LES closure does real work
-    fns = {"bare_kernel": _bare("D3Q19", shape), **_solver_fns(sim),
-           "disks": rig.disks.step_forces, "whole_step": lambda: rig.step(1)}
+    for r in rigs:
+        r.step(20)  # some flow, so the LES closure does real work
+    fns = {"bare_kernel": _bare("D3Q19", shape), "bare_kernel_aa": _bare("D3Q19", shape, "aa"),
+           **_solver_fns(sim), "disks": rig.disks.step_forces, "whole_step": lambda: rig.step(1),
+           "whole_step_pull": lambda: rig_pull.step(1)}
     return {"shape": list(shape), **_timed(fns, int(np.prod(shape)), steps, repeats),
             "faces": rig.info["faces"], "force_boxes": len(sim.force_boxes or [])}
 
 
 def bench_d2q9(n: int, steps: int, repeats: int) -> dict:
-    sim = LBMSolver((n, n), 0.02, moving_walls={"y+": (0.1, 0.0)})
-    sim.limit_force_to([])  # the cavity has no body force (as cases2d.cavity runs it)
-    sim.step(20)
-    fns = {"bare_kernel": _bare("D2Q9", (n, n)), **_solver_fns(sim), "whole_step": lambda: sim.step(1)}
+    sims = [LBMSolver((n, n), 0.02, moving_walls={"y+": (0.1, 0.0)}, streaming=s) for s in ("aa", "pull")]
+    for s in sims:
+        s.limit_force_to([])  # the cavity has no body force (as cases2d.cavity runs it)
+        s.step(20)
+    sim, pull = sims
+    fns = {"bare_kernel": _bare("D2Q9", (n, n)), "bare_kernel_aa": _bare("D2Q9", (n, n), "aa"),
+           **_solver_fns(sim), "whole_step": lambda: sim.step(1), "whole_step_pull": lambda: pull.step(1)}
     return {"shape": [n, n], **_timed(fns, n * n, steps, repeats)}
+
+
+def _roofline_here(repeats: int) -> dict:
+    """Copy bandwidth of this machine (numba, all threads; bytes counted with
+    the write-allocate: 3 x 4 per float32) and the D3Q19 / D2Q9 f32 rooflines
+    it gives for the two-array and the AA sweep."""
+    import numba as nb
+
+    @nb.njit(parallel=True, cache=False)
+    def copy(a, b):  # pragma: no cover - jitted
+        for i in nb.prange(a.size):
+            b[i] = a[i]
+
+    n = 32 * 1024 * 1024
+    a = np.ones(n, np.float32)
+    b = np.zeros(n, np.float32)
+    copy(a, b)
+    ts = []
+    for _ in range(max(3, repeats)):
+        t0 = time.perf_counter()
+        copy(a, b)
+        ts.append(time.perf_counter() - t0)
+    gb_s = 12.0 * n / float(np.median(ts)) / 1e9
+    out = {"copy_GB_s_with_write_allocate": gb_s}
+    for name, q in (("D3Q19", 19), ("D2Q9", 9)):
+        out[name] = {"two_arrays": gb_s * 1e9 / (3 * 4 * q) / 1e6, "aa": gb_s * 1e9 / (2 * 4 * q) / 1e6}
+    return out
 
 
 def _load() -> str:
@@ -140,7 +194,9 @@ def main(argv=None) -> int:
         "load_before": _load(),
         "D3Q19_f32": bench_d3q19(args.n3, args.steps, args.repeats),
         "D2Q9_f32": bench_d2q9(args.n2, args.steps * 5, args.repeats),
+        "roofline_here": _roofline_here(args.repeats),
         "load_after": _load(),
+        "vector_isa": cpu_vector_isa() or "scalar",
         "roofline_mlups": ROOFLINE,
         "lbmpy_reference_mlups": LBMPY_REFERENCE,
     }
@@ -148,8 +204,10 @@ def main(argv=None) -> int:
     if args.json:
         print(json.dumps(res))
     else:
-        cols = ("bare_kernel", "kernel", "kernel_forced_whole_box", "boundaries", "disks", "whole_step")
-        names = ("bare lbmpy", "flowsim kernel", "forced box", "boundaries", "disks", "whole step")
+        cols = ("bare_kernel", "bare_kernel_aa", "kernel", "kernel_forced_whole_box", "boundaries", "disks",
+                "whole_step", "whole_step_pull")
+        names = ("bare lbmpy", "bare lbmpy AA", "flowsim kernel", "forced box", "boundaries", "disks",
+                 "whole step", "step, 2 arrays")
         print(f"{'MLUPS best / median':24s}" + "".join(f"{c:>16s}" for c in names))
         for k in ("D3Q19_f32", "D2Q9_f32"):
             r = res[k]
@@ -160,9 +218,14 @@ def main(argv=None) -> int:
             row = "".join(f"{r[c]['best_ms']:>8.2f} /{r[c]['median_ms']:>5.2f} " if c in r else f"{'':>16s}"
                           for c in cols)
             print(f"{'  ms per step':24s}{row}")
-        print(f"roofline {ROOFLINE} MLUPS; best / median of {args.repeats} x {args.steps} steps "
+        rh = res["roofline_here"]
+        print(f"roofline here (copy {rh['copy_GB_s_with_write_allocate']:.1f} GB/s with write-allocate): "
+              + ", ".join(f"{k} {rh[k]['two_arrays']:.0f} (2 arrays) / {rh[k]['aa']:.0f} (AA)"
+                          for k in ("D3Q19", "D2Q9")) + " MLUPS")
+        print(f"reference (AVX-512 machine): roofline {ROOFLINE} MLUPS; best / median of {args.repeats} x {args.steps} steps "
               f"(D2Q9: x {5 * args.steps}); threads {res['threads']}, OMP_WAIT_POLICY "
-              f"{res['omp_wait_policy']}; load {res['load_before']} -> {res['load_after']}; "
+              f"{res['omp_wait_policy']}; {res['vector_isa']} kernels; "
+              f"load {res['load_before']} -> {res['load_after']}; "
               f"{res['wall_s']:.0f} s")
     return 0
 

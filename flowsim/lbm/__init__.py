@@ -1,7 +1,8 @@
 """Lattice-Boltzmann flow for flowsim (issue 4).
 
 - :mod:`.kernels`  generated D2Q9/D3Q19 stream-collide kernels (lbmpy/pystencils):
-  BGK + Smagorinsky LES + Guo forcing, float32, zero-centred, pull scheme
+  BGK + Smagorinsky LES + Guo forcing, float32, zero-centred, in-place AA
+  streaming (or the two-array pull scheme), vectorised for AVX2 or AVX-512
 - :mod:`.solver`   :class:`LBMSolver`: kernel + halfway bounce-back walls (moving
   lids, voxelised solids), pressure outlets, periodic faces, momentum exchange
 - :mod:`.units`    lattice <-> SI for air

@@ -67,43 +67,42 @@ def pressure_outlet(flat, ghost, adj, face, inward, face_axis, face_sign, ncell,
                     flat[i * ncell + g] = w[i] * (3.0 * cu + 4.5 * cu * cu - 1.5 * usq)
 
 
-@nb.njit(cache=True, nogil=True, inline="always")
-def _axpy_row(acc, flat, off, st, lo, hi, a):  # pragma: no cover - jitted
-    """acc[k] += a * flat[off + k * st] for lo <= k <= hi (st == 1 kept apart
-    so that LLVM vectorises the contiguous rows of y and z faces)."""
-    if st == 1:
-        for k in range(lo, hi + 1):
-            acc[k] += a * flat[off + k]
-    else:
-        for k in range(lo, hi + 1):
-            acc[k] += a * flat[off + k * st]
-
-
 @nb.njit(cache=True, nogil=True, parallel=True)
-def outlet_faces(flat, ncell, dims, axis, ghost, adj, sign, rows, write, inward, c, w):  # pragma: no cover
+def outlet_faces(flat, ncell, dims, axis, ghost, adj, sign, rows, order, write, inward, c, w,
+                 rslot, rshift, wslot, wshift):  # pragma: no cover
     """Every open face in one parallel sweep: the update of
     :func:`pressure_outlet`, done plane row by plane row.
 
     ``dims``: padded extents (x, y, z; z = 1 in 2-D). Face f lies on
     ``axis[f]``, its ghost and adjacent layers are ``ghost[f]``/``adj[f]``,
     ``sign[f]`` = +1 on a low face, -1 on a high one; its rows (the slower of
-    the two other axes) are ``rows[f]:rows[f + 1]`` of the row range, and
+    the two other axes) are ``rows[f]:rows[f + 1]`` of the row range, swept
+    in the sequence ``order`` (the faces' rows interleaved, so that both
+    threads get a share of the x faces, whose rows cost the most), and
     ``write[f, p, o2, o1]`` says whether the face writes its ``p``-th inward
     population ``inward[f, p]`` (-1 pads) into ghost cell (o1, o2): fluid
     ghosts only, and on an edge shared with a later open face not the
     populations that face writes too (the later face wins, as in the
     cell-by-cell sweep), so rows never race. Each population is read as one
     stream along a row (contiguous for y and z faces, one stride apart for
-    x faces) instead of 19 interleaved gathers per cell; ghost cells on the
-    face's edges take the velocity of the nearest interior row.
+    x faces, which touch a cache line per cell and population) instead of
+    19 interleaved gathers per cell; ghost cells on the face's edges take
+    the velocity of the nearest interior row.
+
+    Where the populations lie depends on the streaming step (see
+    :mod:`flowsim.lbm.solver`): population j of cell x is read from slot
+    ``rslot[j]`` of cell ``x + rshift[j]`` (flat offsets), and the value
+    for the inward population i of ghost g goes to slot ``wslot[i]`` of
+    cell ``g + wshift[i]``. Identity maps and zero shifts: the pull sweep.
     """
     q, d = c.shape
     s0 = np.int64(1)
     s1 = np.int64(dims[0])
     s2 = np.int64(dims[0] * dims[1])
     nc = np.int64(ncell)
-    nface = axis.shape[0]
-    for r in nb.prange(rows[nface]):
+    zero = np.float32(0.0)
+    for rr in nb.prange(order.shape[0]):
+        r = order[rr]
         f = 0
         while rows[f + 1] <= r:
             f += 1
@@ -123,50 +122,62 @@ def outlet_faces(flat, ncell, dims, axis, ghost, adj, sign, rows, write, inward,
         a2 = min(max(o2, lo2), hi2)
         base_a = np.int64(adj[f]) * sa + a2 * st2
         base_g = np.int64(ghost[f]) * sa + o2 * st2
-        ux = np.zeros(n1, dtype=np.float32)
-        uy = np.zeros(n1, dtype=np.float32)
-        uz = np.zeros(n1, dtype=np.float32)
+        u = np.zeros((3, n1), dtype=np.float32)
         for i in range(q):
-            off = i * nc + base_a
-            if c[i, 0] != 0:
-                _axpy_row(ux, flat, off, st1, lo1, hi1, c[i, 0])
-            if c[i, 1] != 0:
-                _axpy_row(uy, flat, off, st1, lo1, hi1, c[i, 1])
-            if d == 3 and c[i, d - 1] != 0:
-                _axpy_row(uz, flat, off, st1, lo1, hi1, c[i, d - 1])
+            off = rslot[i] * nc + base_a + rshift[i]
+            cx = c[i, 0]
+            cy = c[i, 1]
+            cz = c[i, d - 1] if d == 3 else zero
+            if st1 == 1:  # kept apart so that LLVM vectorises the contiguous rows
+                for k in range(lo1, hi1 + 1):
+                    v = flat[off + k]
+                    u[0, k] += cx * v
+                    u[1, k] += cy * v
+                    u[2, k] += cz * v
+            else:
+                for k in range(lo1, hi1 + 1):
+                    v = flat[off + k * st1]
+                    u[0, k] += cx * v
+                    u[1, k] += cy * v
+                    u[2, k] += cz * v
         if lo1 > 0:  # edge ghosts: velocity of the nearest interior cell
-            ux[0], uy[0], uz[0] = ux[1], uy[1], uz[1]
-            ux[n1 - 1], uy[n1 - 1], uz[n1 - 1] = ux[n1 - 2], uy[n1 - 2], uz[n1 - 2]
-        un = ux if a == 0 else (uy if a == 1 else uz)
+            for j in range(3):
+                u[j, 0] = u[j, 1]
+                u[j, n1 - 1] = u[j, n1 - 2]
+        sg = np.float32(sign[f])
+        usq = np.empty(n1, dtype=np.float32)
         for o1 in range(n1):
-            if un[o1] * sign[f] > 0.0:  # flowing into the box: ambient air at rest
-                ux[o1] = 0.0
-                uy[o1] = 0.0
-                uz[o1] = 0.0
+            if u[a, o1] * sg > zero:  # flowing into the box: ambient air at rest
+                u[0, o1] = zero
+                u[1, o1] = zero
+                u[2, o1] = zero
+            usq[o1] = u[0, o1] * u[0, o1] + u[1, o1] * u[1, o1] + u[2, o1] * u[2, o1]
         for p in range(inward.shape[1]):
             i = inward[f, p]
             if i < 0:
                 break
-            off = i * nc + base_g
+            off = wslot[i] * nc + base_g + wshift[i]
             cx = c[i, 0]
             cy = c[i, 1]
-            cz = c[i, d - 1] if d == 3 else c[i, 0] * 0
+            cz = c[i, d - 1] if d == 3 else zero
             wi = w[i]
+            m = write[f, p, o2]
             for o1 in range(n1):
-                if write[f, p, o2, o1]:
-                    cu = cx * ux[o1] + cy * uy[o1] + cz * uz[o1]
-                    usq = ux[o1] * ux[o1] + uy[o1] * uy[o1] + uz[o1] * uz[o1]
-                    flat[off + o1 * st1] = wi * (3.0 * cu + 4.5 * cu * cu - 1.5 * usq)
+                if m[o1]:
+                    cu = cx * u[0, o1] + cy * u[1, o1] + cz * u[2, o1]
+                    flat[off + o1 * st1] = wi * (np.float32(3.0) * cu + np.float32(4.5) * cu * cu
+                                                 - np.float32(1.5) * usq[o1])
 
 
 @nb.njit(cache=True, nogil=True)
-def disk_inflow(flat, fflat, ncell, cells, weights, starts, cz, out):  # pragma: no cover - jitted
+def disk_inflow(flat, fflat, ncell, cells, weights, starts, cz, slot, shift, out):  # pragma: no cover
     """Weighted mean of -u_z over each disk's cells (lattice units) into out.
 
     ``cells``/``weights`` hold every disk's flat cell indices and normalised
     weights back to back, disk r in ``starts[r]:starts[r + 1]``; u_z is the
     post-collision first moment minus half the force (Guo), as in
-    :meth:`LBMSolver.velocity`."""
+    :meth:`LBMSolver.velocity`; population i of cell x is read from slot
+    ``slot[i]`` of cell ``x + shift[i]`` (:meth:`LBMSolver.state_map`)."""
     q = cz.shape[0]
     for r in range(out.shape[0]):
         acc = 0.0
@@ -175,7 +186,7 @@ def disk_inflow(flat, fflat, ncell, cells, weights, starts, cz, out):  # pragma:
             uz = -0.5 * fflat[2 * ncell + cell]
             for i in range(q):
                 if cz[i] != 0.0:
-                    uz += cz[i] * flat[i * ncell + cell]
+                    uz += cz[i] * flat[slot[i] * ncell + cell + shift[i]]
             acc += weights[k] * uz
         out[r] = -acc
 

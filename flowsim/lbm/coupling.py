@@ -208,11 +208,9 @@ class _Domain:
                 return
             dst_sl.append(slice(lo + 1, hi + 1))
             src_sl.append(slice(lo - off[ax] + 1, hi - off[ax] + 1))
-        b._cur = 0
-        b._view[0][...] = 0.0
-        b._view[1][...] = 0.0
-        b._view[0][tuple(dst_sl)] = a.f[tuple(src_sl)]
-        b._zero_solids()
+        f = np.zeros(b.pshape + (b.st.q,), dtype=b.dtype)
+        f[tuple(dst_sl)] = a.f[tuple(src_sl)]
+        b.set_populations(f)
         b.time_step = a.time_step
         self.disks.inflow_m_s[:] = other.disks.inflow_m_s
         self.disks.thrust_N[:] = other.disks.thrust_N

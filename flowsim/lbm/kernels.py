@@ -1,11 +1,22 @@
 """Generated stream-collide kernels (lbmpy / pystencils), built once and cached.
 
-One kernel per (stencil, dtype): a fused *pull* stream-collide sweep over the
-interior of arrays that carry one ghost layer, BGK (SRT) collision with a
+One kernel per (stencil, dtype, streaming): a fused stream-collide sweep over
+the interior of arrays that carry one ghost layer, BGK (SRT) collision with a
 Smagorinsky subgrid-scale closure and Guo forcing from a force field. Both the
 relaxation rate ``omega`` and the Smagorinsky constant ``c_smag`` are run-time
 parameters (``c_smag = 0`` is plain BGK), and a zero force field is no force,
 so a single compiled kernel serves every case of a stencil.
+
+Streaming: ``"pull"`` reads the neighbours' populations from one array and
+writes the collided ones to a second (two arrays, 3 x 76 bytes of memory
+traffic per D3Q19 f32 cell with the write-allocate); ``"aa-local"`` and
+``"aa-push"`` are the two alternating steps of Bailey et al.'s AA pattern on a
+single array, in place (2 x 76 bytes per cell): the local step reads cell
+x's populations and writes them back collided into the opposite slots of x;
+the push step reads them from the opposite slots of the neighbours and writes
+them collided into the neighbours. lbmpy calls them ``Timestep.EVEN`` and
+``ODD``. On this 2-core machine lbmpy's bare D3Q19 sweep ran at 139 MLUPS
+with two arrays and 244 with the AA pair (tools/bench_lbm.py).
 
 Storage: incompressible equilibrium (He & Luo), *zero-centred* populations
 (``f_i - w_i`` is stored, so that float32 keeps the small deviations that carry
@@ -81,6 +92,7 @@ D3Q19 = _stencil_info(
     ],
 )
 STENCILS = {"D2Q9": D2Q9, "D3Q19": D3Q19}
+STREAMING = ("pull", "aa-local", "aa-push")
 
 
 def stencil_for_dim(d: int) -> StencilInfo:
@@ -100,8 +112,11 @@ class KernelBuild:
     dtype: str
     force: bool
     smagorinsky: bool
+    streaming: str
     vectorised: bool
     build_s: float
+    #: the vector instruction set the kernel was built for ("avx512", "avx2", or "" for scalar)
+    isa: str = ""
 
 
 @functools.lru_cache(maxsize=None)
@@ -111,11 +126,14 @@ def stream_collide_kernel(
     force: bool = True,
     smagorinsky: bool = True,
     openmp: bool = True,
+    streaming: str = "pull",
 ) -> KernelBuild:
     """Build (or fetch from the caches) the fused stream-collide kernel.
 
     Call the returned ``fn(src=..., dst=..., omega=..., [c_smag=...], [F=...])``
-    with arrays laid out as :func:`empty_field` makes them. ``openmp=False``
+    (``streaming="pull"``) or ``fn(f=..., omega=..., ...)`` (the in-place
+    ``"aa-local"`` / ``"aa-push"`` steps) with arrays laid out as
+    :func:`empty_field` makes them. ``openmp=False``
     gives a single-threaded build, for sweeps of a few hundred cells (the
     rotor disks) where waking a thread team costs more than the work.
     """
@@ -138,12 +156,23 @@ def stream_collide_kernel(
         raise ValueError(f"unknown stencil {stencil!r}; choose one of {', '.join(STENCILS)}")
     if dtype not in ("float32", "float64"):
         raise ValueError(f"dtype must be float32 or float64, not {dtype!r}")
+    if streaming not in STREAMING:
+        raise ValueError(f"streaming must be one of {', '.join(STREAMING)}, not {streaming!r}")
     info = STENCILS[stencil]
     t0 = time.perf_counter()
     lb_stencil = LBStencil(Stencil.D2Q9 if stencil == "D2Q9" else Stencil.D3Q19)
     d, q = info.d, info.q
-    src, dst = ps.fields(f"src({q}), dst({q}): {dtype}[{d}D]", layout="fzyx")
     kwargs = {}
+    if streaming == "pull":
+        src, dst = ps.fields(f"src({q}), dst({q}): {dtype}[{d}D]", layout="fzyx")
+        opt = LBMOptimisation(symbolic_field=src, symbolic_temporary_field=dst, cse_global=True)
+    else:
+        from lbmpy.advanced_streaming.utility import Timestep
+
+        src = ps.fields(f"f({q}): {dtype}[{d}D]", layout="fzyx")
+        opt = LBMOptimisation(symbolic_field=src, cse_global=True)
+        kwargs.update(streaming_pattern="aa",
+                      timestep=Timestep.EVEN if streaming == "aa-local" else Timestep.ODD)
     if force:
         force_field = ps.fields(f"F({d}): {dtype}[{d}D]", layout="fzyx")
         kwargs.update(force=force_field.center_vector, force_model=ForceModel.GUO)
@@ -157,31 +186,45 @@ def stream_collide_kernel(
         zero_centered=True,
         **kwargs,
     )
-    opt = LBMOptimisation(symbolic_field=src, symbolic_temporary_field=dst, cse_global=True)
     update = create_lb_update_rule(lbm_config=cfg, lbm_optimisation=opt)
 
-    vectorised = _has_avx512()
-    kc = CreateKernelConfig(
-        target=Target.X86_AVX512 if vectorised else Target.CurrentCPU, default_dtype=dtype
-    )
+    isa = cpu_vector_isa()
+    target = {"avx512": Target.X86_AVX512, "avx2": Target.X86_AVX}.get(isa, Target.CurrentCPU)
+    vectorised = bool(isa)
+    # one ghost layer, also for the AA local step, which reads only its own
+    # cell (left to itself pystencils would sweep the ghost ring too)
+    kc = CreateKernelConfig(target=target, default_dtype=dtype, ghost_layers=1)
     kc.cpu.openmp.enable = bool(openmp)
     if vectorised:
         kc.cpu.vectorize.enable = True
         kc.cpu.vectorize.assume_inner_stride_one = True
     kernel = ps.create_kernel(update, config=kc)
     fn = kernel.compile()
-    return KernelBuild(fn, stencil, dtype, force, smagorinsky, vectorised, time.perf_counter() - t0)
+    return KernelBuild(fn, stencil, dtype, force, smagorinsky, streaming, vectorised,
+                       time.perf_counter() - t0, isa)
 
 
-def _has_avx512() -> bool:
+@functools.lru_cache(maxsize=None)
+def cpu_vector_isa() -> str:
+    """The widest x86 vector instruction set pystencils can target here:
+    ``"avx512"``, ``"avx2"`` (with FMA), or ``""`` (scalar code, left to the
+    C compiler). Read from /proc/cpuinfo, because pystencils' own detection
+    needs py-cpuinfo. Vectorising matters: on a 2-core AMD EPYC with AVX2
+    only, lbmpy's bare D3Q19 sweep ran at 60 MLUPS scalar and 142 with AVX2.
+    """
     try:
         with open("/proc/cpuinfo") as fh:
             for line in fh:
                 if line.startswith("flags"):
-                    return "avx512f" in line.split()
+                    flags = set(line.split())
+                    if "avx512f" in flags:
+                        return "avx512"
+                    if {"avx2", "fma"} <= flags:
+                        return "avx2"
+                    return ""
     except OSError:
         pass
-    return False
+    return ""
 
 
 def empty_field(shape: tuple[int, ...], q: int, dtype) -> tuple[np.ndarray, np.ndarray]:

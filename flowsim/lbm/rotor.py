@@ -126,8 +126,9 @@ class ActuatorDisks:
     def sample_inflow_m_s(self) -> np.ndarray:
         """Weighted mean downward velocity through each disk (m/s)."""
         sim = self.sim
-        _bc.disk_inflow(sim._buf[sim._cur].reshape(-1), sim._fbuf.reshape(-1), sim.ncell_pad,
-                        self._cells_cat, self._w_cat, self._starts, self._cz, self._v_lat)
+        flat, slot, shift = sim.state_map()
+        _bc.disk_inflow(flat, sim._fbuf.reshape(-1), sim.ncell_pad, self._cells_cat, self._w_cat,
+                        self._starts, self._cz, slot, shift, self._v_lat)
         return self.units.velocity_to_si(self._v_lat.copy())
 
     def step_forces(self) -> None:

@@ -3,26 +3,39 @@
 Everything here is in lattice units (dx = dt = 1, reference density 1);
 :mod:`flowsim.lbm.units` maps to SI. One step is
 
-1. boundaries fill the ghost layer and the solid cells that fluid cells will
-   pull from: periodic copies, open faces (pressure outlet), then halfway
-   bounce-back links on every wall (domain faces and voxelised solids, with a
-   wall velocity for moving lids);
+1. boundaries fill the slots that the next sweep reads from outside the
+   fluid (the ghost layer and the solid cells): periodic copies, open faces
+   (pressure outlet), then halfway bounce-back links on every wall (domain
+   faces and voxelised solids, with a wall velocity for moving lids);
 2. momentum exchange on the registered bodies (force the fluid puts on them);
-3. the fused pull stream-collide kernel (BGK + Smagorinsky + Guo forcing,
-   see :mod:`flowsim.lbm.kernels`) from ``src`` to ``dst``; swap. Where the
-   force is declared zero outside a few boxes (:meth:`LBMSolver.limit_force_to`;
-   the rotor disks do this) the whole box is swept by the kernel without the
-   force terms and only those boxes again by the forced one.
+3. the fused stream-collide kernel (BGK + Smagorinsky + Guo forcing, see
+   :mod:`flowsim.lbm.kernels`). Where the force is declared zero outside a
+   few boxes (:meth:`LBMSolver.limit_force_to`; the rotor disks do this) the
+   whole box is swept by the kernel without the force terms and only those
+   boxes again by the forced one.
+
+Streaming (``streaming=``): ``"aa"`` (the default) keeps one array and
+alternates lbmpy's two in-place AA steps, a *push* step (from the state after
+a local step, whose populations sit in the opposite slots of their own cell)
+and a *local* step (from the state after a push, whose populations sit in the
+cells they stream to). The boundaries are the same physics in three index
+maps: before a pull sweep, before a push step (the slots the push reads), and
+before a local step (the slots the push could not fill: those whose source is
+a ghost or a solid). ``"pull"`` is the two-array scheme (read the neighbours
+from ``src``, write ``dst``, swap), kept as the reference that the AA scheme is
+tested against (tests/lbm/test_streaming.py: the same flow to float32
+rounding). AA moves 2 instead of 3 arrays' worth of memory per step.
 
 Cost (96^3 hover box, 2 threads; see tools/bench_lbm.py): the open faces'
 pressure outlets are swept row by row in one parallel numba pass
-(:func:`_bc.outlet_faces`; the x faces still touch one cache line per cell and
+(:func:`_bc.outlet_faces`; the x faces touch one cache line per cell and
 population, which is most of what the boundaries cost), bounce-back and the
 disks are compiled loops over their few links and cells.
 
-Arrays: populations are stored zero-centred (``f_i - w_i``). The state after
-a step is post-collision, pre-streaming. Axis order everywhere is
-``[x, y(, z)]``; vector fields carry their component last (``force[x, y, z, k]``).
+Arrays: populations are stored zero-centred (``f_i - w_i``). :attr:`LBMSolver.f`
+is the state after a step, post-collision, pre-streaming, in either scheme.
+Axis order everywhere is ``[x, y(, z)]``; vector fields carry their component
+last (``force[x, y, z, k]``).
 """
 from __future__ import annotations
 
@@ -36,6 +49,10 @@ from .kernels import StencilInfo, empty_field, stencil_for_dim, stream_collide_k
 
 FACES = ("x-", "x+", "y-", "y+", "z-", "z+")
 KINDS = ("wall", "open", "periodic")
+STREAMING = ("aa", "pull")
+# boundary maps, by what the next sweep is: a pull sweep, an AA push step
+# (from the state after a local step), an AA local step (after a push)
+_PULL, _PRE_PUSH, _PRE_LOCAL = "pull", "pre-push", "pre-local"
 
 
 def tau_from_nu(nu: float) -> float:
@@ -59,6 +76,8 @@ class LBMSolver:
         so that e.g. a duct wall continues through an open face).
     smagorinsky : Smagorinsky constant C_s of the LES closure (0: plain BGK).
     dtype : ``"float32"`` (default) or ``"float64"``.
+    streaming : ``"aa"`` (default; one array, in place) or ``"pull"`` (two
+        arrays); the same flow either way (see the module docstring).
     """
 
     def __init__(
@@ -71,6 +90,7 @@ class LBMSolver:
         solid: np.ndarray | None = None,
         smagorinsky: float = 0.0,
         dtype: str = "float32",
+        streaming: str = "aa",
     ) -> None:
         shape = tuple(int(n) for n in shape)
         self.d = len(shape)
@@ -81,6 +101,10 @@ class LBMSolver:
             raise ValueError(f"lattice viscosity must be positive and finite, got {nu}")
         if smagorinsky < 0:
             raise ValueError(f"Smagorinsky constant must be >= 0, got {smagorinsky}")
+        if streaming not in STREAMING:
+            raise ValueError(f"streaming must be one of {', '.join(STREAMING)}, not {streaming!r}")
+        self.streaming = streaming
+        self._aa = streaming == "aa"
         self.shape = shape
         self.nu = float(nu)
         self.tau = tau_from_nu(nu)
@@ -108,20 +132,28 @@ class LBMSolver:
                 raise ValueError(f"wall velocity on {face} needs {self.d} components, got {u.shape}")
             self.moving_walls[face] = u
 
-        self.build = stream_collide_kernel(self.st.name, self.dtype.name, True, True)
+        # kernel of each parity: pull (buffer 0 -> 1, 1 -> 0); AA (push, local)
+        kinds = ("aa-push", "aa-local") if self._aa else ("pull", "pull")
+        self._builds = [stream_collide_kernel(self.st.name, self.dtype.name, True, True, streaming=k)
+                        for k in kinds]
+        self.build = self._builds[0]
         pshape = tuple(n + 2 for n in shape)
         self.pshape = pshape
         self.ncell_pad = int(np.prod(pshape))
-        self._buf = [None, None]
-        self._view = [None, None]
-        for k in range(2):
+        nbuf = 1 if self._aa else 2
+        self._buf = [None] * nbuf
+        self._view = [None] * nbuf
+        for k in range(nbuf):
             self._buf[k], self._view[k] = empty_field(pshape, self.st.q, self.dtype)
         self._fbuf, self._fview = empty_field(pshape, self.d, self.dtype)
         self.interior = tuple(slice(1, n + 1) for n in shape)
         #: body force density (lattice units) on the fluid cells, ``[x, y(, z), k]``
         self.force = self._fview[self.interior]
-        self._cur = 0
+        #: pull: the buffer holding the state; AA: 0 after a local step (next
+        #: a push), 1 after a push (next a local step). Flips every step.
+        self._parity = 0
         self.time_step = 0
+        self._since_zeroed = 0
 
         solid_pad = np.zeros(pshape, dtype=bool)
         wall_u = np.zeros(pshape + (self.d,))
@@ -162,15 +194,11 @@ class LBMSolver:
         #: last momentum-exchange force on each registered body (lattice units)
         self.body_force: dict[str, np.ndarray] = {}
         self.set_equilibrium()
-        self._kw = []
-        for k in range(2):
-            kw = dict(src=self._view[k], dst=self._view[1 - k], F=self._fview,
-                      omega=self.dtype.type(self.omega), c_smag=self.dtype.type(self.smagorinsky))
-            self._kw.append(kw)
+        self._kw = [self._kernel_args(k, (slice(None),) * self.d) for k in range(2)]
         #: None: the forced kernel sweeps the whole box; else (lo, hi) boxes
         #: of interior cells outside which the force is zero (limit_force_to)
         self.force_boxes: list[tuple[tuple[int, ...], tuple[int, ...]]] | None = None
-        self._sweeps = [[(self.build.fn, self._kw[k])] for k in range(2)]
+        self._sweeps = [((self._builds[k].fn, self._kw[k]), [], []) for k in range(2)]
 
     # ---- set-up helpers -------------------------------------------------
     def _cell_flat(self, coords: np.ndarray) -> np.ndarray:
@@ -198,11 +226,22 @@ class LBMSolver:
         cat = lambda a, dt: np.concatenate(a).astype(dt) if a else np.zeros(0, dt)  # noqa: E731
         self._link_dst = cat(dst, np.int64)
         self._link_src = cat(src, np.int64)
+        # the same links for the AA steps: before a push, the solid slot the
+        # push reads (opposite population) takes the fluid cell's collided one,
+        # which the local step left in slot i; before a local step, the fluid
+        # cell's slot i takes what the push left in the solid's opposite slot
+        n = self.ncell_pad
+        q_in, q_out = cat(qs, np.int64), st.opposite[cat(qs, np.int64)]
+        cell_s, cell_f = self._link_dst - q_in * n, self._link_src - q_out * n
+        self._links = {_PULL: (self._link_dst, self._link_src),
+                       _PRE_PUSH: (q_out * n + cell_s, q_in * n + cell_f),
+                       _PRE_LOCAL: (q_in * n + cell_f, q_out * n + cell_s)}
         self._link_const = cat(const, np.float64).astype(self.dtype)
         self._link_moving = bool(np.any(self._link_const != 0))
         self._link_q = cat(qs, np.int64)
         self._link_solid = np.concatenate(solid_cell) if solid_cell else np.zeros((0, d), np.int64)
-        assert len(np.unique(self._link_dst)) == len(self._link_dst)
+        for dst_k, _ in self._links.values():
+            assert len(np.unique(dst_k)) == len(dst_k)
 
     def _build_faces(self) -> None:
         faces = FACES[: 2 * self.d]
@@ -266,32 +305,113 @@ class LBMSolver:
                 wr = wr.T if self.d == 3 else wr[None, :]  # (o2, o1)
                 write[f, p, : wr.shape[0], : wr.shape[1]] = wr
             rows.append(rows[-1] + int(dims[1 if a == 2 else 2]))
+        # the faces' rows interleaved: each thread's share holds some of each face
+        order = sorted(range(rows[-1]), key=lambda r: (r - rows[int(np.searchsorted(rows, r, "right")) - 1], r))
         self._outlet = (dims, np.array([p[0] for p in planes], np.int64),
                         np.array([p[1] for p in planes], np.int64), np.array([p[2] for p in planes], np.int64),
                         np.array([p[3] for p in planes], np.float64), np.array(rows, np.int64),
-                        write, inward)
+                        np.array(order, np.int64), write, inward)
         self._c_f = self.st.c.astype(self.dtype)  # (q, d)
         self._w1 = self.st.w.astype(self.dtype)  # (q,)
+        # where each map reads population j of a cell x (slot, flat offset
+        # from x) and where it puts the value the pull sweep would read from
+        # ghost g (slot, offset from g): the pull sweep and the push step read
+        # the ghost itself; before a local step the value goes straight to the
+        # cell the push would have streamed it to, g + c_i, which must then
+        # lie inside the box
+        q = self.st.q
+        ident, opp = np.arange(q, dtype=np.int64), self.st.opposite.astype(np.int64)
+        shift = self._flat_shift()
+        none = np.zeros(q, dtype=np.int64)
+        inside = write.copy()
+        for f, (a, g, j, sign, inw) in enumerate(planes):
+            b1, b2 = (1 if a == 0 else 0), (1 if a == 2 else 2)
+            for p, i in enumerate(inw):
+                ok1 = np.arange(n1max) + self.st.c[i, b1]
+                ok1 = (ok1 >= 1) & (ok1 <= dims[b1] - 2) if dims[b1] > 1 else np.ones(n1max, bool)
+                if self.d == 3:
+                    ok2 = np.arange(n2max) + self.st.c[i, b2]
+                    ok2 = (ok2 >= 1) & (ok2 <= dims[b2] - 2)
+                else:
+                    ok2 = np.ones(n2max, bool)
+                inside[f, p] &= ok2[:, None] & ok1[None, :]
+        self._outlet_maps = {_PULL: (write, ident, none, ident, none),
+                             _PRE_PUSH: (write, opp, none, opp, none),
+                             _PRE_LOCAL: (inside, ident, shift, ident, shift)}
+        #: where the collided population i of cell x lies in the buffer, by
+        #: what the last sweep was: (slot, flat offset from x)
+        self._state_maps = {_PULL: (ident, none), _PRE_PUSH: (opp, none), _PRE_LOCAL: (ident, shift)}
+
+    def _flat_shift(self) -> np.ndarray:
+        """Flat index offset of the cell x + c_i from cell x, per population."""
+        strides = np.cumprod((1,) + self.pshape[:-1]).astype(np.int64)
+        return (self.st.c.astype(np.int64) @ strides).astype(np.int64)
 
     # ---- state ----------------------------------------------------------
     @property
+    def _next(self) -> str:
+        """Which boundary map the next step applies (what its sweep reads)."""
+        if not self._aa:
+            return _PULL
+        return _PRE_PUSH if self._parity == 0 else _PRE_LOCAL
+
+    def _flat(self) -> np.ndarray:
+        """The buffer that holds the state, flat (``[i * ncell_pad + cell]``)."""
+        return self._buf[0 if self._aa else self._parity].reshape(-1)
+
+    def state_map(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(flat, slot, offset)``: the collided population i of padded flat
+        cell index x is ``flat[slot[i] * ncell_pad + x + offset[i]]`` (for
+        compiled readers of a few cells, such as the rotor disks)."""
+        slot, off = self._state_maps[self._next]
+        return self._flat(), slot, off
+
+    @property
     def f(self) -> np.ndarray:
-        """Current populations (zero-centred), ``[x, y(, z), i]`` with ghost layer."""
-        return self._view[self._cur]
+        """Current populations (zero-centred, post-collision), ``[x, y(, z), i]``
+        with the ghost layer. With two arrays this is the state itself; with
+        AA streaming it is a copy, gathered from where the populations lie
+        (ghost cells zero): read it, set the state with :meth:`set_populations`."""
+        if not self._aa:
+            return self._view[self._parity]
+        view = self._view[0]
+        out = np.zeros_like(view)
+        slot, _ = self._state_maps[self._next]
+        push = self._next == _PRE_LOCAL
+        for i in range(self.st.q):
+            ci = self.st.c[i] if push else np.zeros(self.d, np.int64)
+            src = tuple(slice(1 + int(o), n + 1 + int(o)) for o, n in zip(ci, self.shape))
+            out[self.interior + (i,)] = view[src + (int(slot[i]),)]
+        return out
+
+    def set_populations(self, f: np.ndarray) -> None:
+        """Set the state to post-collision populations ``f`` (``[x, y(, z), i]``
+        with the ghost layer, as :attr:`f` gives them; ghost values are
+        ignored). Solid cells are zeroed."""
+        f = np.asarray(f)
+        if f.shape != self._view[0].shape:
+            raise ValueError(f"populations must have shape {self._view[0].shape}, got {f.shape}")
+        for v in self._view:
+            v[...] = 0.0
+        self._parity = 0
+        if self._aa:  # as after a local step: population i in slot opposite(i)
+            self._view[0][self.interior] = f[self.interior][..., self.st.opposite]
+        else:
+            self._view[0][self.interior] = f[self.interior]
+        self._zero_solids()
 
     def set_equilibrium(self, rho: np.ndarray | float = 1.0, u: np.ndarray | None = None) -> None:
-        """Initialise every cell (ghosts included) to the equilibrium of
-        density ``rho`` and velocity ``u`` (``[x, y(, z), k]`` on the interior)."""
-        for k in range(2):
-            self._view[k][...] = 0.0
+        """Initialise every cell to the equilibrium of density ``rho`` and
+        velocity ``u`` (``[x, y(, z), k]`` on the interior)."""
         drho = np.broadcast_to(np.asarray(rho, dtype=float) - 1.0, self.shape)
         uu = np.zeros(self.shape + (self.d,)) if u is None else np.asarray(u, dtype=float)
         if uu.shape != self.shape + (self.d,):
             raise ValueError(f"velocity must have shape {self.shape + (self.d,)}, got {uu.shape}")
-        feq = self.equilibrium(drho, uu)
-        for k in range(2):
-            self._view[k][self.interior] = feq
-        self._zero_solids()
+        f = np.zeros(self._view[0].shape, dtype=self.dtype)
+        f[self.interior] = self.equilibrium(drho, uu)
+        self.set_populations(f)
+        if not self._aa:  # both buffers, as the pull sweep's ghost ring reads
+            self._view[1][...] = self._view[0]
         self.time_step = 0
 
     def equilibrium(self, drho: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -301,8 +421,8 @@ class LBMSolver:
         return (self.st.w * (drho[..., None] + 3.0 * cu + 4.5 * cu * cu - 1.5 * usq)).astype(self.dtype)
 
     def _zero_solids(self) -> None:
-        for k in range(2):
-            flat = self._buf[k].reshape(-1)
+        for buf in self._buf:
+            flat = buf.reshape(-1)
             for i in range(self.st.q):
                 flat[i * self.ncell_pad + self._solid_flat] = 0.0
 
@@ -356,13 +476,16 @@ class LBMSolver:
         (Guo forcing nearly doubles the kernel's arithmetic, and with the
         Smagorinsky terms made the sweep 1.5x slower) and only the boxes
         again by a single-threaded forced kernel, which overwrites their
-        cells with the forced update. Force written outside the boxes afterwards is
-        ignored by the collision (it still enters :meth:`velocity`), so the
-        force must be zero there now; that is checked.
+        cells with the forced update (in place, with AA streaming: the slots
+        a box's cells read are saved before the whole-box sweep and put back
+        for the forced one; overlapping boxes are merged). Force written
+        outside the boxes afterwards is ignored by the collision (it still
+        enters :meth:`velocity`), so the force must be zero there now; that
+        is checked.
         """
         if boxes is None:
             self.force_boxes = None
-            self._sweeps = [[(self.build.fn, self._kw[k])] for k in range(2)]
+            self._sweeps = [((self._builds[k].fn, self._kw[k]), [], []) for k in range(2)]
             return
         norm = []
         outside = np.ones(self.shape, dtype=bool)
@@ -377,56 +500,100 @@ class LBMSolver:
             outside[tuple(slice(l, h) for l, h in zip(lo, hi))] = False
         if np.any(self.force[outside] != 0):
             raise ValueError("the body force is not zero outside the given force boxes")
+        if self._aa:
+            norm = _merge_overlapping(norm)
         self.force_boxes = norm
-        plain = stream_collide_kernel(self.st.name, self.dtype.name, False, True)
-        forced = stream_collide_kernel(self.st.name, self.dtype.name, True, True, openmp=False)
         self._sweeps = []
         for k in range(2):
+            kind = self._builds[k].streaming
+            plain = stream_collide_kernel(self.st.name, self.dtype.name, False, True, streaming=kind)
+            forced = stream_collide_kernel(self.st.name, self.dtype.name, True, True, openmp=False,
+                                           streaming=kind)
             kw = {key: v for key, v in self._kw[k].items() if key != "F"}
-            sweeps = [(plain.fn, kw)]
+            saves, boxes_k = [], []
             for lo, hi in norm:
                 sl = tuple(slice(l, h + 2) for l, h in zip(lo, hi))  # with the ghost ring
-                sweeps.append((forced.fn, dict(self._kw[k], src=self._view[k][sl],
-                                                   dst=self._view[1 - k][sl], F=self._fview[sl])))
-            self._sweeps.append(sweeps)
+                boxes_k.append((forced.fn, self._kernel_args(k, sl)))
+                if kind == "aa-local":  # a cell reads and writes its own slots
+                    saves.append(tuple(slice(l + 1, h + 1) for l, h in zip(lo, hi)) + (slice(None),))
+                elif kind == "aa-push":  # slot j of the cells x + c_j
+                    for j in range(self.st.q):
+                        cj = self.st.c[j]
+                        saves.append(tuple(slice(l + 1 + int(o), h + 1 + int(o))
+                                           for l, h, o in zip(lo, hi, cj)) + (j,))
+            self._sweeps.append(((plain.fn, kw), saves, boxes_k))
+
+    def _kernel_args(self, k: int, sl: tuple) -> dict:
+        """Keyword arguments of the kernel of parity k on the sub-box ``sl``
+        (slices of the padded grid, ghost ring included)."""
+        kw = dict(F=self._fview[sl], omega=self.dtype.type(self.omega),
+                  c_smag=self.dtype.type(self.smagorinsky))
+        if self._aa:
+            kw.update(f=self._view[0][sl])
+        else:
+            kw.update(src=self._view[k][sl], dst=self._view[1 - k][sl])
+        return kw
 
     def collide_stream(self) -> None:
-        """The kernel sweep(s) from the current buffer into the other (no
-        boundaries, no swap): what :meth:`step` does after the boundaries."""
-        for fn, kw in self._sweeps[self._cur]:
-            fn(**kw)
+        """The kernel sweep(s) of this step (no boundaries, no flip of the
+        parity): what :meth:`step` does after the boundaries."""
+        (fn, kw), saves, boxes = self._sweeps[self._parity]
+        view = self._view[0]
+        kept = [view[sl].copy() for sl in saves]
+        fn(**kw)
+        for sl, v in zip(saves, kept):
+            view[sl] = v
+        for fn_b, kw_b in boxes:
+            fn_b(**kw_b)
 
     # ---- stepping -------------------------------------------------------
     def _apply_boundaries(self) -> None:
-        view = self._view[self._cur]
-        for a, n in self._periodic:
-            for g, s in ((0, n), (n + 1, 1)):
-                gi = [slice(None)] * self.d
-                si = [slice(None)] * self.d
-                gi[a], si[a] = g, s
-                view[tuple(gi)] = view[tuple(si)]
-        flat = self._buf[self._cur].reshape(-1)
+        which = self._next
+        view = self._view[0 if self._aa else self._parity]
+        if which == _PRE_LOCAL:  # what the push sent across a periodic face comes back in
+            for a, n in self._periodic:
+                for g, s, side in ((n + 1, 1, +1), (0, n, -1)):
+                    for i in np.flatnonzero(self.st.c[:, a] == side):
+                        gi = [slice(None)] * self.d + [i]
+                        si = [slice(None)] * self.d + [i]
+                        gi[a], si[a] = g, s
+                        view[tuple(si)] = view[tuple(gi)]
+        else:
+            for a, n in self._periodic:
+                for g, s in ((0, n), (n + 1, 1)):
+                    gi = [slice(None)] * self.d
+                    si = [slice(None)] * self.d
+                    gi[a], si[a] = g, s
+                    view[tuple(gi)] = view[tuple(si)]
+        flat = self._flat()
         if len(self._outlet[1]):
-            _bc.outlet_faces(flat, self.ncell_pad, *self._outlet, self._c_f, self._w1)
-        _bc.bounce_back(flat, self._link_dst, self._link_src, self._link_const, self._link_moving)
+            write, rslot, rshift, wslot, wshift = self._outlet_maps[which]
+            _bc.outlet_faces(flat, self.ncell_pad, *self._outlet[:7], write, self._outlet[8],
+                             self._c_f, self._w1, rslot, rshift, wslot, wshift)
+        dst, src = self._links[which]
+        _bc.bounce_back(flat, dst, src, self._link_const, self._link_moving)
         for name, sel in self._bodies.items():
             # force on the body = -sum c_i (f_out + f_in), full populations
             q = self._link_q[sel]
-            tot = (flat[self._link_dst[sel]].astype(np.float64)
-                   + flat[self._link_src[sel]] + 2.0 * self.st.w[q])
+            tot = flat[dst[sel]].astype(np.float64) + flat[src[sel]] + 2.0 * self.st.w[q]
             self.body_force[name] = -(tot[:, None] * self.st.c[q]).sum(axis=0)
 
     def step(self, n: int = 1) -> None:
         for _ in range(int(n)):
             self._apply_boundaries()
             self.collide_stream()
-            self._cur = 1 - self._cur
+            self._parity = 1 - self._parity
             self.time_step += 1
-            if self.time_step % 200 == 0 and len(self._solid_flat):
+            self._since_zeroed += 1
+            # solid cells carry no flow; keep their slots from growing. With
+            # AA streaming only after a local step: after a push they hold
+            # what the walls bounce back
+            if self._since_zeroed >= 200 and len(self._solid_flat) and self._next != _PRE_LOCAL:
                 self._zero_solid_current()
+                self._since_zeroed = 0
 
     def _zero_solid_current(self) -> None:
-        flat = self._buf[self._cur].reshape(-1)
+        flat = self._flat()
         for i in range(self.st.q):
             flat[i * self.ncell_pad + self._solid_flat] = 0.0
 
@@ -434,3 +601,22 @@ class LBMSolver:
         """True while every fluid population is finite."""
         f = self.f[self.interior]
         return bool(np.isfinite(f[self.fluid]).all())
+
+
+def _merge_overlapping(boxes: list) -> list:
+    """Boxes ``(lo, hi)`` with every overlapping pair replaced by its hull."""
+    boxes = list(boxes)
+    merged = True
+    while merged:
+        merged = False
+        for a in range(len(boxes)):
+            for b in range(a + 1, len(boxes)):
+                (lo1, hi1), (lo2, hi2) = boxes[a], boxes[b]
+                if all(l1 < h2 and l2 < h1 for l1, h1, l2, h2 in zip(lo1, hi1, lo2, hi2)):
+                    boxes[a] = (tuple(map(min, lo1, lo2)), tuple(map(max, hi1, hi2)))
+                    del boxes[b]
+                    merged = True
+                    break
+            if merged:
+                break
+    return boxes

@@ -103,19 +103,25 @@ def _hover_small(**kw):
                        above_m=0.48, **kw)
 
 
-def test_force_limited_to_the_disks_gives_the_forced_whole_box_update():
+@pytest.mark.parametrize("streaming,steps", [("pull", 60), ("aa", 60), ("aa", 61)])
+def test_force_limited_to_the_disks_gives_the_forced_whole_box_update(streaming, steps):
     # the rotor disks limit the forced sweep to their boxes; the result must
-    # be the update the forced kernel gives on the whole box
-    rig = _hover_small()
+    # be the update the forced kernel gives on the whole box (with AA, in
+    # place, in both the push and the local step)
+    rig = _hover_small(streaming=streaming)
     sim = rig.sim
     assert sim.force_boxes and len(sim.force_boxes) == 4
-    rig.step(60)
+    rig.step(steps)
     rig.disks.step_forces()
     sim._apply_boundaries()
+    k = sim._parity
+    out = sim._view[0 if sim.streaming == "aa" else 1 - k]
+    before = sim._view[0].copy()
     sim.collide_stream()
-    split = sim._view[1 - sim._cur][sim.interior].copy()
-    sim.build.fn(**sim._kw[sim._cur])
-    whole = sim._view[1 - sim._cur][sim.interior]
+    split = out[sim.interior].copy()
+    sim._view[0][...] = before
+    sim._builds[k].fn(**sim._kw[k])
+    whole = out[sim.interior]
     assert np.abs(whole).max() > 1e-4
     assert np.abs(split - whole).max() < 1e-5 * np.abs(whole).max()
     with pytest.raises(ValueError, match="not zero outside"):
@@ -126,11 +132,14 @@ def test_row_outlet_matches_the_cell_by_cell_outlet():
     from flowsim.lbm import _bc
     from flowsim.lbm.cases3d import FREE_AIR
 
-    sims = [_hover_small().sim,
-            LBMSolver((20, 16), 0.02, boundaries={"x-": "open", "x+": "open", "y-": "open", "y+": "open"}),
+    # the pull scheme's map (the AA ones: tests/lbm/test_streaming.py)
+    sims = [_hover_small(streaming="pull").sim,
+            LBMSolver((20, 16), 0.02, boundaries={"x-": "open", "x+": "open", "y-": "open", "y+": "open"},
+                      streaming="pull"),
             LBMSolver((14, 12, 10), 0.02, boundaries={"x-": "open", "x+": "open", "y-": "periodic",
-                                                      "y+": "periodic", "z+": "open"})]
-    rig = build_hover(FREE_AIR, (0, 0, 10.0), units=AIR_DX8, half_width_m=0.48, above_m=0.4, below_m=0.4)
+                                                      "y+": "periodic", "z+": "open"}, streaming="pull")]
+    rig = build_hover(FREE_AIR, (0, 0, 10.0), units=AIR_DX8, half_width_m=0.48, above_m=0.4, below_m=0.4,
+                      streaming="pull")
     rig.step(150)
     sims.append(rig.sim)
     for sim in sims[:3]:
@@ -138,27 +147,29 @@ def test_row_outlet_matches_the_cell_by_cell_outlet():
         sim.force[(slice(4, 8),) * sim.d + (sim.d - 1,)] = -1e-4
         sim.step(150)
     for sim in sims:
-        flat = sim._buf[sim._cur].reshape(-1)
+        flat = sim._flat()
         f0 = flat.copy()
         _bc.pressure_outlet(flat, sim._open_ghost, sim._open_adj, sim._open_face, sim._open_inward,
                             sim._open_axis, sim._open_sign, sim.ncell_pad, sim._c_f, sim._w1)
         ref = flat.copy()
         flat[:] = f0
-        _bc.outlet_faces(flat, sim.ncell_pad, *sim._outlet, sim._c_f, sim._w1)
+        write, rslot, rshift, wslot, wshift = sim._outlet_maps["pull"]
+        _bc.outlet_faces(flat, sim.ncell_pad, *sim._outlet[:7], write, sim._outlet[8], sim._c_f, sim._w1,
+                         rslot, rshift, wslot, wshift)
         assert np.array_equal(ref != f0, flat != f0)  # the same slots written
         assert np.abs(flat - ref).max() <= 1e-6 * np.abs(ref).max()
 
 
-def test_compiled_disk_sampling_matches_numpy():
+@pytest.mark.parametrize("steps", [100, 101])  # AA: after a local step, after a push
+def test_compiled_disk_sampling_matches_numpy(steps):
     rig = _hover_small()
-    rig.step(100)
+    rig.step(steps)
     sim, dk = rig.sim, rig.disks
-    flat = sim._buf[sim._cur].reshape(-1)
-    fz = sim._fbuf.reshape(-1)
-    q_off = np.arange(sim.st.q)[:, None] * sim.ncell_pad
+    f = sim.f
     ref = []
-    for idx, w in zip(dk._flat, dk.weights):
-        uz = sim.st.c[:, 2] @ flat[q_off + idx[None, :]] - 0.5 * fz[2 * sim.ncell_pad + idx]
+    for cells, w in zip(dk.cells, dk.weights):
+        cf = tuple((cells + 1).T)
+        uz = f[cf] @ sim.st.c[:, 2] - 0.5 * sim._fview[cf][:, 2]
         ref.append(-float(w @ uz))
     got = dk.units.velocity_to_lattice(dk.sample_inflow_m_s())
     assert np.allclose(got, ref, rtol=1e-6, atol=0)

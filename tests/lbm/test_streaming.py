@@ -1,0 +1,126 @@
+"""The in-place AA streaming gives the flow of the two-array pull scheme.
+
+Both run lbmpy's same collision; only where the populations are kept
+differs, and with it every boundary's index map. Each case is stepped an
+odd and then an even number of steps (the AA state lies differently after
+each) and compared population by population with the pull scheme, to
+float32 rounding: walls, a moving lid, open faces, periodic faces (also
+beside open ones), solids with momentum exchange, a force limited to boxes,
+and the rotor disks' sampling.
+"""
+import numpy as np
+import pytest
+
+from flowsim.lbm.hover import build_hover
+from flowsim.lbm.solver import LBMSolver
+from flowsim.lbm.units import LatticeUnits
+from flowsim.scenes import get_scene
+
+AIR_DX8 = LatticeUnits(dx_m=0.08)
+
+
+def _pair(make):
+    return make("pull"), make("aa")
+
+
+def _close(a: np.ndarray, b: np.ndarray, scale: float) -> float:
+    return float(np.abs(a - b).max() / scale)
+
+
+def _assert_same_flow(pull: LBMSolver, aa: LBMSolver, rtol: float = 2e-5) -> None:
+    fp, fa = pull.f[pull.interior], aa.f[aa.interior]
+    fluid = pull.fluid
+    scale = float(np.abs(fp[fluid]).max())
+    assert scale > 1e-5  # there is a flow to compare
+    assert _close(fp[fluid], fa[fluid], scale) < rtol
+    up, ua = pull.velocity(), aa.velocity()
+    assert _close(up, ua, float(np.abs(up).max())) < rtol
+    assert pull.mass() == pytest.approx(aa.mass(), abs=1e-4 * scale * fluid.sum())
+    for name in pull.body_force:  # a symmetric component is rounding noise around 0
+        bp, ba = pull.body_force[name], aa.body_force[name]
+        assert np.abs(bp - ba).max() <= rtol * 10 * np.abs(bp).max() + 1e-12
+
+
+def test_aa_matches_pull_in_a_lid_driven_cavity():
+    pull, aa = _pair(lambda s: LBMSolver((24, 20), 0.02, moving_walls={"y+": (0.1, 0.0)}, streaming=s))
+    for n in (37, 38):
+        pull.step(n)
+        aa.step(n)
+        _assert_same_flow(pull, aa)
+
+
+def test_aa_matches_pull_with_open_and_periodic_faces_solids_and_force():
+    solid = np.zeros((14, 12, 10), bool)
+    solid[5:8, 4:7, 3:6] = True  # an obstacle, with momentum exchange on it
+
+    def make(streaming):
+        sim = LBMSolver(solid.shape, 0.01, boundaries={"x-": "open", "x+": "open", "y-": "periodic",
+                                                       "y+": "periodic", "z+": "open"},
+                        solid=solid, smagorinsky=0.17, streaming=streaming)
+        sim.add_body("obstacle", solid)
+        sim.force[2:5, 2:10, 2:8, 0] = 2e-4
+        sim.force[9:12, 0:3, 2:8, 2] = 1e-4  # across the periodic y faces
+        return sim
+
+    pull, aa = _pair(make)
+    for n in (51, 50):
+        pull.step(n)
+        aa.step(n)
+        _assert_same_flow(pull, aa)
+    assert np.abs(aa.body_force["obstacle"]).max() > 0
+
+
+def test_aa_matches_pull_in_a_doubly_periodic_box():
+    def make(streaming):
+        sim = LBMSolver((10, 12), 0.05, boundaries={f: "periodic" for f in ("x-", "x+", "y-", "y+")},
+                        streaming=streaming)
+        sim.force[2:5, 3:7, 0] = 1e-4
+        sim.force[6:9, 8:11, 1] = -1e-4
+        return sim
+
+    pull, aa = _pair(make)
+    for n in (25, 26):
+        pull.step(n)
+        aa.step(n)
+        _assert_same_flow(pull, aa)
+
+
+def test_aa_matches_pull_for_a_hovering_p600_over_the_ground():
+    # walls, four open faces, the airframe body and the rotor disks, whose
+    # force is limited to their boxes (the forced sweep in place, for AA)
+    def make(streaming):
+        return build_hover(get_scene("ground"), (0, 0, 0.13), units=AIR_DX8, half_width_m=0.64,
+                           above_m=0.48, streaming=streaming)
+
+    pull, aa = _pair(make)
+    assert aa.sim.force_boxes and len(aa.sim.force_boxes) == 4
+    for n in (41, 40):
+        pull.step(n)
+        aa.step(n)
+        _assert_same_flow(pull.sim, aa.sim)
+        assert np.allclose(pull.disks.inflow_m_s, aa.disks.inflow_m_s, rtol=1e-4)
+        assert np.allclose(pull.disks.thrust_N, aa.disks.thrust_N, rtol=1e-5)
+        bp, ba = pull.body_force_N(), aa.body_force_N()
+        assert np.abs(bp - ba).max() <= 1e-5 * np.abs(bp).max()
+
+
+def test_set_populations_round_trips_in_either_phase():
+    sim = LBMSolver((8, 7, 6), 0.02, boundaries={"z+": "open"}, smagorinsky=0.1)
+    sim.force[2:5, 2:5, 1:4, 2] = 1e-4
+    for n in (3, 4):
+        sim.step(n)
+        f = sim.f.copy()
+        other = LBMSolver((8, 7, 6), 0.02, boundaries={"z+": "open"}, smagorinsky=0.1)
+        other.force[...] = sim.force
+        other.set_populations(f)
+        assert np.array_equal(other.f[other.interior], f[sim.interior])
+        sim.step(5)
+        other.step(5)
+        assert np.allclose(other.f, sim.f, atol=1e-7)
+    with pytest.raises(ValueError, match="shape"):
+        sim.set_populations(np.zeros((3, 3, 3, 19)))
+
+
+def test_unknown_streaming_is_refused():
+    with pytest.raises(ValueError, match="streaming must be one of aa, pull"):
+        LBMSolver((6, 6), 0.02, streaming="push")

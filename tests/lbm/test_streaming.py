@@ -19,8 +19,16 @@ from flowsim.scenes import get_scene
 AIR_DX8 = LatticeUnits(dx_m=0.08)
 
 
-def _pair(make):
-    return make("pull"), make("aa")
+def _run_pair(make, steps, sim_of=lambda x: x, check=lambda pull, aa: None):
+    """Build the case with either streaming, step both by each of ``steps``
+    and compare after each (then ``check`` what else the case has)."""
+    pull, aa = make("pull"), make("aa")
+    for n in steps:
+        pull.step(n)
+        aa.step(n)
+        _assert_same_flow(sim_of(pull), sim_of(aa))
+        check(pull, aa)
+    return pull, aa
 
 
 def _close(a: np.ndarray, b: np.ndarray, scale: float) -> float:
@@ -42,11 +50,7 @@ def _assert_same_flow(pull: LBMSolver, aa: LBMSolver, rtol: float = 2e-5) -> Non
 
 
 def test_aa_matches_pull_in_a_lid_driven_cavity():
-    pull, aa = _pair(lambda s: LBMSolver((24, 20), 0.02, moving_walls={"y+": (0.1, 0.0)}, streaming=s))
-    for n in (37, 38):
-        pull.step(n)
-        aa.step(n)
-        _assert_same_flow(pull, aa)
+    _run_pair(lambda s: LBMSolver((24, 20), 0.02, moving_walls={"y+": (0.1, 0.0)}, streaming=s), (37, 38))
 
 
 def test_aa_matches_pull_with_open_and_periodic_faces_solids_and_force():
@@ -62,11 +66,7 @@ def test_aa_matches_pull_with_open_and_periodic_faces_solids_and_force():
         sim.force[9:12, 0:3, 2:8, 2] = 1e-4  # across the periodic y faces
         return sim
 
-    pull, aa = _pair(make)
-    for n in (51, 50):
-        pull.step(n)
-        aa.step(n)
-        _assert_same_flow(pull, aa)
+    _, aa = _run_pair(make, (51, 50))
     assert np.abs(aa.body_force["obstacle"]).max() > 0
 
 
@@ -78,11 +78,7 @@ def test_aa_matches_pull_in_a_doubly_periodic_box():
         sim.force[6:9, 8:11, 1] = -1e-4
         return sim
 
-    pull, aa = _pair(make)
-    for n in (25, 26):
-        pull.step(n)
-        aa.step(n)
-        _assert_same_flow(pull, aa)
+    _run_pair(make, (25, 26))
 
 
 def test_aa_matches_pull_for_a_hovering_p600_over_the_ground():
@@ -92,16 +88,14 @@ def test_aa_matches_pull_for_a_hovering_p600_over_the_ground():
         return build_hover(get_scene("ground"), (0, 0, 0.13), units=AIR_DX8, half_width_m=0.64,
                            above_m=0.48, streaming=streaming)
 
-    pull, aa = _pair(make)
-    assert aa.sim.force_boxes and len(aa.sim.force_boxes) == 4
-    for n in (41, 40):
-        pull.step(n)
-        aa.step(n)
-        _assert_same_flow(pull.sim, aa.sim)
+    def check(pull, aa):
+        assert aa.sim.force_boxes and len(aa.sim.force_boxes) == 4
         assert np.allclose(pull.disks.inflow_m_s, aa.disks.inflow_m_s, rtol=1e-4)
         assert np.allclose(pull.disks.thrust_N, aa.disks.thrust_N, rtol=1e-5)
         bp, ba = pull.body_force_N(), aa.body_force_N()
         assert np.abs(bp - ba).max() <= 1e-5 * np.abs(bp).max()
+
+    _run_pair(make, (41, 40), sim_of=lambda rig: rig.sim, check=check)
 
 
 def test_set_populations_round_trips_in_either_phase():

@@ -68,13 +68,15 @@ def pressure_outlet(flat, ghost, adj, face, inward, face_axis, face_sign, ncell,
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
-def outlet_faces(flat, ncell, dims, axis, ghost, adj, sign, rows, order, write, inward, c, w,
-                 rslot, rshift, wslot, wshift):  # pragma: no cover
+def outlet_faces(flat, ncell, dims, strides, axis, b1s, b2s, ghost, adj, sign, rows, order, write, inward,
+                 c, w, rslot, rshift, wslot, wshift):  # pragma: no cover
     """Every open face in one parallel sweep: the update of
     :func:`pressure_outlet`, done plane row by plane row.
 
-    ``dims``: padded extents (x, y, z; z = 1 in 2-D). Face f lies on
-    ``axis[f]``, its ghost and adjacent layers are ``ghost[f]``/``adj[f]``,
+    ``dims``, ``strides``: padded extents and flat strides (x, y, z; z = 1
+    and 0 in 2-D). Face f lies on ``axis[f]``, is swept in rows along
+    ``b1s[f]`` (the faster in memory of the other two axes), row after row
+    along ``b2s[f]``; its ghost and adjacent layers are ``ghost[f]``/``adj[f]``,
     ``sign[f]`` = +1 on a low face, -1 on a high one; its rows (the slower of
     the two other axes) are ``rows[f]:rows[f + 1]`` of the row range, swept
     in the sequence ``order`` (the faces' rows interleaved, so that both
@@ -96,9 +98,6 @@ def outlet_faces(flat, ncell, dims, axis, ghost, adj, sign, rows, order, write, 
     cell ``g + wshift[i]``. Identity maps and zero shifts: the pull sweep.
     """
     q, d = c.shape
-    s0 = np.int64(1)
-    s1 = np.int64(dims[0])
-    s2 = np.int64(dims[0] * dims[1])
     nc = np.int64(ncell)
     zero = np.float32(0.0)
     for rr in nb.prange(order.shape[0]):
@@ -108,13 +107,11 @@ def outlet_faces(flat, ncell, dims, axis, ghost, adj, sign, rows, order, write, 
             f += 1
         o2 = np.int64(r - rows[f])
         a = axis[f]
-        sa = s0 if a == 0 else (s1 if a == 1 else s2)
-        b1 = 1 if a == 0 else 0
-        b2 = 1 if a == 2 else 2
-        st1 = s0 if b1 == 0 else s1
-        st2 = s1 if b2 == 1 else s2
-        n1 = np.int64(dims[b1])
-        n2 = np.int64(dims[b2])
+        sa = strides[a]
+        st1 = strides[b1s[f]]
+        st2 = strides[b2s[f]]
+        n1 = np.int64(dims[b1s[f]])
+        n2 = np.int64(dims[b2s[f]])
         lo1 = np.int64(1) if n1 > 1 else np.int64(0)
         hi1 = n1 - 2 if n1 > 1 else np.int64(0)
         lo2 = np.int64(1) if n2 > 1 else np.int64(0)

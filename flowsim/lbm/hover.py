@@ -66,6 +66,7 @@ def build_hover(
     smagorinsky: float = SMAGORINSKY_C,
     blade: BladeElementRotor = BladeElementRotor(),
     streaming: str = "aa",
+    fast_axis: int | None = None,
 ) -> HoverRig:
     """Lattice box around a level P600 with its centre of mass at ``com_enu_m``.
 
@@ -98,7 +99,7 @@ def build_hover(
         body_mask = box_solid(box, lo, hi)
         solid_pad[1:-1, 1:-1, 1:-1] |= body_mask
     sim = LBMSolver(box.shape, units.nu_lattice, boundaries=kinds, solid=solid_pad,
-                    smagorinsky=smagorinsky, streaming=streaming)
+                    smagorinsky=smagorinsky, streaming=streaming, fast_axis=fast_axis)
     if body:
         sim.add_body("airframe", body_mask)
     omega = blade.omega_hover_rad_s if omega_rad_s is None else omega_rad_s

@@ -22,8 +22,11 @@ pair against 207 (tools/bench_lbm.py, side by side).
 
 Storage: incompressible equilibrium (He & Luo), *zero-centred* populations
 (``f_i - w_i`` is stored, so that float32 keeps the small deviations that carry
-the flow), structure-of-arrays layout ``fzyx`` (the spatial x index is the
-fastest in memory, then y, then z, then the population index).
+the flow), structure-of-arrays layout: the population index is the slowest
+in memory; of the spatial axes any one may be the fastest (``fast_axis``;
+``fzyx``, x fastest, by default). The solver puts the axis with the fewest
+open faces there: a face across the fastest axis touches one cache line per
+cell and population, a face along it reads whole contiguous rows.
 
 Cost of generation: lbmpy's symbolic derivation (~3-7 s per kernel on this
 machine) is cached on disk by lbmpy (joblib, ``~/.cache/pystencils/joblib``)
@@ -129,13 +132,14 @@ def stream_collide_kernel(
     smagorinsky: bool = True,
     openmp: bool = True,
     streaming: str = "pull",
+    fast_axis: int = 0,
 ) -> KernelBuild:
     """Build (or fetch from the caches) the fused stream-collide kernel.
 
     Call the returned ``fn(src=..., dst=..., omega=..., [c_smag=...], [F=...])``
     (``streaming="pull"``) or ``fn(f=..., omega=..., ...)`` (the in-place
     ``"aa-local"`` / ``"aa-push"`` steps) with arrays laid out as
-    :func:`empty_field` makes them. ``openmp=False``
+    :func:`empty_field` makes them (with the same ``fast_axis``). ``openmp=False``
     gives a single-threaded build, for sweeps of a few hundred cells (the
     rotor disks) where waking a thread team costs more than the work.
     """
@@ -161,22 +165,23 @@ def stream_collide_kernel(
     if streaming not in STREAMING:
         raise ValueError(f"streaming must be one of {', '.join(STREAMING)}, not {streaming!r}")
     info = STENCILS[stencil]
+    layout = spatial_order(info.d, fast_axis)  # spatial axes, slowest first; the populations slowest of all
     t0 = time.perf_counter()
     lb_stencil = LBStencil(Stencil.D2Q9 if stencil == "D2Q9" else Stencil.D3Q19)
     d, q = info.d, info.q
     kwargs = {}
     if streaming == "pull":
-        src, dst = ps.fields(f"src({q}), dst({q}): {dtype}[{d}D]", layout="fzyx")
+        src, dst = ps.fields(f"src({q}), dst({q}): {dtype}[{d}D]", layout=layout)
         opt = LBMOptimisation(symbolic_field=src, symbolic_temporary_field=dst, cse_global=True)
     else:
         from lbmpy.advanced_streaming.utility import Timestep
 
-        src = ps.fields(f"f({q}): {dtype}[{d}D]", layout="fzyx")
+        src = ps.fields(f"f({q}): {dtype}[{d}D]", layout=layout)
         opt = LBMOptimisation(symbolic_field=src, cse_global=True)
         kwargs.update(streaming_pattern="aa",
                       timestep=Timestep.EVEN if streaming == "aa-local" else Timestep.ODD)
     if force:
-        force_field = ps.fields(f"F({d}): {dtype}[{d}D]", layout="fzyx")
+        force_field = ps.fields(f"F({d}): {dtype}[{d}D]", layout=layout)
         kwargs.update(force=force_field.center_vector, force_model=ForceModel.GUO)
     if smagorinsky:
         kwargs.update(subgrid_scale_model=(SubgridScaleModel.SMAGORINSKY, sp.Symbol("c_smag")))
@@ -229,14 +234,25 @@ def cpu_vector_isa() -> str:
     return ""
 
 
-def empty_field(shape: tuple[int, ...], q: int, dtype) -> tuple[np.ndarray, np.ndarray]:
-    """A zeroed ``fzyx`` field: ``(buffer, view)``.
+def spatial_order(d: int, fast_axis: int = 0) -> tuple[int, ...]:
+    """The spatial axes from the slowest in memory to the fastest: the others
+    in descending order, then ``fast_axis`` (``(2, 1, 0)``: ``fzyx``)."""
+    if not 0 <= fast_axis < d:
+        raise ValueError(f"fast_axis must be one of 0..{d - 1}, not {fast_axis}")
+    return tuple(a for a in range(d - 1, -1, -1) if a != fast_axis) + (fast_axis,)
 
-    ``buffer`` is C-contiguous with shape ``(q, *shape[::-1])`` (flat indices
-    for boundary links are taken in it); ``view`` has shape ``(*shape, q)``,
-    is indexed ``view[x, y, (z,) i]`` and is what the kernel is given.
+
+def empty_field(shape: tuple[int, ...], q: int, dtype, fast_axis: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """A zeroed field, ``(buffer, view)``, populations slowest in memory and
+    ``fast_axis`` fastest (the default, x: ``fzyx``).
+
+    ``buffer`` is C-contiguous with shape ``(q, *(shape[a] for a in order))``,
+    ``order`` = :func:`spatial_order` (flat indices for boundary links are
+    taken in it); ``view`` has shape ``(*shape, q)``, is indexed
+    ``view[x, y, (z,) i]`` and is what the kernel is given.
     """
-    buf = np.zeros((q,) + tuple(shape[::-1]), dtype=dtype)
     d = len(shape)
-    view = buf.transpose(tuple(range(d, 0, -1)) + (0,))
+    order = spatial_order(d, fast_axis)
+    buf = np.zeros((q,) + tuple(shape[a] for a in order), dtype=dtype)
+    view = buf.transpose(tuple(1 + order.index(a) for a in range(d)) + (0,))
     return buf, view

@@ -47,7 +47,7 @@ from typing import Mapping
 import numpy as np
 
 from . import _bc
-from .kernels import StencilInfo, empty_field, stencil_for_dim, stream_collide_kernel
+from .kernels import StencilInfo, empty_field, spatial_order, stencil_for_dim, stream_collide_kernel
 
 FACES = ("x-", "x+", "y-", "y+", "z-", "z+")
 KINDS = ("wall", "open", "periodic")
@@ -80,6 +80,10 @@ class LBMSolver:
     dtype : ``"float32"`` (default) or ``"float64"``.
     streaming : ``"aa"`` (default; one array, in place) or ``"pull"`` (two
         arrays); the same flow either way (see the module docstring).
+    fast_axis : the spatial axis fastest in memory. ``None`` (default): the
+        axis with the fewest open or periodic faces (x on a tie), because a
+        face across the fastest axis touches a cache line per cell and
+        population; over a floor that is z. The flow is the same either way.
     """
 
     def __init__(
@@ -93,6 +97,7 @@ class LBMSolver:
         smagorinsky: float = 0.0,
         dtype: str = "float32",
         streaming: str = "aa",
+        fast_axis: int | None = None,
     ) -> None:
         shape = tuple(int(n) for n in shape)
         self.d = len(shape)
@@ -134,20 +139,31 @@ class LBMSolver:
                 raise ValueError(f"wall velocity on {face} needs {self.d} components, got {u.shape}")
             self.moving_walls[face] = u
 
+        if fast_axis is None:
+            crossing = [sum(self.boundaries[faces[2 * a + s]] != "wall" for s in (0, 1)) for a in range(self.d)]
+            fast_axis = int(np.argmin(crossing))
+        self.fast_axis = int(fast_axis)
+        self._order = spatial_order(self.d, self.fast_axis)  # slowest .. fastest in memory
         # kernel of each parity: pull (buffer 0 -> 1, 1 -> 0); AA (push, local)
         kinds = ("aa-push", "aa-local") if self._aa else ("pull", "pull")
-        self._builds = [stream_collide_kernel(self.st.name, self.dtype.name, True, True, streaming=k)
-                        for k in kinds]
+        self._builds = [stream_collide_kernel(self.st.name, self.dtype.name, True, True, streaming=k,
+                                              fast_axis=self.fast_axis) for k in kinds]
         self.build = self._builds[0]
         pshape = tuple(n + 2 for n in shape)
         self.pshape = pshape
         self.ncell_pad = int(np.prod(pshape))
+        #: flat index stride of each spatial axis (padded grid)
+        self._strides = np.zeros(self.d, dtype=np.int64)
+        step = 1
+        for a in reversed(self._order):
+            self._strides[a] = step
+            step *= pshape[a]
         nbuf = 1 if self._aa else 2
         self._buf = [None] * nbuf
         self._view = [None] * nbuf
         for k in range(nbuf):
-            self._buf[k], self._view[k] = empty_field(pshape, self.st.q, self.dtype)
-        self._fbuf, self._fview = empty_field(pshape, self.d, self.dtype)
+            self._buf[k], self._view[k] = empty_field(pshape, self.st.q, self.dtype, self.fast_axis)
+        self._fbuf, self._fview = empty_field(pshape, self.d, self.dtype, self.fast_axis)
         self.interior = tuple(slice(1, n + 1) for n in shape)
         #: body force density (lattice units) on the fluid cells, ``[x, y(, z), k]``
         self.force = self._fview[self.interior]
@@ -207,7 +223,7 @@ class LBMSolver:
         """Flat cell index (without the population offset) of padded coords (n, d)."""
         if len(coords) == 0:
             return np.zeros(0, dtype=np.int64)
-        return np.ravel_multi_index(tuple(coords[:, ::-1].T), self.pshape[::-1]).astype(np.int64)
+        return (np.asarray(coords, dtype=np.int64) @ self._strides).astype(np.int64)
 
     def _build_links(self, wall_u: np.ndarray) -> None:
         st, d = self.st, self.d
@@ -279,39 +295,48 @@ class LBMSolver:
         self._open_inward = np.array(inward, dtype=np.bool_).reshape(-1, self.st.q)
         self._open_axis = np.array(face_axis, dtype=np.int64)
         self._open_sign = np.array(face_sign, dtype=np.float64)
-        # the same faces for the row-by-row sweep (_bc.outlet_faces)
+        # the same faces for the row-by-row sweep (_bc.outlet_faces): a face
+        # on axis a is swept in rows along b1, the faster in memory of the two
+        # other axes, row after row along b2 (2-D: b2 is a dummy axis 2)
         dims = np.ones(3, dtype=np.int64)
         dims[: self.d] = self.pshape
-        planes = []  # (axis, ghost layer, adjacent layer, sign, inward pops)
+        strides = np.zeros(3, dtype=np.int64)
+        strides[: self.d] = self._strides
+        planes = []  # (axis, ghost layer, adjacent layer, sign, inward pops, b1, b2)
         for a in range(self.d):
+            others = sorted((b for b in range(self.d) if b != a), key=lambda b: strides[b])
+            b1, b2 = (others[0], 2) if self.d == 2 else tuple(others)
             for face, g, j, sign in ((faces[2 * a], 0, 1, +1), (faces[2 * a + 1], self.shape[a] + 1, self.shape[a], -1)):
                 if self.boundaries[face] == "open":
-                    planes.append((a, g, j, sign, np.flatnonzero(self.st.c[:, a] == sign)))
+                    planes.append((a, g, j, sign, np.flatnonzero(self.st.c[:, a] == sign), b1, b2))
         nf = len(planes)
-        n1max = max([1] + [int(dims[1 if a == 0 else 0]) for a, *_ in planes])
-        n2max = max([1] + [int(dims[1 if a == 2 else 2]) for a, *_ in planes])
+        n1max = max([1] + [int(dims[p[5]]) for p in planes])
+        n2max = max([1] + [int(dims[p[6]]) for p in planes])
         pmax = max([1] + [len(p[4]) for p in planes])
         write = np.zeros((max(nf, 1), pmax, n2max, n1max), dtype=np.bool_)
         inward = np.full((max(nf, 1), pmax), -1, dtype=np.int64)
         rows = [0]
         coords = np.stack(np.meshgrid(*[np.arange(m) for m in self.pshape], indexing="ij"), axis=-1)
-        for f, (a, g, j, sign, inw) in enumerate(planes):
+        for f, (a, g, j, sign, inw, b1, b2) in enumerate(planes):
             inward[f, : len(inw)] = inw
             cg = np.take(coords, g, axis=a)  # padded coords of the face's ghost cells, other axes in order
             fluid = ~np.take(self.solid_pad, g, axis=a)
             for p, i in enumerate(inw):
                 wr = fluid.copy()
-                for a2, g2, _, s2, inw2 in planes[f + 1:]:  # a later face also writing (cell, i) wins
+                for a2, g2, _, s2, inw2, *_ in planes[f + 1:]:  # a later face also writing (cell, i) wins
                     if a2 != a and i in inw2:
                         wr &= cg[..., a2] != g2
-                wr = wr.T if self.d == 3 else wr[None, :]  # (o2, o1)
+                if self.d == 2:
+                    wr = wr[None, :]
+                elif b1 < b2:  # np.take kept the other axes in order: (b1, b2) -> (o2, o1)
+                    wr = wr.T
                 write[f, p, : wr.shape[0], : wr.shape[1]] = wr
-            rows.append(rows[-1] + int(dims[1 if a == 2 else 2]))
+            rows.append(rows[-1] + int(dims[b2]))
         # the faces' rows interleaved: each thread's share holds some of each face
         order = sorted(range(rows[-1]), key=lambda r: (r - rows[int(np.searchsorted(rows, r, "right")) - 1], r))
-        self._outlet = (dims, np.array([p[0] for p in planes], np.int64),
-                        np.array([p[1] for p in planes], np.int64), np.array([p[2] for p in planes], np.int64),
-                        np.array([p[3] for p in planes], np.float64), np.array(rows, np.int64),
+        col = lambda k, dt: np.array([p[k] for p in planes], dt)  # noqa: E731
+        self._outlet = (dims, strides, col(0, np.int64), col(5, np.int64), col(6, np.int64),
+                        col(1, np.int64), col(2, np.int64), col(3, np.float64), np.array(rows, np.int64),
                         np.array(order, np.int64), write, inward)
         self._c_f = self.st.c.astype(self.dtype)  # (q, d)
         self._w1 = self.st.w.astype(self.dtype)  # (q,)
@@ -326,8 +351,7 @@ class LBMSolver:
         shift = self._flat_shift()
         none = np.zeros(q, dtype=np.int64)
         inside = write.copy()
-        for f, (a, g, j, sign, inw) in enumerate(planes):
-            b1, b2 = (1 if a == 0 else 0), (1 if a == 2 else 2)
+        for f, (a, g, j, sign, inw, b1, b2) in enumerate(planes):
             for p, i in enumerate(inw):
                 ok1 = np.arange(n1max) + self.st.c[i, b1]
                 ok1 = (ok1 >= 1) & (ok1 <= dims[b1] - 2) if dims[b1] > 1 else np.ones(n1max, bool)
@@ -346,8 +370,7 @@ class LBMSolver:
 
     def _flat_shift(self) -> np.ndarray:
         """Flat index offset of the cell x + c_i from cell x, per population."""
-        strides = np.cumprod((1,) + self.pshape[:-1]).astype(np.int64)
-        return (self.st.c.astype(np.int64) @ strides).astype(np.int64)
+        return (self.st.c.astype(np.int64) @ self._strides).astype(np.int64)
 
     # ---- state ----------------------------------------------------------
     @property
@@ -508,9 +531,10 @@ class LBMSolver:
         self._sweeps = []
         for k in range(2):
             kind = self._builds[k].streaming
-            plain = stream_collide_kernel(self.st.name, self.dtype.name, False, True, streaming=kind)
+            plain = stream_collide_kernel(self.st.name, self.dtype.name, False, True, streaming=kind,
+                                          fast_axis=self.fast_axis)
             forced = stream_collide_kernel(self.st.name, self.dtype.name, True, True, openmp=False,
-                                           streaming=kind)
+                                           streaming=kind, fast_axis=self.fast_axis)
             kw = {key: v for key, v in self._kw[k].items() if key != "F"}
             saves, boxes_k = [], []
             for lo, hi in norm:
@@ -568,9 +592,9 @@ class LBMSolver:
                     gi[a], si[a] = g, s
                     view[tuple(gi)] = view[tuple(si)]
         flat = self._flat()
-        if len(self._outlet[1]):
+        if len(self._outlet[2]):
             write, rslot, rshift, wslot, wshift = self._outlet_maps[which]
-            _bc.outlet_faces(flat, self.ncell_pad, *self._outlet[:7], write, self._outlet[8],
+            _bc.outlet_faces(flat, self.ncell_pad, *self._outlet[:10], write, self._outlet[11],
                              self._c_f, self._w1, rslot, rshift, wslot, wshift)
         dst, src = self._links[which]
         _bc.bounce_back(flat, dst, src, self._link_const, self._link_moving)

@@ -118,3 +118,30 @@ def test_set_populations_round_trips_in_either_phase():
 def test_unknown_streaming_is_refused():
     with pytest.raises(ValueError, match="streaming must be one of aa, pull"):
         LBMSolver((6, 6), 0.02, streaming="push")
+
+
+def test_memory_layout_does_not_change_the_flow():
+    # over a floor the solver puts z fastest in memory (one open face across
+    # it instead of two); x fastest, the layout the kernels default to, must
+    # give the same flow, with either streaming
+    for streaming in ("aa", "pull"):
+        rigs = [build_hover(get_scene("ground"), (0, 0, 0.13), units=AIR_DX8, half_width_m=0.64,
+                            above_m=0.48, streaming=streaming) for _ in range(2)]
+        assert rigs[0].sim.fast_axis == 2
+        # the second rig's solver rebuilt with x fastest, disks and body included
+        x_fast = build_hover(get_scene("ground"), (0, 0, 0.13), units=AIR_DX8, half_width_m=0.64,
+                             above_m=0.48, streaming=streaming, fast_axis=0)
+        assert x_fast.sim.fast_axis == 0
+        for n in (33, 34):
+            rigs[0].step(n)
+            x_fast.step(n)
+            _assert_same_flow(rigs[0].sim, x_fast.sim)
+        assert np.allclose(rigs[0].disks.thrust_N, x_fast.disks.thrust_N, rtol=1e-5)
+    pull, aa = (LBMSolver((16, 12), 0.02, moving_walls={"y+": (0.1, 0.0)}, streaming="aa", fast_axis=k)
+                for k in (0, 1))
+    for n in (21, 22):
+        pull.step(n)
+        aa.step(n)
+        _assert_same_flow(pull, aa)
+    with pytest.raises(ValueError, match="fast_axis"):
+        LBMSolver((6, 6), 0.02, fast_axis=2)

@@ -119,36 +119,44 @@ def outlet_faces(flat, ncell, dims, strides, axis, b1s, b2s, ghost, adj, sign, r
         a2 = min(max(o2, lo2), hi2)
         base_a = np.int64(adj[f]) * sa + a2 * st2
         base_g = np.int64(ghost[f]) * sa + o2 * st2
-        u = np.zeros((3, n1), dtype=np.float32)
+        ux = np.zeros(n1, dtype=np.float32)
+        uy = np.zeros(n1, dtype=np.float32)
+        uz = np.zeros(n1, dtype=np.float32)
         for i in range(q):
             off = rslot[i] * nc + base_a + rshift[i]
             cx = c[i, 0]
             cy = c[i, 1]
             cz = c[i, d - 1] if d == 3 else zero
-            if st1 == 1:  # kept apart so that LLVM vectorises the contiguous rows
-                for k in range(lo1, hi1 + 1):
-                    v = flat[off + k]
-                    u[0, k] += cx * v
-                    u[1, k] += cy * v
-                    u[2, k] += cz * v
+            if st1 == 1:  # a contiguous row: one loop per component, which LLVM vectorises
+                row = flat[off + lo1: off + hi1 + 1]
+                if cx != zero:
+                    for k in range(row.shape[0]):
+                        ux[lo1 + k] += cx * row[k]
+                if cy != zero:
+                    for k in range(row.shape[0]):
+                        uy[lo1 + k] += cy * row[k]
+                if cz != zero:
+                    for k in range(row.shape[0]):
+                        uz[lo1 + k] += cz * row[k]
             else:
                 for k in range(lo1, hi1 + 1):
                     v = flat[off + k * st1]
-                    u[0, k] += cx * v
-                    u[1, k] += cy * v
-                    u[2, k] += cz * v
+                    ux[k] += cx * v
+                    uy[k] += cy * v
+                    uz[k] += cz * v
         if lo1 > 0:  # edge ghosts: velocity of the nearest interior cell
-            for j in range(3):
-                u[j, 0] = u[j, 1]
-                u[j, n1 - 1] = u[j, n1 - 2]
+            ux[0], uy[0], uz[0] = ux[1], uy[1], uz[1]
+            ux[n1 - 1], uy[n1 - 1], uz[n1 - 1] = ux[n1 - 2], uy[n1 - 2], uz[n1 - 2]
+        un = ux if a == 0 else (uy if a == 1 else uz)
         sg = np.float32(sign[f])
         usq = np.empty(n1, dtype=np.float32)
         for o1 in range(n1):
-            if u[a, o1] * sg > zero:  # flowing into the box: ambient air at rest
-                u[0, o1] = zero
-                u[1, o1] = zero
-                u[2, o1] = zero
-            usq[o1] = u[0, o1] * u[0, o1] + u[1, o1] * u[1, o1] + u[2, o1] * u[2, o1]
+            if un[o1] * sg > zero:  # flowing into the box: ambient air at rest
+                ux[o1] = zero
+                uy[o1] = zero
+                uz[o1] = zero
+            usq[o1] = ux[o1] * ux[o1] + uy[o1] * uy[o1] + uz[o1] * uz[o1]
+        val = np.empty(n1, dtype=np.float32)
         for p in range(inward.shape[1]):
             i = inward[f, p]
             if i < 0:
@@ -158,12 +166,19 @@ def outlet_faces(flat, ncell, dims, strides, axis, b1s, b2s, ghost, adj, sign, r
             cy = c[i, 1]
             cz = c[i, d - 1] if d == 3 else zero
             wi = w[i]
-            m = write[f, p, o2]
             for o1 in range(n1):
-                if m[o1]:
-                    cu = cx * u[0, o1] + cy * u[1, o1] + cz * u[2, o1]
-                    flat[off + o1 * st1] = wi * (np.float32(3.0) * cu + np.float32(4.5) * cu * cu
-                                                 - np.float32(1.5) * usq[o1])
+                cu = cx * ux[o1] + cy * uy[o1] + cz * uz[o1]
+                val[o1] = wi * (np.float32(3.0) * cu + np.float32(4.5) * cu * cu - np.float32(1.5) * usq[o1])
+            m = write[f, p, o2]
+            whole = st1 == 1
+            for o1 in range(n1):
+                whole = whole and m[o1]
+            if whole:
+                flat[off: off + n1] = val
+            else:
+                for o1 in range(n1):
+                    if m[o1]:
+                        flat[off + o1 * st1] = val[o1]
 
 
 @nb.njit(cache=True, nogil=True)

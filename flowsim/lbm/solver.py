@@ -503,7 +503,8 @@ class LBMSolver:
         again by a single-threaded forced kernel, which overwrites their
         cells with the forced update (in place, with AA streaming: the slots
         a box's cells read are saved before the whole-box sweep and put back
-        for the forced one; overlapping boxes are merged). Force written
+        for the forced one; overlapping boxes are merged). Boxes that nearly
+        fill their hull are swept as the hull. Force written
         outside the boxes afterwards is ignored by the collision (it still
         enters :meth:`velocity`), so the force must be zero there now; that
         is checked.
@@ -527,6 +528,7 @@ class LBMSolver:
             raise ValueError("the body force is not zero outside the given force boxes")
         if self._aa:
             norm = _merge_overlapping(norm)
+        norm = _hull_if_compact(norm)
         self.force_boxes = norm
         self._sweeps = []
         for k in range(2):
@@ -627,6 +629,18 @@ class LBMSolver:
         """True while every fluid population is finite."""
         f = self.f[self.interior]
         return bool(np.isfinite(f[self.fluid]).all())
+
+
+def _hull_if_compact(boxes: list, slack: float = 1.5) -> list:
+    """One box, the hull of ``boxes``, where it holds at most ``slack`` times
+    their cells (the P600's four rotor disks tile theirs): one forced sweep
+    and one set of saved slots instead of four."""
+    if len(boxes) < 2:
+        return boxes
+    lo = tuple(map(min, *(b[0] for b in boxes)))
+    hi = tuple(map(max, *(b[1] for b in boxes)))
+    vol = lambda l, h: int(np.prod([b - a for a, b in zip(l, h)]))  # noqa: E731
+    return [(lo, hi)] if vol(lo, hi) <= slack * sum(vol(*b) for b in boxes) else boxes
 
 
 def _merge_overlapping(boxes: list) -> list:

@@ -110,7 +110,10 @@ def test_force_limited_to_the_disks_gives_the_forced_whole_box_update(streaming,
     # place, in both the push and the local step)
     rig = _hover_small(streaming=streaming)
     sim = rig.sim
-    assert sim.force_boxes and len(sim.force_boxes) == 4
+    assert sim.force_boxes and len(sim.force_boxes) == 1  # the four disks tile their hull
+    lo, hi = np.array(sim.force_boxes[0][0]), np.array(sim.force_boxes[0][1])
+    for c in rig.disks.cells:
+        assert (c >= lo).all() and (c < hi).all()
     rig.step(steps)
     rig.disks.step_forces()
     sim._apply_boundaries()

@@ -64,6 +64,9 @@ def test_aa_matches_pull_with_open_and_periodic_faces_solids_and_force():
         sim.add_body("obstacle", solid)
         sim.force[2:5, 2:10, 2:8, 0] = 2e-4
         sim.force[9:12, 0:3, 2:8, 2] = 1e-4  # across the periodic y faces
+        # two force boxes far apart: swept apart, their slots saved apart
+        sim.limit_force_to([((2, 2, 2), (5, 10, 8)), ((9, 0, 2), (12, 3, 8))])
+        assert len(sim.force_boxes) == 2
         return sim
 
     _, aa = _run_pair(make, (51, 50))
@@ -89,7 +92,7 @@ def test_aa_matches_pull_for_a_hovering_p600_over_the_ground():
                            above_m=0.48, streaming=streaming)
 
     def check(pull, aa):
-        assert aa.sim.force_boxes and len(aa.sim.force_boxes) == 4
+        assert aa.sim.force_boxes and len(aa.sim.force_boxes) == 1  # the four disks' hull
         assert np.allclose(pull.disks.inflow_m_s, aa.disks.inflow_m_s, rtol=1e-4)
         assert np.allclose(pull.disks.thrust_N, aa.disks.thrust_N, rtol=1e-5)
         bp, ba = pull.body_force_N(), aa.body_force_N()

@@ -170,11 +170,19 @@ def outlet_faces(flat, ncell, dims, strides, axis, b1s, b2s, ghost, adj, sign, r
                 cu = cx * ux[o1] + cy * uy[o1] + cz * uz[o1]
                 val[o1] = wi * (np.float32(3.0) * cu + np.float32(4.5) * cu * cu - np.float32(1.5) * usq[o1])
             m = write[f, p, o2]
-            whole = st1 == 1
-            for o1 in range(n1):
-                whole = whole and m[o1]
-            if whole:
-                flat[off: off + n1] = val
+            # the row's written cells, where they are one run (walls and
+            # faces met at its ends mask only its ends): one slice store
+            k0 = 0
+            while k0 < n1 and not m[k0]:
+                k0 += 1
+            k1 = n1
+            while k1 > k0 and not m[k1 - 1]:
+                k1 -= 1
+            run = st1 == 1
+            for o1 in range(k0, k1):
+                run = run and m[o1]
+            if run:
+                flat[off + k0: off + k1] = val[k0:k1]
             else:
                 for o1 in range(n1):
                     if m[o1]:

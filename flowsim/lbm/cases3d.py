@@ -25,8 +25,11 @@ airframe (0.937 without it). The floor raises the inflow over the middle and
 outer part of each disk while the fountain (8-9 m/s up through the 0.22 m
 gap between the disks) cuts it at the inner edge; a single disk alone gives
 0.98-0.99. With the floor made free-slip (specular) instead of halfway
-bounce-back, z/R = 2 gives 1.01: the unresolved no-slip floor under the wall
-jet at this cell size is a large part of the deficit; no wall model is used.
+bounce-back, z/R = 2 gives 1.01. But refining does not close the gap: at
+0.02 m cells (``flowsim validate ground-effect --dx 0.02 --z-over-r 2``, 5.4
+min here) the rotor-only ratio is 0.903 (lift ratio 1.000; free-air induced
+velocity 5.41 m/s), further from the band than at 0.04 m, so the deficit is
+not the under-resolved floor alone; no wall model is used.
 """
 from __future__ import annotations
 

@@ -27,12 +27,13 @@ tested against (tests/lbm/test_streaming.py: the same flow to float32
 rounding). AA moves 2 instead of 3 arrays' worth of memory per step.
 
 Cost (96^3 hover box, 2 threads, AVX2; see tools/bench_lbm.py): a whole
-step 9.0 ms (99 MLUPS; 11.7 ms, 75 MLUPS with two arrays), of which the
-kernel 5.2 ms and the boundaries 3.4 ms. The open faces' pressure outlets are
-swept row by row in one parallel numba pass (:func:`_bc.outlet_faces`; the
-x faces touch one cache line per cell and population, which is most of what
-the boundaries cost), bounce-back and the disks are compiled loops over
-their few links and cells.
+step 7.7-8.0 ms (110-114 MLUPS; 10.6-10.9 ms with two arrays), of which the
+kernel 4.8-4.9 ms and the boundaries 2.3-2.6 ms. The open faces' pressure
+outlets are swept row by row in one parallel numba pass
+(:func:`_bc.outlet_faces`): rows along the fastest axis are contiguous, a
+face across it (the top, over a floor) touches one cache line per cell and
+population, which is most of what the boundaries cost. Bounce-back and the
+disks are compiled loops over their few links and cells.
 
 Arrays: populations are stored zero-centred (``f_i - w_i``). :attr:`LBMSolver.f`
 is the state after a step, post-collision, pre-streaming, in either scheme.

@@ -15,10 +15,11 @@ single array, in place (2 x 76 bytes per cell): the local step reads cell
 x's populations and writes them back collided into the opposite slots of x;
 the push step reads them from the opposite slots of the neighbours and writes
 them collided into the neighbours. lbmpy calls them ``Timestep.EVEN`` and
-``ODD``. On this 2-core machine (AMD EPYC, AVX2, 31 GB/s copy bandwidth
-counting the write-allocate) lbmpy's bare D3Q19 sweep ran at 125 MLUPS
-(median) with two arrays against a roofline of 138, and at 204 with the AA
-pair against 207 (tools/bench_lbm.py, side by side).
+``ODD``. On this 2-core machine (AMD EPYC, AVX2) lbmpy's bare D3Q19 sweep
+ran at 125 MLUPS (median) with two arrays against a roofline of 138, and at
+204 with the AA pair against 207, in one run of tools/bench_lbm.py that
+measured 31 GB/s of copy bandwidth counting the write-allocate (the
+bandwidth, shared with other machines, ranged 31-43 GB/s over the day).
 
 Storage: incompressible equilibrium (He & Luo), *zero-centred* populations
 (``f_i - w_i`` is stored, so that float32 keeps the small deviations that carry

@@ -338,7 +338,8 @@ class LBMSolver:
         col = lambda k, dt: np.array([p[k] for p in planes], dt)  # noqa: E731
         self._outlet = (dims, strides, col(0, np.int64), col(5, np.int64), col(6, np.int64),
                         col(1, np.int64), col(2, np.int64), col(3, np.float64), np.array(rows, np.int64),
-                        np.array(order, np.int64), write, inward)
+                        np.array(order, np.int64))
+        self._outlet_inward = inward
         self._c_f = self.st.c.astype(self.dtype)  # (q, d)
         self._w1 = self.st.w.astype(self.dtype)  # (q,)
         # where each map reads population j of a cell x (slot, flat offset
@@ -595,10 +596,7 @@ class LBMSolver:
                     gi[a], si[a] = g, s
                     view[tuple(gi)] = view[tuple(si)]
         flat = self._flat()
-        if len(self._outlet[2]):
-            write, rslot, rshift, wslot, wshift = self._outlet_maps[which]
-            _bc.outlet_faces(flat, self.ncell_pad, *self._outlet[:10], write, self._outlet[11],
-                             self._c_f, self._w1, rslot, rshift, wslot, wshift)
+        self._outlet_sweep(flat, which)
         dst, src = self._links[which]
         _bc.bounce_back(flat, dst, src, self._link_const, self._link_moving)
         for name, sel in self._bodies.items():
@@ -606,6 +604,13 @@ class LBMSolver:
             q = self._link_q[sel]
             tot = flat[dst[sel]].astype(np.float64) + flat[src[sel]] + 2.0 * self.st.w[q]
             self.body_force[name] = -(tot[:, None] * self.st.c[q]).sum(axis=0)
+
+    def _outlet_sweep(self, flat: np.ndarray, which: str) -> None:
+        """The open faces' pressure outlets with the index map ``which``."""
+        if len(self._outlet[2]):  # any open face (the faces' axes)
+            write, rslot, rshift, wslot, wshift = self._outlet_maps[which]
+            _bc.outlet_faces(flat, self.ncell_pad, *self._outlet, write, self._outlet_inward,
+                             self._c_f, self._w1, rslot, rshift, wslot, wshift)
 
     def step(self, n: int = 1) -> None:
         for _ in range(int(n)):

@@ -156,9 +156,7 @@ def test_row_outlet_matches_the_cell_by_cell_outlet():
                             sim._open_axis, sim._open_sign, sim.ncell_pad, sim._c_f, sim._w1)
         ref = flat.copy()
         flat[:] = f0
-        write, rslot, rshift, wslot, wshift = sim._outlet_maps["pull"]
-        _bc.outlet_faces(flat, sim.ncell_pad, *sim._outlet[:10], write, sim._outlet[11], sim._c_f, sim._w1,
-                         rslot, rshift, wslot, wshift)
+        sim._outlet_sweep(flat, "pull")
         assert np.array_equal(ref != f0, flat != f0)  # the same slots written
         assert np.abs(flat - ref).max() <= 1e-6 * np.abs(ref).max()
 

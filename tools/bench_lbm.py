@@ -98,12 +98,20 @@ def _bare(stencil: str, shape, streaming: str = "pull"):
 
 
 def _solver_fns(sim) -> dict:
+    # the sweeps alone, without the boundaries; with AA streaming they take
+    # turns, push and local, as in a run (two arrays: always buffer 0 -> 1)
+    def kernel():
+        sim.collide_stream()
+        if sim._aa:
+            sim._parity ^= 1
+
     def forced_whole_box():
         sim._builds[sim._parity].fn(**sim._kw[sim._parity])
-        sim._parity ^= 1  # alternate the AA steps as a run does (no boundaries)
+        if sim._aa:
+            sim._parity ^= 1
 
     return {
-        "kernel": lambda: (sim.collide_stream(), sim._aa and setattr(sim, "_parity", 1 - sim._parity)),
+        "kernel": kernel,
         "kernel_forced_whole_box": forced_whole_box,
         "boundaries": sim._apply_boundaries,
     }

@@ -245,32 +245,34 @@ class LBMSolver:
         cat = lambda a, dt: np.concatenate(a).astype(dt) if a else np.zeros(0, dt)  # noqa: E731
         self._link_dst = cat(dst, np.int64)
         self._link_src = cat(src, np.int64)
+        self._link_q = cat(qs, np.int64)
         # the same links for the AA steps: before a push, the solid slot the
         # push reads (opposite population) takes the fluid cell's collided one,
         # which the local step left in slot i; before a local step, the fluid
         # cell's slot i takes what the push left in the solid's opposite slot
         n = self.ncell_pad
-        q_in, q_out = cat(qs, np.int64), st.opposite[cat(qs, np.int64)]
+        q_in, q_out = self._link_q, st.opposite[self._link_q]
         cell_s, cell_f = self._link_dst - q_in * n, self._link_src - q_out * n
         self._links = {_PULL: (self._link_dst, self._link_src),
                        _PRE_PUSH: (q_out * n + cell_s, q_in * n + cell_f),
                        _PRE_LOCAL: (q_in * n + cell_f, q_out * n + cell_s)}
         self._link_const = cat(const, np.float64).astype(self.dtype)
         self._link_moving = bool(np.any(self._link_const != 0))
-        self._link_q = cat(qs, np.int64)
         self._link_solid = np.concatenate(solid_cell) if solid_cell else np.zeros((0, d), np.int64)
         for dst_k, _ in self._links.values():
             assert len(np.unique(dst_k)) == len(dst_k)
 
     def _build_faces(self) -> None:
         faces = FACES[: 2 * self.d]
-        self._periodic = []  # (axis, n)
+        self._periodic = []  # (axis, n, populations out through the high face, through the low face)
         ghost, adj, face_id, inward, face_axis, face_sign = [], [], [], [], [], []  # open faces
         for a in range(self.d):
             lo, hi = faces[2 * a], faces[2 * a + 1]
             n = self.shape[a]
             if self.boundaries[lo] == "periodic":
-                self._periodic.append((a, n))
+                # with the populations that leave through the high and the low face
+                self._periodic.append((a, n, np.flatnonzero(self.st.c[:, a] == 1),
+                                       np.flatnonzero(self.st.c[:, a] == -1)))
             for face, g, j, sign in ((lo, 0, 1, +1), (hi, n + 1, n, -1)):
                 if self.boundaries[face] != "open":
                     continue
@@ -581,15 +583,15 @@ class LBMSolver:
         which = self._next
         view = self._view[0 if self._aa else self._parity]
         if which == _PRE_LOCAL:  # what the push sent across a periodic face comes back in
-            for a, n in self._periodic:
-                for g, s, side in ((n + 1, 1, +1), (0, n, -1)):
-                    for i in np.flatnonzero(self.st.c[:, a] == side):
+            for a, n, up, down in self._periodic:
+                for g, s, leaving in ((n + 1, 1, up), (0, n, down)):
+                    for i in leaving:
                         gi = [slice(None)] * self.d + [i]
                         si = [slice(None)] * self.d + [i]
                         gi[a], si[a] = g, s
                         view[tuple(si)] = view[tuple(gi)]
         else:
-            for a, n in self._periodic:
+            for a, n, _, _ in self._periodic:
                 for g, s in ((0, n), (n + 1, 1)):
                     gi = [slice(None)] * self.d
                     si = [slice(None)] * self.d

@@ -78,7 +78,7 @@ from ..aero.base import AeroInput, ResidualModel
 from ..scenes import Scene
 from ..vehicle.params import P600
 from .geometry import Box, box_solid, disk_weights, face_kinds, scene_solid
-from .hover import BODY_HALF_EXTENT_M, SMAGORINSKY_C
+from .hover import BODY_HALF_EXTENT_M, FLAT_WALL, SMAGORINSKY_C
 from .rotor import ActuatorDisks, BladeElementRotor
 from .solver import LBMSolver
 from .units import LatticeUnits
@@ -143,7 +143,7 @@ class _Domain:
         solid_pad = scene_solid(scene, self.box)
         self.scene_solid = solid_pad[1:-1, 1:-1, 1:-1].copy()
         self.scene_label = scene.name
-        kinds = face_kinds(solid_pad)
+        kinds = face_kinds(solid_pad, FLAT_WALL)
         self.has_body = body
         if body:
             lo = self.anchor - np.array(BODY_HALF_EXTENT_M)

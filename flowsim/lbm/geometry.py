@@ -66,14 +66,16 @@ def box_solid(box: Box, lo_enu_m, hi_enu_m, padded: bool = False) -> np.ndarray:
     return inside[0][:, None, None] & inside[1][None, :, None] & inside[2][None, None, :]
 
 
-def face_kinds(solid_pad: np.ndarray) -> dict[str, str]:
-    """Domain faces: ``"wall"`` where the ghost layer is entirely solid, else
-    ``"open"`` (a pressure outlet; its solid ghost cells stay walls)."""
+def face_kinds(solid_pad: np.ndarray, wall: str = "wall") -> dict[str, str]:
+    """Domain faces: ``wall`` (a kind of :class:`~flowsim.lbm.solver.LBMSolver`
+    wall: ``"wall"``, ``"slip"`` or ``"wall-function"``) where the ghost layer
+    is entirely solid (a flat floor, ceiling or duct side on the face), else
+    ``"open"`` (a pressure outlet; its solid ghost cells stay no-slip walls)."""
     kinds = {}
     for a, axis in enumerate("xyz"):
         for side, idx in (("-", 0), ("+", -1)):
             ghost = np.take(solid_pad, idx, axis=a)
-            kinds[axis + side] = "wall" if ghost.all() else "open"
+            kinds[axis + side] = wall if ghost.all() else "open"
     return kinds
 
 

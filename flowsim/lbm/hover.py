@@ -29,6 +29,10 @@ from .units import LatticeUnits
 
 BODY_HALF_EXTENT_M = (0.12, 0.12, 0.06)  # airframe block half sizes (x, y, z), m
 SMAGORINSKY_C = 0.17  # Smagorinsky constant of the LES closure
+#: how flat floors, ceilings and duct sides lying on the box faces are
+#: modelled: specular reflection plus the log-law wall shear stress (see the
+#: module docstring); voxelised curved walls (the round duct) bounce back
+FLAT_WALL = "wall-function"
 
 
 @dataclass
@@ -67,6 +71,7 @@ def build_hover(
     blade: BladeElementRotor = BladeElementRotor(),
     streaming: str = "aa",
     fast_axis: int | None = None,
+    flat_walls: str = FLAT_WALL,
 ) -> HoverRig:
     """Lattice box around a level P600 with its centre of mass at ``com_enu_m``.
 
@@ -74,7 +79,9 @@ def build_hover(
     ``length_x_m``), from the floor (or ``below_m`` under the rotors where
     there is no floor within that) to the ceiling (or ``above_m`` over the
     rotors). Floors and ceilings are snapped onto cell faces, so they lie
-    exactly on the domain faces; other faces are open (pressure outlets).
+    exactly on the domain faces, where they are ``flat_walls`` (a solver
+    wall kind: ``"wall-function"``, ``"slip"`` or ``"wall"``, no-slip);
+    other faces are open (pressure outlets).
     """
     dx = units.dx_m
     com = np.asarray(com_enu_m, dtype=float)
@@ -92,7 +99,7 @@ def build_hover(
     origin = (com[0] - nx * dx / 2, com[1] - ny * dx / 2, z_lo)
     box = Box(origin, (nx, ny, nz), dx)
     solid_pad = scene_solid(scene, box)
-    kinds = face_kinds(solid_pad)
+    kinds = face_kinds(solid_pad, flat_walls)
     if body:
         lo = com - np.array(BODY_HALF_EXTENT_M)
         hi = com + np.array(BODY_HALF_EXTENT_M)

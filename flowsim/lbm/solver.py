@@ -51,7 +51,11 @@ from . import _bc
 from .kernels import StencilInfo, empty_field, spatial_order, stencil_for_dim, stream_collide_kernel
 
 FACES = ("x-", "x+", "y-", "y+", "z-", "z+")
-KINDS = ("wall", "open", "periodic")
+KINDS = ("wall", "slip", "wall-function", "open", "periodic")
+SOLID_FACE = ("wall", "slip", "wall-function")  # kinds whose ghost layer is solid
+SPECULAR = ("slip", "wall-function")  # kinds that reflect specularly
+KAPPA = 0.41  # von Karman constant of the log law (reichardt_u_plus)
+WALL_STRESS_EVERY = 10  # steps between updates of the wall-function stress
 STREAMING = ("aa", "pull")
 # boundary maps, by what the next sweep is: a pull sweep, an AA push step
 # (from the state after a local step), an AA local step (after a push)
@@ -70,8 +74,12 @@ class LBMSolver:
     ----------
     shape : cells per axis (interior, without the ghost layer).
     nu : lattice kinematic viscosity (molecular); must be > 0.
-    boundaries : face -> ``"wall"``, ``"open"`` or ``"periodic"``; faces not
-        named are walls. Periodic faces come in pairs.
+    boundaries : face -> ``"wall"`` (no-slip, halfway bounce-back),
+        ``"slip"`` (free slip: specular reflection), ``"wall-function"``
+        (specular reflection plus the wall shear stress of the log law at
+        the first cell's velocity: an equilibrium wall model for walls that
+        the lattice cannot resolve), ``"open"`` (pressure outlet) or
+        ``"periodic"``; faces not named are walls. Periodic faces come in pairs.
     moving_walls : face -> wall velocity (lattice units, one component per
         axis) for a face that is a wall (e.g. a cavity lid).
     solid : boolean mask of ``shape`` (solid cells inside the box: obstacles,
@@ -134,14 +142,16 @@ class LBMSolver:
         self.moving_walls = {}
         for face, u in (moving_walls or {}).items():
             if self.boundaries.get(face) != "wall":
-                raise ValueError(f"moving wall on face {face!r}, which is not a wall")
+                raise ValueError(f"moving wall on face {face!r}, which is not a wall (no-slip; "
+                                 f"it is {self.boundaries.get(face)!r})")
             u = np.asarray(u, dtype=float)
             if u.shape != (self.d,):
                 raise ValueError(f"wall velocity on {face} needs {self.d} components, got {u.shape}")
             self.moving_walls[face] = u
 
         if fast_axis is None:
-            crossing = [sum(self.boundaries[faces[2 * a + s]] != "wall" for s in (0, 1)) for a in range(self.d)]
+            crossing = [sum(self.boundaries[faces[2 * a + s]] not in SOLID_FACE for s in (0, 1))
+                        for a in range(self.d)]
             fast_axis = int(np.argmin(crossing))
         self.fast_axis = int(fast_axis)
         self._order = spatial_order(self.d, self.fast_axis)  # slowest .. fastest in memory
@@ -178,7 +188,7 @@ class LBMSolver:
         wall_u = np.zeros(pshape + (self.d,))
         for a in range(self.d):
             for side, face in ((0, faces[2 * a]), (1, faces[2 * a + 1])):
-                if self.boundaries[face] == "wall":
+                if self.boundaries[face] in SOLID_FACE:
                     sl = [slice(None)] * self.d
                     sl[a] = 0 if side == 0 else pshape[a] - 1
                     solid_pad[tuple(sl)] = True
@@ -227,37 +237,83 @@ class LBMSolver:
         return (np.asarray(coords, dtype=np.int64) @ self._strides).astype(np.int64)
 
     def _build_links(self, wall_u: np.ndarray) -> None:
+        """Wall links: fluid cell xf pulls population i from a solid cell xs =
+        xf - c_i, whose slot i is filled with the collided population j of a
+        fluid cell p. Halfway bounce-back: j = opposite(i), p = xf. On a
+        ``"slip"`` face (specular reflection): j = i with its normal component
+        flipped, p = the fluid cell next to xs across the face, so only the
+        normal momentum is reflected; links whose p is not an interior fluid
+        cell (edges, corners) bounce back."""
         st, d = self.st, self.d
+        faces = FACES[: 2 * self.d]
         fluid_cells = np.argwhere(self.fluid) + 1  # padded coords
-        dst, src, const, solid_cell, qs = [], [], [], [], []
+        interior_fluid = np.zeros(self.pshape, dtype=bool)
+        interior_fluid[self.interior] = self.fluid
+        reflect = [np.array([int(np.flatnonzero((st.c == st.c[i] * np.where(np.arange(d) == a, -1, 1)).all(axis=1))[0])
+                             for i in range(st.q)]) for a in range(d)]
+        slip = [(a, 0 if s == 0 else self.shape[a] + 1, 1 if s == 0 else self.shape[a],
+                 self.boundaries[faces[2 * a + s]] == "wall-function")
+                for a in range(d) for s in (0, 1) if self.boundaries[faces[2 * a + s]] in SPECULAR]
+        periodic = [a for a in range(d) if self.boundaries[faces[2 * a]] == "periodic"]
+        dst, src_q, src_cell, const, solid_cell, qs, wf = [], [], [], [], [], [], []
         for i in range(1, st.q):
             nb = fluid_cells - st.c[i]  # fluid cell pulls f_i from x - c_i
             hit = self.solid_pad[tuple(nb.T)]
             if not hit.any():
                 continue
             xf, xs = fluid_cells[hit], nb[hit]
+            j = np.full(len(xs), st.opposite[i])
+            p = xf.copy()
+            on_wf = np.full(len(xs), -1)  # the wall-function face's axis, -1 if none
+            for a, g, inner, wall_fn in slip:
+                mirror = xs.copy()
+                mirror[:, a] = inner
+                for b in periodic:  # a periodic ghost stands for its image
+                    mirror[:, b] = (mirror[:, b] - 1) % self.shape[b] + 1
+                use = (xs[:, a] == g) & interior_fluid[tuple(mirror.T)]
+                j[use] = reflect[a][i]
+                p[use] = mirror[use]
+                if wall_fn:
+                    on_wf[use] = a
             dst.append(i * self.ncell_pad + self._cell_flat(xs))
-            src.append(st.opposite[i] * self.ncell_pad + self._cell_flat(xf))
+            src_q.append(j)
+            src_cell.append(p)
             uw = wall_u[tuple(xs.T)]  # (n, d)
             const.append(6.0 * st.w[i] * (uw @ st.c[i]))
             solid_cell.append(xs)
             qs.append(np.full(len(xs), i))
+            wf.append(on_wf)
         cat = lambda a, dt: np.concatenate(a).astype(dt) if a else np.zeros(0, dt)  # noqa: E731
         self._link_dst = cat(dst, np.int64)
-        self._link_src = cat(src, np.int64)
         self._link_q = cat(qs, np.int64)
-        # the same links for the AA steps: before a push, the solid slot the
-        # push reads (opposite population) takes the fluid cell's collided one,
-        # which the local step left in slot i; before a local step, the fluid
-        # cell's slot i takes what the push left in the solid's opposite slot
         n = self.ncell_pad
-        q_in, q_out = self._link_q, st.opposite[self._link_q]
-        cell_s, cell_f = self._link_dst - q_in * n, self._link_src - q_out * n
-        self._links = {_PULL: (self._link_dst, self._link_src),
-                       _PRE_PUSH: (q_out * n + cell_s, q_in * n + cell_f),
-                       _PRE_LOCAL: (q_in * n + cell_f, q_out * n + cell_s)}
-        self._link_const = cat(const, np.float64).astype(self.dtype)
+        q_in, q_src = self._link_q, cat(src_q, np.int64)
+        p = np.concatenate(src_cell) if src_cell else np.zeros((0, d), np.int64)
+        cell_s, cell_p = self._link_dst - q_in * n, self._cell_flat(p)
+        cell_f = cell_s + self._flat_shift()[q_in]
+        # the same links for the AA steps: before a push, the solid slot the
+        # push reads (opposite of i) takes p's collided population j, which the
+        # local step left in p's slot opposite(j); before a local step, xf's
+        # slot i takes what the push left in slot j of p + c_j
+        opp = st.opposite
+        self._links = {_PULL: (self._link_dst, q_src * n + cell_p),
+                       _PRE_PUSH: (opp[q_in] * n + cell_s, opp[q_src] * n + cell_p),
+                       _PRE_LOCAL: (q_in * n + cell_f, q_src * n + cell_p + self._flat_shift()[q_src])}
+        self._link_const_walls = cat(const, np.float64)  # moving walls
+        self._link_const = self._link_const_walls.astype(self.dtype)
         self._link_moving = bool(np.any(self._link_const != 0))
+        # wall-function links: tangential part of c_i, and the fluid cell
+        # whose velocity sets the stress (unique cells, each link's row in it)
+        on_wf = cat(wf, np.int64)
+        self._wf_links = np.flatnonzero(on_wf >= 0)
+        c_t = st.c[self._link_q[self._wf_links]].astype(float)
+        c_t[np.arange(len(c_t)), on_wf[self._wf_links]] = 0.0
+        self._wf_ct = c_t
+        self._wf_cells, self._wf_row = np.unique(cell_f[self._wf_links], return_inverse=True)
+        self._wf_normal = np.zeros((len(self._wf_cells), d))  # unit normal axis of each cell's face
+        self._wf_normal[self._wf_row, on_wf[self._wf_links]] = 1.0
+        if len(self._wf_links):
+            self._link_moving = True
         self._link_solid = np.concatenate(solid_cell) if solid_cell else np.zeros((0, d), np.int64)
         for dst_k, _ in self._links.values():
             assert len(np.unique(dst_k)) == len(dst_k)
@@ -579,6 +635,32 @@ class LBMSolver:
             fn_b(**kw_b)
 
     # ---- stepping -------------------------------------------------------
+    def _update_wall_stress(self) -> None:
+        """Wall-function faces: the log-law wall shear stress at each first
+        fluid cell's tangential velocity, put into the wall's reflected
+        populations. Over one step a cell next to the wall loses momentum
+        tau_w (per unit area, lattice units, rho = 1) against its velocity:
+        of the four populations that the wall reflects into the cell with a
+        tangential component, the two along each tangential axis carry
+        -/+ tau/2, so mass and normal momentum are unchanged."""
+        flat, slot, shift = self.state_map()
+        n = self.ncell_pad
+        cells = self._wf_cells
+        u = np.zeros((len(cells), self.d))
+        for i in range(1, self.st.q):
+            u += flat[slot[i] * n + cells + shift[i]][:, None].astype(np.float64) * self.st.c[i]
+        u_t = u - (u * self._wf_normal).sum(axis=1, keepdims=True) * self._wf_normal
+        speed = np.sqrt((u_t * u_t).sum(axis=1))
+        u_tau = friction_velocity(speed, 0.5, self.nu)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            tau = np.where(speed[:, None] > 0, (u_tau * u_tau / np.maximum(speed, 1e-30))[:, None] * u_t, 0.0)
+        stress = -0.5 * (self._wf_ct * tau[self._wf_row]).sum(axis=1)
+        const = self._link_const_walls.copy()
+        const[self._wf_links] += stress
+        self._link_const = const.astype(self.dtype)
+        #: mean wall shear stress on the wall-function faces (lattice units), for diagnostics
+        self.wall_stress_mean = float(np.mean(u_tau * u_tau)) if len(u_tau) else 0.0
+
     def _apply_boundaries(self) -> None:
         which = self._next
         view = self._view[0 if self._aa else self._parity]
@@ -616,6 +698,8 @@ class LBMSolver:
 
     def step(self, n: int = 1) -> None:
         for _ in range(int(n)):
+            if len(self._wf_links) and self.time_step % WALL_STRESS_EVERY == 0:
+                self._update_wall_stress()
             self._apply_boundaries()
             self.collide_stream()
             self._parity = 1 - self._parity
@@ -637,6 +721,31 @@ class LBMSolver:
         """True while every fluid population is finite."""
         f = self.f[self.interior]
         return bool(np.isfinite(f[self.fluid]).all())
+
+
+def reichardt_u_plus(y_plus: np.ndarray) -> np.ndarray:
+    """Reichardt's (1951) mean-velocity profile u+ (y+), from the viscous
+    sublayer (u+ = y+) through the buffer layer into the log law
+    (u+ = ln(y+) / kappa + 5.6)."""
+    y_plus = np.asarray(y_plus, dtype=float)
+    return (np.log1p(KAPPA * y_plus) / KAPPA
+            + 7.8 * (1.0 - np.exp(-y_plus / 11.0) - y_plus / 11.0 * np.exp(-y_plus / 3.0)))
+
+
+def friction_velocity(speed: np.ndarray, y: float, nu: float, iterations: int = 30) -> np.ndarray:
+    """Friction velocity u_tau such that a wall-parallel ``speed`` at
+    distance ``y`` from the wall lies on Reichardt's profile
+    (``speed / u_tau = u+(y u_tau / nu)``), any consistent units. Solved by
+    bisection on log u_tau, which the profile's monotonicity makes safe."""
+    speed = np.abs(np.asarray(speed, dtype=float))
+    lo = np.full(speed.shape, 1e-12)
+    hi = np.maximum(np.sqrt(speed * nu / y), speed) + 1e-12  # the laminar value bounds it from above
+    for _ in range(iterations):
+        mid = np.sqrt(lo * hi)
+        too_big = mid * reichardt_u_plus(y * mid / nu) > speed
+        hi = np.where(too_big, mid, hi)
+        lo = np.where(too_big, lo, mid)
+    return np.where(speed > 0, np.sqrt(lo * hi), 0.0)
 
 
 def _hull_if_compact(boxes: list, slack: float = 1.5) -> list:

@@ -59,12 +59,12 @@ def test_les_keeps_air_viscosity_stable_and_bgk_does_not():
     assert AIR_DX8.nu_lattice < 1e-6
     kw = dict(units=AIR_DX8, half_width_m=0.64, above_m=0.48)
     les = build_hover(get_scene("ground"), (0, 0, 0.13), **kw)
-    les.step(900)
+    les.step(1500)
     assert les.sim.is_finite()
     u = les.sim.velocity()
     assert 0.005 < np.abs(u).max() < 0.1  # wake present, far below the sound speed
     bgk = build_hover(get_scene("ground"), (0, 0, 0.13), smagorinsky=0.0, **kw)
-    bgk.step(900)
+    bgk.step(1500)  # (over the no-slip floor used before the wall function, within 900)
     assert not bgk.sim.is_finite()
 
 

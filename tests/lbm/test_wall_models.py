@@ -1,0 +1,88 @@
+"""Free-slip and wall-function walls (LBMSolver boundaries "slip" and
+"wall-function") against what they must do in a force-driven channel, and
+the log law they use."""
+import numpy as np
+import pytest
+
+from flowsim.lbm.solver import LBMSolver, friction_velocity, reichardt_u_plus
+
+CHANNEL = {"x-": "periodic", "x+": "periodic"}
+
+
+def _channel(kind: str, streaming: str, shape=(6, 12), nu=0.05, force=1e-6) -> LBMSolver:
+    walls = ("y-", "y+") if len(shape) == 2 else ("z-", "z+")
+    faces = dict(CHANNEL, **{w: kind for w in walls})
+    if len(shape) == 3:
+        faces.update({"y-": "periodic", "y+": "periodic"})
+    sim = LBMSolver(shape, nu, boundaries=faces, streaming=streaming)
+    sim.force[..., 0] = force
+    return sim
+
+
+@pytest.mark.parametrize("streaming", ["aa", "pull"])
+@pytest.mark.parametrize("shape", [(6, 12), (5, 4, 8)])
+def test_a_free_slip_channel_accelerates_as_a_plug(streaming, shape):
+    # no wall stress at all: every cell gains F per step, the profile stays flat
+    sim = _channel("slip", streaming, shape)
+    m0 = sim.mass()
+    n = 801
+    sim.step(n)
+    ux = sim.velocity()[..., 0]
+    assert np.ptp(ux) < 1e-5 * ux.mean()  # float32 rounding
+    assert ux.mean() == pytest.approx(1e-6 * n, rel=2e-3)
+    assert sim.mass() == pytest.approx(m0, abs=1e-5)
+    # against a no-slip channel, which loses momentum to its walls
+    wall = _channel("wall", streaming, shape)
+    wall.step(n)
+    assert wall.velocity()[..., 0].mean() < 0.7 * ux.mean()
+
+
+@pytest.mark.parametrize("streaming", ["aa", "pull"])
+def test_a_wall_function_channel_balances_the_drive_with_its_wall_stress(streaming):
+    # steady state: the force on the column (F H) is carried by the two walls
+    sim = _channel("wall-function", streaming)
+    sim.step(4001)
+    assert sim.wall_stress_mean == pytest.approx(1e-6 * 12 / 2, rel=2e-3)
+    # laminar here (y+ < 1 at the first cell): the law is u+ = y+, the same
+    # wall shear as halfway bounce-back, so the profiles nearly agree
+    wall = _channel("wall", streaming)
+    wall.step(4001)
+    u_wf, u_wall = sim.velocity()[..., 0].mean(axis=0), wall.velocity()[..., 0].mean(axis=0)
+    assert np.abs(u_wf - u_wall).max() < 0.03 * u_wall.max()
+
+
+def test_the_wall_stress_follows_the_log_law_in_a_fast_flow():
+    # a uniform fast flow over wall-function walls at low viscosity: the
+    # stress each wall cell feels is Reichardt's at its speed, and the flow
+    # loses exactly that momentum per step
+    nu = 1e-6
+    sim = LBMSolver((4, 10), nu, boundaries=dict(CHANNEL, **{"y-": "wall-function", "y+": "wall-function"}))
+    u0 = 0.05
+    sim.set_equilibrium(u=np.broadcast_to([u0, 0.0], (4, 10, 2)).copy())
+    p0 = sim.velocity()[..., 0].sum()
+    sim.step(1)
+    u_tau = friction_velocity(np.array([u0]), 0.5, nu)[0]
+    assert u0 / u_tau == pytest.approx(reichardt_u_plus(0.5 * u_tau / nu), rel=1e-6)
+    lost = p0 - sim.velocity()[..., 0].sum()
+    assert lost == pytest.approx(2 * 4 * u_tau**2, rel=0.02)  # two walls of 4 cells
+    assert 500 < 0.5 * u_tau / nu < 5000  # in the log layer, where the lattice cannot resolve the wall
+
+
+def test_reichardt_profile_and_its_inverse():
+    y_plus = np.array([0.1, 1.0, 5.0, 30.0, 300.0, 3000.0])
+    u_plus = reichardt_u_plus(y_plus)
+    assert u_plus[0] == pytest.approx(0.1, rel=0.02)  # viscous sublayer
+    # log law: Reichardt tends to ln(y+) / kappa + ln(kappa) / kappa + 7.8 = ... + 5.63
+    assert u_plus[-1] == pytest.approx(np.log(3000.0) / 0.41 + 5.63, abs=0.02)
+    assert np.all(np.diff(u_plus) > 0)
+    # speed / u_tau = u+(y u_tau / nu), solved back
+    nu, y = 1.5e-5, 0.02
+    u_tau = np.array([1e-4, 0.01, 0.25, 1.0])
+    speed = u_tau * reichardt_u_plus(y * u_tau / nu)
+    assert friction_velocity(speed, y, nu) == pytest.approx(u_tau, rel=1e-6)
+    assert friction_velocity(np.zeros(2), y, nu).tolist() == [0.0, 0.0]
+
+
+def test_a_moving_slip_wall_is_refused():
+    with pytest.raises(ValueError, match="not a wall"):
+        LBMSolver((6, 6), 0.02, boundaries={"y+": "slip"}, moving_walls={"y+": (0.1, 0.0)})

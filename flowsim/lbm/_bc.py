@@ -217,3 +217,44 @@ def disk_force(fflat, ncell, cells, weights, starts, fz_per_weight):  # pragma: 
     for r in range(fz_per_weight.shape[0]):
         for k in range(starts[r], starts[r + 1]):
             fflat[2 * ncell + cells[k]] = fz_per_weight[r] * weights[k]
+
+
+@nb.njit(cache=True, nogil=True, parallel=True)
+def cell_velocity(flat, ncell, cells, c, slot, shift, out):  # pragma: no cover - jitted
+    """First moment sum_i c_i f_i of each listed cell into ``out`` (n, d),
+    population i of cell x read from slot ``slot[i]`` of cell ``x + shift[i]``
+    (:meth:`LBMSolver.state_map`); no force correction (the wall cells
+    carry no force). Each thread takes a chunk of the (sorted) cells and
+    reads one population at a time across it: a constant stride, which the
+    hardware prefetcher follows, where 19 interleaved gathers per cell are
+    latency-bound."""
+    q, d = c.shape
+    n = cells.shape[0]
+    nchunk = 16
+    for ch in nb.prange(nchunk):
+        k0 = ch * n // nchunk
+        k1 = (ch + 1) * n // nchunk
+        for k in range(k0, k1):
+            for a in range(d):
+                out[k, a] = 0.0
+        for i in range(1, q):
+            off = slot[i] * ncell + shift[i]
+            for a in range(d):
+                ca = c[i, a]
+                if ca != 0.0:
+                    for k in range(k0, k1):
+                        out[k, a] += ca * flat[off + cells[k]]
+
+
+@nb.njit(cache=True, nogil=True)
+def wall_stress_links(const, base, links, rows, c_t, tau):  # pragma: no cover - jitted
+    """const[links[k]] = base[links[k]] - (c_t[k] . tau[rows[k]]) / 2: the
+    wall stress tau (per wall cell, a tangential vector) carried by the
+    reflected populations of each wall-function link."""
+    d = c_t.shape[1]
+    for k in range(links.shape[0]):
+        s = 0.0
+        for a in range(d):
+            s += c_t[k, a] * tau[rows[k], a]
+        const[links[k]] = base[links[k]] - 0.5 * s
+

@@ -12,24 +12,28 @@ reported:
   force (fountain under the body in ground effect, downwash on it in free
   air): what a load cell under the whole vehicle reads.
 
-Ground effect, measured (0.04 m cells, P600 at the hover rotor speed): the
-rotor-only ratio at z/R = 2 was 0.946 because that rotor plane lies on a
-cell centre while the free-air reference's lies midway, and the disks saw
-their own forcing twice as strongly on a centre (see
-:func:`geometry.disk_weights`); with placement-independent disks it is
-0.974 (1.063 / 0.974 / 0.998 at z/R = 1 / 2 / 4). What keeps it under 1 is
-not the reference box (half width 2.0 m, 2.0 m above, 3.0 m below: 0.952
-before the disk fix, as in the 1.2 m box), nor the run length or averaging
-window (0.94-0.95 in every 0.2 s window from 0.25 to 1.2 s), nor the
-airframe (0.937 without it). The floor raises the inflow over the middle and
-outer part of each disk while the fountain (8-9 m/s up through the 0.22 m
-gap between the disks) cuts it at the inner edge; a single disk alone gives
-0.98-0.99. With the floor made free-slip (specular) instead of halfway
-bounce-back, z/R = 2 gives 1.01. But refining does not close the gap: at
-0.02 m cells (``flowsim validate ground-effect --dx 0.02 --z-over-r 2``, 5.4
-min here) the rotor-only ratio is 0.903 (lift ratio 1.000; free-air induced
-velocity 5.41 m/s), further from the band than at 0.04 m, so the deficit is
-not the under-resolved floor alone; no wall model is used.
+Ground effect, measured (0.04 m cells, P600 at the hover rotor speed,
+``flowsim validate ground-effect``, 72 s here): 1.095 / 1.008 / 1.001 at
+z/R = 1 / 2 / 4, inside the band (Cheeseman-Bennett - 0.01 to Sanchez-Cuevas
+K_b = 2 + 0.01); free-air induced velocity 5.35 m/s (momentum theory 5.40).
+The floor is a *wall function* (:class:`~flowsim.lbm.solver.LBMSolver`
+``"wall-function"``: specular reflection plus Reichardt's log-law shear at
+the first cell). Over a no-slip floor (halfway bounce-back, ``build_hover(...,
+flat_walls="wall")``) the ratios were 1.063 / 0.974 / 0.998, and 0.903 at
+z/R = 2 with 0.02 m cells: the first cell sits at y+ of several hundred, where
+bounce-back with the Smagorinsky eddy viscosity shears the wall jet with a
+stress of order C_s^2 U^2 whatever the resolution, 10-40 times the log law's
+(0.07 m^2/s^2 for a 5 m/s jet at 0.02 m); the jet dies within a few radii,
+lifts off and is re-ingested by the rotors. A free-slip floor (``"slip"``)
+gives 1.095 / 1.009 / 1.000, the log-law stress being that small.
+One BEM disk alone (no fountain between rotors) at z/R = 1 / 2 / 4 gives
+1.028 / 0.989 / 0.996 over the free-slip floor (CB 1.067 / 1.016 / 1.004;
+over the no-slip floor 1.003 / 0.981 / 0.998, and 0.984 at z/R = 2 with 0.02
+m cells): a single disk still falls short of the image-theory curve, which
+the quad's fountain makes up for; why is open.
+Ceiling, same settings: 1.126 / 1.031 / 1.005 at depth/R = 1 / 2 / 4. Duct
+(round pipe, whose voxelised curved wall still bounces back): 1.116 / 0.906 /
+0.996 at floor clearance/R = 1 / 2 / 4.
 """
 from __future__ import annotations
 

@@ -10,6 +10,13 @@ Airframe (a documented equivalent of the P600 body, at 0.04 m resolution): a
 0.24 m x 0.24 m block, 0.12 m tall, centred on the centre of mass, so its top
 lies in the rotor plane (the P600's rotor plane is 0.06 m above the centre of
 mass). Arms and landing gear are thinner than a cell and are left out.
+
+Walls: flat floors, ceilings and duct sides lie on the box faces and are
+*wall functions* (``FLAT_WALL``): at 0.04 m the first cell sits at y+ of
+several hundred, where a no-slip wall under the Smagorinsky closure shears
+the rotors' wall jet 10-40 times harder than the log law does, at any
+resolution, and the ground effect at z/R = 2 came out below free air (see
+:mod:`.cases3d`). The round duct's voxelised wall stays no-slip.
 """
 from __future__ import annotations
 

@@ -5,8 +5,12 @@ Everything here is in lattice units (dx = dt = 1, reference density 1);
 
 1. boundaries fill the slots that the next sweep reads from outside the
    fluid (the ghost layer and the solid cells): periodic copies, open faces
-   (pressure outlet), then halfway bounce-back links on every wall (domain
-   faces and voxelised solids, with a wall velocity for moving lids);
+   (pressure outlet), then the wall links: halfway bounce-back on no-slip
+   walls (domain faces and voxelised solids, with a wall velocity for
+   moving lids), specular reflection on free-slip and wall-function faces,
+   the latter with the log law's wall shear stress (Reichardt's profile at
+   the first cell's tangential velocity, updated every
+   ``WALL_STRESS_EVERY`` steps) carried by the reflected populations;
 2. momentum exchange on the registered bodies (force the fluid puts on them);
 3. the fused stream-collide kernel (BGK + Smagorinsky + Guo forcing, see
    :mod:`flowsim.lbm.kernels`). Where the force is declared zero outside a
@@ -55,7 +59,7 @@ KINDS = ("wall", "slip", "wall-function", "open", "periodic")
 SOLID_FACE = ("wall", "slip", "wall-function")  # kinds whose ghost layer is solid
 SPECULAR = ("slip", "wall-function")  # kinds that reflect specularly
 KAPPA = 0.41  # von Karman constant of the log law (reichardt_u_plus)
-WALL_STRESS_EVERY = 10  # steps between updates of the wall-function stress
+WALL_STRESS_EVERY = 20  # steps between updates of the wall-function stress (2 ms of flow at 0.04 m)
 STREAMING = ("aa", "pull")
 # boundary maps, by what the next sweep is: a pull sweep, an AA push step
 # (from the state after a local step), an AA local step (after a push)
@@ -310,6 +314,7 @@ class LBMSolver:
         c_t[np.arange(len(c_t)), on_wf[self._wf_links]] = 0.0
         self._wf_ct = c_t
         self._wf_cells, self._wf_row = np.unique(cell_f[self._wf_links], return_inverse=True)
+        self._c_f64 = st.c.astype(np.float64)
         self._wf_normal = np.zeros((len(self._wf_cells), d))  # unit normal axis of each cell's face
         self._wf_normal[self._wf_row, on_wf[self._wf_links]] = 1.0
         if len(self._wf_links):
@@ -644,20 +649,14 @@ class LBMSolver:
         tangential component, the two along each tangential axis carry
         -/+ tau/2, so mass and normal momentum are unchanged."""
         flat, slot, shift = self.state_map()
-        n = self.ncell_pad
-        cells = self._wf_cells
-        u = np.zeros((len(cells), self.d))
-        for i in range(1, self.st.q):
-            u += flat[slot[i] * n + cells + shift[i]][:, None].astype(np.float64) * self.st.c[i]
+        u = np.empty((len(self._wf_cells), self.d))
+        _bc.cell_velocity(flat, self.ncell_pad, self._wf_cells, self._c_f64, slot, shift, u)
         u_t = u - (u * self._wf_normal).sum(axis=1, keepdims=True) * self._wf_normal
         speed = np.sqrt((u_t * u_t).sum(axis=1))
         u_tau = friction_velocity(speed, 0.5, self.nu)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            tau = np.where(speed[:, None] > 0, (u_tau * u_tau / np.maximum(speed, 1e-30))[:, None] * u_t, 0.0)
-        stress = -0.5 * (self._wf_ct * tau[self._wf_row]).sum(axis=1)
-        const = self._link_const_walls.copy()
-        const[self._wf_links] += stress
-        self._link_const = const.astype(self.dtype)
+        tau = (u_tau * u_tau / np.maximum(speed, 1e-30))[:, None] * u_t
+        _bc.wall_stress_links(self._link_const, self._link_const_walls, self._wf_links, self._wf_row,
+                              self._wf_ct, tau)
         #: mean wall shear stress on the wall-function faces (lattice units), for diagnostics
         self.wall_stress_mean = float(np.mean(u_tau * u_tau)) if len(u_tau) else 0.0
 
@@ -732,20 +731,30 @@ def reichardt_u_plus(y_plus: np.ndarray) -> np.ndarray:
             + 7.8 * (1.0 - np.exp(-y_plus / 11.0) - y_plus / 11.0 * np.exp(-y_plus / 3.0)))
 
 
-def friction_velocity(speed: np.ndarray, y: float, nu: float, iterations: int = 30) -> np.ndarray:
+def _law_of_the_wall_table(n: int = 4001) -> tuple[np.ndarray, np.ndarray]:
+    """log(y+ u+) against log(y+) on Reichardt's profile, y+ from 1e-4 to 1e7."""
+    y_plus = np.logspace(-4.0, 7.0, n)
+    return np.log(y_plus * reichardt_u_plus(y_plus)), np.log(y_plus)
+
+
+_LOG_RE, _LOG_Y_PLUS = _law_of_the_wall_table()
+
+
+def friction_velocity(speed: np.ndarray, y: float, nu: float) -> np.ndarray:
     """Friction velocity u_tau such that a wall-parallel ``speed`` at
     distance ``y`` from the wall lies on Reichardt's profile
-    (``speed / u_tau = u+(y u_tau / nu)``), any consistent units. Solved by
-    bisection on log u_tau, which the profile's monotonicity makes safe."""
+    (``speed / u_tau = u+(y u_tau / nu)``), any consistent units.
+
+    ``speed y / nu = y+ u+(y+)`` grows monotonically with y+, so y+ is read
+    off a table of it (log-log, 4001 points over 11 decades: relative error
+    under 1e-5); beyond the table's ends the viscous (u+ = y+) and the
+    largest tabulated value hold."""
     speed = np.abs(np.asarray(speed, dtype=float))
-    lo = np.full(speed.shape, 1e-12)
-    hi = np.maximum(np.sqrt(speed * nu / y), speed) + 1e-12  # the laminar value bounds it from above
-    for _ in range(iterations):
-        mid = np.sqrt(lo * hi)
-        too_big = mid * reichardt_u_plus(y * mid / nu) > speed
-        hi = np.where(too_big, mid, hi)
-        lo = np.where(too_big, lo, mid)
-    return np.where(speed > 0, np.sqrt(lo * hi), 0.0)
+    with np.errstate(divide="ignore"):
+        log_re = np.log(speed * (y / nu))
+    y_plus = np.exp(np.interp(log_re, _LOG_RE, _LOG_Y_PLUS))
+    y_plus = np.where(log_re < _LOG_RE[0], np.sqrt(speed * (y / nu)), y_plus)  # viscous sublayer
+    return y_plus * nu / y
 
 
 def _hull_if_compact(boxes: list, slack: float = 1.5) -> list:

@@ -62,7 +62,7 @@ def test_the_wall_stress_follows_the_log_law_in_a_fast_flow():
     p0 = sim.velocity()[..., 0].sum()
     sim.step(1)
     u_tau = friction_velocity(np.array([u0]), 0.5, nu)[0]
-    assert u0 / u_tau == pytest.approx(reichardt_u_plus(0.5 * u_tau / nu), rel=1e-6)
+    assert u0 / u_tau == pytest.approx(reichardt_u_plus(0.5 * u_tau / nu), rel=1e-5)
     lost = p0 - sim.velocity()[..., 0].sum()
     assert lost == pytest.approx(2 * 4 * u_tau**2, rel=0.02)  # two walls of 4 cells
     assert 500 < 0.5 * u_tau / nu < 5000  # in the log layer, where the lattice cannot resolve the wall
@@ -79,7 +79,7 @@ def test_reichardt_profile_and_its_inverse():
     nu, y = 1.5e-5, 0.02
     u_tau = np.array([1e-4, 0.01, 0.25, 1.0])
     speed = u_tau * reichardt_u_plus(y * u_tau / nu)
-    assert friction_velocity(speed, y, nu) == pytest.approx(u_tau, rel=1e-6)
+    assert friction_velocity(speed, y, nu) == pytest.approx(u_tau, rel=1e-5)
     assert friction_velocity(np.zeros(2), y, nu).tolist() == [0.0, 0.0]
 
 

@@ -3,8 +3,9 @@
 - :mod:`.kernels`  generated D2Q9/D3Q19 stream-collide kernels (lbmpy/pystencils):
   BGK + Smagorinsky LES + Guo forcing, float32, zero-centred, in-place AA
   streaming (or the two-array pull scheme), vectorised for AVX2 or AVX-512
-- :mod:`.solver`   :class:`LBMSolver`: kernel + halfway bounce-back walls (moving
-  lids, voxelised solids), pressure outlets, periodic faces, momentum exchange
+- :mod:`.solver`   :class:`LBMSolver`: kernel + walls (halfway bounce-back with
+  moving lids and voxelised solids; free-slip; a log-law wall function),
+  pressure outlets, periodic faces, momentum exchange
 - :mod:`.units`    lattice <-> SI for air
 - :mod:`.geometry` voxelising scenes, obstacles and actuator disks
 - :mod:`.rotor`    blade-element actuator disks at fixed rotor speed

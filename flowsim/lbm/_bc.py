@@ -16,7 +16,9 @@ import numpy as np
 
 @nb.njit(cache=True, nogil=True)
 def bounce_back(flat, dst, src, const, moving):  # pragma: no cover - jitted
-    """Halfway bounce-back: solid slot dst[k] <- fluid slot src[k] (+ const[k])."""
+    """Wall links: solid slot dst[k] <- fluid slot src[k] (+ const[k]): halfway
+    bounce-back, or specular reflection (free-slip and wall-function faces,
+    whose wall stress is in const), by what the maps hold."""
     if moving:
         for k in range(dst.shape[0]):
             flat[dst[k]] = flat[src[k]] + const[k]

@@ -18,14 +18,14 @@ z/R = 1 / 2 / 4, inside the band (Cheeseman-Bennett - 0.01 to Sanchez-Cuevas
 K_b = 2 + 0.01); free-air induced velocity 5.35 m/s (momentum theory 5.40).
 The floor is a *wall function* (:class:`~flowsim.lbm.solver.LBMSolver`
 ``"wall-function"``: specular reflection plus Reichardt's log-law shear at
-the first cell). Over a no-slip floor (halfway bounce-back, ``build_hover(...,
-flat_walls="wall")``) the ratios were 1.063 / 0.974 / 0.998, and 0.903 at
+the first cell). Over a no-slip floor (halfway bounce-back, ``--walls
+wall``) the ratios were 1.063 / 0.974 / 0.998, and 0.903 at
 z/R = 2 with 0.02 m cells: the first cell sits at y+ of several hundred, where
 bounce-back with the Smagorinsky eddy viscosity shears the wall jet with a
 stress of order C_s^2 U^2 whatever the resolution, 10-40 times the log law's
 (0.07 m^2/s^2 for a 5 m/s jet at 0.02 m); the jet dies within a few radii,
-lifts off and is re-ingested by the rotors. A free-slip floor (``"slip"``)
-gives 1.095 / 1.009 / 1.000, the log-law stress being that small.
+lifts off and is re-ingested by the rotors. A free-slip floor (``--walls
+slip``) gives 1.095 / 1.009 / 1.000, the log-law stress being that small.
 One BEM disk alone (no fountain between rotors) at z/R = 1 / 2 / 4 gives
 1.028 / 0.989 / 0.996 over the free-slip floor (CB 1.067 / 1.016 / 1.004;
 over the no-slip floor 1.003 / 0.981 / 0.998, and 0.984 at z/R = 2 with 0.02
@@ -45,7 +45,7 @@ import numpy as np
 from ..scenes import Scene, get_scene
 from ..vehicle.params import P600
 from . import references
-from .hover import build_hover, run_hover
+from .hover import FLAT_WALL, build_hover, run_hover
 from .units import LatticeUnits
 
 R_M = P600["rotor_radius_m"]
@@ -94,7 +94,7 @@ def hover_sweep(kind: str, distances_over_r, *, units: LatticeUnits, opts: dict,
         rig = build_hover(scene, (0.0, 0.0, z_rotor - ROTOR_DZ_M), units=units,
                           half_width_m=kw.get("half_width_m", opts["half_width_m"]),
                           length_x_m=kw.get("length_x_m"), below_m=opts["below_m"],
-                          above_m=opts["above_m"], body=opts["body"])
+                          above_m=opts["above_m"], body=opts["body"], flat_walls=opts["flat_walls"])
         if progress:
             progress(f"{kind} at {d:g} R: box {rig.info['box_shape']}", force=True)
         res = run_hover(rig, opts["t_s"], opts["average_s"], progress)
@@ -111,6 +111,7 @@ def hover_sweep(kind: str, distances_over_r, *, units: LatticeUnits, opts: dict,
         "t_s": opts["t_s"],
         "average_s": opts["average_s"],
         "airframe": opts["body"],
+        "flat_walls": opts["flat_walls"],
     }
     v_free = float(np.mean(free["inflow_m_s"]))
     out["induced_velocity_free_m_s"] = v_free
@@ -176,7 +177,7 @@ def duct(floor_clearance_over_r=(1.0, 2.0, 4.0), *, units=LatticeUnits(), progre
 
 def _opts(opts: dict) -> dict:
     base = {"t_s": 0.4, "average_s": 0.15, "half_width_m": 1.2, "below_m": 2.0,
-            "above_m": 1.0, "body": True, "duct_length_m": 2.4}
+            "above_m": 1.0, "body": True, "duct_length_m": 2.4, "flat_walls": FLAT_WALL}
     unknown = set(opts) - set(base)
     if unknown:
         raise ValueError(f"unknown options {sorted(unknown)}")
@@ -205,6 +206,9 @@ def add_parsers(sub, common, pos_float, pos_int) -> None:
         c.add_argument("--half-width", type=pos_float, default=None,
                        help="box half width around the vehicle, m (default 1.2)")
         c.add_argument("--no-body", action="store_true", help="rotors only, no airframe block")
+        c.add_argument("--walls", choices=("wall-function", "slip", "wall"), default=None,
+                       help="flat floors and ceilings: log-law wall function (default), free slip, "
+                            "or no-slip bounce-back")
         common(c)
 
 
@@ -213,7 +217,7 @@ def run(args: argparse.Namespace, progress) -> tuple[dict, bool]:
     if units.dx_m > R_M / 1.5:
         raise ValueError(f"--dx {args.dx} m leaves less than 1.5 cells per rotor radius ({R_M} m)")
     kw = dict(units=units, progress=progress, t_s=args.time_s, average_s=args.average_s,
-              half_width_m=args.half_width, body=not args.no_body)
+              half_width_m=args.half_width, body=not args.no_body, flat_walls=args.walls)
     fn = {"ground-effect": ground_effect, "ceiling": ceiling, "duct": duct}[args.case]
     if args.case == "duct":
         d = get_scene("duct").duct

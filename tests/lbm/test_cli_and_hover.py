@@ -71,6 +71,11 @@ def test_ground_effect_small_grid(capsys):
     assert res["lift_ratio"][0] > res["thrust_ratio"][0]  # the fountain lifts the body
     assert res["induced_velocity_rel_error"] < 0.15
     assert rc in (0, 1)
+    assert res["flat_walls"] == "wall-function"
+    # the no-slip floor is still there to compare with, and is a different flow
+    rc, out = _run(capsys, ["ground-effect", "--z-over-r", "1", "--walls", "wall", *SMALL])
+    no_slip = json.loads(out.out)
+    assert no_slip["flat_walls"] == "wall" and no_slip["thrust_ratio"][0] != res["thrust_ratio"][0]
 
 
 def test_ceiling_and_duct_small_grid(capsys):

@@ -14,6 +14,12 @@ import numba as nb
 import numpy as np
 
 
+@nb.njit(cache=True, nogil=True, inline="always")
+def _chunk(ch, n, nchunk):  # pragma: no cover - jitted
+    """Cells k0:k1 of chunk ``ch`` when n cells are split into nchunk chunks."""
+    return ch * n // nchunk, (ch + 1) * n // nchunk
+
+
 @nb.njit(cache=True, nogil=True)
 def bounce_back(flat, dst, src, const, moving):  # pragma: no cover - jitted
     """Wall links: solid slot dst[k] <- fluid slot src[k] (+ const[k]): halfway
@@ -42,8 +48,7 @@ def pressure_outlet(flat, ghost, adj, face, inward, face_axis, face_sign, ncell,
     n = ghost.shape[0]
     nchunk = 64
     for ch in nb.prange(nchunk):
-        k0 = ch * n // nchunk
-        k1 = (ch + 1) * n // nchunk
+        k0, k1 = _chunk(ch, n, nchunk)
         u = np.zeros(3, dtype=flat.dtype)
         for k in range(k0, k1):
             a = adj[k]
@@ -234,8 +239,7 @@ def cell_velocity(flat, ncell, cells, c, slot, shift, out):  # pragma: no cover 
     n = cells.shape[0]
     nchunk = 16
     for ch in nb.prange(nchunk):
-        k0 = ch * n // nchunk
-        k1 = (ch + 1) * n // nchunk
+        k0, k1 = _chunk(ch, n, nchunk)
         for k in range(k0, k1):
             for a in range(d):
                 out[k, a] = 0.0

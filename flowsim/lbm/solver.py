@@ -313,10 +313,15 @@ class LBMSolver:
         c_t = st.c[self._link_q[self._wf_links]].astype(float)
         c_t[np.arange(len(c_t)), on_wf[self._wf_links]] = 0.0
         self._wf_ct = c_t
-        self._wf_cells, self._wf_row = np.unique(cell_f[self._wf_links], return_inverse=True)
+        # one row per (cell, face): a cell in a corner of two wall-function
+        # faces feels each wall's stress from its velocity along that wall
+        key, self._wf_row = np.unique(cell_f[self._wf_links] * d + on_wf[self._wf_links], return_inverse=True)
+        self._wf_cells = key // d
+        self._wf_normal = np.zeros((len(key), d))  # unit normal of each row's face
+        self._wf_normal[np.arange(len(key)), key % d] = 1.0
         self._c_f64 = st.c.astype(np.float64)
-        self._wf_normal = np.zeros((len(self._wf_cells), d))  # unit normal axis of each cell's face
-        self._wf_normal[self._wf_row, on_wf[self._wf_links]] = 1.0
+        #: mean wall shear stress on the wall-function faces (lattice units), for diagnostics
+        self.wall_stress_mean = 0.0
         if len(self._wf_links):
             self._link_moving = True
         self._link_solid = np.concatenate(solid_cell) if solid_cell else np.zeros((0, d), np.int64)
@@ -657,7 +662,6 @@ class LBMSolver:
         tau = (u_tau * u_tau / np.maximum(speed, 1e-30))[:, None] * u_t
         _bc.wall_stress_links(self._link_const, self._link_const_walls, self._wf_links, self._wf_row,
                               self._wf_ct, tau)
-        #: mean wall shear stress on the wall-function faces (lattice units), for diagnostics
         self.wall_stress_mean = float(np.mean(u_tau * u_tau)) if len(u_tau) else 0.0
 
     def _apply_boundaries(self) -> None:

@@ -68,6 +68,23 @@ def test_the_wall_stress_follows_the_log_law_in_a_fast_flow():
     assert 500 < 0.5 * u_tau / nu < 5000  # in the log layer, where the lattice cannot resolve the wall
 
 
+def test_each_wall_of_a_corner_shears_with_its_own_tangential_velocity():
+    # a square duct (walls y-, y+, z-, z+) with a flow along x and across z:
+    # the z walls see the x component only, the y walls both; the x momentum
+    # lost in one step is their log-law stresses' x components, corner cells
+    # (on two walls) included once per wall
+    nu, u0, w0 = 1e-6, 0.02, 0.1
+    walls = {f: "wall-function" for f in ("y-", "y+", "z-", "z+")}
+    sim = LBMSolver((4, 6, 6), nu, boundaries=dict(CHANNEL, **walls))
+    sim.set_equilibrium(u=np.broadcast_to([u0, 0.0, w0], (4, 6, 6, 3)).copy())
+    p0 = sim.velocity()[..., 0].sum()
+    sim.step(1)
+    speed_y_walls = np.hypot(u0, w0)
+    ut_z, ut_y = friction_velocity(np.array([u0, speed_y_walls]), 0.5, nu)
+    expected = 2 * 4 * 6 * ut_z**2 + 2 * 4 * 6 * ut_y**2 * u0 / speed_y_walls
+    assert p0 - sim.velocity()[..., 0].sum() == pytest.approx(expected, rel=0.01)
+
+
 def test_reichardt_profile_and_its_inverse():
     y_plus = np.array([0.1, 1.0, 5.0, 30.0, 300.0, 3000.0])
     u_plus = reichardt_u_plus(y_plus)

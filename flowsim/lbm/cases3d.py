@@ -13,7 +13,7 @@ reported:
   air): what a load cell under the whole vehicle reads.
 
 Ground effect, measured (0.04 m cells, P600 at the hover rotor speed,
-``flowsim validate ground-effect``, 72 s here): 1.095 / 1.008 / 1.001 at
+``flowsim validate ground-effect``, 72-112 s here): 1.095 / 1.008 / 1.001 at
 z/R = 1 / 2 / 4, inside the band (Cheeseman-Bennett - 0.01 to Sanchez-Cuevas
 K_b = 2 + 0.01); free-air induced velocity 5.35 m/s (momentum theory 5.40).
 The floor is a *wall function* (:class:`~flowsim.lbm.solver.LBMSolver`

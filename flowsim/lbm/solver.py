@@ -293,8 +293,9 @@ class LBMSolver:
         n = self.ncell_pad
         q_in, q_src = self._link_q, cat(src_q, np.int64)
         p = np.concatenate(src_cell) if src_cell else np.zeros((0, d), np.int64)
+        shift = self._flat_shift()
         cell_s, cell_p = self._link_dst - q_in * n, self._cell_flat(p)
-        cell_f = cell_s + self._flat_shift()[q_in]
+        cell_f = cell_s + shift[q_in]
         # the same links for the AA steps: before a push, the solid slot the
         # push reads (opposite of i) takes p's collided population j, which the
         # local step left in p's slot opposite(j); before a local step, xf's
@@ -302,7 +303,7 @@ class LBMSolver:
         opp = st.opposite
         self._links = {_PULL: (self._link_dst, q_src * n + cell_p),
                        _PRE_PUSH: (opp[q_in] * n + cell_s, opp[q_src] * n + cell_p),
-                       _PRE_LOCAL: (q_in * n + cell_f, q_src * n + cell_p + self._flat_shift()[q_src])}
+                       _PRE_LOCAL: (q_in * n + cell_f, q_src * n + cell_p + shift[q_src])}
         self._link_const_walls = cat(const, np.float64)  # moving walls
         self._link_const = self._link_const_walls.astype(self.dtype)
         self._link_moving = bool(np.any(self._link_const != 0))
@@ -322,6 +323,7 @@ class LBMSolver:
         self._c_f64 = st.c.astype(np.float64)
         #: mean wall shear stress on the wall-function faces (lattice units), for diagnostics
         self.wall_stress_mean = 0.0
+        self._since_stress = WALL_STRESS_EVERY  # steps since the stress was updated: due now
         if len(self._wf_links):
             self._link_moving = True
         self._link_solid = np.concatenate(solid_cell) if solid_cell else np.zeros((0, d), np.int64)
@@ -494,6 +496,7 @@ class LBMSolver:
         else:
             self._view[0][self.interior] = f[self.interior]
         self._zero_solids()
+        self._since_stress = WALL_STRESS_EVERY  # a new state: its wall stress is due at the next step
 
     def set_equilibrium(self, rho: np.ndarray | float = 1.0, u: np.ndarray | None = None) -> None:
         """Initialise every cell to the equilibrium of density ``rho`` and
@@ -701,8 +704,10 @@ class LBMSolver:
 
     def step(self, n: int = 1) -> None:
         for _ in range(int(n)):
-            if len(self._wf_links) and self.time_step % WALL_STRESS_EVERY == 0:
+            if len(self._wf_links) and self._since_stress >= WALL_STRESS_EVERY:
                 self._update_wall_stress()
+                self._since_stress = 0
+            self._since_stress += 1
             self._apply_boundaries()
             self.collide_stream()
             self._parity = 1 - self._parity

@@ -85,6 +85,20 @@ def test_each_wall_of_a_corner_shears_with_its_own_tangential_velocity():
     assert p0 - sim.velocity()[..., 0].sum() == pytest.approx(expected, rel=0.01)
 
 
+def test_a_new_state_gets_its_wall_stress_at_the_next_step():
+    # the live coupling hands a moved box its flow with set_populations and
+    # carries the step count over; the new box must not run without stress
+    # until that count reaches the update interval
+    faces = dict(CHANNEL, **{"y-": "wall-function", "y+": "wall-function"})
+    moving = LBMSolver((4, 10), 1e-6, boundaries=faces)
+    moving.set_equilibrium(u=np.broadcast_to([0.05, 0.0], (4, 10, 2)).copy())
+    moved = LBMSolver((4, 10), 1e-6, boundaries=faces)
+    moved.set_populations(moving.f)
+    moved.time_step = 7
+    moved.step(1)
+    assert moved.wall_stress_mean > 0
+
+
 def test_reichardt_profile_and_its_inverse():
     y_plus = np.array([0.1, 1.0, 5.0, 30.0, 300.0, 3000.0])
     u_plus = reichardt_u_plus(y_plus)

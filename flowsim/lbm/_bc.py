@@ -76,7 +76,7 @@ def pressure_outlet(flat, ghost, adj, face, inward, face_axis, face_sign, ncell,
 
 @nb.njit(cache=True, nogil=True, parallel=True)
 def outlet_faces(flat, ncell, dims, strides, axis, b1s, b2s, ghost, adj, sign, rows, order, write, inward,
-                 c, w, rslot, rshift, wslot, wshift):  # pragma: no cover
+                 c, w, rslot, rshift, wslot, wshift, cache, refresh):  # pragma: no cover
     """Every open face in one parallel sweep: the update of
     :func:`pressure_outlet`, done plane row by plane row.
 
@@ -103,6 +103,13 @@ def outlet_faces(flat, ncell, dims, strides, axis, b1s, b2s, ghost, adj, sign, r
     ``rslot[j]`` of cell ``x + rshift[j]`` (flat offsets), and the value
     for the inward population i of ghost g goes to slot ``wslot[i]`` of
     cell ``g + wshift[i]``. Identity maps and zero shifts: the pull sweep.
+
+    ``cache[f, p, o2, o1]`` holds the values written (the equilibria):
+    ``refresh`` computes them from the adjacent cells' velocity and stores
+    them; without it the stored ones are written again (the faces' velocity
+    held between refreshes). Reading the adjacent cells is most of what the
+    sweep costs: on a face across the fastest axis each of their 19
+    populations is a cache line of its own, against 5 for the writes.
     """
     q, d = c.shape
     nc = np.int64(ncell)
@@ -126,56 +133,63 @@ def outlet_faces(flat, ncell, dims, strides, axis, b1s, b2s, ghost, adj, sign, r
         a2 = min(max(o2, lo2), hi2)
         base_a = np.int64(adj[f]) * sa + a2 * st2
         base_g = np.int64(ghost[f]) * sa + o2 * st2
-        ux = np.zeros(n1, dtype=np.float32)
-        uy = np.zeros(n1, dtype=np.float32)
-        uz = np.zeros(n1, dtype=np.float32)
-        for i in range(q):
-            off = rslot[i] * nc + base_a + rshift[i]
-            cx = c[i, 0]
-            cy = c[i, 1]
-            cz = c[i, d - 1] if d == 3 else zero
-            if st1 == 1:  # a contiguous row: one loop per component, which LLVM vectorises
-                row = flat[off + lo1: off + hi1 + 1]
-                if cx != zero:
-                    for k in range(row.shape[0]):
-                        ux[lo1 + k] += cx * row[k]
-                if cy != zero:
-                    for k in range(row.shape[0]):
-                        uy[lo1 + k] += cy * row[k]
-                if cz != zero:
-                    for k in range(row.shape[0]):
-                        uz[lo1 + k] += cz * row[k]
-            else:
-                for k in range(lo1, hi1 + 1):
-                    v = flat[off + k * st1]
-                    ux[k] += cx * v
-                    uy[k] += cy * v
-                    uz[k] += cz * v
-        if lo1 > 0:  # edge ghosts: velocity of the nearest interior cell
-            ux[0], uy[0], uz[0] = ux[1], uy[1], uz[1]
-            ux[n1 - 1], uy[n1 - 1], uz[n1 - 1] = ux[n1 - 2], uy[n1 - 2], uz[n1 - 2]
-        un = ux if a == 0 else (uy if a == 1 else uz)
-        sg = np.float32(sign[f])
-        usq = np.empty(n1, dtype=np.float32)
-        for o1 in range(n1):
-            if un[o1] * sg > zero:  # flowing into the box: ambient air at rest
-                ux[o1] = zero
-                uy[o1] = zero
-                uz[o1] = zero
-            usq[o1] = ux[o1] * ux[o1] + uy[o1] * uy[o1] + uz[o1] * uz[o1]
-        val = np.empty(n1, dtype=np.float32)
+        if refresh:  # the adjacent cells' velocity, and the equilibria it gives
+            ux = np.zeros(n1, dtype=np.float32)
+            uy = np.zeros(n1, dtype=np.float32)
+            uz = np.zeros(n1, dtype=np.float32)
+            for i in range(q):
+                off = rslot[i] * nc + base_a + rshift[i]
+                cx = c[i, 0]
+                cy = c[i, 1]
+                cz = c[i, d - 1] if d == 3 else zero
+                if st1 == 1:  # a contiguous row: one loop per component, which LLVM vectorises
+                    row = flat[off + lo1: off + hi1 + 1]
+                    if cx != zero:
+                        for k in range(row.shape[0]):
+                            ux[lo1 + k] += cx * row[k]
+                    if cy != zero:
+                        for k in range(row.shape[0]):
+                            uy[lo1 + k] += cy * row[k]
+                    if cz != zero:
+                        for k in range(row.shape[0]):
+                            uz[lo1 + k] += cz * row[k]
+                else:
+                    for k in range(lo1, hi1 + 1):
+                        v = flat[off + k * st1]
+                        ux[k] += cx * v
+                        uy[k] += cy * v
+                        uz[k] += cz * v
+            if lo1 > 0:  # edge ghosts: velocity of the nearest interior cell
+                ux[0], uy[0], uz[0] = ux[1], uy[1], uz[1]
+                ux[n1 - 1], uy[n1 - 1], uz[n1 - 1] = ux[n1 - 2], uy[n1 - 2], uz[n1 - 2]
+            un = ux if a == 0 else (uy if a == 1 else uz)
+            sg = np.float32(sign[f])
+            usq = np.empty(n1, dtype=np.float32)
+            for o1 in range(n1):
+                if un[o1] * sg > zero:  # flowing into the box: ambient air at rest
+                    ux[o1] = zero
+                    uy[o1] = zero
+                    uz[o1] = zero
+                usq[o1] = ux[o1] * ux[o1] + uy[o1] * uy[o1] + uz[o1] * uz[o1]
+            val = np.empty(n1, dtype=np.float32)
+            for p in range(inward.shape[1]):
+                i = inward[f, p]
+                if i < 0:
+                    break
+                cx = c[i, 0]
+                cy = c[i, 1]
+                cz = c[i, d - 1] if d == 3 else zero
+                wi = w[i]
+                for o1 in range(n1):
+                    cu = cx * ux[o1] + cy * uy[o1] + cz * uz[o1]
+                    val[o1] = wi * (np.float32(3.0) * cu + np.float32(4.5) * cu * cu - np.float32(1.5) * usq[o1])
+                cache[f, p, o2, :n1] = val
         for p in range(inward.shape[1]):
             i = inward[f, p]
             if i < 0:
                 break
             off = wslot[i] * nc + base_g + wshift[i]
-            cx = c[i, 0]
-            cy = c[i, 1]
-            cz = c[i, d - 1] if d == 3 else zero
-            wi = w[i]
-            for o1 in range(n1):
-                cu = cx * ux[o1] + cy * uy[o1] + cz * uz[o1]
-                val[o1] = wi * (np.float32(3.0) * cu + np.float32(4.5) * cu * cu - np.float32(1.5) * usq[o1])
+            out = cache[f, p, o2]
             m = write[f, p, o2]
             # the row's written cells, where they are one run (walls and
             # faces met at its ends mask only its ends): one slice store
@@ -189,11 +203,11 @@ def outlet_faces(flat, ncell, dims, strides, axis, b1s, b2s, ghost, adj, sign, r
             for o1 in range(k0, k1):
                 run = run and m[o1]
             if run:
-                flat[off + k0: off + k1] = val[k0:k1]
+                flat[off + k0: off + k1] = out[k0:k1]
             else:
                 for o1 in range(n1):
                     if m[o1]:
-                        flat[off + o1 * st1] = val[o1]
+                        flat[off + o1 * st1] = out[o1]
 
 
 @nb.njit(cache=True, nogil=True)

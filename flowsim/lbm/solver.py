@@ -60,6 +60,7 @@ SOLID_FACE = ("wall", "slip", "wall-function")  # kinds whose ghost layer is sol
 SPECULAR = ("slip", "wall-function")  # kinds that reflect specularly
 KAPPA = 0.41  # von Karman constant of the log law (reichardt_u_plus)
 WALL_STRESS_EVERY = 20  # steps between updates of the wall-function stress (2 ms of flow at 0.04 m)
+OUTLET_VELOCITY_EVERY = 10  # steps between updates of the open faces' velocity (1 ms of flow at 0.04 m)
 STREAMING = ("aa", "pull")
 # boundary maps, by what the next sweep is: a pull sweep, an AA push step
 # (from the state after a local step), an AA local step (after a push)
@@ -410,6 +411,10 @@ class LBMSolver:
                         col(1, np.int64), col(2, np.int64), col(3, np.float64), np.array(rows, np.int64),
                         np.array(order, np.int64))
         self._outlet_inward = inward
+        #: the values the open faces write (equilibria at their adjacent
+        #: cells' velocity), refreshed every OUTLET_VELOCITY_EVERY steps
+        self._outlet_cache = np.zeros(write.shape, dtype=np.float32)
+        self._since_outlet = OUTLET_VELOCITY_EVERY  # steps since the refresh: due now
         self._c_f = self.st.c.astype(self.dtype)  # (q, d)
         self._w1 = self.st.w.astype(self.dtype)  # (q,)
         # where each map reads population j of a cell x (slot, flat offset
@@ -497,6 +502,7 @@ class LBMSolver:
             self._view[0][self.interior] = f[self.interior]
         self._zero_solids()
         self._since_stress = WALL_STRESS_EVERY  # a new state: its wall stress is due at the next step
+        self._since_outlet = OUTLET_VELOCITY_EVERY  # and its open faces' velocity
 
     def set_equilibrium(self, rho: np.ndarray | float = 1.0, u: np.ndarray | None = None) -> None:
         """Initialise every cell to the equilibrium of density ``rho`` and
@@ -667,7 +673,10 @@ class LBMSolver:
                               self._wf_ct, tau)
         self.wall_stress_mean = float(np.mean(u_tau * u_tau)) if len(u_tau) else 0.0
 
-    def _apply_boundaries(self) -> None:
+    def _apply_boundaries(self, refresh_outlets: bool = True) -> None:
+        """Fill what the next sweep reads from outside the fluid (see the
+        module docstring); ``refresh_outlets=False``: the open faces write
+        the values of their last refresh again."""
         which = self._next
         view = self._view[0 if self._aa else self._parity]
         if which == _PRE_LOCAL:  # what the push sent across a periodic face comes back in
@@ -686,7 +695,7 @@ class LBMSolver:
                     gi[a], si[a] = g, s
                     view[tuple(gi)] = view[tuple(si)]
         flat = self._flat()
-        self._outlet_sweep(flat, which)
+        self._outlet_sweep(flat, which, refresh_outlets)
         dst, src = self._links[which]
         _bc.bounce_back(flat, dst, src, self._link_const, self._link_moving)
         for name, sel in self._bodies.items():
@@ -695,12 +704,15 @@ class LBMSolver:
             tot = flat[dst[sel]].astype(np.float64) + flat[src[sel]] + 2.0 * self.st.w[q]
             self.body_force[name] = -(tot[:, None] * self.st.c[q]).sum(axis=0)
 
-    def _outlet_sweep(self, flat: np.ndarray, which: str) -> None:
-        """The open faces' pressure outlets with the index map ``which``."""
+    def _outlet_sweep(self, flat: np.ndarray, which: str, refresh: bool = True) -> None:
+        """The open faces' pressure outlets with the index map ``which``
+        (``refresh``: at the adjacent cells' velocity now, else at that of
+        the last refresh)."""
         if len(self._outlet[2]):  # any open face (the faces' axes)
             write, rslot, rshift, wslot, wshift = self._outlet_maps[which]
             _bc.outlet_faces(flat, self.ncell_pad, *self._outlet, write, self._outlet_inward,
-                             self._c_f, self._w1, rslot, rshift, wslot, wshift)
+                             self._c_f, self._w1, rslot, rshift, wslot, wshift, self._outlet_cache,
+                             bool(refresh))
 
     def step(self, n: int = 1) -> None:
         for _ in range(int(n)):
@@ -708,7 +720,9 @@ class LBMSolver:
                 self._update_wall_stress()
                 self._since_stress = 0
             self._since_stress += 1
-            self._apply_boundaries()
+            refresh = self._since_outlet >= OUTLET_VELOCITY_EVERY
+            self._apply_boundaries(refresh)
+            self._since_outlet = 1 if refresh else self._since_outlet + 1
             self.collide_stream()
             self._parity = 1 - self._parity
             self.time_step += 1

@@ -161,6 +161,58 @@ def test_row_outlet_matches_the_cell_by_cell_outlet():
         assert np.abs(flat - ref).max() <= 1e-6 * np.abs(ref).max()
 
 
+def test_open_faces_hold_their_velocity_between_refreshes():
+    from flowsim.lbm import solver as solver_mod
+
+    sim = LBMSolver((12, 10, 8), 0.01, boundaries={"x-": "open", "y+": "open", "z+": "open"})
+    sim.force[4:8, 3:7, 2:6, 2] = 1e-4  # a jet out through the top
+    sim.step(25)  # the jet reaches the faces
+    every = solver_mod.OUTLET_VELOCITY_EVERY
+    refreshed = []
+    for _ in range(3 * every):
+        before = sim._outlet_cache.copy()
+        sim.step(1)
+        refreshed.append(not np.array_equal(before, sim._outlet_cache))
+    at = np.flatnonzero(refreshed)
+    assert len(at) == 3 and (np.diff(at) == every).all()
+    # a held sweep writes the last refresh's values whatever the flow now is
+    flat = sim._flat()
+    f0 = flat.copy()
+    sim._outlet_sweep(flat, sim._next, True)
+    ref = flat.copy()
+    written = ref != f0
+    assert written.sum() > 100
+    flat[:] = 2.0 * f0  # twice the flow everywhere
+    sim._outlet_sweep(flat, sim._next, False)
+    assert np.array_equal(flat[written], ref[written])
+    assert np.array_equal(flat[~written], 2.0 * f0[~written])
+    sim._outlet_sweep(flat, sim._next, True)  # a refresh sees the new flow
+    assert np.abs(flat[written] - ref[written]).max() > 0.5 * np.abs(ref[written]).max()
+    # a new state refreshes at its next step
+    other = LBMSolver((12, 10, 8), 0.01, boundaries={"x-": "open", "y+": "open", "z+": "open"})
+    other.step(2)
+    other.set_populations(sim.f)
+    before = other._outlet_cache.copy()
+    other.step(1)
+    assert not np.array_equal(before, other._outlet_cache)
+
+
+def test_holding_the_outlet_velocity_leaves_the_hover_flow_as_it_was(monkeypatch):
+    from flowsim.lbm import solver as solver_mod
+
+    runs = []
+    for every in (1, solver_mod.OUTLET_VELOCITY_EVERY):
+        monkeypatch.setattr(solver_mod, "OUTLET_VELOCITY_EVERY", every)
+        rig = _hover_small()
+        rig.step(300)
+        runs.append((rig.sim.velocity(), rig.disks.sample_inflow_m_s()))
+    (u1, v1), (u10, v10) = runs
+    # 300 steps of start-up, faces 3-6 cells from the disks, 10 steps = 2 ms
+    # of flow at 0.08 m: 1.5 % RMS apart (most of it at the faces), inflow 0.04 %
+    assert np.sqrt(((u10 - u1) ** 2).mean() / (u1 ** 2).mean()) < 0.03
+    assert np.allclose(v10, v1, rtol=2e-3)
+
+
 @pytest.mark.parametrize("steps", [100, 101])  # AA: after a local step, after a push
 def test_compiled_disk_sampling_matches_numpy(steps):
     rig = _hover_small()

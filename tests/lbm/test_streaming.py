@@ -11,6 +11,7 @@ and the rotor disks' sampling.
 import numpy as np
 import pytest
 
+from flowsim.lbm import solver as solver_mod
 from flowsim.lbm.hover import build_hover
 from flowsim.lbm.solver import LBMSolver
 from flowsim.lbm.units import LatticeUnits
@@ -101,7 +102,10 @@ def test_aa_matches_pull_for_a_hovering_p600_over_the_ground():
     _run_pair(make, (41, 40), sim_of=lambda rig: rig.sim, check=check)
 
 
-def test_set_populations_round_trips_in_either_phase():
+def test_set_populations_round_trips_in_either_phase(monkeypatch):
+    # a new state refreshes its open faces' velocity at once (tested in
+    # test_solver_3d); here they refresh every step, so that both runs match
+    monkeypatch.setattr(solver_mod, "OUTLET_VELOCITY_EVERY", 1)
     sim = LBMSolver((8, 7, 6), 0.02, boundaries={"z+": "open"}, smagorinsky=0.1)
     sim.force[2:5, 2:5, 1:4, 2] = 1e-4
     for n in (3, 4):

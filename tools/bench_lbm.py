@@ -106,7 +106,8 @@ def _solver_fns(sim) -> dict:
             sim._parity ^= 1
 
     def forced_whole_box():
-        sim._builds[sim._parity].fn(**sim._kw[sim._parity])
+        mode = sim._take_sgs_mode()
+        sim._whole_box_kernel(mode, sim._parity).fn(**sim._kw[mode][sim._parity])
         if sim._aa:
             sim._parity ^= 1
 

@@ -99,6 +99,10 @@ D3Q19 = _stencil_info(
 )
 STENCILS = {"D2Q9": D2Q9, "D3Q19": D3Q19}
 STREAMING = ("pull", "aa-local", "aa-push")
+#: how a kernel gets each cell's Smagorinsky relaxation rate: computed from
+#: its populations ("compute"), computed and stored into the field ``w_sgs``
+#: ("store"), or read from that field with no closure arithmetic ("load")
+SGS_RATE = ("compute", "store", "load")
 
 
 def stencil_for_dim(d: int) -> StencilInfo:
@@ -123,6 +127,8 @@ class KernelBuild:
     build_s: float
     #: the vector instruction set the kernel was built for ("avx512", "avx2", or "" for scalar)
     isa: str = ""
+    #: where the Smagorinsky relaxation rate comes from (:data:`SGS_RATE`)
+    sgs_rate: str = "compute"
 
 
 @functools.lru_cache(maxsize=None)
@@ -134,6 +140,7 @@ def stream_collide_kernel(
     openmp: bool = True,
     streaming: str = "pull",
     fast_axis: int = 0,
+    sgs_rate: str = "compute",
 ) -> KernelBuild:
     """Build (or fetch from the caches) the fused stream-collide kernel.
 
@@ -143,6 +150,13 @@ def stream_collide_kernel(
     :func:`empty_field` makes them (with the same ``fast_axis``). ``openmp=False``
     gives a single-threaded build, for sweeps of a few hundred cells (the
     rotor disks) where waking a thread team costs more than the work.
+
+    ``sgs_rate`` (see :data:`SGS_RATE`): ``"store"`` also writes each cell's
+    relaxation rate, Smagorinsky's, into the scalar field ``w_sgs``
+    (``fn(..., w_sgs=...)``), and ``"load"`` relaxes each cell at the rate
+    found there (no ``omega``, no ``c_smag``): the closure's arithmetic (a
+    third more operations per cell, two square roots and a division) is then
+    done on the steps that store only.
     """
     _import_lbmpy()
     import pystencils as ps
@@ -165,6 +179,10 @@ def stream_collide_kernel(
         raise ValueError(f"dtype must be float32 or float64, not {dtype!r}")
     if streaming not in STREAMING:
         raise ValueError(f"streaming must be one of {', '.join(STREAMING)}, not {streaming!r}")
+    if sgs_rate not in SGS_RATE:
+        raise ValueError(f"sgs_rate must be one of {', '.join(SGS_RATE)}, not {sgs_rate!r}")
+    if sgs_rate == "store" and not smagorinsky:
+        raise ValueError("sgs_rate='store' stores the Smagorinsky rate: it needs smagorinsky=True")
     info = STENCILS[stencil]
     layout = spatial_order(info.d, fast_axis)  # spatial axes, slowest first; the populations slowest of all
     t0 = time.perf_counter()
@@ -184,17 +202,28 @@ def stream_collide_kernel(
     if force:
         force_field = ps.fields(f"F({d}): {dtype}[{d}D]", layout=layout)
         kwargs.update(force=force_field.center_vector, force_model=ForceModel.GUO)
-    if smagorinsky:
+    rate = sp.Symbol("omega")
+    w_sgs = ps.fields(f"w_sgs: {dtype}[{d}D]", layout=layout)
+    if sgs_rate == "load":
+        rate = w_sgs.center
+    elif smagorinsky:
         kwargs.update(subgrid_scale_model=(SubgridScaleModel.SMAGORINSKY, sp.Symbol("c_smag")))
     cfg = LBMConfig(
         stencil=lb_stencil,
         method=Method.SRT,
-        relaxation_rate=sp.Symbol("omega"),
+        relaxation_rate=rate,
         compressible=False,
         zero_centered=True,
         **kwargs,
     )
     update = create_lb_update_rule(lbm_config=cfg, lbm_optimisation=opt)
+    if sgs_rate == "store":  # lbmpy names the closure's relaxation rate sgs_omega
+        rate_sym = [a.lhs for a in update.subexpressions if a.lhs.name == "sgs_omega"]
+        if len(rate_sym) != 1:
+            raise RuntimeError("lbmpy's Smagorinsky update has no single sgs_omega to store; "
+                               "this lbmpy version is not the one flowsim was built against")
+        update = ps.AssignmentCollection(list(update.main_assignments) + [ps.Assignment(w_sgs.center, rate_sym[0])],
+                                         list(update.subexpressions))
 
     isa = cpu_vector_isa()
     target = {"avx512": Target.X86_AVX512, "avx2": Target.X86_AVX}.get(isa, Target.CurrentCPU)
@@ -209,7 +238,7 @@ def stream_collide_kernel(
     kernel = ps.create_kernel(update, config=kc)
     fn = kernel.compile()
     return KernelBuild(fn, stencil, dtype, force, smagorinsky, streaming, vectorised,
-                       time.perf_counter() - t0, isa)
+                       time.perf_counter() - t0, isa, sgs_rate)
 
 
 @functools.lru_cache(maxsize=None)

@@ -61,6 +61,7 @@ SPECULAR = ("slip", "wall-function")  # kinds that reflect specularly
 KAPPA = 0.41  # von Karman constant of the log law (reichardt_u_plus)
 WALL_STRESS_EVERY = 20  # steps between updates of the wall-function stress (2 ms of flow at 0.04 m)
 OUTLET_VELOCITY_EVERY = 10  # steps between updates of the open faces' velocity (1 ms of flow at 0.04 m)
+SGS_EVERY = 4  # steps for which a cell's Smagorinsky relaxation rate is held (0.4 ms of flow at 0.04 m)
 STREAMING = ("aa", "pull")
 # boundary maps, by what the next sweep is: a pull sweep, an AA push step
 # (from the state after a local step), an AA local step (after a push)
@@ -160,11 +161,14 @@ class LBMSolver:
             fast_axis = int(np.argmin(crossing))
         self.fast_axis = int(fast_axis)
         self._order = spatial_order(self.d, self.fast_axis)  # slowest .. fastest in memory
-        # kernel of each parity: pull (buffer 0 -> 1, 1 -> 0); AA (push, local)
-        kinds = ("aa-push", "aa-local") if self._aa else ("pull", "pull")
-        self._builds = [stream_collide_kernel(self.st.name, self.dtype.name, True, True, streaming=k,
-                                              fast_axis=self.fast_axis) for k in kinds]
-        self.build = self._builds[0]
+        # kernel of each parity: pull (buffer 0 -> 1, 1 -> 0); AA (push, local);
+        # with the LES closure, each in two kinds: one that computes the
+        # cells' Smagorinsky rates and stores them, and one that relaxes at
+        # the stored rates (every SGS_EVERY-th sweep stores). Built when
+        # first swept (building one takes seconds)
+        self._kinds = ("aa-push", "aa-local") if self._aa else ("pull", "pull")
+        self._sgs_modes = ("store", "load") if self.smagorinsky > 0 and SGS_EVERY > 1 else ("compute",)
+        self._since_sgs = SGS_EVERY  # sweeps since the rates were stored: due now
         pshape = tuple(n + 2 for n in shape)
         self.pshape = pshape
         self.ncell_pad = int(np.prod(pshape))
@@ -180,6 +184,10 @@ class LBMSolver:
         for k in range(nbuf):
             self._buf[k], self._view[k] = empty_field(pshape, self.st.q, self.dtype, self.fast_axis)
         self._fbuf, self._fview = empty_field(pshape, self.d, self.dtype, self.fast_axis)
+        self._sgs_buf, sgs_view = empty_field(pshape, 1, self.dtype, self.fast_axis)
+        #: each cell's relaxation rate as last stored (SGS_EVERY)
+        self.sgs_rate = sgs_view[..., 0]
+        self.sgs_rate[...] = self.omega
         self.interior = tuple(slice(1, n + 1) for n in shape)
         #: body force density (lattice units) on the fluid cells, ``[x, y(, z), k]``
         self.force = self._fview[self.interior]
@@ -228,11 +236,12 @@ class LBMSolver:
         #: last momentum-exchange force on each registered body (lattice units)
         self.body_force: dict[str, np.ndarray] = {}
         self.set_equilibrium()
-        self._kw = [self._kernel_args(k, (slice(None),) * self.d) for k in range(2)]
+        self._kw = {m: [self._kernel_args(k, (slice(None),) * self.d, m) for k in range(2)]
+                    for m in self._sgs_modes}
         #: None: the forced kernel sweeps the whole box; else (lo, hi) boxes
         #: of interior cells outside which the force is zero (limit_force_to)
         self.force_boxes: list[tuple[tuple[int, ...], tuple[int, ...]]] | None = None
-        self._sweeps = [((self._builds[k].fn, self._kw[k]), [], []) for k in range(2)]
+        self._sweeps = None  # the whole box, forced: built at the first sweep
 
     # ---- set-up helpers -------------------------------------------------
     def _cell_flat(self, coords: np.ndarray) -> np.ndarray:
@@ -503,6 +512,7 @@ class LBMSolver:
         self._zero_solids()
         self._since_stress = WALL_STRESS_EVERY  # a new state: its wall stress is due at the next step
         self._since_outlet = OUTLET_VELOCITY_EVERY  # and its open faces' velocity
+        self._since_sgs = SGS_EVERY  # and its cells' Smagorinsky rates
 
     def set_equilibrium(self, rho: np.ndarray | float = 1.0, u: np.ndarray | None = None) -> None:
         """Initialise every cell to the equilibrium of density ``rho`` and
@@ -590,7 +600,7 @@ class LBMSolver:
         """
         if boxes is None:
             self.force_boxes = None
-            self._sweeps = [((self._builds[k].fn, self._kw[k]), [], []) for k in range(2)]
+            self._sweeps = None
             return
         norm = []
         outside = np.ones(self.shape, dtype=bool)
@@ -609,42 +619,70 @@ class LBMSolver:
             norm = _merge_overlapping(norm)
         norm = _hull_if_compact(norm)
         self.force_boxes = norm
-        self._sweeps = []
-        for k in range(2):
-            kind = self._builds[k].streaming
-            plain = stream_collide_kernel(self.st.name, self.dtype.name, False, True, streaming=kind,
-                                          fast_axis=self.fast_axis)
-            forced = stream_collide_kernel(self.st.name, self.dtype.name, True, True, openmp=False,
-                                           streaming=kind, fast_axis=self.fast_axis)
-            kw = {key: v for key, v in self._kw[k].items() if key != "F"}
-            saves, boxes_k = [], []
-            for lo, hi in norm:
-                sl = tuple(slice(l, h + 2) for l, h in zip(lo, hi))  # with the ghost ring
-                boxes_k.append((forced.fn, self._kernel_args(k, sl)))
-                if kind == "aa-local":  # a cell reads and writes its own slots
-                    saves.append(tuple(slice(l + 1, h + 1) for l, h in zip(lo, hi)) + (slice(None),))
-                elif kind == "aa-push":  # slot j of the cells x + c_j
-                    for j in range(self.st.q):
-                        cj = self.st.c[j]
-                        saves.append(tuple(slice(l + 1 + int(o), h + 1 + int(o))
-                                           for l, h, o in zip(lo, hi, cj)) + (j,))
-            self._sweeps.append(((plain.fn, kw), saves, boxes_k))
+        self._sweeps = {m: [] for m in self._sgs_modes}
+        for m in self._sgs_modes:
+            for k in range(2):
+                kind = self._kinds[k]
+                plain = stream_collide_kernel(self.st.name, self.dtype.name, False, True, streaming=kind,
+                                              fast_axis=self.fast_axis, sgs_rate=m)
+                # the boxes' cells compute their rates every step (they are few)
+                forced = stream_collide_kernel(self.st.name, self.dtype.name, True, True, openmp=False,
+                                               streaming=kind, fast_axis=self.fast_axis)
+                kw = {key: v for key, v in self._kw[m][k].items() if key != "F"}
+                saves, boxes_k = [], []
+                for lo, hi in norm:
+                    sl = tuple(slice(l, h + 2) for l, h in zip(lo, hi))  # with the ghost ring
+                    boxes_k.append((forced.fn, self._kernel_args(k, sl, "compute")))
+                    if kind == "aa-local":  # a cell reads and writes its own slots
+                        saves.append(tuple(slice(l + 1, h + 1) for l, h in zip(lo, hi)) + (slice(None),))
+                    elif kind == "aa-push":  # slot j of the cells x + c_j
+                        for j in range(self.st.q):
+                            cj = self.st.c[j]
+                            saves.append(tuple(slice(l + 1 + int(o), h + 1 + int(o))
+                                               for l, h, o in zip(lo, hi, cj)) + (j,))
+                self._sweeps[m].append(((plain.fn, kw), saves, boxes_k))
 
-    def _kernel_args(self, k: int, sl: tuple) -> dict:
-        """Keyword arguments of the kernel of parity k on the sub-box ``sl``
-        (slices of the padded grid, ghost ring included)."""
-        kw = dict(F=self._fview[sl], omega=self.dtype.type(self.omega),
-                  c_smag=self.dtype.type(self.smagorinsky))
+    def _whole_box_kernel(self, mode: str, k: int):
+        """The forced kernel of parity k and Smagorinsky-rate mode ``mode``
+        (the whole box's sweep when the force is not limited to boxes)."""
+        return stream_collide_kernel(self.st.name, self.dtype.name, True, True, streaming=self._kinds[k],
+                                     fast_axis=self.fast_axis, sgs_rate=mode)
+
+    def _kernel_args(self, k: int, sl: tuple, mode: str) -> dict:
+        """Keyword arguments of the kernel of parity k and Smagorinsky-rate
+        mode ``mode`` on the sub-box ``sl`` (slices of the padded grid,
+        ghost ring included)."""
+        kw = dict(F=self._fview[sl])
+        if mode != "load":
+            kw.update(omega=self.dtype.type(self.omega), c_smag=self.dtype.type(self.smagorinsky))
+        if mode != "compute":
+            kw.update(w_sgs=self.sgs_rate[sl])
         if self._aa:
             kw.update(f=self._view[0][sl])
         else:
             kw.update(src=self._view[k][sl], dst=self._view[1 - k][sl])
         return kw
 
+    @property
+    def _sgs_next(self) -> str:
+        """Which kernel kind the next sweep runs (see ``SGS_EVERY``)."""
+        if len(self._sgs_modes) == 1:
+            return self._sgs_modes[0]
+        return "store" if self._since_sgs >= SGS_EVERY else "load"
+
+    def _take_sgs_mode(self) -> str:
+        """:attr:`_sgs_next`, counted as swept."""
+        mode = self._sgs_next
+        self._since_sgs = 1 if mode == "store" else self._since_sgs + 1
+        return mode
+
     def collide_stream(self) -> None:
         """The kernel sweep(s) of this step (no boundaries, no flip of the
         parity): what :meth:`step` does after the boundaries."""
-        (fn, kw), saves, boxes = self._sweeps[self._parity]
+        if self._sweeps is None:
+            self._sweeps = {m: [((self._whole_box_kernel(m, k).fn, self._kw[m][k]), [], []) for k in range(2)]
+                            for m in self._sgs_modes}
+        (fn, kw), saves, boxes = self._sweeps[self._take_sgs_mode()][self._parity]
         view = self._view[0]
         kept = [view[sl].copy() for sl in saves]
         fn(**kw)

@@ -104,10 +104,14 @@ def _hover_small(**kw):
 
 
 @pytest.mark.parametrize("streaming,steps", [("pull", 60), ("aa", 60), ("aa", 61)])
-def test_force_limited_to_the_disks_gives_the_forced_whole_box_update(streaming, steps):
+def test_force_limited_to_the_disks_gives_the_forced_whole_box_update(streaming, steps, monkeypatch):
     # the rotor disks limit the forced sweep to their boxes; the result must
     # be the update the forced kernel gives on the whole box (with AA, in
-    # place, in both the push and the local step)
+    # place, in both the push and the local step). Rates computed at every
+    # sweep: the boxes always compute theirs (held ones: test_held_sgs_*)
+    from flowsim.lbm import solver as solver_mod
+
+    monkeypatch.setattr(solver_mod, "SGS_EVERY", 1)
     rig = _hover_small(streaming=streaming)
     sim = rig.sim
     assert sim.force_boxes and len(sim.force_boxes) == 1  # the four disks tile their hull
@@ -123,7 +127,7 @@ def test_force_limited_to_the_disks_gives_the_forced_whole_box_update(streaming,
     sim.collide_stream()
     split = out[sim.interior].copy()
     sim._view[0][...] = before
-    sim._builds[k].fn(**sim._kw[k])
+    sim._whole_box_kernel("compute", k).fn(**sim._kw["compute"][k])
     whole = out[sim.interior]
     assert np.abs(whole).max() > 1e-4
     assert np.abs(split - whole).max() < 1e-5 * np.abs(whole).max()
@@ -197,20 +201,44 @@ def test_open_faces_hold_their_velocity_between_refreshes():
     assert not np.array_equal(before, other._outlet_cache)
 
 
-def test_holding_the_outlet_velocity_leaves_the_hover_flow_as_it_was(monkeypatch):
+@pytest.mark.parametrize("held", ["OUTLET_VELOCITY_EVERY", "SGS_EVERY"])
+def test_holding_the_outlet_velocity_or_the_sgs_rates_leaves_the_hover_flow_as_it_was(held, monkeypatch):
     from flowsim.lbm import solver as solver_mod
 
     runs = []
-    for every in (1, solver_mod.OUTLET_VELOCITY_EVERY):
-        monkeypatch.setattr(solver_mod, "OUTLET_VELOCITY_EVERY", every)
+    for every in (1, getattr(solver_mod, held)):
+        monkeypatch.setattr(solver_mod, held, every)
         rig = _hover_small()
         rig.step(300)
         runs.append((rig.sim.velocity(), rig.disks.sample_inflow_m_s()))
-    (u1, v1), (u10, v10) = runs
-    # 300 steps of start-up, faces 3-6 cells from the disks, 10 steps = 2 ms
-    # of flow at 0.08 m: 1.5 % RMS apart (most of it at the faces), inflow 0.04 %
-    assert np.sqrt(((u10 - u1) ** 2).mean() / (u1 ** 2).mean()) < 0.03
-    assert np.allclose(v10, v1, rtol=2e-3)
+    (u1, v1), (u_held, v_held) = runs
+    # 300 steps of start-up at 0.08 m (dt 0.2 ms), faces 3-6 cells from the
+    # disks: outlets held 10 steps are 1.5 % RMS apart (most of it at the
+    # faces), inflow 0.04 %
+    assert np.sqrt(((u_held - u1) ** 2).mean() / (u1 ** 2).mean()) < 0.03
+    assert np.allclose(v_held, v1, rtol=2e-3)
+
+
+@pytest.mark.parametrize("parity", [0, 1])  # AA: the push and the local step
+def test_stored_sgs_rates_give_the_computed_update(parity):
+    sim = LBMSolver((12, 10, 8), 1e-5, boundaries={"x-": "open", "y+": "open", "z+": "open"},
+                    smagorinsky=0.17)
+    sim.force[4:8, 3:7, 2:6, 2] = 2e-4
+    sim.step(40 + parity)
+    assert sim._parity == parity
+    before = sim._view[0].copy()
+    sim.sgs_rate[...] = 0.0
+    out = {}
+    for mode in ("compute", "store", "load"):
+        sim._view[0][...] = before
+        sim._whole_box_kernel(mode, parity).fn(**sim._kernel_args(parity, (slice(None),) * 3, mode))
+        out[mode] = sim._view[0][sim.interior].copy()
+    rate = sim.sgs_rate[sim.interior]
+    assert rate.max() <= sim.omega * (1 + 1e-6)  # eddy viscosity only ever lowers the rate
+    assert (1.0 / rate.min() - 0.5) / 3.0 > 5 * sim.nu  # the jet's shear adds it, many times nu
+    ref = np.abs(out["compute"]).max()
+    for mode in ("store", "load"):
+        assert np.abs(out[mode] - out["compute"]).max() <= 1e-6 * ref
 
 
 @pytest.mark.parametrize("steps", [100, 101])  # AA: after a local step, after a push

@@ -711,10 +711,15 @@ class LBMSolver:
                               self._wf_ct, tau)
         self.wall_stress_mean = float(np.mean(u_tau * u_tau)) if len(u_tau) else 0.0
 
-    def _apply_boundaries(self, refresh_outlets: bool = True) -> None:
+    def _apply_boundaries(self, refresh_outlets: bool | None = None) -> None:
         """Fill what the next sweep reads from outside the fluid (see the
-        module docstring); ``refresh_outlets=False``: the open faces write
-        the values of their last refresh again."""
+        module docstring). ``refresh_outlets``: whether the open faces take
+        their adjacent cells' velocity now (True) or write the values of
+        their last refresh again (False); None: every
+        ``OUTLET_VELOCITY_EVERY`` calls, as :meth:`step` does."""
+        if refresh_outlets is None:
+            refresh_outlets = self._since_outlet >= OUTLET_VELOCITY_EVERY
+            self._since_outlet = 1 if refresh_outlets else self._since_outlet + 1
         which = self._next
         view = self._view[0 if self._aa else self._parity]
         if which == _PRE_LOCAL:  # what the push sent across a periodic face comes back in
@@ -758,9 +763,7 @@ class LBMSolver:
                 self._update_wall_stress()
                 self._since_stress = 0
             self._since_stress += 1
-            refresh = self._since_outlet >= OUTLET_VELOCITY_EVERY
-            self._apply_boundaries(refresh)
-            self._since_outlet = 1 if refresh else self._since_outlet + 1
+            self._apply_boundaries()
             self.collide_stream()
             self._parity = 1 - self._parity
             self.time_step += 1

@@ -11,13 +11,16 @@ this shared machine hits them alike; the load average is printed with them.
   quotes; ``bare_kernel_aa``: the same collision as lbmpy's in-place AA pair
   of steps on one array (the streaming the solver runs by default);
 - ``kernel``: flowsim's collision as a step runs it: the BGK + Smagorinsky
-  sweep of the whole box plus, where the force is limited to boxes (the
-  rotor disks, see ``LBMSolver.limit_force_to``), the forced sweep of those
-  boxes;
+  sweep of the whole box (the Smagorinsky rates computed and stored on one
+  sweep in ``SGS_EVERY``, loaded on the others) plus, where the force is
+  limited to boxes (the rotor disks, see ``LBMSolver.limit_force_to``), the
+  forced sweep of those boxes;
 - ``kernel_forced_whole_box``: the BGK + Smagorinsky + Guo-force sweep of the
   whole box (what a solver with a force everywhere runs);
-- ``boundaries``: bounce-back walls, pressure outlets / moving lid and the
-  momentum exchange on the registered bodies (rate = cells / its time);
+- ``boundaries``: bounce-back walls, pressure outlets / moving lid (their
+  velocity refreshed on one step in ``OUTLET_VELOCITY_EVERY``, as a step
+  does) and the momentum exchange on the registered bodies (rate = cells /
+  its time);
 - ``disks`` (D3Q19): four BEM actuator disks sampling the inflow and writing
   their force;
 - ``whole_step``: all of it, as ``HoverRig.step`` / ``LBMSolver.step`` runs it;

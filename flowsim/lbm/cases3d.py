@@ -13,7 +13,7 @@ reported:
   air): what a load cell under the whole vehicle reads.
 
 Ground effect, measured (0.04 m cells, P600 at the hover rotor speed,
-``flowsim validate ground-effect``, 72-112 s here): 1.095 / 1.008 / 1.001 at
+``flowsim validate ground-effect``, 70-112 s here): 1.095 / 1.008 / 1.001 at
 z/R = 1 / 2 / 4, inside the band (Cheeseman-Bennett - 0.01 to Sanchez-Cuevas
 K_b = 2 + 0.01); free-air induced velocity 5.35 m/s (momentum theory 5.40).
 The floor is a *wall function* (:class:`~flowsim.lbm.solver.LBMSolver`
@@ -30,7 +30,12 @@ One BEM disk alone (no fountain between rotors) at z/R = 1 / 2 / 4 gives
 1.028 / 0.989 / 0.996 over the free-slip floor (CB 1.067 / 1.016 / 1.004;
 over the no-slip floor 1.003 / 0.981 / 0.998, and 0.984 at z/R = 2 with 0.02
 m cells): a single disk still falls short of the image-theory curve, which
-the quad's fountain makes up for; why is open.
+the quad's fountain makes up for. Part of the gap is the curve's own
+premise: Cheeseman-Bennett's 1/(1 - (R/4z)^2) holds at equal power, and at
+equal rotor speed this blade (C_T falling with the inflow ratio) gains less
+from the same image-reduced inflow, 1.053 / 1.013 / 1.003 (momentum inflow
+times 1 - (R/4z)^2, solved with :class:`~flowsim.lbm.rotor.BladeElementRotor`).
+The rest of the gap, 0.007-0.025, is open.
 Ceiling, same settings: 1.126 / 1.031 / 1.005 at depth/R = 1 / 2 / 4. Duct
 (round pipe, whose voxelised curved wall still bounces back): 1.116 / 0.906 /
 0.996 at floor clearance/R = 1 / 2 / 4.

@@ -5,7 +5,10 @@ the interior of arrays that carry one ghost layer, BGK (SRT) collision with a
 Smagorinsky subgrid-scale closure and Guo forcing from a force field. Both the
 relaxation rate ``omega`` and the Smagorinsky constant ``c_smag`` are run-time
 parameters (``c_smag = 0`` is plain BGK), and a zero force field is no force,
-so a single compiled kernel serves every case of a stencil.
+so a single compiled kernel serves every case of a stencil. Two variants
+split the closure off (``sgs_rate``): one stores each cell's Smagorinsky
+rate into a field as it relaxes, the other relaxes at the rates found there,
+at the bare BGK kernel's cost; the solver alternates them (``SGS_EVERY``).
 
 Streaming: ``"pull"`` reads the neighbours' populations from one array and
 writes the collided ones to a second (two arrays, 3 x 76 bytes of memory

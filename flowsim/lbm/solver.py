@@ -5,7 +5,9 @@ Everything here is in lattice units (dx = dt = 1, reference density 1);
 
 1. boundaries fill the slots that the next sweep reads from outside the
    fluid (the ghost layer and the solid cells): periodic copies, open faces
-   (pressure outlet), then the wall links: halfway bounce-back on no-slip
+   (pressure outlet: equilibrium at rest density and the adjacent cell's
+   velocity, taken every ``OUTLET_VELOCITY_EVERY`` steps and held between),
+   then the wall links: halfway bounce-back on no-slip
    walls (domain faces and voxelised solids, with a wall velocity for
    moving lids), specular reflection on free-slip and wall-function faces,
    the latter with the log law's wall shear stress (Reichardt's profile at
@@ -16,7 +18,17 @@ Everything here is in lattice units (dx = dt = 1, reference density 1);
    :mod:`flowsim.lbm.kernels`). Where the force is declared zero outside a
    few boxes (:meth:`LBMSolver.limit_force_to`; the rotor disks do this) the
    whole box is swept by the kernel without the force terms and only those
-   boxes again by the forced one.
+   boxes again by the forced one. With the LES closure on, every
+   ``SGS_EVERY``-th sweep computes each cell's Smagorinsky relaxation rate
+   and stores it, and the sweeps between relax at the stored rates (the
+   closure is a third of the kernel's arithmetic); the force boxes compute
+   theirs at every sweep.
+
+Both holds are short against the flow they follow: at 0.04 m (dt 0.1 ms)
+the open faces' velocity is at most 0.9 ms old and a rate 0.3 ms, while
+the rotors' 5.4 m/s inflow takes 7 ms to cross a cell. Held or taken at every step, the 0.04 m
+ground-effect validation gives the same thrust ratios to 4 decimals
+(tests/lbm/test_solver_3d.py compares a small hover both ways).
 
 Streaming (``streaming=``): ``"aa"`` (the default) keeps one array and
 alternates lbmpy's two in-place AA steps, a *push* step (from the state after
@@ -30,14 +42,16 @@ from ``src``, write ``dst``, swap), kept as the reference that the AA scheme is
 tested against (tests/lbm/test_streaming.py: the same flow to float32
 rounding). AA moves 2 instead of 3 arrays' worth of memory per step.
 
-Cost (96^3 hover box, 2 threads, AVX2; see tools/bench_lbm.py): a whole
-step 7.7-8.0 ms (110-114 MLUPS; 10.6-10.9 ms with two arrays), of which the
-kernel 4.8-4.9 ms and the boundaries 2.3-2.6 ms. The open faces' pressure
-outlets are swept row by row in one parallel numba pass
-(:func:`_bc.outlet_faces`): rows along the fastest axis are contiguous, a
-face across it (the top, over a floor) touches one cache line per cell and
-population, which is most of what the boundaries cost. Bounce-back and the
-disks are compiled loops over their few links and cells.
+Cost (96^3 hover box, 2 threads, AVX2; see tools/bench_lbm.py; three
+rounds on 2026-12-17 with 24-31 GB/s of copy bandwidth): a whole step
+9.6-9.8 ms median (90-92 MLUPS; 14.5-15.2 ms with two arrays), of which the
+kernel 6.4 ms and the boundaries 2.2-2.5 ms; without the two holds above,
+in the same rounds, 12.2-13.4 ms. The open faces' pressure outlets are
+swept row by row in one parallel numba pass (:func:`_bc.outlet_faces`):
+rows along the fastest axis are contiguous, a face across it (the top, over
+a floor) touches one cache line per cell and population, 19 for reading a
+cell's velocity and 5 for writing, which is why the velocity is held.
+Bounce-back and the disks are compiled loops over their few links and cells.
 
 Arrays: populations are stored zero-centred (``f_i - w_i``). :attr:`LBMSolver.f`
 is the state after a step, post-collision, pre-streaming, in either scheme.

@@ -108,7 +108,7 @@ def test_force_limited_to_the_disks_gives_the_forced_whole_box_update(streaming,
     # the rotor disks limit the forced sweep to their boxes; the result must
     # be the update the forced kernel gives on the whole box (with AA, in
     # place, in both the push and the local step). Rates computed at every
-    # sweep: the boxes always compute theirs (held ones: test_held_sgs_*)
+    # sweep: the boxes always compute theirs (held rates: test_stored_sgs_rates_*)
     from flowsim.lbm import solver as solver_mod
 
     monkeypatch.setattr(solver_mod, "SGS_EVERY", 1)
@@ -239,6 +239,18 @@ def test_stored_sgs_rates_give_the_computed_update(parity):
     ref = np.abs(out["compute"]).max()
     for mode in ("store", "load"):
         assert np.abs(out[mode] - out["compute"]).max() <= 1e-6 * ref
+
+
+def test_a_new_state_gets_its_own_sgs_rates_at_the_next_sweep():
+    kw = dict(boundaries={"x-": "open", "y+": "open", "z+": "open"}, smagorinsky=0.17)
+    jet = LBMSolver((12, 10, 8), 1e-5, **kw)
+    jet.force[4:8, 3:7, 2:6, 2] = 2e-4
+    jet.step(41)
+    still = LBMSolver((12, 10, 8), 1e-5, **kw)
+    still.step(2)  # rates stored at rest, two sweeps ago
+    still.set_populations(jet.f)
+    still.step(1)
+    assert (1.0 / still.sgs_rate[still.interior].min() - 0.5) / 3.0 > 5 * still.nu
 
 
 @pytest.mark.parametrize("steps", [100, 101])  # AA: after a local step, after a push

@@ -103,9 +103,11 @@ def test_aa_matches_pull_for_a_hovering_p600_over_the_ground():
 
 
 def test_set_populations_round_trips_in_either_phase(monkeypatch):
-    # a new state refreshes its open faces' velocity at once (tested in
-    # test_solver_3d); here they refresh every step, so that both runs match
+    # a new state refreshes its open faces' velocity and its Smagorinsky
+    # rates at once (tested in test_solver_3d); here both are taken at every
+    # step, so that the two runs keep the same schedule
     monkeypatch.setattr(solver_mod, "OUTLET_VELOCITY_EVERY", 1)
+    monkeypatch.setattr(solver_mod, "SGS_EVERY", 1)
     sim = LBMSolver((8, 7, 6), 0.02, boundaries={"z+": "open"}, smagorinsky=0.1)
     sim.force[2:5, 2:5, 1:4, 2] = 1e-4
     for n in (3, 4):

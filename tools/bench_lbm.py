@@ -109,8 +109,7 @@ def _solver_fns(sim) -> dict:
             sim._parity ^= 1
 
     def forced_whole_box():
-        mode = sim._take_sgs_mode()
-        sim._whole_box_kernel(mode, sim._parity).fn(**sim._kw[mode][sim._parity])
+        sim._whole_box_kernel("compute", sim._parity).fn(**sim._kw["compute"][sim._parity])
         if sim._aa:
             sim._parity ^= 1
 

@@ -18,11 +18,13 @@ Everything here is in lattice units (dx = dt = 1, reference density 1);
    :mod:`flowsim.lbm.kernels`). Where the force is declared zero outside a
    few boxes (:meth:`LBMSolver.limit_force_to`; the rotor disks do this) the
    whole box is swept by the kernel without the force terms and only those
-   boxes again by the forced one. With the LES closure on, every
-   ``SGS_EVERY``-th sweep computes each cell's Smagorinsky relaxation rate
-   and stores it, and the sweeps between relax at the stored rates (the
-   closure is a third of the kernel's arithmetic); the force boxes compute
-   theirs at every sweep.
+   boxes again by the forced one. There, with the LES closure on, every
+   ``SGS_EVERY``-th sweep of the whole box computes each cell's Smagorinsky
+   relaxation rate and stores it, and the sweeps between relax at the
+   stored rates (the closure is a third of the kernel's arithmetic); the
+   force boxes compute theirs at every sweep, and so does a forced sweep of
+   the whole box (a solver whose force is not limited: the small test and
+   validation cases; every rotor rig limits it) and the 2-D lattice.
 
 Both holds are short against the flow they follow: at 0.04 m (dt 0.1 ms)
 the open faces' velocity is at most 0.9 ms old and a rate 0.3 ms, while
@@ -176,13 +178,17 @@ class LBMSolver:
             fast_axis = int(np.argmin(crossing))
         self.fast_axis = int(fast_axis)
         self._order = spatial_order(self.d, self.fast_axis)  # slowest .. fastest in memory
-        # kernel of each parity: pull (buffer 0 -> 1, 1 -> 0); AA (push, local);
-        # with the LES closure, each in two kinds: one that computes the
-        # cells' Smagorinsky rates and stores them, and one that relaxes at
-        # the stored rates (every SGS_EVERY-th sweep stores). Built when
-        # first swept (building one takes seconds)
+        # kernel of each parity: pull (buffer 0 -> 1, 1 -> 0); AA (push, local).
+        # With the LES closure and the force limited to boxes, the whole
+        # box's plain sweep comes in two kinds: one that computes the cells'
+        # Smagorinsky rates and stores them, and one that relaxes at the
+        # stored rates (every SGS_EVERY-th sweep stores); a forced sweep of
+        # the whole box computes them every time. Built when first swept
+        # (building one takes seconds)
         self._kinds = ("aa-push", "aa-local") if self._aa else ("pull", "pull")
-        self._sgs_modes = ("store", "load") if self.smagorinsky > 0 and SGS_EVERY > 1 else ("compute",)
+        # (D3Q19 only: the 2-D lattice serves the validation cases alone)
+        held = self.d == 3 and self.smagorinsky > 0 and SGS_EVERY > 1
+        self._sgs_modes = ("store", "load") if held else ("compute",)  # of the plain sweep
         self._since_sgs = SGS_EVERY  # sweeps since the rates were stored: due now
         pshape = tuple(n + 2 for n in shape)
         self.pshape = pshape
@@ -252,7 +258,7 @@ class LBMSolver:
         self.body_force: dict[str, np.ndarray] = {}
         self.set_equilibrium()
         self._kw = {m: [self._kernel_args(k, (slice(None),) * self.d, m) for k in range(2)]
-                    for m in self._sgs_modes}
+                    for m in set(self._sgs_modes) | {"compute"}}
         #: None: the forced kernel sweeps the whole box; else (lo, hi) boxes
         #: of interior cells outside which the force is zero (limit_force_to)
         self.force_boxes: list[tuple[tuple[int, ...], tuple[int, ...]]] | None = None
@@ -681,8 +687,8 @@ class LBMSolver:
     @property
     def _sgs_next(self) -> str:
         """Which kernel kind the next sweep runs (see ``SGS_EVERY``)."""
-        if len(self._sgs_modes) == 1:
-            return self._sgs_modes[0]
+        if self.force_boxes is None or len(self._sgs_modes) == 1:
+            return "compute"
         return "store" if self._since_sgs >= SGS_EVERY else "load"
 
     def _take_sgs_mode(self) -> str:
@@ -695,8 +701,8 @@ class LBMSolver:
         """The kernel sweep(s) of this step (no boundaries, no flip of the
         parity): what :meth:`step` does after the boundaries."""
         if self._sweeps is None:
-            self._sweeps = {m: [((self._whole_box_kernel(m, k).fn, self._kw[m][k]), [], []) for k in range(2)]
-                            for m in self._sgs_modes}
+            self._sweeps = {"compute": [((self._whole_box_kernel("compute", k).fn, self._kw["compute"][k]), [], [])
+                                        for k in range(2)]}
         (fn, kw), saves, boxes = self._sweeps[self._take_sgs_mode()][self._parity]
         view = self._view[0]
         kept = [view[sl].copy() for sl in saves]

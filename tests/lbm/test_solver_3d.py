@@ -221,9 +221,12 @@ def test_holding_the_outlet_velocity_or_the_sgs_rates_leaves_the_hover_flow_as_i
 
 @pytest.mark.parametrize("parity", [0, 1])  # AA: the push and the local step
 def test_stored_sgs_rates_give_the_computed_update(parity):
-    sim = LBMSolver((12, 10, 8), 1e-5, boundaries={"x-": "open", "y+": "open", "z+": "open"},
-                    smagorinsky=0.17)
-    sim.force[4:8, 3:7, 2:6, 2] = 2e-4
+    from flowsim.lbm.kernels import stream_collide_kernel
+
+    sim = LBMSolver((12, 10, 8), 1e-5, boundaries={"x-": "open", "y+": "open"}, smagorinsky=0.17)
+    assert sim.fast_axis == 2  # z, as over a floor: the kernels the rotor rigs build
+    sim.set_equilibrium(u=np.zeros((12, 10, 8, 3)) + [0.0, 0.0, 0.04] * np.sin(np.arange(12) / 2.0)[:, None, None, None])
+    sim.limit_force_to([])
     sim.step(40 + parity)
     assert sim._parity == parity
     before = sim._view[0].copy()
@@ -231,22 +234,26 @@ def test_stored_sgs_rates_give_the_computed_update(parity):
     out = {}
     for mode in ("compute", "store", "load"):
         sim._view[0][...] = before
-        sim._whole_box_kernel(mode, parity).fn(**sim._kernel_args(parity, (slice(None),) * 3, mode))
+        fn = stream_collide_kernel("D3Q19", "float32", False, True, streaming=sim._kinds[parity], fast_axis=2,
+                                   sgs_rate=mode).fn
+        fn(**{k: v for k, v in sim._kernel_args(parity, (slice(None),) * 3, mode).items() if k != "F"})
         out[mode] = sim._view[0][sim.interior].copy()
     rate = sim.sgs_rate[sim.interior]
     assert rate.max() <= sim.omega * (1 + 1e-6)  # eddy viscosity only ever lowers the rate
-    assert (1.0 / rate.min() - 0.5) / 3.0 > 5 * sim.nu  # the jet's shear adds it, many times nu
+    assert (1.0 / rate.min() - 0.5) / 3.0 > 5 * sim.nu  # the shear adds it, many times nu
     ref = np.abs(out["compute"]).max()
     for mode in ("store", "load"):
         assert np.abs(out[mode] - out["compute"]).max() <= 1e-6 * ref
 
 
 def test_a_new_state_gets_its_own_sgs_rates_at_the_next_sweep():
-    kw = dict(boundaries={"x-": "open", "y+": "open", "z+": "open"}, smagorinsky=0.17)
+    kw = dict(boundaries={"x-": "open", "y+": "open"}, smagorinsky=0.17)
     jet = LBMSolver((12, 10, 8), 1e-5, **kw)
     jet.force[4:8, 3:7, 2:6, 2] = 2e-4
+    jet.limit_force_to([((4, 3, 2), (8, 7, 6))])
     jet.step(41)
     still = LBMSolver((12, 10, 8), 1e-5, **kw)
+    still.limit_force_to([])
     still.step(2)  # rates stored at rest, two sweeps ago
     still.set_populations(jet.f)
     still.step(1)

@@ -684,16 +684,12 @@ class LBMSolver:
             kw.update(src=self._view[k][sl], dst=self._view[1 - k][sl])
         return kw
 
-    @property
-    def _sgs_next(self) -> str:
-        """Which kernel kind the next sweep runs (see ``SGS_EVERY``)."""
-        if self.force_boxes is None or len(self._sgs_modes) == 1:
-            return "compute"
-        return "store" if self._since_sgs >= SGS_EVERY else "load"
-
     def _take_sgs_mode(self) -> str:
-        """:attr:`_sgs_next`, counted as swept."""
-        mode = self._sgs_next
+        """Which kernel kind this sweep runs (see ``SGS_EVERY``), counted as swept."""
+        if self.force_boxes is None or len(self._sgs_modes) == 1:
+            mode = "compute"
+        else:
+            mode = "store" if self._since_sgs >= SGS_EVERY else "load"
         self._since_sgs = 1 if mode == "store" else self._since_sgs + 1
         return mode
 

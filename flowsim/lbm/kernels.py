@@ -29,8 +29,9 @@ Storage: incompressible equilibrium (He & Luo), *zero-centred* populations
 the flow), structure-of-arrays layout: the population index is the slowest
 in memory; of the spatial axes any one may be the fastest (``fast_axis``;
 ``fzyx``, x fastest, by default). The solver puts the axis with the fewest
-open faces there: a face across the fastest axis touches one cache line per
-cell and population, a face along it reads whole contiguous rows.
+solid faces there (:func:`flowsim.lbm.solver.default_fast_axis`): a face
+across the fastest axis touches one cache line per cell and population, a
+face along it reads whole contiguous rows.
 
 Cost of generation: lbmpy's symbolic derivation (~3-7 s per kernel on this
 machine) is cached on disk by lbmpy (joblib, ``~/.cache/pystencils/joblib``)

@@ -80,9 +80,33 @@ WALL_STRESS_EVERY = 20  # steps between updates of the wall-function stress (2 m
 OUTLET_VELOCITY_EVERY = 10  # steps between updates of the open faces' velocity (1 ms of flow at 0.04 m)
 SGS_EVERY = 4  # steps for which a cell's Smagorinsky relaxation rate is held (0.4 ms of flow at 0.04 m)
 STREAMING = ("aa", "pull")
+PARALLEL_LINKS_MIN = 2048  # wall links below which a map is swept in one thread (waking the team costs more)
 # boundary maps, by what the next sweep is: a pull sweep, an AA push step
 # (from the state after a local step), an AA local step (after a push)
 _PULL, _PRE_PUSH, _PRE_LOCAL = "pull", "pre-push", "pre-local"
+
+
+def default_fast_axis(shape: tuple[int, ...], boundaries: Mapping[str, str]) -> int:
+    """The spatial axis put fastest in memory: the one with the fewest solid
+    faces (walls, free-slip and wall-function faces), then the longest, then
+    the first.
+
+    A face across the fastest axis touches a cache line per cell and
+    population it reads or writes; one along it reads and writes whole rows.
+    A solid face is swept as wall links, five per cell, each a read and a
+    write; an open face writes five populations per cell (its velocity held
+    between refreshes), so it is the cheaper one to cross. A long fastest
+    axis keeps the kernel's vector loops long, and it keeps the rotor disks'
+    force boxes (a few cells thick in z) off the short axis. Measured side by
+    side (tools/bench_lbm.py's rig and smaller ones, 2026-12-17): over a
+    floor, x fastest against z fastest, 96x96x96 cells 8.1-8.6 against
+    9.2-9.8 ms a step, 96x96x52 cells 5.0-5.3 against 7.8-8.1 ms; in the
+    box culvert (walls on y and z) x against y 5.7-6.5 against 6.9-7.7 ms.
+    """
+    d = len(shape)
+    faces = FACES[: 2 * d]
+    solid = [sum(boundaries[faces[2 * a + s]] in SOLID_FACE for s in (0, 1)) for a in range(d)]
+    return min(range(d), key=lambda a: (solid[a], -shape[a], a))
 
 
 def tau_from_nu(nu: float) -> float:
@@ -112,10 +136,9 @@ class LBMSolver:
     dtype : ``"float32"`` (default) or ``"float64"``.
     streaming : ``"aa"`` (default; one array, in place) or ``"pull"`` (two
         arrays); the same flow either way (see the module docstring).
-    fast_axis : the spatial axis fastest in memory. ``None`` (default): the
-        axis with the fewest open or periodic faces (x on a tie), because a
-        face across the fastest axis touches a cache line per cell and
-        population; over a floor that is z. The flow is the same either way.
+    fast_axis : the spatial axis fastest in memory. ``None`` (default):
+        :func:`default_fast_axis` (x in every rotor rig). The flow is the
+        same either way.
     """
 
     def __init__(
@@ -173,9 +196,7 @@ class LBMSolver:
             self.moving_walls[face] = u
 
         if fast_axis is None:
-            crossing = [sum(self.boundaries[faces[2 * a + s]] not in SOLID_FACE for s in (0, 1))
-                        for a in range(self.d)]
-            fast_axis = int(np.argmin(crossing))
+            fast_axis = default_fast_axis(self.shape, self.boundaries)
         self.fast_axis = int(fast_axis)
         self._order = spatial_order(self.d, self.fast_axis)  # slowest .. fastest in memory
         # kernel of each parity: pull (buffer 0 -> 1, 1 -> 0); AA (push, local).
@@ -358,8 +379,14 @@ class LBMSolver:
         if len(self._wf_links):
             self._link_moving = True
         self._link_solid = np.concatenate(solid_cell) if solid_cell else np.zeros((0, d), np.int64)
-        for dst_k, _ in self._links.values():
+        #: per map, whether its links are swept over the threads: enough of
+        #: them, and independent (no slot written twice, none written that a
+        #: link reads); else in one thread, in order
+        self._links_parallel = {}
+        for which, (dst_k, src_k) in self._links.items():
             assert len(np.unique(dst_k)) == len(dst_k)
+            self._links_parallel[which] = (len(dst_k) >= PARALLEL_LINKS_MIN
+                                           and not np.isin(dst_k, src_k).any())
 
     def _build_faces(self) -> None:
         faces = FACES[: 2 * self.d]
@@ -757,7 +784,8 @@ class LBMSolver:
         flat = self._flat()
         self._outlet_sweep(flat, which, refresh_outlets)
         dst, src = self._links[which]
-        _bc.bounce_back(flat, dst, src, self._link_const, self._link_moving)
+        sweep = _bc.bounce_back_parallel if self._links_parallel[which] else _bc.bounce_back
+        sweep(flat, dst, src, self._link_const, self._link_moving)
         for name, sel in self._bodies.items():
             # force on the body = -sum c_i (f_out + f_in), full populations
             q = self._link_q[sel]

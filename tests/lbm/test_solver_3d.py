@@ -224,7 +224,7 @@ def test_stored_sgs_rates_give_the_computed_update(parity):
     from flowsim.lbm.kernels import stream_collide_kernel
 
     sim = LBMSolver((12, 10, 8), 1e-5, boundaries={"x-": "open", "y+": "open"}, smagorinsky=0.17)
-    assert sim.fast_axis == 2  # z, as over a floor: the kernels the rotor rigs build
+    assert sim.fast_axis == 0  # x, as in every rotor rig: the kernels they build
     sim.set_equilibrium(u=np.zeros((12, 10, 8, 3)) + [0.0, 0.0, 0.04] * np.sin(np.arange(12) / 2.0)[:, None, None, None])
     sim.limit_force_to([])
     sim.step(40 + parity)
@@ -234,7 +234,7 @@ def test_stored_sgs_rates_give_the_computed_update(parity):
     out = {}
     for mode in ("compute", "store", "load"):
         sim._view[0][...] = before
-        fn = stream_collide_kernel("D3Q19", "float32", False, True, streaming=sim._kinds[parity], fast_axis=2,
+        fn = stream_collide_kernel("D3Q19", "float32", False, True, streaming=sim._kinds[parity], fast_axis=0,
                                    sgs_rate=mode).fn
         fn(**{k: v for k, v in sim._kernel_args(parity, (slice(None),) * 3, mode).items() if k != "F"})
         out[mode] = sim._view[0][sim.interior].copy()

@@ -130,22 +130,21 @@ def test_unknown_streaming_is_refused():
 
 
 def test_memory_layout_does_not_change_the_flow():
-    # over a floor the solver puts z fastest in memory (one open face across
-    # it instead of two); x fastest, the layout the kernels default to, must
-    # give the same flow, with either streaming
+    # over a floor the solver puts x fastest in memory (no solid face across
+    # it, see default_fast_axis); z fastest, the floor and the force box
+    # across it, must give the same flow, with either streaming
     for streaming in ("aa", "pull"):
-        rigs = [build_hover(get_scene("ground"), (0, 0, 0.13), units=AIR_DX8, half_width_m=0.64,
-                            above_m=0.48, streaming=streaming) for _ in range(2)]
-        assert rigs[0].sim.fast_axis == 2
-        # the second rig's solver rebuilt with x fastest, disks and body included
-        x_fast = build_hover(get_scene("ground"), (0, 0, 0.13), units=AIR_DX8, half_width_m=0.64,
-                             above_m=0.48, streaming=streaming, fast_axis=0)
-        assert x_fast.sim.fast_axis == 0
+        rig = build_hover(get_scene("ground"), (0, 0, 0.13), units=AIR_DX8, half_width_m=0.64,
+                          above_m=0.48, streaming=streaming)
+        assert rig.sim.fast_axis == 0
+        z_fast = build_hover(get_scene("ground"), (0, 0, 0.13), units=AIR_DX8, half_width_m=0.64,
+                             above_m=0.48, streaming=streaming, fast_axis=2)
+        assert z_fast.sim.fast_axis == 2
         for n in (33, 34):
-            rigs[0].step(n)
-            x_fast.step(n)
-            _assert_same_flow(rigs[0].sim, x_fast.sim)
-        assert np.allclose(rigs[0].disks.thrust_N, x_fast.disks.thrust_N, rtol=1e-5)
+            rig.step(n)
+            z_fast.step(n)
+            _assert_same_flow(rig.sim, z_fast.sim)
+        assert np.allclose(rig.disks.thrust_N, z_fast.disks.thrust_N, rtol=1e-5)
     pull, aa = (LBMSolver((16, 12), 0.02, moving_walls={"y+": (0.1, 0.0)}, streaming="aa", fast_axis=k)
                 for k in (0, 1))
     for n in (21, 22):
@@ -154,3 +153,36 @@ def test_memory_layout_does_not_change_the_flow():
         _assert_same_flow(pull, aa)
     with pytest.raises(ValueError, match="fast_axis"):
         LBMSolver((6, 6), 0.02, fast_axis=2)
+
+
+def test_wall_links_swept_over_the_threads_give_the_ordered_result(monkeypatch):
+    # the floor's wall-function links, the airframe's bounce-back and the
+    # solid ghosts of the open faces, in all three maps (AA push and local,
+    # pull): swept in parallel chunks, bit for bit what the ordered sweep gives
+    for streaming in ("aa", "pull"):
+        rigs = {}
+        for name, least in (("ordered", 10**9), ("parallel", 1)):
+            monkeypatch.setattr(solver_mod, "PARALLEL_LINKS_MIN", least)
+            rigs[name] = build_hover(get_scene("ground"), (0, 0, 0.13), units=AIR_DX8, half_width_m=0.64,
+                                     above_m=0.48, streaming=streaming)
+        assert not any(rigs["ordered"].sim._links_parallel.values())
+        assert all(rigs["parallel"].sim._links_parallel.values())  # the maps' links are independent
+        for n in (23, 24):
+            for rig in rigs.values():
+                rig.step(n)
+            assert np.array_equal(rigs["ordered"].sim.f, rigs["parallel"].sim.f)
+            assert np.array_equal(rigs["ordered"].body_force_N(), rigs["parallel"].body_force_N())
+
+
+def test_fastest_axis_in_memory_avoids_solid_faces_then_short_axes():
+    axis = solver_mod.default_fast_axis
+    hover = {"x-": "open", "x+": "open", "y-": "open", "y+": "open", "z-": "wall-function", "z+": "open"}
+    assert axis((96, 96, 96), hover) == 0  # over a floor: not z
+    assert axis((60, 90, 40), hover) == 1  # the longer of the two without a floor
+    culvert = dict(hover, **{"y-": "wall-function", "y+": "wall-function"})
+    assert axis((40, 60, 46), culvert) == 0  # x, the culvert's open ends
+    ceiling = dict(hover, **{"z-": "open", "z+": "wall"})
+    assert axis((50, 50, 80), ceiling) == 0  # not z, however long
+    assert axis((64, 32), {f: "wall" for f in ("x-", "x+", "y-", "y+")}) == 0  # a cavity: the longer
+    assert LBMSolver((6, 8, 5), 0.02, boundaries={"x-": "open", "x+": "open"}).fast_axis == 0
+    assert LBMSolver((6, 8, 5), 0.02, boundaries={"y-": "periodic", "y+": "periodic"}).fast_axis == 1

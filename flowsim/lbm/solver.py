@@ -86,6 +86,28 @@ PARALLEL_LINKS_MIN = 2048  # wall links below which a map is swept in one thread
 _PULL, _PRE_PUSH, _PRE_LOCAL = "pull", "pre-push", "pre-local"
 
 
+class _Every:
+    """A task held between runs: due every ``n`` steps, ``n`` being the
+    module constant ``name`` (read at each step, so that a test can change
+    it), and at the first step after :meth:`reset`."""
+
+    def __init__(self, name: str):
+        self.name = name
+        self.since = None  # steps since it ran (None: due now)
+
+    def due(self) -> bool:
+        """Whether the task runs at this step, counting the step."""
+        if self.since is None or self.since >= globals()[self.name]:
+            self.since = 1
+            return True
+        self.since += 1
+        return False
+
+    def reset(self) -> None:
+        """Due at the next step (a new state)."""
+        self.since = None
+
+
 def default_fast_axis(shape: tuple[int, ...], boundaries: Mapping[str, str]) -> int:
     """The spatial axis put fastest in memory: the one with the fewest solid
     faces (walls, free-slip and wall-function faces), then the longest, then
@@ -210,7 +232,7 @@ class LBMSolver:
         # (D3Q19 only: the 2-D lattice serves the validation cases alone)
         held = self.d == 3 and self.smagorinsky > 0 and SGS_EVERY > 1
         self._sgs_modes = ("store", "load") if held else ("compute",)  # of the plain sweep
-        self._since_sgs = SGS_EVERY  # sweeps since the rates were stored: due now
+        self._sgs_due = _Every("SGS_EVERY")  # the rates' store
         pshape = tuple(n + 2 for n in shape)
         self.pshape = pshape
         self.ncell_pad = int(np.prod(pshape))
@@ -375,7 +397,7 @@ class LBMSolver:
         self._c_f64 = st.c.astype(np.float64)
         #: mean wall shear stress on the wall-function faces (lattice units), for diagnostics
         self.wall_stress_mean = 0.0
-        self._since_stress = WALL_STRESS_EVERY  # steps since the stress was updated: due now
+        self._stress_due = _Every("WALL_STRESS_EVERY")
         if len(self._wf_links):
             self._link_moving = True
         self._link_solid = np.concatenate(solid_cell) if solid_cell else np.zeros((0, d), np.int64)
@@ -471,7 +493,7 @@ class LBMSolver:
         #: the values the open faces write (equilibria at their adjacent
         #: cells' velocity), refreshed every OUTLET_VELOCITY_EVERY steps
         self._outlet_cache = np.zeros(write.shape, dtype=np.float32)
-        self._since_outlet = OUTLET_VELOCITY_EVERY  # steps since the refresh: due now
+        self._outlet_due = _Every("OUTLET_VELOCITY_EVERY")  # the refresh
         self._c_f = self.st.c.astype(self.dtype)  # (q, d)
         self._w1 = self.st.w.astype(self.dtype)  # (q,)
         # where each map reads population j of a cell x (slot, flat offset
@@ -558,9 +580,10 @@ class LBMSolver:
         else:
             self._view[0][self.interior] = f[self.interior]
         self._zero_solids()
-        self._since_stress = WALL_STRESS_EVERY  # a new state: its wall stress is due at the next step
-        self._since_outlet = OUTLET_VELOCITY_EVERY  # and its open faces' velocity
-        self._since_sgs = SGS_EVERY  # and its cells' Smagorinsky rates
+        # a new state: its wall stress, its open faces' velocity and its
+        # cells' Smagorinsky rates are due at the next step
+        for task in (self._stress_due, self._outlet_due, self._sgs_due):
+            task.reset()
 
     def set_equilibrium(self, rho: np.ndarray | float = 1.0, u: np.ndarray | None = None) -> None:
         """Initialise every cell to the equilibrium of density ``rho`` and
@@ -714,11 +737,9 @@ class LBMSolver:
     def _take_sgs_mode(self) -> str:
         """Which kernel kind this sweep runs (see ``SGS_EVERY``), counted as swept."""
         if self.force_boxes is None or len(self._sgs_modes) == 1:
-            mode = "compute"
-        else:
-            mode = "store" if self._since_sgs >= SGS_EVERY else "load"
-        self._since_sgs = 1 if mode == "store" else self._since_sgs + 1
-        return mode
+            self._sgs_due.reset()  # nothing stored: the next held sweep stores
+            return "compute"
+        return "store" if self._sgs_due.due() else "load"
 
     def collide_stream(self) -> None:
         """The kernel sweep(s) of this step (no boundaries, no flip of the
@@ -762,8 +783,7 @@ class LBMSolver:
         their last refresh again (False); None: every
         ``OUTLET_VELOCITY_EVERY`` calls, as :meth:`step` does."""
         if refresh_outlets is None:
-            refresh_outlets = self._since_outlet >= OUTLET_VELOCITY_EVERY
-            self._since_outlet = 1 if refresh_outlets else self._since_outlet + 1
+            refresh_outlets = self._outlet_due.due()
         which = self._next
         view = self._view[0 if self._aa else self._parity]
         if which == _PRE_LOCAL:  # what the push sent across a periodic face comes back in
@@ -804,10 +824,8 @@ class LBMSolver:
 
     def step(self, n: int = 1) -> None:
         for _ in range(int(n)):
-            if len(self._wf_links) and self._since_stress >= WALL_STRESS_EVERY:
+            if self._stress_due.due() and len(self._wf_links):
                 self._update_wall_stress()
-                self._since_stress = 0
-            self._since_stress += 1
             self._apply_boundaries()
             self.collide_stream()
             self._parity = 1 - self._parity

@@ -86,15 +86,16 @@ def test_each_wall_of_a_corner_shears_with_its_own_tangential_velocity():
 
 
 def test_a_new_state_gets_its_wall_stress_at_the_next_step():
-    # the live coupling hands a moved box its flow with set_populations and
-    # carries the step count over; the new box must not run without stress
-    # until that count reaches the update interval
+    # the live coupling hands a moved box its flow with set_populations; the
+    # box must not run on the stress of the flow it held before (here: at
+    # rest, none) until the update interval has passed
     faces = dict(CHANNEL, **{"y-": "wall-function", "y+": "wall-function"})
     moving = LBMSolver((4, 10), 1e-6, boundaries=faces)
     moving.set_equilibrium(u=np.broadcast_to([0.05, 0.0], (4, 10, 2)).copy())
     moved = LBMSolver((4, 10), 1e-6, boundaries=faces)
+    moved.step(3)  # its stress taken at the first of these steps: zero
+    assert moved.wall_stress_mean == 0.0
     moved.set_populations(moving.f)
-    moved.time_step = 7
     moved.step(1)
     assert moved.wall_stress_mean > 0
 

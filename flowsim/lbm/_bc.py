@@ -24,35 +24,13 @@ def _chunk(ch, n, nchunk):  # pragma: no cover - jitted
 def bounce_back(flat, dst, src, const, moving):  # pragma: no cover - jitted
     """Wall links: solid slot dst[k] <- fluid slot src[k] (+ const[k]): halfway
     bounce-back, or specular reflection (free-slip and wall-function faces,
-    whose wall stress is in const), by what the maps hold. In link order:
-    the reference for :func:`bounce_back_parallel`, and what runs where a
-    map's links are not independent."""
+    whose wall stress is in const), by what the maps hold."""
     if moving:
         for k in range(dst.shape[0]):
             flat[dst[k]] = flat[src[k]] + const[k]
     else:
         for k in range(dst.shape[0]):
             flat[dst[k]] = flat[src[k]]
-
-
-@nb.njit(cache=True, nogil=True, parallel=True)
-def bounce_back_parallel(flat, dst, src, const, moving):  # pragma: no cover - jitted
-    """:func:`bounce_back` over the threads, in contiguous chunks of links.
-    Only for maps whose links are independent: no slot written twice and no
-    slot written that another link reads (the solver checks both). The
-    floor of a hover box has 46 000 links, each a cache line of its own when
-    the floor lies across the fastest axis; in one thread they were latency
-    bound, 1.1 ms a step against 0.25 ms over two."""
-    n = dst.shape[0]
-    nchunk = 64
-    for ch in nb.prange(nchunk):
-        k0, k1 = _chunk(ch, n, nchunk)
-        if moving:
-            for k in range(k0, k1):
-                flat[dst[k]] = flat[src[k]] + const[k]
-        else:
-            for k in range(k0, k1):
-                flat[dst[k]] = flat[src[k]]
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)

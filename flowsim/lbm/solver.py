@@ -45,16 +45,23 @@ from ``src``, write ``dst``, swap), kept as the reference that the AA scheme is
 tested against (tests/lbm/test_streaming.py: the same flow to float32
 rounding). AA moves 2 instead of 3 arrays' worth of memory per step.
 
-Cost (96^3 hover box, 2 threads, AVX2; see tools/bench_lbm.py; three
-rounds on 2026-12-17 with 24-31 GB/s of copy bandwidth): a whole step
-9.6-9.8 ms median (90-92 MLUPS; 14.5-15.2 ms with two arrays), of which the
-kernel 6.4 ms and the boundaries 2.2-2.5 ms; without the two holds above,
-in the same rounds, 12.2-13.4 ms. The open faces' pressure outlets are
-swept row by row in one parallel numba pass (:func:`_bc.outlet_faces`):
-rows along the fastest axis are contiguous, a face across it (the top, over
-a floor) touches one cache line per cell and population, 19 for reading a
-cell's velocity and 5 for writing, which is why the velocity is held.
-Bounce-back and the disks are compiled loops over their few links and cells.
+Cost (96^3 hover box, 2 threads, AVX2; see tools/bench_lbm.py; three rounds
+side by side on 2026-12-17, 24-34 GB/s of copy bandwidth): a whole step
+8.4-9.1 ms median (98-105 MLUPS; 14.2-15.8 ms with two arrays), of which the
+kernel 5.9-6.6 ms and the boundaries 1.5-2.0 ms; with z fastest in memory
+(the rule before :func:`default_fast_axis`), in the same rounds, 10.0-11.0
+ms. The open faces' pressure outlets are swept row by row in one parallel
+numba pass (:func:`_bc.outlet_faces`): rows along the fastest axis are
+contiguous, a face across it (the x faces of a rotor rig) touches one cache
+line per cell and population, 19 for reading a cell's velocity and 5 for
+writing, which is why the velocity is held. Bounce-back and the disks are
+compiled loops over their few links and cells. (Swept over both threads, the
+floor's 46 000 wall links took 0.23 instead of 1.1 ms timed alone with z
+fastest, but no less within a step, cold, with either axis fastest; that was
+left out.) Within a step the boundaries cost about twice what they cost
+timed alone: the lines they touch are cold after a sweep of the whole
+lattice. Stepped without them, the rig runs at 5.7-6.2 ms (the kernel, the
+force box and the disks); with them, 7.5-7.7.
 
 Arrays: populations are stored zero-centred (``f_i - w_i``). :attr:`LBMSolver.f`
 is the state after a step, post-collision, pre-streaming, in either scheme.
@@ -80,7 +87,6 @@ WALL_STRESS_EVERY = 20  # steps between updates of the wall-function stress (2 m
 OUTLET_VELOCITY_EVERY = 10  # steps between updates of the open faces' velocity (1 ms of flow at 0.04 m)
 SGS_EVERY = 4  # steps for which a cell's Smagorinsky relaxation rate is held (0.4 ms of flow at 0.04 m)
 STREAMING = ("aa", "pull")
-PARALLEL_LINKS_MIN = 2048  # wall links below which a map is swept in one thread (waking the team costs more)
 # boundary maps, by what the next sweep is: a pull sweep, an AA push step
 # (from the state after a local step), an AA local step (after a push)
 _PULL, _PRE_PUSH, _PRE_LOCAL = "pull", "pre-push", "pre-local"
@@ -401,14 +407,8 @@ class LBMSolver:
         if len(self._wf_links):
             self._link_moving = True
         self._link_solid = np.concatenate(solid_cell) if solid_cell else np.zeros((0, d), np.int64)
-        #: per map, whether its links are swept over the threads: enough of
-        #: them, and independent (no slot written twice, none written that a
-        #: link reads); else in one thread, in order
-        self._links_parallel = {}
-        for which, (dst_k, src_k) in self._links.items():
+        for dst_k, _ in self._links.values():
             assert len(np.unique(dst_k)) == len(dst_k)
-            self._links_parallel[which] = (len(dst_k) >= PARALLEL_LINKS_MIN
-                                           and not np.isin(dst_k, src_k).any())
 
     def _build_faces(self) -> None:
         faces = FACES[: 2 * self.d]
@@ -804,8 +804,7 @@ class LBMSolver:
         flat = self._flat()
         self._outlet_sweep(flat, which, refresh_outlets)
         dst, src = self._links[which]
-        sweep = _bc.bounce_back_parallel if self._links_parallel[which] else _bc.bounce_back
-        sweep(flat, dst, src, self._link_const, self._link_moving)
+        _bc.bounce_back(flat, dst, src, self._link_const, self._link_moving)
         for name, sel in self._bodies.items():
             # force on the body = -sum c_i (f_out + f_in), full populations
             q = self._link_q[sel]

@@ -155,25 +155,6 @@ def test_memory_layout_does_not_change_the_flow():
         LBMSolver((6, 6), 0.02, fast_axis=2)
 
 
-def test_wall_links_swept_over_the_threads_give_the_ordered_result(monkeypatch):
-    # the floor's wall-function links, the airframe's bounce-back and the
-    # solid ghosts of the open faces, in all three maps (AA push and local,
-    # pull): swept in parallel chunks, bit for bit what the ordered sweep gives
-    for streaming in ("aa", "pull"):
-        rigs = {}
-        for name, least in (("ordered", 10**9), ("parallel", 1)):
-            monkeypatch.setattr(solver_mod, "PARALLEL_LINKS_MIN", least)
-            rigs[name] = build_hover(get_scene("ground"), (0, 0, 0.13), units=AIR_DX8, half_width_m=0.64,
-                                     above_m=0.48, streaming=streaming)
-        assert not any(rigs["ordered"].sim._links_parallel.values())
-        assert all(rigs["parallel"].sim._links_parallel.values())  # the maps' links are independent
-        for n in (23, 24):
-            for rig in rigs.values():
-                rig.step(n)
-            assert np.array_equal(rigs["ordered"].sim.f, rigs["parallel"].sim.f)
-            assert np.array_equal(rigs["ordered"].body_force_N(), rigs["parallel"].body_force_N())
-
-
 def test_fastest_axis_in_memory_avoids_solid_faces_then_short_axes():
     axis = solver_mod.default_fast_axis
     hover = {"x-": "open", "x+": "open", "y-": "open", "y+": "open", "z-": "wall-function", "z+": "open"}

@@ -46,10 +46,10 @@ tested against (tests/lbm/test_streaming.py: the same flow to float32
 rounding). AA moves 2 instead of 3 arrays' worth of memory per step.
 
 Cost (96^3 hover box, 2 threads, AVX2; see tools/bench_lbm.py; three rounds
-side by side on 2026-12-17, 24-34 GB/s of copy bandwidth): a whole step
-8.4-9.1 ms median (98-105 MLUPS; 14.2-15.8 ms with two arrays), of which the
-kernel 5.9-6.6 ms and the boundaries 1.5-2.0 ms; with z fastest in memory
-(the rule before :func:`default_fast_axis`), in the same rounds, 10.0-11.0
+side by side on 2026-12-17, 27-38 GB/s of copy bandwidth): a whole step
+8.0-8.6 ms median (103-110 MLUPS; 13.6 ms with two arrays), of which the
+kernel 5.5-6.1 ms and the boundaries 1.5-1.9 ms; with z fastest in memory
+(the rule before :func:`default_fast_axis`), in the same rounds, 9.6-10.0
 ms. The open faces' pressure outlets are swept row by row in one parallel
 numba pass (:func:`_bc.outlet_faces`): rows along the fastest axis are
 contiguous, a face across it (the x faces of a rotor rig) touches one cache

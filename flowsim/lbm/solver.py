@@ -47,8 +47,8 @@ rounding). AA moves 2 instead of 3 arrays' worth of memory per step.
 
 Cost (96^3 hover box, 2 threads, AVX2; see tools/bench_lbm.py; three rounds
 side by side on 2026-12-17, 27-38 GB/s of copy bandwidth): a whole step
-8.0-8.6 ms median (103-110 MLUPS; 13.6 ms with two arrays), of which the
-kernel 5.5-6.1 ms and the boundaries 1.5-1.9 ms; with z fastest in memory
+8.0-8.6 ms median (103-110 MLUPS; 13.6 ms with two arrays), the kernel timed
+alone 5.5-6.1 ms and the boundaries 1.5-1.9 ms; with z fastest in memory
 (the rule before :func:`default_fast_axis`), in the same rounds, 9.6-10.0
 ms. The open faces' pressure outlets are swept row by row in one parallel
 numba pass (:func:`_bc.outlet_faces`): rows along the fastest axis are
@@ -58,10 +58,9 @@ writing, which is why the velocity is held. Bounce-back and the disks are
 compiled loops over their few links and cells. (Swept over both threads, the
 floor's 46 000 wall links took 0.23 instead of 1.1 ms timed alone with z
 fastest, but no less within a step, cold, with either axis fastest; that was
-left out.) Within a step the boundaries cost about twice what they cost
-timed alone: the lines they touch are cold after a sweep of the whole
-lattice. Stepped without them, the rig runs at 5.7-6.2 ms (the kernel, the
-force box and the disks); with them, 7.5-7.7.
+left out.) Within a step the boundaries cost 2.3-2.4 ms (the whole step less
+the kernel and the disks), more than timed alone: the lines they touch are
+cold after a sweep of the whole lattice.
 
 Arrays: populations are stored zero-centred (``f_i - w_i``). :attr:`LBMSolver.f`
 is the state after a step, post-collision, pre-streaming, in either scheme.

@@ -45,22 +45,22 @@ from ``src``, write ``dst``, swap), kept as the reference that the AA scheme is
 tested against (tests/lbm/test_streaming.py: the same flow to float32
 rounding). AA moves 2 instead of 3 arrays' worth of memory per step.
 
-Cost (96^3 hover box, 2 threads, AVX2; see tools/bench_lbm.py; three rounds
-side by side on 2026-12-17, 27-38 GB/s of copy bandwidth): a whole step
-8.0-8.6 ms median (103-110 MLUPS; 13.6 ms with two arrays), the kernel timed
-alone 5.5-6.1 ms and the boundaries 1.5-1.9 ms; with z fastest in memory
-(the rule before :func:`default_fast_axis`), in the same rounds, 9.6-10.0
-ms. The open faces' pressure outlets are swept row by row in one parallel
-numba pass (:func:`_bc.outlet_faces`): rows along the fastest axis are
-contiguous, a face across it (the x faces of a rotor rig) touches one cache
-line per cell and population, 19 for reading a cell's velocity and 5 for
-writing, which is why the velocity is held. Bounce-back and the disks are
-compiled loops over their few links and cells. (Swept over both threads, the
-floor's 46 000 wall links took 0.23 instead of 1.1 ms timed alone with z
-fastest, but no less within a step, cold, with either axis fastest; that was
-left out.) Within a step the boundaries cost 2.3-2.4 ms (the whole step less
-the kernel and the disks), more than timed alone: the lines they touch are
-cold after a sweep of the whole lattice.
+Cost (96^3 hover box, 2 threads, AVX2; see tools/bench_lbm.py; six rounds
+side by side on 2026-12-17, 27-39 GB/s of copy bandwidth): a whole step
+7.2-8.6 ms median (103-123 MLUPS; best 105-148; 12.6-13.6 ms with two
+arrays), the kernel timed alone 5.4-6.1 ms and the boundaries 1.0-1.9 ms;
+with z fastest in memory (the rule before :func:`default_fast_axis`), in the
+same rounds, 9.1-10.0 ms. The open faces' pressure outlets are swept row by
+row in one parallel numba pass (:func:`_bc.outlet_faces`): rows along the
+fastest axis are contiguous, a face across it (the x faces of a rotor rig)
+touches one cache line per cell and population, 19 for reading a cell's
+velocity and 5 for writing, which is why the velocity is held. Bounce-back
+and the disks are compiled loops over their few links and cells. (Swept over
+both threads, the floor's 46 000 wall links took 0.23 instead of 1.1 ms
+timed alone with z fastest, but no less within a step, cold, with either
+axis fastest; that was left out.) Within a step the boundaries cost 1.7-2.5
+ms (the whole step less the kernel and the disks), more than timed alone:
+the lines they touch are cold after a sweep of the whole lattice.
 
 Arrays: populations are stored zero-centred (``f_i - w_i``). :attr:`LBMSolver.f`
 is the state after a step, post-collision, pre-streaming, in either scheme.
@@ -125,10 +125,11 @@ def default_fast_axis(shape: tuple[int, ...], boundaries: Mapping[str, str]) -> 
     between refreshes), so it is the cheaper one to cross. A long fastest
     axis keeps the kernel's vector loops long, and it keeps the rotor disks'
     force boxes (a few cells thick in z) off the short axis. Measured side by
-    side (tools/bench_lbm.py's rig and smaller ones, 2026-12-17): over a
-    floor, x fastest against z fastest, 96x96x96 cells 8.1-8.6 against
-    9.2-9.8 ms a step, 96x96x52 cells 5.0-5.3 against 7.8-8.1 ms; in the
-    box culvert (walls on y and z) x against y 5.7-6.5 against 6.9-7.7 ms.
+    side in one process (medians of 60-100 steps, 3-4 rounds, 2026-12-17):
+    over a floor, x fastest against z fastest, 96x96x96 cells 5.1-6.6
+    against 6.3-7.2 ms a step, 96x96x52 cells 3.9-4.1 against 4.8-6.4 ms;
+    in the box culvert (walls on y and z, 96x96x64) x against y (the rule
+    before) 4.5-5.1 against 5.0-6.1 ms.
     """
     d = len(shape)
     faces = FACES[: 2 * d]

@@ -25,7 +25,10 @@ this shared machine hits them alike; the load average is printed with them.
   their force;
 - ``whole_step``: all of it, as ``HoverRig.step`` / ``LBMSolver.step`` runs it;
   ``whole_step_pull``: the same with the two-array pull scheme
-  (``LBMSolver(streaming="pull")``), side by side.
+  (``LBMSolver(streaming="pull")``), side by side;
+- ``boundaries_in_step_ms`` (D3Q19): the whole step's median less the
+  kernel's and the disks', what the boundaries cost within a step (more than
+  timed alone, where they find their cache lines warm).
 
 D3Q19 float32 on a 96^3 box (a P600 hovering 0.19 m over a floor, open sides
 and top, at 0.04 m cells); D2Q9 float32 on 512^2 (the lid-driven cavity).
@@ -62,7 +65,8 @@ def _timed(fns: dict, cells: int, steps: int, repeats: int) -> dict:
     """MLUPS of each callable: best and median of ``repeats`` blocks of
     ``steps`` calls, the callables taking turns block by block."""
     for fn in fns.values():
-        fn()  # warm up (and compile)
+        fn()  # warm up (and compile), both parities of an AA pair
+        fn()
     times = {k: [] for k in fns}
     for _ in range(repeats):
         for k, fn in fns.items():
@@ -137,8 +141,13 @@ def bench_d3q19(n: int, steps: int, repeats: int) -> dict:
     fns = {"bare_kernel": _bare("D3Q19", shape), "bare_kernel_aa": _bare("D3Q19", shape, "aa"),
            **_solver_fns(sim), "disks": rig.disks.step_forces, "whole_step": lambda: rig.step(1),
            "whole_step_pull": lambda: rig_pull.step(1)}
-    return {"shape": list(shape), **_timed(fns, int(np.prod(shape)), steps, repeats),
-            "faces": rig.info["faces"], "force_boxes": len(sim.force_boxes or [])}
+    res = {"shape": list(shape), **_timed(fns, int(np.prod(shape)), steps, repeats),
+           "faces": rig.info["faces"], "force_boxes": len(sim.force_boxes or [])}
+    # what the boundaries cost within a step, where the lines they touch are
+    # cold after the sweep: the whole step less the kernel and the disks
+    res["boundaries_in_step_ms"] = (res["whole_step"]["median_ms"] - res["kernel"]["median_ms"]
+                                    - res["disks"]["median_ms"])
+    return res
 
 
 def bench_d2q9(n: int, steps: int, repeats: int) -> dict:
@@ -229,6 +238,9 @@ def main(argv=None) -> int:
             row = "".join(f"{r[c]['best_ms']:>8.2f} /{r[c]['median_ms']:>5.2f} " if c in r else f"{'':>16s}"
                           for c in cols)
             print(f"{'  ms per step':24s}{row}")
+        r = res["D3Q19_f32"]
+        print(f"D3Q19 boundaries within a step (whole step - kernel - disks, medians): "
+              f"{r['boundaries_in_step_ms']:.2f} ms, timed alone {r['boundaries']['median_ms']:.2f} ms")
         rh = res["roofline_here"]
         print(f"roofline here (copy {rh['copy_GB_s_with_write_allocate']:.1f} GB/s with write-allocate): "
               + ", ".join(f"{k} {rh[k]['two_arrays']:.0f} (2 arrays) / {rh[k]['aa']:.0f} (AA)"

@@ -125,8 +125,8 @@ def default_fast_axis(shape: tuple[int, ...], boundaries: Mapping[str, str]) -> 
     between refreshes), so it is the cheaper one to cross (a periodic face,
     five populations copied per cell, counts with the open ones). A long
     fastest axis keeps the kernel's vector loops long, and it keeps the rotor
-    disks' force boxes (a few cells thick in z) off the short axis. Measured side by
-    side in one process (medians of 60-100 steps, 3-4 rounds, 2026-12-17):
+    disks' force boxes (a few cells thick in z) off the short axis. Measured
+    side by side in one process (medians of 60-100 steps, 3-4 rounds, 2026-12-17):
     over a floor, x fastest against z fastest, 96x96x96 cells 5.1-6.6
     against 6.3-7.2 ms a step, 96x96x52 cells 3.9-4.1 against 4.8-6.4 ms;
     in the box culvert (walls on y and z, 96x96x64) x against y (the rule

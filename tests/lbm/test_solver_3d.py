@@ -234,8 +234,8 @@ def test_stored_sgs_rates_give_the_computed_update(parity):
     out = {}
     for mode in ("compute", "store", "load"):
         sim._view[0][...] = before
-        fn = stream_collide_kernel("D3Q19", "float32", False, True, streaming=sim._kinds[parity], fast_axis=0,
-                                   sgs_rate=mode).fn
+        fn = stream_collide_kernel("D3Q19", "float32", False, True, streaming=sim._kinds[parity],
+                                   fast_axis=sim.fast_axis, sgs_rate=mode).fn
         fn(**{k: v for k, v in sim._kernel_args(parity, (slice(None),) * 3, mode).items() if k != "F"})
         out[mode] = sim._view[0][sim.interior].copy()
     rate = sim.sgs_rate[sim.interior]

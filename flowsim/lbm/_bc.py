@@ -211,6 +211,35 @@ def outlet_faces(flat, ncell, dims, strides, axis, b1s, b2s, ghost, adj, sign, r
 
 
 @nb.njit(cache=True, nogil=True)
+def momentum_exchange(flat, dst, src, sel, link_q, w, c, out):  # pragma: no cover - jitted
+    """Force the fluid puts on a body through its links ``sel``:
+    out = -sum_k c_i (f_out + f_in) over link k of population i = link_q[k],
+    the populations full (zero-centred ones + w_i each), summed in float64."""
+    d = c.shape[1]
+    for a in range(d):
+        out[a] = 0.0
+    for k in sel:
+        i = link_q[k]
+        tot = np.float64(flat[dst[k]]) + np.float64(flat[src[k]]) + 2.0 * w[i]
+        for a in range(d):
+            out[a] -= tot * c[i, a]
+
+
+@nb.njit(cache=True, nogil=True)
+def gather(flat, idx, out):  # pragma: no cover - jitted
+    """out[k] = flat[idx[k]] (the force boxes' slots, kept across a sweep)."""
+    for k in range(idx.shape[0]):
+        out[k] = flat[idx[k]]
+
+
+@nb.njit(cache=True, nogil=True)
+def scatter(flat, idx, vals):  # pragma: no cover - jitted
+    """flat[idx[k]] = vals[k]."""
+    for k in range(idx.shape[0]):
+        flat[idx[k]] = vals[k]
+
+
+@nb.njit(cache=True, nogil=True)
 def disk_inflow(flat, fflat, ncell, cells, weights, starts, cz, slot, shift, out):  # pragma: no cover
     """Weighted mean of -u_z over each disk's cells (lattice units) into out.
 
@@ -240,41 +269,91 @@ def disk_force(fflat, ncell, cells, weights, starts, fz_per_weight):  # pragma: 
             fflat[2 * ncell + cells[k]] = fz_per_weight[r] * weights[k]
 
 
-@nb.njit(cache=True, nogil=True, parallel=True)
-def cell_velocity(flat, ncell, cells, c, slot, shift, out):  # pragma: no cover - jitted
-    """First moment sum_i c_i f_i of each listed cell into ``out`` (n, d),
-    population i of cell x read from slot ``slot[i]`` of cell ``x + shift[i]``
-    (:meth:`LBMSolver.state_map`); no force correction (the wall cells
-    carry no force). Each thread takes a chunk of the (sorted) cells and
-    reads one population at a time across it: a constant stride, which the
-    hardware prefetcher follows, where 19 interleaved gathers per cell are
-    latency-bound."""
-    q, d = c.shape
-    n = cells.shape[0]
-    nchunk = 16
-    for ch in nb.prange(nchunk):
-        k0, k1 = _chunk(ch, n, nchunk)
-        for k in range(k0, k1):
-            for a in range(d):
-                out[k, a] = 0.0
-        for i in range(1, q):
-            off = slot[i] * ncell + shift[i]
-            for a in range(d):
-                ca = c[i, a]
-                if ca != 0.0:
-                    for k in range(k0, k1):
-                        out[k, a] += ca * flat[off + cells[k]]
+def bucket_index(xp: np.ndarray, m: int) -> np.ndarray:
+    """For :func:`_interp_bucketed`: the bracket index of increasing ``xp``
+    at each of m + 1 points spaced evenly from xp[0] to xp[-1]."""
+    grid = np.linspace(xp[0], xp[-1], m + 1)
+    return np.clip(np.searchsorted(xp, grid, side="right") - 1, 0, len(xp) - 2).astype(np.int64)
+
+
+@nb.njit(cache=True, nogil=True, inline="always")
+def _interp_bucketed(x, xp, fp, start):  # pragma: no cover - jitted
+    """np.interp for one x >= xp[0] on increasing xp: the bracket is found
+    from the evenly spaced index ``start`` (:func:`bucket_index`) and a walk
+    of a few entries, not by bisection, whose unpredictable branches cost
+    80 ns a call (numba's own np.interp checks the whole table every call)."""
+    n = xp.shape[0]
+    if x >= xp[n - 1]:
+        return fp[n - 1]
+    m = start.shape[0] - 1
+    lo = start[min(int((x - xp[0]) * (m / (xp[n - 1] - xp[0]))), m)]
+    while lo > 0 and xp[lo] > x:
+        lo -= 1
+    while xp[lo + 1] <= x:
+        lo += 1
+    return fp[lo] + (fp[lo + 1] - fp[lo]) * (x - xp[lo]) / (xp[lo + 1] - xp[lo])
 
 
 @nb.njit(cache=True, nogil=True)
-def wall_stress_links(const, base, links, rows, c_t, tau):  # pragma: no cover - jitted
-    """const[links[k]] = base[links[k]] - (c_t[k] . tau[rows[k]]) / 2: the
-    wall stress tau (per wall cell, a tangential vector) carried by the
-    reflected populations of each wall-function link."""
-    d = c_t.shape[1]
-    for k in range(links.shape[0]):
-        s = 0.0
+def wall_function_stress(flat, ncell, cells, normal_axis, c, slot, shift, re_per_speed, nu_over_y,
+                         log_re_table, log_y_plus_table, log_re_start, u, const, base, links, rows,
+                         c_t):  # pragma: no cover
+    """The wall-function faces' log-law stress, from the populations to the
+    reflected links' constants, in one compiled pass; returns the mean
+    u_tau^2 over the rows. What ``LBMSolver._update_wall_stress`` documents,
+    with :func:`flowsim.lbm.solver.friction_velocity` inlined.
+
+    Row r is the fluid cell ``cells[r]`` next to a face whose normal is axis
+    ``normal_axis[r]``: its velocity (first moment, population i of cell x
+    read from slot ``slot[i]`` of cell ``x + shift[i]``; read one population
+    at a time across the sorted cells, a constant stride, into the scratch
+    ``u``, (n, d) float64) less the normal component is the tangential
+    velocity u_t; its Reynolds number ``re_per_speed * |u_t|`` gives y+ on
+    the tabulated profile (``log_re_table`` -> ``log_y_plus_table``, linear
+    in between, the end values beyond its top, y+ = sqrt(Re) in the viscous
+    sublayer below it; ``log_re_start``: :func:`bucket_index` of the
+    table), ``u_tau = y+ * nu_over_y``, and the wall stress
+    ``tau = u_tau^2 u_t / |u_t|``. Link k then carries
+    ``const[links[k]] = base[links[k]] - (c_t[k] . tau[rows[k]]) / 2``.
+    """
+    q, d = c.shape
+    n = cells.shape[0]
+    for k in range(n):
         for a in range(d):
-            s += c_t[k, a] * tau[rows[k], a]
-        const[links[k]] = base[links[k]] - 0.5 * s
+            u[k, a] = 0.0
+    for i in range(1, q):
+        off = slot[i] * ncell + shift[i]
+        for a in range(d):
+            ca = c[i, a]
+            if ca != 0.0:
+                for k in range(n):
+                    u[k, a] += ca * flat[off + cells[k]]
+    total = 0.0
+    for k in range(n):
+        u[k, normal_axis[k]] = 0.0  # tangential part
+        s2 = 0.0
+        for a in range(d):
+            s2 += u[k, a] * u[k, a]
+        speed = np.sqrt(s2)
+        re = speed * re_per_speed
+        if re <= 0.0:
+            y_plus = 0.0
+        else:
+            log_re = np.log(re)
+            if log_re < log_re_table[0]:
+                y_plus = np.sqrt(re)  # viscous sublayer: u+ = y+
+            else:
+                y_plus = np.exp(_interp_bucketed(log_re, log_re_table, log_y_plus_table, log_re_start))
+        u_tau = y_plus * nu_over_y
+        total += u_tau * u_tau
+        g = u_tau * u_tau / max(speed, 1e-30)
+        for a in range(d):
+            u[k, a] *= g  # now the stress
+    for j in range(links.shape[0]):
+        s = 0.0
+        r = rows[j]
+        for a in range(d):
+            s += c_t[j, a] * u[r, a]
+        const[links[j]] = base[links[j]] - 0.5 * s
+    return total / n if n else 0.0
 

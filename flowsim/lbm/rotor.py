@@ -23,6 +23,7 @@ out of ground effect) comes from the flow.
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -46,15 +47,17 @@ class BladeElementRotor:
     inflow_hover_m_s: float = induced_velocity_hover_m_s()
     rho_kg_m3: float = RHO_AIR_KG_M3
 
-    @property
+    # cached (the disks evaluate thrust_N for every rotor at every lattice
+    # step); a frozen dataclass still takes them, into its __dict__
+    @functools.cached_property
     def area_m2(self) -> float:
         return math.pi * self.radius_m**2
 
-    @property
+    @functools.cached_property
     def solidity(self) -> float:
         return self.n_blades * self.chord_m / (math.pi * self.radius_m)
 
-    @property
+    @functools.cached_property
     def theta75_rad(self) -> float:
         """Collective pitch at 75 % radius from the hover calibration point."""
         tip = self.omega_hover_rad_s * self.radius_m

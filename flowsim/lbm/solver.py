@@ -399,8 +399,8 @@ class LBMSolver:
         # faces feels each wall's stress from its velocity along that wall
         key, self._wf_row = np.unique(cell_f[self._wf_links] * d + on_wf[self._wf_links], return_inverse=True)
         self._wf_cells = key // d
-        self._wf_normal = np.zeros((len(key), d))  # unit normal of each row's face
-        self._wf_normal[np.arange(len(key)), key % d] = 1.0
+        self._wf_axis = (key % d).astype(np.int64)  # the axis of each row's face normal
+        self._wf_u = np.empty((len(key), d))  # scratch: each row's velocity, then its wall stress
         self._c_f64 = st.c.astype(np.float64)
         #: mean wall shear stress on the wall-function faces (lattice units), for diagnostics
         self.wall_stress_mean = 0.0
@@ -701,18 +701,26 @@ class LBMSolver:
                 forced = stream_collide_kernel(self.st.name, self.dtype.name, True, True, openmp=False,
                                                streaming=kind, fast_axis=self.fast_axis)
                 kw = {key: v for key, v in self._kw[m][k].items() if key != "F"}
-                saves, boxes_k = [], []
-                for lo, hi in norm:
-                    sl = tuple(slice(l, h + 2) for l, h in zip(lo, hi))  # with the ghost ring
-                    boxes_k.append((forced.fn, self._kernel_args(k, sl, "compute")))
-                    if kind == "aa-local":  # a cell reads and writes its own slots
-                        saves.append(tuple(slice(l + 1, h + 1) for l, h in zip(lo, hi)) + (slice(None),))
-                    elif kind == "aa-push":  # slot j of the cells x + c_j
-                        for j in range(self.st.q):
-                            cj = self.st.c[j]
-                            saves.append(tuple(slice(l + 1 + int(o), h + 1 + int(o))
-                                               for l, h, o in zip(lo, hi, cj)) + (j,))
+                boxes_k = [(forced.fn, self._kernel_args(k, tuple(slice(l, h + 2) for l, h in zip(lo, hi)),
+                                                         "compute"))  # with the ghost ring
+                           for lo, hi in norm]
+                saves = self._box_slots(norm, kind) if kind != "pull" else np.zeros(0, np.int64)
                 self._sweeps[m].append(((plain.fn, kw), saves, boxes_k))
+        #: room for the saved slots (the larger parity's)
+        self._saved = np.empty(max(len(sw[1]) for sw in self._sweeps[self._sgs_modes[0]]), self.dtype)
+
+    def _box_slots(self, boxes: list, kind: str) -> np.ndarray:
+        """Flat indices, sorted, of the slots that an AA step of ``kind``
+        reads (and writes) for the cells of ``boxes`` (interior ranges): a
+        local step its cells' own slots, a push slot j of the cells x + c_j."""
+        idx = []
+        for lo, hi in boxes:
+            cells = np.stack(np.meshgrid(*[np.arange(l + 1, h + 1) for l, h in zip(lo, hi)], indexing="ij"),
+                             axis=-1).reshape(-1, self.d)
+            for j in range(self.st.q):
+                shift = self.st.c[j] if kind == "aa-push" else 0
+                idx.append(j * self.ncell_pad + self._cell_flat(cells + shift))
+        return np.sort(np.concatenate(idx)) if idx else np.zeros(0, np.int64)
 
     def _whole_box_kernel(self, mode: str, k: int):
         """The forced kernel of parity k and Smagorinsky-rate mode ``mode``
@@ -746,14 +754,17 @@ class LBMSolver:
         """The kernel sweep(s) of this step (no boundaries, no flip of the
         parity): what :meth:`step` does after the boundaries."""
         if self._sweeps is None:
-            self._sweeps = {"compute": [((self._whole_box_kernel("compute", k).fn, self._kw["compute"][k]), [], [])
-                                        for k in range(2)]}
+            self._sweeps = {"compute": [((self._whole_box_kernel("compute", k).fn, self._kw["compute"][k]),
+                                         np.zeros(0, np.int64), []) for k in range(2)]}
         (fn, kw), saves, boxes = self._sweeps[self._take_sgs_mode()][self._parity]
-        view = self._view[0]
-        kept = [view[sl].copy() for sl in saves]
-        fn(**kw)
-        for sl, v in zip(saves, kept):
-            view[sl] = v
+        if len(saves):
+            flat = self._flat()
+            kept = self._saved[: len(saves)]
+            _bc.gather(flat, saves, kept)
+            fn(**kw)
+            _bc.scatter(flat, saves, kept)
+        else:
+            fn(**kw)
         for fn_b, kw_b in boxes:
             fn_b(**kw_b)
 
@@ -767,15 +778,10 @@ class LBMSolver:
         tangential component, the two along each tangential axis carry
         -/+ tau/2, so mass and normal momentum are unchanged."""
         flat, slot, shift = self.state_map()
-        u = np.empty((len(self._wf_cells), self.d))
-        _bc.cell_velocity(flat, self.ncell_pad, self._wf_cells, self._c_f64, slot, shift, u)
-        u_t = u - (u * self._wf_normal).sum(axis=1, keepdims=True) * self._wf_normal
-        speed = np.sqrt((u_t * u_t).sum(axis=1))
-        u_tau = friction_velocity(speed, 0.5, self.nu)
-        tau = (u_tau * u_tau / np.maximum(speed, 1e-30))[:, None] * u_t
-        _bc.wall_stress_links(self._link_const, self._link_const_walls, self._wf_links, self._wf_row,
-                              self._wf_ct, tau)
-        self.wall_stress_mean = float(np.mean(u_tau * u_tau)) if len(u_tau) else 0.0
+        self.wall_stress_mean = _bc.wall_function_stress(
+            flat, self.ncell_pad, self._wf_cells, self._wf_axis, self._c_f64, slot, shift, 0.5 / self.nu,
+            self.nu / 0.5, _LOG_RE, _LOG_Y_PLUS, _LOG_RE_START, self._wf_u, self._link_const, self._link_const_walls,
+            self._wf_links, self._wf_row, self._wf_ct)
 
     def _apply_boundaries(self, refresh_outlets: bool | None = None) -> None:
         """Fill what the next sweep reads from outside the fluid (see the
@@ -807,10 +813,9 @@ class LBMSolver:
         dst, src = self._links[which]
         _bc.bounce_back(flat, dst, src, self._link_const, self._link_moving)
         for name, sel in self._bodies.items():
-            # force on the body = -sum c_i (f_out + f_in), full populations
-            q = self._link_q[sel]
-            tot = flat[dst[sel]].astype(np.float64) + flat[src[sel]] + 2.0 * self.st.w[q]
-            self.body_force[name] = -(tot[:, None] * self.st.c[q]).sum(axis=0)
+            force = np.empty(self.d)  # a new array: callers may keep the last one
+            _bc.momentum_exchange(flat, dst, src, sel, self._link_q, self.st.w, self._c_f64, force)
+            self.body_force[name] = force
 
     def _outlet_sweep(self, flat: np.ndarray, which: str, refresh: bool = True) -> None:
         """The open faces' pressure outlets with the index map ``which``
@@ -865,6 +870,7 @@ def _law_of_the_wall_table(n: int = 4001) -> tuple[np.ndarray, np.ndarray]:
 
 
 _LOG_RE, _LOG_Y_PLUS = _law_of_the_wall_table()
+_LOG_RE_START = _bc.bucket_index(_LOG_RE, 4096)  # the compiled lookup's index into it
 
 
 def friction_velocity(speed: np.ndarray, y: float, nu: float) -> np.ndarray:

@@ -6,7 +6,12 @@ cells, but done in NumPy they cost as much as the whole stream-collide sweep
 on a 60^3 box, so they are compiled. :func:`pressure_outlet` (cell by cell,
 19 interleaved gathers per ghost cell) is the reference that the row-by-row
 :func:`outlet_faces` the solver runs is tested against; :func:`disk_inflow`
-and :func:`disk_force` are the actuator disks' sampling and forcing.
+and :func:`disk_force` are the actuator disks' sampling and forcing;
+:func:`wall_function_stress` the log-law walls' stress,
+:func:`momentum_exchange` the force on a body, and :func:`gather` /
+:func:`scatter` keep the force boxes' slots across a sweep. The small ones
+too: a step at 96^3 takes about 6 ms, and NumPy spent 0.1-0.15 ms each on
+the last three (and 2.9 ms on a wall-stress update).
 """
 from __future__ import annotations
 
@@ -138,10 +143,12 @@ def outlet_faces(flat, ncell, dims, strides, axis, b1s, b2s, ghost, adj, sign, r
             uy = np.zeros(n1, dtype=np.float32)
             uz = np.zeros(n1, dtype=np.float32)
             for i in range(q):
-                off = rslot[i] * nc + base_a + rshift[i]
                 cx = c[i, 0]
                 cy = c[i, 1]
                 cz = c[i, d - 1] if d == 3 else zero
+                if cx == zero and cy == zero and cz == zero:
+                    continue  # the rest population carries no momentum (a cache line per cell on x faces)
+                off = rslot[i] * nc + base_a + rshift[i]
                 if st1 == 1:  # a contiguous row: one loop per component, which LLVM vectorises
                     row = flat[off + lo1: off + hi1 + 1]
                     if cx != zero:

@@ -113,7 +113,7 @@ def outlet_faces(flat, ncell, dims, strides, axis, b1s, b2s, ghost, adj, sign, r
     ``refresh`` computes them from the adjacent cells' velocity and stores
     them; without it the stored ones are written again (the faces' velocity
     held between refreshes). Reading the adjacent cells is most of what the
-    sweep costs: on a face across the fastest axis each of their 19
+    sweep costs: on a face across the fastest axis each of their 18 moving
     populations is a cache line of its own, against 5 for the writes.
     """
     q, d = c.shape

@@ -579,6 +579,16 @@ def main(argv: list[str] | None = None) -> int:
                          "confined culvert, under its roof, other thrusts) and compare with the model in --out")
     ap.add_argument("--quick", action="store_true", help="small coarse sweep (0.08 m) for tests and trials")
     ap.add_argument("--dx", type=float, default=None, help="override the lattice spacing, m")
+    ap.add_argument("--time-s", type=float, default=None,
+                    help=f"flow time per hover run, s (default {FULL['t_s']}; --quick {QUICK['t_s']})")
+    ap.add_argument("--average-s", type=float, default=None,
+                    help=f"averaging window at the end of each run, s (default {FULL['average_s']})")
+    ap.add_argument("--half-width", type=float, default=None,
+                    help=f"lattice box half width around the vehicle, m (default {FULL['half_width_m']})")
+    ap.add_argument("--above", type=float, default=None,
+                    help=f"lattice box above the rotor plane, m (default {FULL['above_m']})")
+    ap.add_argument("--below", type=float, default=None,
+                    help=f"lattice box below the rotor plane in free air, m (default {FULL['below_m']})")
     ap.add_argument("--threads", type=int, default=1,
                     help="threads for the lattice (default 1: on a shared 2-core machine one is faster)")
     ap.add_argument("--quiet", action="store_true")
@@ -591,8 +601,15 @@ def main(argv: list[str] | None = None) -> int:
     except Exception:  # pragma: no cover
         pass
     cfg = dict(QUICK if args.quick else FULL)
-    if args.dx:
-        cfg["dx_m"] = args.dx
+    for flag, key in (("dx", "dx_m"), ("time_s", "t_s"), ("average_s", "average_s"),
+                      ("half_width", "half_width_m"), ("above", "above_m"), ("below", "below_m")):
+        value = getattr(args, flag)
+        if value is not None:
+            if not (value > 0 and math.isfinite(value)):
+                ap.error(f"--{flag.replace('_', '-')} must be a positive number, not {value}")
+            cfg[key] = value
+    if cfg["average_s"] > cfg["t_s"]:
+        ap.error(f"the averaging window ({cfg['average_s']} s) is longer than the run ({cfg['t_s']} s)")
     say = (lambda *a, **k: None) if args.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
     if args.check_flight:
         from .reduced import load_tables

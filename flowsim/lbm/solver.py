@@ -46,21 +46,25 @@ tested against (tests/lbm/test_streaming.py: the same flow to float32
 rounding). AA moves 2 instead of 3 arrays' worth of memory per step.
 
 Cost (96^3 hover box, 2 threads, AVX2; see tools/bench_lbm.py; six rounds
-side by side on 2026-12-17, 27-39 GB/s of copy bandwidth): a whole step
-7.2-8.6 ms median (103-123 MLUPS; best 105-148; 12.6-13.6 ms with two
-arrays), the kernel timed alone 5.4-6.1 ms and the boundaries 1.0-1.9 ms;
-with z fastest in memory (the rule before :func:`default_fast_axis`), in the
-same rounds, 9.1-10.0 ms. The open faces' pressure outlets are swept row by
+on 2026-12-18, 32-43 GB/s of copy bandwidth): a whole step 5.2-6.5 ms
+median (137-170 MLUPS, 1.00-1.11x lbmpy's bare two-array kernel in the same
+runs; 7.6-9.7 ms with two arrays), the kernel timed alone 3.6-4.5 ms and the
+boundaries 0.7-0.9 ms; with z fastest in memory (the rule before
+:func:`default_fast_axis`), on 2026-12-17, 1.08-1.38x slower than x fastest.
+The open faces' pressure outlets are swept row by
 row in one parallel numba pass (:func:`_bc.outlet_faces`): rows along the
 fastest axis are contiguous, a face across it (the x faces of a rotor rig)
-touches one cache line per cell and population, 19 for reading a cell's
+touches one cache line per cell and population, 18 for reading a cell's
 velocity and 5 for writing, which is why the velocity is held. Bounce-back
 and the disks are compiled loops over their few links and cells. (Swept over
 both threads, the floor's 46 000 wall links took 0.23 instead of 1.1 ms
 timed alone with z fastest, but no less within a step, cold, with either
-axis fastest; that was left out.) Within a step the boundaries cost 1.7-2.5
+axis fastest; that was left out.) Within a step the boundaries cost 1.4-2.0
 ms (the whole step less the kernel and the disks), more than timed alone:
-the lines they touch are cold after a sweep of the whole lattice.
+the lines they touch are cold after a sweep of the whole lattice. The
+small tasks are compiled too (the wall-function stress, the bodies'
+momentum exchange, the force boxes' saved slots): in NumPy they cost
+0.3 ms a step together.
 
 Arrays: populations are stored zero-centred (``f_i - w_i``). :attr:`LBMSolver.f`
 is the state after a step, post-collision, pre-streaming, in either scheme.

@@ -95,3 +95,34 @@ def test_reference_curves_match_the_table():
     assert np.allclose(references.sanchez_cuevas(z, 0.5), [1.438, 1.147, 1.063, 1.021], atol=6e-4)
     assert np.allclose(references.sanchez_cuevas(z, 0.0), [1.411, 1.123, 1.046, 1.014], atol=6e-4)
     assert references.induced_velocity_m_s(8.09) == pytest.approx(5.40, abs=0.01)
+
+
+def _tool(name):
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(name, Path(__file__).resolve().parents[2] / "tools" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_settling_tool_reports_blocks_of_both_hovers(capsys):
+    mod = _tool("lbm_settling")
+    argv = ["--z", "0.3", "--dx", "0.08", "--time-s", "0.06", "--block-s", "0.03", "--half-width", "0.56",
+            "--above", "0.4", "--below", "0.56", "--json"]
+    assert mod.main(argv) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert [b["t_end_s"] for b in res["blocks"]] == [0.03, 0.06]
+    from flowsim.lbm.rotor import BladeElementRotor
+
+    t_cmd = 4 * BladeElementRotor().thrust_hover_N
+    for b in res["blocks"]:
+        assert b["lift_N"] == pytest.approx(b["thrust_N"] + b["body_z_N"])
+        assert b["lift_ratio"] == pytest.approx(b["lift_N"] / b["lift_free_N"])
+        kappa = b["lift_free_N"] / t_cmd
+        assert b["residual_z_N"] == pytest.approx(b["lift_N"] / kappa - t_cmd)
+    assert np.isfinite(res["reduced_model_z_N"])
+    with pytest.raises(SystemExit):
+        mod.main(["--scene", "no-such-scene"])
+    assert "unknown scene" in capsys.readouterr().err

@@ -251,3 +251,23 @@ def test_low_culvert_adds_roof_suction_at_the_top_of_its_band_only():
     # gave 1.22 N, over-predicting the LBM's 1.42 N there
     assert static(low, top) - static(ground, top) > 0.8
     assert abs(static(low, bottom) - static(ground, bottom)) < 0.2
+
+
+def test_derive_cli_refuses_bad_run_settings(capsys):
+    for argv, msg in ((["--time-s", "-1"], "--time-s must be a positive number"),
+                      (["--half-width", "nan"], "--half-width must be a positive number"),
+                      (["--time-s", "0.1", "--average-s", "0.2"], "longer than the run")):
+        with pytest.raises(SystemExit) as exc:
+            derive.main(["--out", "unused.npz", "--check-envelope", *argv])
+        assert exc.value.code == 2 and msg in capsys.readouterr().err
+
+
+def test_derive_cli_run_settings_reach_the_envelope_check(tmp_path, capsys, monkeypatch):
+    # the flags replace the sweep's run length, window and box; the real check runs, on one case
+    monkeypatch.setattr(derive, "QUICK_ENVELOPE", (derive.ENVELOPE[7],))
+    rc = derive.main(["--out", str(DEFAULT_PATH), "--check-envelope", "--quick", "--quiet", "--time-s", "0.05",
+                      "--average-s", "0.02", "--half-width", "0.72", "--above", "0.48", "--below", "0.64"])
+    res = json.loads(capsys.readouterr().out)
+    assert rc == 0 and res["run_s"] == 0.05 and res["average_s"] == 0.02
+    (case,) = res["cases"]
+    assert np.isfinite(case["lbm_z_mean_N"]) and case["thrust_factor"] == derive.ENVELOPE[7][4]

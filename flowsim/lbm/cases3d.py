@@ -39,6 +39,17 @@ The rest of the gap, 0.007-0.025, is open.
 Ceiling, same settings: 1.126 / 1.031 / 1.005 at depth/R = 1 / 2 / 4. Duct
 (round pipe, whose voxelised curved wall still bounces back): 1.116 / 0.906 /
 0.996 at floor clearance/R = 1 / 2 / 4.
+
+These are the *developing* flow: the rotors start from rest and each run
+averages 0.25-0.40 s of flow. The flow over the floor has not settled by
+then: the fountain that the four wall jets raise under the airframe keeps
+growing for another 0.5 s. Averaged over 0.8-1.2 s (``--time-s 1.2
+--average-s 0.4``, 84 s here) the thrust ratios are 1.104 / 1.001 / 0.990 at
+z/R = 1 / 2 / 4, below Cheeseman-Bennett - 0.01 at 2 and 4, and the lift
+ratios 1.309 / 1.136 / 1.079, above Sanchez-Cuevas K_b = 2 at every height
+(``tools/lbm_settling.py`` shows a hover block by block). Whether the late
+fountain is the flow's or the lattice's (R = 4.75 cells at 0.04 m, a
+wall-function floor) is open.
 """
 from __future__ import annotations
 

@@ -115,6 +115,17 @@ def test_reichardt_profile_and_its_inverse():
     assert friction_velocity(np.zeros(2), y, nu).tolist() == [0.0, 0.0]
 
 
+def test_the_compiled_law_of_the_wall_lookup_is_np_interp():
+    # the wall-function pass reads y+ off the table with a bucketed search, not bisection
+    from flowsim.lbm import _bc
+    from flowsim.lbm.solver import _LOG_RE, _LOG_RE_START, _LOG_Y_PLUS
+
+    rng = np.random.default_rng(3)
+    x = np.r_[rng.uniform(_LOG_RE[0], _LOG_RE[-1] + 1.0, 2000), _LOG_RE[::97], _LOG_RE[-1], _LOG_RE[0]]
+    got = np.array([_bc._interp_bucketed(v, _LOG_RE, _LOG_Y_PLUS, _LOG_RE_START) for v in x])
+    assert np.allclose(got, np.interp(x, _LOG_RE, _LOG_Y_PLUS), rtol=0, atol=1e-12)
+
+
 def test_a_moving_slip_wall_is_refused():
     with pytest.raises(ValueError, match="not a wall"):
         LBMSolver((6, 6), 0.02, boundaries={"y+": "slip"}, moving_walls={"y+": (0.1, 0.0)})

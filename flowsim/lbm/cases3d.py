@@ -47,9 +47,11 @@ growing for another 0.5 s. Averaged over 0.8-1.2 s (``--time-s 1.2
 --average-s 0.4``, 84 s here) the thrust ratios are 1.104 / 1.001 / 0.990 at
 z/R = 1 / 2 / 4, below Cheeseman-Bennett - 0.01 at 2 and 4, and the lift
 ratios 1.309 / 1.136 / 1.079, above Sanchez-Cuevas K_b = 2 at every height
-(``tools/lbm_settling.py`` shows a hover block by block). Whether the late
-fountain is the flow's or the lattice's (R = 4.75 cells at 0.04 m, a
-wall-function floor) is open.
+(``tools/lbm_settling.py`` shows a hover block by block). At 0.02 m cells
+(R = 9.5 cells, 886 s here) the same window gives 0.975 / 0.963 (thrust) and
+1.084 / 1.025 (lift) at z/R = 2 / 4: the lift inside the band, the rotors
+further below free air. The settled flow is not converged in the resolution
+at 0.04 m.
 """
 from __future__ import annotations
 

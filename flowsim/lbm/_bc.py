@@ -285,11 +285,13 @@ def bucket_index(xp: np.ndarray, m: int) -> np.ndarray:
 
 @nb.njit(cache=True, nogil=True, inline="always")
 def _interp_bucketed(x, xp, fp, start):  # pragma: no cover - jitted
-    """np.interp for one x >= xp[0] on increasing xp: the bracket is found
+    """np.interp for one x on increasing xp: the bracket is found
     from the evenly spaced index ``start`` (:func:`bucket_index`) and a walk
     of a few entries, not by bisection, whose unpredictable branches cost
     80 ns a call (numba's own np.interp checks the whole table every call)."""
     n = xp.shape[0]
+    if not x >= xp[0]:  # NaN (a diverged flow) stays NaN, not an index out of bounds
+        return fp[0] if x < xp[0] else x
     if x >= xp[n - 1]:
         return fp[n - 1]
     m = start.shape[0] - 1

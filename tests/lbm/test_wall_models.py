@@ -124,6 +124,17 @@ def test_the_compiled_law_of_the_wall_lookup_is_np_interp():
     x = np.r_[rng.uniform(_LOG_RE[0], _LOG_RE[-1] + 1.0, 2000), _LOG_RE[::97], _LOG_RE[-1], _LOG_RE[0]]
     got = np.array([_bc._interp_bucketed(v, _LOG_RE, _LOG_Y_PLUS, _LOG_RE_START) for v in x])
     assert np.allclose(got, np.interp(x, _LOG_RE, _LOG_Y_PLUS), rtol=0, atol=1e-12)
+    assert np.isnan(_bc._interp_bucketed(np.nan, _LOG_RE, _LOG_Y_PLUS, _LOG_RE_START))
+    assert _bc._interp_bucketed(_LOG_RE[0] - 5.0, _LOG_RE, _LOG_Y_PLUS, _LOG_RE_START) == _LOG_Y_PLUS[0]
+
+
+def test_a_diverged_flow_gives_a_nan_wall_stress_not_a_crash():
+    sim = LBMSolver((8, 6, 8), 0.01, boundaries={"z-": "wall-function", "z+": "open"})
+    f = sim.f
+    f[4, 3, 1, 4] = np.nan  # a first cell over the floor, a population along the wall
+    sim.set_populations(f)
+    sim.step(1)  # the stress is due at the first step
+    assert np.isnan(sim.wall_stress_mean) and not sim.is_finite()
 
 
 def test_a_moving_slip_wall_is_refused():

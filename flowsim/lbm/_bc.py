@@ -10,8 +10,9 @@ and :func:`disk_force` are the actuator disks' sampling and forcing;
 :func:`wall_function_stress` the log-law walls' stress,
 :func:`momentum_exchange` the force on a body, and :func:`gather` /
 :func:`scatter` keep the force boxes' slots across a sweep. The small ones
-too: a step at 96^3 takes about 6 ms, and NumPy spent 0.1-0.15 ms each on
-the last three (and 2.9 ms on a wall-stress update).
+too: a step at 96^3 takes about 6 ms, and in NumPy the momentum exchange
+took 0.08 ms of it, the saved slots 0.12 ms, and each wall-stress update
+(one step in 20) 2.9 ms.
 """
 from __future__ import annotations
 

@@ -439,6 +439,7 @@ def check_envelope(path: Path, cfg: dict, cases=ENVELOPE, progress=print) -> dic
     err = np.array([r["error_z_N"] for r in rows])
     ref = np.array([r["lbm_z_mean_N"] for r in rows])
     return {"cases": rows, "dx_m": cfg["dx_m"], "run_s": cfg["t_s"], "average_s": cfg["average_s"],
+            "box_m": {"half_width": cfg["half_width_m"], "above": cfg["above_m"], "below": cfg["below_m"]},
             "rms_error_z_N": float(np.sqrt(np.mean(err ** 2))),
             "nrmse_z": float(np.sqrt(np.mean(err ** 2)) / max(np.sqrt(np.mean(ref ** 2)), 1e-12)),
             "max_abs_lbm_y_N": float(np.max(np.abs([r["lbm_y_mean_N"] for r in rows]))),

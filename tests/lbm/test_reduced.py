@@ -269,5 +269,6 @@ def test_derive_cli_run_settings_reach_the_envelope_check(tmp_path, capsys, monk
                       "--average-s", "0.02", "--half-width", "0.72", "--above", "0.48", "--below", "0.64"])
     res = json.loads(capsys.readouterr().out)
     assert rc == 0 and res["run_s"] == 0.05 and res["average_s"] == 0.02
+    assert res["box_m"] == {"half_width": 0.72, "above": 0.48, "below": 0.64}
     (case,) = res["cases"]
     assert np.isfinite(case["lbm_z_mean_N"]) and case["thrust_factor"] == derive.ENVELOPE[7][4]

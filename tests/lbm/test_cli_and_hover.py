@@ -97,18 +97,10 @@ def test_reference_curves_match_the_table():
     assert references.induced_velocity_m_s(8.09) == pytest.approx(5.40, abs=0.01)
 
 
-def _tool(name):
-    import importlib.util
-    from pathlib import Path
-
-    spec = importlib.util.spec_from_file_location(name, Path(__file__).resolve().parents[2] / "tools" / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
 def test_settling_tool_reports_blocks_of_both_hovers(capsys):
-    mod = _tool("lbm_settling")
+    from toolmod import load_tool
+
+    mod = load_tool("lbm_settling")
     argv = ["--z", "0.3", "--dx", "0.08", "--time-s", "0.06", "--block-s", "0.03", "--half-width", "0.56",
             "--above", "0.4", "--below", "0.56", "--json"]
     assert mod.main(argv) == 0

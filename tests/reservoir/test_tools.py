@@ -2,7 +2,6 @@
 import importlib.util
 import json
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -10,14 +9,7 @@ import pytest
 from reservoir import DatasetWriter, dataset
 from reservoir.baselines.ground_effect import sanchez_cuevas_ratio
 
-TOOLS = Path(__file__).resolve().parents[2] / "tools"
-
-
-def _load(name):
-    spec = importlib.util.spec_from_file_location(name, TOOLS / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+from toolmod import load_tool as _load
 
 
 def write_synthetic(path, T=900, seed=0):

@@ -51,7 +51,9 @@ ratios 1.309 / 1.136 / 1.079, above Sanchez-Cuevas K_b = 2 at every height
 (R = 9.5 cells, 886 s here) the same window gives 0.975 / 0.963 (thrust) and
 1.084 / 1.025 (lift) at z/R = 2 / 4: the lift inside the band, the rotors
 further below free air. The settled flow is not converged in the resolution
-at 0.04 m.
+at 0.04 m. Settled over a free-slip floor (``--walls slip``) the ratios are
+the wall function's to 0.01; over a no-slip floor (``--walls wall``) 1.119 /
+0.973 / 0.975 (thrust) and 1.314 / 1.097 / 1.032 (lift).
 """
 from __future__ import annotations
 

@@ -69,9 +69,7 @@ def main(argv=None) -> int:
     log = (lambda *a: None) if args.json else (lambda *a: print(*a, file=sys.stderr, flush=True))
 
     def hover(sc, com):
-        hubs = com + P600["rotor_pos_body_m"]
-        side = min(sc.clearances(*h)[2] for h in hubs)
-        run = derive.Run(sc, com, derive.box_for(cfg, side if side < 2.0 else None), units, blade)
+        run = derive.scene_run(sc, com, cfg, units, blade)
         run.set_thrust(T)
         t0 = time.perf_counter()
         s = run.ticks(n_block * per_block)

@@ -143,6 +143,14 @@ def box_for(cfg: dict, w_m: float | None) -> dict:
     return cfg if need <= cfg["half_width_m"] else dict(cfg, half_width_m=need)
 
 
+def scene_run(scene: Scene, com: np.ndarray, cfg: dict, units: LatticeUnits, blade: BladeElementRotor) -> Run:
+    """A :class:`Run` hovering at ``com`` in ``scene``, its box widened
+    (:func:`box_for`) to hold the side wall nearest the hubs where one lies
+    within 2 m."""
+    side = min(scene.clearances(*h)[2] for h in com + P600["rotor_pos_body_m"])
+    return Run(scene, com, box_for(cfg, side if side < 2.0 else None), units, blade)
+
+
 def fit_lateral(x_near: np.ndarray, f_per_hub: np.ndarray, axis: np.ndarray) -> np.ndarray:
     """Per-rotor lateral coefficients ``l`` on ``axis`` (R/w; ``l(0) = 0``) from
     single-wall hovers: the run with its near hubs at ``x_near[k]`` (R/w) felt
@@ -391,7 +399,7 @@ def check_envelope(path: Path, cfg: dict, cases=ENVELOPE, progress=print) -> dic
     """Hover the LBM at ``cases`` (positions in a duct and thrusts the map's
     grid does not hold) and compare the vertical and the lateral residual
     with the reduced model in ``path`` (its deterministic static part). The
-    lattice box is widened to hold the nearest side wall (:func:`box_for`)."""
+    lattice box is widened to hold the nearest side wall (:func:`scene_run`)."""
     from ..aero.base import AeroInput
     from ..scenes import get_scene
 
@@ -405,8 +413,7 @@ def check_envelope(path: Path, cfg: dict, cases=ENVELOPE, progress=print) -> dic
     kappa: dict[float, float] = {}  # free-air lift per commanded newton, by thrust factor
 
     def run_hover(scene, com, factor):
-        side = min(scene.clearances(*h)[2] for h in com + P600["rotor_pos_body_m"])
-        run = Run(scene, com, box_for(cfg, side if side < 2.0 else None), units, blade)
+        run = scene_run(scene, com, cfg, units, blade)
         run.set_thrust(np.full(4, factor * T_h))
         return run.ticks(n_run)[-n_avg:]
 

@@ -39,6 +39,9 @@ It writes an ``.npz`` (no pickles) with the tables, their provenance (grid,
 dx, dt, run times, git commit, date, cases, runtime) and the held-out
 comparison, and prints the comparison. ``--quick`` runs a small, coarse
 sweep (0.08 m) for tests and trials; the shipped file is the default sweep.
+``--cache DIR`` keeps each finished LBM run in DIR (:mod:`.runcache`), so
+that a long derivation (settled flow, a finer lattice: hours) that is
+stopped resumes where it was; the provenance counts the runs read back.
 """
 from __future__ import annotations
 
@@ -59,6 +62,7 @@ from ..vehicle.params import P600
 from .coupling import _Domain, omega_for_thrust
 from .hover import SMAGORINSKY_C
 from .reduced import FORMAT_VERSION, ReducedLBMResidual
+from .runcache import RunCache
 from .rotor import BladeElementRotor
 from .units import LatticeUnits
 
@@ -204,26 +208,59 @@ def nrmse(pred: np.ndarray, ref: np.ndarray) -> float:
     return float(np.sqrt(np.mean((np.asarray(pred) - ref) ** 2)) / max(np.sqrt(np.mean(ref ** 2)), 1e-12))
 
 
-def derive(cfg: dict, progress=print) -> dict:
+def derive(cfg: dict, progress=print, cache: RunCache | None = None) -> dict:
+    """Run the sweep ``cfg`` (:data:`FULL`, :data:`QUICK` or a variant) and
+    return the model's tables. With ``cache``, every finished LBM run is kept
+    there and one made before with the same settings and code is read back
+    instead of run (:mod:`.runcache`)."""
     t_start = time.perf_counter()
     units = LatticeUnits(dx_m=cfg["dx_m"])
     blade = BladeElementRotor()
     n_run = int(round(cfg["t_s"] / TICK_S))
     n_avg = int(round(cfg["average_s"] / TICK_S))
+    n_step = int(round(cfg["step_s"] / TICK_S))
     T_h = blade.thrust_hover_N
     cases = []
 
-    def hover(h, c, w, one_wall=False):
+    def hover(h, c, w, one_wall=False, step=False, pre_ticks=0):
+        """Hover n_run ticks at node (h, c, w); with ``step``, then ``pre_ticks``
+        more at hover thrust and n_step after a thrust step. Returns the ticks
+        (``Run.ticks`` columns): ``series``, and with ``step`` also ``pre`` and
+        ``step``."""
+        settings = {"dx_m": units.dx_m, "dt_s": units.dt_s, "ticks": n_run, "tick_s": TICK_S,
+                    "box": {k: box_for(cfg, w)[k] for k in ("half_width_m", "above_m", "below_m")},
+                    "h_m": h, "c_m": c, "w_m": w, "one_wall": one_wall, "step": step,
+                    "pre_ticks": pre_ticks, "step_ticks": n_step if step else 0,
+                    "step_frac": cfg["step_frac"] if step else 0.0}
+        case = {"h_m": h, "c_m": c, "w_m": w, "one_wall": one_wall}
+        got = cache.get(settings) if cache is not None else None
+        if got is not None:
+            cases.append(dict(case, box=got["box"].tolist(), wall_s=float(got["wall_s"]), cached=True))
+            return got
         scene, com = node_scene(h, c, w, one_wall)
         run = Run(scene, com, box_for(cfg, w), units, blade)
         t0 = time.perf_counter()
         series = run.ticks(n_run)
-        cases.append({"h_m": h, "c_m": c, "w_m": w, "one_wall": one_wall, "box": list(run.dom.box.shape),
-                      "wall_s": round(time.perf_counter() - t0, 2)})
-        return run, series
+        arrays = {"series": series, "box": np.array(run.dom.box.shape)}
+        if step:
+            arrays["pre"] = run.ticks(pre_ticks)
+            run.set_thrust(np.full(4, T_h * (1 + cfg["step_frac"])))
+            arrays["step"] = run.ticks(n_step)
+        wall_s = round(time.perf_counter() - t0, 2)
+        cases.append(dict(case, box=list(run.dom.box.shape), wall_s=wall_s))
+        if cache is not None:
+            cache.put(settings, dict(arrays, wall_s=np.array(wall_s)))
+        return arrays
+
+    def step_fit(s_step, kappa):
+        """The 100 Hz residual after the thrust step and its fit (:func:`fit_step`)."""
+        T1 = 4 * T_h * (1 + cfg["step_frac"])
+        r = s_step[:, 4] / kappa - T1
+        tau, g, a = fit_step(r, T1 - 4 * T_h)
+        return tau, g, a, r
 
     # 1. free air
-    _, free = hover(None, None, None)
+    free = hover(None, None, None)["series"]
     L_free = float(free[-n_avg:, 4].mean())
     kappa = L_free / (4 * T_h)
     progress(f"free air: lift {L_free:.2f} N for {4 * T_h:.2f} N commanded (kappa {kappa:.3f}), "
@@ -243,26 +280,25 @@ def derive(cfg: dict, progress=print) -> dict:
     for i, sh in enumerate(ah):
         for j, sc in enumerate(ac):
             for k, sw in enumerate(aw):
-                if sh == 0 and sc == 0 and sw == 0:
-                    run = None
-                else:
-                    run, s = hover(inv(sh), inv(sc), inv(sw))
+                dyn_node = bool(sc == 0 and sw == 0 and sh > 0)  # floor only: also a thrust step
+                if not (sh == 0 and sc == 0 and sw == 0):
+                    got = hover(inv(sh), inv(sc), inv(sw), step=dyn_node)
+                    s = got["series"]
                     eta[i, j, k] = s[-n_avg:, 4].mean() / L_free
                     eta_t[i, j, k] = s[-n_avg:, 0].mean() / T_free
                     sigma[i, j, k] = s[-n_avg:, 1:4].std(axis=0) / kappa / (4 * T_h)
                     fluct.append(s[-n_avg:, 4] - s[-n_avg:, 4].mean())
                     progress(f"R/h {sh:g} R/c {sc:g} R/w {sw:g}: eta lift {eta[i, j, k]:.3f}, thrust "
                              f"{eta_t[i, j, k]:.3f}, box {cases[-1]['box']}, {cases[-1]['wall_s']} s")
-                if sc == 0 and sw == 0 and sh > 0:
-                    tau, g, a, r = _step(run, cfg, kappa, T_h)
+                if dyn_node:
+                    tau, g, a, r = step_fit(got["step"], kappa)
                     dyn_x.append(sh)
                     dyn_tau.append(tau)
                     dyn_gain.append(g)
                     steps[f"{sh:g}"] = r.tolist()
                     progress(f"  thrust step at R/h {sh:g}: tau {tau * 1e3:.1f} ms, gain {g:.3f} N/N")
     # the free-air step (R/h = 0): a fresh free-air run
-    run0, _ = hover(None, None, None)
-    tau, g, a, r = _step(run0, cfg, kappa, T_h)
+    tau, g, a, r = step_fit(hover(None, None, None, step=True)["step"], kappa)
     dyn_x.insert(0, 0.0)
     dyn_tau.insert(0, tau)
     dyn_gain.insert(0, g)
@@ -277,7 +313,7 @@ def derive(cfg: dict, progress=print) -> dict:
         for i, sh in enumerate(ah):
             f_hub = []
             for sw in al[1:]:
-                _, s = hover(inv(sh), None, inv(sw), one_wall=True)
+                s = hover(inv(sh), None, inv(sw), one_wall=True)["series"]
                 f_y = float(s[-n_avg:, 2].mean())
                 f_hub.append(f_y / T_h)
                 lat_runs.append({"r_over_h": float(sh), "r_over_w_near": float(sw), "f_y_N": f_y,
@@ -330,7 +366,7 @@ def derive(cfg: dict, progress=print) -> dict:
     errs, refs = [], []
     for (hR, cR, wR) in cfg["heldout_static"]:
         h, c, w = (None if v is None else v * R_M for v in (hR, cR, wR))
-        _, s = hover(h, c, w)
+        s = hover(h, c, w)["series"]
         lbm_res = s[-n_avg:, 4] / kappa - 4 * T_h  # 100 Hz LBM residual, N
         pred = (float(model.eta(h if h else math.inf, c if c else math.inf, w if w else math.inf)) - 1) * 4 * T_h
         errs.append(pred - lbm_res.mean())
@@ -344,9 +380,9 @@ def derive(cfg: dict, progress=print) -> dict:
     held["static_mean_nrmse"] = float(np.sqrt(np.mean(errs ** 2)) / max(np.sqrt(np.mean(refs ** 2)), 1e-12))
     held["static_rms_error_N"] = float(np.sqrt(np.mean(errs ** 2)))
     hR = cfg["heldout_step_h"]
-    run_s, _ = hover(hR * R_M, None, None)
-    pre = run_s.ticks(3)[:, 4] / kappa - 4 * T_h
-    tau, g, a, r = _step(run_s, cfg, kappa, T_h)
+    got = hover(hR * R_M, None, None, step=True, pre_ticks=3)
+    pre = got["pre"][:, 4] / kappa - 4 * T_h
+    tau, g, a, r = step_fit(got["step"], kappa)
     T0, T1 = 4 * T_h, 4 * T_h * (1 + cfg["step_frac"])
     model.reset(0)
     scene, com = node_scene(hR * R_M, None, None)
@@ -362,19 +398,12 @@ def derive(cfg: dict, progress=print) -> dict:
              f"(LBM tau {tau * 1e3:.1f} ms, reduced {held['step']['reduced_tau_s'] * 1e3:.1f} ms)")
     runtime = time.perf_counter() - t_start
     prov["runtime_s"] = round(runtime, 1)
+    if cache is not None:
+        prov["cache"] = {"dir": str(cache.dir), "runs_reused": cache.hits, "runs_made": cache.misses}
     prov["heldout"] = held
     tables["provenance_json"] = np.array(json.dumps(prov))
     tables["heldout_json"] = np.array(json.dumps(held))
     return tables
-
-
-def _step(run: Run, cfg: dict, kappa: float, T_h: float):
-    T1 = np.full(4, T_h * (1 + cfg["step_frac"]))
-    run.set_thrust(T1)
-    s = run.ticks(int(round(cfg["step_s"] / TICK_S)))
-    r = s[:, 4] / kappa - T1.sum()
-    tau, g, a = fit_step(r, float(T1.sum() - 4 * T_h))
-    return tau, g, a, r
 
 
 #: held-out hovers off the static map's grid: (label, scene, y_m, z_com_m, thrust factor).
@@ -597,6 +626,10 @@ def main(argv: list[str] | None = None) -> int:
                     help=f"lattice box above the rotor plane, m (default {FULL['above_m']})")
     ap.add_argument("--below", type=float, default=None,
                     help=f"lattice box below the rotor plane in free air, m (default {FULL['below_m']})")
+    ap.add_argument("--cache", type=Path, default=None, metavar="DIR",
+                    help="keep every finished LBM run of the derivation in DIR, and read back the runs "
+                         "found there with the same settings and LBM code instead of running them again: "
+                         "a long derivation stopped part way resumes where it was")
     ap.add_argument("--threads", type=int, default=1,
                     help="threads for the lattice (default 1: on a shared 2-core machine one is faster)")
     ap.add_argument("--quiet", action="store_true")
@@ -635,7 +668,8 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps({k: v for k, v in res.items() if k != "series"}, indent=1))
         return 0
     t0 = time.perf_counter()
-    tables = derive(cfg, say)
+    cache = RunCache(args.cache, warn=lambda m: print(m, file=sys.stderr, flush=True)) if args.cache else None
+    tables = derive(cfg, say, cache=cache)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     tmp = args.out.with_name(args.out.name + ".tmp.npz")
     np.savez_compressed(tmp, **tables)

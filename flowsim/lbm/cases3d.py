@@ -41,19 +41,40 @@ Ceiling, same settings: 1.126 / 1.031 / 1.005 at depth/R = 1 / 2 / 4. Duct
 0.996 at floor clearance/R = 1 / 2 / 4.
 
 These are the *developing* flow: the rotors start from rest and each run
-averages 0.25-0.40 s of flow. The flow over the floor has not settled by
-then: the fountain that the four wall jets raise under the airframe keeps
-growing for another 0.5 s. Averaged over 0.8-1.2 s (``--time-s 1.2
---average-s 0.4``, 84 s here) the thrust ratios are 1.104 / 1.001 / 0.990 at
-z/R = 1 / 2 / 4, below Cheeseman-Bennett - 0.01 at 2 and 4, and the lift
-ratios 1.309 / 1.136 / 1.079, above Sanchez-Cuevas K_b = 2 at every height
-(``tools/lbm_settling.py`` shows a hover block by block). At 0.02 m cells
-(R = 9.5 cells, 886 s here) the same window gives 0.975 / 0.963 (thrust) and
-1.084 / 1.025 (lift) at z/R = 2 / 4: the lift inside the band, the rotors
-further below free air. The settled flow is not converged in the resolution
-at 0.04 m. Settled over a free-slip floor (``--walls slip``) the ratios are
-the wall function's to 0.01; over a no-slip floor (``--walls wall``) 1.119 /
-0.973 / 0.975 (thrust) and 1.314 / 1.097 / 1.032 (lift).
+averages 0.25-0.40 s of flow. The flow over the floor settles later: the
+fountain that the four wall jets raise under the airframe keeps growing for
+another 0.5 s (``tools/lbm_settling.py`` shows a hover block by block). At
+three lattice spacings, in both windows (``--dx``, ``--time-s 1.2
+--average-s 0.4`` for the settled one; from 55 s a row at 0.04 m to 27 min
+at 0.02 m here; record:
+``docs/lbm/ground-effect-resolution.json``), at z/R = 1 / 2 / 4:
+
+================  ======  =======================  =======================  ========
+window            dx (m)  thrust ratio             lift ratio               F_free
+================  ======  =======================  =======================  ========
+developing        0.04    1.095 / 1.008 / 1.001    1.293 / 1.142 / 1.050    -1.41 N
+developing        0.0267  1.111 / 0.960 / 1.006    1.250 / 1.047 / 1.056    -0.36 N
+developing        0.02    1.115 / 0.969 / 0.993    1.295 / 1.073 / 1.057    -0.57 N
+settled           0.04    1.104 / 1.001 / 0.990    1.309 / 1.136 / 1.079    -1.52 N
+settled           0.0267  1.129 / 0.981 / 0.972    1.264 / 1.066 / 1.028    -0.48 N
+settled           0.02    1.095 / 0.975 / 0.963    1.262 / 1.084 / 1.025    -0.61 N
+================  ======  =======================  =======================  ========
+
+(F_free: the airframe's vertical force in free air; the band is 1.057-1.238 /
+1.006-1.127 / 0.994-1.051.) Only the settled lift ratio converges: 0.0267 and
+0.02 m agree to 0.002 / 0.018 / 0.003. Converged, the whole vehicle gains 26 /
+8 / 2.5 % over free air, inside the band at z/R = 2 and 4 (near Sanchez-Cuevas
+K_b = 0.5, 1.063 / 1.021) and 0.024 above its top at z/R = 1, where the
+airframe block's underside is 0.07 m off the floor. The rotors alone fall
+2.5-3.7 % below free air at z/R = 2 and 4 (their inflow is 5.55-5.59 m/s
+against 5.45 in free air), so the thrust ratio misses the band there; the
+airframe's fountain load makes up the lift. At 0.04 m the settled lift is
+0.05 high at every height, 1 N of it the free-air download on the airframe,
+and the developing window's pass of the thrust ratio at z/R = 2 does not
+hold on either finer lattice. Settled over a free-slip floor (``--walls
+slip``, 0.04 m) the ratios are the wall function's to 0.01; over a no-slip
+floor (``--walls wall``) 1.119 / 0.973 / 0.975 (thrust) and 1.314 / 1.097 /
+1.032 (lift).
 """
 from __future__ import annotations
 

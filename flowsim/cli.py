@@ -78,6 +78,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--residual", default="reduced", choices=["analytic", "reduced", "none", "lbm"],
                     help="residual-force model: reduced (derived from LBM sweeps, flowsim/lbm/data; default), "
                          "analytic (the reference curves), none (free air), lbm (live LBM, run with --lockstep)")
+    ap.add_argument("--reduced-model", type=Path, default=None, metavar="FILE",
+                    help="reduced residual file (.npz) that 'python -m flowsim.lbm.derive --out FILE' wrote, for "
+                         "--residual reduced (default: the shipped flowsim/lbm/data/reduced-residual.npz)")
     ap.add_argument("--speed", type=float, default=1.0,
                     help="clock: multiple of real time; 0 runs as fast as possible (default 1)")
     ap.add_argument("--lockstep", action="store_true",
@@ -125,7 +128,7 @@ def scene_started_at_y(scene, y_m: float):
     return moved
 
 
-def make_residual(name: str, seed: int):
+def make_residual(name: str, seed: int, reduced_model: Path | None = None):
     if name == "none":
         from .aero.base import NoResidual
 
@@ -135,9 +138,13 @@ def make_residual(name: str, seed: int):
 
         return ProximityResidual(seed=seed)
     if name == "reduced":
-        from .lbm.reduced import load_default
+        from .lbm.reduced import DEFAULT_PATH, ReducedLBMResidual, ReducedModelFileError
 
-        return load_default(seed)
+        try:
+            return ReducedLBMResidual.from_file(reduced_model or DEFAULT_PATH, seed=seed)
+        except ReducedModelFileError as exc:
+            print(f"flowsim: {exc}", file=sys.stderr)
+            raise SystemExit(2) from None
     if name == "lbm":
         try:
             from .lbm.coupling import LBMResidual
@@ -147,6 +154,14 @@ def make_residual(name: str, seed: int):
             ) from None
         return LBMResidual(seed=seed)
     raise SystemExit(f"flowsim: unknown residual model {name!r}")
+
+
+def _reduced_meta(model) -> dict:
+    """Which reduced model a log was flown against: its file and how it was derived."""
+    prov = model.provenance
+    return {"reduced_model_file": str(model.path) if model.path else None,
+            "reduced_model_provenance": {k: prov.get(k) for k in ("dx_m", "run_s", "average_s", "box", "date_utc",
+                                                                  "git_commit", "command")}}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -171,6 +186,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.lockstep_timeout <= 0:
         print("flowsim: --lockstep-timeout must be > 0", file=sys.stderr)
         return 2
+    if args.reduced_model is not None and args.residual != "reduced":
+        print(f"flowsim: --reduced-model is a file for --residual reduced, not --residual {args.residual}",
+              file=sys.stderr)
+        return 2
     if args.residual == "lbm" and not args.lockstep:
         log.warning("--residual lbm runs far slower than real time: consider --lockstep")
 
@@ -191,7 +210,7 @@ def main(argv: list[str] | None = None) -> int:
     params.set("MAV_SYS_ID", args.sysid)
     sim = Simulation(
         scene,
-        residual=make_residual(args.residual, args.seed),
+        residual=make_residual(args.residual, args.seed, args.reduced_model),
         params=params,
         seed=args.seed,
         sensor_noise=SensorNoise().scaled(args.sensor_noise),
@@ -214,6 +233,7 @@ def main(argv: list[str] | None = None) -> int:
             "source": "flowsim",
             "scene": args.scene,
             "residual_model": args.residual,
+            **(_reduced_meta(sim.residual) if args.residual == "reduced" else {}),
             "seed": args.seed,
             "mass_kg": sim.model.mass_kg,
             "control_dt_s": 0.01,
@@ -235,7 +255,8 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, _stop)
     signal.signal(signal.SIGTERM, _stop)
     print(
-        f"flowsim {__version__}: scene {args.scene}, residual {args.residual}, "
+        f"flowsim {__version__}: scene {args.scene}, residual {args.residual}"
+        + (f" ({sim.residual.path})" if args.residual == "reduced" else "") + ", "
         f"clock {'lockstep' if args.lockstep else ''}{' ' if args.lockstep else ''}"
         f"{'max speed' if args.speed == 0 else f'{args.speed:g}x real time'}; "
         f"offboard link {args.onboard_local_port}->{args.host}:{args.onboard_port}, "

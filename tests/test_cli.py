@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 
@@ -31,6 +32,30 @@ def test_flowsim_runs_for_a_duration_and_reports(tmp_path):
     assert r.returncode == 0, r.stderr
     assert "stopped at t=2.00 s after 200 ticks" in r.stderr
     assert list(tmp_path.glob("flowsim-*.csv")) and list(tmp_path.glob("flowsim-*.events.log"))
+
+
+def test_flowsim_flies_the_reduced_model_it_is_given_and_refuses_a_bad_one(tmp_path):
+    from flowsim.lbm.reduced import DEFAULT_PATH
+
+    mine = tmp_path / "derived.npz"
+    shutil.copy(DEFAULT_PATH, mine)
+    ports = ("--truth-port", "0", "--onboard-local-port", "0", "--gcs-local-port", "0")
+    r = run("flowsim", "--speed", "0", "--duration", "0.5", "--reduced-model", str(mine),
+            "--log-dir", str(tmp_path), *ports)
+    assert r.returncode == 0, r.stderr
+    assert f"residual reduced ({mine})" in r.stderr
+    (meta_path,) = tmp_path.glob("flowsim-*.meta.json")
+    meta = json.loads(meta_path.read_text())
+    # the log says which model it was flown against, and how that model was derived
+    assert meta["reduced_model_file"] == str(mine)
+    assert meta["reduced_model_provenance"]["dx_m"] == 0.04 and meta["reduced_model_provenance"]["run_s"] > 0
+
+    bad = tmp_path / "cut.npz"
+    bad.write_bytes(mine.read_bytes()[:1000])  # a copy stopped part way
+    r = run("flowsim", "--speed", "0", "--duration", "0.5", "--reduced-model", str(bad), "--no-log", *ports)
+    assert r.returncode == 2 and f"reduced residual file {bad} is corrupt" in r.stderr
+    r = run("flowsim", "--residual", "analytic", "--reduced-model", str(mine), "--no-log", *ports)
+    assert r.returncode == 2 and "--reduced-model is a file for --residual reduced" in r.stderr
 
 
 def test_companion_daemon_check_and_bad_config(tmp_path):

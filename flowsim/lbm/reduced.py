@@ -214,11 +214,14 @@ class ReducedLBMResidual(ResidualModel):
         self.v_i = induced_velocity_hover_m_s()
         self.unsteady = unsteady
         self.provenance = tables.get("provenance", {})
+        self.path: Path | None = None  # the file it was read from (from_file)
         self.reset(seed)
 
     @classmethod
     def from_file(cls, path: str | Path = DEFAULT_PATH, seed: int | None = 0, **kw) -> "ReducedLBMResidual":
-        return cls(load_tables(path), seed=seed, **kw)
+        model = cls(load_tables(path), seed=seed, **kw)
+        model.path = Path(path)
+        return model
 
     # ---- pieces (public so tests and the derivation can check them) -------
     def coords(self, h_m, c_m, w_m) -> np.ndarray:

@@ -50,6 +50,11 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--no-refit", action="store_true",
                    help="keep the readout fitted on flight 1 (default: refit it every 10 s of flight 2)")
     d.add_argument("--out", type=Path, default=Path("demo-out"), help="where datasets and logs go (default ./demo-out)")
+    d.add_argument("--residual", default=None, choices=["reduced", "analytic", "none"],
+                   help="flowsim's residual model for both flights (default: flowsim's, the reduced LBM model)")
+    d.add_argument("--reduced-model", type=Path, default=None, metavar="FILE",
+                   help="reduced residual file for flowsim to fly (python -m flowsim.lbm.derive --out FILE; "
+                        "default: the shipped one)")
     d.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     d.add_argument("--plot", action="store_true",
                    help="write demo.png (default: written whenever the plots extra, matplotlib, is installed)")
@@ -108,8 +113,28 @@ def _cmd_daemon(args) -> int:
 def _cmd_demo(args) -> int:
     from .demo import print_result, run_demo
 
-    res = run_demo(args.scene, args.duration, args.predictor, args.seed, args.out, args.trajectory, quiet=args.json,
-                   refit=not args.no_refit)
+    flowsim_args = []
+    if args.residual is not None:
+        flowsim_args += ["--residual", args.residual]
+    if args.reduced_model is not None:
+        if args.residual not in (None, "reduced"):
+            print(f"companion demo: --reduced-model is a file for --residual reduced, not {args.residual}",
+                  file=sys.stderr)
+            return 2
+        from flowsim.lbm.reduced import ReducedModelFileError, load_tables
+
+        try:  # refuse now, not after flowsim has refused it under a waiting flight
+            load_tables(args.reduced_model)
+        except ReducedModelFileError as exc:
+            print(f"companion demo: --reduced-model: {exc}", file=sys.stderr)
+            return 2
+        flowsim_args += ["--reduced-model", str(args.reduced_model.resolve())]
+    try:
+        res = run_demo(args.scene, args.duration, args.predictor, args.seed, args.out, args.trajectory,
+                       quiet=args.json, refit=not args.no_refit, flowsim_args=flowsim_args)
+    except RuntimeError as exc:  # a flight that did not complete, or a flowsim that would not start
+        print(f"\ncompanion demo: {exc}", file=sys.stderr)
+        return 1
     from .plots import have_matplotlib, plot_demo
 
     if args.plot or have_matplotlib():

@@ -84,7 +84,8 @@ def fly_lockstep(
     for a flowsim that builds its lattice before its first heartbeat). Writes ``companion-LABEL.csv``,
     ``flowsim-LABEL/`` (flowsim's log) and ``flowsim-LABEL.stderr`` into
     ``out_dir``. Raises RuntimeError, naming the files, if the flight does
-    not end landed and disarmed.
+    not end landed and disarmed, and with flowsim's own message if flowsim
+    exited under it (a bad flag, a corrupt model file).
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -105,6 +106,11 @@ def fly_lockstep(
             flight = Flight(link, trajectory, predictor, cfg,
                             dataset_path=dataset, meta=info, on_tick=on_tick, refit=refit)
             res = flight.run(timeout_s=timeout_s)
+        except Exception as exc:
+            report = fs.exit_report()
+            if report is None:
+                raise
+            raise RuntimeError(f"{label}: {report} (see {fs.stderr_path})") from exc
         finally:
             link.close()
             if hasattr(predictor, "close"):

@@ -98,6 +98,17 @@ class FlowsimProcess:
                 self.proc.wait()
         return self.proc.returncode
 
+    def exit_report(self, lines: int = 5) -> str | None:
+        """None while flowsim runs; once it has exited, its status and the
+        last ``lines`` lines of its stderr (where its refusals are)."""
+        if self.proc is None or self.proc.poll() is None:
+            return None
+        tail = ""
+        if self.stderr_path is not None and self.stderr_path.exists():
+            text = self.stderr_path.read_text(errors="replace").strip().splitlines()
+            tail = "; ".join(text[-lines:])
+        return f"flowsim exited with status {self.proc.returncode}" + (f": {tail}" if tail else "")
+
     def log_file(self) -> Path | None:
         """flowsim's dataset CSV of this run (after stop)."""
         if self.log_dir is None:

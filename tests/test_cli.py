@@ -6,6 +6,8 @@ import shutil
 import subprocess
 import sys
 
+import pytest
+
 
 def run(*args, timeout=60):
     return subprocess.run([sys.executable, "-m", *args], capture_output=True, text=True, timeout=timeout)
@@ -56,6 +58,41 @@ def test_flowsim_flies_the_reduced_model_it_is_given_and_refuses_a_bad_one(tmp_p
     assert r.returncode == 2 and f"reduced residual file {bad} is corrupt" in r.stderr
     r = run("flowsim", "--residual", "analytic", "--reduced-model", str(mine), "--no-log", *ports)
     assert r.returncode == 2 and "--reduced-model is a file for --residual reduced" in r.stderr
+
+
+def test_companion_demo_refuses_a_bad_model_file_before_it_flies(tmp_path):
+    bad = tmp_path / "cut.npz"
+    bad.write_bytes(b"PK\x03\x04 not the rest of a zip")
+    r = run("companion", "demo", "--duration", "2", "--reduced-model", str(bad), "--out", str(tmp_path / "out"))
+    assert r.returncode == 2 and f"--reduced-model: reduced residual file {bad} is corrupt" in r.stderr
+    r = run("companion", "demo", "--residual", "analytic", "--reduced-model", str(bad), "--out", str(tmp_path / "out"))
+    assert r.returncode == 2 and "is a file for --residual reduced" in r.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_companion_demo_flies_both_flights_against_the_model_file_it_is_given(tmp_path):
+    from flowsim.lbm.reduced import DEFAULT_PATH
+
+    mine = tmp_path / "derived.npz"
+    shutil.copy(DEFAULT_PATH, mine)
+    r = run("companion", "demo", "--duration", "3", "--reduced-model", str(mine), "--out", str(tmp_path / "out"),
+            "--json", timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    for label in ("no-ff", "ff"):
+        (meta,) = (tmp_path / "out" / f"flowsim-{label}").glob("flowsim-*.meta.json")
+        assert json.loads(meta.read_text())["reduced_model_file"] == str(mine)
+
+
+def test_a_flight_whose_flowsim_refused_to_start_says_why(tmp_path):
+    from companion.lockstep import fly_lockstep
+    from companion.predictors import make_predictor
+    from companion.trajectory import make_trajectory
+
+    with pytest.raises(RuntimeError, match="flowsim exited with status 2: .*unknown parameter") as err:
+        fly_lockstep("confined", make_trajectory("multisine", 0.5, 1.5, 2.0, seed=0), make_predictor("none"),
+                     out_dir=tmp_path, label="bad", seed=0, flowsim_args=["--param", "NOT_A_PARAM=1"],
+                     flight_kw={"connect_timeout_s": 3.0})
+    assert str(tmp_path / "flowsim-bad.stderr") in str(err.value)
 
 
 def test_companion_daemon_check_and_bad_config(tmp_path):

@@ -272,3 +272,23 @@ def test_derive_cli_run_settings_reach_the_envelope_check(tmp_path, capsys, monk
     assert res["box_m"] == {"half_width": 0.72, "above": 0.48, "below": 0.64}
     (case,) = res["cases"]
     assert np.isfinite(case["lbm_z_mean_N"]) and case["thrust_factor"] == derive.ENVELOPE[7][4]
+
+
+def test_the_ground_effect_resolution_record_adds_up():
+    # docs/lbm/ground-effect-resolution.json (README "Known limits"): every
+    # row's ratios are its runs' forces over its free-air run, and the figures
+    # quoted from it hold: the settled lift converges between 0.0267 and 0.02 m
+    import pathlib
+
+    rec = json.loads((pathlib.Path(__file__).parents[2] / "docs/lbm/ground-effect-resolution.json").read_text())
+    rows = {(r["window"], round(r["dx_m"], 4)): r for r in rec["runs"]}
+    assert len(rows) == 6
+    for r in rec["runs"]:
+        free = r["free_air"]
+        t, b = np.array(r["rotor_thrust_N"]), np.array(r["airframe_z_N"])
+        assert r["z_over_r"] == [1.0, 2.0, 4.0]
+        assert np.allclose(r["thrust_ratio"], t / free["rotor_thrust_N"], atol=2e-4)
+        assert np.allclose(r["lift_ratio"], (t + b) / (free["rotor_thrust_N"] + free["airframe_z_N"]), atol=2e-4)
+    fine, finer = rows[("settled", 0.0267)], rows[("settled", 0.02)]
+    assert np.abs(np.subtract(fine["lift_ratio"], finer["lift_ratio"])).max() < 0.02
+    assert all(x < 1.0 for x in finer["thrust_ratio"][1:])  # rotors below free air at z/R = 2, 4

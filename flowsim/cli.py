@@ -159,7 +159,7 @@ def make_residual(name: str, seed: int, reduced_model: Path | None = None):
 def _reduced_meta(model) -> dict:
     """Which reduced model a log was flown against: its file and how it was derived."""
     prov = model.provenance
-    return {"reduced_model_file": str(model.path) if model.path else None,
+    return {"reduced_model_file": str(model.path.resolve()) if model.path else None,
             "reduced_model_provenance": {k: prov.get(k) for k in ("dx_m", "run_s", "average_s", "box", "date_utc",
                                                                   "git_commit", "command")}}
 

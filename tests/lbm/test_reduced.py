@@ -292,3 +292,23 @@ def test_the_ground_effect_resolution_record_adds_up():
     fine, finer = rows[("settled", 0.0267)], rows[("settled", 0.02)]
     assert np.abs(np.subtract(fine["lift_ratio"], finer["lift_ratio"])).max() < 0.02
     assert all(x < 1.0 for x in finer["thrust_ratio"][1:])  # rotors below free air at z/R = 2, 4
+
+
+def test_the_settled_model_file_loads_and_is_what_it_says():
+    # flowsim/lbm/data/README.md: settled flow (1.2 s runs) at 0.0267 m, the
+    # same grid as the default, ground effect as the converged validation's
+    path = DEFAULT_PATH.with_name("reduced-residual-settled-0267.npz")
+    m = ReducedLBMResidual.from_file(path)
+    p = m.provenance
+    assert p["dx_m"] == pytest.approx(0.026667) and p["run_s"] == 1.2 and p["average_s"] == 0.4
+    assert p["box"] == {"half_width_m": 1.2, "above_m": 1.0, "below_m": 1.2}
+    shipped = load_tables(DEFAULT_PATH)
+    for axis in ("axis_r_over_h", "axis_r_over_c", "axis_r_over_w"):
+        np.testing.assert_array_equal(m.tables[axis], shipped[axis])
+    assert m.flight_tau == 0.0 and m.flight_k_vz == 0.0  # no flight terms identified
+    import pathlib
+
+    rec = json.loads((pathlib.Path(__file__).parents[2] / "docs/lbm/ground-effect-resolution.json").read_text())
+    (settled,) = [r for r in rec["runs"] if r["window"] == "settled" and round(r["dx_m"], 4) == 0.0267]
+    eta = [float(m.eta(z * R)) for z in (1.0, 2.0, 4.0)]
+    assert eta == pytest.approx(settled["lift_ratio"], abs=0.015)  # same flow, the derivation's own boxes

@@ -227,8 +227,9 @@ def derive(cfg: dict, progress=print, cache: RunCache | None = None) -> dict:
         more at hover thrust and n_step after a thrust step. Returns the ticks
         (``Run.ticks`` columns): ``series``, and with ``step`` also ``pre`` and
         ``step``."""
+        box_cfg = box_for(cfg, w)
         settings = {"dx_m": units.dx_m, "dt_s": units.dt_s, "ticks": n_run, "tick_s": TICK_S,
-                    "box": {k: box_for(cfg, w)[k] for k in ("half_width_m", "above_m", "below_m")},
+                    "box": {k: box_cfg[k] for k in ("half_width_m", "above_m", "below_m")},
                     "h_m": h, "c_m": c, "w_m": w, "one_wall": one_wall, "step": step,
                     "pre_ticks": pre_ticks, "step_ticks": n_step if step else 0,
                     "step_frac": cfg["step_frac"] if step else 0.0}
@@ -238,7 +239,7 @@ def derive(cfg: dict, progress=print, cache: RunCache | None = None) -> dict:
             cases.append(dict(case, box=got["box"].tolist(), wall_s=float(got["wall_s"]), cached=True))
             return got
         scene, com = node_scene(h, c, w, one_wall)
-        run = Run(scene, com, box_for(cfg, w), units, blade)
+        run = Run(scene, com, box_cfg, units, blade)
         t0 = time.perf_counter()
         series = run.ticks(n_run)
         arrays = {"series": series, "box": np.array(run.dom.box.shape)}

@@ -1,6 +1,7 @@
 """The LBM-derived reduced residual model (flowsim.lbm.reduced, .derive)."""
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -274,13 +275,16 @@ def test_derive_cli_run_settings_reach_the_envelope_check(tmp_path, capsys, monk
     assert np.isfinite(case["lbm_z_mean_N"]) and case["thrust_factor"] == derive.ENVELOPE[7][4]
 
 
+def _resolution_record() -> dict:
+    """docs/lbm/ground-effect-resolution.json (README "Known limits")."""
+    return json.loads((Path(__file__).parents[2] / "docs/lbm/ground-effect-resolution.json").read_text())
+
+
 def test_the_ground_effect_resolution_record_adds_up():
     # docs/lbm/ground-effect-resolution.json (README "Known limits"): every
     # row's ratios are its runs' forces over its free-air run, and the figures
     # quoted from it hold: the settled lift converges between 0.0267 and 0.02 m
-    import pathlib
-
-    rec = json.loads((pathlib.Path(__file__).parents[2] / "docs/lbm/ground-effect-resolution.json").read_text())
+    rec = _resolution_record()
     rows = {(r["window"], round(r["dx_m"], 4)): r for r in rec["runs"]}
     assert len(rows) == 6
     for r in rec["runs"]:
@@ -306,9 +310,7 @@ def test_the_settled_model_file_loads_and_is_what_it_says():
     for axis in ("axis_r_over_h", "axis_r_over_c", "axis_r_over_w"):
         np.testing.assert_array_equal(m.tables[axis], shipped[axis])
     assert m.flight_tau == 0.0 and m.flight_k_vz == 0.0  # no flight terms identified
-    import pathlib
-
-    rec = json.loads((pathlib.Path(__file__).parents[2] / "docs/lbm/ground-effect-resolution.json").read_text())
+    rec = _resolution_record()
     (settled,) = [r for r in rec["runs"] if r["window"] == "settled" and round(r["dx_m"], 4) == 0.0267]
     eta = [float(m.eta(z * R)) for z in (1.0, 2.0, 4.0)]
     assert eta == pytest.approx(settled["lift_ratio"], abs=0.015)  # same flow, the derivation's own boxes

@@ -219,18 +219,24 @@ def outlet_faces(flat, ncell, dims, strides, axis, b1s, b2s, ghost, adj, sign, r
 
 
 @nb.njit(cache=True, nogil=True)
-def momentum_exchange(flat, dst, src, sel, link_q, w, c, out):  # pragma: no cover - jitted
-    """Force the fluid puts on a body through its links ``sel``:
-    out = -sum_k c_i (f_out + f_in) over link k of population i = link_q[k],
-    the populations full (zero-centred ones + w_i each), summed in float64."""
+def momentum_exchange(flat, dst, src, sel, link_q, src_q, w, c, out):  # pragma: no cover - jitted
+    """Force the fluid puts on a body through its links ``sel``: the
+    momentum that reaches the wall less what comes back,
+    out = sum_k (c_j f_out - c_i f_in) over link k, which takes population
+    j = src_q[k] of the fluid out (read at ``src``) and sends population
+    i = link_q[k] in (written at ``dst``); on a no-slip link j = opposite(i)
+    and this is -c_i (f_out + f_in). The populations full (zero-centred
+    ones + w each), summed in float64."""
     d = c.shape[1]
     for a in range(d):
         out[a] = 0.0
     for k in sel:
         i = link_q[k]
-        tot = np.float64(flat[dst[k]]) + np.float64(flat[src[k]]) + 2.0 * w[i]
+        j = src_q[k]
+        f_in = np.float64(flat[dst[k]]) + w[i]
+        f_out = np.float64(flat[src[k]]) + w[j]
         for a in range(d):
-            out[a] -= tot * c[i, a]
+            out[a] += c[j, a] * f_out - c[i, a] * f_in
 
 
 @nb.njit(cache=True, nogil=True)

@@ -86,7 +86,7 @@ import numpy as np
 from ..scenes import Scene, get_scene
 from ..vehicle.params import P600
 from . import references
-from .hover import FLAT_WALL, build_hover, run_hover
+from .hover import AIRFRAME_WALL, AIRFRAME_WALLS, FLAT_WALL, build_hover, run_hover
 from .units import LatticeUnits
 
 R_M = P600["rotor_radius_m"]
@@ -98,7 +98,7 @@ V_I_MT_M_S = float(references.induced_velocity_m_s(P600["mass_kg"] * 9.80665 / 4
 def _free_air(units, opts, progress, z_rotor_m: float = 10.0):
     rig = build_hover(FREE_AIR, (0.0, 0.0, z_rotor_m - ROTOR_DZ_M), units=units,
                       half_width_m=opts["half_width_m"], below_m=opts["below_m"],
-                      above_m=opts["above_m"], body=opts["body"])
+                      above_m=opts["above_m"], body=opts["body"], airframe_wall=opts["airframe_wall"])
     if progress:
         progress(f"free air: box {rig.info['box_shape']}", force=True)
     return run_hover(rig, opts["t_s"], opts["average_s"], progress)
@@ -135,7 +135,8 @@ def hover_sweep(kind: str, distances_over_r, *, units: LatticeUnits, opts: dict,
         rig = build_hover(scene, (0.0, 0.0, z_rotor - ROTOR_DZ_M), units=units,
                           half_width_m=kw.get("half_width_m", opts["half_width_m"]),
                           length_x_m=kw.get("length_x_m"), below_m=opts["below_m"],
-                          above_m=opts["above_m"], body=opts["body"], flat_walls=opts["flat_walls"])
+                          above_m=opts["above_m"], body=opts["body"], flat_walls=opts["flat_walls"],
+                          airframe_wall=opts["airframe_wall"])
         if progress:
             progress(f"{kind} at {d:g} R: box {rig.info['box_shape']}", force=True)
         res = run_hover(rig, opts["t_s"], opts["average_s"], progress)
@@ -152,6 +153,7 @@ def hover_sweep(kind: str, distances_over_r, *, units: LatticeUnits, opts: dict,
         "t_s": opts["t_s"],
         "average_s": opts["average_s"],
         "airframe": opts["body"],
+        "airframe_wall": opts["airframe_wall"] if opts["body"] else None,
         "flat_walls": opts["flat_walls"],
     }
     v_free = float(np.mean(free["inflow_m_s"]))
@@ -218,7 +220,8 @@ def duct(floor_clearance_over_r=(1.0, 2.0, 4.0), *, units=LatticeUnits(), progre
 
 def _opts(opts: dict) -> dict:
     base = {"t_s": 0.4, "average_s": 0.15, "half_width_m": 1.2, "below_m": 2.0,
-            "above_m": 1.0, "body": True, "duct_length_m": 2.4, "flat_walls": FLAT_WALL}
+            "above_m": 1.0, "body": True, "duct_length_m": 2.4, "flat_walls": FLAT_WALL,
+            "airframe_wall": AIRFRAME_WALL}
     unknown = set(opts) - set(base)
     if unknown:
         raise ValueError(f"unknown options {sorted(unknown)}")
@@ -250,6 +253,9 @@ def add_parsers(sub, common, pos_float, pos_int) -> None:
         c.add_argument("--walls", choices=("wall-function", "slip", "wall"), default=None,
                        help="flat floors and ceilings: log-law wall function (default), free slip, "
                             "or no-slip bounce-back")
+        c.add_argument("--airframe-wall", choices=AIRFRAME_WALLS, default=None,
+                       help="the airframe block's faces: log-law wall function (default) or no-slip "
+                            "bounce-back (before 2026-12-18)")
         common(c)
 
 
@@ -258,7 +264,8 @@ def run(args: argparse.Namespace, progress) -> tuple[dict, bool]:
     if units.dx_m > R_M / 1.5:
         raise ValueError(f"--dx {args.dx} m leaves less than 1.5 cells per rotor radius ({R_M} m)")
     kw = dict(units=units, progress=progress, t_s=args.time_s, average_s=args.average_s,
-              half_width_m=args.half_width, body=not args.no_body, flat_walls=args.walls)
+              half_width_m=args.half_width, body=not args.no_body, flat_walls=args.walls,
+              airframe_wall=args.airframe_wall)
     fn = {"ground-effect": ground_effect, "ceiling": ceiling, "duct": duct}[args.case]
     if args.case == "duct":
         d = get_scene("duct").duct

@@ -45,8 +45,8 @@ Approximations (say them when quoting numbers):
   their hub positions follow the tilt; no swirl, no blade-passage forcing;
 - the vehicle's own motion through the air is represented only by moving
   the disks and the airframe block on the lattice (whole-cell moves of the
-  block, sub-cell moves of the disks); no-slip on the moving block is that of
-  a wall at rest between moves;
+  block, sub-cell moves of the disks); the moving block's faces (wall-function
+  walls, :data:`.hover.AIRFRAME_WALL`) are those of a block at rest between moves;
 - the airframe is the 0.24 x 0.24 x 0.12 m block of :mod:`.hover`, centred
   on the centre of mass, axis-aligned (yaw and tilt ignored);
 - lateral residual = the airframe's horizontal momentum-exchange force only
@@ -78,7 +78,7 @@ from ..aero.base import AeroInput, ResidualModel
 from ..scenes import Scene
 from ..vehicle.params import P600
 from .geometry import Box, box_solid, disk_weights, face_kinds, scene_solid
-from .hover import BODY_HALF_EXTENT_M, FLAT_WALL, SMAGORINSKY_C
+from .hover import AIRFRAME_WALL, BODY_HALF_EXTENT_M, FLAT_WALL, SMAGORINSKY_C
 from .rotor import ActuatorDisks, BladeElementRotor
 from .solver import LBMSolver
 from .units import LatticeUnits
@@ -145,12 +145,14 @@ class _Domain:
         self.scene_label = scene.name
         kinds = face_kinds(solid_pad, FLAT_WALL)
         self.has_body = body
+        body_mask = None
         if body:
             lo = self.anchor - np.array(BODY_HALF_EXTENT_M)
             hi = self.anchor + np.array(BODY_HALF_EXTENT_M)
             body_mask = box_solid(self.box, lo, hi)
             solid_pad[1:-1, 1:-1, 1:-1] |= body_mask
         self.sim = LBMSolver(shape, units.nu_lattice, boundaries=kinds, solid=solid_pad,
+                             wall_function_solid=body_mask if AIRFRAME_WALL == "wall-function" else None,
                              smagorinsky=smagorinsky)
         if body:
             self.sim.add_body("airframe", body_mask)
@@ -351,9 +353,11 @@ class LBMResidual(ResidualModel):
     def _find_kappa(self) -> tuple[float, str]:
         try:
             with np.load(DEFAULT_DATA, allow_pickle=False) as z:
+                # (a file without "airframe_wall" was derived with a no-slip block)
+                wall = str(z["airframe_wall"]) if "airframe_wall" in z.files else "wall"
                 if (abs(float(z["dx_m"]) - self.units.dx_m) < 1e-9
                         and abs(float(z["box_half_width_m"]) - self.half_width_m) < 1e-9
-                        and bool(z["body"]) == self.body):
+                        and bool(z["body"]) == self.body and wall == AIRFRAME_WALL):
                     return float(z["kappa_free_air"]), f"{DEFAULT_DATA.name} (free-air run of the derivation)"
         except (OSError, KeyError, ValueError):
             pass

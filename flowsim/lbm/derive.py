@@ -60,7 +60,7 @@ import numpy as np
 from ..scenes import Duct, Scene
 from ..vehicle.params import P600
 from .coupling import _Domain, omega_for_thrust
-from .hover import SMAGORINSKY_C
+from .hover import AIRFRAME_WALL, SMAGORINSKY_C
 from .reduced import FORMAT_VERSION, ReducedLBMResidual
 from .runcache import RunCache
 from .rotor import BladeElementRotor
@@ -334,7 +334,7 @@ def derive(cfg: dict, progress=print, cache: RunCache | None = None) -> dict:
         "what": "reduced residual model of the P600 (flowsim.lbm.derive)",
         "dx_m": units.dx_m, "dt_s": units.dt_s, "tick_s": TICK_S, "lattice": "D3Q19 BGK+Smagorinsky "
         f"C_s={SMAGORINSKY_C}, float32", "rotor": "BEM actuator disks, hover calibration 8.09 N at 5000 rpm",
-        "airframe": "0.24x0.24x0.12 m block, momentum exchange", "box": {k: cfg[k] for k in
+        "airframe": f"0.24x0.24x0.12 m block, momentum exchange, {AIRFRAME_WALL} faces", "box": {k: cfg[k] for k in
                                                                            ("half_width_m", "above_m", "below_m")},
         "run_s": cfg["t_s"], "average_s": cfg["average_s"], "step_s": cfg["step_s"],
         "step_frac": cfg["step_frac"], "git_commit": _git_commit(),
@@ -354,6 +354,7 @@ def derive(cfg: dict, progress=print, cache: RunCache | None = None) -> dict:
         "dyn_r_over_h": np.array(dyn_x), "dyn_tau_s": np.array(dyn_tau), "dyn_gain": np.array(dyn_gain),
         "kappa_free_air": np.array(kappa), "dx_m": np.array(units.dx_m), "dt_s": np.array(units.dt_s),
         "box_half_width_m": np.array(cfg["half_width_m"]), "body": np.array(True),
+        "airframe_wall": np.array(AIRFRAME_WALL),
         "step_responses_json": np.array(json.dumps(steps)),
     }
     if len(al) > 1:

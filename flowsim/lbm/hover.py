@@ -10,6 +10,15 @@ Airframe (a documented equivalent of the P600 body, at 0.04 m resolution): a
 0.24 m x 0.24 m block, 0.12 m tall, centred on the centre of mass, so its top
 lies in the rotor plane (the P600's rotor plane is 0.06 m above the centre of
 mass). Arms and landing gear are thinner than a cell and are left out.
+Its faces are wall functions (``AIRFRAME_WALL``), like the flat walls below:
+bounced back (no-slip) under the Smagorinsky closure, a wall takes a skin
+friction of about 8 C_s^2 = 0.23 of the passing air's dynamic pressure at
+any resolution (the first cell's eddy viscosity (C_s dx)^2 |S| with
+|S| ~ 2 u / dx), some 50 times a turbulent boundary layer's. On the block's
+sides that was a download of 1.9 N in free air at 0.04 m (0.5 N at 0.02 m),
+the downwash dragging on them; with wall functions the sides carry 0.005 N
+and the free-air download is 0.93 N at 0.04 m and 0.43 N at 0.02 m, the
+pressure on the top and bottom (0.4 s runs, 2026-12-18).
 
 Walls: flat floors, ceilings and duct sides lie on the box faces and are
 *wall functions* (``FLAT_WALL``): at 0.04 m the first cell sits at y+ of
@@ -36,6 +45,11 @@ from .units import LatticeUnits
 
 BODY_HALF_EXTENT_M = (0.12, 0.12, 0.06)  # airframe block half sizes (x, y, z), m
 SMAGORINSKY_C = 0.17  # Smagorinsky constant of the LES closure
+#: the airframe block's faces: ``"wall-function"`` (specular reflection plus
+#: the log law's wall shear, as on the flat walls) or ``"wall"`` (no-slip
+#: bounce-back, as before 2026-12-18). See the module docstring.
+AIRFRAME_WALL = "wall-function"
+AIRFRAME_WALLS = ("wall-function", "wall")
 #: how flat floors, ceilings and duct sides lying on the box faces are
 #: modelled: specular reflection plus the log-law wall shear stress (see the
 #: module docstring); voxelised curved walls (the round duct) bounce back
@@ -79,6 +93,7 @@ def build_hover(
     streaming: str = "aa",
     fast_axis: int | None = None,
     flat_walls: str = FLAT_WALL,
+    airframe_wall: str = AIRFRAME_WALL,
 ) -> HoverRig:
     """Lattice box around a level P600 with its centre of mass at ``com_enu_m``.
 
@@ -88,8 +103,11 @@ def build_hover(
     rotors). Floors and ceilings are snapped onto cell faces, so they lie
     exactly on the domain faces, where they are ``flat_walls`` (a solver
     wall kind: ``"wall-function"``, ``"slip"`` or ``"wall"``, no-slip);
-    other faces are open (pressure outlets).
+    other faces are open (pressure outlets). ``airframe_wall``: the airframe
+    block's faces, one of :data:`AIRFRAME_WALLS`.
     """
+    if airframe_wall not in AIRFRAME_WALLS:
+        raise ValueError(f"airframe_wall must be one of {', '.join(AIRFRAME_WALLS)}, not {airframe_wall!r}")
     dx = units.dx_m
     com = np.asarray(com_enu_m, dtype=float)
     hubs = com + P600["rotor_pos_body_m"]  # level attitude: body FLU axes = ENU
@@ -107,12 +125,14 @@ def build_hover(
     box = Box(origin, (nx, ny, nz), dx)
     solid_pad = scene_solid(scene, box)
     kinds = face_kinds(solid_pad, flat_walls)
+    body_mask = None
     if body:
         lo = com - np.array(BODY_HALF_EXTENT_M)
         hi = com + np.array(BODY_HALF_EXTENT_M)
         body_mask = box_solid(box, lo, hi)
         solid_pad[1:-1, 1:-1, 1:-1] |= body_mask
     sim = LBMSolver(box.shape, units.nu_lattice, boundaries=kinds, solid=solid_pad,
+                    wall_function_solid=body_mask if airframe_wall == "wall-function" else None,
                     smagorinsky=smagorinsky, streaming=streaming, fast_axis=fast_axis)
     if body:
         sim.add_body("airframe", body_mask)
@@ -124,6 +144,7 @@ def build_hover(
         "dx_m": dx,
         "dt_s": units.dt_s,
         "faces": kinds,
+        "airframe_wall": airframe_wall if body else None,
         "rotor_plane_z_m": z_rotor,
         "body_cells": int(body_mask.sum()) if body else 0,
     }

@@ -165,6 +165,15 @@ class LBMSolver:
     solid : boolean mask of ``shape`` (solid cells inside the box: obstacles,
         voxelised scene surfaces) or of ``shape + 2`` (ghost layer included,
         so that e.g. a duct wall continues through an open face).
+    wall_function_solid : boolean mask of ``shape``, solid cells (a subset
+        of ``solid``) whose faces are wall-function walls instead of no-slip:
+        a link from a fluid cell into one of them that crosses exactly one
+        face (its fluid cell's neighbour across that face is solid, its
+        neighbours along the link's other axes are not) reflects
+        specularly and carries the log law's stress, as on a wall-function
+        domain face; links across an edge or into a concave corner bounce
+        back. For an axis-aligned body that the lattice cannot resolve (the
+        airframe block of :mod:`.hover`).
     smagorinsky : Smagorinsky constant C_s of the LES closure (0: plain BGK).
     dtype : ``"float32"`` (default) or ``"float64"``.
     streaming : ``"aa"`` (default; one array, in place) or ``"pull"`` (two
@@ -182,6 +191,7 @@ class LBMSolver:
         boundaries: Mapping[str, str] | None = None,
         moving_walls: Mapping[str, tuple[float, ...]] | None = None,
         solid: np.ndarray | None = None,
+        wall_function_solid: np.ndarray | None = None,
         smagorinsky: float = 0.0,
         dtype: str = "float32",
         streaming: str = "aa",
@@ -290,6 +300,14 @@ class LBMSolver:
                 solid_pad |= solid
             else:
                 raise ValueError(f"solid mask has shape {solid.shape}; grid is {shape} ({pshape} with ghosts)")
+        wf_pad = np.zeros(pshape, dtype=bool)  # wall-function solids
+        if wall_function_solid is not None:
+            wfs = np.asarray(wall_function_solid, dtype=bool)
+            if wfs.shape != shape:
+                raise ValueError(f"wall_function_solid has shape {wfs.shape}; grid is {shape}")
+            if (wfs & ~solid_pad[self.interior]).any():
+                raise ValueError("wall_function_solid covers fluid cells: they must be in the solid mask too")
+            wf_pad[self.interior] = wfs
         for a in range(self.d):  # periodic images of solid cells are solid
             if self.boundaries[faces[2 * a]] == "periodic":
                 n = shape[a]
@@ -298,8 +316,10 @@ class LBMSolver:
                 src_lo = [slice(None)] * self.d
                 src_hi = [slice(None)] * self.d
                 lo[a], src_lo[a], hi[a], src_hi[a] = 0, n, n + 1, 1
-                solid_pad[tuple(lo)] |= solid_pad[tuple(src_lo)]
-                solid_pad[tuple(hi)] |= solid_pad[tuple(src_hi)]
+                for m in (solid_pad, wf_pad):
+                    m[tuple(lo)] |= m[tuple(src_lo)]
+                    m[tuple(hi)] |= m[tuple(src_hi)]
+        self._wf_solid_pad = wf_pad
         self.solid_pad = solid_pad
         self.fluid = ~solid_pad[self.interior]  # (shape) fluid cells
         if not self.fluid.any():
@@ -364,6 +384,23 @@ class LBMSolver:
                 p[use] = mirror[use]
                 if wall_fn:
                     on_wf[use] = a
+            # faces of wall-function solids inside the box: the face crossed is
+            # along the one axis a of c_i whose neighbour xf - c_ia e_a is solid
+            body = self._wf_solid_pad[tuple(xs.T)] & (on_wf < 0) & (j == st.opposite[i])
+            if body.any():
+                axes = np.flatnonzero(st.c[i])
+                across = np.stack([self.solid_pad[tuple((xf - st.c[i, a] * np.eye(d, dtype=np.int64)[a]).T)]
+                                   for a in axes], axis=1)
+                one = body & (across.sum(axis=1) == 1)
+                for col, a in enumerate(axes):
+                    mirror = xs.copy()
+                    mirror[:, a] = xf[:, a]
+                    for b in periodic:
+                        mirror[:, b] = (mirror[:, b] - 1) % self.shape[b] + 1
+                    use = one & across[:, col] & interior_fluid[tuple(mirror.T)]
+                    j[use] = reflect[a][i]
+                    p[use] = mirror[use]
+                    on_wf[use] = a
             dst.append(i * self.ncell_pad + self._cell_flat(xs))
             src_q.append(j)
             src_cell.append(p)
@@ -377,6 +414,7 @@ class LBMSolver:
         self._link_q = cat(qs, np.int64)
         n = self.ncell_pad
         q_in, q_src = self._link_q, cat(src_q, np.int64)
+        self._link_src_q = q_src  # the population each link reflects (opposite(i) on a no-slip link)
         p = np.concatenate(src_cell) if src_cell else np.zeros((0, d), np.int64)
         shift = self._flat_shift()
         cell_s, cell_p = self._link_dst - q_in * n, self._cell_flat(p)
@@ -398,10 +436,18 @@ class LBMSolver:
         self._wf_links = np.flatnonzero(on_wf >= 0)
         c_t = st.c[self._link_q[self._wf_links]].astype(float)
         c_t[np.arange(len(c_t)), on_wf[self._wf_links]] = 0.0
-        self._wf_ct = c_t
         # one row per (cell, face): a cell in a corner of two wall-function
         # faces feels each wall's stress from its velocity along that wall
         key, self._wf_row = np.unique(cell_f[self._wf_links] * d + on_wf[self._wf_links], return_inverse=True)
+        # a link carries its share of the stress only beside its partner (the
+        # same row, the opposite tangential direction), which carries the
+        # opposite share: the cell's mass stays put. At a face's edge (a body's
+        # edge, an open face) the partner streams in from the fluid or bounces
+        # back, and that tangential direction goes without stress
+        have = {(int(r), tuple(v)) for r, v in zip(self._wf_row, c_t)}
+        paired = np.array([(int(r), tuple(-v)) in have for r, v in zip(self._wf_row, c_t)], dtype=bool)
+        c_t[~paired] = 0.0
+        self._wf_ct = c_t
         self._wf_cells = key // d
         self._wf_axis = (key % d).astype(np.int64)  # the axis of each row's face normal
         self._wf_u = np.empty((len(key), d))  # scratch: each row's velocity, then its wall stress
@@ -818,7 +864,8 @@ class LBMSolver:
         _bc.bounce_back(flat, dst, src, self._link_const, self._link_moving)
         for name, sel in self._bodies.items():
             force = np.empty(self.d)  # a new array: callers may keep the last one
-            _bc.momentum_exchange(flat, dst, src, sel, self._link_q, self.st.w, self._c_f64, force)
+            _bc.momentum_exchange(flat, dst, src, sel, self._link_q, self._link_src_q, self.st.w, self._c_f64,
+                                  force)
             self.body_force[name] = force
 
     def _outlet_sweep(self, flat: np.ndarray, which: str, refresh: bool = True) -> None:

@@ -48,6 +48,7 @@ def test_poiseuille_and_shear_wave_json(capsys):
     (["nosuchcase"], "invalid choice"),
     (["ground-effect", "--dx", "0.2"], "cells per rotor radius"),
     (["ground-effect", "--time-s", "0.1", "--average-s", "0.2", "--dx", "0.08"], "average-s"),
+    (["ground-effect", "--airframe-wall", "slip"], "invalid choice"),
 ])
 def test_bad_options_exit_2_with_a_message(capsys, argv, msg):
     rc, out = _run(capsys, argv)
@@ -76,6 +77,12 @@ def test_ground_effect_small_grid(capsys):
     rc, out = _run(capsys, ["ground-effect", "--z-over-r", "1", "--walls", "wall", *SMALL])
     no_slip = json.loads(out.out)
     assert no_slip["flat_walls"] == "wall" and no_slip["thrust_ratio"][0] != res["thrust_ratio"][0]
+    # so is the no-slip airframe block (the default's faces are wall functions)
+    assert res["airframe_wall"] == "wall-function"
+    rc, out = _run(capsys, ["ground-effect", "--z-over-r", "1", "--airframe-wall", "wall", *SMALL])
+    block = json.loads(out.out)
+    assert block["airframe_wall"] == "wall"
+    assert block["runs"][0]["body_force_enu_N"][2] != res["runs"][0]["body_force_enu_N"][2]
 
 
 def test_ceiling_and_duct_small_grid(capsys):

@@ -140,3 +140,83 @@ def test_a_diverged_flow_gives_a_nan_wall_stress_not_a_crash():
 def test_a_moving_slip_wall_is_refused():
     with pytest.raises(ValueError, match="not a wall"):
         LBMSolver((6, 6), 0.02, boundaries={"y+": "slip"}, moving_walls={"y+": (0.1, 0.0)})
+
+
+def _slab_channel(streaming: str, shape=(6, 14), nu=0.05, force=1e-6) -> LBMSolver:
+    # the channel of _channel with its walls as interior solid rows, registered
+    # as a body whose faces are wall-function walls (the airframe's kind)
+    solid = np.zeros(shape, bool)
+    solid[:, 0] = solid[:, -1] = True
+    sim = LBMSolver(shape, nu, solid=solid, wall_function_solid=solid, streaming=streaming,
+                    boundaries=dict(CHANNEL, **{"y-": "wall", "y+": "wall"}))
+    sim.add_body("walls", solid)
+    sim.force[..., 0] = np.where(solid, 0.0, force)
+    return sim
+
+
+@pytest.mark.parametrize("streaming", ["aa", "pull"])
+def test_an_interior_wall_function_solid_is_the_same_wall_as_a_wall_function_face(streaming):
+    face = _channel("wall-function", streaming)
+    slab = _slab_channel(streaming)
+    face.step(4001)
+    slab.step(4001)
+    u_face = face.velocity()[..., 0]
+    u_slab = slab.velocity()[:, 1:-1, 0]
+    assert np.abs(u_slab - u_face).max() <= 1e-6 * np.abs(u_face).max()
+    assert slab.wall_stress_mean == pytest.approx(face.wall_stress_mean, rel=1e-9)
+    # and its momentum exchange carries the whole drive, along the flow only
+    fx, fy = slab.body_force["walls"]
+    assert fx == pytest.approx(1e-6 * slab.fluid.sum(), rel=1e-3)
+    assert abs(fy) < 1e-8  # the two walls' pressures cancel (float32 rounding)
+
+
+def test_a_wall_function_block_feels_the_log_law_stress_of_a_fast_flow():
+    # a slab across a 3-D periodic box in a uniform fast flow along x: in one
+    # step the air loses the log-law stress on the slab's two faces, and the
+    # slab's momentum exchange takes exactly that (no-slip takes far more);
+    # float64, so that the momentum lost is not float32 rounding
+    nu, u0 = 1e-6, 0.05
+    shape = (4, 5, 10)
+    solid = np.zeros(shape, bool)
+    solid[:, :, 4:6] = True
+    out = {}
+    for kind in ("wall-function", "wall"):
+        sim = LBMSolver(shape, nu, solid=solid, wall_function_solid=solid if kind == "wall-function" else None,
+                        dtype="float64", boundaries={f: "periodic" for f in ("x-", "x+", "y-", "y+", "z-", "z+")})
+        sim.add_body("slab", solid)
+        u = np.zeros(shape + (3,))
+        u[..., 0] = np.where(solid, 0.0, u0)
+        sim.set_equilibrium(u=u)
+        p0 = sim.velocity()[..., 0][sim.fluid].sum()
+        sim.step(1)
+        out[kind] = (p0 - sim.velocity()[..., 0][sim.fluid].sum(), sim.body_force["slab"])
+    lost, force = out["wall-function"]
+    u_tau = friction_velocity(np.array([u0]), 0.5, nu)[0]
+    assert lost == pytest.approx(2 * 4 * 5 * u_tau**2, rel=1e-9)  # two faces of 4 x 5 cells
+    assert force[0] == pytest.approx(lost, rel=1e-9)
+    assert abs(force[1]) < 1e-12 and abs(force[2]) < 1e-12  # the faces' pressures cancel
+    assert out["wall"][1][0] > 10 * force[0]
+
+
+def test_a_stirred_box_with_a_wall_function_block_keeps_its_mass():
+    # edges and corners of the block bounce back; nothing leaks
+    solid = np.zeros((14, 12, 10), bool)
+    solid[5:8, 4:7, 3:6] = True
+    sim = LBMSolver(solid.shape, 0.01, solid=solid, wall_function_solid=solid, smagorinsky=0.17)
+    sim.add_body("block", solid)
+    sim.force[2:5, 2:10, 2:8, 0] = 2e-4
+    sim.force[9:12, 2:10, 2:8, 0] = -2e-4
+    m0 = sim.mass()
+    sim.step(400)
+    assert sim.is_finite() and np.abs(sim.velocity()).max() > 1e-3
+    assert abs(sim.mass() - m0) / sim.fluid.sum() < 1e-6
+    assert len(sim._wf_links) > 0
+
+
+def test_a_wall_function_solid_must_be_solid():
+    solid = np.zeros((6, 6), bool)
+    solid[2:4, 2:4] = True
+    with pytest.raises(ValueError, match="covers fluid cells"):
+        LBMSolver((6, 6), 0.02, solid=solid, wall_function_solid=np.ones((6, 6), bool))
+    with pytest.raises(ValueError, match="shape"):
+        LBMSolver((6, 6), 0.02, solid=solid, wall_function_solid=solid[:5])

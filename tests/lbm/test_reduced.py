@@ -247,9 +247,10 @@ def test_low_culvert_adds_roof_suction_at_the_top_of_its_band_only():
 
     top, bottom = low.z_max_m, low.z_min_m
     assert low.clearances(0, 0, top + DZ)[1] == pytest.approx(0.35, abs=1e-9)  # rotor plane to roof
-    # 0.97 N (1.37 against the LBM's 1.40 N at the top of the band, see
-    # docs/lbm/envelope-check.json); the model derived over no-slip floors
-    # gave 1.22 N, over-predicting the LBM's 1.42 N there
+    # 1.02 N (the map's residual there 1.19 N against the LBM's 1.45 N, see
+    # docs/lbm/envelope-check.json; 0.97 N with the model derived with a
+    # no-slip airframe block, 1.37 against 1.39 N); the model derived over
+    # no-slip floors gave 1.22 N, over-predicting the LBM's 1.42 N there
     assert static(low, top) - static(ground, top) > 0.8
     assert abs(static(low, bottom) - static(ground, bottom)) < 0.2
 

@@ -9,7 +9,8 @@ Everything here is in lattice units (dx = dt = 1, reference density 1);
    velocity, taken every ``OUTLET_VELOCITY_EVERY`` steps and held between),
    then the wall links: halfway bounce-back on no-slip
    walls (domain faces and voxelised solids, with a wall velocity for
-   moving lids), specular reflection on free-slip and wall-function faces,
+   moving lids), specular reflection on free-slip and wall-function faces
+   and on the faces of wall-function solids (``wall_function_solid``),
    the latter with the log law's wall shear stress (Reichardt's profile at
    the first cell's tangential velocity, updated every
    ``WALL_STRESS_EVERY`` steps) carried by the reflected populations;
@@ -444,9 +445,9 @@ class LBMSolver:
         # opposite share: the cell's mass stays put. At a face's edge (a body's
         # edge, an open face) the partner streams in from the fluid or bounces
         # back, and that tangential direction goes without stress
-        have = {(int(r), tuple(v)) for r, v in zip(self._wf_row, c_t)}
-        paired = np.array([(int(r), tuple(-v)) in have for r, v in zip(self._wf_row, c_t)], dtype=bool)
-        c_t[~paired] = 0.0
+        digits = 3 ** np.arange(d)  # c_t's components (-1, 0, 1) as base-3 digits
+        code = lambda ct: self._wf_row.astype(np.int64) * 3**d + ((ct + 1).astype(np.int64) @ digits)  # noqa: E731
+        c_t[~np.isin(code(-c_t), code(c_t))] = 0.0
         self._wf_ct = c_t
         self._wf_cells = key // d
         self._wf_axis = (key % d).astype(np.int64)  # the axis of each row's face normal

@@ -13,13 +13,18 @@ reported:
   air): what a load cell under the whole vehicle reads.
 
 Ground effect, measured (0.04 m cells, P600 at the hover rotor speed,
-``flowsim validate ground-effect``, 70-112 s here): 1.095 / 1.008 / 1.001 at
-z/R = 1 / 2 / 4, inside the band (Cheeseman-Bennett - 0.01 to Sanchez-Cuevas
-K_b = 2 + 0.01); free-air induced velocity 5.35 m/s (momentum theory 5.40).
+``flowsim validate ground-effect``, 50 s here): thrust ratios 1.104 / 0.985 /
+0.994 at z/R = 1 / 2 / 4, outside the band (Cheeseman-Bennett - 0.01 to
+Sanchez-Cuevas K_b = 2 + 0.01) at z/R = 2, so ``passed`` is false; lift
+ratios 1.285 / 1.110 / 1.018, inside at z/R = 2 and 4; free-air induced
+velocity 5.39 m/s (momentum theory 5.40). The airframe block's faces are
+wall functions (:data:`.hover.AIRFRAME_WALL`); with the no-slip block of
+before 2026-12-18 (``--airframe-wall wall``) the thrust ratios were 1.095 /
+1.008 / 1.001, inside the band, and the lift ratios 1.293 / 1.142 / 1.050.
 The floor is a *wall function* (:class:`~flowsim.lbm.solver.LBMSolver`
 ``"wall-function"``: specular reflection plus Reichardt's log-law shear at
 the first cell). Over a no-slip floor (halfway bounce-back, ``--walls
-wall``) the ratios were 1.063 / 0.974 / 0.998, and 0.903 at
+wall``, no-slip block) the ratios were 1.063 / 0.974 / 0.998, and 0.903 at
 z/R = 2 with 0.02 m cells: the first cell sits at y+ of several hundred, where
 bounce-back with the Smagorinsky eddy viscosity shears the wall jet with a
 stress of order C_s^2 U^2 whatever the resolution, 10-40 times the log law's
@@ -36,45 +41,58 @@ equal rotor speed this blade (C_T falling with the inflow ratio) gains less
 from the same image-reduced inflow, 1.053 / 1.013 / 1.003 (momentum inflow
 times 1 - (R/4z)^2, solved with :class:`~flowsim.lbm.rotor.BladeElementRotor`).
 The rest of the gap, 0.007-0.025, is open.
-Ceiling, same settings: 1.126 / 1.031 / 1.005 at depth/R = 1 / 2 / 4. Duct
-(round pipe, whose voxelised curved wall still bounces back): 1.116 / 0.906 /
-0.996 at floor clearance/R = 1 / 2 / 4.
+Ceiling, same settings: 1.129 / 1.032 / 1.005 at depth/R = 1 / 2 / 4 (1.126 /
+1.031 / 1.005 with the no-slip block). Duct (round pipe, whose voxelised
+curved wall still bounces back): 1.122 / 0.900 / 0.990 at floor
+clearance/R = 1 / 2 / 4 (1.116 / 0.906 / 0.996).
 
 These are the *developing* flow: the rotors start from rest and each run
 averages 0.25-0.40 s of flow. The flow over the floor settles later: the
 fountain that the four wall jets raise under the airframe keeps growing for
 another 0.5 s (``tools/lbm_settling.py`` shows a hover block by block). At
 three lattice spacings, in both windows (``--dx``, ``--time-s 1.2
---average-s 0.4`` for the settled one; from 55 s a row at 0.04 m to 27 min
-at 0.02 m here; record:
-``docs/lbm/ground-effect-resolution.json``), at z/R = 1 / 2 / 4:
+--average-s 0.4`` for the settled one; from 50 s a row at 0.04 m to 20 min
+at 0.02 m here; record: ``docs/lbm/ground-effect-resolution.json``), at
+z/R = 1 / 2 / 4, with the airframe block's faces no-slip (``wall``) or wall
+functions (``wf``, the default):
 
-================  ======  =======================  =======================  ========
-window            dx (m)  thrust ratio             lift ratio               F_free
-================  ======  =======================  =======================  ========
-developing        0.04    1.095 / 1.008 / 1.001    1.293 / 1.142 / 1.050    -1.41 N
-developing        0.0267  1.111 / 0.960 / 1.006    1.250 / 1.047 / 1.056    -0.36 N
-developing        0.02    1.115 / 0.969 / 0.993    1.295 / 1.073 / 1.057    -0.57 N
-settled           0.04    1.104 / 1.001 / 0.990    1.309 / 1.136 / 1.079    -1.52 N
-settled           0.0267  1.129 / 0.981 / 0.972    1.264 / 1.066 / 1.028    -0.48 N
-settled           0.02    1.095 / 0.975 / 0.963    1.262 / 1.084 / 1.025    -0.61 N
-================  ======  =======================  =======================  ========
+=====  ==========  ======  =======================  =======================  ========
+block  window      dx (m)  thrust ratio             lift ratio               F_free
+=====  ==========  ======  =======================  =======================  ========
+wall   developing  0.04    1.095 / 1.008 / 1.001    1.293 / 1.142 / 1.050    -1.41 N
+wall   developing  0.0267  1.111 / 0.960 / 1.006    1.250 / 1.047 / 1.056    -0.36 N
+wall   developing  0.02    1.115 / 0.969 / 0.993    1.295 / 1.073 / 1.057    -0.57 N
+wall   settled     0.04    1.104 / 1.001 / 0.990    1.309 / 1.136 / 1.079    -1.52 N
+wall   settled     0.0267  1.129 / 0.981 / 0.972    1.264 / 1.066 / 1.028    -0.48 N
+wall   settled     0.02    1.095 / 0.975 / 0.963    1.262 / 1.084 / 1.025    -0.61 N
+wf     developing  0.04    1.104 / 0.985 / 0.994    1.285 / 1.110 / 1.018    -0.93 N
+wf     developing  0.0267  1.113 / 0.947 / 1.001    1.246 / 1.032 / 1.034    -0.14 N
+wf     settled     0.04    1.111 / 0.977 / 0.984    1.303 / 1.103 / 1.065    -1.06 N
+wf     settled     0.0267  1.132 / 0.989 / 0.965    1.258 / 1.078 / 1.030    -0.31 N
+wf     settled     0.02    1.107 / 0.950 / 0.960    1.276 / 1.056 / 1.005    -0.66 N
+=====  ==========  ======  =======================  =======================  ========
 
 (F_free: the airframe's vertical force in free air; the band is 1.057-1.238 /
-1.006-1.127 / 0.994-1.051.) Only the settled lift ratio converges: 0.0267 and
-0.02 m agree to 0.002 / 0.018 / 0.003. Converged, the whole vehicle gains 26 /
-8 / 2.5 % over free air, inside the band at z/R = 2 and 4 (near Sanchez-Cuevas
-K_b = 0.5, 1.063 / 1.021) and 0.024 above its top at z/R = 1, where the
-airframe block's underside is 0.07 m off the floor. The rotors alone fall
-2.5-3.7 % below free air at z/R = 2 and 4 (their inflow is 5.55-5.59 m/s
-against 5.45 in free air), so the thrust ratio misses the band there; the
-airframe's fountain load makes up the lift. At 0.04 m the settled lift is
-0.05 high at every height, 1 N of it the free-air download on the airframe,
-and the developing window's pass of the thrust ratio at z/R = 2 does not
-hold on either finer lattice. Settled over a free-slip floor (``--walls
-slip``, 0.04 m) the ratios are the wall function's to 0.01; over a no-slip
-floor (``--walls wall``) 1.119 / 0.973 / 0.975 (thrust) and 1.314 / 1.097 /
-1.032 (lift).
+1.006-1.127 / 0.994-1.051.) The settled lift ratio comes closest to
+converging: 0.0267 and 0.02 m agree to 0.018 with the no-slip block and to
+0.025 with the wall-function one (voxelised by cell centres, the block is
+0.213 m wide and 0.133 m tall at 0.0267 m, 0.24 and 0.12 m at 0.04 and
+0.02 m, so that pair also compares two blocks). On the finest lattice the
+whole vehicle gains 26-28 / 6-8 / 0.5-2.5 % over free air: inside the band at
+z/R = 2 and 4, above its top at z/R = 1, where the block's underside is
+0.07 m off the floor. In the settled flow on the finer lattices the rotors
+alone fall 1-5 % below free air at z/R = 2 and 4 with either block (their
+inflow is 5.50-5.66 m/s against 5.44-5.48 in free air), and so they do at
+0.04 m with the wall-function block, so the thrust ratio misses the band
+there; the airframe's
+fountain load makes up the lift. Against the 0.02 m settled lift (same
+block), 0.04 m settled is +0.047 / +0.052 / +0.054 high with the no-slip
+block and +0.027 / +0.047 / +0.060 with the wall-function one; the free-air
+download, whose 0.04 m error was 0.91 N with the no-slip block (mostly the
+Smagorinsky skin friction on its sides, :mod:`.hover`), is 0.40 N off. Settled
+over a free-slip floor (``--walls slip``, 0.04 m, no-slip block) the ratios
+are the wall function's to 0.01; over a no-slip floor (``--walls wall``)
+1.119 / 0.973 / 0.975 (thrust) and 1.314 / 1.097 / 1.032 (lift).
 """
 from __future__ import annotations
 

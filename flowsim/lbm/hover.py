@@ -14,11 +14,17 @@ Its faces are wall functions (``AIRFRAME_WALL``), like the flat walls below:
 bounced back (no-slip) under the Smagorinsky closure, a wall takes a skin
 friction of about 8 C_s^2 = 0.23 of the passing air's dynamic pressure at
 any resolution (the first cell's eddy viscosity (C_s dx)^2 |S| with
-|S| ~ 2 u / dx), some 50 times a turbulent boundary layer's. On the block's
-sides that was a download of 1.9 N in free air at 0.04 m (0.5 N at 0.02 m),
-the downwash dragging on them; with wall functions the sides carry 0.005 N
-and the free-air download is 0.93 N at 0.04 m and 0.43 N at 0.02 m, the
-pressure on the top and bottom (0.4 s runs, 2026-12-18).
+|S| ~ 2 u / dx), some 50 times a turbulent boundary layer's. In free air the
+downwash dragged on the block's sides: their layers of cells, which carry
+only side faces, took -0.62 N per 0.04 m layer (about -1.9 N over the
+block's height) and -0.09 N per 0.02 m layer (about -0.5 N); with wall
+functions -0.005 and -0.002 N (0.4 s runs, 2026-12-18). The whole block's
+free-air force, in ``flowsim validate ground-effect``'s free-air run, went
+from -1.41 to -0.93 N at 0.04 m and from -0.36 to -0.14 N at 0.0267 m, where
+voxelising by cell centres makes the block 0.213 m wide and 0.133 m tall
+(0.24 and 0.12 m at 0.04 and 0.02 m). What is left is the pressure on its
+top and bottom: the top lies in the rotor plane, under the disks' inner
+edges (3 % of each disk's area lies over it).
 
 Walls: flat floors, ceilings and duct sides lie on the box faces and are
 *wall functions* (``FLAT_WALL``): at 0.04 m the first cell sits at y+ of

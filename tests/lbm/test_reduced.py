@@ -286,17 +286,26 @@ def test_the_ground_effect_resolution_record_adds_up():
     # row's ratios are its runs' forces over its free-air run, and the figures
     # quoted from it hold: the settled lift converges between 0.0267 and 0.02 m
     rec = _resolution_record()
-    rows = {(r["window"], round(r["dx_m"], 4)): r for r in rec["runs"]}
-    assert len(rows) == 6
+    rows = {(r["airframe_wall"], r["window"], round(r["dx_m"], 4)): r for r in rec["runs"]}
+    assert len(rows) == len(rec["runs"]) == 11
     for r in rec["runs"]:
         free = r["free_air"]
         t, b = np.array(r["rotor_thrust_N"]), np.array(r["airframe_z_N"])
         assert r["z_over_r"] == [1.0, 2.0, 4.0]
         assert np.allclose(r["thrust_ratio"], t / free["rotor_thrust_N"], atol=2e-4)
         assert np.allclose(r["lift_ratio"], (t + b) / (free["rotor_thrust_N"] + free["airframe_z_N"]), atol=2e-4)
-    fine, finer = rows[("settled", 0.0267)], rows[("settled", 0.02)]
-    assert np.abs(np.subtract(fine["lift_ratio"], finer["lift_ratio"])).max() < 0.02
-    assert all(x < 1.0 for x in finer["thrust_ratio"][1:])  # rotors below free air at z/R = 2, 4
+    for wall, agree in (("wall", 0.02), ("wall-function", 0.03)):
+        fine, finer = rows[(wall, "settled", 0.0267)], rows[(wall, "settled", 0.02)]
+        assert np.abs(np.subtract(fine["lift_ratio"], finer["lift_ratio"])).max() < agree
+        assert all(x < 1.0 for x in finer["thrust_ratio"][1:])  # rotors below free air at z/R = 2, 4
+    # the wall-function block: a smaller free-air download at 0.04 m, and the
+    # rotor thrust ratio at z/R = 2 below the band (validate's passed: false)
+    for window in ("developing", "settled"):
+        old, new = rows[("wall", window, 0.04)], rows[("wall-function", window, 0.04)]
+        assert new["free_air"]["airframe_z_N"] > old["free_air"]["airframe_z_N"] + 0.4
+    dev = rows[("wall-function", "developing", 0.04)]
+    assert dev["thrust_ratio_in_band"] == [True, False, True]
+    assert dev["thrust_ratio"][1] < rec["references"]["cheeseman_bennett"][1] - 0.01
 
 
 def test_the_settled_model_file_loads_and_is_what_it_says():
@@ -312,6 +321,7 @@ def test_the_settled_model_file_loads_and_is_what_it_says():
         np.testing.assert_array_equal(m.tables[axis], shipped[axis])
     assert m.flight_tau == 0.0 and m.flight_k_vz == 0.0  # no flight terms identified
     rec = _resolution_record()
-    (settled,) = [r for r in rec["runs"] if r["window"] == "settled" and round(r["dx_m"], 4) == 0.0267]
+    (settled,) = [r for r in rec["runs"] if r["window"] == "settled" and round(r["dx_m"], 4) == 0.0267
+                  and r["airframe_wall"] == "wall"]  # the block it was derived with
     eta = [float(m.eta(z * R)) for z in (1.0, 2.0, 4.0)]
     assert eta == pytest.approx(settled["lift_ratio"], abs=0.015)  # same flow, the derivation's own boxes

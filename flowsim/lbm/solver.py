@@ -365,6 +365,16 @@ class LBMSolver:
                  self.boundaries[faces[2 * a + s]] == "wall-function")
                 for a in range(d) for s in (0, 1) if self.boundaries[faces[2 * a + s]] in SPECULAR]
         periodic = [a for a in range(d) if self.boundaries[faces[2 * a]] == "periodic"]
+
+        def mirror_of(xs: np.ndarray, a: int, value) -> np.ndarray:
+            """The cells xs moved to ``value`` along axis a (across a face),
+            a periodic ghost standing for its image."""
+            m = xs.copy()
+            m[:, a] = value
+            for b in periodic:
+                m[:, b] = (m[:, b] - 1) % self.shape[b] + 1
+            return m
+
         dst, src_q, src_cell, const, solid_cell, qs, wf = [], [], [], [], [], [], []
         for i in range(1, st.q):
             nb = fluid_cells - st.c[i]  # fluid cell pulls f_i from x - c_i
@@ -376,10 +386,7 @@ class LBMSolver:
             p = xf.copy()
             on_wf = np.full(len(xs), -1)  # the wall-function face's axis, -1 if none
             for a, g, inner, wall_fn in slip:
-                mirror = xs.copy()
-                mirror[:, a] = inner
-                for b in periodic:  # a periodic ghost stands for its image
-                    mirror[:, b] = (mirror[:, b] - 1) % self.shape[b] + 1
+                mirror = mirror_of(xs, a, inner)
                 use = (xs[:, a] == g) & interior_fluid[tuple(mirror.T)]
                 j[use] = reflect[a][i]
                 p[use] = mirror[use]
@@ -394,10 +401,7 @@ class LBMSolver:
                                    for a in axes], axis=1)
                 one = body & (across.sum(axis=1) == 1)
                 for col, a in enumerate(axes):
-                    mirror = xs.copy()
-                    mirror[:, a] = xf[:, a]
-                    for b in periodic:
-                        mirror[:, b] = (mirror[:, b] - 1) % self.shape[b] + 1
+                    mirror = mirror_of(xs, a, xf[:, a])
                     use = one & across[:, col] & interior_fluid[tuple(mirror.T)]
                     j[use] = reflect[a][i]
                     p[use] = mirror[use]

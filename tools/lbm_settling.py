@@ -2,8 +2,8 @@
 """How long the LBM hover takes to settle: block means of the forces over time.
 
 Hovers the P600 (four BEM disks at the hover rotor speed, airframe block) on
-the lattice box the derivation and the live coupling use
-(:class:`flowsim.lbm.derive.Run`), in a scene at a height, and beside it in
+the derivation's lattice box (:class:`flowsim.lbm.derive.Run`; the live
+coupling's is smaller, 1.0 / 0.8 / 1.2 m), in a scene at a height, and beside it in
 free air, for ``--time-s`` of flow from rest. Prints, per ``--block-s`` of
 flow, the mean rotor thrust, the airframe's vertical momentum-exchange force
 and the lift (their sum) in both, the ratios of thrust and of lift to free
@@ -14,7 +14,7 @@ averages 0.12-0.22 s of flow and ``flowsim validate`` 0.25-0.40 s: this
 shows what the flow does after that.
 
     python tools/lbm_settling.py [--scene ground] [--z 0.8] [--y 0] [--time-s 1.0]
-        [--block-s 0.1] [--dx 0.04] [--half-width 1.0] [--above 0.8] [--below 1.2]
+        [--block-s 0.1] [--dx 0.04] [--half-width 2.0] [--above 1.6] [--below 2.4]
         [--model FILE] [--json]
 """
 from __future__ import annotations
@@ -36,9 +36,9 @@ def main(argv=None) -> int:
     ap.add_argument("--time-s", type=float, default=1.0, help="flow time per run, s (default 1.0)")
     ap.add_argument("--block-s", type=float, default=0.1, help="averaging block, s (default 0.1)")
     ap.add_argument("--dx", type=float, default=0.04, help="lattice spacing, m (default 0.04)")
-    ap.add_argument("--half-width", type=float, default=1.0, help="box half width, m (default 1.0, the derivation's)")
-    ap.add_argument("--above", type=float, default=0.8, help="box above the rotors, m (default 0.8)")
-    ap.add_argument("--below", type=float, default=1.2, help="box below the rotors, m (default 1.2)")
+    ap.add_argument("--half-width", type=float, default=2.0, help="box half width, m (default 2.0, the derivation's)")
+    ap.add_argument("--above", type=float, default=1.6, help="box above the rotors, m (default 1.6)")
+    ap.add_argument("--below", type=float, default=2.4, help="box below the rotors, m (default 2.4)")
     ap.add_argument("--model", default=None, help="reduced model file (default: the shipped one)")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     args = ap.parse_args(argv)

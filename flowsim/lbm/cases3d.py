@@ -111,6 +111,17 @@ R_M = P600["rotor_radius_m"]
 ROTOR_DZ_M = float(P600["rotor_pos_body_m"][0, 2])  # rotor plane above the centre of mass
 FREE_AIR = Scene("free-air", "no surface near the vehicle", ground_z_m=None)
 V_I_MT_M_S = float(references.induced_velocity_m_s(P600["mass_kg"] * 9.80665 / 4))
+#: the lattice box around the vehicle (m): half width, and how far it reaches
+#: above and below the rotor plane where no ceiling or floor is nearer (the
+#: derivation's, :data:`.derive.FULL`). The free-air reference hover is what
+#: the box size moves: in the 1.2 / 1.0 / 2.0 m box used before 2026-12-18 its
+#: rotors drew 5.39 m/s, in 1.8 / 1.0 / 2.0 m 5.43, in 2.4 / 2.0 / 4.0 m 5.45
+#: and in 3.6 / 1.0 / 2.0 m 5.44 (developing flow, 0.04 m), while the hovers
+#: over a floor moved by 0.01 m/s, so the thrust ratio at z/R = 2 rose from
+#: 0.985 to 0.995 / 0.998 / 0.998 (``--half-width``, ``--above``, ``--below``).
+#: One disk alone (no airframe) barely moved: 0.987 and 0.989 at z/R = 2 in
+#: 1.2 / 1.0 / 2.0 and 2.4 / 2.0 / 4.0 m boxes.
+HALF_WIDTH_M, ABOVE_M, BELOW_M = 2.0, 1.6, 2.4
 
 
 def _free_air(units, opts, progress, z_rotor_m: float = 10.0):
@@ -173,6 +184,7 @@ def hover_sweep(kind: str, distances_over_r, *, units: LatticeUnits, opts: dict,
         "airframe": opts["body"],
         "airframe_wall": opts["airframe_wall"] if opts["body"] else None,
         "flat_walls": opts["flat_walls"],
+        "box_m": {"half_width": opts["half_width_m"], "above": opts["above_m"], "below": opts["below_m"]},
     }
     v_free = float(np.mean(free["inflow_m_s"]))
     out["induced_velocity_free_m_s"] = v_free
@@ -237,8 +249,8 @@ def duct(floor_clearance_over_r=(1.0, 2.0, 4.0), *, units=LatticeUnits(), progre
 
 
 def _opts(opts: dict) -> dict:
-    base = {"t_s": 0.4, "average_s": 0.15, "half_width_m": 1.2, "below_m": 2.0,
-            "above_m": 1.0, "body": True, "duct_length_m": 2.4, "flat_walls": FLAT_WALL,
+    base = {"t_s": 0.4, "average_s": 0.15, "half_width_m": HALF_WIDTH_M, "below_m": BELOW_M,
+            "above_m": ABOVE_M, "body": True, "duct_length_m": 2.4, "flat_walls": FLAT_WALL,
             "airframe_wall": AIRFRAME_WALL}
     unknown = set(opts) - set(base)
     if unknown:
@@ -266,7 +278,11 @@ def add_parsers(sub, common, pos_float, pos_int) -> None:
         c.add_argument("--average-s", type=pos_float, default=None,
                        help="averaging window at the end of each run, s (default 0.15)")
         c.add_argument("--half-width", type=pos_float, default=None,
-                       help="box half width around the vehicle, m (default 1.2)")
+                       help=f"box half width around the vehicle, m (default {HALF_WIDTH_M})")
+        c.add_argument("--above", type=pos_float, default=None,
+                       help=f"box above the rotor plane where no ceiling is nearer, m (default {ABOVE_M})")
+        c.add_argument("--below", type=pos_float, default=None,
+                       help=f"box below the rotor plane where no floor is nearer, m (default {BELOW_M})")
         c.add_argument("--no-body", action="store_true", help="rotors only, no airframe block")
         c.add_argument("--walls", choices=("wall-function", "slip", "wall"), default=None,
                        help="flat floors and ceilings: log-law wall function (default), free slip, "
@@ -282,7 +298,7 @@ def run(args: argparse.Namespace, progress) -> tuple[dict, bool]:
     if units.dx_m > R_M / 1.5:
         raise ValueError(f"--dx {args.dx} m leaves less than 1.5 cells per rotor radius ({R_M} m)")
     kw = dict(units=units, progress=progress, t_s=args.time_s, average_s=args.average_s,
-              half_width_m=args.half_width, body=not args.no_body, flat_walls=args.walls,
+              half_width_m=args.half_width, above_m=args.above, below_m=args.below, body=not args.no_body, flat_walls=args.walls,
               airframe_wall=args.airframe_wall)
     fn = {"ground-effect": ground_effect, "ceiling": ceiling, "duct": duct}[args.case]
     if args.case == "duct":

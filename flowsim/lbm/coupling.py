@@ -13,7 +13,9 @@ Per tick:
    (cell faces at integer multiples of dx, so floors and ceilings on
    multiples of dx lie on cell faces), ``half_width_m`` either side of the
    centre of mass, from the floor (or ``below_m`` under the rotors) to the
-   roof (or ``above_m`` over them). When the centre of mass has moved 0.75
+   roof (or ``above_m`` over them), and across a box culvert from side wall
+   to side wall where those lie nearer (so that they too lie on the box's
+   faces, where they are wall functions). When the centre of mass has moved 0.75
    of a cell from where the box was built, a new box is built around it and
    the populations of every cell the two boxes share are carried over (the
    air keeps its motion; new cells start at rest, cells the airframe left
@@ -79,6 +81,7 @@ from ..scenes import Scene
 from ..vehicle.params import P600
 from .geometry import Box, box_solid, disk_weights, face_kinds, scene_solid
 from .hover import AIRFRAME_WALL, BODY_HALF_EXTENT_M, FLAT_WALL, SMAGORINSKY_C
+from .reduced import derivation_airframe_wall, derivation_box
 from .rotor import ActuatorDisks, BladeElementRotor
 from .solver import LBMSolver
 from .units import LatticeUnits
@@ -113,6 +116,20 @@ def _env_float(name: str) -> float | None:
         raise ValueError(f"{name}={v!r} is not a number") from None
 
 
+def _face_below(p_m: float, dx: float) -> int:
+    """The cell face nearest a wall at ``p_m`` that bounds the box from below
+    (floor, low side wall): a wall midway between two faces goes on the lower
+    one, so that the ghost cell beyond the face, centred less than half a cell
+    beyond the wall, lies inside it (and the face is a wall, not open)."""
+    return int(math.ceil(p_m / dx - 0.5))
+
+
+def _face_above(p_m: float, dx: float) -> int:
+    """As :func:`_face_below` for a wall bounding the box from above (roof,
+    high side wall): a wall midway goes on the upper face."""
+    return int(math.floor(p_m / dx + 0.5))
+
+
 class _Domain:
     """One lattice box: solver, airframe body, disks, and where it sits."""
 
@@ -127,18 +144,29 @@ class _Domain:
         x_rot, y_rot = float(com[0]), float(com[1])
         down, up, _ = scene.clearances(x_rot, y_rot, z_rot)
         if math.isfinite(down) and down <= below_m:
-            k_lo = int(round((z_rot - down) / dx))  # the floor on a cell face
+            k_lo = _face_below(z_rot - down, dx)  # the floor on a cell face
         else:
             k_lo = int(math.floor((z_rot - below_m) / dx))
         if math.isfinite(up) and up <= above_m:
-            k_hi = int(round((z_rot + up) / dx))  # the roof on a cell face
+            k_hi = _face_above(z_rot + up, dx)  # the roof on a cell face
         else:
             k_hi = int(math.ceil((z_rot + above_m) / dx))
         n = int(round(half_width_m / dx))
         i0 = int(round(self.anchor[0] / dx)) - n
         j0 = int(round(self.anchor[1] / dx)) - n
+        j1 = j0 + 2 * n
+        duct = scene.duct
+        if duct is not None and duct.shape == "box":
+            # a box culvert's flat side walls inside the box go on its y faces
+            # (cell faces), like the floor and the roof: there they are wall
+            # functions; voxelised inside the box they would bounce back
+            lo, hi = duct.y_c_m - duct.half_width_m, duct.y_c_m + duct.half_width_m
+            if lo > j0 * dx:
+                j0 = _face_below(lo, dx)
+            if hi < j1 * dx:
+                j1 = _face_above(hi, dx)
         self.ijk0 = np.array([i0, j0, k_lo])
-        shape = (2 * n, 2 * n, max(4, k_hi - k_lo))
+        shape = (2 * n, max(4, j1 - j0), max(4, k_hi - k_lo))
         self.box = Box((i0 * dx, j0 * dx, k_lo * dx), shape, dx)
         solid_pad = scene_solid(scene, self.box)
         self.scene_solid = solid_pad[1:-1, 1:-1, 1:-1].copy()
@@ -353,12 +381,12 @@ class LBMResidual(ResidualModel):
     def _find_kappa(self) -> tuple[float, str]:
         try:
             with np.load(DEFAULT_DATA, allow_pickle=False) as z:
-                # (a file without "airframe_wall" was derived with a no-slip block)
-                wall = str(z["airframe_wall"]) if "airframe_wall" in z.files else "wall"
-                if (abs(float(z["dx_m"]) - self.units.dx_m) < 1e-9
-                        and abs(float(z["box_half_width_m"]) - self.half_width_m) < 1e-9
-                        and bool(z["body"]) == self.body and wall == AIRFRAME_WALL):
-                    return float(z["kappa_free_air"]), f"{DEFAULT_DATA.name} (free-air run of the derivation)"
+                t = {k: z[k] for k in z.files}
+            if (abs(float(t["dx_m"]) - self.units.dx_m) < 1e-9
+                    and np.allclose(derivation_box(t), (self.half_width_m, self.above_m, self.below_m),
+                                    rtol=0, atol=1e-9)
+                    and bool(t["body"]) == self.body and derivation_airframe_wall(t) == AIRFRAME_WALL):
+                return float(t["kappa_free_air"]), f"{DEFAULT_DATA.name} (free-air run of the derivation)"
         except (OSError, KeyError, ValueError):
             pass
         return free_air_kappa(self.units, self.half_width_m, self.above_m, self.below_m, self.body,

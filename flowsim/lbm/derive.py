@@ -2,7 +2,13 @@
 
     python -m flowsim.lbm.derive --out flowsim/lbm/data/reduced-residual.npz [--quick]
 
-Runs, on the same lattice boxes the live coupling (:mod:`.coupling`) uses:
+Runs, on lattice boxes built as the live coupling's (:mod:`.coupling`:
+floors, roofs and a box culvert's side walls on the box faces, as wall
+functions) but larger, 2.0 m either side of the vehicle and 1.6 m above and
+2.4 m below the rotor plane where no surface is nearer (:data:`FULL`; before
+2026-12-18 1.0 / 0.8 / 1.2 m, the live coupling's default, in which the
+free-air hover drew less inflow and every residual near a floor or roof came
+out 0.2-0.8 N lower: ``tools/lbm_domain.py``, ``docs/lbm/domain-study.json``):
 
 1. a free-air hover (no surface within the box): the lattice's free-air lift
    ``kappa`` (rotors + airframe download, per commanded newton);
@@ -61,7 +67,7 @@ from ..scenes import Duct, Scene
 from ..vehicle.params import P600
 from .coupling import _Domain, omega_for_thrust
 from .hover import AIRFRAME_WALL, SMAGORINSKY_C
-from .reduced import FORMAT_VERSION, ReducedLBMResidual
+from .reduced import FORMAT_VERSION, ReducedLBMResidual, derivation_airframe_wall, derivation_box
 from .runcache import RunCache
 from .rotor import BladeElementRotor
 from .units import LatticeUnits
@@ -73,11 +79,12 @@ TICK_S = 0.01
 
 FULL = dict(dx_m=0.04, r_over_h=(0.0, 0.25, 0.5, 1.0), r_over_c=(0.0, 0.25, 0.5, 1.0), r_over_w=(0.0, 0.25, 0.5),
             lat_r_over_w=(0.0, 0.25, 0.5, 1.0),
-            t_s=0.22, average_s=0.10, step_s=0.12, step_frac=0.2, half_width_m=1.0, above_m=0.8, below_m=1.2,
+            t_s=0.22, average_s=0.10, step_s=0.12, step_frac=0.2, half_width_m=2.0, above_m=1.6, below_m=2.4,
             heldout_static=((1.5, None, None), (3.0, None, None), (1.5, 1.5, None)),
             heldout_step_h=1.5)
 QUICK = dict(FULL, dx_m=0.08, r_over_h=(0.0, 0.5, 1.0), r_over_c=(0.0, 1.0), r_over_w=(0.0,), lat_r_over_w=(0.0, 0.5),
-             t_s=0.14, average_s=0.06, step_s=0.08, heldout_static=((1.5, None, None),), heldout_step_h=1.5)
+             half_width_m=1.0, above_m=0.8, below_m=1.2, t_s=0.14, average_s=0.06, step_s=0.08,
+             heldout_static=((1.5, None, None),), heldout_step_h=1.5)
 
 
 #: half-width of the far-off duct that makes a single side wall (its other wall is out of every box)
@@ -353,7 +360,8 @@ def derive(cfg: dict, progress=print, cache: RunCache | None = None) -> dict:
         "tau_unsteady_s": np.array(tau_u),
         "dyn_r_over_h": np.array(dyn_x), "dyn_tau_s": np.array(dyn_tau), "dyn_gain": np.array(dyn_gain),
         "kappa_free_air": np.array(kappa), "dx_m": np.array(units.dx_m), "dt_s": np.array(units.dt_s),
-        "box_half_width_m": np.array(cfg["half_width_m"]), "body": np.array(True),
+        "box_half_width_m": np.array(cfg["half_width_m"]), "box_above_m": np.array(cfg["above_m"]),
+        "box_below_m": np.array(cfg["below_m"]), "body": np.array(True),
         "airframe_wall": np.array(AIRFRAME_WALL),
         "step_responses_json": np.array(json.dumps(steps)),
     }
@@ -499,10 +507,13 @@ def fly(path: Path, dx_m: float, h0_over_r: float, h1_over_r: float, v_m_s: floa
 
     scene = get_scene("ground")
     model = ReducedLBMResidual.from_file(path, unsteady=False)
+    # the live box is the one the file's map was derived on, whose free-air
+    # kappa it holds (a smaller box shifts the residual: tools/lbm_domain.py)
     t = model.tables
-    same_box = "box_half_width_m" in t and abs(float(t["box_half_width_m"]) - 1.0) < 1e-9
-    # the file's own free-air kappa when it was measured on the coupling's box
-    live = LBMResidual(dx_m=dx_m, half_width_m=1.0, kappa=float(t["kappa_free_air"]) if same_box else None)
+    hw, above, below = derivation_box(t)
+    same = derivation_airframe_wall(t) == AIRFRAME_WALL and abs(float(t["dx_m"]) - dx_m) < 1e-9
+    live = LBMResidual(dx_m=dx_m, half_width_m=hw, above_m=above, below_m=below,
+                       kappa=float(t["kappa_free_air"]) if same else None)
     T_h = BladeElementRotor().thrust_hover_N
     z0, z1 = h0_over_r * R_M - ROTOR_DZ_M, h1_over_r * R_M - ROTOR_DZ_M
     sgn = 1.0 if z1 > z0 else -1.0

@@ -120,6 +120,22 @@ class ReducedModelFileError(ValueError):
     """The reduced-model file is missing, corrupt or of another format."""
 
 
+def derivation_box(tables) -> tuple[float, float, float]:
+    """The lattice box (half width, above and below the rotor plane; m) that a
+    reduced-model file's map was derived on. Files from before 2026-12-18
+    hold only the half width; their box was 0.8 m above and 1.2 m below."""
+    hw = float(tables["box_half_width_m"]) if "box_half_width_m" in tables else 1.0
+    above = float(tables["box_above_m"]) if "box_above_m" in tables else 0.8
+    below = float(tables["box_below_m"]) if "box_below_m" in tables else 1.2
+    return hw, above, below
+
+
+def derivation_airframe_wall(tables) -> str:
+    """The airframe block's faces in a file's derivation (a file without the
+    key was derived with a no-slip block)."""
+    return str(tables["airframe_wall"]) if "airframe_wall" in tables else "wall"
+
+
 def load_tables(path: str | Path) -> dict:
     """Read and check a reduced-model file; returns its arrays (and provenance)."""
     path = Path(path)

@@ -9,7 +9,8 @@ import pytest
 from flowsim.lbm import references
 from flowsim.lbm.validate import main
 
-SMALL = ["--dx", "0.08", "--time-s", "0.12", "--average-s", "0.04", "--half-width", "0.64", "--quiet", "--json"]
+SMALL = ["--dx", "0.08", "--time-s", "0.12", "--average-s", "0.04", "--half-width", "0.64", "--above", "1.0",
+         "--below", "2.0", "--quiet", "--json"]
 
 
 def _run(capsys, argv):
@@ -49,6 +50,7 @@ def test_poiseuille_and_shear_wave_json(capsys):
     (["ground-effect", "--dx", "0.2"], "cells per rotor radius"),
     (["ground-effect", "--time-s", "0.1", "--average-s", "0.2", "--dx", "0.08"], "average-s"),
     (["ground-effect", "--airframe-wall", "slip"], "invalid choice"),
+    (["ground-effect", "--above", "-1"], "positive"),
 ])
 def test_bad_options_exit_2_with_a_message(capsys, argv, msg):
     rc, out = _run(capsys, argv)
@@ -73,6 +75,7 @@ def test_ground_effect_small_grid(capsys):
     assert res["induced_velocity_rel_error"] < 0.15
     assert rc in (0, 1)
     assert res["flat_walls"] == "wall-function"
+    assert res["box_m"] == {"half_width": 0.64, "above": 1.0, "below": 2.0}  # the flags reach the box
     # the no-slip floor is still there to compare with, and is a different flow
     rc, out = _run(capsys, ["ground-effect", "--z-over-r", "1", "--walls", "wall", *SMALL])
     no_slip = json.loads(out.out)
@@ -125,3 +128,31 @@ def test_settling_tool_reports_blocks_of_both_hovers(capsys):
     with pytest.raises(SystemExit):
         mod.main(["--scene", "no-such-scene"])
     assert "unknown scene" in capsys.readouterr().err
+
+
+def test_lbm_domain_tool_runs_the_nodes_in_each_box(capsys, tmp_path):
+    from toolmod import load_tool
+
+    mod = load_tool("lbm_domain")
+    out = tmp_path / "domain.json"
+    argv = ["--boxes", "0.56:0.4:0.56,0.72:0.56:0.72", "--dx", "0.08", "--time-s", "0.04", "--average-s", "0.02",
+            "--json", "--out", str(out)]
+    assert mod.main(argv) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res == json.loads(out.read_text())
+    from flowsim.lbm.rotor import BladeElementRotor
+
+    t_cmd = 4 * BladeElementRotor().thrust_hover_N
+    small, large = res["rows"]
+    assert small["box_m"] == {"half_width": 0.56, "above": 0.4, "below": 0.56}
+    for row in res["rows"]:
+        free = row["nodes"]["free air"]
+        assert row["kappa"] == pytest.approx(free["lift_N"] / t_cmd) and free["residual_N"] == pytest.approx(0.0)
+        for g in row["nodes"].values():
+            assert g["residual_N"] == pytest.approx(g["lift_N"] / row["kappa"] - t_cmd)
+    # a larger box is a larger lattice
+    assert np.prod(large["nodes"]["free air"]["box_cells"]) > np.prod(small["nodes"]["free air"]["box_cells"])
+    for bad in ("1.0:0.8", "1.0:x:1.2", "1.0:-0.8:1.2"):
+        with pytest.raises(SystemExit):
+            mod.main(["--boxes", bad])
+        assert "HALF_WIDTH:ABOVE:BELOW" in capsys.readouterr().err

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from flowsim.aero.base import AeroInput
-from flowsim.lbm.coupling import LBMResidual, omega_for_thrust
+from flowsim.lbm.coupling import DEFAULT_DATA, LBMResidual, omega_for_thrust
+from flowsim.lbm.reduced import derivation_box, load_tables
 from flowsim.lbm.rotor import BladeElementRotor
 from flowsim.scenes import get_scene
 from flowsim.vehicle.params import P600
@@ -84,6 +85,47 @@ def test_duct_takeoff_position_is_supported():
     r = LBMResidual(dx_m=0.08, half_width_m=0.8, kappa=0.9, spinup_s=0.0)
     f = r.step(_inp((0.0, 0.0, 0.2)), get_scene("duct"), 0.01)
     assert np.isfinite(f).all()
+
+
+def test_kappa_comes_from_the_shipped_file_only_on_its_own_box():
+    # the free-air kappa of the derivation is reused only by a coupling on the
+    # same lattice and box: a smaller box draws a different free-air flow
+    # (tools/lbm_domain.py), so any other box calibrates its own
+    t = load_tables(DEFAULT_DATA)
+    hw, above, below = derivation_box(t)
+    r = LBMResidual(dx_m=float(t["dx_m"]), half_width_m=hw, above_m=above, below_m=below)
+    kappa, source = r._find_kappa()
+    assert kappa == float(t["kappa_free_air"]) and DEFAULT_DATA.name in source
+    for box in ((hw, above / 2, below), (hw, above, below / 2)):
+        r = LBMResidual(dx_m=float(t["dx_m"]), half_width_m=box[0], above_m=box[1], below_m=box[2],
+                        calibrate_s=0.002)
+        kappa, source = r._find_kappa()
+        assert "calibration" in source and kappa != float(t["kappa_free_air"])
+
+
+def test_box_culvert_side_walls_lie_on_the_box_faces_as_wall_functions():
+    # voxelised inside the box the side walls would bounce back (no-slip under
+    # the Smagorinsky closure); on the box's faces they are log-law walls like
+    # the floor and the roof
+    from flowsim.lbm.coupling import _Domain
+    from flowsim.lbm.units import LatticeUnits
+    from flowsim.scenes import Duct, Scene
+
+    duct = Duct("box", y_c_m=0.1, z_c_m=1.0, half_width_m=0.62, half_height_m=0.8)
+    scene = Scene("culvert", "a narrow box culvert", ground_z_m=None, duct=duct)
+    com = np.array([0.0, 0.1, 1.0])
+    dom = _Domain(scene, com, com + P600["rotor_pos_body_m"], LatticeUnits(dx_m=0.08), 1.6, 0.8, 1.2, True,
+                  BladeElementRotor(), 0.17)
+    assert {dom.sim.boundaries[f] for f in ("y-", "y+", "z-", "z+")} == {"wall-function"}
+    lo_y = dom.box.origin_enu_m[1]
+    assert lo_y == pytest.approx(duct.y_c_m - duct.half_width_m, abs=0.04 + 1e-9)  # half a cell at most
+    assert lo_y + dom.box.extent_m[1] == pytest.approx(duct.y_c_m + duct.half_width_m, abs=0.04 + 1e-9)
+    from flowsim.lbm.geometry import box_solid
+    from flowsim.lbm.hover import BODY_HALF_EXTENT_M
+
+    body = box_solid(dom.box, dom.anchor - np.array(BODY_HALF_EXTENT_M), dom.anchor + np.array(BODY_HALF_EXTENT_M))
+    assert body.any()
+    np.testing.assert_array_equal(~dom.sim.fluid, body)  # no wall cells inside the box: the airframe block only
 
 
 def test_bad_configuration_is_refused():

@@ -8,7 +8,7 @@ import pytest
 
 from flowsim.aero.base import AeroInput
 from flowsim.lbm import derive
-from flowsim.lbm.reduced import DEFAULT_PATH, ReducedLBMResidual, ReducedModelFileError, load_tables
+from flowsim.lbm.reduced import DEFAULT_PATH, ReducedLBMResidual, ReducedModelFileError, derivation_box, load_tables
 from flowsim.scenes import Scene, get_scene
 from flowsim.vehicle.params import P600
 
@@ -139,6 +139,7 @@ def test_quick_derivation_end_to_end(tmp_path, monkeypatch):
     np.savez(p, **tables)
     m = ReducedLBMResidual.from_file(p)
     assert m.tables["eta_lift"].shape == (2, 1, 1)
+    assert derivation_box(m.tables) == (0.8, 0.8, 1.2)  # the box its kappa and map were measured on
     assert float(m.tables["eta_lift"][1, 0, 0]) > 1.0  # floor at h = R lifts
     # one side wall 2 R from the near hubs, at both floor nodes: the lateral table
     assert m.tables["lat_coef"].shape == (2, 2) and m.tables["lat_coef"][:, 0].tolist() == [0.0, 0.0]

@@ -11,7 +11,7 @@ Where the numbers stop moving as the box grows, the box is large enough;
 ``docs/lbm/domain-study.json`` is this tool's output at 0.04 m.
 
     python tools/lbm_domain.py [--boxes 1.0:0.8:1.2,1.5:1.2:1.8,2.0:1.6:2.4,2.4:2.0:3.0]
-        [--dx 0.04] [--time-s 0.22] [--average-s 0.10] [--threads 2] [--json] [--out FILE]
+        [--dx 0.04] [--time-s 0.22] [--average-s 0.10] [--threads 2] [--json] [--out FILE] [--quiet]
 """
 from __future__ import annotations
 
@@ -95,6 +95,7 @@ def main(argv=None) -> int:
     ap.add_argument("--average-s", type=float, default=None, help="averaging window, s (default: the derivation's)")
     ap.add_argument("--threads", type=int, default=1, help="lattice threads (default 1)")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--quiet", action="store_true", help="no progress on stderr")
     ap.add_argument("--out", default=None, help="also write the JSON to this file")
     args = ap.parse_args(argv)
     try:
@@ -112,7 +113,7 @@ def main(argv=None) -> int:
     import numba
 
     numba.set_num_threads(min(args.threads, numba.config.NUMBA_NUM_THREADS))
-    say = (lambda m: None) if args.json else (lambda m: print(m, file=sys.stderr, flush=True))
+    say = (lambda m: None) if args.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
     res = study(boxes, args.dx, t_s, avg, progress=say)
     text = json.dumps(res, indent=1)
     if args.out:

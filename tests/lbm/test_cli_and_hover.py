@@ -138,8 +138,10 @@ def test_lbm_domain_tool_runs_the_nodes_in_each_box(capsys, tmp_path):
     argv = ["--boxes", "0.56:0.4:0.56,0.72:0.56:0.72", "--dx", "0.08", "--time-s", "0.04", "--average-s", "0.02",
             "--json", "--out", str(out)]
     assert mod.main(argv) == 0
-    res = json.loads(capsys.readouterr().out)
+    cap = capsys.readouterr()
+    res = json.loads(cap.out)
     assert res == json.loads(out.read_text())
+    assert cap.err.count("kappa") == 2  # progress, one line per box
     from flowsim.lbm.rotor import BladeElementRotor
 
     t_cmd = 4 * BladeElementRotor().thrust_hover_N

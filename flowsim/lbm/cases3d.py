@@ -13,14 +13,19 @@ reported:
   air): what a load cell under the whole vehicle reads.
 
 Ground effect, measured (0.04 m cells, P600 at the hover rotor speed,
-``flowsim validate ground-effect``, 50 s here): thrust ratios 1.104 / 0.985 /
-0.994 at z/R = 1 / 2 / 4, outside the band (Cheeseman-Bennett - 0.01 to
-Sanchez-Cuevas K_b = 2 + 0.01) at z/R = 2, so ``passed`` is false; lift
-ratios 1.285 / 1.110 / 1.018, inside at z/R = 2 and 4; free-air induced
-velocity 5.39 m/s (momentum theory 5.40). The airframe block's faces are
+``flowsim validate ground-effect``, 89 s here): thrust ratios 1.116 / 0.996 /
+1.002 at z/R = 1 / 2 / 4, outside the band (Cheeseman-Bennett - 0.01 to
+Sanchez-Cuevas K_b = 2 + 0.01) at z/R = 2, by 0.010, so ``passed`` is false;
+lift ratios 1.298 / 1.123 / 1.027, inside at z/R = 2 and 4; free-air induced
+velocity 5.44 m/s (momentum theory 5.40). That is in the 2.0 / 1.6 / 2.4 m
+box (:data:`HALF_WIDTH_M`); in the 1.2 / 1.0 / 2.0 m box of before
+2026-12-18, where the free-air reference drew 5.39 m/s, they were 1.104 /
+0.985 / 0.994 and 1.285 / 1.110 / 1.018, and every row of the table below
+is in that box. The airframe block's faces are
 wall functions (:data:`.hover.AIRFRAME_WALL`); with the no-slip block of
-before 2026-12-18 (``--airframe-wall wall``) the thrust ratios were 1.095 /
-1.008 / 1.001, inside the band, and the lift ratios 1.293 / 1.142 / 1.050.
+before 2026-12-18 (``--airframe-wall wall``, small box) the thrust ratios
+were 1.095 / 1.008 / 1.001, inside the band, and the lift ratios 1.293 /
+1.142 / 1.050.
 The floor is a *wall function* (:class:`~flowsim.lbm.solver.LBMSolver`
 ``"wall-function"``: specular reflection plus Reichardt's log-law shear at
 the first cell). Over a no-slip floor (halfway bounce-back, ``--walls
@@ -40,11 +45,25 @@ premise: Cheeseman-Bennett's 1/(1 - (R/4z)^2) holds at equal power, and at
 equal rotor speed this blade (C_T falling with the inflow ratio) gains less
 from the same image-reduced inflow, 1.053 / 1.013 / 1.003 (momentum inflow
 times 1 - (R/4z)^2, solved with :class:`~flowsim.lbm.rotor.BladeElementRotor`).
-The rest of the gap, 0.007-0.025, is open.
-Ceiling, same settings: 1.129 / 1.032 / 1.005 at depth/R = 1 / 2 / 4 (1.126 /
-1.031 / 1.005 with the no-slip block). Duct (round pipe, whose voxelised
-curved wall still bounces back): 1.122 / 0.900 / 0.990 at floor
-clearance/R = 1 / 2 / 4 (1.116 / 0.906 / 0.996).
+The rest of the gap, 0.007-0.025, is open. It is not the box, the window,
+the floor's wall model or the closure's constant: the disk alone in a 2.4 /
+2.0 / 4.0 m box gives 1.019 / 0.989 / 0.997 (developing) and 1.018 / 0.985 /
+0.992 (settled, 1.2 s; the same to 0.001 over a free-slip floor), and with
+C_s = 0.10 1.003 / 0.989 / 0.995 (C_s = 0.06 diverges). In the settled
+flow it draws 1.1 % more inflow at z/R = 2 than in free air (5.39 against
+5.33 m/s), where image theory takes 1.6 % off, and its free-air inflow is
+2 % under momentum theory's for its thrust (5.44 m/s): the lattice's free
+wake, whose eddy viscosity in the slipstream's shear layer puts it at an
+effective Reynolds number of a few hundred, mixes and draws less inflow than
+an inviscid one; a floor at 2-4 R stops that mixing. That is a reading of
+these numbers, not a measured cause.
+Ceiling, same settings: 1.144 / 1.041 / 1.008 at depth/R = 1 / 2 / 4 (99 s;
+in the small box 1.129 / 1.032 / 1.005, and 1.126 / 1.031 / 1.005 with the
+no-slip block). Duct (round pipe, whose voxelised curved wall still bounces
+back; the box spans the pipe, the free-air reference is in the default box):
+1.138 / 0.911 / 1.003 at floor clearance/R = 1 / 2 / 4 (50 s; with the
+small box's free-air reference 1.122 / 0.900 / 0.990, and 1.116 / 0.906 /
+0.996 with the no-slip block).
 
 These are the *developing* flow: the rotors start from rest and each run
 averages 0.25-0.40 s of flow. The flow over the floor settles later: the

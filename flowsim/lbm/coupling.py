@@ -34,7 +34,8 @@ Per tick:
    ``/ kappa``). ``kappa`` is the ratio of the lattice's own free-air lift
    (rotors plus airframe download) to the commanded thrust at hover,
    measured once on a free-air box of the same size (or read from the
-   shipped reduced-model file when it was measured at the same resolution):
+   shipped reduced-model file when it was measured at the same resolution
+   and on the same box):
    the lattice's forces are scaled so that its free air is the nominal
    model, so an under-resolved rotor or the airframe's download shows as no
    residual in free air, not as a constant bias, and the residual near a
@@ -259,7 +260,10 @@ class LBMResidual(ResidualModel):
     seed : unused by the flow (the lattice is deterministic); kept for the
         ResidualModel interface.
     dx_m : lattice spacing (default 0.04 m; env ``FLOWSIM_LBM_DX``).
-    half_width_m, above_m, below_m : box size around the vehicle.
+    half_width_m, above_m, below_m : box size around the vehicle (default
+        1.0 / 0.8 / 1.2 m, for speed; the shipped model was derived in
+        2.0 / 1.6 / 2.4 m boxes, in which the residual near a floor or roof
+        is 0.2-0.8 N higher: ``tools/lbm_domain.py``).
     kappa : free-air lift / commanded thrust of this lattice; ``None`` reads
         it from the shipped reduced-model file when that was made at the same
         dx and box, else measures it (``calibrate_s`` of free-air flow).

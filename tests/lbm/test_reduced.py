@@ -318,6 +318,7 @@ def test_the_settled_model_file_loads_and_is_what_it_says():
     p = m.provenance
     assert p["dx_m"] == pytest.approx(0.026667) and p["run_s"] == 1.2 and p["average_s"] == 0.4
     assert p["box"] == {"half_width_m": 1.2, "above_m": 1.0, "below_m": 1.2}
+    assert derivation_box(m.tables) == (1.2, 1.0, 1.2)  # an old file: its box from the provenance
     shipped = load_tables(DEFAULT_PATH)
     for axis in ("axis_r_over_h", "axis_r_over_c", "axis_r_over_w"):
         np.testing.assert_array_equal(m.tables[axis], shipped[axis])

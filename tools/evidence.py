@@ -706,9 +706,10 @@ def write_report(out: Path, cfg: dict, rec: list, bench: dict, cl: list, adapt: 
           f"{adapt['t_track0_adapt_s']:.2f} s, so the scene changed at trajectory time "
           f"{adapt['t_traj_at_change_s']:.2f} s. The PRC flies the feedforward and refits every 10 s of vehicle "
           "time (RefitManager: fixed penalty, change detection, seeded with flight A's statistics; "
-          "changes detected at "
-          + (", ".join(f"{c - adapt['t_change_s']:+.2f} s" for c in adapt.get("changes_detected", [])) or "none")
-          + " from the scene change). **MLP, TCN and a frozen copy of "
+          + (("changes detected at " + ", ".join(f"{c - adapt['t_change_s']:+.2f} s"
+                                                  for c in adapt["changes_detected"]) + " from the scene change")
+             if adapt.get("changes_detected") else "no change of flow detected")
+          + "). **MLP, TCN and a frozen copy of "
           "the PRC did not fly**: they were evaluated offline on flight B's recorded inputs (which were shaped "
           "by the PRC's feedforward). Errors against the telemetry residual `residual_N[k+1]` (the quantity "
           "the refit learns) and against flowsim's true residual.\n")

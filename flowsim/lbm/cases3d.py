@@ -49,7 +49,8 @@ The rest of the gap, 0.007-0.025, is open. It is not the box, the window,
 the floor's wall model or the closure's constant: the disk alone in a 2.4 /
 2.0 / 4.0 m box gives 1.019 / 0.989 / 0.997 (developing) and 1.018 / 0.985 /
 0.992 (settled, 1.2 s; the same to 0.001 over a free-slip floor), and with
-C_s = 0.10 1.003 / 0.989 / 0.995 (C_s = 0.06 diverges). In the settled
+C_s = 0.10 (in a 1.2 / 1.0 / 2.0 m box) 1.003 / 0.989 / 0.995 (C_s = 0.06
+diverges). In the settled
 flow it draws 1.1 % more inflow at z/R = 2 than in free air (5.39 against
 5.33 m/s), where image theory takes 1.6 % off, and its free-air inflow is
 2 % under momentum theory's for its thrust (5.44 m/s): the lattice's free
@@ -317,8 +318,8 @@ def run(args: argparse.Namespace, progress) -> tuple[dict, bool]:
     if units.dx_m > R_M / 1.5:
         raise ValueError(f"--dx {args.dx} m leaves less than 1.5 cells per rotor radius ({R_M} m)")
     kw = dict(units=units, progress=progress, t_s=args.time_s, average_s=args.average_s,
-              half_width_m=args.half_width, above_m=args.above, below_m=args.below, body=not args.no_body, flat_walls=args.walls,
-              airframe_wall=args.airframe_wall)
+              half_width_m=args.half_width, above_m=args.above, below_m=args.below, body=not args.no_body,
+              flat_walls=args.walls, airframe_wall=args.airframe_wall)
     fn = {"ground-effect": ground_effect, "ceiling": ceiling, "duct": duct}[args.case]
     if args.case == "duct":
         d = get_scene("duct").duct

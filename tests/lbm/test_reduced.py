@@ -251,7 +251,7 @@ def test_low_culvert_adds_roof_suction_at_the_top_of_its_band_only():
     # 1.44 N (the map's residual there 1.80 N against the LBM's 1.62 N, see
     # docs/lbm/envelope-check.json; 1.02 N with the model derived in the
     # smaller box of before 2026-12-18, 0.97 N with a no-slip airframe block);
-    # at the bottom 0.21 N (0.10 N before), the culvert's side walls mostly
+    # at the bottom 0.21 N (0.10 N before): 0.13 N from the roof, 0.08 N from the side walls
     top_gain = static(low, top) - static(ground, top)
     assert top_gain > 0.8
     assert abs(static(low, bottom) - static(ground, bottom)) < 0.2 * top_gain

@@ -93,7 +93,7 @@ def main(argv=None) -> int:
     ap.add_argument("--dx", type=float, default=0.04, help="lattice spacing, m (default 0.04)")
     ap.add_argument("--time-s", type=float, default=None, help="flow time per hover, s (default: the derivation's)")
     ap.add_argument("--average-s", type=float, default=None, help="averaging window, s (default: the derivation's)")
-    ap.add_argument("--threads", type=int, default=1, help="lattice threads (default 1)")
+    ap.add_argument("--threads", type=int, default=None, help="lattice threads (default: numba's, every core)")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("--quiet", action="store_true", help="no progress on stderr")
     ap.add_argument("--out", default=None, help="also write the JSON to this file")
@@ -106,13 +106,14 @@ def main(argv=None) -> int:
 
     t_s = args.time_s if args.time_s is not None else derive.FULL["t_s"]
     avg = args.average_s if args.average_s is not None else derive.FULL["average_s"]
-    if not (args.dx > 0 and 0 < avg <= t_s) or args.threads < 1:
+    if not (args.dx > 0 and 0 < avg <= t_s) or (args.threads is not None and args.threads < 1):
         ap.error("need --dx > 0, 0 < --average-s <= --time-s and --threads >= 1")
     if args.dx > derive.R_M / 1.5:
         ap.error(f"--dx {args.dx} m leaves less than 1.5 cells per rotor radius ({derive.R_M} m)")
-    import numba
+    if args.threads is not None:
+        import numba
 
-    numba.set_num_threads(min(args.threads, numba.config.NUMBA_NUM_THREADS))
+        numba.set_num_threads(min(args.threads, numba.config.NUMBA_NUM_THREADS))
     say = (lambda m: None) if args.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
     res = study(boxes, args.dx, t_s, avg, progress=say)
     text = json.dumps(res, indent=1)

@@ -20,7 +20,7 @@ only side faces, took -0.62 N per 0.04 m layer (about -1.9 N over the
 block's height) and -0.09 N per 0.02 m layer (about -0.5 N); with wall
 functions -0.005 and -0.002 N (0.4 s runs, 2026-12-18). The whole block's
 free-air force, in ``flowsim validate ground-effect``'s free-air run (its
-1.2 m half-width box of before 2026-12-18; -0.91 N in today's 2.0 m box), went
+1.2 m half-width box of before 2026-12-18; -0.91 N in the 2.0 m box since), went
 from -1.41 to -0.93 N at 0.04 m and from -0.36 to -0.14 N at 0.0267 m, where
 voxelising by cell centres makes the block 0.213 m wide and 0.133 m tall
 (0.24 and 0.12 m at 0.04 and 0.02 m). What is left is the pressure on its

@@ -82,7 +82,7 @@ from ..scenes import Scene
 from ..vehicle.params import P600
 from .geometry import Box, box_solid, disk_weights, face_kinds, scene_solid
 from .hover import AIRFRAME_WALL, BODY_HALF_EXTENT_M, FLAT_WALL, SMAGORINSKY_C
-from .reduced import derivation_airframe_wall, derivation_box
+from .reduced import ReducedModelFileError, derivation_airframe_wall, derivation_box, load_tables
 from .rotor import ActuatorDisks, BladeElementRotor
 from .solver import LBMSolver
 from .units import LatticeUnits
@@ -384,18 +384,27 @@ class LBMResidual(ResidualModel):
 
     def _find_kappa(self) -> tuple[float, str]:
         try:
-            with np.load(DEFAULT_DATA, allow_pickle=False) as z:
-                t = {k: z[k] for k in z.files}
-            if (abs(float(t["dx_m"]) - self.units.dx_m) < 1e-9
-                    and np.allclose(derivation_box(t), (self.half_width_m, self.above_m, self.below_m),
-                                    rtol=0, atol=1e-9)
-                    and bool(t["body"]) == self.body and derivation_airframe_wall(t) == AIRFRAME_WALL):
-                return float(t["kappa_free_air"]), f"{DEFAULT_DATA.name} (free-air run of the derivation)"
-        except (OSError, KeyError, ValueError):
-            pass
+            kappa = file_kappa(load_tables(DEFAULT_DATA), self.units.dx_m,
+                               (self.half_width_m, self.above_m, self.below_m), self.body)
+        except (ReducedModelFileError, KeyError):
+            kappa = None
+        if kappa is not None:
+            return kappa, f"{DEFAULT_DATA.name} (free-air run of the derivation)"
         return free_air_kappa(self.units, self.half_width_m, self.above_m, self.below_m, self.body,
                               self.calibrate_s, self.blade, self.smagorinsky), \
             f"free-air calibration run of {self.calibrate_s:g} s"
+
+
+def file_kappa(tables: dict, dx_m: float, box_m: tuple[float, float, float], body: bool) -> float | None:
+    """A reduced-model file's free-air kappa where it holds for a coupling at
+    ``dx_m`` on the box ``box_m`` (half width, above, below) with or without
+    the airframe: the file's was measured at the same resolution, on the same
+    box, with the same airframe and faces; else None."""
+    if (abs(float(tables["dx_m"]) - dx_m) < 1e-9
+            and np.allclose(derivation_box(tables), box_m, rtol=0, atol=1e-9)
+            and bool(tables["body"]) == body and derivation_airframe_wall(tables) == AIRFRAME_WALL):
+        return float(tables["kappa_free_air"])
+    return None
 
 
 def free_air_kappa(units: LatticeUnits, half_width_m: float, above_m: float, below_m: float, body: bool,
@@ -419,4 +428,4 @@ def free_air_kappa(units: LatticeUnits, half_width_m: float, above_m: float, bel
     return acc / m / (4.0 * blade.thrust_hover_N)
 
 
-__all__ = ["LBMResidual", "omega_for_thrust", "free_air_kappa"]
+__all__ = ["LBMResidual", "omega_for_thrust", "free_air_kappa", "file_kappa"]

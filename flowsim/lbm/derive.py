@@ -65,9 +65,9 @@ import numpy as np
 
 from ..scenes import Duct, Scene
 from ..vehicle.params import P600
-from .coupling import _Domain, omega_for_thrust
+from .coupling import _Domain, file_kappa, omega_for_thrust
 from .hover import AIRFRAME_WALL, SMAGORINSKY_C
-from .reduced import FORMAT_VERSION, ReducedLBMResidual, derivation_airframe_wall, derivation_box
+from .reduced import FORMAT_VERSION, ReducedLBMResidual, derivation_box
 from .runcache import RunCache
 from .rotor import BladeElementRotor
 from .units import LatticeUnits
@@ -509,11 +509,9 @@ def fly(path: Path, dx_m: float, h0_over_r: float, h1_over_r: float, v_m_s: floa
     model = ReducedLBMResidual.from_file(path, unsteady=False)
     # the live box is the one the file's map was derived on, whose free-air
     # kappa it holds (a smaller box shifts the residual: tools/lbm_domain.py)
-    t = model.tables
-    hw, above, below = derivation_box(t)
-    same = derivation_airframe_wall(t) == AIRFRAME_WALL and abs(float(t["dx_m"]) - dx_m) < 1e-9
-    live = LBMResidual(dx_m=dx_m, half_width_m=hw, above_m=above, below_m=below,
-                       kappa=float(t["kappa_free_air"]) if same else None)
+    box = derivation_box(model.tables)
+    live = LBMResidual(dx_m=dx_m, half_width_m=box[0], above_m=box[1], below_m=box[2],
+                       kappa=file_kappa(model.tables, dx_m, box, True))
     T_h = BladeElementRotor().thrust_hover_N
     z0, z1 = h0_over_r * R_M - ROTOR_DZ_M, h1_over_r * R_M - ROTOR_DZ_M
     sgn = 1.0 if z1 > z0 else -1.0

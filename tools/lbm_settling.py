@@ -36,9 +36,9 @@ def main(argv=None) -> int:
     ap.add_argument("--time-s", type=float, default=1.0, help="flow time per run, s (default 1.0)")
     ap.add_argument("--block-s", type=float, default=0.1, help="averaging block, s (default 0.1)")
     ap.add_argument("--dx", type=float, default=0.04, help="lattice spacing, m (default 0.04)")
-    ap.add_argument("--half-width", type=float, default=2.0, help="box half width, m (default 2.0, the derivation's)")
-    ap.add_argument("--above", type=float, default=1.6, help="box above the rotors, m (default 1.6)")
-    ap.add_argument("--below", type=float, default=2.4, help="box below the rotors, m (default 2.4)")
+    ap.add_argument("--half-width", type=float, default=None, help="box half width, m (default: the derivation's)")
+    ap.add_argument("--above", type=float, default=None, help="box above the rotors, m (default: the derivation's)")
+    ap.add_argument("--below", type=float, default=None, help="box below the rotors, m (default: the derivation's)")
     ap.add_argument("--model", default=None, help="reduced model file (default: the shipped one)")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     args = ap.parse_args(argv)
@@ -62,7 +62,10 @@ def main(argv=None) -> int:
     units = LatticeUnits(dx_m=args.dx)
     blade = BladeElementRotor()
     T = np.full(4, blade.thrust_hover_N)
-    cfg = dict(derive.FULL, dx_m=args.dx, half_width_m=args.half_width, above_m=args.above, below_m=args.below)
+    cfg = dict(derive.FULL, dx_m=args.dx)
+    for key, value in (("half_width_m", args.half_width), ("above_m", args.above), ("below_m", args.below)):
+        if value is not None:
+            cfg[key] = value
     n_tick = int(round(args.time_s / derive.TICK_S))
     per_block = max(1, int(round(args.block_s / derive.TICK_S)))
     n_block = n_tick // per_block
@@ -101,8 +104,7 @@ def main(argv=None) -> int:
             "residual_z_window_kappa_N": float(conf[b, 4] / k_window - T.sum()),
         })
     out = {"scene": args.scene, "z_com_m": args.z, "y_m": args.y, "dx_m": args.dx, "time_s": args.time_s,
-           "block_s": per_block * derive.TICK_S, "box": {"half_width_m": args.half_width, "above_m": args.above,
-                                                         "below_m": args.below},
+           "block_s": per_block * derive.TICK_S, "box": {k: cfg[k] for k in ("half_width_m", "above_m", "below_m")},
            "reduced_model_z_N": reduced_z, "kappa_derivation_window": k_window, "blocks": blocks}
     if args.json:
         print(json.dumps(out))

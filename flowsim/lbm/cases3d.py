@@ -124,6 +124,7 @@ import numpy as np
 from ..scenes import Scene, get_scene
 from ..vehicle.params import P600
 from . import references
+from .derive import FULL
 from .hover import AIRFRAME_WALL, AIRFRAME_WALLS, FLAT_WALL, build_hover, run_hover
 from .units import LatticeUnits
 
@@ -141,7 +142,7 @@ V_I_MT_M_S = float(references.induced_velocity_m_s(P600["mass_kg"] * 9.80665 / 4
 #: 0.985 to 0.995 / 0.998 / 0.998 (``--half-width``, ``--above``, ``--below``).
 #: One disk alone (no airframe) barely moved: 0.987 and 0.989 at z/R = 2 in
 #: 1.2 / 1.0 / 2.0 and 2.4 / 2.0 / 4.0 m boxes.
-HALF_WIDTH_M, ABOVE_M, BELOW_M = 2.0, 1.6, 2.4
+HALF_WIDTH_M, ABOVE_M, BELOW_M = (float(FULL[k]) for k in ("half_width_m", "above_m", "below_m"))
 
 
 def _free_air(units, opts, progress, z_rotor_m: float = 10.0):

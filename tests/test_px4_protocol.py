@@ -171,27 +171,44 @@ def _fly_offboard(m, z_up, seconds, period_s=0.02):
         _drain(m, period_s)
 
 
+def _set_real_param(m, name: str, value: float) -> None:
+    """PARAM_SET of a REAL32, waiting for PX4's echo."""
+    m.mav.param_set_send(1, 1, name.encode(), value, M.MAV_PARAM_TYPE_REAL32)
+    pv = recv_type(m, "PARAM_VALUE", cond=lambda p: p.param_id == name and abs(p.param_value - value) < 1e-6)
+    assert pv is not None, f"PARAM_SET {name}={value} was not applied or not echoed"
+
+
+# The tests below stream setpoints from this process at 50 Hz of wall time to
+# flowsim running at twice real time. PX4's default COM_OF_LOSS_T (1 s) is
+# 0.5 s of wall time: on a loaded two-core machine the test process can stall
+# that long, and the failsafe then fires while the test still streams. They
+# set a longer timeout through the parameter protocol, as a user would.
+OF_LOSS_T_S = 3.0
+
+
 def test_offboard_loss_fails_safe_after_com_of_loss_t(flowsim_rt):
     m = connect(flowsim_rt.endpoint)
+    _set_real_param(m, "COM_OF_LOSS_T", OF_LOSS_T_S)
     _fly_offboard(m, 1.0, 3.0)  # 6 s of vehicle time at 2x
     hb = recv_type(m, "HEARTBEAT")
     assert hb.custom_mode == 393216 and hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
     lp = recv_type(m, "LOCAL_POSITION_NED")
     assert -lp.z > 0.6, "the offboard setpoint did not lift the vehicle"
     t_stop_ms = lp.time_boot_ms
-    # stop streaming: PX4 holds position (COM_OBL_RC_ACT 0) after COM_OF_LOSS_T = 1 s
-    hb = recv_type(m, "HEARTBEAT", 6.0, cond=lambda h: h.custom_mode != 393216)
+    # stop streaming: PX4 holds position (COM_OBL_RC_ACT 0) after COM_OF_LOSS_T
+    hb = recv_type(m, "HEARTBEAT", 8.0, cond=lambda h: h.custom_mode != 393216)
     assert hb is not None, "no failsafe after the setpoints stopped"
     assert hb.custom_mode == 196608  # POSCTL
     assert hb.system_status == M.MAV_STATE_CRITICAL
     lp2 = recv_type(m, "LOCAL_POSITION_NED")
     elapsed = (lp2.time_boot_ms - t_stop_ms) * 1e-3
-    assert 1.0 <= elapsed <= 2.5, f"failsafe after {elapsed:.2f} s of vehicle time"
+    assert OF_LOSS_T_S <= elapsed <= OF_LOSS_T_S + 1.5, f"failsafe after {elapsed:.2f} s of vehicle time"
     assert -lp2.z > 0.6, "the vehicle should hold, not fall"
 
 
 def test_setpoint_semantics_force_frame_and_acceleration_feedforward(flowsim_rt):
     m = connect(flowsim_rt.endpoint)
+    _set_real_param(m, "COM_OF_LOSS_T", OF_LOSS_T_S)
     command(m, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED, 20000)
     _fly_offboard(m, 1.0, 1.5)
     # a valid setpoint with an acceleration feedforward shows up in PX4's target

@@ -50,3 +50,31 @@ def sanchez_cuevas(
 
 def induced_velocity_m_s(thrust_N, radius_m: float = P600["rotor_radius_m"], rho: float = RHO_AIR_KG_M3):
     return np.sqrt(np.asarray(thrust_N, dtype=float) / (2.0 * rho * math.pi * radius_m**2))
+
+
+
+def cheeseman_bennett_equal_speed(z_m, thrust_at_inflow, radius_m: float = P600["rotor_radius_m"],
+                                  rho: float = RHO_AIR_KG_M3, iterations: int = 100):
+    """Cheeseman-Bennett's image-reduced inflow, as a thrust ratio at *equal rotor speed*.
+
+    The formula 1 / (1 - (R/4z)^2) holds at equal power. At equal rotor
+    speed the inflow is momentum theory's for the thrust, times
+    1 - (R/4z)^2, and the thrust is the blade's at that inflow:
+    ``thrust_at_inflow(v)`` gives the thrust (N) at inflow v (m/s, down
+    through the disk) at the fixed rotor speed, e.g.
+    ``lambda v: blade.thrust_N(blade.omega_hover_rad_s, v)`` for a
+    :class:`.rotor.BladeElementRotor`. Solved by fixed-point iteration (a
+    contraction: the inflow moves as the square root of the thrust);
+    returns T_IGE / T_OGE. For the P600's blade (C_T falling with the inflow
+    ratio) it is 1.053 / 1.013 / 1.003 at z/R = 1 / 2 / 4.
+    """
+    def solve(factor: float) -> float:
+        t = float(thrust_at_inflow(0.0))
+        for _ in range(iterations):
+            t = float(thrust_at_inflow(factor * float(induced_velocity_m_s(t, radius_m, rho))))
+        return t
+
+    z = np.atleast_1d(np.asarray(z_m, dtype=float))
+    t_oge = solve(1.0)
+    out = np.array([solve(1.0 - (radius_m / (4.0 * zi)) ** 2) / t_oge for zi in z])
+    return out if np.ndim(z_m) else float(out[0])

@@ -107,6 +107,21 @@ def test_reference_curves_match_the_table():
     assert references.induced_velocity_m_s(8.09) == pytest.approx(5.40, abs=0.01)
 
 
+def test_cheeseman_bennett_at_equal_rotor_speed():
+    # at equal speed a blade whose thrust falls with the inflow gains less
+    # from the image-reduced inflow than the equal-power formula; a thrust
+    # that ignores the inflow gains nothing
+    from flowsim.lbm.rotor import BladeElementRotor
+
+    b = BladeElementRotor()
+    z = np.array([1, 2, 4]) * b.radius_m
+    eq = references.cheeseman_bennett_equal_speed(z, lambda v: b.thrust_N(b.omega_hover_rad_s, v))
+    assert np.allclose(eq, [1.053, 1.013, 1.003], atol=6e-4)
+    assert np.all((1 < eq) & (eq < references.cheeseman_bennett(z)))
+    assert references.cheeseman_bennett_equal_speed(z[1], lambda v: 8.0) == pytest.approx(1.0)
+    assert isinstance(references.cheeseman_bennett_equal_speed(z[1], lambda v: 8.0), float)
+
+
 def test_settling_tool_reports_blocks_of_both_hovers(capsys):
     from toolmod import load_tool
 
@@ -158,3 +173,32 @@ def test_lbm_domain_tool_runs_the_nodes_in_each_box(capsys, tmp_path):
         with pytest.raises(SystemExit):
             mod.main(["--boxes", bad])
         assert "HALF_WIDTH:ABOVE:BELOW" in capsys.readouterr().err
+
+
+def test_single_disk_tool_floor_raises_thrust_and_reports_the_references(capsys, tmp_path):
+    from toolmod import load_tool
+
+    mod = load_tool("lbm_single_disk")
+    out = tmp_path / "disk.json"
+    argv = ["--z-over-r", "1", "2", "--dx", "0.08", "--time-s", "0.04", "--average-s", "0.02", "--json", "--out", str(out)]
+    assert mod.main(argv) == 0
+    cap = capsys.readouterr()
+    res = json.loads(cap.out)
+    assert res == json.loads(out.read_text())
+    assert cap.err.count("thrust") == 3  # progress: free air and each floor
+    free = res["free_air"]
+    for row in res["rows"]:
+        assert row["thrust_ratio"] == pytest.approx(row["rotor_thrust_N"] / free["rotor_thrust_N"])
+        assert "radial_2r_m_s" in row and np.isfinite(row["down_1r_above_m_s"])
+    # the floor one radius down slows the inflow and so raises the thrust at this speed
+    one_r = res["rows"][0]
+    assert one_r["z_over_r"] == 1.0 and one_r["inflow_ratio"] < 0.98 and one_r["thrust_ratio"] > 1.02
+    z = np.array([1.0, 2.0]) * res["radius_m"]
+    assert res["cheeseman_bennett_equal_power"] == pytest.approx(references.cheeseman_bennett(z).tolist())
+    assert res["cheeseman_bennett_equal_speed"] == pytest.approx([1.0533, 1.0130], abs=1e-4)
+    assert res["settings"]["walls"] == "wall-function" and free["box_cells"][0] == 30
+    for bad, msg in ((["--z-over-r", "0.1"], "two cells"), (["--dx", "0.2"], "1.5 cells"),
+                     (["--average-s", "1", "--time-s", "0.5"], "--average-s"), (["--walls", "mud"], "invalid choice")):
+        with pytest.raises(SystemExit) as e:
+            mod.main(bad)
+        assert e.value.code == 2 and msg in capsys.readouterr().err

@@ -1,0 +1,204 @@
+#!/usr/bin/env python
+"""One rotor disk alone over a floor: the LBM's ground effect against Cheeseman-Bennett.
+
+The P600's thrust ratio from ``flowsim validate ground-effect`` mixes four
+rotors, the fountain between them and the airframe block. This tool takes
+the simplest case the image-theory curve is written for: one blade-element
+actuator disk (:class:`flowsim.lbm.rotor.ActuatorDisks`) at the hover rotor
+speed, no airframe, hovering in free air and over a flat floor at each z/R.
+It prints the thrust ratio T_IGE / T_OGE at equal rotor speed beside
+Cheeseman-Bennett at equal power and at equal speed
+(:func:`flowsim.lbm.references.cheeseman_bennett_equal_speed`), the inflow
+the disk drew, and two numbers of the flow around it, averaged over the
+window in the vertical plane through the disk's axis:
+
+- ``down_1r_above_m_s``: the mean downward velocity over the disk's
+  footprint one radius above it (how hard the air is drawn down from above);
+- ``radial_2r_m_s``: the mean radial velocity two radii from the axis, from
+  half a radius above the floor (over the wall jet, which is thinner) to the
+  rotor plane (negative: air flowing back towards the slipstream).
+
+    python tools/lbm_single_disk.py [--z-over-r 1 2 4] [--dx 0.04] [--time-s 0.4] [--average-s 0.15]
+        [--half-width 1.2] [--above 1.0] [--below 2.0] [--walls wall-function|slip|wall]
+        [--smagorinsky 0.17] [--threads N] [--json] [--out FILE] [--quiet]
+"""
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+
+FLOOR_KINDS = ("wall-function", "slip", "wall")
+FIELD_SAMPLES = 30  # velocity snapshots over the averaging window
+
+
+def hover_disk(z_over_r, *, dx_m: float, t_s: float, average_s: float, half_width_m: float, above_m: float,
+               below_m: float, walls: str, smagorinsky: float) -> dict:
+    """One disk at the hover rotor speed; ``z_over_r`` None for free air.
+
+    The floor (when there is one) is the box's bottom face, ``z_over_r * R``
+    below the disk; without one the box reaches ``below_m`` below it, where
+    the face is open, as are the sides and the top."""
+    import numpy as np
+
+    from flowsim.lbm.geometry import Box
+    from flowsim.lbm.rotor import ActuatorDisks, BladeElementRotor
+    from flowsim.lbm.solver import LBMSolver
+    from flowsim.lbm.units import LatticeUnits
+
+    units, blade = LatticeUnits(dx_m=dx_m), BladeElementRotor()
+    r_m = blade.radius_m
+    n_xy = int(round(2 * half_width_m / dx_m))
+    n_below = int(round((below_m if z_over_r is None else z_over_r * r_m) / dx_m))
+    nz = n_below + int(round(above_m / dx_m))
+    z_disk = n_below * dx_m  # on a cell face: the floor face to the disk is a whole number of cells
+    box = Box((-n_xy * dx_m / 2, -n_xy * dx_m / 2, 0.0), (n_xy, n_xy, nz), dx_m)
+    kinds = {f: "open" for f in ("x-", "x+", "y-", "y+", "z-", "z+")}
+    if z_over_r is not None:
+        kinds["z-"] = walls
+    sim = LBMSolver(box.shape, units.nu_lattice, boundaries=kinds, smagorinsky=smagorinsky)
+    disk = ActuatorDisks(sim, box, units, np.array([[0.0, 0.0, z_disk]]), blade.omega_hover_rad_s, blade)
+    n_total, n_avg = units.steps(t_s), min(units.steps(t_s), units.steps(average_s))
+    every = max(1, n_avg // FIELD_SAMPLES)
+    thrust = inflow = 0.0
+    plane, n_plane = None, 0
+    t0 = time.perf_counter()
+    for k in range(n_total):
+        disk.step_forces()
+        sim.step(1)
+        if k >= n_total - n_avg:
+            thrust += disk.thrust_N[0]
+            inflow += disk.inflow_m_s[0]
+            if (n_total - 1 - k) % every == 0:
+                v = sim.velocity()[:, n_xy // 2, :, :]  # the x-z plane through the axis
+                plane = v.copy() if plane is None else plane + v
+                n_plane += 1
+    wall = time.perf_counter() - t0
+    if not sim.is_finite():
+        raise FloatingPointError(f"the flow diverged (z/R {z_over_r}, dx {dx_m} m, C_s {smagorinsky})")
+    plane = units.velocity_to_si(plane / n_plane)
+    x = box.centres()[0]
+    z = box.centres()[2]
+    foot = np.abs(x) < r_m
+    k_above = int(np.argmin(np.abs(z - (z_disk + r_m))))
+    out = {"rotor_thrust_N": thrust / n_avg, "inflow_m_s": inflow / n_avg,
+           "down_1r_above_m_s": float(-plane[foot, k_above, 2].mean()),
+           "box_cells": [int(v) for v in box.shape], "wall_s": round(wall, 1)}
+    if z_over_r is not None:
+        # radial velocity at r = 2 R, both sides (x > 0 outward is +u_x, x < 0 outward is -u_x)
+        i_pos, i_neg = int(np.argmin(np.abs(x - 2 * r_m))), int(np.argmin(np.abs(x + 2 * r_m)))
+        band = (z >= 0.5 * r_m) & (z <= z_disk)
+        if band.any():
+            out["radial_2r_m_s"] = float(0.5 * (plane[i_pos, band, 0] - plane[i_neg, band, 0]).mean())
+    return out
+
+
+def study(z_over_r, progress=print, **cfg) -> dict:
+    from flowsim.lbm import references
+    from flowsim.lbm.rotor import BladeElementRotor
+
+    blade = BladeElementRotor()
+    r_m = blade.radius_m
+    rows, free = [], None
+    for zr in [None, *z_over_r]:
+        res = hover_disk(zr, **cfg)
+        label = "free air" if zr is None else f"z/R {zr:g}"
+        if zr is None:
+            free = res
+        else:
+            res["z_over_r"] = zr
+            res["thrust_ratio"] = res["rotor_thrust_N"] / free["rotor_thrust_N"]
+            res["inflow_ratio"] = res["inflow_m_s"] / free["inflow_m_s"]
+            rows.append(res)
+        progress(f"{label}: thrust {res['rotor_thrust_N']:.3f} N, inflow {res['inflow_m_s']:.3f} m/s, "
+                 f"1 R above {res['down_1r_above_m_s']:.2f} m/s down ({res['wall_s']:.0f} s)")
+    z_m = [zr * r_m for zr in z_over_r]
+    return {
+        "what": "one BEM actuator disk, no airframe, at the hover rotor speed, over a floor (tools/lbm_single_disk.py)",
+        "settings": dict(cfg), "radius_m": r_m, "free_air": free, "rows": rows,
+        "z_over_r": list(z_over_r), "thrust_ratio": [r["thrust_ratio"] for r in rows],
+        "cheeseman_bennett_equal_power": references.cheeseman_bennett(z_m).tolist(),
+        "cheeseman_bennett_equal_speed": references.cheeseman_bennett_equal_speed(
+            z_m, lambda v: blade.thrust_N(blade.omega_hover_rad_s, v)).tolist(),
+        "momentum_inflow_m_s": float(references.induced_velocity_m_s(free["rotor_thrust_N"], r_m)),
+        "git_commit": _git_commit(),
+        "date_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+    }
+
+
+def _git_commit():
+    from flowsim.lbm import derive
+
+    return derive._git_commit()
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--z-over-r", type=float, nargs="+", default=[1.0, 2.0, 4.0], metavar="Z",
+                    help="floor distances in rotor radii (default 1 2 4)")
+    ap.add_argument("--dx", type=float, default=0.04, help="lattice spacing, m (default 0.04)")
+    ap.add_argument("--time-s", type=float, default=0.4, help="flow time per hover, s (default 0.4)")
+    ap.add_argument("--average-s", type=float, default=0.15, help="averaging window at the end, s (default 0.15)")
+    ap.add_argument("--half-width", type=float, default=1.2, help="box half width, m (default 1.2)")
+    ap.add_argument("--above", type=float, default=1.0, help="box above the disk, m (default 1.0)")
+    ap.add_argument("--below", type=float, default=2.0, help="box below the disk in free air, m (default 2.0)")
+    ap.add_argument("--walls", choices=FLOOR_KINDS, default="wall-function",
+                    help="the floor: log-law wall function (default), free slip, or no-slip bounce-back")
+    ap.add_argument("--smagorinsky", type=float, default=None, help="Smagorinsky constant (default flowsim's, 0.17)")
+    ap.add_argument("--threads", type=int, default=None, help="lattice threads (default: numba's, every core)")
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    ap.add_argument("--out", default=None, help="also write the JSON to this file")
+    args = ap.parse_args(argv)
+    from flowsim.lbm.hover import SMAGORINSKY_C
+    from flowsim.lbm.rotor import BladeElementRotor
+
+    r_m = BladeElementRotor().radius_m
+    c_s = SMAGORINSKY_C if args.smagorinsky is None else args.smagorinsky
+    if not (args.dx > 0 and 0 < args.average_s <= args.time_s):
+        ap.error("need --dx > 0 and 0 < --average-s <= --time-s")
+    if args.dx > r_m / 1.5:
+        ap.error(f"--dx {args.dx} m leaves less than 1.5 cells per rotor radius ({r_m} m)")
+    if not all(z * r_m >= 2 * args.dx for z in args.z_over_r):
+        ap.error(f"--z-over-r: each floor must lie at least two cells ({2 * args.dx:g} m) below the disk")
+    if not (args.half_width >= 2 * r_m and args.above >= 2 * args.dx and args.below >= 2 * args.dx):
+        ap.error(f"the box must reach at least 2 R ({2 * r_m:g} m) to each side and two cells above and below")
+    if not 0 <= c_s < 1 or (args.threads is not None and args.threads < 1):
+        ap.error("need 0 <= --smagorinsky < 1 and --threads >= 1")
+    if args.threads is not None:
+        import numba
+
+        numba.set_num_threads(min(args.threads, numba.config.NUMBA_NUM_THREADS))
+    say = (lambda m: None) if args.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
+    cfg = dict(dx_m=args.dx, t_s=args.time_s, average_s=args.average_s, half_width_m=args.half_width,
+               above_m=args.above, below_m=args.below, walls=args.walls, smagorinsky=c_s)
+    try:
+        res = study(args.z_over_r, progress=say, **cfg)
+    except FloatingPointError as exc:
+        print(f"lbm_single_disk: {exc}", file=sys.stderr)
+        return 1
+    text = json.dumps(res, indent=1)
+    if args.out:
+        with open(args.out, "w") as f:
+            f.write(text + "\n")
+    if args.json:
+        print(text)
+    else:
+        print(f"free air: inflow {res['free_air']['inflow_m_s']:.3f} m/s (momentum theory "
+              f"{res['momentum_inflow_m_s']:.3f})")
+        for row, cbp, cbs in zip(res["rows"], res["cheeseman_bennett_equal_power"],
+                                 res["cheeseman_bennett_equal_speed"]):
+            print(f"z/R {row['z_over_r']:4g}: thrust ratio {row['thrust_ratio']:.4f} (CB {cbp:.4f} at equal power, "
+                  f"{cbs:.4f} at equal speed), inflow x {row['inflow_ratio']:.4f}, "
+                  f"1 R above {row['down_1r_above_m_s']:.2f} m/s down (free air "
+                  f"{res['free_air']['down_1r_above_m_s']:.2f}), at 2 R radial {row.get('radial_2r_m_s', float('nan')):+.2f} m/s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

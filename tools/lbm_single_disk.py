@@ -15,8 +15,10 @@ window in the vertical plane through the disk's axis:
 - ``down_1r_above_m_s``: the mean downward velocity over the disk's
   footprint one radius above it (how hard the air is drawn down from above);
 - ``radial_2r_m_s``: the mean radial velocity two radii from the axis, from
-  half a radius above the floor (over the wall jet, which is thinner) to the
-  rotor plane (negative: air flowing back towards the slipstream).
+  half a radius above the floor (over the wall jet, which is thinner) up to
+  the rotor plane (negative: air flowing in towards the slipstream), and
+  ``radial_2r_free_air_m_s`` the same at the same depths under the disk in
+  free air, where the free wake draws air in as well.
 
     python tools/lbm_single_disk.py [--z-over-r 1 2 4] [--dx 0.04] [--time-s 0.4] [--average-s 0.15]
         [--half-width 1.2] [--above 1.0] [--below 2.0] [--walls wall-function|slip|wall]
@@ -88,14 +90,21 @@ def hover_disk(z_over_r, *, dx_m: float, t_s: float, average_s: float, half_widt
     k_above = int(np.argmin(np.abs(z - (z_disk + r_m))))
     out = {"rotor_thrust_N": thrust / n_avg, "inflow_m_s": inflow / n_avg,
            "down_1r_above_m_s": float(-plane[foot, k_above, 2].mean()),
+           "disk_height_m": z_disk if z_over_r is not None else None,
            "box_cells": [int(v) for v in box.shape], "wall_s": round(wall, 1)}
-    if z_over_r is not None:
-        # radial velocity at r = 2 R, both sides (x > 0 outward is +u_x, x < 0 outward is -u_x)
-        i_pos, i_neg = int(np.argmin(np.abs(x - 2 * r_m))), int(np.argmin(np.abs(x + 2 * r_m)))
-        band = (z >= 0.5 * r_m) & (z <= z_disk)
-        if band.any():
-            out["radial_2r_m_s"] = float(0.5 * (plane[i_pos, band, 0] - plane[i_neg, band, 0]).mean())
+    # radial velocity at r = 2 R below the disk, both sides averaged (x > 0:
+    # outward is +u_x; x < 0: -u_x), by depth under the rotor plane
+    i_pos, i_neg = int(np.argmin(np.abs(x - 2 * r_m))), int(np.argmin(np.abs(x + 2 * r_m)))
+    below = z <= z_disk
+    u_r = 0.5 * (plane[i_pos, below, 0] - plane[i_neg, below, 0])
+    out["radial_2r_profile"] = [[round(float(z_disk - zz), 6), float(u)] for zz, u in zip(z[below], u_r)]
     return out
+
+
+def radial_band_m_s(profile, depth_max_m: float):
+    """Mean of a ``radial_2r_profile`` from the rotor plane down to ``depth_max_m`` under it."""
+    vals = [u for depth, u in profile if depth <= depth_max_m + 1e-9]
+    return sum(vals) / len(vals) if vals else float("nan")
 
 
 def study(z_over_r, progress=print, **cfg) -> dict:
@@ -114,6 +123,10 @@ def study(z_over_r, progress=print, **cfg) -> dict:
             res["z_over_r"] = zr
             res["thrust_ratio"] = res["rotor_thrust_N"] / free["rotor_thrust_N"]
             res["inflow_ratio"] = res["inflow_m_s"] / free["inflow_m_s"]
+            # over the wall jet (half a radius above the floor and up), and free air at the same depths
+            depth = res["disk_height_m"] - 0.5 * r_m
+            res["radial_2r_m_s"] = radial_band_m_s(res["radial_2r_profile"], depth)
+            res["radial_2r_free_air_m_s"] = radial_band_m_s(free["radial_2r_profile"], depth)
             rows.append(res)
         progress(f"{label}: thrust {res['rotor_thrust_N']:.3f} N, inflow {res['inflow_m_s']:.3f} m/s, "
                  f"1 R above {res['down_1r_above_m_s']:.2f} m/s down ({res['wall_s']:.0f} s)")
@@ -196,7 +209,8 @@ def main(argv=None) -> int:
             print(f"z/R {row['z_over_r']:4g}: thrust ratio {row['thrust_ratio']:.4f} (CB {cbp:.4f} at equal power, "
                   f"{cbs:.4f} at equal speed), inflow x {row['inflow_ratio']:.4f}, "
                   f"1 R above {row['down_1r_above_m_s']:.2f} m/s down (free air "
-                  f"{res['free_air']['down_1r_above_m_s']:.2f}), at 2 R radial {row.get('radial_2r_m_s', float('nan')):+.2f} m/s")
+                  f"{res['free_air']['down_1r_above_m_s']:.2f}), at 2 R radial {row['radial_2r_m_s']:+.2f} m/s "
+                  f"(free air {row['radial_2r_free_air_m_s']:+.2f})")
     return 0
 
 

@@ -189,7 +189,11 @@ def test_single_disk_tool_floor_raises_thrust_and_reports_the_references(capsys,
     free = res["free_air"]
     for row in res["rows"]:
         assert row["thrust_ratio"] == pytest.approx(row["rotor_thrust_N"] / free["rotor_thrust_N"])
-        assert "radial_2r_m_s" in row and np.isfinite(row["down_1r_above_m_s"])
+        assert np.isfinite([row["down_1r_above_m_s"], row["radial_2r_m_s"], row["radial_2r_free_air_m_s"]]).all()
+        assert row["disk_height_m"] == pytest.approx(0.08 * round(row["z_over_r"] * res["radius_m"] / 0.08))
+        depth = row["disk_height_m"] - 0.5 * res["radius_m"]
+        band = [u for d, u in row["radial_2r_profile"] if d <= depth + 1e-9]
+        assert row["radial_2r_m_s"] == pytest.approx(np.mean(band))
     # the floor one radius down slows the inflow and so raises the thrust at this speed
     one_r = res["rows"][0]
     assert one_r["z_over_r"] == 1.0 and one_r["inflow_ratio"] < 0.98 and one_r["thrust_ratio"] > 1.02

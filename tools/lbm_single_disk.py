@@ -8,7 +8,8 @@ actuator disk (:class:`flowsim.lbm.rotor.ActuatorDisks`) at the hover rotor
 speed, no airframe, hovering in free air and over a flat floor at each z/R.
 It prints the thrust ratio T_IGE / T_OGE at equal rotor speed beside
 Cheeseman-Bennett at equal power and at equal speed
-(:func:`flowsim.lbm.references.cheeseman_bennett_equal_speed`), the inflow
+(:func:`flowsim.lbm.references.cheeseman_bennett_equal_speed`; both at the
+disk's height on the lattice, a whole number of cells), the inflow
 the disk drew, and two numbers of the flow around it, averaged over the
 window in the vertical plane through the disk's axis:
 
@@ -130,11 +131,12 @@ def study(z_over_r, progress=print, **cfg) -> dict:
             rows.append(res)
         progress(f"{label}: thrust {res['rotor_thrust_N']:.3f} N, inflow {res['inflow_m_s']:.3f} m/s, "
                  f"1 R above {res['down_1r_above_m_s']:.2f} m/s down ({res['wall_s']:.0f} s)")
-    z_m = [zr * r_m for zr in z_over_r]
+    z_m = [r["disk_height_m"] for r in rows]  # the references at the lattice's heights (whole cells)
     return {
         "what": "one BEM actuator disk, no airframe, at the hover rotor speed, over a floor (tools/lbm_single_disk.py)",
         "settings": dict(cfg), "radius_m": r_m, "free_air": free, "rows": rows,
-        "z_over_r": list(z_over_r), "thrust_ratio": [r["thrust_ratio"] for r in rows],
+        "z_over_r": list(z_over_r), "z_over_r_lattice": [z / r_m for z in z_m],
+        "thrust_ratio": [r["thrust_ratio"] for r in rows],
         "cheeseman_bennett_equal_power": references.cheeseman_bennett(z_m).tolist(),
         "cheeseman_bennett_equal_speed": references.cheeseman_bennett_equal_speed(
             z_m, lambda v: blade.thrust_N(blade.omega_hover_rad_s, v)).tolist(),

@@ -76,6 +76,9 @@ def test_ground_effect_small_grid(capsys):
     assert rc in (0, 1)
     assert res["flat_walls"] == "wall-function"
     assert res["box_m"] == {"half_width": 0.64, "above": 1.0, "below": 2.0}  # the flags reach the box
+    # the equal-speed image curve rides beside the band's references, under Cheeseman-Bennett's
+    ref = res["reference"]
+    assert 1.0 < ref["cheeseman_bennett_equal_speed"][0] < ref["cheeseman_bennett"][0]
     # the no-slip floor is still there to compare with, and is a different flow
     rc, out = _run(capsys, ["ground-effect", "--z-over-r", "1", "--walls", "wall", *SMALL])
     no_slip = json.loads(out.out)
@@ -178,6 +181,8 @@ def test_lbm_domain_tool_runs_the_nodes_in_each_box(capsys, tmp_path):
 def test_single_disk_tool_floor_raises_thrust_and_reports_the_references(capsys, tmp_path):
     from toolmod import load_tool
 
+    from flowsim.lbm.rotor import BladeElementRotor
+
     mod = load_tool("lbm_single_disk")
     out = tmp_path / "disk.json"
     argv = ["--z-over-r", "1", "2", "--dx", "0.08", "--time-s", "0.04", "--average-s", "0.02", "--json", "--out", str(out)]
@@ -190,16 +195,18 @@ def test_single_disk_tool_floor_raises_thrust_and_reports_the_references(capsys,
     for row in res["rows"]:
         assert row["thrust_ratio"] == pytest.approx(row["rotor_thrust_N"] / free["rotor_thrust_N"])
         assert np.isfinite([row["down_1r_above_m_s"], row["radial_2r_m_s"], row["radial_2r_free_air_m_s"]]).all()
-        assert row["disk_height_m"] == pytest.approx(0.08 * round(row["z_over_r"] * res["radius_m"] / 0.08))
         depth = row["disk_height_m"] - 0.5 * res["radius_m"]
         band = [u for d, u in row["radial_2r_profile"] if d <= depth + 1e-9]
         assert row["radial_2r_m_s"] == pytest.approx(np.mean(band))
     # the floor one radius down slows the inflow and so raises the thrust at this speed
     one_r = res["rows"][0]
     assert one_r["z_over_r"] == 1.0 and one_r["inflow_ratio"] < 0.98 and one_r["thrust_ratio"] > 1.02
-    z = np.array([1.0, 2.0]) * res["radius_m"]
+    z = np.array([0.16, 0.40])  # 1 R and 2 R, to whole 0.08 m cells
+    assert res["z_over_r_lattice"] == pytest.approx((z / res["radius_m"]).tolist())
     assert res["cheeseman_bennett_equal_power"] == pytest.approx(references.cheeseman_bennett(z).tolist())
-    assert res["cheeseman_bennett_equal_speed"] == pytest.approx([1.0533, 1.0130], abs=1e-4)
+    b = BladeElementRotor()
+    eq = references.cheeseman_bennett_equal_speed(z, lambda v: b.thrust_N(b.omega_hover_rad_s, v))
+    assert res["cheeseman_bennett_equal_speed"] == pytest.approx(eq.tolist())
     assert res["settings"]["walls"] == "wall-function" and free["box_cells"][0] == 30
     for bad, msg in ((["--z-over-r", "0.1"], "two cells"), (["--dx", "0.2"], "1.5 cells"),
                      (["--average-s", "1", "--time-s", "0.5"], "--average-s"), (["--walls", "mud"], "invalid choice")):

@@ -36,28 +36,37 @@ stress of order C_s^2 U^2 whatever the resolution, 10-40 times the log law's
 (0.07 m^2/s^2 for a 5 m/s jet at 0.02 m); the jet dies within a few radii,
 lifts off and is re-ingested by the rotors. A free-slip floor (``--walls
 slip``) gives 1.095 / 1.009 / 1.000, the log-law stress being that small.
-One BEM disk alone (no fountain between rotors) at z/R = 1 / 2 / 4 gives
-1.028 / 0.989 / 0.996 over the free-slip floor (CB 1.067 / 1.016 / 1.004;
-over the no-slip floor 1.003 / 0.981 / 0.998, and 0.984 at z/R = 2 with 0.02
-m cells): a single disk still falls short of the image-theory curve, which
-the quad's fountain makes up for. Part of the gap is the curve's own
-premise: Cheeseman-Bennett's 1/(1 - (R/4z)^2) holds at equal power, and at
-equal rotor speed this blade (C_T falling with the inflow ratio) gains less
-from the same image-reduced inflow, 1.053 / 1.013 / 1.003 (momentum inflow
-times 1 - (R/4z)^2, solved with :class:`~flowsim.lbm.rotor.BladeElementRotor`).
-The rest of the gap, 0.007-0.025, is open. It is not the box, the window,
-the floor's wall model or the closure's constant: the disk alone in a 2.4 /
-2.0 / 4.0 m box gives 1.019 / 0.989 / 0.997 (developing) and 1.018 / 0.985 /
-0.992 (settled, 1.2 s; the same to 0.001 over a free-slip floor), and with
-C_s = 0.10 (in a 1.2 / 1.0 / 2.0 m box) 1.003 / 0.989 / 0.995 (C_s = 0.06
-diverges). In the settled
-flow it draws 1.1 % more inflow at z/R = 2 than in free air (5.39 against
-5.33 m/s), where image theory takes 1.6 % off, and its free-air inflow is
-2 % under momentum theory's for its thrust (5.44 m/s): the lattice's free
-wake, whose eddy viscosity in the slipstream's shear layer puts it at an
-effective Reynolds number of a few hundred, mixes and draws less inflow than
-an inviscid one; a floor at 2-4 R stops that mixing. That is a reading of
-these numbers, not a measured cause.
+One BEM disk alone (no fountain between rotors, no airframe;
+``tools/lbm_single_disk.py``, 1.2 / 1.0 / 2.0 m box, developing flow) at
+z/R = 1 / 2 / 4 gives 1.018 / 0.988 / 0.996 over the wall-function floor
+at 0.04 m, 1.026 / 0.987 / 0.996 at 0.0267 m and 1.017 / 0.987 / 0.996 at
+0.02 m (CB 1.067 / 1.016 / 1.004): a single disk falls short of the
+image-theory curve at every spacing, by the same amount. The quad without
+its airframe (``--no-body``, default box) gives 1.113 / 1.000 / 0.995: its
+neighbours' images add 0.012 at z/R = 2, where Sanchez-Cuevas's K_b = 0
+terms add 0.030. Part of the gap is the curve's own premise:
+Cheeseman-Bennett's 1/(1 - (R/4z)^2) holds at equal power, and at equal
+rotor speed this blade (C_T falling with the inflow ratio) gains less from
+the same image-reduced inflow, 1.053 / 1.013 / 1.003
+(:func:`.references.cheeseman_bennett_equal_speed`). The rest of the gap,
+0.007-0.035, is open. It is not the box, the window, the floor's wall model,
+the closure's constant or the resolution: the disk alone in a 2.4 / 2.0 /
+4.0 m box gives 1.019 / 0.989 / 0.997 (developing) and 1.018 / 0.985 /
+0.992 (settled, 1.2 s; the same to 0.001 over a free-slip floor), with
+C_s = 0.10 1.003 / 0.989 / 0.995 (C_s = 0.06 diverges), and the three
+spacings above agree to 0.001 at z/R = 2. A third of the eddy viscosity
+(C_s = 0.10) or a quarter of it at equal strain (0.02 m cells) leaves the
+ratio where it is, so the reading given here before (the lattice's free
+wake mixing at a low effective Reynolds number) does not hold. What the flow
+does show: over a floor the disk draws 0.9 % *more* inflow at z/R = 2 than
+in free air (developing; 1.1 % settled), where image theory takes 1.6 % off,
+and the air one radius above it comes down faster, 1.47 m/s against 1.34 in
+free air at 0.04 m (1.60 at z/R = 1, 1.37 at z/R = 4; 1.42 against 1.30 at
+0.02 m; ``docs/lbm/single-disk.json``), while at 2 R from the
+axis, between the wall jet and the rotor plane, air flows in towards the
+slipstream a little faster than in free air (-0.39 against -0.33 m/s). The
+floor feeds the disk from above more than it blocks it from below; why the
+lattice's flow does so, and image theory's does not, is not settled here.
 Ceiling, same settings: 1.144 / 1.041 / 1.008 at depth/R = 1 / 2 / 4 (99 s;
 in the small box 1.129 / 1.032 / 1.005, and 1.126 / 1.031 / 1.005 with the
 no-slip block). Duct (round pipe, whose voxelised curved wall still bounces
@@ -126,11 +135,13 @@ from ..vehicle.params import P600
 from . import references
 from .derive import FULL
 from .hover import AIRFRAME_WALL, AIRFRAME_WALLS, FLAT_WALL, build_hover, run_hover
+from .rotor import BladeElementRotor
 from .units import LatticeUnits
 
 R_M = P600["rotor_radius_m"]
 ROTOR_DZ_M = float(P600["rotor_pos_body_m"][0, 2])  # rotor plane above the centre of mass
 FREE_AIR = Scene("free-air", "no surface near the vehicle", ground_z_m=None)
+_BLADE = BladeElementRotor()  # the hover rig's rotors (build_hover's default)
 V_I_MT_M_S = float(references.induced_velocity_m_s(P600["mass_kg"] * 9.80665 / 4))
 #: the lattice box around the vehicle (m): half width, and how far it reaches
 #: above and below the rotor plane where no ceiling or floor is nearer (the
@@ -226,6 +237,9 @@ def ground_effect(z_over_r=(1.0, 2.0, 4.0), *, units=LatticeUnits(), progress=No
         "sanchez_cuevas_kb2": sc2.tolist(),
         "sanchez_cuevas_kb0.5": references.sanchez_cuevas(z, 0.5).tolist(),
         "sanchez_cuevas_kb0": references.sanchez_cuevas(z, 0.0).tolist(),
+        # the same image-reduced inflow at this blade's hover rotor speed (not the band's edge)
+        "cheeseman_bennett_equal_speed": references.cheeseman_bennett_equal_speed(
+            z, lambda v: _BLADE.thrust_N(_BLADE.omega_hover_rad_s, v)).tolist(),
     }
     tr = np.array(res["thrust_ratio"])
     # band from Cheeseman-Bennett to Sanchez-Cuevas K_b = 2, with 1 % slack for

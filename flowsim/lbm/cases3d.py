@@ -20,8 +20,8 @@ lift ratios 1.298 / 1.123 / 1.027, inside at z/R = 2 and 4; free-air induced
 velocity 5.44 m/s (momentum theory 5.40). That is in the 2.0 / 1.6 / 2.4 m
 box (:data:`HALF_WIDTH_M`); in the 1.2 / 1.0 / 2.0 m box of before
 2026-12-18, where the free-air reference drew 5.39 m/s, they were 1.104 /
-0.985 / 0.994 and 1.285 / 1.110 / 1.018, and every row of the table below
-is in that box. The airframe block's faces are
+0.985 / 0.994 and 1.285 / 1.110 / 1.018 (the table below gives each row's
+box). The airframe block's faces are
 wall functions (:data:`.hover.AIRFRAME_WALL`); with the no-slip block of
 before 2026-12-18 (``--airframe-wall wall``, small box) the thrust ratios
 were 1.095 / 1.008 / 1.001, inside the band, and the lift ratios 1.293 /
@@ -83,23 +83,30 @@ three lattice spacings, in both windows (``--dx``, ``--time-s 1.2
 --average-s 0.4`` for the settled one; from 50 s a row at 0.04 m to 20 min
 at 0.02 m here; record: ``docs/lbm/ground-effect-resolution.json``), at
 z/R = 1 / 2 / 4, with the airframe block's faces no-slip (``wall``) or wall
-functions (``wf``, the default):
+functions (``wf``, the default), in the 1.2 / 1.0 / 2.0 m box of before
+(box 1.2) or the derivation's 2.0 / 1.6 / 2.4 m one (box 2.0, the default;
+one thread a run, beside other runs: 4 min a developing row at 0.04 m,
+14 min at 0.0267 m and 37 min at 0.02 m):
 
-=====  ==========  ======  =======================  =======================  ========
-block  window      dx (m)  thrust ratio             lift ratio               F_free
-=====  ==========  ======  =======================  =======================  ========
-wall   developing  0.04    1.095 / 1.008 / 1.001    1.293 / 1.142 / 1.050    -1.41 N
-wall   developing  0.0267  1.111 / 0.960 / 1.006    1.250 / 1.047 / 1.056    -0.36 N
-wall   developing  0.02    1.115 / 0.969 / 0.993    1.295 / 1.073 / 1.057    -0.57 N
-wall   settled     0.04    1.104 / 1.001 / 0.990    1.309 / 1.136 / 1.079    -1.52 N
-wall   settled     0.0267  1.129 / 0.981 / 0.972    1.264 / 1.066 / 1.028    -0.48 N
-wall   settled     0.02    1.095 / 0.975 / 0.963    1.262 / 1.084 / 1.025    -0.61 N
-wf     developing  0.04    1.104 / 0.985 / 0.994    1.285 / 1.110 / 1.018    -0.93 N
-wf     developing  0.0267  1.113 / 0.947 / 1.001    1.246 / 1.032 / 1.034    -0.14 N
-wf     settled     0.04    1.111 / 0.977 / 0.984    1.303 / 1.103 / 1.065    -1.06 N
-wf     settled     0.0267  1.132 / 0.989 / 0.965    1.258 / 1.078 / 1.030    -0.31 N
-wf     settled     0.02    1.107 / 0.950 / 0.960    1.276 / 1.056 / 1.005    -0.66 N
-=====  ==========  ======  =======================  =======================  ========
+=====  ==========  ======  =====  =======================  =======================  ========
+block  window      dx (m)  box    thrust ratio             lift ratio               F_free
+=====  ==========  ======  =====  =======================  =======================  ========
+wall   developing  0.04    1.2    1.095 / 1.008 / 1.001    1.293 / 1.142 / 1.050    -1.41 N
+wall   developing  0.0267  1.2    1.111 / 0.960 / 1.006    1.250 / 1.047 / 1.056    -0.36 N
+wall   developing  0.02    1.2    1.115 / 0.969 / 0.993    1.295 / 1.073 / 1.057    -0.57 N
+wall   settled     0.04    1.2    1.104 / 1.001 / 0.990    1.309 / 1.136 / 1.079    -1.52 N
+wall   settled     0.0267  1.2    1.129 / 0.981 / 0.972    1.264 / 1.066 / 1.028    -0.48 N
+wall   settled     0.02    1.2    1.095 / 0.975 / 0.963    1.262 / 1.084 / 1.025    -0.61 N
+wf     developing  0.04    1.2    1.104 / 0.985 / 0.994    1.285 / 1.110 / 1.018    -0.93 N
+wf     developing  0.0267  1.2    1.113 / 0.947 / 1.001    1.246 / 1.032 / 1.034    -0.14 N
+wf     settled     0.04    1.2    1.111 / 0.977 / 0.984    1.303 / 1.103 / 1.065    -1.06 N
+wf     settled     0.0267  1.2    1.132 / 0.989 / 0.965    1.258 / 1.078 / 1.030    -0.31 N
+wf     settled     0.02    1.2    1.107 / 0.950 / 0.960    1.276 / 1.056 / 1.005    -0.66 N
+wf     developing  0.04    2.0    1.116 / 0.996 / 1.002    1.298 / 1.123 / 1.027    -0.91 N
+wf     developing  0.0267  2.0    1.128 / 0.959 / 1.012    1.263 / 1.047 / 1.048    -0.14 N
+wf     developing  0.02    2.0    1.133 / 0.956 / 0.998    1.305 / 1.069 / 1.039    -0.44 N
+wf     settled     0.04    2.0    1.142 / 0.994 / 1.003    1.329 / 1.122 / 1.083    -1.03 N
+=====  ==========  ======  =====  =======================  =======================  ========
 
 (F_free: the airframe's vertical force in free air; the band is 1.057-1.238 /
 1.006-1.127 / 0.994-1.051.) The settled lift ratio comes closest to
@@ -122,6 +129,15 @@ Smagorinsky skin friction on its sides, :mod:`.hover`), is 0.40 N off. Settled
 over a free-slip floor (``--walls slip``, 0.04 m, no-slip block) the ratios
 are the wall function's to 0.01; over a no-slip floor (``--walls wall``)
 1.119 / 0.973 / 0.975 (thrust) and 1.314 / 1.097 / 1.032 (lift).
+In the derivation's box the developing rotor ratio at z/R = 2 falls from
+0.996 to 0.959 and 0.956 as the spacing goes from 0.04 to 0.0267 and 0.02 m,
+so the validation misses the band by more on finer lattices, not less; the
+lift ratio stays inside it at z/R = 2 and 4 (1.123 / 1.047 / 1.069 at z/R =
+2) and above it at z/R = 1 (1.26-1.31). The four rotors without the block
+(``--no-body``) fall the same way, 1.000 to 0.958 from 0.04 to 0.0267 m, and
+one disk alone does not move (0.988 / 0.987 / 0.987): what the finer lattice
+changes is the flow between the rotors, whose gap (0.044 m) is about one cell
+at 0.04 m.
 """
 from __future__ import annotations
 

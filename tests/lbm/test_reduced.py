@@ -278,6 +278,10 @@ def test_derive_cli_run_settings_reach_the_envelope_check(tmp_path, capsys, monk
     assert np.isfinite(case["lbm_z_mean_N"]) and case["thrust_factor"] == derive.ENVELOPE[7][4]
 
 
+N_RESOLUTION_ROWS = 15
+LARGE_BOX_DEVELOPING_DX = (0.04, 0.0267, 0.02)
+
+
 def _resolution_record() -> dict:
     """docs/lbm/ground-effect-resolution.json (README "Known limits")."""
     return json.loads((Path(__file__).parents[2] / "docs/lbm/ground-effect-resolution.json").read_text())
@@ -288,8 +292,13 @@ def test_the_ground_effect_resolution_record_adds_up():
     # row's ratios are its runs' forces over its free-air run, and the figures
     # quoted from it hold: the settled lift converges between 0.0267 and 0.02 m
     rec = _resolution_record()
-    rows = {(r["airframe_wall"], r["window"], round(r["dx_m"], 4)): r for r in rec["runs"]}
-    assert len(rows) == len(rec["runs"]) == 11
+    small = {"half_width": 1.2, "above": 1.0, "below": 2.0}  # the box before 8cdc9b2
+    large = {"half_width": 2.0, "above": 1.6, "below": 2.4}  # validate's default since (derive.FULL)
+    assert all(r["box_m"] in (small, large) for r in rec["runs"])
+    both = {(r["box_m"]["half_width"], r["airframe_wall"], r["window"], round(r["dx_m"], 4)): r for r in rec["runs"]}
+    assert len(both) == len(rec["runs"]) == N_RESOLUTION_ROWS
+    rows = {k[1:]: r for k, r in both.items() if k[0] == small["half_width"]}
+    assert len(rows) == 11
     for r in rec["runs"]:
         free = r["free_air"]
         t, b = np.array(r["rotor_thrust_N"]), np.array(r["airframe_z_N"])
@@ -308,6 +317,22 @@ def test_the_ground_effect_resolution_record_adds_up():
     dev = rows[("wall-function", "developing", 0.04)]
     assert dev["thrust_ratio_in_band"] == [True, False, True]
     assert dev["thrust_ratio"][1] < rec["references"]["cheeseman_bennett"][1] - 0.01
+    # in the derivation's box (README, cases3d): the validation's numbers at
+    # 0.04 m, and the rotor ratio at z/R = 2 falling on finer lattices
+    big = {k[1:]: r for k, r in both.items() if k[0] == large["half_width"]}
+    dev = big[("wall-function", "developing", 0.04)]
+    assert dev["thrust_ratio"] == pytest.approx([1.116, 0.996, 1.002], abs=6e-4)
+    assert dev["lift_ratio"] == pytest.approx([1.298, 1.123, 1.027], abs=6e-4)
+    fine = [big[("wall-function", "developing", dx)]["thrust_ratio"][1] for dx in LARGE_BOX_DEVELOPING_DX]
+    assert all(a > b for a, b in zip(fine, fine[1:])) and fine[-1] < 0.97
+    # so does the four rotors' without the block, and one disk's does not
+    # (docs/lbm/single-disk.json): the drop is the rotors' interaction
+    rotors = [r["thrust_ratio"][1] for r in rec["rotors_only"]["runs"]]
+    assert [r["dx_m"] for r in rec["rotors_only"]["runs"]] == [0.04, 0.026667] and rotors[0] - rotors[1] > 0.03
+    disk = json.loads((Path(__file__).parents[2] / "docs/lbm/single-disk.json").read_text())
+    one = [run["thrust_ratio"][1] for run in disk["runs"]]
+    assert [run["settings"]["dx_m"] for run in disk["runs"]] == [0.04, 0.026667, 0.02]
+    assert max(one) - min(one) < 0.002 and max(one) < min(run["cheeseman_bennett_equal_speed"][1] for run in disk["runs"]) - 0.02
 
 
 def test_the_settled_model_file_loads_and_is_what_it_says():

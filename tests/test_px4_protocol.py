@@ -202,7 +202,9 @@ def test_offboard_loss_fails_safe_after_com_of_loss_t(flowsim_rt):
     assert hb.system_status == M.MAV_STATE_CRITICAL
     lp2 = recv_type(m, "LOCAL_POSITION_NED")
     elapsed = (lp2.time_boot_ms - t_stop_ms) * 1e-3
-    assert OF_LOSS_T_S <= elapsed <= OF_LOSS_T_S + 1.5, f"failsafe after {elapsed:.2f} s of vehicle time"
+    # measured between heartbeats (1 Hz): the stop is known to one period, and
+    # a timeout that were still PX4's 1 s would show as about 1 s
+    assert OF_LOSS_T_S - 1.0 < elapsed <= OF_LOSS_T_S + 1.5, f"failsafe after {elapsed:.2f} s of vehicle time"
     assert -lp2.z > 0.6, "the vehicle should hold, not fall"
 
 

@@ -40,7 +40,8 @@ One BEM disk alone (no fountain between rotors, no airframe;
 ``tools/lbm_single_disk.py``, 1.2 / 1.0 / 2.0 m box, developing flow) at
 z/R = 1 / 2 / 4 gives 1.018 / 0.988 / 0.996 over the wall-function floor
 at 0.04 m, 1.026 / 0.987 / 0.996 at 0.0267 m and 1.017 / 0.987 / 0.996 at
-0.02 m (CB 1.067 / 1.016 / 1.004): a single disk falls short of the
+0.02 m (CB 1.067 / 1.016 / 1.004 at the nominal heights; the tool takes it
+at the disk's height on each lattice): a single disk falls short of the
 image-theory curve at every spacing, by the same amount. The quad without
 its airframe (``--no-body``, default box) gives 1.113 / 1.000 / 0.995: its
 neighbours' images add 0.012 at z/R = 2, where Sanchez-Cuevas's K_b = 0
@@ -49,7 +50,7 @@ Cheeseman-Bennett's 1/(1 - (R/4z)^2) holds at equal power, and at equal
 rotor speed this blade (C_T falling with the inflow ratio) gains less from
 the same image-reduced inflow, 1.053 / 1.013 / 1.003
 (:func:`.references.cheeseman_bennett_equal_speed`). The rest of the gap,
-0.007-0.035, is open. It is not the box, the window, the floor's wall model,
+0.007-0.030, is open. It is not the box, the window, the floor's wall model,
 the closure's constant or the resolution: the disk alone in a 2.4 / 2.0 /
 4.0 m box gives 1.019 / 0.989 / 0.997 (developing) and 1.018 / 0.985 /
 0.992 (settled, 1.2 s; the same to 0.001 over a free-slip floor), with

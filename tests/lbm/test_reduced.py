@@ -278,7 +278,7 @@ def test_derive_cli_run_settings_reach_the_envelope_check(tmp_path, capsys, monk
     assert np.isfinite(case["lbm_z_mean_N"]) and case["thrust_factor"] == derive.ENVELOPE[7][4]
 
 
-N_RESOLUTION_ROWS = 15
+N_RESOLUTION_ROWS = 16
 LARGE_BOX_DEVELOPING_DX = (0.04, 0.0267, 0.02)
 
 

@@ -293,7 +293,7 @@ def test_the_ground_effect_resolution_record_adds_up():
     # quoted from it hold: the settled lift converges between 0.0267 and 0.02 m
     rec = _resolution_record()
     small = {"half_width": 1.2, "above": 1.0, "below": 2.0}  # the box before 8cdc9b2
-    large = {"half_width": 2.0, "above": 1.6, "below": 2.4}  # validate's default since (derive.FULL)
+    large = {"half_width": 2.0, "above": 1.6, "below": 2.4}  # validate's default from 8cdc9b2 (derive.FULL)
     assert all(r["box_m"] in (small, large) for r in rec["runs"])
     both = {(r["box_m"]["half_width"], r["airframe_wall"], r["window"], round(r["dx_m"], 4)): r for r in rec["runs"]}
     assert len(both) == len(rec["runs"]) == N_RESOLUTION_ROWS

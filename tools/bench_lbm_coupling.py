@@ -32,11 +32,11 @@ def main(argv=None) -> int:
     ap.add_argument("--threads", type=int, default=1, help="lattice threads (default 1; 2 cores shared)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
-    os.environ["OMP_NUM_THREADS"] = str(args.threads)
-    import numba
     import numpy as np
 
-    numba.set_num_threads(min(args.threads, numba.config.NUMBA_NUM_THREADS))
+    from flowsim.lbm import set_threads
+
+    set_threads(args.threads)
     from flowsim.aero.base import AeroInput, NoResidual
     from flowsim.lbm.coupling import LBMResidual
     from flowsim.scenes import get_scene

@@ -111,9 +111,9 @@ def main(argv=None) -> int:
     if args.dx > derive.R_M / 1.5:
         ap.error(f"--dx {args.dx} m leaves less than 1.5 cells per rotor radius ({derive.R_M} m)")
     if args.threads is not None:
-        import numba
+        from flowsim.lbm import set_threads
 
-        numba.set_num_threads(min(args.threads, numba.config.NUMBA_NUM_THREADS))
+        set_threads(args.threads)
     say = (lambda m: None) if args.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
     res = study(boxes, args.dx, t_s, avg, progress=say)
     text = json.dumps(res, indent=1)

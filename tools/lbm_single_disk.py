@@ -186,9 +186,9 @@ def main(argv=None) -> int:
     if not 0 <= c_s < 1 or (args.threads is not None and args.threads < 1):
         ap.error("need 0 <= --smagorinsky < 1 and --threads >= 1")
     if args.threads is not None:
-        import numba
+        from flowsim.lbm import set_threads
 
-        numba.set_num_threads(min(args.threads, numba.config.NUMBA_NUM_THREADS))
+        set_threads(args.threads)
     say = (lambda m: None) if args.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
     cfg = dict(dx_m=args.dx, t_s=args.time_s, average_s=args.average_s, half_width_m=args.half_width,
                above_m=args.above, below_m=args.below, walls=args.walls, smagorinsky=c_s)

@@ -31,4 +31,16 @@ _os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 from .solver import LBMSolver  # noqa: E402
 from .units import LatticeUnits  # noqa: E402
 
-__all__ = ["LBMSolver", "LatticeUnits"]
+
+def set_threads(n: int) -> None:
+    """Run the lattice on ``n`` threads: the generated OpenMP kernels and
+    numba's loops. ``OMP_NUM_THREADS`` is read once, when the OpenMP runtime
+    loads; importing this package loads none, but numba's first parallel
+    call does, so call this before any lattice runs."""
+    _os.environ["OMP_NUM_THREADS"] = str(int(n))
+    import numba
+
+    numba.set_num_threads(min(int(n), numba.config.NUMBA_NUM_THREADS))
+
+
+__all__ = ["LBMSolver", "LatticeUnits", "set_threads"]

@@ -65,6 +65,7 @@ import numpy as np
 
 from ..scenes import Duct, Scene
 from ..vehicle.params import P600
+from . import set_threads
 from .coupling import _Domain, file_kappa, omega_for_thrust
 from .hover import AIRFRAME_WALL, SMAGORINSKY_C
 from .reduced import FORMAT_VERSION, ReducedLBMResidual, derivation_box
@@ -645,13 +646,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="threads for the lattice (default 1: on a shared 2-core machine one is faster)")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
-    os.environ["OMP_NUM_THREADS"] = str(args.threads)
-    try:
-        import numba
-
-        numba.set_num_threads(min(args.threads, numba.config.NUMBA_NUM_THREADS))
-    except Exception:  # pragma: no cover
-        pass
+    set_threads(args.threads)
     cfg = dict(QUICK if args.quick else FULL)
     for flag, key in (("dx", "dx_m"), ("time_s", "t_s"), ("average_s", "average_s"),
                       ("half_width", "half_width_m"), ("above", "above_m"), ("below", "below_m")):

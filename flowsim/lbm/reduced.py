@@ -122,17 +122,13 @@ class ReducedModelFileError(ValueError):
 
 def derivation_box(tables) -> tuple[float, float, float]:
     """The lattice box (half width, above and below the rotor plane; m) that a
-    reduced-model file's map was derived on. Files from before 2026-12-18
+    reduced-model file's map was derived on (``tables`` as :func:`load_tables`
+    returns them, the provenance parsed). Files from before 2026-12-18
     hold only the half width among their arrays; their provenance names the
     whole box (and without one: the derivation's 1.0 / 0.8 / 1.2 m of then)."""
     if all(k in tables for k in ("box_half_width_m", "box_above_m", "box_below_m")):
         return tuple(float(tables[k]) for k in ("box_half_width_m", "box_above_m", "box_below_m"))
-    prov = tables.get("provenance")
-    if prov is None and "provenance_json" in tables:
-        try:
-            prov = json.loads(str(tables["provenance_json"]))
-        except ValueError:
-            prov = None
+    prov = tables.get("provenance")  # parsed by load_tables
     box = prov.get("box") if isinstance(prov, dict) else None
     if isinstance(box, dict) and all(k in box for k in ("half_width_m", "above_m", "below_m")):
         return float(box["half_width_m"]), float(box["above_m"]), float(box["below_m"])

@@ -23,7 +23,13 @@ window in the vertical plane through the disk's axis:
 
     python tools/lbm_single_disk.py [--z-over-r 1 2 4] [--dx 0.04] [--time-s 0.4] [--average-s 0.15]
         [--half-width 1.2] [--above 1.0] [--below 2.0] [--walls wall-function|slip|wall]
-        [--smagorinsky 0.17] [--threads N] [--json] [--out FILE] [--quiet]
+        [--smagorinsky 0.17] [--loading uniform|propeller|linear] [--threads N] [--json] [--out FILE]
+        [--quiet]
+
+``--loading`` spreads the disk's thrust (always the blade's thrust at the
+disk's mean inflow) evenly (the default), in the radial shape of a
+constant-pitch propeller, or linearly growing with radius
+(:data:`flowsim.lbm.rotor.LOADINGS`).
 """
 from __future__ import annotations
 
@@ -41,7 +47,7 @@ FIELD_SAMPLES = 30  # velocity snapshots over the averaging window
 
 
 def hover_disk(z_over_r, *, dx_m: float, t_s: float, average_s: float, half_width_m: float, above_m: float,
-               below_m: float, walls: str, smagorinsky: float) -> dict:
+               below_m: float, walls: str, smagorinsky: float, loading: str = "uniform") -> dict:
     """One disk at the hover rotor speed; ``z_over_r`` None for free air.
 
     The floor (when there is one) is the box's bottom face, ``z_over_r * R``
@@ -65,7 +71,8 @@ def hover_disk(z_over_r, *, dx_m: float, t_s: float, average_s: float, half_widt
     if z_over_r is not None:
         kinds["z-"] = walls
     sim = LBMSolver(box.shape, units.nu_lattice, boundaries=kinds, smagorinsky=smagorinsky)
-    disk = ActuatorDisks(sim, box, units, np.array([[0.0, 0.0, z_disk]]), blade.omega_hover_rad_s, blade)
+    disk = ActuatorDisks(sim, box, units, np.array([[0.0, 0.0, z_disk]]), blade.omega_hover_rad_s, blade,
+                         loading=loading)
     n_total, n_avg = units.steps(t_s), min(units.steps(t_s), units.steps(average_s))
     every = max(1, n_avg // FIELD_SAMPLES)
     thrust = inflow = 0.0
@@ -83,7 +90,8 @@ def hover_disk(z_over_r, *, dx_m: float, t_s: float, average_s: float, half_widt
                 n_plane += 1
     wall = time.perf_counter() - t0
     if not sim.is_finite():
-        raise FloatingPointError(f"the flow diverged (z/R {z_over_r}, dx {dx_m} m, C_s {smagorinsky})")
+        raise FloatingPointError(f"the flow diverged (z/R {z_over_r}, dx {dx_m} m, C_s {smagorinsky}, "
+                                 f"{loading} loading)")
     plane = units.velocity_to_si(plane / n_plane)
     x = box.centres()[0]
     z = box.centres()[2]
@@ -165,13 +173,15 @@ def main(argv=None) -> int:
     ap.add_argument("--walls", choices=FLOOR_KINDS, default="wall-function",
                     help="the floor: log-law wall function (default), free slip, or no-slip bounce-back")
     ap.add_argument("--smagorinsky", type=float, default=None, help="Smagorinsky constant (default flowsim's, 0.17)")
+    ap.add_argument("--loading", default="uniform",
+                    help="how the disk spreads its thrust: uniform (default), propeller, linear")
     ap.add_argument("--threads", type=int, default=None, help="lattice threads (default: numba's, every core)")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("--quiet", action="store_true", help="no progress on stderr")
     ap.add_argument("--out", default=None, help="also write the JSON to this file")
     args = ap.parse_args(argv)
     from flowsim.lbm.hover import SMAGORINSKY_C
-    from flowsim.lbm.rotor import BladeElementRotor
+    from flowsim.lbm.rotor import LOADINGS, BladeElementRotor
 
     r_m = BladeElementRotor().radius_m
     c_s = SMAGORINSKY_C if args.smagorinsky is None else args.smagorinsky
@@ -183,6 +193,8 @@ def main(argv=None) -> int:
         ap.error(f"--z-over-r: each floor must lie at least two cells ({2 * args.dx:g} m) below the disk")
     if not (args.half_width >= 2 * r_m and args.above >= 2 * args.dx and args.below >= 2 * args.dx):
         ap.error(f"the box must reach at least 2 R ({2 * r_m:g} m) to each side and two cells above and below")
+    if args.loading not in LOADINGS:
+        ap.error(f"--loading must be one of {', '.join(LOADINGS)}, not {args.loading!r}")
     if not 0 <= c_s < 1 or (args.threads is not None and args.threads < 1):
         ap.error("need 0 <= --smagorinsky < 1 and --threads >= 1")
     if args.threads is not None:
@@ -191,7 +203,7 @@ def main(argv=None) -> int:
         set_threads(args.threads)
     say = (lambda m: None) if args.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
     cfg = dict(dx_m=args.dx, t_s=args.time_s, average_s=args.average_s, half_width_m=args.half_width,
-               above_m=args.above, below_m=args.below, walls=args.walls, smagorinsky=c_s)
+               above_m=args.above, below_m=args.below, walls=args.walls, smagorinsky=c_s, loading=args.loading)
     try:
         res = study(args.z_over_r, progress=say, **cfg)
     except FloatingPointError as exc:

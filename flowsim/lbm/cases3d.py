@@ -157,7 +157,7 @@ from ..vehicle.params import P600
 from . import references
 from .derive import FULL
 from .hover import AIRFRAME_WALL, AIRFRAME_WALLS, FLAT_WALL, build_hover, run_hover
-from .rotor import BladeElementRotor
+from .rotor import LOADINGS, BladeElementRotor
 from .units import LatticeUnits
 
 R_M = P600["rotor_radius_m"]
@@ -181,7 +181,8 @@ HALF_WIDTH_M, ABOVE_M, BELOW_M = (float(FULL[k]) for k in ("half_width_m", "abov
 def _free_air(units, opts, progress, z_rotor_m: float = 10.0):
     rig = build_hover(FREE_AIR, (0.0, 0.0, z_rotor_m - ROTOR_DZ_M), units=units,
                       half_width_m=opts["half_width_m"], below_m=opts["below_m"],
-                      above_m=opts["above_m"], body=opts["body"], airframe_wall=opts["airframe_wall"])
+                      above_m=opts["above_m"], body=opts["body"], airframe_wall=opts["airframe_wall"],
+                      rotor_loading=opts["rotor_loading"])
     if progress:
         progress(f"free air: box {rig.info['box_shape']}", force=True)
     return run_hover(rig, opts["t_s"], opts["average_s"], progress)
@@ -219,7 +220,7 @@ def hover_sweep(kind: str, distances_over_r, *, units: LatticeUnits, opts: dict,
                           half_width_m=kw.get("half_width_m", opts["half_width_m"]),
                           length_x_m=kw.get("length_x_m"), below_m=opts["below_m"],
                           above_m=opts["above_m"], body=opts["body"], flat_walls=opts["flat_walls"],
-                          airframe_wall=opts["airframe_wall"])
+                          airframe_wall=opts["airframe_wall"], rotor_loading=opts["rotor_loading"])
         if progress:
             progress(f"{kind} at {d:g} R: box {rig.info['box_shape']}", force=True)
         res = run_hover(rig, opts["t_s"], opts["average_s"], progress)
@@ -238,6 +239,7 @@ def hover_sweep(kind: str, distances_over_r, *, units: LatticeUnits, opts: dict,
         "airframe": opts["body"],
         "airframe_wall": opts["airframe_wall"] if opts["body"] else None,
         "flat_walls": opts["flat_walls"],
+        "rotor_loading": opts["rotor_loading"],
         "box_m": {"half_width": opts["half_width_m"], "above": opts["above_m"], "below": opts["below_m"]},
     }
     v_free = float(np.mean(free["inflow_m_s"]))
@@ -308,7 +310,7 @@ def duct(floor_clearance_over_r=(1.0, 2.0, 4.0), *, units=LatticeUnits(), progre
 def _opts(opts: dict) -> dict:
     base = {"t_s": 0.4, "average_s": 0.15, "half_width_m": HALF_WIDTH_M, "below_m": BELOW_M,
             "above_m": ABOVE_M, "body": True, "duct_length_m": 2.4, "flat_walls": FLAT_WALL,
-            "airframe_wall": AIRFRAME_WALL}
+            "airframe_wall": AIRFRAME_WALL, "rotor_loading": "uniform"}
     unknown = set(opts) - set(base)
     if unknown:
         raise ValueError(f"unknown options {sorted(unknown)}")
@@ -347,6 +349,9 @@ def add_parsers(sub, common, pos_float, pos_int) -> None:
         c.add_argument("--airframe-wall", choices=AIRFRAME_WALLS, default=None,
                        help="the airframe block's faces: log-law wall function (default) or no-slip "
                             "bounce-back (before 2026-12-18)")
+        c.add_argument("--rotor-loading", choices=LOADINGS, default=None,
+                       help="how each disk spreads its thrust: uniform (default), the radial shape of a "
+                            "constant-pitch propeller, or linear in radius (tip-heavy, for sensitivity)")
         common(c)
 
 
@@ -356,7 +361,7 @@ def run(args: argparse.Namespace, progress) -> tuple[dict, bool]:
         raise ValueError(f"--dx {args.dx} m leaves less than 1.5 cells per rotor radius ({R_M} m)")
     kw = dict(units=units, progress=progress, t_s=args.time_s, average_s=args.average_s,
               half_width_m=args.half_width, above_m=args.above, below_m=args.below, body=not args.no_body,
-              flat_walls=args.walls, airframe_wall=args.airframe_wall)
+              flat_walls=args.walls, airframe_wall=args.airframe_wall, rotor_loading=args.rotor_loading)
     fn = {"ground-effect": ground_effect, "ceiling": ceiling, "duct": duct}[args.case]
     if args.case == "duct":
         d = get_scene("duct").duct

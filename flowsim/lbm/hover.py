@@ -101,6 +101,7 @@ def build_hover(
     fast_axis: int | None = None,
     flat_walls: str = FLAT_WALL,
     airframe_wall: str = AIRFRAME_WALL,
+    rotor_loading: str = "uniform",
 ) -> HoverRig:
     """Lattice box around a level P600 with its centre of mass at ``com_enu_m``.
 
@@ -111,7 +112,8 @@ def build_hover(
     exactly on the domain faces, where they are ``flat_walls`` (a solver
     wall kind: ``"wall-function"``, ``"slip"`` or ``"wall"``, no-slip);
     other faces are open (pressure outlets). ``airframe_wall``: the airframe
-    block's faces, one of :data:`AIRFRAME_WALLS`.
+    block's faces, one of :data:`AIRFRAME_WALLS`. ``rotor_loading``: how
+    each disk spreads its thrust (:data:`.rotor.LOADINGS`).
     """
     if airframe_wall not in AIRFRAME_WALLS:
         raise ValueError(f"airframe_wall must be one of {', '.join(AIRFRAME_WALLS)}, not {airframe_wall!r}")
@@ -144,7 +146,7 @@ def build_hover(
     if body:
         sim.add_body("airframe", body_mask)
     omega = blade.omega_hover_rad_s if omega_rad_s is None else omega_rad_s
-    disks = ActuatorDisks(sim, box, units, hubs, omega, blade)
+    disks = ActuatorDisks(sim, box, units, hubs, omega, blade, loading=rotor_loading)
     info = {
         "box_shape": list(box.shape),
         "box_origin_enu_m": [float(v) for v in origin],
@@ -152,6 +154,7 @@ def build_hover(
         "dt_s": units.dt_s,
         "faces": kinds,
         "airframe_wall": airframe_wall if body else None,
+        "rotor_loading": rotor_loading,
         "rotor_plane_z_m": z_rotor,
         "body_cells": int(body_mask.sum()) if body else 0,
     }

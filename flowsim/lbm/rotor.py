@@ -20,6 +20,18 @@ one point only: the pitch theta_75 is chosen so that at the hover rotor speed
 (5000 rpm) and momentum theory's hover inflow (5.40 m/s) the blade gives the
 hover thrust (8.09 N). Everything else (the inflow the lattice delivers in or
 out of ground effect) comes from the flow.
+
+How the thrust is spread over the disk (``loading``, :data:`LOADINGS`) is a
+separate choice; the total is always the blade's thrust at the disk's mean
+inflow. ``"uniform"`` (the default): the same force per unit area, which is
+what the ideal twist above gives at uniform inflow (the classical actuator
+disk). ``"propeller"``: the radial shape that blade elements of a
+constant-pitch propeller (``pitch_m``, Prandtl's tip loss, no lift inside
+``root_cutout``) give at the hover point, held fixed: 1.30 times its mean
+over the disk at 0.31 R, 0.89 times at 0.9 R, zero at the tip.
+``"linear"``: per-area loading growing linearly from the axis, a tip-heavy
+shape for sensitivity studies (``tools/lbm_single_disk.py --loading``,
+``flowsim validate ground-effect --rotor-loading``), not a propeller.
 """
 from __future__ import annotations
 
@@ -36,6 +48,9 @@ from .solver import LBMSolver
 from .units import LatticeUnits
 
 
+LOADINGS = ("uniform", "propeller", "linear")
+
+
 @dataclass(frozen=True)
 class BladeElementRotor:
     radius_m: float = P600["rotor_radius_m"]
@@ -46,6 +61,10 @@ class BladeElementRotor:
     thrust_hover_N: float = hover_thrust_per_rotor_N()
     inflow_hover_m_s: float = induced_velocity_hover_m_s()
     rho_kg_m3: float = RHO_AIR_KG_M3
+    # the "propeller" loading's blade: a 15 x 5.5 in fixed-pitch propeller, common
+    # on 600 mm quadrotors (estimate; the paper gives only the radius)
+    pitch_m: float = 5.5 * 0.0254
+    root_cutout: float = 0.2  # fraction of the radius without lift (hub)
 
     # cached (the disks evaluate thrust_N for every rotor at every lattice
     # step); a frozen dataclass still takes them, into its __dict__
@@ -65,6 +84,53 @@ class BladeElementRotor:
         lam = self.inflow_hover_m_s / tip
         return 3.0 * (2.0 * ct / (self.solidity * self.lift_slope_per_rad) + 0.5 * lam)
 
+    def _propeller_sections(self, r_over_r: np.ndarray, dtheta_rad: float) -> np.ndarray:
+        """Thrust per unit disk area (N/m^2) of the constant-pitch blade's
+        elements at ``r_over_r`` in hover (uniform inflow ``inflow_hover_m_s``),
+        its geometric pitch offset by ``dtheta_rad``."""
+        r = np.asarray(r_over_r, dtype=float) * self.radius_m
+        out = np.zeros_like(r)
+        on = (r >= self.root_cutout * self.radius_m) & (r < self.radius_m)
+        r = r[on]
+        phi = np.arctan(self.inflow_hover_m_s / (self.omega_hover_rad_s * r))
+        tip = np.exp(-self.n_blades * (self.radius_m - r) / (2.0 * r * np.sin(phi)))
+        f_tip = (2.0 / math.pi) * np.arccos(np.clip(tip, 0.0, 1.0))  # Prandtl's tip loss
+        alpha = np.arctan(self.pitch_m / (2.0 * math.pi * r)) + dtheta_rad - phi
+        # dT/dr = N_b 1/2 rho (Omega r)^2 c a alpha F, per annulus area 2 pi r dr
+        out[on] = (self.n_blades * 0.5 * self.rho_kg_m3 * (self.omega_hover_rad_s * r) ** 2 * self.chord_m
+                   * self.lift_slope_per_rad * alpha * f_tip / (2.0 * math.pi * r))
+        return out
+
+    @functools.cached_property
+    def propeller_pitch_offset_rad(self) -> float:
+        """The offset of the geometric pitch (the airfoil's zero-lift angle,
+        sign reversed) that makes the constant-pitch blade give the hover
+        thrust at the hover point: bisection on the midpoint-rule thrust."""
+        n = 2000
+        x = (np.arange(n) + 0.5) / n
+        da = 2.0 * math.pi * x * self.radius_m**2 / n  # annulus areas
+
+        def thrust(dth):
+            return float(np.sum(self._propeller_sections(x, dth) * da))
+
+        lo, hi = -0.5, 0.5
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if thrust(mid) < self.thrust_hover_N else (lo, mid)
+        return 0.5 * (lo + hi)
+
+    def radial_loading(self, r_over_r, kind: str = "uniform") -> np.ndarray:
+        """Relative thrust per unit area at ``r_over_r`` for a loading of
+        :data:`LOADINGS` (any scale: the disks normalise it)."""
+        x = np.asarray(r_over_r, dtype=float)
+        if kind == "uniform":
+            return np.ones_like(x)
+        if kind == "linear":
+            return x.copy()
+        if kind == "propeller":
+            return self._propeller_sections(x, self.propeller_pitch_offset_rad)
+        raise ValueError(f"rotor loading must be one of {', '.join(LOADINGS)}, not {kind!r}")
+
     def thrust_N(self, omega_rad_s: float, inflow_m_s: float) -> float:
         """Thrust at rotor speed ``omega`` with axial inflow ``inflow`` (m/s,
         positive down through the disk), never negative."""
@@ -82,7 +148,8 @@ class ActuatorDisks:
     ``step_forces()`` is called before every lattice step: it samples the
     inflow, updates the thrusts and writes the force field. ``thrust_N`` holds
     the thrust of each rotor (N, on the vehicle, +ENU z), ``inflow_m_s`` the
-    lagged inflow the blades saw.
+    lagged inflow the blades saw. ``loading`` (:data:`LOADINGS`): how the
+    thrust is spread over each disk; the inflow is always its area mean.
     """
 
     def __init__(
@@ -94,22 +161,31 @@ class ActuatorDisks:
         omega_rad_s: np.ndarray | float,
         blade: BladeElementRotor = BladeElementRotor(),
         inflow_lag_s: float = 0.005,
+        loading: str = "uniform",
     ) -> None:
-        self.sim, self.box, self.units, self.blade = sim, box, units, blade
+        if loading not in LOADINGS:
+            raise ValueError(f"rotor loading must be one of {', '.join(LOADINGS)}, not {loading!r}")
+        self.sim, self.box, self.units, self.blade, self.loading = sim, box, units, blade, loading
         self.hubs = np.asarray(hubs_enu_m, dtype=float).reshape(-1, 3)
         n = len(self.hubs)
         self.omega = np.broadcast_to(np.asarray(omega_rad_s, dtype=float), (n,)).copy()
-        self.cells, self.weights = [], []
+        self.cells, self.weights, self.force_weights = [], [], []
         for h in self.hubs:
             c, w = disk_weights(box, h, blade.radius_m)
             keep = sim.fluid[tuple(c.T)]  # cells inside a solid (the airframe) carry no force
             c, w = c[keep], w[keep]
             self.cells.append(c)
             self.weights.append(w / w.sum())
+            # the share of the thrust each cell carries: its area times the loading at its centre
+            centre = box.cell_of(h)
+            r_over_r = np.hypot(c[:, 0] - centre[0], c[:, 1] - centre[1]) * box.dx_m / blade.radius_m
+            wf = w * blade.radial_loading(r_over_r, loading)
+            self.force_weights.append(wf / wf.sum())
         self._flat = [sim._cell_flat(c + 1) for c in self.cells]
         # the same, back to back, for the compiled sampling and forcing loops
         self._cells_cat = np.concatenate(self._flat) if n else np.zeros(0, np.int64)
         self._w_cat = np.concatenate(self.weights) if n else np.zeros(0)
+        self._wf_cat = np.concatenate(self.force_weights) if n else np.zeros(0)
         self._starts = np.r_[0, np.cumsum([len(f) for f in self._flat])].astype(np.int64)
         self._cz = sim.st.c[:, 2].astype(np.float64)
         self._v_lat = np.empty(n)
@@ -142,5 +218,5 @@ class ActuatorDisks:
         for r in range(len(self.hubs)):
             self.thrust_N[r] = self.blade.thrust_N(self.omega[r], self.inflow_m_s[r])
         # force on the air: -T (downwards), in lattice units per cell
-        _bc.disk_force(self.sim._fbuf.reshape(-1), self.sim.ncell_pad, self._cells_cat, self._w_cat,
+        _bc.disk_force(self.sim._fbuf.reshape(-1), self.sim.ncell_pad, self._cells_cat, self._wf_cat,
                        self._starts, -self.thrust_N / self.units.force_unit_N)

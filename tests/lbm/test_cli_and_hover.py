@@ -50,6 +50,7 @@ def test_poiseuille_and_shear_wave_json(capsys):
     (["ground-effect", "--dx", "0.2"], "cells per rotor radius"),
     (["ground-effect", "--time-s", "0.1", "--average-s", "0.2", "--dx", "0.08"], "average-s"),
     (["ground-effect", "--airframe-wall", "slip"], "invalid choice"),
+    (["ground-effect", "--rotor-loading", "elliptic"], "invalid choice"),
     (["ground-effect", "--above", "-1"], "positive"),
 ])
 def test_bad_options_exit_2_with_a_message(capsys, argv, msg):
@@ -89,6 +90,11 @@ def test_ground_effect_small_grid(capsys):
     block = json.loads(out.out)
     assert block["airframe_wall"] == "wall"
     assert block["runs"][0]["body_force_enu_N"][2] != res["runs"][0]["body_force_enu_N"][2]
+    # the disks spread their thrust evenly unless told otherwise, and the choice reaches the flow
+    assert res["rotor_loading"] == "uniform"
+    rc, out = _run(capsys, ["ground-effect", "--z-over-r", "1", "--rotor-loading", "linear", *SMALL])
+    tip_heavy = json.loads(out.out)
+    assert tip_heavy["rotor_loading"] == "linear" and tip_heavy["thrust_ratio"][0] != res["thrust_ratio"][0]
 
 
 def test_ceiling_and_duct_small_grid(capsys):
@@ -209,7 +215,8 @@ def test_single_disk_tool_floor_raises_thrust_and_reports_the_references(capsys,
     assert res["cheeseman_bennett_equal_speed"] == pytest.approx(eq.tolist())
     assert res["settings"]["walls"] == "wall-function" and free["box_cells"][0] == 30
     for bad, msg in ((["--z-over-r", "0.1"], "two cells"), (["--dx", "0.2"], "1.5 cells"),
-                     (["--average-s", "1", "--time-s", "0.5"], "--average-s"), (["--walls", "mud"], "invalid choice")):
+                     (["--average-s", "1", "--time-s", "0.5"], "--average-s"), (["--walls", "mud"], "invalid choice"),
+                     (["--loading", "elliptic"], "--loading must be one of")):
         with pytest.raises(SystemExit) as e:
             mod.main(bad)
         assert e.value.code == 2 and msg in capsys.readouterr().err

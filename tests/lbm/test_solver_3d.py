@@ -4,6 +4,7 @@ import pytest
 
 from flowsim.lbm.geometry import Box, disk_weights, face_kinds, scene_solid
 from flowsim.lbm.hover import build_hover
+from flowsim.lbm.rotor import BladeElementRotor
 from flowsim.lbm.solver import LBMSolver
 from flowsim.lbm.units import LatticeUnits
 from flowsim.scenes import get_scene
@@ -99,8 +100,8 @@ def test_disk_weights_cover_the_rotor_area():
 
 
 def _hover_small(**kw):
-    return build_hover(get_scene("ground"), (0, 0, 0.13), units=AIR_DX8, half_width_m=0.64,
-                       above_m=0.48, **kw)
+    kw.setdefault("units", AIR_DX8)
+    return build_hover(get_scene("ground"), (0, 0, 0.13), half_width_m=0.64, above_m=0.48, **kw)
 
 
 @pytest.mark.parametrize("streaming,steps", [("pull", 60), ("aa", 60), ("aa", 61)])
@@ -277,3 +278,42 @@ def test_compiled_disk_sampling_matches_numpy(steps):
     f = sim.force[..., 2]
     for c, w, t in zip(dk.cells, dk.weights, dk.thrust_N):
         assert np.allclose(f[tuple(c.T)], -t * w / dk.units.force_unit_N, rtol=1e-6)
+
+
+def test_rotor_loading_spreads_the_same_thrust_by_radius():
+    blade = BladeElementRotor()
+    x = (np.arange(4000) + 0.5) / 4000
+    da = 2 * np.pi * x / 4000 * blade.radius_m**2
+    assert np.all(blade.radial_loading(x, "uniform") == 1.0)
+    assert np.allclose(blade.radial_loading(x, "linear"), x)
+    prop = blade.radial_loading(x, "propeller")
+    # the constant-pitch blade's sections give the hover thrust at the hover point
+    assert np.sum(prop * da) == pytest.approx(blade.thrust_hover_N, rel=1e-4)
+    mean = np.sum(prop * da) / np.sum(da)
+    assert np.all(prop[x < blade.root_cutout] == 0) and blade.radial_loading([1.0], "propeller")[0] == 0
+    assert 0.25 < x[np.argmax(prop)] < 0.4 and prop.max() / mean == pytest.approx(1.30, abs=0.01)
+    assert prop[np.searchsorted(x, 0.9)] / mean == pytest.approx(0.89, abs=0.01)  # Prandtl's tip loss
+    with pytest.raises(ValueError, match="uniform, propeller, linear"):
+        blade.radial_loading(x, "elliptic")
+    # on the lattice the force follows the loading; the inflow stays the area mean
+    rigs = {k: _hover_small(units=LatticeUnits(dx_m=0.04), rotor_loading=k) for k in ("uniform", "propeller", "linear")}
+    for kind, rig in rigs.items():
+        assert rig.info["rotor_loading"] == kind
+        rig.step(1)
+        dk, fz = rig.disks, rig.sim.force[..., 2]
+        for c, w, t, h in zip(dk.cells, dk.weights, dk.thrust_N, dk.hubs):
+            assert fz[tuple(c.T)].sum() == pytest.approx(-t / dk.units.force_unit_N, rel=1e-5)
+            ctr = rig.box.cell_of(h)
+            r = np.hypot(c[:, 0] - ctr[0], c[:, 1] - ctr[1]) * rig.box.dx_m / blade.radius_m
+            per_area = fz[tuple(c.T)] / w
+            inner, outer = per_area[r < 0.45].mean(), per_area[r > 0.75].mean()
+            if kind == "uniform":
+                assert np.allclose(per_area, per_area[0], rtol=1e-5)
+            elif kind == "linear":
+                assert outer / inner > 2.0  # tip-heavy
+            else:
+                assert inner / outer > 1.1 and np.all(fz[tuple(c[r < blade.root_cutout].T)] == 0)
+        for a, b in zip(dk.weights, rigs["uniform"].disks.weights):
+            assert np.array_equal(a, b)
+    with pytest.raises(ValueError, match="rotor loading"):
+        _hover_small(rotor_loading="elliptic")

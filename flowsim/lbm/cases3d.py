@@ -68,6 +68,14 @@ axis, between the wall jet and the rotor plane, air flows in towards the
 slipstream a little faster than in free air (-0.39 against -0.33 m/s). The
 floor feeds the disk from above more than it blocks it from below; why the
 lattice's flow does so, and image theory's does not, is not settled here.
+How the disks spread their thrust (``--rotor-loading``, the same total)
+moves the ratios more than any of these (``docs/lbm/rotor-loading.json``,
+0.04 m, developing): with a constant-pitch propeller's radial shape one disk
+gives 1.050 / 0.983 / 0.995 (Cheeseman-Bennett's 1.048 at equal speed at
+z/R = 1) and the P600 1.105 / 0.948 / 1.007; with a loading linear in the
+radius (tip-heavy) 1.185 / 1.007 / 0.997 and 1.289 / 1.054 / 1.004, inside
+the band at z/R = 2 and 4 and above it at z/R = 1. No spread tried puts all
+three heights inside; the default stays the even one.
 Ceiling, same settings: 1.144 / 1.041 / 1.008 at depth/R = 1 / 2 / 4 (99 s;
 in the small box 1.129 / 1.032 / 1.005, and 1.126 / 1.031 / 1.005 with the
 no-slip block). Duct (round pipe, whose voxelised curved wall still bounces

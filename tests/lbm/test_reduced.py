@@ -9,6 +9,7 @@ import pytest
 from flowsim.aero.base import AeroInput
 from flowsim.lbm import derive
 from flowsim.lbm.reduced import DEFAULT_PATH, ReducedLBMResidual, ReducedModelFileError, derivation_box, load_tables
+from flowsim.lbm.rotor import LOADINGS
 from flowsim.scenes import Scene, get_scene
 from flowsim.vehicle.params import P600
 
@@ -333,6 +334,36 @@ def test_the_ground_effect_resolution_record_adds_up():
     one = [run["thrust_ratio"][1] for run in disk["runs"]]
     assert [run["settings"]["dx_m"] for run in disk["runs"]] == [0.04, 0.026667, 0.02]
     assert max(one) - min(one) < 0.002 and max(one) < min(run["cheeseman_bennett_equal_speed"][1] for run in disk["runs"]) - 0.02
+
+
+def test_the_rotor_loading_record_adds_up():
+    # docs/lbm/rotor-loading.json (README, cases3d): the uniform rows are the
+    # validation's and the single-disk record's; no loading puts the P600's
+    # rotor ratio inside the band at all three heights; the propeller's shape
+    # meets Cheeseman-Bennett at z/R = 1 for one disk and falls further at 2
+    rec = json.loads((Path(__file__).parents[2] / "docs/lbm/rotor-loading.json").read_text())
+    disk, veh = rec["single_disk"], rec["vehicle"]
+    assert set(disk) == set(veh) == set(LOADINGS)
+    big = {(r["box_m"]["half_width"], r["airframe_wall"], r["window"], round(r["dx_m"], 4)): r
+           for r in _resolution_record()["runs"]}
+    assert veh["uniform"]["thrust_ratio"] == pytest.approx(big[(2.0, "wall-function", "developing", 0.04)]["thrust_ratio"],
+                                                           abs=6e-5)  # the record keeps 4 decimals
+    old = json.loads((Path(__file__).parents[2] / "docs/lbm/single-disk.json").read_text())["runs"][0]
+    assert disk["uniform"]["thrust_ratio"] == pytest.approx(old["thrust_ratio"], abs=1e-9)
+    for kind in LOADINGS:
+        v = veh[kind]
+        assert v["rotor_loading"] == kind and not v["passed"] and not all(v["thrust_ratio_in_band"])
+        assert disk[kind]["settings"]["loading"] == kind
+        assert disk[kind]["thrust_ratio"][1] < disk[kind]["cheeseman_bennett_equal_speed"][1]
+    quoted = {"uniform": ([1.018, 0.988, 0.996], [1.116, 0.996, 1.002]),
+              "propeller": ([1.050, 0.983, 0.995], [1.105, 0.948, 1.007]),
+              "linear": ([1.185, 1.007, 0.997], [1.289, 1.054, 1.004])}
+    for kind, (one, four) in quoted.items():
+        assert disk[kind]["thrust_ratio"] == pytest.approx(one, abs=6e-4)
+        assert veh[kind]["thrust_ratio"] == pytest.approx(four, abs=6e-4)
+    prop = disk["propeller"]
+    assert abs(prop["thrust_ratio"][0] - prop["cheeseman_bennett_equal_speed"][0]) < 0.005
+    assert veh["linear"]["thrust_ratio"][0] > veh["linear"]["reference"]["sanchez_cuevas_kb2"][0] + 0.01
 
 
 def test_the_settled_model_file_loads_and_is_what_it_says():

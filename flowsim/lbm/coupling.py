@@ -81,7 +81,7 @@ from ..aero.base import AeroInput, ResidualModel
 from ..scenes import Scene
 from ..vehicle.params import P600
 from .geometry import Box, box_solid, disk_weights, face_kinds, scene_solid
-from .hover import AIRFRAME_WALL, BODY_HALF_EXTENT_M, FLAT_WALL, SMAGORINSKY_C
+from .hover import AIRFRAME_WALL, BODY_HALF_EXTENT_M, FLAT_WALL, SMAGORINSKY_C, wall_function_solid
 from .reduced import ReducedModelFileError, derivation_airframe_wall, derivation_box, load_tables
 from .rotor import ActuatorDisks, BladeElementRotor
 from .solver import LBMSolver
@@ -181,7 +181,8 @@ class _Domain:
             body_mask = box_solid(self.box, lo, hi)
             solid_pad[1:-1, 1:-1, 1:-1] |= body_mask
         self.sim = LBMSolver(shape, units.nu_lattice, boundaries=kinds, solid=solid_pad,
-                             wall_function_solid=body_mask if AIRFRAME_WALL == "wall-function" else None,
+                             wall_function_solid=wall_function_solid(self.scene_solid, FLAT_WALL, body_mask,
+                                                                     AIRFRAME_WALL),
                              smagorinsky=smagorinsky)
         if body:
             self.sim.add_body("airframe", body_mask)

@@ -32,7 +32,10 @@ Walls: flat floors, ceilings and duct sides lie on the box faces and are
 several hundred, where a no-slip wall under the Smagorinsky closure shears
 the rotors' wall jet 10-40 times harder than the log law does, at any
 resolution, and the ground effect at z/R = 2 came out below free air (see
-:mod:`.cases3d`). The round duct's voxelised wall stays no-slip.
+:mod:`.cases3d`). So, since 2026-12-18, is the round duct's voxelised wall
+(:func:`wall_function_solid`), where it can be: a link that crosses one
+stair face of it reflects and carries the log law's stress, a link across a
+stair's edge or into its corner still bounces back.
 """
 from __future__ import annotations
 
@@ -59,8 +62,24 @@ AIRFRAME_WALL = "wall-function"
 AIRFRAME_WALLS = ("wall-function", "wall")
 #: how flat floors, ceilings and duct sides lying on the box faces are
 #: modelled: specular reflection plus the log-law wall shear stress (see the
-#: module docstring); voxelised curved walls (the round duct) bounce back
+#: module docstring); voxelised curved walls (the round duct) follow where
+#: they can (:func:`wall_function_solid`)
 FLAT_WALL = "wall-function"
+
+
+def wall_function_solid(scene_solid_cells: np.ndarray, flat_walls: str, body_mask: np.ndarray | None,
+                        airframe_wall: str) -> np.ndarray | None:
+    """The solid cells whose faces are wall functions (``LBMSolver``'s
+    ``wall_function_solid``), or None: the scene's voxelised surfaces inside
+    the box (``scene_solid_cells``, the box's cells without the ghost layer;
+    a round duct's wall: flat walls lie on the box faces instead) when the
+    flat walls are wall functions, and the airframe block when its faces are."""
+    parts = []
+    if flat_walls == "wall-function" and scene_solid_cells.any():
+        parts.append(scene_solid_cells)
+    if body_mask is not None and airframe_wall == "wall-function":
+        parts.append(body_mask)
+    return np.logical_or.reduce(parts) if parts else None
 
 
 @dataclass
@@ -133,6 +152,7 @@ def build_hover(
     origin = (com[0] - nx * dx / 2, com[1] - ny * dx / 2, z_lo)
     box = Box(origin, (nx, ny, nz), dx)
     solid_pad = scene_solid(scene, box)
+    scene_cells = solid_pad[1:-1, 1:-1, 1:-1].copy()
     kinds = face_kinds(solid_pad, flat_walls)
     body_mask = None
     if body:
@@ -141,7 +161,7 @@ def build_hover(
         body_mask = box_solid(box, lo, hi)
         solid_pad[1:-1, 1:-1, 1:-1] |= body_mask
     sim = LBMSolver(box.shape, units.nu_lattice, boundaries=kinds, solid=solid_pad,
-                    wall_function_solid=body_mask if airframe_wall == "wall-function" else None,
+                    wall_function_solid=wall_function_solid(scene_cells, flat_walls, body_mask, airframe_wall),
                     smagorinsky=smagorinsky, streaming=streaming, fast_axis=fast_axis)
     if body:
         sim.add_body("airframe", body_mask)

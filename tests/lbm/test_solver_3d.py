@@ -317,3 +317,22 @@ def test_rotor_loading_spreads_the_same_thrust_by_radius():
             assert np.array_equal(a, b)
     with pytest.raises(ValueError, match="rotor loading"):
         _hover_small(rotor_loading="elliptic")
+
+
+def test_the_round_duct_wall_is_a_wall_function_where_the_flat_walls_are():
+    # the pipe's stair faces reflect with the log law's stress, like the flat
+    # floors and the airframe block; --walls wall gives the bounce-back back
+    duct = get_scene("duct")
+    com = (0.0, 0.0, duct.duct.z_c_m - duct.duct.half_width_m + 2 * 0.19 - 0.05)
+    kw = dict(units=AIR_DX8, half_width_m=duct.duct.half_width_m, length_x_m=0.96, above_m=1.0, below_m=1.0)
+    rigs = {w: build_hover(duct, com, flat_walls=w, **kw) for w in ("wall-function", "wall")}
+    pipe = scene_solid(duct, rigs["wall"].box)[1:-1, 1:-1, 1:-1]
+    assert pipe.any()
+    wf, bb = rigs["wall-function"].sim, rigs["wall"].sim
+    block = wf.solid_pad[1:-1, 1:-1, 1:-1] & ~pipe  # the airframe's cells
+    assert block.any() and np.array_equal(wf._wf_solid_pad[1:-1, 1:-1, 1:-1], pipe | block)
+    assert not (bb._wf_solid_pad[1:-1, 1:-1, 1:-1] & pipe).any()
+    assert len(wf._wf_links) > len(bb._wf_links) + 100  # the airframe block's links plus the pipe's
+    for rig in rigs.values():
+        rig.step(300)
+    assert rigs["wall-function"].disks.thrust_N.sum() != rigs["wall"].disks.thrust_N.sum()

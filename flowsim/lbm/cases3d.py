@@ -78,11 +78,13 @@ the band at z/R = 2 and 4 and above it at z/R = 1. No spread tried puts all
 three heights inside; the default stays the even one.
 Ceiling, same settings: 1.144 / 1.041 / 1.008 at depth/R = 1 / 2 / 4 (99 s;
 in the small box 1.129 / 1.032 / 1.005, and 1.126 / 1.031 / 1.005 with the
-no-slip block). Duct (round pipe, whose voxelised curved wall still bounces
-back; the box spans the pipe, the free-air reference is in the default box):
-1.138 / 0.911 / 1.003 at floor clearance/R = 1 / 2 / 4 (50 s; with the
-small box's free-air reference 1.122 / 0.900 / 0.990, and 1.116 / 0.906 /
-0.996 with the no-slip block).
+no-slip block). Duct (round pipe; the box spans the pipe, the free-air
+reference is in the default box): 1.174 / 0.929 / 1.005 at floor
+clearance/R = 1 / 2 / 4 with its voxelised wall a wall function where a
+link crosses one stair face (since 2026-12-18, :func:`.hover.wall_function_solid`;
+100 s beside another run), 1.138 / 0.911 / 1.003 with all of it bouncing
+back (with the small box's free-air reference 1.122 / 0.900 / 0.990, and
+1.116 / 0.906 / 0.996 with the no-slip block).
 
 These are the *developing* flow: the rotors start from rest and each run
 averages 0.25-0.40 s of flow. The flow over the floor settles later: the
@@ -353,7 +355,8 @@ def add_parsers(sub, common, pos_float, pos_int) -> None:
         c.add_argument("--no-body", action="store_true", help="rotors only, no airframe block")
         c.add_argument("--walls", choices=("wall-function", "slip", "wall"), default=None,
                        help="flat floors and ceilings: log-law wall function (default), free slip, "
-                            "or no-slip bounce-back")
+                            "or no-slip bounce-back (the round duct's wall: a wall function with the "
+                            "default, bounce-back otherwise)")
         c.add_argument("--airframe-wall", choices=AIRFRAME_WALLS, default=None,
                        help="the airframe block's faces: log-law wall function (default) or no-slip "
                             "bounce-back (before 2026-12-18)")

@@ -79,7 +79,7 @@ three heights inside; the default stays the even one.
 Ceiling, same settings: 1.144 / 1.041 / 1.008 at depth/R = 1 / 2 / 4 (99 s;
 in the small box 1.129 / 1.032 / 1.005, and 1.126 / 1.031 / 1.005 with the
 no-slip block). Duct (round pipe; the box spans the pipe, the free-air
-reference is in the default box): 1.174 / 0.929 / 1.005 at floor
+reference is in the default box): 1.173 / 0.929 / 1.005 at floor
 clearance/R = 1 / 2 / 4 with its voxelised wall a wall function where a
 link crosses one stair face (since 2026-12-18, :func:`.hover.wall_function_solid`;
 100 s beside another run), 1.138 / 0.911 / 1.003 with all of it bouncing

@@ -31,7 +31,8 @@ Both holds are short against the flow they follow: at 0.04 m (dt 0.1 ms)
 the open faces' velocity is at most 0.9 ms old and a rate 0.3 ms, while
 the rotors' 5.4 m/s inflow takes 7 ms to cross a cell. Held or taken at
 every step, the 0.04 m ground-effect, ceiling and duct validations give
-the same thrust ratios to the 3 decimals recorded before the holds
+the same thrust ratios to the 3 decimals recorded before the holds, and
+the duct's with its wall-function pipe (2026-12-18) to 0.0003
 (tests/lbm/test_solver_3d.py compares a small hover both ways).
 
 Streaming (``streaming=``): ``"aa"`` (the default) keeps one array and

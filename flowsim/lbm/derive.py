@@ -34,7 +34,8 @@ out 0.2-0.8 N lower: ``tools/lbm_domain.py``, ``docs/lbm/domain-study.json``):
 ``--check-envelope`` hovers the LBM where the grid has no node (off centre
 in the confined scene's culvert, under its roof, at 0.8 and 1.25 x hover
 thrust) and compares the vertical residual and the force across the duct
-with the model's.
+with the model's; with ``--lbm-from JSON`` it takes the hovers from an
+earlier check's output instead (:func:`rescore_envelope`).
 ``--check-flight`` flies a descent with the live coupling (the box
 following the vehicle) against an existing file's model;
 ``--identify-flight`` identifies the model's flight terms (the static map's
@@ -440,7 +441,6 @@ def check_envelope(path: Path, cfg: dict, cases=ENVELOPE, progress=print) -> dic
     grid does not hold) and compare the vertical and the lateral residual
     with the reduced model in ``path`` (its deterministic static part). The
     lattice box is widened to hold the nearest side wall (:func:`scene_run`)."""
-    from ..aero.base import AeroInput
     from ..scenes import get_scene
 
     model = ReducedLBMResidual.from_file(path, unsteady=False)
@@ -465,33 +465,75 @@ def check_envelope(path: Path, cfg: dict, cases=ENVELOPE, progress=print) -> dic
             kappa[factor] = float(s[:, 4].mean()) / (4 * factor * T_h)
         scene = get_scene(scene_name)
         com = np.array([0.0, y_m, z_m])
-        hubs = com + P600["rotor_pos_body_m"]
-        T = np.full(4, factor * T_h)
         s = run_hover(scene, com, factor)
-        lbm_z = s[:, 4] / kappa[factor] - T.sum()
+        lbm_z = s[:, 4] / kappa[factor] - 4 * factor * T_h
         lbm_y = s[:, 2]  # the airframe's momentum-exchange force across the duct
-        model.reset(0)
-        red = model.step(AeroInput(0.0, com, np.zeros(3), np.eye(3), hubs, T), scene, TICK_S)
-        cl = np.array([scene.clearances(*h) for h in hubs])
-        rows.append({"case": label, "scene": scene_name, "y_m": y_m, "z_com_m": z_m, "thrust_factor": factor,
-                     "min_clearance_over_r": {"floor": float(cl[:, 0].min() / R_M), "roof": float(cl[:, 1].min() / R_M),
-                                              "wall": float(cl[:, 2].min() / R_M)},
-                     "lbm_z_mean_N": float(lbm_z.mean()), "lbm_z_std_N": float(lbm_z.std()),
-                     "reduced_z_N": float(red[2]), "error_z_N": float(red[2] - lbm_z.mean()),
-                     "lbm_y_mean_N": float(lbm_y.mean()), "lbm_y_std_N": float(lbm_y.std()),
-                     "reduced_y_N": float(red[1]), "error_y_N": float(red[1] - lbm_y.mean()),
-                     "kappa": kappa[factor]})
-        progress(f"{label}: LBM {lbm_z.mean():+.2f} N (std {lbm_z.std():.2f}), reduced {red[2]:+.2f} N; "
-                 f"across the duct LBM {lbm_y.mean():+.2f} N, reduced {red[1]:+.2f} N")
+        row = _envelope_row(model, label, scene_name, y_m, z_m, factor, kappa[factor],
+                            (float(lbm_z.mean()), float(lbm_z.std()), float(lbm_y.mean()), float(lbm_y.std())))
+        rows.append(row)
+        progress(f"{label}: LBM {row['lbm_z_mean_N']:+.2f} N (std {row['lbm_z_std_N']:.2f}), reduced "
+                 f"{row['reduced_z_N']:+.2f} N; across the duct LBM {row['lbm_y_mean_N']:+.2f} N, reduced "
+                 f"{row['reduced_y_N']:+.2f} N")
+    return _envelope_summary(rows, cfg["dx_m"], cfg["t_s"], cfg["average_s"],
+                             {"half_width": cfg["half_width_m"], "above": cfg["above_m"], "below": cfg["below_m"]},
+                             time.perf_counter() - t0)
+
+
+def rescore_envelope(path: Path, record: dict) -> dict:
+    """:func:`check_envelope` for the model in ``path`` on the LBM hovers that
+    an earlier check recorded (its JSON, ``record``) instead of flying them
+    again: seconds instead of minutes, and two models compared on the same
+    flow. The hovers must be what the current LBM gives (same code, box and
+    window); the record's settings are carried over."""
+    model = ReducedLBMResidual.from_file(path, unsteady=False)
+    t0 = time.perf_counter()
+    try:
+        rows = [_envelope_row(model, r["case"], r["scene"], r["y_m"], r["z_com_m"], r["thrust_factor"], r["kappa"],
+                              (r["lbm_z_mean_N"], r["lbm_z_std_N"], r["lbm_y_mean_N"], r["lbm_y_std_N"]))
+                for r in record["cases"]]
+        out = _envelope_summary(rows, record["dx_m"], record["run_s"], record["average_s"], record["box_m"],
+                                time.perf_counter() - t0)
+    except (KeyError, TypeError) as exc:
+        raise ValueError(f"not an envelope check's JSON (--check-envelope output): missing {exc}") from None
+    if not rows:
+        raise ValueError("the envelope check's JSON has no cases")
+    out["lbm_from"] = {k: record[k] for k in ("command", "git_commit", "wall_s") if k in record}
+    return out
+
+
+def _envelope_row(model, label, scene_name, y_m, z_m, factor, kappa, lbm) -> dict:
+    """One envelope case: the LBM's (mean, std) of the vertical residual and of
+    the force across the duct (``lbm``), the model's static part beside them."""
+    from ..aero.base import AeroInput
+    from ..scenes import get_scene
+
+    scene = get_scene(scene_name)
+    com = np.array([0.0, y_m, z_m])
+    hubs = com + P600["rotor_pos_body_m"]
+    T = np.full(4, factor * BladeElementRotor().thrust_hover_N)
+    model.reset(0)
+    red = model.step(AeroInput(0.0, com, np.zeros(3), np.eye(3), hubs, T), scene, TICK_S)
+    cl = np.array([scene.clearances(*h) for h in hubs])
+    z_mean, z_std, y_mean, y_std = (float(v) for v in lbm)
+    return {"case": label, "scene": scene_name, "y_m": y_m, "z_com_m": z_m, "thrust_factor": factor,
+            "min_clearance_over_r": {"floor": float(cl[:, 0].min() / R_M), "roof": float(cl[:, 1].min() / R_M),
+                                     "wall": float(cl[:, 2].min() / R_M)},
+            "lbm_z_mean_N": z_mean, "lbm_z_std_N": z_std,
+            "reduced_z_N": float(red[2]), "error_z_N": float(red[2] - z_mean),
+            "lbm_y_mean_N": y_mean, "lbm_y_std_N": y_std,
+            "reduced_y_N": float(red[1]), "error_y_N": float(red[1] - y_mean),
+            "kappa": kappa}
+
+
+def _envelope_summary(rows, dx_m, run_s, average_s, box_m, wall_s) -> dict:
     err = np.array([r["error_z_N"] for r in rows])
     ref = np.array([r["lbm_z_mean_N"] for r in rows])
-    return {"cases": rows, "dx_m": cfg["dx_m"], "run_s": cfg["t_s"], "average_s": cfg["average_s"],
-            "box_m": {"half_width": cfg["half_width_m"], "above": cfg["above_m"], "below": cfg["below_m"]},
+    return {"cases": rows, "dx_m": dx_m, "run_s": run_s, "average_s": average_s, "box_m": box_m,
             "rms_error_z_N": float(np.sqrt(np.mean(err ** 2))),
             "nrmse_z": float(np.sqrt(np.mean(err ** 2)) / max(np.sqrt(np.mean(ref ** 2)), 1e-12)),
             "max_abs_lbm_y_N": float(np.max(np.abs([r["lbm_y_mean_N"] for r in rows]))),
             "rms_error_y_N": float(np.sqrt(np.mean([r["error_y_N"] ** 2 for r in rows]))),
-            "wall_s": round(time.perf_counter() - t0, 1)}
+            "wall_s": round(wall_s, 1)}
 
 
 def fly(path: Path, dx_m: float, h0_over_r: float, h1_over_r: float, v_m_s: float, hold_s: float = 0.2,
@@ -626,6 +668,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--check-envelope", action="store_true",
                     help="do not derive: hover the LBM where the map's grid has no node (off centre in the "
                          "confined culvert, under its roof, other thrusts) and compare with the model in --out")
+    ap.add_argument("--lbm-from", type=Path, default=None, metavar="JSON",
+                    help="with --check-envelope: score the model in --out on the LBM hovers an earlier check "
+                         "printed to JSON instead of flying them again (seconds; the same flow for two models)")
     ap.add_argument("--quick", action="store_true", help="small coarse sweep (0.08 m) for tests and trials")
     ap.add_argument("--dx", type=float, default=None, help="override the lattice spacing, m")
     ap.add_argument("--time-s", type=float, default=None,
@@ -664,6 +709,17 @@ def main(argv: list[str] | None = None) -> int:
         dx = float(load_tables(args.out)["dx_m"])
         res = fly(args.out, dx, 4.0, 1.25, 0.5, progress=say)
         print(json.dumps({k: v for k, v in res.items() if not isinstance(v, list)}, indent=1))
+        return 0
+    if args.lbm_from is not None and not args.check_envelope:
+        ap.error("--lbm-from goes with --check-envelope")
+    if args.check_envelope and args.lbm_from is not None:
+        try:
+            record = json.loads(args.lbm_from.read_text())
+            res = rescore_envelope(args.out, record)
+        except (OSError, ValueError) as exc:  # json.JSONDecodeError is a ValueError
+            print(f"derive: --lbm-from {args.lbm_from}: {exc}", file=sys.stderr)
+            return 2
+        print(json.dumps(res, indent=1))
         return 0
     if args.check_envelope:
         res = check_envelope(args.out, cfg, QUICK_ENVELOPE if args.quick else ENVELOPE, progress=say)

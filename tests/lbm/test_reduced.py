@@ -367,20 +367,55 @@ def test_the_rotor_loading_record_adds_up():
 
 
 def test_the_settled_model_file_loads_and_is_what_it_says():
-    # flowsim/lbm/data/README.md: settled flow (1.2 s runs) at 0.0267 m, the
-    # same grid as the default, ground effect as the converged validation's
-    path = DEFAULT_PATH.with_name("reduced-residual-settled-0267.npz")
-    m = ReducedLBMResidual.from_file(path)
+    # flowsim/lbm/data/README.md: settled flow (1.2 s runs) at 0.04 m, in the
+    # default's boxes, walls and grid; no flight terms (they made the held-out
+    # climb worse); its floor-only lift as the settled validation's
+    m = ReducedLBMResidual.from_file(DEFAULT_PATH.with_name("reduced-residual-settled.npz"))
     p = m.provenance
-    assert p["dx_m"] == pytest.approx(0.026667) and p["run_s"] == 1.2 and p["average_s"] == 0.4
-    assert p["box"] == {"half_width_m": 1.2, "above_m": 1.0, "below_m": 1.2}
-    assert derivation_box(m.tables) == (1.2, 1.0, 1.2)  # an old file: its box from the provenance
     shipped = load_tables(DEFAULT_PATH)
+    assert p["dx_m"] == pytest.approx(0.04) and p["run_s"] == 1.2 and p["average_s"] == 0.4
+    assert derivation_box(m.tables) == derivation_box(shipped) == (2.0, 1.6, 2.4)
+    assert str(m.tables["airframe_wall"]) == "wall-function" and p["git_commit"].startswith("8d9e82b")
     for axis in ("axis_r_over_h", "axis_r_over_c", "axis_r_over_w"):
         np.testing.assert_array_equal(m.tables[axis], shipped[axis])
-    assert m.flight_tau == 0.0 and m.flight_k_vz == 0.0  # no flight terms identified
-    rec = _resolution_record()
-    (settled,) = [r for r in rec["runs"] if r["window"] == "settled" and round(r["dx_m"], 4) == 0.0267
-                  and r["airframe_wall"] == "wall"]  # the block it was derived with
+    assert m.flight_tau == 0.0 and m.flight_k_vz == 0.0 and "worse" in p["git_commit_note"]
+    assert p["heldout"]["static_mean_nrmse"] == pytest.approx(0.128, abs=5e-4)
+    (settled,) = [r for r in _resolution_record()["runs"] if r["window"] == "settled" and r["dx_m"] == 0.04
+                  and r["airframe_wall"] == "wall-function" and r["box_m"]["half_width"] == 2.0]
     eta = [float(m.eta(z * R)) for z in (1.0, 2.0, 4.0)]
-    assert eta == pytest.approx(settled["lift_ratio"], abs=0.015)  # same flow, the derivation's own boxes
+    assert eta == pytest.approx(settled["lift_ratio"], abs=0.02)  # same flow, the derivation's own rig
+
+
+def test_a_recorded_envelope_check_rescores_a_map_on_its_hovers(tmp_path, capsys):
+    # --check-envelope --lbm-from: the shipped map on the settled hovers that
+    # docs/lbm/envelope-check-settled.json recorded gives that record back,
+    # and the settled map is no closer to them (README)
+    docs = Path(__file__).parents[2] / "docs/lbm"
+    rec = json.loads((docs / "envelope-check-settled.json").read_text())
+    assert derive.main(["--out", str(DEFAULT_PATH), "--check-envelope", "--lbm-from",
+                        str(docs / "envelope-check-settled.json")]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["rms_error_z_N"] == pytest.approx(rec["rms_error_z_N"], rel=1e-9)
+    assert [c["reduced_z_N"] for c in res["cases"]] == pytest.approx([c["reduced_z_N"] for c in rec["cases"]])
+    assert res["run_s"] == 2.0 and res["lbm_from"]["git_commit"] == rec["git_commit"]
+    mine = json.loads((docs / "envelope-check-settled-map.json").read_text())
+    settled = derive.rescore_envelope(DEFAULT_PATH.with_name("reduced-residual-settled.npz"), rec)
+    assert settled["rms_error_z_N"] == pytest.approx(mine["rms_error_z_N"]) == pytest.approx(1.073, abs=5e-4)
+    assert settled["rms_error_z_N"] > res["rms_error_z_N"]
+    bad = tmp_path / "bad.json"
+    for text, msg in (("{not json", "Expecting"), ('{"cases": [{"case": "x"}]}', "not an envelope check")):
+        bad.write_text(text)
+        assert derive.main(["--out", str(DEFAULT_PATH), "--check-envelope", "--lbm-from", str(bad)]) == 2
+        assert msg in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        derive.main(["--out", str(DEFAULT_PATH), "--lbm-from", str(bad)])
+    assert exc.value.code == 2 and "goes with --check-envelope" in capsys.readouterr().err
+
+
+def test_the_derivation_box_of_a_file_from_before_the_box_arrays():
+    # files from before 2026-12-18 name their box in the provenance only, or not at all
+    old = {"box_half_width_m": np.array(1.2),
+           "provenance": {"box": {"half_width_m": 1.2, "above_m": 1.0, "below_m": 1.2}}}
+    assert derivation_box(old) == (1.2, 1.0, 1.2)
+    assert derivation_box({"box_half_width_m": np.array(0.9), "provenance": {}}) == (0.9, 0.8, 1.2)
+    assert derivation_box({"provenance": None}) == (1.0, 0.8, 1.2)

@@ -75,7 +75,13 @@ gives 1.050 / 0.983 / 0.995 (Cheeseman-Bennett's 1.048 at equal speed at
 z/R = 1) and the P600 1.105 / 0.948 / 1.007; with a loading linear in the
 radius (tip-heavy) 1.185 / 1.007 / 0.997 and 1.289 / 1.054 / 1.004, inside
 the band at z/R = 2 and 4 and above it at z/R = 1. No spread tried puts all
-three heights inside; the default stays the even one.
+three heights inside; the default stays the even one. Between and beyond
+the three heights (``docs/lbm/ground-effect-curve.json``, even loading) one
+disk stays under Cheeseman-Bennett at equal speed from z/R = 1.5 to 4 (0.987
+/ 0.988 / 0.989 / 0.992 / 0.996 at 1.5 / 2 / 2.5 / 3 / 4) and meets it at 6
+(1.001); the P600's rotors at 0.04 m are inside the band at 1.5, 2.5, 3 and
+6 (1.040 / 1.018 / 1.022 / 0.993), so z/R = 2 is a dip, and at 0.0267 m
+under it from 1.5 to 3 (0.965 / 0.960 / 0.973 / 0.995).
 Ceiling, same settings: 1.144 / 1.041 / 1.008 at depth/R = 1 / 2 / 4 (99 s;
 in the small box 1.129 / 1.032 / 1.005, and 1.126 / 1.031 / 1.005 with the
 no-slip block). Duct (round pipe; the box spans the pipe, the free-air

@@ -419,3 +419,30 @@ def test_the_derivation_box_of_a_file_from_before_the_box_arrays():
     assert derivation_box(old) == (1.2, 1.0, 1.2)
     assert derivation_box({"box_half_width_m": np.array(0.9), "provenance": {}}) == (0.9, 0.8, 1.2)
     assert derivation_box({"provenance": None}) == (1.0, 0.8, 1.2)
+
+
+def test_the_ground_effect_curve_record_adds_up():
+    # docs/lbm/ground-effect-curve.json (README, cases3d): between and beyond
+    # the validation's heights. One disk falls short of Cheeseman-Bennett at
+    # equal speed from z/R = 1.5 to 4 and meets it at 6; at 0.04 m the P600's
+    # rotors are inside the band except at z/R = 2, at 0.0267 m under it from
+    # 1.5 to 3
+    rec = json.loads((Path(__file__).parents[2] / "docs/lbm/ground-effect-curve.json").read_text())
+    disk = rec["single_disk_0.04"]
+    assert disk["z_over_r"] == [1.5, 2.0, 2.5, 3.0, 4.0, 6.0]
+    short = np.subtract(disk["cheeseman_bennett_equal_speed"], disk["thrust_ratio"])
+    assert (short[:-1] > 0.006).all() and abs(short[-1]) < 0.002
+    assert disk["thrust_ratio"] == pytest.approx([0.987, 0.988, 0.989, 0.992, 0.996, 1.001], abs=6e-4)
+    v4, v27 = rec["vehicle_0.04"], rec["vehicle_0.0267"]
+    assert v4["thrust_ratio"] == pytest.approx([1.040, 0.996, 1.018, 1.022, 0.993], abs=6e-4)
+    assert v4["thrust_ratio_in_band"] == [True, False, True, True, True]
+    z2 = v4["z_over_r"].index(2.0)
+    assert v4["thrust_ratio"][z2] < min(v4["thrust_ratio"][z2 - 1], v4["thrust_ratio"][z2 + 1]) - 0.02  # a dip
+    assert v27["dx_m"] == pytest.approx(0.026667) and v27["z_over_r"] == pytest.approx([1.5, 2.5, 3.0])
+    assert v27["thrust_ratio"] == pytest.approx([0.965, 0.973, 0.995], abs=6e-4)
+    assert not any(v27["thrust_ratio_in_band"])
+    rows = {(round(r["dx_m"], 4), r["box_m"]["half_width"], r["window"], r["airframe_wall"]): r
+            for r in _resolution_record()["runs"]}
+    # the 0.0267 m free-air reference is the resolution record's (the same run)
+    ref = rows[(0.0267, 2.0, "developing", "wall-function")]
+    assert sum(v27["free_air"]["rotor_thrust_N"]) == pytest.approx(ref["free_air"]["rotor_thrust_N"], abs=6e-4)

@@ -485,6 +485,8 @@ def rescore_envelope(path: Path, record: dict) -> dict:
     again: seconds instead of minutes, and two models compared on the same
     flow. The hovers must be what the current LBM gives (same code, box and
     window); the record's settings are carried over."""
+    if not isinstance(record, dict) or not record.get("cases"):
+        raise ValueError("not an envelope check's JSON (--check-envelope output): no cases")
     model = ReducedLBMResidual.from_file(path, unsteady=False)
     t0 = time.perf_counter()
     try:
@@ -495,8 +497,6 @@ def rescore_envelope(path: Path, record: dict) -> dict:
                                 time.perf_counter() - t0)
     except (KeyError, TypeError) as exc:
         raise ValueError(f"not an envelope check's JSON (--check-envelope output): missing {exc}") from None
-    if not rows:
-        raise ValueError("the envelope check's JSON has no cases")
     out["lbm_from"] = {k: record[k] for k in ("command", "git_commit", "wall_s") if k in record}
     return out
 

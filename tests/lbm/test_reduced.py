@@ -403,7 +403,8 @@ def test_a_recorded_envelope_check_rescores_a_map_on_its_hovers(tmp_path, capsys
     assert settled["rms_error_z_N"] == pytest.approx(mine["rms_error_z_N"]) == pytest.approx(1.073, abs=5e-4)
     assert settled["rms_error_z_N"] > res["rms_error_z_N"]
     bad = tmp_path / "bad.json"
-    for text, msg in (("{not json", "Expecting"), ('{"cases": [{"case": "x"}]}', "not an envelope check")):
+    for text, msg in (("{not json", "Expecting"), ('{"cases": [{"case": "x"}]}', "not an envelope check"),
+                      ('{"cases": []}', "no cases"), ("[1, 2]", "no cases")):
         bad.write_text(text)
         assert derive.main(["--out", str(DEFAULT_PATH), "--check-envelope", "--lbm-from", str(bad)]) == 2
         assert msg in capsys.readouterr().err

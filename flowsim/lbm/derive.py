@@ -69,7 +69,7 @@ from ..vehicle.params import P600
 from . import set_threads
 from .coupling import _Domain, file_kappa, omega_for_thrust
 from .hover import AIRFRAME_WALL, SMAGORINSKY_C
-from .reduced import FORMAT_VERSION, ReducedLBMResidual, derivation_box
+from .reduced import FORMAT_VERSION, ReducedLBMResidual, ReducedModelFileError, derivation_box
 from .runcache import RunCache
 from .rotor import BladeElementRotor
 from .units import LatticeUnits
@@ -702,6 +702,8 @@ def main(argv: list[str] | None = None) -> int:
             cfg[key] = value
     if cfg["average_s"] > cfg["t_s"]:
         ap.error(f"the averaging window ({cfg['average_s']} s) is longer than the run ({cfg['t_s']} s)")
+    if args.lbm_from is not None and not args.check_envelope:
+        ap.error("--lbm-from goes with --check-envelope")
     say = (lambda *a, **k: None) if args.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
     if args.check_flight:
         from .reduced import load_tables
@@ -710,13 +712,18 @@ def main(argv: list[str] | None = None) -> int:
         res = fly(args.out, dx, 4.0, 1.25, 0.5, progress=say)
         print(json.dumps({k: v for k, v in res.items() if not isinstance(v, list)}, indent=1))
         return 0
-    if args.lbm_from is not None and not args.check_envelope:
-        ap.error("--lbm-from goes with --check-envelope")
     if args.check_envelope and args.lbm_from is not None:
         try:
             record = json.loads(args.lbm_from.read_text())
-            res = rescore_envelope(args.out, record)
         except (OSError, ValueError) as exc:  # json.JSONDecodeError is a ValueError
+            print(f"derive: --lbm-from {args.lbm_from}: {exc}", file=sys.stderr)
+            return 2
+        try:
+            res = rescore_envelope(args.out, record)
+        except ReducedModelFileError as exc:
+            print(f"derive: --out {args.out}: {exc}", file=sys.stderr)
+            return 2
+        except ValueError as exc:
             print(f"derive: --lbm-from {args.lbm_from}: {exc}", file=sys.stderr)
             return 2
         print(json.dumps(res, indent=1))

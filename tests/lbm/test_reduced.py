@@ -408,9 +408,15 @@ def test_a_recorded_envelope_check_rescores_a_map_on_its_hovers(tmp_path, capsys
         bad.write_text(text)
         assert derive.main(["--out", str(DEFAULT_PATH), "--check-envelope", "--lbm-from", str(bad)]) == 2
         assert msg in capsys.readouterr().err
-    with pytest.raises(SystemExit) as exc:
-        derive.main(["--out", str(DEFAULT_PATH), "--lbm-from", str(bad)])
-    assert exc.value.code == 2 and "goes with --check-envelope" in capsys.readouterr().err
+    broken = tmp_path / "broken.npz"
+    broken.write_bytes(b"not a model")
+    assert derive.main(["--out", str(broken), "--check-envelope", "--lbm-from",
+                        str(docs / "envelope-check-settled.json")]) == 2
+    assert f"--out {broken}" in capsys.readouterr().err
+    for other in ([], ["--check-flight"]):
+        with pytest.raises(SystemExit) as exc:
+            derive.main(["--out", str(DEFAULT_PATH), "--lbm-from", str(bad), *other])
+        assert exc.value.code == 2 and "goes with --check-envelope" in capsys.readouterr().err
 
 
 def test_the_derivation_box_of_a_file_from_before_the_box_arrays():

@@ -240,10 +240,10 @@ def hover_sweep(kind: str, distances_over_r, *, units: LatticeUnits, opts: dict,
         if progress:
             progress(f"{kind} at {d:g} R: box {rig.info['box_shape']}", force=True)
         res = run_hover(rig, opts["t_s"], opts["average_s"], progress)
-        rows.append((h, float(np.sum(res["rotor_thrust_N"])), res["total_lift_N"], res))
+        rows.append((h, float(np.sum(res["rotor_thrust_N"])), res["total_lift_N"], res, float(d)))
     out = {
         "case": kind,
-        "distance_over_r": [r[0] / R_M for r in rows],
+        "distance_over_r": [r[4] for r in rows],  # as asked: h / R_M gives 1.5000000000000002
         "thrust_ratio": [r[1] / t_free for r in rows],
         "lift_ratio": [r[2] / l_free for r in rows],
         "free_air": _summary(free),

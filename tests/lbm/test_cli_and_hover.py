@@ -98,9 +98,10 @@ def test_ground_effect_small_grid(capsys):
 
 
 def test_ceiling_and_duct_small_grid(capsys):
-    rc, out = _run(capsys, ["ceiling", "--depth-over-r", "1", *SMALL])
+    rc, out = _run(capsys, ["ceiling", "--depth-over-r", "1.5", *SMALL])
     res = json.loads(out.out)
-    assert res["depth_over_r"] == [1.0] and np.isfinite(res["thrust_ratio"]).all()
+    # the distances come back as asked (1.5 * R / R is 1.5000000000000002)
+    assert res["depth_over_r"] == [1.5] and np.isfinite(res["thrust_ratio"]).all()
     rc, out = _run(capsys, ["duct", "--clearance-over-r", "2", *SMALL])
     res = json.loads(out.out)
     assert res["floor_clearance_over_r"] == [2.0] and np.isfinite(res["thrust_ratio"]).all()

@@ -105,19 +105,13 @@ class BladeElementRotor:
     def propeller_pitch_offset_rad(self) -> float:
         """The offset of the geometric pitch (the airfoil's zero-lift angle,
         sign reversed) that makes the constant-pitch blade give the hover
-        thrust at the hover point: bisection on the midpoint-rule thrust."""
+        thrust at the hover point. The sections' lift is linear in the offset,
+        so two midpoint-rule thrusts give it."""
         n = 2000
         x = (np.arange(n) + 0.5) / n
         da = 2.0 * math.pi * x * self.radius_m**2 / n  # annulus areas
-
-        def thrust(dth):
-            return float(np.sum(self._propeller_sections(x, dth) * da))
-
-        lo, hi = -0.5, 0.5
-        for _ in range(60):
-            mid = 0.5 * (lo + hi)
-            lo, hi = (mid, hi) if thrust(mid) < self.thrust_hover_N else (lo, mid)
-        return 0.5 * (lo + hi)
+        t0, t1 = (float(np.sum(self._propeller_sections(x, dth) * da)) for dth in (0.0, 1.0))
+        return (self.thrust_hover_N - t0) / (t1 - t0)
 
     def radial_loading(self, r_over_r, kind: str = "uniform") -> np.ndarray:
         """Relative thrust per unit area at ``r_over_r`` for a loading of

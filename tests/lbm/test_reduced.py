@@ -334,6 +334,14 @@ def test_the_ground_effect_resolution_record_adds_up():
     one = [run["thrust_ratio"][1] for run in disk["runs"]]
     assert [run["settings"]["dx_m"] for run in disk["runs"]] == [0.04, 0.026667, 0.02]
     assert max(one) - min(one) < 0.002 and max(one) < min(run["cheeseman_bennett_equal_speed"][1] for run in disk["runs"]) - 0.02
+    # nor does the LES closure's constant (0.10 and 0.25 beside flowsim's 0.17)
+    cs = disk["smagorinsky_sensitivity"]["runs"]
+    base = {k: v for k, v in disk["runs"][0]["settings"].items() if k not in ("smagorinsky", "loading")}
+    assert [run["settings"]["smagorinsky"] for run in cs] == [0.10, 0.25] and disk["runs"][0]["settings"]["smagorinsky"] == 0.17
+    assert all({k: run["settings"][k] for k in base} == base for run in cs)
+    at2 = [run["thrust_ratio"][1] for run in cs]
+    assert at2 == pytest.approx([0.989, 0.985], abs=6e-4)
+    assert all(abs(r - one[0]) < 0.003 and r < run["cheeseman_bennett_equal_speed"][1] - 0.02 for r, run in zip(at2, cs))
 
 
 def test_the_rotor_loading_record_adds_up():

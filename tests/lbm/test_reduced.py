@@ -342,6 +342,14 @@ def test_the_ground_effect_resolution_record_adds_up():
     at2 = [run["thrust_ratio"][1] for run in cs]
     assert at2 == pytest.approx([0.989, 0.985], abs=6e-4)
     assert all(abs(r - one[0]) < 0.003 and r < run["cheeseman_bennett_equal_speed"][1] - 0.02 for r, run in zip(at2, cs))
+    # nor is it a flow still developing: run 2 s, the ratio falls further, the
+    # floor's inflow having risen while free air's held
+    late = disk["long_run"]["run"]
+    assert late["settings"]["t_s"] == 2.0 and late["z_over_r"] == [2.0]
+    assert late["thrust_ratio"][0] == pytest.approx(0.978, abs=6e-4) and late["thrust_ratio"][0] < one[0] - 0.005
+    early = disk["runs"][0]
+    assert late["rows"][0]["inflow_m_s"] - early["rows"][1]["inflow_m_s"] > 0.03
+    assert abs(late["free_air"]["inflow_m_s"] - early["free_air"]["inflow_m_s"]) < 0.01
 
 
 def test_the_rotor_loading_record_adds_up():

@@ -159,7 +159,14 @@ rotors fall to 0.973 / 0.975 at z/R = 2 / 4 at 0.0267 m. The four rotors
 without the block (``--no-body``) fall the same way, 1.000 to 0.958 from 0.04 to 0.0267 m, and
 one disk alone does not move (0.988 / 0.987 / 0.987): what the finer lattice
 changes is the flow between the rotors, whose gap (0.044 m) is about one cell
-at 0.04 m.
+at 0.04 m. Two rotors side by side over a ground are measured to lose thrust
+so: their wall jets meet and rise between them as a fountain that tilts the
+wakes and is re-ingested (Lee, Chae, Shin & Kim 2026, "Aerodynamic effects
+of rotor-rotor interaction on a twin-rotor system in ground effect"; Dekker
+et al. 2023, "Unsteady flow behaviour of multi-rotors in ground proximity",
+Flow). One disk's shortfall under Cheeseman-Bennett
+(0.02-0.04 from z/R = 1 to 2, at every spacing, Smagorinsky constant and run
+length tried; ``docs/lbm/single-disk.json``) has no such cause.
 """
 from __future__ import annotations
 

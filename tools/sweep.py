@@ -4,7 +4,11 @@
     python tools/sweep.py [--scheduler tcp://host:8786] [--workers 2] [--trials N]
         [--param injection_db=-10,-5,0] [--param feedback_db=-40,-30,-20]
         [--scene confined] [--duration 30] [--out sweep-out]
-    python tools/sweep.py --datasets ground-1.csv confined-1.csv --param ...   # offline, no flights
+    python tools/sweep.py --datasets ground-1.csv ground-2.csv --param ...   # offline, no flights
+
+Offline (``--datasets``), the recordings are joined end to end in the order
+given and the last third of the whole, the end of the last file, validates:
+recordings of two scenes test one readout across both.
 
 The reservoir is ``--predictor prc-laser`` by default (the Lang-Kobayashi
 lasers, where ``injection_db`` and ``feedback_db`` act; the reduced map of
@@ -226,7 +230,9 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=float, default=30.0, help="trajectory length per flight in s (default 30)")
     ap.add_argument("--datasets", nargs="+", metavar="CSV",
                     help="offline: score each combination on these recorded datasets (tools/record_flight.py, "
-                         "with residual_true_N); no flights, --scene/--duration/--trials ignored")
+                         "with residual_true_N), joined end to end in the order given: the first two thirds "
+                         "train, the last third (the end of the last file) validates; no flights, "
+                         "--scene/--duration/--trials ignored")
     ap.add_argument("--out", default="sweep-out")
     a = ap.parse_args(argv)
     for f in a.datasets or []:

@@ -247,10 +247,11 @@ def hover_sweep(kind: str, distances_over_r, *, units: LatticeUnits, opts: dict,
         if progress:
             progress(f"{kind} at {d:g} R: box {rig.info['box_shape']}", force=True)
         res = run_hover(rig, opts["t_s"], opts["average_s"], progress)
-        rows.append((h, float(np.sum(res["rotor_thrust_N"])), res["total_lift_N"], res, float(d)))
+        # the distance as asked: h / R_M would give 1.5000000000000002
+        rows.append((float(d), float(np.sum(res["rotor_thrust_N"])), res["total_lift_N"], res))
     out = {
         "case": kind,
-        "distance_over_r": [r[4] for r in rows],  # as asked: h / R_M gives 1.5000000000000002
+        "distance_over_r": [r[0] for r in rows],
         "thrust_ratio": [r[1] / t_free for r in rows],
         "lift_ratio": [r[2] / l_free for r in rows],
         "free_air": _summary(free),

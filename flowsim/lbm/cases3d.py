@@ -79,9 +79,14 @@ three heights inside; the default stays the even one. Between and beyond
 the three heights (``docs/lbm/ground-effect-curve.json``, even loading) one
 disk stays under Cheeseman-Bennett at equal speed from z/R = 1.5 to 4 (0.987
 / 0.988 / 0.989 / 0.992 / 0.996 at 1.5 / 2 / 2.5 / 3 / 4) and meets it at 6
-(1.001); the P600's rotors at 0.04 m are inside the band at 1.5, 2.5, 3 and
-6 (1.040 / 1.018 / 1.022 / 0.993), so z/R = 2 is a dip, and at 0.0267 m
-under it from 1.5 to 3 (0.965 / 0.960 / 0.973 / 0.995).
+(1.001) and 8 (1.001, Cheeseman-Bennett 1.001; ``single-disk.json``
+``far_field``), so the shortfall is the floor's, not an offset between the
+boxes. The free-air reference itself still gains thrust with the depth of
+its box (8.243 / 8.265 / 8.275 N with 1 / 2 / 4 m under the disk), which
+would take another 0.1 % off every ratio with a deeper one. The P600's
+rotors at 0.04 m are inside the band at 1.5, 2.5, 3 and 6 (1.040 / 1.018
+/ 1.022 / 0.993), so z/R = 2 is a dip, and at 0.0267 m under it from 1.5
+to 3 (0.965 / 0.960 / 0.973 / 0.995).
 Ceiling, same settings: 1.144 / 1.041 / 1.008 at depth/R = 1 / 2 / 4 (99 s;
 in the small box 1.129 / 1.032 / 1.005, and 1.126 / 1.031 / 1.005 with the
 no-slip block). Duct (round pipe; the box spans the pipe, the free-air

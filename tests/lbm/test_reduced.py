@@ -350,6 +350,19 @@ def test_the_ground_effect_resolution_record_adds_up():
     early = disk["runs"][0]
     assert late["rows"][0]["inflow_m_s"] - early["rows"][1]["inflow_m_s"] > 0.03
     assert abs(late["free_air"]["inflow_m_s"] - early["free_air"]["inflow_m_s"]) < 0.01
+    # far from the floor it meets Cheeseman-Bennett: the shortfall is the
+    # floor's at z/R 1.5-4, not an offset between the boxes; the reference's
+    # box depth moves only free air (the floor's boxes are the same, to float32 rounding)
+    far = disk["far_field"]["runs"]
+    assert [run["settings"]["below_m"] for run in far] == [1.0, 2.0, 4.0] and all(run["z_over_r"] == [4, 6, 8] for run in far)
+    assert far[1]["rows"][0]["rotor_thrust_N"] == pytest.approx(early["rows"][2]["rotor_thrust_N"], rel=1e-6)
+    assert all(run["rows"][k]["rotor_thrust_N"] == pytest.approx(far[0]["rows"][k]["rotor_thrust_N"], rel=1e-5)
+               for run in far for k in range(3))
+    ref = [run["free_air"]["rotor_thrust_N"] for run in far]
+    assert ref == pytest.approx([8.243, 8.265, 8.275], abs=6e-4) and ref[0] < ref[1] < ref[2]
+    two = far[1]
+    assert np.abs(np.subtract(two["thrust_ratio"][1:], two["cheeseman_bennett_equal_speed"][1:])).max() < 0.001
+    assert two["thrust_ratio"][0] < two["cheeseman_bennett_equal_speed"][0] - 0.006
 
 
 def test_the_rotor_loading_record_adds_up():

@@ -19,7 +19,15 @@ window in the vertical plane through the disk's axis:
   half a radius above the floor (over the wall jet, which is thinner) up to
   the rotor plane (negative: air flowing in towards the slipstream), and
   ``radial_2r_free_air_m_s`` the same at the same depths under the disk in
-  free air, where the free wake draws air in as well.
+  free air, where the free wake draws air in as well;
+- gauge pressures (Pa, against the open faces' nominal pressure), all
+  averaged over the footprint in that plane but the first:
+  ``p_top_Pa``, the still air under the top face (the open faces hold the
+  velocity and let little mass through, so the box's still air can sit a few
+  pascals under them); ``p_1r_above_Pa`` and ``p_total_1r_above_Pa`` (with
+  the mean flow's dynamic pressure) one radius above the disk; and
+  ``p_above_disk_Pa``, ``p_below_disk_Pa`` 1.5 cells above and below the
+  rotor plane, just outside the cell layers the disk's force is spread on.
 
     python tools/lbm_single_disk.py [--z-over-r 1 2 4] [--dx 0.04] [--time-s 0.4] [--average-s 0.15]
         [--half-width 1.2] [--above 1.0] [--below 2.0] [--walls wall-function|slip|wall]
@@ -76,7 +84,7 @@ def hover_disk(z_over_r, *, dx_m: float, t_s: float, average_s: float, half_widt
     n_total, n_avg = units.steps(t_s), min(units.steps(t_s), units.steps(average_s))
     every = max(1, n_avg // FIELD_SAMPLES)
     thrust = inflow = 0.0
-    plane, n_plane = None, 0
+    plane, p_plane, n_plane = None, None, 0
     t0 = time.perf_counter()
     for k in range(n_total):
         disk.step_forces()
@@ -86,13 +94,17 @@ def hover_disk(z_over_r, *, dx_m: float, t_s: float, average_s: float, half_widt
             inflow += disk.inflow_m_s[0]
             if (n_total - 1 - k) % every == 0:
                 v = sim.velocity()[:, n_xy // 2, :, :]  # the x-z plane through the axis
+                rho = sim.density()[:, n_xy // 2, :]
                 plane = v.copy() if plane is None else plane + v
+                p_plane = rho - 1.0 if p_plane is None else p_plane + (rho - 1.0)
                 n_plane += 1
     wall = time.perf_counter() - t0
     if not sim.is_finite():
         raise FloatingPointError(f"the flow diverged (z/R {z_over_r}, dx {dx_m} m, C_s {smagorinsky}, "
                                  f"{loading} loading)")
     plane = units.velocity_to_si(plane / n_plane)
+    # gauge pressure (Pa): rho' c_s^2 in lattice units, c_s^2 = 1/3
+    p_pa = (p_plane / n_plane) / 3.0 * units.rho_kg_m3 * (dx_m / units.dt_s) ** 2
     x = box.centres()[0]
     z = box.centres()[2]
     foot = np.abs(x) < r_m
@@ -101,6 +113,15 @@ def hover_disk(z_over_r, *, dx_m: float, t_s: float, average_s: float, half_widt
            "down_1r_above_m_s": float(-plane[foot, k_above, 2].mean()),
            "disk_height_m": z_disk if z_over_r is not None else None,
            "box_cells": [int(v) for v in box.shape], "wall_s": round(wall, 1)}
+    # pressure over the footprint one radius above (static, and total with the
+    # mean flow's dynamic pressure) and 1.5 cells above and below the rotor plane
+    k_up, k_down = int(np.argmin(np.abs(z - (z_disk + 1.5 * dx_m)))), int(np.argmin(np.abs(z - (z_disk - 1.5 * dx_m))))
+    q_pa = 0.5 * units.rho_kg_m3 * (plane[foot, k_above] ** 2).sum(axis=-1)
+    out["p_1r_above_Pa"] = float(p_pa[foot, k_above].mean())
+    out["p_total_1r_above_Pa"] = float((p_pa[foot, k_above] + q_pa).mean())
+    out["p_above_disk_Pa"] = float(p_pa[foot, k_up].mean())
+    out["p_below_disk_Pa"] = float(p_pa[foot, k_down].mean())
+    out["p_top_Pa"] = float(p_pa[:, -1].mean())  # the still air under the top face
     # radial velocity at r = 2 R below the disk, both sides averaged (x > 0:
     # outward is +u_x; x < 0: -u_x), by depth under the rotor plane
     i_pos, i_neg = int(np.argmin(np.abs(x - 2 * r_m))), int(np.argmin(np.abs(x + 2 * r_m)))
@@ -224,7 +245,11 @@ def main(argv=None) -> int:
                   f"{cbs:.4f} at equal speed), inflow x {row['inflow_ratio']:.4f}, "
                   f"1 R above {row['down_1r_above_m_s']:.2f} m/s down (free air "
                   f"{res['free_air']['down_1r_above_m_s']:.2f}), at 2 R radial {row['radial_2r_m_s']:+.2f} m/s "
-                  f"(free air {row['radial_2r_free_air_m_s']:+.2f})")
+                  f"(free air {row['radial_2r_free_air_m_s']:+.2f}); pressure against the still air "
+                  f"{row['p_above_disk_Pa'] - row['p_top_Pa']:+.2f} Pa above the disk, "
+                  f"{row['p_below_disk_Pa'] - row['p_top_Pa']:+.2f} below (free air "
+                  f"{res['free_air']['p_above_disk_Pa'] - res['free_air']['p_top_Pa']:+.2f}, "
+                  f"{res['free_air']['p_below_disk_Pa'] - res['free_air']['p_top_Pa']:+.2f})")
     return 0
 
 

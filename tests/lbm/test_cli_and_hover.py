@@ -208,6 +208,13 @@ def test_single_disk_tool_floor_raises_thrust_and_reports_the_references(capsys,
     # the floor one radius down slows the inflow and so raises the thrust at this speed
     one_r = res["rows"][0]
     assert one_r["z_over_r"] == 1.0 and one_r["inflow_ratio"] < 0.98 and one_r["thrust_ratio"] > 1.02
+    # the disk pushes the air down: the pressure is higher under it than over
+    # it, and the floor one radius down raises it under the disk further
+    for run in (free, *res["rows"]):
+        assert run["p_below_disk_Pa"] - run["p_above_disk_Pa"] > 10.0
+        assert np.isfinite([run["p_top_Pa"], run["p_1r_above_Pa"], run["p_total_1r_above_Pa"]]).all()
+    under = [run["p_below_disk_Pa"] - run["p_top_Pa"] for run in (free, one_r)]
+    assert under[1] > under[0] + 10.0
     z = np.array([0.16, 0.40])  # 1 R and 2 R, to whole 0.08 m cells
     assert res["z_over_r_lattice"] == pytest.approx((z / res["radius_m"]).tolist())
     assert res["cheeseman_bennett_equal_power"] == pytest.approx(references.cheeseman_bennett(z).tolist())

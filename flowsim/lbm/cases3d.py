@@ -68,6 +68,14 @@ axis, between the wall jet and the rotor plane, air flows in towards the
 slipstream a little faster than in free air (-0.39 against -0.33 m/s). The
 floor feeds the disk from above more than it blocks it from below; why the
 lattice's flow does so, and image theory's does not, is not settled here.
+Nor is it the open faces, which hold the velocity and let little mass
+through, so that the box's still air floats 5-11 Pa under their nominal
+pressure in the 1.2 / 1.0 / 2.0 m box: in a 2.4 / 2.0 / 4.0 m one it sits
+under 0.5 Pa from it and z/R = 2 gives the same ratio (0.9885 against
+0.9875; ``single-disk.json`` ``pressure``). Against the still air the floor
+does raise the pressure under the disk (at z/R = 2 by 1.0 Pa in the large
+box, 3.1 Pa in the small one, of a 25 Pa static jump), as image theory has
+it, and deepens the suction over it (0.4 and 1.6 Pa).
 How the disks spread their thrust (``--rotor-loading``, the same total)
 moves the ratios more than any of these (``docs/lbm/rotor-loading.json``,
 0.04 m, developing): with a constant-pitch propeller's radial shape one disk

@@ -363,6 +363,21 @@ def test_the_ground_effect_resolution_record_adds_up():
     two = far[1]
     assert np.abs(np.subtract(two["thrust_ratio"][1:], two["cheeseman_bennett_equal_speed"][1:])).max() < 0.001
     assert two["thrust_ratio"][0] < two["cheeseman_bennett_equal_speed"][0] - 0.006
+    # nor is it the open faces' floating pressure: the still air sits several
+    # pascals under the faces in the small box and under 0.5 Pa in the large
+    # one, and the ratio at z/R = 2 is the same; against the still air the
+    # floor raises the pressure under the disk and deepens the suction over it
+    small, large = disk["pressure"]["runs"]
+    assert (small["settings"]["half_width_m"], large["settings"]["half_width_m"]) == (1.2, 2.4)
+    assert small["thrust_ratio"] == pytest.approx(early["thrust_ratio"], abs=1e-5)
+    assert max(run["p_top_Pa"] for run in (small["free_air"], *small["rows"])) < -4.9
+    assert max(abs(run["p_top_Pa"]) for run in (large["free_air"], *large["rows"])) < 0.5
+    assert large["z_over_r"] == [2.0] and abs(large["thrust_ratio"][0] - small["thrust_ratio"][1]) < 0.002
+    for run, rows in ((small, small["rows"]), (large, large["rows"])):
+        f = run["free_air"]
+        for row in rows:
+            assert row["p_below_disk_Pa"] - row["p_top_Pa"] > f["p_below_disk_Pa"] - f["p_top_Pa"] + 0.5
+            assert row["p_above_disk_Pa"] - row["p_top_Pa"] < f["p_above_disk_Pa"] - f["p_top_Pa"] - 0.3
 
 
 def test_the_rotor_loading_record_adds_up():

@@ -350,6 +350,12 @@ def test_the_ground_effect_resolution_record_adds_up():
     early = disk["runs"][0]
     assert late["rows"][0]["inflow_m_s"] - early["rows"][1]["inflow_m_s"] > 0.03
     assert abs(late["free_air"]["inflow_m_s"] - early["free_air"]["inflow_m_s"]) < 0.01
+    # a larger box gives back half of that late fall, no more
+    wide = disk["long_run_big_box"]["run"]
+    assert (wide["settings"]["half_width_m"], wide["settings"]["above_m"], wide["settings"]["t_s"]) == (2.4, 2.0, 2.0)
+    assert wide["thrust_ratio"][0] == pytest.approx(0.983, abs=6e-4)
+    assert late["thrust_ratio"][0] < wide["thrust_ratio"][0] < wide["cheeseman_bennett_equal_speed"][0] - 0.025
+    assert wide["rows"][0]["inflow_ratio"] > 1.01
     # far from the floor it meets Cheeseman-Bennett: the shortfall is the
     # floor's at z/R 1.5-4, not an offset between the boxes; the reference's
     # box depth moves only free air (the floor's boxes are the same, to float32 rounding)

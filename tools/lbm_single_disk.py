@@ -31,13 +31,17 @@ window in the vertical plane through the disk's axis:
 
     python tools/lbm_single_disk.py [--z-over-r 1 2 4] [--dx 0.04] [--time-s 0.4] [--average-s 0.15]
         [--half-width 1.2] [--above 1.0] [--below 2.0] [--walls wall-function|slip|wall]
-        [--smagorinsky 0.17] [--loading uniform|propeller|linear] [--threads N] [--json] [--out FILE]
+        [--smagorinsky 0.17] [--loading uniform|propeller|linear] [--u-ref-lattice 0.1] [--threads N]
+        [--json] [--out FILE]
         [--quiet]
 
 ``--loading`` spreads the disk's thrust (always the blade's thrust at the
 disk's mean inflow) evenly (the default), in the radial shape of a
 constant-pitch propeller, or linearly growing with radius
-(:data:`flowsim.lbm.rotor.LOADINGS`).
+(:data:`flowsim.lbm.rotor.LOADINGS`). ``--u-ref-lattice`` sets the lattice
+velocity that stands for 40 m/s (flowsim's 0.1): half of it halves the
+lattice Mach number of the flow and the time step (twice the steps), which
+shows whether the lattice's compressibility moves the ratios.
 """
 from __future__ import annotations
 
@@ -55,7 +59,8 @@ FIELD_SAMPLES = 30  # velocity snapshots over the averaging window
 
 
 def hover_disk(z_over_r, *, dx_m: float, t_s: float, average_s: float, half_width_m: float, above_m: float,
-               below_m: float, walls: str, smagorinsky: float, loading: str = "uniform") -> dict:
+               below_m: float, walls: str, smagorinsky: float, loading: str = "uniform",
+               u_ref_lattice: float | None = None) -> dict:
     """One disk at the hover rotor speed; ``z_over_r`` None for free air.
 
     The floor (when there is one) is the box's bottom face, ``z_over_r * R``
@@ -68,7 +73,8 @@ def hover_disk(z_over_r, *, dx_m: float, t_s: float, average_s: float, half_widt
     from flowsim.lbm.solver import LBMSolver
     from flowsim.lbm.units import LatticeUnits
 
-    units, blade = LatticeUnits(dx_m=dx_m), BladeElementRotor()
+    units = LatticeUnits(dx_m=dx_m) if u_ref_lattice is None else LatticeUnits(dx_m=dx_m, u_ref_lattice=u_ref_lattice)
+    blade = BladeElementRotor()
     r_m = blade.radius_m
     n_xy = int(round(2 * half_width_m / dx_m))
     n_below = int(round((below_m if z_over_r is None else z_over_r * r_m) / dx_m))
@@ -196,6 +202,9 @@ def main(argv=None) -> int:
     ap.add_argument("--smagorinsky", type=float, default=None, help="Smagorinsky constant (default flowsim's, 0.17)")
     ap.add_argument("--loading", default="uniform",
                     help="how the disk spreads its thrust: uniform (default), propeller, linear")
+    ap.add_argument("--u-ref-lattice", type=float, default=None,
+                    help="lattice velocity that stands for 40 m/s (default flowsim's, 0.1): half of it halves "
+                         "the lattice Mach number and the time step")
     ap.add_argument("--threads", type=int, default=None, help="lattice threads (default: numba's, every core)")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("--quiet", action="store_true", help="no progress on stderr")
@@ -203,7 +212,9 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     from flowsim.lbm.hover import SMAGORINSKY_C
     from flowsim.lbm.rotor import LOADINGS, BladeElementRotor
+    from flowsim.lbm.units import LatticeUnits
 
+    u_lat = LatticeUnits().u_ref_lattice if args.u_ref_lattice is None else args.u_ref_lattice
     r_m = BladeElementRotor().radius_m
     c_s = SMAGORINSKY_C if args.smagorinsky is None else args.smagorinsky
     if not (args.dx > 0 and 0 < args.average_s <= args.time_s):
@@ -218,13 +229,16 @@ def main(argv=None) -> int:
         ap.error(f"--loading must be one of {', '.join(LOADINGS)}, not {args.loading!r}")
     if not 0 <= c_s < 1 or (args.threads is not None and args.threads < 1):
         ap.error("need 0 <= --smagorinsky < 1 and --threads >= 1")
+    if not 0 < u_lat <= 0.3:
+        ap.error("--u-ref-lattice must lie in (0, 0.3]: the lattice's velocities stay well under its sound speed")
     if args.threads is not None:
         from flowsim.lbm import set_threads
 
         set_threads(args.threads)
     say = (lambda m: None) if args.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
     cfg = dict(dx_m=args.dx, t_s=args.time_s, average_s=args.average_s, half_width_m=args.half_width,
-               above_m=args.above, below_m=args.below, walls=args.walls, smagorinsky=c_s, loading=args.loading)
+               above_m=args.above, below_m=args.below, walls=args.walls, smagorinsky=c_s, loading=args.loading,
+               u_ref_lattice=u_lat)
     try:
         res = study(args.z_over_r, progress=say, **cfg)
     except FloatingPointError as exc:

@@ -221,10 +221,11 @@ def test_single_disk_tool_floor_raises_thrust_and_reports_the_references(capsys,
     b = BladeElementRotor()
     eq = references.cheeseman_bennett_equal_speed(z, lambda v: b.thrust_N(b.omega_hover_rad_s, v))
     assert res["cheeseman_bennett_equal_speed"] == pytest.approx(eq.tolist())
-    assert res["settings"]["walls"] == "wall-function" and free["box_cells"][0] == 30
+    assert res["settings"]["walls"] == "wall-function" and res["settings"]["u_ref_lattice"] == 0.1 and free["box_cells"][0] == 30
     for bad, msg in ((["--z-over-r", "0.1"], "two cells"), (["--dx", "0.2"], "1.5 cells"),
                      (["--average-s", "1", "--time-s", "0.5"], "--average-s"), (["--walls", "mud"], "invalid choice"),
-                     (["--loading", "elliptic"], "--loading must be one of")):
+                     (["--loading", "elliptic"], "--loading must be one of"),
+                     (["--u-ref-lattice", "0.5"], "--u-ref-lattice must lie")):
         with pytest.raises(SystemExit) as e:
             mod.main(bad)
         assert e.value.code == 2 and msg in capsys.readouterr().err

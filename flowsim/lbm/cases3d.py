@@ -75,7 +75,8 @@ under 0.5 Pa from it and z/R = 2 gives the same ratio (0.9885 against
 0.9875; ``single-disk.json`` ``pressure``). Against the still air the floor
 does raise the pressure under the disk (at z/R = 2 by 1.0 Pa in the large
 box, 3.1 Pa in the small one, of a 25 Pa static jump), as image theory has
-it, and deepens the suction over it (0.4 and 1.6 Pa).
+it, and deepens the suction over it (0.4 and 1.6 Pa). Half the lattice
+Mach number (``--u-ref-lattice 0.05``) gives 0.9877.
 How the disks spread their thrust (``--rotor-loading``, the same total)
 moves the ratios more than any of these (``docs/lbm/rotor-loading.json``,
 0.04 m, developing): with a constant-pitch propeller's radial shape one disk

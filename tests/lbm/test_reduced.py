@@ -350,6 +350,10 @@ def test_the_ground_effect_resolution_record_adds_up():
     early = disk["runs"][0]
     assert late["rows"][0]["inflow_m_s"] - early["rows"][1]["inflow_m_s"] > 0.03
     assert abs(late["free_air"]["inflow_m_s"] - early["free_air"]["inflow_m_s"]) < 0.01
+    # nor the lattice's compressibility: half the lattice Mach number, the same ratio
+    mach = disk["mach"]["run"]
+    assert mach["settings"]["u_ref_lattice"] == 0.05 and mach["z_over_r"] == [2.0]
+    assert abs(mach["thrust_ratio"][0] - one[0]) < 0.001
     # a larger box gives back half of that late fall, no more
     wide = disk["long_run_big_box"]["run"]
     assert (wide["settings"]["half_width_m"], wide["settings"]["above_m"], wide["settings"]["t_s"]) == (2.4, 2.0, 2.0)

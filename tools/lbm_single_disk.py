@@ -91,6 +91,9 @@ def hover_disk(z_over_r, *, dx_m: float, t_s: float, average_s: float, half_widt
     every = max(1, n_avg // FIELD_SAMPLES)
     thrust = inflow = 0.0
     plane, p_plane, n_plane = None, None, 0
+    zc = box.centres()[2]
+    layers = np.abs(zc - z_disk) < dx_m  # the cell layers the disk's force lies on
+    w_disk = np.zeros((n_xy, n_xy))  # mean downward velocity over those layers, summed over snapshots
     t0 = time.perf_counter()
     for k in range(n_total):
         disk.step_forces()
@@ -99,7 +102,9 @@ def hover_disk(z_over_r, *, dx_m: float, t_s: float, average_s: float, half_widt
             thrust += disk.thrust_N[0]
             inflow += disk.inflow_m_s[0]
             if (n_total - 1 - k) % every == 0:
-                v = sim.velocity()[:, n_xy // 2, :, :]  # the x-z plane through the axis
+                v3 = sim.velocity()
+                w_disk -= v3[:, :, layers, 2].mean(axis=2)
+                v = v3[:, n_xy // 2, :, :]  # the x-z plane through the axis
                 rho = sim.density()[:, n_xy // 2, :]
                 plane = v.copy() if plane is None else plane + v
                 p_plane = rho - 1.0 if p_plane is None else p_plane + (rho - 1.0)
@@ -128,6 +133,14 @@ def hover_disk(z_over_r, *, dx_m: float, t_s: float, average_s: float, half_widt
     out["p_above_disk_Pa"] = float(p_pa[foot, k_up].mean())
     out["p_below_disk_Pa"] = float(p_pa[foot, k_down].mean())
     out["p_top_Pa"] = float(p_pa[:, -1].mean())  # the still air under the top face
+    # the downward velocity on the disk's layers by radius: its inner part,
+    # its edge ring and the ring outside it, and in 0.1 R bins
+    w_disk = units.velocity_to_si(w_disk / n_plane)
+    r_over_r = np.hypot(x[:, None], box.centres()[1][None, :]) / r_m
+    for key, lo, hi in (("inner", 0.0, 0.7), ("edge", 0.7, 1.0), ("outside", 1.0, 1.5)):
+        out[f"w_down_{key}_m_s"] = float(w_disk[(r_over_r >= lo) & (r_over_r < hi)].mean())
+    out["w_down_by_radius"] = [[round(0.1 * b, 1), round(0.1 * b + 0.1, 1), float(w_disk[sel].mean())]
+                               for b in range(15) if (sel := (r_over_r >= 0.1 * b) & (r_over_r < 0.1 * b + 0.1)).any()]
     # radial velocity at r = 2 R below the disk, both sides averaged (x > 0:
     # outward is +u_x; x < 0: -u_x), by depth under the rotor plane
     i_pos, i_neg = int(np.argmin(np.abs(x - 2 * r_m))), int(np.argmin(np.abs(x + 2 * r_m)))

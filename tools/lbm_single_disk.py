@@ -27,7 +27,13 @@ window in the vertical plane through the disk's axis:
   pascals under them); ``p_1r_above_Pa`` and ``p_total_1r_above_Pa`` (with
   the mean flow's dynamic pressure) one radius above the disk; and
   ``p_above_disk_Pa``, ``p_below_disk_Pa`` 1.5 cells above and below the
-  rotor plane, just outside the cell layers the disk's force is spread on.
+  rotor plane, just outside the cell layers the disk's force is spread on;
+- ``w_down_inner_m_s``, ``w_down_edge_m_s``, ``w_down_outside_m_s``: the
+  mean downward velocity on those cell layers inside 0.7 R, from 0.7 R to
+  R and from R to 1.5 R (negative: air rising past the edge), and
+  ``w_down_by_radius`` the same in 0.1 R rings ([from, to, m/s], the rings
+  that hold a cell centre), to see where over the disk the floor changes
+  the inflow.
 
     python tools/lbm_single_disk.py [--z-over-r 1 2 4] [--dx 0.04] [--time-s 0.4] [--average-s 0.15]
         [--half-width 1.2] [--above 1.0] [--below 2.0] [--walls wall-function|slip|wall]

@@ -215,6 +215,11 @@ def test_single_disk_tool_floor_raises_thrust_and_reports_the_references(capsys,
         assert np.isfinite([run["p_top_Pa"], run["p_1r_above_Pa"], run["p_total_1r_above_Pa"]]).all()
     under = [run["p_below_disk_Pa"] - run["p_top_Pa"] for run in (free, one_r)]
     assert under[1] > under[0] + 10.0
+    # on the disk's layers the air comes down fastest inside and slowest past its edge
+    for run in (free, *res["rows"]):
+        assert run["w_down_inner_m_s"] > run["w_down_edge_m_s"] > run["w_down_outside_m_s"]
+        bins = run["w_down_by_radius"]
+        assert bins and all(0 <= lo < hi <= 1.5 for lo, hi, _ in bins) and np.isfinite([w for *_, w in bins]).all()
     z = np.array([0.16, 0.40])  # 1 R and 2 R, to whole 0.08 m cells
     assert res["z_over_r_lattice"] == pytest.approx((z / res["radius_m"]).tolist())
     assert res["cheeseman_bennett_equal_power"] == pytest.approx(references.cheeseman_bennett(z).tolist())

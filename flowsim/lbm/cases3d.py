@@ -67,7 +67,16 @@ free air at 0.04 m (1.60 at z/R = 1, 1.37 at z/R = 4; 1.42 against 1.30 at
 axis, between the wall jet and the rotor plane, air flows in towards the
 slipstream a little faster than in free air (-0.39 against -0.33 m/s). The
 floor feeds the disk from above more than it blocks it from below; why the
-lattice's flow does so, and image theory's does not, is not settled here.
+lattice's flow does so, and image theory's does not, is not settled here,
+but where it does is (the downward velocity on the disk's cell layers,
+``single-disk.json`` ``radial``): inside 0.7 R the floor slows the inflow
+at every height, at z/R = 2 by 1.0 % at 0.04 m and 1.3 % at 0.02 m (image
+theory takes 1.6 % off at equal power), while on the edge ring from 0.7 R
+to R it speeds it up, by 4.1 % at both spacings. In free air the air
+rises round the disk's edge (0.6-0.8 m/s on average from R to 1.5 R, up
+to 1.4 m/s just past it at 0.02 m); over the floor it rises less (0.3-0.6
+m/s at z/R = 2). The thrust follows the whole disk's mean inflow, in which
+the ring is half the area: the shortfall is the edge's.
 Nor is it the open faces, which hold the velocity and let little mass
 through, so that the box's still air floats 5-11 Pa under their nominal
 pressure in the 1.2 / 1.0 / 2.0 m box: in a 2.4 / 2.0 / 4.0 m one it sits

@@ -350,6 +350,22 @@ def test_the_ground_effect_resolution_record_adds_up():
     early = disk["runs"][0]
     assert late["rows"][0]["inflow_m_s"] - early["rows"][1]["inflow_m_s"] > 0.03
     assert abs(late["free_air"]["inflow_m_s"] - early["free_air"]["inflow_m_s"]) < 0.01
+    # where over the disk: inside 0.7 R the floor slows the inflow, as image
+    # theory has it; on the edge ring it speeds it up, at both spacings, and
+    # past the edge the air that rises round the disk in free air rises less
+    radial = disk["radial"]["runs"]
+    assert [run["settings"]["dx_m"] for run in radial] == [0.04, 0.02]
+    assert radial[0]["thrust_ratio"] == pytest.approx(early["thrust_ratio"], abs=1e-5)
+    for run in radial:
+        f = run["free_air"]
+        assert f["w_down_outside_m_s"] < -0.5  # rising past the edge
+        for row in run["rows"]:
+            assert row["w_down_inner_m_s"] < f["w_down_inner_m_s"]
+            assert row["w_down_edge_m_s"] > f["w_down_edge_m_s"]
+            assert row["w_down_outside_m_s"] > f["w_down_outside_m_s"] + 0.05
+        at2 = next(r for r in run["rows"] if r["z_over_r"] == 2.0)
+        assert at2["w_down_edge_m_s"] / f["w_down_edge_m_s"] == pytest.approx(1.041, abs=6e-4)
+        assert 0.98 < at2["w_down_inner_m_s"] / f["w_down_inner_m_s"] < 0.991
     # nor the lattice's compressibility: half the lattice Mach number, the same ratio
     mach = disk["mach"]["run"]
     assert mach["settings"]["u_ref_lattice"] == 0.05 and mach["z_over_r"] == [2.0]

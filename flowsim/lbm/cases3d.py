@@ -76,7 +76,18 @@ to R it speeds it up, by 4.1 % at both spacings. In free air the air
 rises round the disk's edge (0.6-0.8 m/s on average from R to 1.5 R, up
 to 1.4 m/s just past it at 0.02 m); over the floor it rises less (0.3-0.6
 m/s at z/R = 2). The thrust follows the whole disk's mean inflow, in which
-the ring is half the area: the shortfall is the edge's.
+the ring is half the area: the shortfall is the edge's. An inviscid model
+of the same disk (``tools/vortex_ring_disk.py``,
+``docs/lbm/vortex-ring-disk.json``: its wake as vortex rings shed from the
+edge, moving with what they and their mirror images under the floor
+induce, the same blade at the same speed) falls short the same way: 1.028 /
+0.993 / 0.999 at z/R = 1 / 2 / 4 with a 0.05 R ring core, whose free-air
+inflow is momentum theory's, and 1.020 / 0.985 / 0.995 with a 0.1 R one,
+its inflow inside 0.7 R 1.1 % lower at z/R = 2 and on the edge ring 3.4 %
+higher. So one disk's shortfall is what a uniformly loaded disk with a
+free wake does, not a fault of the lattice; Cheeseman-Bennett's point
+source and its image have no wake, and the wake's edge is where both
+models part from it.
 Nor is it the open faces, which hold the velocity and let little mass
 through, so that the box's still air floats 5-11 Pa under their nominal
 pressure in the 1.2 / 1.0 / 2.0 m box: in a 2.4 / 2.0 / 4.0 m one it sits

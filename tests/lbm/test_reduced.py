@@ -419,6 +419,34 @@ def test_the_ground_effect_resolution_record_adds_up():
             assert row["p_above_disk_Pa"] - row["p_top_Pa"] < f["p_above_disk_Pa"] - f["p_top_Pa"] - 0.3
 
 
+def test_the_vortex_ring_record_falls_short_of_cheeseman_bennett_as_the_lattice_does():
+    # docs/lbm/vortex-ring-disk.json (README, cases3d): the inviscid free
+    # wake of the same disk is under Cheeseman-Bennett at z/R = 2 and 4, for
+    # every ring core, step and run length tried, with the lattice's split
+    # between the inside and the edge ring
+    root = Path(__file__).parents[2] / "docs/lbm"
+    rec = json.loads((root / "vortex-ring-disk.json").read_text())
+    runs = rec["runs"]
+    assert [r["settings"]["core_over_r"] for r in runs] == [0.05, 0.1, 0.05, 0.05]
+    for r in runs:
+        assert r["z_over_r"] == [1.0, 2.0, 4.0]
+        assert r["thrust_ratio"][1] < r["cheeseman_bennett_equal_speed"][1] - 0.015
+        assert r["thrust_ratio"][2] < r["cheeseman_bennett_equal_speed"][2] - 0.002
+        assert all(i < 1.0 < e for i, e in zip(r["inner_inflow_ratio"], r["edge_inflow_ratio"]))
+        for row, t in zip(r["rows"], r["thrust_ratio"]):
+            assert t == pytest.approx(row["rotor_thrust_N"] / r["free_air"]["rotor_thrust_N"])
+    default, coarse, longer, finer = runs
+    assert default["free_air"]["inflow_m_s"] == pytest.approx(default["momentum_inflow_m_s"], rel=0.002)
+    assert default["thrust_ratio"] == pytest.approx([1.028, 0.993, 0.999], abs=6e-4)
+    assert coarse["thrust_ratio"] == pytest.approx([1.020, 0.985, 0.995], abs=6e-4)
+    assert all(abs(r["thrust_ratio"][1] - default["thrust_ratio"][1]) < 0.001 for r in (longer, finer))
+    assert default["inner_inflow_ratio"][1] == pytest.approx(0.989, abs=6e-4)
+    assert default["edge_inflow_ratio"][1] == pytest.approx(1.034, abs=6e-4)
+    # within 0.011 of the lattice's disk at every height (1.018 / 0.988 / 0.996)
+    lattice = json.loads((root / "single-disk.json").read_text())["runs"][0]
+    assert np.abs(np.subtract(default["thrust_ratio"], lattice["thrust_ratio"])).max() < 0.011
+
+
 def test_the_rotor_loading_record_adds_up():
     # docs/lbm/rotor-loading.json (README, cases3d): the uniform rows are the
     # validation's and the single-disk record's; no loading puts the P600's

@@ -41,7 +41,9 @@ Printed per height: the thrust ratio beside Cheeseman-Bennett at equal power
 and at equal speed, the inflow ratio, and the inflow ratios inside 0.7 R
 and on the edge ring from 0.7 R to R (``inner_inflow_ratio``,
 ``edge_inflow_ratio``), which ``tools/lbm_single_disk.py`` reports too
-(``w_down_inner_m_s``, ``w_down_edge_m_s``).
+(``w_down_inner_m_s``, ``w_down_edge_m_s``); and ``wake_radius_r``, the
+mean radius (in R) of the rings between 0.25 R and 0.5 R under the disk
+over the window: how far the wake has contracted just under it.
 
     python tools/vortex_ring_disk.py [--z-over-r 1 2 4] [--core 0.05] [--dt 0.001] [--time-s 1.0]
         [--average-s 0.4] [--wake-depth 30] [--wall-jet-radius 8] [--json] [--out FILE] [--quiet]
@@ -119,6 +121,7 @@ def hover(z_over_r, *, core_over_r: float, dt_s: float, t_s: float, average_s: f
     n_avg = min(n_total, max(1, int(round(average_s / dt_s))))
     sums = {"thrust": 0.0, "inflow": 0.0}
     profile = np.zeros_like(r_s)
+    wake_r, wake_n = 0.0, 0  # the rings' radius from 0.25 R to 0.5 R under the disk, over the window
     t0 = time.perf_counter()
     for k in range(n_total):
         a, z0 = np.r_[a, r_m], np.r_[z0, 0.0]
@@ -131,6 +134,8 @@ def hover(z_over_r, *, core_over_r: float, dt_s: float, t_s: float, average_s: f
             sums["thrust"] += thrust
             sums["inflow"] += inflow
             profile -= w
+            near = (z0 < -0.25 * r_m) & (z0 > -0.5 * r_m)
+            wake_r, wake_n = wake_r + a[near].sum(), wake_n + int(near.sum())
         u_r, u_z = _field(a, z0, rings, floor_z)
         mid = (a + 0.5 * dt_s * u_r, z0 + 0.5 * dt_s * u_z, gamma, core)
         u_r, u_z = _field(mid[0], mid[1], mid, floor_z)
@@ -146,6 +151,7 @@ def hover(z_over_r, *, core_over_r: float, dt_s: float, t_s: float, average_s: f
     profile /= n_avg
     return {"rotor_thrust_N": sums["thrust"] / n_avg, "inflow_m_s": sums["inflow"] / n_avg,
             "inflow_inner_m_s": float(profile[inner].mean()), "inflow_edge_m_s": float(profile[~inner].mean()),
+            "wake_radius_r": wake_r / wake_n / r_m if wake_n else float("nan"),
             "rings": int(len(a)), "wall_s": round(time.perf_counter() - t0, 1)}
 
 
@@ -230,7 +236,9 @@ def main(argv=None) -> int:
                                  res["cheeseman_bennett_equal_speed"]):
             print(f"z/R {row['z_over_r']:4g}: thrust ratio {row['thrust_ratio']:.4f} (CB {cbp:.4f} at equal power, "
                   f"{cbs:.4f} at equal speed), inflow x {row['inflow_ratio']:.4f}: inside 0.7 R x "
-                  f"{row['inner_inflow_ratio']:.4f}, edge ring x {row['edge_inflow_ratio']:.4f}")
+                  f"{row['inner_inflow_ratio']:.4f}, edge ring x {row['edge_inflow_ratio']:.4f}; wake radius "
+                  f"{row['wake_radius_r']:.3f} R 0.25-0.5 R under the disk (free air "
+                  f"{res['free_air']['wake_radius_r']:.3f})")
     return 0
 
 

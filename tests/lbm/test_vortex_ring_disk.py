@@ -44,6 +44,7 @@ def test_tool_reports_the_ratios_and_the_inside_and_edge_inflow(mod, capsys, tmp
     # inside of the disk draws less and the thrust at this speed is higher
     assert free["inflow_m_s"] == pytest.approx(res["momentum_inflow_m_s"], rel=0.2)
     assert row["inner_inflow_ratio"] < 0.97 and row["thrust_ratio"] > 1.0
+    assert 0.5 < free["wake_radius_r"] < 1.0  # the free wake contracts under the disk
     assert res["cheeseman_bennett_equal_power"][0] == pytest.approx(1 / (1 - (1 / 4) ** 2))
     for bad, msg in ((["--core", "0"], "--core"), (["--dt", "0.1"], "--dt"), (["--z-over-r", "0.05"], "two ring cores"),
                      (["--wake-depth", "2"], "--wake-depth")):

@@ -442,6 +442,9 @@ def test_the_vortex_ring_record_falls_short_of_cheeseman_bennett_as_the_lattice_
     assert all(abs(r["thrust_ratio"][1] - default["thrust_ratio"][1]) < 0.001 for r in (longer, finer))
     assert default["inner_inflow_ratio"][1] == pytest.approx(0.989, abs=6e-4)
     assert default["edge_inflow_ratio"][1] == pytest.approx(1.034, abs=6e-4)
+    # the wake just under the disk: 0.755 R in free air, barely wider at z/R = 2
+    wake = [default["free_air"]["wake_radius_r"]] + [row["wake_radius_r"] for row in default["rows"]]
+    assert wake == pytest.approx([0.755, 0.842, 0.761, 0.757], abs=6e-4)
     # within 0.011 of the lattice's disk at every height (1.018 / 0.988 / 0.996)
     lattice = json.loads((root / "single-disk.json").read_text())["runs"][0]
     assert np.abs(np.subtract(default["thrust_ratio"], lattice["thrust_ratio"])).max() < 0.011

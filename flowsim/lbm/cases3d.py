@@ -66,10 +66,9 @@ free air at 0.04 m (1.60 at z/R = 1, 1.37 at z/R = 4; 1.42 against 1.30 at
 0.02 m; ``docs/lbm/single-disk.json``), while at 2 R from the
 axis, between the wall jet and the rotor plane, air flows in towards the
 slipstream a little faster than in free air (-0.39 against -0.33 m/s). The
-floor feeds the disk from above more than it blocks it from below; why the
-lattice's flow does so, and image theory's does not, is not settled here,
-but where it does is (the downward velocity on the disk's cell layers,
-``single-disk.json`` ``radial``): inside 0.7 R the floor slows the inflow
+floor feeds the disk from above more than it blocks it from below, and it
+does so at the disk's edge (the downward velocity on the disk's cell
+layers, ``single-disk.json`` ``radial``): inside 0.7 R the floor slows the inflow
 at every height, at z/R = 2 by 1.0 % at 0.04 m and 1.3 % at 0.02 m (image
 theory takes 1.6 % off at equal power), while on the edge ring from 0.7 R
 to R it speeds it up, by 4.1 % at both spacings. In free air the air
@@ -203,7 +202,8 @@ of rotor-rotor interaction on a twin-rotor system in ground effect"; Dekker
 et al. 2023, "Unsteady flow behaviour of multi-rotors in ground proximity",
 Flow). One disk's shortfall under Cheeseman-Bennett
 (0.02-0.04 from z/R = 1 to 2, at every spacing, Smagorinsky constant and run
-length tried; ``docs/lbm/single-disk.json``) has no such cause.
+length tried; ``docs/lbm/single-disk.json``) has no such cause: the
+inviscid free-wake model of the disk has it too (above).
 """
 from __future__ import annotations
 

@@ -200,6 +200,25 @@ def study(z_over_r, progress=print, **cfg) -> dict:
     }
 
 
+def emit(res: dict, *, as_json: bool, out, detail) -> None:
+    """Write ``res`` to the file ``out`` (when given) and print it: as JSON,
+    or as the free air's inflow and one line per height with the thrust
+    ratio beside Cheeseman-Bennett, the inflow ratio and ``detail(row, res)``
+    (the rest of the line). ``tools/vortex_ring_disk.py`` prints its rows so too."""
+    text = json.dumps(res, indent=1)
+    if out:
+        with open(out, "w") as f:
+            f.write(text + "\n")
+    if as_json:
+        print(text)
+        return
+    print(f"free air: inflow {res['free_air']['inflow_m_s']:.3f} m/s (momentum theory "
+          f"{res['momentum_inflow_m_s']:.3f})")
+    for row, cbp, cbs in zip(res["rows"], res["cheeseman_bennett_equal_power"], res["cheeseman_bennett_equal_speed"]):
+        print(f"z/R {row['z_over_r']:4g}: thrust ratio {row['thrust_ratio']:.4f} (CB {cbp:.4f} at equal power, "
+              f"{cbs:.4f} at equal speed), inflow x {row['inflow_ratio']:.4f}" + detail(row, res))
+
+
 def _git_commit():
     from flowsim.lbm import derive
 
@@ -263,26 +282,14 @@ def main(argv=None) -> int:
     except FloatingPointError as exc:
         print(f"lbm_single_disk: {exc}", file=sys.stderr)
         return 1
-    text = json.dumps(res, indent=1)
-    if args.out:
-        with open(args.out, "w") as f:
-            f.write(text + "\n")
-    if args.json:
-        print(text)
-    else:
-        print(f"free air: inflow {res['free_air']['inflow_m_s']:.3f} m/s (momentum theory "
-              f"{res['momentum_inflow_m_s']:.3f})")
-        for row, cbp, cbs in zip(res["rows"], res["cheeseman_bennett_equal_power"],
-                                 res["cheeseman_bennett_equal_speed"]):
-            print(f"z/R {row['z_over_r']:4g}: thrust ratio {row['thrust_ratio']:.4f} (CB {cbp:.4f} at equal power, "
-                  f"{cbs:.4f} at equal speed), inflow x {row['inflow_ratio']:.4f}, "
-                  f"1 R above {row['down_1r_above_m_s']:.2f} m/s down (free air "
-                  f"{res['free_air']['down_1r_above_m_s']:.2f}), at 2 R radial {row['radial_2r_m_s']:+.2f} m/s "
-                  f"(free air {row['radial_2r_free_air_m_s']:+.2f}); pressure against the still air "
-                  f"{row['p_above_disk_Pa'] - row['p_top_Pa']:+.2f} Pa above the disk, "
-                  f"{row['p_below_disk_Pa'] - row['p_top_Pa']:+.2f} below (free air "
-                  f"{res['free_air']['p_above_disk_Pa'] - res['free_air']['p_top_Pa']:+.2f}, "
-                  f"{res['free_air']['p_below_disk_Pa'] - res['free_air']['p_top_Pa']:+.2f})")
+    emit(res, as_json=args.json, out=args.out, detail=lambda row, res: (
+        f", 1 R above {row['down_1r_above_m_s']:.2f} m/s down (free air "
+        f"{res['free_air']['down_1r_above_m_s']:.2f}), at 2 R radial {row['radial_2r_m_s']:+.2f} m/s "
+        f"(free air {row['radial_2r_free_air_m_s']:+.2f}); pressure against the still air "
+        f"{row['p_above_disk_Pa'] - row['p_top_Pa']:+.2f} Pa above the disk, "
+        f"{row['p_below_disk_Pa'] - row['p_top_Pa']:+.2f} below (free air "
+        f"{res['free_air']['p_above_disk_Pa'] - res['free_air']['p_top_Pa']:+.2f}, "
+        f"{res['free_air']['p_below_disk_Pa'] - res['free_air']['p_top_Pa']:+.2f})"))
     return 0
 
 

@@ -52,7 +52,6 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import json
 import os
 import sys
 import time
@@ -61,6 +60,8 @@ import numpy as np
 from scipy.special import ellipe, ellipk
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from lbm_single_disk import emit  # noqa: E402  (the same lines as the lattice's disk)
 
 N_SAMPLES = 40  # points over the disk, at the midpoints of equal-area rings
 INFLOW_LAG_S = 0.005  # the lattice disks' first-order inflow lag (flowsim.lbm.rotor.ActuatorDisks)
@@ -223,22 +224,9 @@ def main(argv=None) -> int:
     except FloatingPointError as exc:
         print(f"vortex_ring_disk: {exc}", file=sys.stderr)
         return 1
-    text = json.dumps(res, indent=1)
-    if args.out:
-        with open(args.out, "w") as f:
-            f.write(text + "\n")
-    if args.json:
-        print(text)
-    else:
-        print(f"free air: inflow {res['free_air']['inflow_m_s']:.3f} m/s (momentum theory "
-              f"{res['momentum_inflow_m_s']:.3f})")
-        for row, cbp, cbs in zip(res["rows"], res["cheeseman_bennett_equal_power"],
-                                 res["cheeseman_bennett_equal_speed"]):
-            print(f"z/R {row['z_over_r']:4g}: thrust ratio {row['thrust_ratio']:.4f} (CB {cbp:.4f} at equal power, "
-                  f"{cbs:.4f} at equal speed), inflow x {row['inflow_ratio']:.4f}: inside 0.7 R x "
-                  f"{row['inner_inflow_ratio']:.4f}, edge ring x {row['edge_inflow_ratio']:.4f}; wake radius "
-                  f"{row['wake_radius_r']:.3f} R 0.25-0.5 R under the disk (free air "
-                  f"{res['free_air']['wake_radius_r']:.3f})")
+    emit(res, as_json=args.json, out=args.out, detail=lambda row, res: (
+        f": inside 0.7 R x {row['inner_inflow_ratio']:.4f}, edge ring x {row['edge_inflow_ratio']:.4f}; wake radius "
+        f"{row['wake_radius_r']:.3f} R 0.25-0.5 R under the disk (free air {res['free_air']['wake_radius_r']:.3f})"))
     return 0
 
 

@@ -97,8 +97,8 @@ def hover_disk(z_over_r, *, dx_m: float, t_s: float, average_s: float, half_widt
     every = max(1, n_avg // FIELD_SAMPLES)
     thrust = inflow = 0.0
     plane, p_plane, n_plane = None, None, 0
-    zc = box.centres()[2]
-    layers = np.abs(zc - z_disk) < dx_m  # the cell layers the disk's force lies on
+    x, y, z = box.centres()
+    layers = np.abs(z - z_disk) < dx_m  # the cell layers the disk's force lies on
     w_disk = np.zeros((n_xy, n_xy))  # mean downward velocity over those layers, summed over snapshots
     t0 = time.perf_counter()
     for k in range(n_total):
@@ -122,8 +122,6 @@ def hover_disk(z_over_r, *, dx_m: float, t_s: float, average_s: float, half_widt
     plane = units.velocity_to_si(plane / n_plane)
     # gauge pressure (Pa): rho' c_s^2 in lattice units, c_s^2 = 1/3
     p_pa = (p_plane / n_plane) / 3.0 * units.rho_kg_m3 * (dx_m / units.dt_s) ** 2
-    x = box.centres()[0]
-    z = box.centres()[2]
     foot = np.abs(x) < r_m
     k_above = int(np.argmin(np.abs(z - (z_disk + r_m))))
     out = {"rotor_thrust_N": thrust / n_avg, "inflow_m_s": inflow / n_avg,
@@ -142,7 +140,7 @@ def hover_disk(z_over_r, *, dx_m: float, t_s: float, average_s: float, half_widt
     # the downward velocity on the disk's layers by radius: its inner part,
     # its edge ring and the ring outside it, and in 0.1 R bins
     w_disk = units.velocity_to_si(w_disk / n_plane)
-    r_over_r = np.hypot(x[:, None], box.centres()[1][None, :]) / r_m
+    r_over_r = np.hypot(x[:, None], y[None, :]) / r_m
     for key, lo, hi in (("inner", 0.0, 0.7), ("edge", 0.7, 1.0), ("outside", 1.0, 1.5)):
         out[f"w_down_{key}_m_s"] = float(w_disk[(r_over_r >= lo) & (r_over_r < hi)].mean())
     out["w_down_by_radius"] = [[round(0.1 * b, 1), round(0.1 * b + 0.1, 1), float(w_disk[sel].mean())]

@@ -198,11 +198,26 @@ def study(z_over_r, progress=print, **cfg) -> dict:
     }
 
 
+def run_and_report(study, args, cfg: dict, *, name: str, detail) -> int:
+    """Run ``study(args.z_over_r, progress=..., **cfg)`` with progress on
+    stderr unless ``args.quiet``, and :func:`emit` its result; a diverged
+    flow is a message and exit status 1. ``tools/vortex_ring_disk.py`` ends
+    so too."""
+    say = (lambda m: None) if args.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
+    try:
+        res = study(args.z_over_r, progress=say, **cfg)
+    except FloatingPointError as exc:
+        print(f"{name}: {exc}", file=sys.stderr)
+        return 1
+    emit(res, as_json=args.json, out=args.out, detail=detail)
+    return 0
+
+
 def emit(res: dict, *, as_json: bool, out, detail) -> None:
     """Write ``res`` to the file ``out`` (when given) and print it: as JSON,
     or as the free air's inflow and one line per height with the thrust
     ratio beside Cheeseman-Bennett, the inflow ratio and ``detail(row, res)``
-    (the rest of the line). ``tools/vortex_ring_disk.py`` prints its rows so too."""
+    (the rest of the line)."""
     text = json.dumps(res, indent=1)
     if out:
         with open(out, "w") as f:
@@ -271,16 +286,10 @@ def main(argv=None) -> int:
         from flowsim.lbm import set_threads
 
         set_threads(args.threads)
-    say = (lambda m: None) if args.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
     cfg = dict(dx_m=args.dx, t_s=args.time_s, average_s=args.average_s, half_width_m=args.half_width,
                above_m=args.above, below_m=args.below, walls=args.walls, smagorinsky=c_s, loading=args.loading,
                u_ref_lattice=u_lat)
-    try:
-        res = study(args.z_over_r, progress=say, **cfg)
-    except FloatingPointError as exc:
-        print(f"lbm_single_disk: {exc}", file=sys.stderr)
-        return 1
-    emit(res, as_json=args.json, out=args.out, detail=lambda row, res: (
+    return run_and_report(study, args, cfg, name="lbm_single_disk", detail=lambda row, res: (
         f", 1 R above {row['down_1r_above_m_s']:.2f} m/s down (free air "
         f"{res['free_air']['down_1r_above_m_s']:.2f}), at 2 R radial {row['radial_2r_m_s']:+.2f} m/s "
         f"(free air {row['radial_2r_free_air_m_s']:+.2f}); pressure against the still air "
@@ -288,7 +297,6 @@ def main(argv=None) -> int:
         f"{row['p_below_disk_Pa'] - row['p_top_Pa']:+.2f} below (free air "
         f"{res['free_air']['p_above_disk_Pa'] - res['free_air']['p_top_Pa']:+.2f}, "
         f"{res['free_air']['p_below_disk_Pa'] - res['free_air']['p_top_Pa']:+.2f})"))
-    return 0
 
 
 if __name__ == "__main__":

@@ -61,7 +61,7 @@ from scipy.special import ellipe, ellipk
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from lbm_single_disk import emit  # noqa: E402  (the same lines as the lattice's disk)
+from lbm_single_disk import run_and_report  # noqa: E402  (reported as the lattice's disk is)
 
 N_SAMPLES = 40  # points over the disk, at the midpoints of equal-area rings
 INFLOW_LAG_S = 0.005  # the lattice disks' first-order inflow lag (flowsim.lbm.rotor.ActuatorDisks)
@@ -216,18 +216,11 @@ def main(argv=None) -> int:
         ap.error("--z-over-r: each floor must lie at least two ring cores below the disk")
     if not (args.wake_depth >= 5 and args.wall_jet_radius >= 2):
         ap.error("need --wake-depth >= 5 and --wall-jet-radius >= 2 radii")
-    say = (lambda m: None) if args.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
     cfg = dict(core_over_r=args.core, dt_s=args.dt, t_s=args.time_s, average_s=args.average_s,
                wake_depth_r=args.wake_depth, wall_jet_radius_r=args.wall_jet_radius)
-    try:
-        res = study(args.z_over_r, progress=say, **cfg)
-    except FloatingPointError as exc:
-        print(f"vortex_ring_disk: {exc}", file=sys.stderr)
-        return 1
-    emit(res, as_json=args.json, out=args.out, detail=lambda row, res: (
+    return run_and_report(study, args, cfg, name="vortex_ring_disk", detail=lambda row, res: (
         f": inside 0.7 R x {row['inner_inflow_ratio']:.4f}, edge ring x {row['edge_inflow_ratio']:.4f}; wake radius "
         f"{row['wake_radius_r']:.3f} R 0.25-0.5 R under the disk (free air {res['free_air']['wake_radius_r']:.3f})"))
-    return 0
 
 
 if __name__ == "__main__":

@@ -64,7 +64,6 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from lbm_single_disk import run_and_report  # noqa: E402  (reported as the lattice's disk is)
 
 N_SAMPLES = 40  # points over the disk, at the midpoints of equal-area rings
-INFLOW_LAG_S = 0.005  # the lattice disks' first-order inflow lag (flowsim.lbm.rotor.ActuatorDisks)
 
 
 def ring_velocity(r, z, a, z0, gamma, core):
@@ -103,7 +102,7 @@ def _field(r, z, rings, floor_z):
 def hover(z_over_r, *, core_over_r: float, dt_s: float, t_s: float, average_s: float, wake_depth_r: float,
           wall_jet_radius_r: float) -> dict:
     """The disk at the hover rotor speed, ``z_over_r`` radii over a floor (None: free air)."""
-    from flowsim.lbm.rotor import BladeElementRotor
+    from flowsim.lbm.rotor import INFLOW_LAG_S, BladeElementRotor
     from flowsim.vehicle.params import RHO_AIR_KG_M3
 
     blade = BladeElementRotor()

@@ -49,6 +49,7 @@ from .units import LatticeUnits
 
 
 LOADINGS = ("uniform", "propeller", "linear")
+INFLOW_LAG_S = 0.005  # s, the disks' first-order dynamic-inflow lag (ActuatorDisks' default)
 
 
 @dataclass(frozen=True)
@@ -154,7 +155,7 @@ class ActuatorDisks:
         hubs_enu_m: np.ndarray,
         omega_rad_s: np.ndarray | float,
         blade: BladeElementRotor = BladeElementRotor(),
-        inflow_lag_s: float = 0.005,
+        inflow_lag_s: float = INFLOW_LAG_S,
         loading: str = "uniform",
     ) -> None:
         if loading not in LOADINGS:

@@ -158,7 +158,7 @@ wf     developing  0.0267  2.0    1.128 / 0.959 / 1.012    1.263 / 1.047 / 1.048
 wf     developing  0.02    2.0    1.133 / 0.956 / 0.998    1.305 / 1.069 / 1.039    -0.44 N
 wf     settled     0.04    2.0    1.142 / 0.994 / 1.003    1.329 / 1.122 / 1.083    -1.03 N
 wf     settled     0.0267  2.0    1.146 / 0.973 / 0.975    1.279 / 1.056 / 1.031    -0.32 N
-wf     settled     0.02    2.0        - / 0.955 / -            - / 1.064 / -        -0.65 N
+wf     settled     0.02    2.0    1.101 / 0.955 / 0.959    1.269 / 1.064 / 1.015    -0.65 N
 =====  ==========  ======  =====  =======================  =======================  ========
 
 (F_free: the airframe's vertical force in free air; the band is 1.057-1.238 /
@@ -187,11 +187,13 @@ In the derivation's box the developing rotor ratio at z/R = 2 falls from
 so the validation misses the band by more on finer lattices, not less; the
 lift ratio stays inside it at z/R = 2 and 4 (1.123 / 1.047 / 1.069 at z/R =
 2) and above it at z/R = 1 (1.26-1.31). The settled one is inside at
-z/R = 2 (1.122 at 0.04 m, 1.056 at 0.0267 m), at z/R = 4 only at 0.0267 m
-(1.031; 1.083 at 0.04 m) and above the top at z/R = 1 (1.33, 1.28); its
-rotors fall to 0.973 / 0.975 at z/R = 2 / 4 at 0.0267 m, and at z/R = 2
-to 0.955 at 0.02 m, where the lift ratio is 1.064 (z/R = 2 only, 53 min on
-one thread; ``settled_finest_large_box`` in the record). The four rotors
+z/R = 2 (1.122 / 1.056 / 1.064 at 0.04 / 0.0267 / 0.02 m), at z/R = 4 on
+the two finer lattices (1.031, 1.015; 1.083 at 0.04 m) and above the top at
+z/R = 1 (1.33, 1.28, 1.27); its rotors fall to 0.973 / 0.975 at z/R = 2 /
+4 at 0.0267 m and to 0.955 / 0.959 at 0.02 m, where they are inside the
+band at z/R = 1 only (1.101; the 0.02 m row is ``settled_finest_large_box``
+in the record: 39 min for free air and 14-21 min a floor height on one
+thread). The four rotors
 without the block (``--no-body``) fall the same way, 1.000 to 0.958 from 0.04 to 0.0267 m, and
 one disk alone does not move (0.988 / 0.987 / 0.987): what the finer lattice
 changes is the flow between the rotors, whose gap (0.044 m) is about one cell

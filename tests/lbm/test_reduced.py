@@ -326,19 +326,25 @@ def test_the_ground_effect_resolution_record_adds_up():
     assert dev["lift_ratio"] == pytest.approx([1.298, 1.123, 1.027], abs=6e-4)
     fine = [big[("wall-function", "developing", dx)]["thrust_ratio"][1] for dx in LARGE_BOX_DEVELOPING_DX]
     assert all(a > b for a, b in zip(fine, fine[1:])) and fine[-1] < 0.97
-    # and so does the settled one, down to the 0.02 m hover at z/R = 2 alone,
-    # whose lift ratio is inside the band
+    # and so does the settled one, down to the 0.02 m row, whose lift ratio
+    # is inside the band at z/R = 2 and 4 and rotor ratio at z/R = 1 only
     finest = rec["settled_finest_large_box"]["run"]
-    assert (finest["window"], finest["dx_m"], finest["z_over_r"], finest["box_m"]) == ("settled", 0.02, [2.0], large)
-    t, b, free = finest["rotor_thrust_N"][0], finest["airframe_z_N"][0], finest["free_air"]
-    assert finest["thrust_ratio"][0] == pytest.approx(t / free["rotor_thrust_N"], abs=2e-4)
-    assert finest["lift_ratio"][0] == pytest.approx((t + b) / (free["rotor_thrust_N"] + free["airframe_z_N"]), abs=2e-4)
-    settled = [big[("wall-function", "settled", dx)]["thrust_ratio"][1] for dx in (0.04, 0.0267)]
-    assert settled[0] > settled[1] > finest["thrust_ratio"][0] == pytest.approx(0.955, abs=6e-4)
+    assert (finest["window"], finest["dx_m"], finest["z_over_r"], finest["box_m"]) == (
+        "settled", 0.02, [1.0, 2.0, 4.0], large)
+    t, b, free = np.array(finest["rotor_thrust_N"]), np.array(finest["airframe_z_N"]), finest["free_air"]
+    assert finest["thrust_ratio"] == pytest.approx(t / free["rotor_thrust_N"], abs=2e-4)
+    assert finest["lift_ratio"] == pytest.approx((t + b) / (free["rotor_thrust_N"] + free["airframe_z_N"]), abs=2e-4)
+    assert finest["thrust_ratio"] == pytest.approx([1.101, 0.955, 0.959], abs=6e-4)
+    assert finest["lift_ratio"] == pytest.approx([1.269, 1.064, 1.015], abs=6e-4)
+    settled = [big[("wall-function", "settled", dx)] for dx in (0.04, 0.0267)]
+    assert settled[0]["thrust_ratio"][1] > settled[1]["thrust_ratio"][1] > finest["thrust_ratio"][1]
+    assert [r["lift_ratio"][0] for r in settled] == pytest.approx([1.329, 1.279], abs=6e-4)
     ref = rec["references"]  # the band: Cheeseman-Bennett - 0.01 to Sanchez-Cuevas K_b = 2 + 0.01
-    lo, hi = ref["cheeseman_bennett"][1] - 0.01, ref["sanchez_cuevas_kb2"][1] + 0.01
-    assert finest["thrust_ratio_in_band"] == [False] and finest["lift_ratio_in_band"] == [True]
-    assert lo < finest["lift_ratio"][0] < hi and finest["lift_ratio"][0] == pytest.approx(1.064, abs=6e-4)
+    lo = np.array(ref["cheeseman_bennett"]) - 0.01
+    hi = np.array(ref["sanchez_cuevas_kb2"]) + 0.01
+    for key, inside in (("thrust_ratio", [True, False, False]), ("lift_ratio", [False, True, True])):
+        v = np.array(finest[key])
+        assert finest[key + "_in_band"] == inside == ((v >= lo) & (v <= hi)).tolist()
     # so does the four rotors' without the block, and one disk's does not
     # (docs/lbm/single-disk.json): the drop is the rotors' interaction
     rotors = [r["thrust_ratio"][1] for r in rec["rotors_only"]["runs"]]

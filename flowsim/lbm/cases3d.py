@@ -193,9 +193,12 @@ z/R = 1 (1.33, 1.28, 1.27); its rotors fall to 0.973 / 0.975 at z/R = 2 /
 4 at 0.0267 m and to 0.955 / 0.959 at 0.02 m, where they are inside the
 band at z/R = 1 only (1.101; the 0.02 m row is ``settled_finest_large_box``
 in the record: 39 min for free air and 14-21 min a floor height on one
-thread). The four rotors
-without the block (``--no-body``) fall the same way, 1.000 to 0.958 from 0.04 to 0.0267 m, and
-one disk alone does not move (0.988 / 0.987 / 0.987): what the finer lattice
+thread). The four rotors without the block (``--no-body``) fall the same
+way, 1.000 / 0.958 / 0.906 from 0.04 to 0.0267 and 0.02 m (developing; at
+0.02 m the window averages over a dip: the rotors' thrust over the floor
+peaks near 0.2 s and falls 8 % by 0.3 s, while free air's keeps rising)
+and 0.965 settled at 0.02 m (0.955 with the block; ``rotors_only`` in the
+record), and one disk alone does not move (0.988 / 0.987 / 0.987): what the finer lattice
 changes is the flow between the rotors, whose gap (0.044 m) is about one cell
 at 0.04 m. Two rotors side by side over a ground are measured to lose thrust
 so: their wall jets meet and rise between them as a fountain that tilts the

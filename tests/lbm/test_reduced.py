@@ -350,7 +350,7 @@ def test_the_ground_effect_resolution_record_adds_up():
     # (developing at 0.04, 0.0267 and 0.02 m; settled at 0.02 m, under the
     # block's 0.955); the developing 0.02 m hover averages over a dip
     runs = rec["rotors_only"]["runs"]
-    at_2r = [r["thrust_ratio"][r.get("z_over_r", [1.0, 2.0, 4.0]).index(2.0)] for r in runs]
+    at_2r = [r["thrust_ratio"][r["z_over_r"].index(2.0)] for r in runs]
     assert [(r["dx_m"], r["window"]) for r in runs] == [
         (0.04, "developing"), (0.026667, "developing"), (0.02, "developing"), (0.02, "settled")]
     assert at_2r == pytest.approx([0.9998, 0.9584, 0.9058, 0.9645], abs=1e-4)
@@ -362,6 +362,8 @@ def test_the_ground_effect_resolution_record_adds_up():
     floor, free = np.array(series["z_over_r_2"]), np.array(series["free_air"])
     peak = int(np.argmax(floor[10:])) + 10  # after the start-up transient
     assert 15 <= peak <= 25 and floor[peak:].min() < 0.93 * floor[peak] and free[-1] > free[peak]
+    settled_series = runs[3]["rotor_thrust_every_10ms_N"]  # 1.2 s each, one run's samples apiece
+    assert [len(settled_series[k]) for k in ("free_air", "z_over_r_2")] == [120, 120]
     disk = json.loads((Path(__file__).parents[2] / "docs/lbm/single-disk.json").read_text())
     one = [run["thrust_ratio"][1] for run in disk["runs"]]
     assert [run["settings"]["dx_m"] for run in disk["runs"]] == [0.04, 0.026667, 0.02]

@@ -284,12 +284,12 @@ LARGE_BOX_DEVELOPING_DX = (0.04, 0.0267, 0.02)
 
 
 def _resolution_record() -> dict:
-    """docs/lbm/ground-effect-resolution.json (README "Known limits")."""
+    """docs/lbm/ground-effect-resolution.json (docs/lbm/README.md)."""
     return json.loads((Path(__file__).parents[2] / "docs/lbm/ground-effect-resolution.json").read_text())
 
 
 def test_the_ground_effect_resolution_record_adds_up():
-    # docs/lbm/ground-effect-resolution.json (README "Known limits"): every
+    # docs/lbm/ground-effect-resolution.json (docs/lbm/README.md): every
     # row's ratios are its runs' forces over its free-air run, and the figures
     # quoted from it hold: the settled lift converges between 0.0267 and 0.02 m
     rec = _resolution_record()
@@ -318,7 +318,7 @@ def test_the_ground_effect_resolution_record_adds_up():
     dev = rows[("wall-function", "developing", 0.04)]
     assert dev["thrust_ratio_in_band"] == [True, False, True]
     assert dev["thrust_ratio"][1] < rec["references"]["cheeseman_bennett"][1] - 0.01
-    # in the derivation's box (README, cases3d): the validation's numbers at
+    # in the derivation's box (docs/lbm/README.md): the validation's numbers at
     # 0.04 m, and the rotor ratio at z/R = 2 falling on finer lattices
     big = {k[1:]: r for k, r in both.items() if k[0] == large["half_width"]}
     dev = big[("wall-function", "developing", 0.04)]
@@ -441,7 +441,7 @@ def test_the_ground_effect_resolution_record_adds_up():
 
 
 def test_the_vortex_ring_record_falls_short_of_cheeseman_bennett_as_the_lattice_does():
-    # docs/lbm/vortex-ring-disk.json (README, cases3d): the inviscid free
+    # docs/lbm/vortex-ring-disk.json (docs/lbm/README.md): the inviscid free
     # wake of the same disk is under Cheeseman-Bennett at z/R = 2 and 4, for
     # every ring core, step and run length tried, with the lattice's split
     # between the inside and the edge ring
@@ -472,7 +472,7 @@ def test_the_vortex_ring_record_falls_short_of_cheeseman_bennett_as_the_lattice_
 
 
 def test_the_rotor_loading_record_adds_up():
-    # docs/lbm/rotor-loading.json (README, cases3d): the uniform rows are the
+    # docs/lbm/rotor-loading.json (docs/lbm/README.md): the uniform rows are the
     # validation's and the single-disk record's; no loading puts the P600's
     # rotor ratio inside the band at all three heights; the propeller's shape
     # meets Cheeseman-Bennett at z/R = 1 for one disk and falls further at 2
@@ -524,7 +524,7 @@ def test_the_settled_model_file_loads_and_is_what_it_says():
 def test_a_recorded_envelope_check_rescores_a_map_on_its_hovers(tmp_path, capsys):
     # --check-envelope --lbm-from: the shipped map on the settled hovers that
     # docs/lbm/envelope-check-settled.json recorded gives that record back,
-    # and the settled map is no closer to them (README)
+    # and the settled map is no closer to them (docs/lbm/README.md)
     docs = Path(__file__).parents[2] / "docs/lbm"
     rec = json.loads((docs / "envelope-check-settled.json").read_text())
     assert derive.main(["--out", str(DEFAULT_PATH), "--check-envelope", "--lbm-from",
@@ -564,7 +564,7 @@ def test_the_derivation_box_of_a_file_from_before_the_box_arrays():
 
 
 def test_the_ground_effect_curve_record_adds_up():
-    # docs/lbm/ground-effect-curve.json (README, cases3d): between and beyond
+    # docs/lbm/ground-effect-curve.json (docs/lbm/README.md): between and beyond
     # the validation's heights. One disk falls short of Cheeseman-Bennett at
     # equal speed from z/R = 1.5 to 4 and meets it at 6; at 0.04 m the P600's
     # rotors are inside the band except at z/R = 2, at 0.0267 m under it from

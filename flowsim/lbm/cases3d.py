@@ -74,7 +74,7 @@ def _free_air(units, opts, progress, z_rotor_m: float = 10.0):
     rig = build_hover(FREE_AIR, (0.0, 0.0, z_rotor_m - ROTOR_DZ_M), units=units,
                       half_width_m=opts["half_width_m"], below_m=opts["below_m"],
                       above_m=opts["above_m"], body=opts["body"], airframe_wall=opts["airframe_wall"],
-                      rotor_loading=opts["rotor_loading"])
+                      rotor_loading=opts["rotor_loading"], rotor_pos_body_m=opts["rotor_pos_body_m"])
     if progress:
         progress(f"free air: box {rig.info['box_shape']}", force=True)
     return run_hover(rig, opts["t_s"], opts["average_s"], progress)
@@ -112,7 +112,8 @@ def hover_sweep(kind: str, distances_over_r, *, units: LatticeUnits, opts: dict,
                           half_width_m=kw.get("half_width_m", opts["half_width_m"]),
                           length_x_m=kw.get("length_x_m"), below_m=opts["below_m"],
                           above_m=opts["above_m"], body=opts["body"], flat_walls=opts["flat_walls"],
-                          airframe_wall=opts["airframe_wall"], rotor_loading=opts["rotor_loading"])
+                          airframe_wall=opts["airframe_wall"], rotor_loading=opts["rotor_loading"],
+                          rotor_pos_body_m=opts["rotor_pos_body_m"])
         if progress:
             progress(f"{kind} at {d:g} R: box {rig.info['box_shape']}", force=True)
         res = run_hover(rig, opts["t_s"], opts["average_s"], progress)
@@ -135,6 +136,8 @@ def hover_sweep(kind: str, distances_over_r, *, units: LatticeUnits, opts: dict,
         "rotor_loading": opts["rotor_loading"],
         "box_m": {"half_width": opts["half_width_m"], "above": opts["above_m"], "below": opts["below_m"]},
     }
+    if opts["rotor_pos_body_m"] is not None:  # a layout study's hubs, not the P600's
+        out["rotor_pos_body_m"] = np.asarray(opts["rotor_pos_body_m"], float).tolist()
     v_free = float(np.mean(free["inflow_m_s"]))
     out["induced_velocity_free_m_s"] = v_free
     out["induced_velocity_momentum_theory_m_s"] = V_I_MT_M_S
@@ -203,7 +206,8 @@ def duct(floor_clearance_over_r=(1.0, 2.0, 4.0), *, units=LatticeUnits(), progre
 def _opts(opts: dict) -> dict:
     base = {"t_s": 0.4, "average_s": 0.15, "half_width_m": HALF_WIDTH_M, "below_m": BELOW_M,
             "above_m": ABOVE_M, "body": True, "duct_length_m": 2.4, "flat_walls": FLAT_WALL,
-            "airframe_wall": AIRFRAME_WALL, "rotor_loading": "uniform"}
+            "airframe_wall": AIRFRAME_WALL, "rotor_loading": "uniform",
+            "rotor_pos_body_m": None}  # None: the P600's hubs (build_hover)
     unknown = set(opts) - set(base)
     if unknown:
         raise ValueError(f"unknown options {sorted(unknown)}")

@@ -32,7 +32,7 @@ Walls: flat floors, ceilings and duct sides lie on the box faces and are
 several hundred, where a no-slip wall under the Smagorinsky closure shears
 the rotors' wall jet 10-40 times harder than the log law does, at any
 resolution, and the ground effect at z/R = 2 came out below free air (see
-:mod:`.cases3d`). So, since 2026-12-18, is the round duct's voxelised wall
+``docs/lbm/README.md``). So, since 2026-12-18, is the round duct's voxelised wall
 (:func:`wall_function_solid`), where it can be: a link that crosses one
 stair face of it reflects and carries the log law's stress, a link across a
 stair's edge or into its corner still bounces back.
@@ -121,6 +121,7 @@ def build_hover(
     flat_walls: str = FLAT_WALL,
     airframe_wall: str = AIRFRAME_WALL,
     rotor_loading: str = "uniform",
+    rotor_pos_body_m=None,
 ) -> HoverRig:
     """Lattice box around a level P600 with its centre of mass at ``com_enu_m``.
 
@@ -133,12 +134,17 @@ def build_hover(
     other faces are open (pressure outlets). ``airframe_wall``: the airframe
     block's faces, one of :data:`AIRFRAME_WALLS`. ``rotor_loading``: how
     each disk spreads its thrust (:data:`.rotor.LOADINGS`).
+    ``rotor_pos_body_m``: the rotor hubs in body FLU (n x 3, m), for studies
+    of the rotor layout (``tools/lbm_rotor_gap.py``); the P600's by default.
     """
     if airframe_wall not in AIRFRAME_WALLS:
         raise ValueError(f"airframe_wall must be one of {', '.join(AIRFRAME_WALLS)}, not {airframe_wall!r}")
     dx = units.dx_m
     com = np.asarray(com_enu_m, dtype=float)
-    hubs = com + P600["rotor_pos_body_m"]  # level attitude: body FLU axes = ENU
+    hubs_body = P600["rotor_pos_body_m"] if rotor_pos_body_m is None else np.asarray(rotor_pos_body_m, float)
+    if hubs_body.ndim != 2 or hubs_body.shape[1] != 3 or not np.isfinite(hubs_body).all():
+        raise ValueError(f"rotor_pos_body_m must be finite n x 3 hub positions (m), not shape {hubs_body.shape}")
+    hubs = com + hubs_body  # level attitude: body FLU axes = ENU
     z_rotor = float(hubs[0, 2])
     down, up, _ = scene.clearances(com[0], com[1], z_rotor)
     z_lo = z_rotor - min(down, below_m)

@@ -234,3 +234,39 @@ def test_single_disk_tool_floor_raises_thrust_and_reports_the_references(capsys,
         with pytest.raises(SystemExit) as e:
             mod.main(bad)
         assert e.value.code == 2 and msg in capsys.readouterr().err
+
+
+def test_rotor_gap_tool_moves_the_hubs_and_reports_each_gap(capsys, tmp_path):
+    from toolmod import load_tool
+
+    from flowsim.lbm.hover import build_hover
+    from flowsim.scenes import get_scene
+
+    mod = load_tool("lbm_rotor_gap")
+    assert mod.P600_GAP_M == pytest.approx(0.3 * np.sqrt(2) - 0.38)  # adjacent hubs 0.424 m apart
+    out = tmp_path / "gap.json"
+    argv = ["--gap-m", "0", "0.16", "--z-over-r", "2", "--dx", "0.08", "--time-s", "0.04", "--average-s", "0.02",
+            "--threads", "1", "--json", "--out", str(out)]
+    assert mod.main(argv) == 0
+    cap = capsys.readouterr()
+    res = json.loads(cap.out)
+    assert res == json.loads(out.read_text())
+    assert res["airframe"] is False and [r["gap_m"] for r in res["rows"]] == [0.0, 0.16]
+    assert cap.err.count("thrust ratio") == 2  # one summary line a gap
+    for row in res["rows"]:
+        # the hubs moved along their arms, so the disks are the gap apart
+        assert row["adjacent_hub_spacing_m"] == pytest.approx(0.38 + row["gap_m"])
+        hubs = np.array(row["sweep"]["rotor_pos_body_m"])
+        assert np.hypot(*(hubs[0, :2] - hubs[2, :2])) == pytest.approx(0.38 + row["gap_m"])
+        assert hubs[:, 2] == pytest.approx(0.06)  # the rotor plane stays where it was
+        assert row["thrust_ratio"][0] == pytest.approx(row["thrust_floor_N"][0] / row["thrust_free_N"])
+        assert row["z_over_r"] == [2.0] and row["lift_ratio"] is None and row["gap_cells"] == pytest.approx(row["gap_m"] / 0.08)
+    # the layout reaches the flow: two cells of gap is another free-air hover
+    assert res["rows"][0]["thrust_free_N"] != res["rows"][1]["thrust_free_N"]
+    for bad, msg in ((["--gap-m", "-0.1"], "overlaps"), (["--z-over-r", "0.1"], "two cells"),
+                     (["--dx", "0.2"], "1.5 cells"), (["--average-s", "1", "--time-s", "0.5"], "--average-s")):
+        with pytest.raises(SystemExit) as e:
+            mod.main(bad)
+        assert e.value.code == 2 and msg in capsys.readouterr().err
+    with pytest.raises(ValueError, match="n x 3"):
+        build_hover(get_scene("ground"), (0.0, 0.0, 1.0), rotor_pos_body_m=[[0.2, 0.2]])

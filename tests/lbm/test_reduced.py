@@ -588,3 +588,58 @@ def test_the_ground_effect_curve_record_adds_up():
     # the 0.0267 m free-air reference is the resolution record's (the same run)
     ref = rows[(0.0267, 2.0, "developing", "wall-function")]
     assert sum(v27["free_air"]["rotor_thrust_N"]) == pytest.approx(ref["free_air"]["rotor_thrust_N"], abs=6e-4)
+
+
+def test_the_rotor_gap_record_adds_up():
+    # docs/lbm/rotor-gap.json (docs/lbm/README.md): the four rotors without the
+    # airframe, with the gap between neighbouring disks varied. Closed, the
+    # rotors are inside the band at all three heights; opened to 2-3 cells
+    # they lose 0.10-0.13 at z/R = 2 (0.04 m), and the P600's own gap, about a cell at
+    # 0.04 m, lies between; the P600-gap rows are the resolution record's
+    rec = json.loads((Path(__file__).parents[2] / "docs/lbm/rotor-gap.json").read_text())
+    res = _resolution_record()
+    p600 = rec["p600_gap_m"]
+    assert p600 == pytest.approx(0.0443, abs=1e-4)
+    runs = {(r["window"], round(r["dx_m"], 4)): r for r in rec["runs"]}
+    assert sorted(runs) == [("developing", 0.0267), ("developing", 0.04), ("settled", 0.04)]
+    for run in rec["runs"]:
+        assert not run["airframe"] and run["git_commit"] and "lbm_rotor_gap.py" in run["command"]
+        for row in run["rows"]:
+            assert row["thrust_ratio"] == pytest.approx(np.array(row["thrust_floor_N"]) / row["thrust_free_N"], abs=2e-4)
+            assert row["adjacent_hub_spacing_m"] == pytest.approx(2 * R + row["gap_m"], abs=1e-9)
+            assert row["gap_cells"] == pytest.approx(row["gap_m"] / run["dx_m"])
+            assert row["z_over_r"] == row["sweep"]["z_over_r"] and row["sweep"]["rotor_pos_body_m"]
+    at = {key: {round(row["gap_m"], 4): row for row in run["rows"]} for key, run in runs.items()}
+    coarse, fine, settled = at[("developing", 0.04)], at[("developing", 0.0267)], at[("settled", 0.04)]
+    only = res["rotors_only"]["runs"]  # the P600's gap, recorded by flowsim validate ground-effect --no-body
+    assert coarse[0.0443]["thrust_ratio"] == pytest.approx(only[0]["thrust_ratio"], abs=2e-4)
+    assert fine[0.0443]["thrust_ratio"][0] == pytest.approx(only[1]["thrust_ratio"][1], abs=1.5e-3)
+    ref = res["references"]
+    lo = np.array(ref["cheeseman_bennett"]) - 0.01
+    hi = np.array(ref["sanchez_cuevas_kb2"]) + 0.01
+    closed = np.array(coarse[0.0]["thrust_ratio"])
+    assert coarse[0.0]["z_over_r"] == [1.0, 2.0, 4.0] and ((closed >= lo) & (closed <= hi)).all()
+    assert closed == pytest.approx([1.202, 1.019, 0.995], abs=6e-4)
+    for rows in (coarse, fine, settled):
+        z2 = [rows[g]["thrust_ratio"][rows[g]["z_over_r"].index(2.0)] for g in (0.0, 0.0443, 0.12)]
+        assert z2[0] > z2[1] > z2[2]
+        assert lo[1] <= z2[0]  # closed: inside the band at z/R = 2 on both lattices, in both windows
+    # docs/lbm/README.md's table: developing 0.04 m at z/R = 1 / 2 / 4, then
+    # z/R = 2 settled at 0.04 m and developing at 0.0267 m
+    table = {0.0: ([1.202, 1.019, 0.995], 1.029, 1.009), 0.0443: ([1.113, 1.000, 0.995], 1.008, 0.958),
+             0.08: ([1.038, 0.921, 0.995], None, None), 0.12: ([1.033, 0.891, 1.002], 0.938, 0.857),
+             0.2: ([0.992, 0.920, 1.015], None, 0.925), 0.3: ([0.974, 0.901, 1.001], None, None)}
+    assert sorted(coarse) == sorted(table)
+    for g, (dev, late, finer) in table.items():
+        assert coarse[g]["thrust_ratio"] == pytest.approx(dev, abs=6e-4)
+        for rows, v in ((settled, late), (fine, finer)):
+            assert (g in rows) == (v is not None)
+            if v is not None:
+                assert rows[g]["thrust_ratio"] == pytest.approx([v], abs=6e-4)
+    # opened to 2 cells and beyond, the four rotors stay under one disk alone
+    # (docs/lbm/single-disk.json) at z/R = 2 out to 1.6 R apart, and from
+    # 0.2 m at z/R = 1 too
+    disk = json.loads((Path(__file__).parents[2] / "docs/lbm/single-disk.json").read_text())["runs"][0]
+    for g in (0.08, 0.12, 0.2, 0.3):
+        assert coarse[g]["thrust_ratio"][1] < disk["thrust_ratio"][1] - 0.05
+    assert all(coarse[g]["thrust_ratio"][0] < disk["thrust_ratio"][0] for g in (0.2, 0.3))

@@ -14,11 +14,13 @@ z/R. A gap the lattice resolves lets the four wall jets' fountain rise
 between the disks; a gap under a cell closes it.
 
     python tools/lbm_rotor_gap.py [--gap-m 0 0.044 0.12 0.2] [--z-over-r 2] [--dx 0.04]
-        [--airframe] [--time-s 0.4] [--average-s 0.15] [--threads N] [--json] [--out FILE] [--quiet]
+        [--airframe] [--halves] [--time-s 0.4] [--average-s 0.15] [--threads N] [--json] [--out FILE] [--quiet]
 
 Rotors only by default (``--airframe`` adds the P600's airframe block,
 which does not move with the hubs). Each row gives the thrust ratio, both
-thrusts, the rotors' mean inflow and the wall time; the JSON (``--json``,
+thrusts, the rotors' mean inflow and the wall time; ``--halves`` adds the
+inflow over each disk's half that faces the vehicle's centre and the half
+that faces away (:func:`inflow_halves_m_s`). The JSON (``--json``,
 ``--out``) keeps the whole sweep of every gap.
 """
 from __future__ import annotations
@@ -51,7 +53,28 @@ def hubs_for_gap(gap_m: float):
     return hubs
 
 
-def study(gaps_m, z_over_r, *, dx_m: float, airframe: bool, t_s: float, average_s: float, progress=print) -> dict:
+def inflow_halves_m_s(rig) -> dict:
+    """The downward velocity on the disks' cells (m/s, each cell's weight in
+    the disk's inflow), over the half of each disk that faces the vehicle's
+    centre and the half that faces away, averaged over the four disks: a
+    fountain rising between the rotors and drawn back in enters the inboard
+    halves. A :func:`flowsim.lbm.hover.run_hover` probe."""
+    disks = rig.disks
+    w_down = -rig.units.velocity_to_si(rig.sim.velocity()[..., 2])
+    x, y, _ = rig.box.centres()
+    centre = disks.hubs[:, :2].mean(axis=0)
+    halves = {"inboard": [], "outboard": []}
+    for hub, cells, weights in zip(disks.hubs, disks.cells, disks.weights):
+        out = np.stack([x[cells[:, 0]], y[cells[:, 1]]], axis=1) - hub[:2]
+        inward = out @ (centre - hub[:2]) > 0
+        w = w_down[tuple(cells.T)]
+        for key, sel in (("inboard", inward), ("outboard", ~inward)):
+            halves[key].append(np.average(w[sel], weights=weights[sel]))
+    return {f"inflow_{key}_m_s": float(np.mean(v)) for key, v in halves.items()}
+
+
+def study(gaps_m, z_over_r, *, dx_m: float, airframe: bool, t_s: float, average_s: float, progress=print,
+          halves: bool = False) -> dict:
     from flowsim.lbm import cases3d
     from flowsim.lbm.units import LatticeUnits
 
@@ -62,7 +85,8 @@ def study(gaps_m, z_over_r, *, dx_m: float, airframe: bool, t_s: float, average_
         t0 = time.perf_counter()
         say = (lambda m, force=False, g=gap: progress(f"gap {g:g} m: {m}"))
         res, _ = cases3d.ground_effect(tuple(z_over_r), units=units, progress=say, body=airframe,
-                                       t_s=t_s, average_s=average_s, rotor_pos_body_m=hubs)
+                                       t_s=t_s, average_s=average_s, rotor_pos_body_m=hubs,
+                                       probe=inflow_halves_m_s if halves else None)
         row = {
             "gap_m": gap,
             "gap_cells": gap / dx_m,
@@ -78,6 +102,10 @@ def study(gaps_m, z_over_r, *, dx_m: float, airframe: bool, t_s: float, average_
             "wall_s": time.perf_counter() - t0,
             "sweep": res,
         }
+        if halves:
+            for key in ("inboard", "outboard"):
+                row[f"inflow_{key}_free_m_s"] = res["free_air"]["probe"][f"inflow_{key}_m_s"]
+                row[f"inflow_{key}_floor_m_s"] = [r["probe"][f"inflow_{key}_m_s"] for r in res["runs"]]
         rows.append(row)
         progress(f"gap {gap:g} m ({row['gap_cells']:.2f} cells): thrust ratio "
                  + " / ".join(f"{v:.4f}" for v in row["thrust_ratio"])
@@ -104,6 +132,9 @@ def main(argv=None) -> int:
                     help="floor distances in rotor radii (default 2)")
     ap.add_argument("--dx", type=float, default=0.04, help="lattice spacing, m (default 0.04)")
     ap.add_argument("--airframe", action="store_true", help="add the P600's airframe block (default rotors only)")
+    ap.add_argument("--halves", action="store_true",
+                    help="also measure each disk's inflow over the half facing the vehicle's centre and the half "
+                         "facing away")
     ap.add_argument("--time-s", type=float, default=0.4, help="flow time per hover, s (default 0.4)")
     ap.add_argument("--average-s", type=float, default=0.15, help="averaging window at the end, s (default 0.15)")
     ap.add_argument("--threads", type=int, default=None, help="lattice threads (default: numba's, every core)")
@@ -129,7 +160,7 @@ def main(argv=None) -> int:
     say = (lambda m: None) if args.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
     try:
         res = study(args.gap_m, args.z_over_r, dx_m=args.dx, airframe=args.airframe, t_s=args.time_s,
-                    average_s=args.average_s, progress=say)
+                    average_s=args.average_s, progress=say, halves=args.halves)
     except FloatingPointError as exc:
         print(f"lbm_rotor_gap: {exc}", file=sys.stderr)
         return 1
@@ -141,11 +172,16 @@ def main(argv=None) -> int:
         print(text)
         return 0
     for row in res["rows"]:
+        split = ("" if not args.halves else
+                 f" (inboard / outboard halves {row['inflow_inboard_free_m_s']:.3f} / "
+                 f"{row['inflow_outboard_free_m_s']:.3f}; over the floor "
+                 + ", ".join(f"{a:.3f} / {b:.3f}" for a, b in zip(row["inflow_inboard_floor_m_s"],
+                                                                 row["inflow_outboard_floor_m_s"])) + ")")
         print(f"gap {row['gap_m']:.3f} m ({row['gap_cells']:.2f} cells, hubs {row['adjacent_hub_spacing_m']:.3f} m "
               f"apart): free air {row['thrust_free_N']:.2f} N, inflow {row['inflow_free_m_s']:.3f} m/s; "
               + "; ".join(f"z/R {z:g}: thrust ratio {t:.4f} (CB {cb:.4f}), inflow {v:.3f} m/s"
                           for z, t, cb, v in zip(row["z_over_r"], row["thrust_ratio"], row["cheeseman_bennett"],
-                                                 row["inflow_floor_m_s"])))
+                                                 row["inflow_floor_m_s"])) + split)
     return 0
 
 

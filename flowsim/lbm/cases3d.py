@@ -77,13 +77,13 @@ def _free_air(units, opts, progress, z_rotor_m: float = 10.0):
                       rotor_loading=opts["rotor_loading"], rotor_pos_body_m=opts["rotor_pos_body_m"])
     if progress:
         progress(f"free air: box {rig.info['box_shape']}", force=True)
-    return run_hover(rig, opts["t_s"], opts["average_s"], progress)
+    return run_hover(rig, opts["t_s"], opts["average_s"], progress, probe=opts["probe"])
 
 
 def _summary(res: dict) -> dict:
     keep = ("rotor_thrust_N", "inflow_m_s", "body_force_enu_N", "total_lift_N", "steps",
-            "wall_s", "mlups", "box_shape", "rotor_plane_z_m")
-    return {k: res[k] for k in keep}
+            "wall_s", "mlups", "box_shape", "rotor_plane_z_m", "probe")
+    return {k: res[k] for k in keep if k in res}
 
 
 def hover_sweep(kind: str, distances_over_r, *, units: LatticeUnits, opts: dict,
@@ -116,7 +116,7 @@ def hover_sweep(kind: str, distances_over_r, *, units: LatticeUnits, opts: dict,
                           rotor_pos_body_m=opts["rotor_pos_body_m"])
         if progress:
             progress(f"{kind} at {d:g} R: box {rig.info['box_shape']}", force=True)
-        res = run_hover(rig, opts["t_s"], opts["average_s"], progress)
+        res = run_hover(rig, opts["t_s"], opts["average_s"], progress, probe=opts["probe"])
         # the distance as asked: h / R_M would give 1.5000000000000002
         rows.append((float(d), float(np.sum(res["rotor_thrust_N"])), res["total_lift_N"], res))
     out = {
@@ -207,7 +207,8 @@ def _opts(opts: dict) -> dict:
     base = {"t_s": 0.4, "average_s": 0.15, "half_width_m": HALF_WIDTH_M, "below_m": BELOW_M,
             "above_m": ABOVE_M, "body": True, "duct_length_m": 2.4, "flat_walls": FLAT_WALL,
             "airframe_wall": AIRFRAME_WALL, "rotor_loading": "uniform",
-            "rotor_pos_body_m": None}  # None: the P600's hubs (build_hover)
+            "rotor_pos_body_m": None,  # None: the P600's hubs (build_hover)
+            "probe": None}  # a measurement of the flow, run_hover's probe
     unknown = set(opts) - set(base)
     if unknown:
         raise ValueError(f"unknown options {sorted(unknown)}")

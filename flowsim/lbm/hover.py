@@ -187,16 +187,27 @@ def build_hover(
     return HoverRig(sim, box, units, disks, com, body, info)
 
 
+#: snapshots of the flow a probe of :func:`run_hover` is averaged over
+PROBE_SNAPSHOTS = 20
+
+
 def run_hover(
     rig: HoverRig,
     t_s: float,
     average_s: float,
     progress: Callable[[str], None] | None = None,
+    probe: Callable[[HoverRig], dict] | None = None,
 ) -> dict:
-    """Step ``t_s`` of flow time; average forces over the last ``average_s``."""
+    """Step ``t_s`` of flow time; average forces over the last ``average_s``.
+
+    ``probe(rig)``, when given, measures the flow (a dict of floats); it is
+    called on :data:`PROBE_SNAPSHOTS` snapshots spread over the averaging
+    window and its mean is the result's ``"probe"``."""
     u = rig.units
     n_total = u.steps(t_s)
     n_avg = min(n_total, u.steps(average_s))
+    every = max(1, n_avg // PROBE_SNAPSHOTS)
+    probed: list[dict] = []
     thrust = np.zeros(len(rig.disks.hubs))
     inflow = np.zeros_like(thrust)
     body = np.zeros(3)
@@ -207,6 +218,8 @@ def run_hover(
             thrust += rig.disks.thrust_N
             inflow += rig.disks.inflow_m_s
             body += rig.body_force_N()
+            if probe is not None and (n_total - 1 - k) % every == 0:
+                probed.append(probe(rig))
         if progress and k % 200 == 0:
             if not rig.sim.is_finite():
                 raise FloatingPointError(f"the flow diverged at step {k}")
@@ -219,6 +232,7 @@ def run_hover(
     inflow /= n_avg
     body /= n_avg
     cells = int(np.prod(rig.box.shape))
+    extra = {"probe": {key: float(np.mean([p[key] for p in probed])) for key in probed[0]}} if probed else {}
     return {
         "rotor_thrust_N": thrust.tolist(),
         "inflow_m_s": inflow.tolist(),
@@ -228,4 +242,5 @@ def run_hover(
         "wall_s": wall,
         "mlups": cells * n_total / wall / 1e6,
         **rig.info,
+        **extra,
     }

@@ -246,7 +246,7 @@ def test_rotor_gap_tool_moves_the_hubs_and_reports_each_gap(capsys, tmp_path):
     assert mod.P600_GAP_M == pytest.approx(0.3 * np.sqrt(2) - 0.38)  # adjacent hubs 0.424 m apart
     out = tmp_path / "gap.json"
     argv = ["--gap-m", "0", "0.16", "--z-over-r", "2", "--dx", "0.08", "--time-s", "0.04", "--average-s", "0.02",
-            "--threads", "1", "--json", "--out", str(out)]
+            "--threads", "1", "--halves", "--json", "--out", str(out)]
     assert mod.main(argv) == 0
     cap = capsys.readouterr()
     res = json.loads(cap.out)
@@ -261,6 +261,9 @@ def test_rotor_gap_tool_moves_the_hubs_and_reports_each_gap(capsys, tmp_path):
         assert hubs[:, 2] == pytest.approx(0.06)  # the rotor plane stays where it was
         assert row["thrust_ratio"][0] == pytest.approx(row["thrust_floor_N"][0] / row["thrust_free_N"])
         assert row["z_over_r"] == [2.0] and row["lift_ratio"] is None and row["gap_cells"] == pytest.approx(row["gap_m"] / 0.08)
+        # --halves: the inflow over each disk's inboard and outboard half, in free air and per floor
+        assert row["inflow_inboard_free_m_s"] > 0 and row["inflow_outboard_free_m_s"] > 0
+        assert len(row["inflow_inboard_floor_m_s"]) == len(row["inflow_outboard_floor_m_s"]) == 1
     # the layout reaches the flow: two cells of gap is another free-air hover
     assert res["rows"][0]["thrust_free_N"] != res["rows"][1]["thrust_free_N"]
     for bad, msg in ((["--gap-m", "-0.1"], "overlaps"), (["--z-over-r", "0.1"], "two cells"),
@@ -270,3 +273,39 @@ def test_rotor_gap_tool_moves_the_hubs_and_reports_each_gap(capsys, tmp_path):
         assert e.value.code == 2 and msg in capsys.readouterr().err
     with pytest.raises(ValueError, match="n x 3"):
         build_hover(get_scene("ground"), (0.0, 0.0, 1.0), rotor_pos_body_m=[[0.2, 0.2]])
+
+
+def test_a_hover_probe_is_averaged_and_the_halves_split_each_disk():
+    # run_hover's probe is called on snapshots of the averaging window and
+    # averaged; the rotor-gap tool's probe splits each disk's inflow into the
+    # half facing the vehicle's centre and the half facing away, which
+    # together make up the disks' own inflow sample
+    from toolmod import load_tool
+
+    from flowsim.lbm.hover import PROBE_SNAPSHOTS, build_hover, run_hover
+    from flowsim.lbm.units import LatticeUnits
+    from flowsim.scenes import get_scene
+
+    mod = load_tool("lbm_rotor_gap")
+    units = LatticeUnits(dx_m=0.08)
+    rig = build_hover(get_scene("ground"), (0.0, 0.0, 0.5), units=units, half_width_m=0.8, above_m=0.5,
+                      below_m=0.8, body=False, rotor_pos_body_m=mod.hubs_for_gap(0.16))
+    rig.step(30)
+    halves = mod.inflow_halves_m_s(rig)
+    inb, outb = halves["inflow_inboard_m_s"], halves["inflow_outboard_m_s"]
+    disk = rig.disks.sample_inflow_m_s()
+    assert np.ptp(disk) < 1e-5 * disk.mean()  # four disks alike by symmetry
+    assert min(inb, outb) < disk.mean() < max(inb, outb) and abs(inb - outb) > 0.01
+    assert 0.5 * (inb + outb) == pytest.approx(disk.mean(), rel=0.01)  # two halves of about equal weight
+    calls = []
+
+    def probe(r):
+        calls.append(len(calls))
+        return {"k": float(len(calls))}
+
+    res = run_hover(rig, 0.05, 0.03, probe=probe)
+    n_avg = units.steps(0.03)
+    assert min(n_avg, PROBE_SNAPSHOTS) <= len(calls) <= n_avg
+    assert res["probe"] == {"k": pytest.approx(np.mean(np.arange(1, len(calls) + 1)))}
+    assert "probe" not in run_hover(rig, 0.01, 0.01)
+

@@ -643,3 +643,18 @@ def test_the_rotor_gap_record_adds_up():
     for g in (0.08, 0.12, 0.2, 0.3):
         assert coarse[g]["thrust_ratio"][1] < disk["thrust_ratio"][1] - 0.05
     assert all(coarse[g]["thrust_ratio"][0] < disk["thrust_ratio"][0] for g in (0.2, 0.3))
+    # where the air goes in (--halves): the floor slows the inboard halves
+    # with the gap closed or sub-cell and speeds them up with it open; the
+    # probe leaves the flow as it was (the same ratios as the sweep's)
+    halves = rec["halves"]
+    assert halves["dx_m"] == 0.04 and "--halves" in halves["command"]
+    for row in halves["rows"]:
+        g = round(row["gap_m"], 4)
+        assert row["thrust_ratio"][0] == pytest.approx(coarse[g]["thrust_ratio"][1], abs=1e-4)
+        assert row["inflow_inboard_free_m_s"] > row["inflow_outboard_free_m_s"]
+        d_in = row["inflow_inboard_floor_m_s"][0] - row["inflow_inboard_free_m_s"]
+        d_out = row["inflow_outboard_floor_m_s"][0] - row["inflow_outboard_free_m_s"]
+        assert d_out > 0.1
+        assert (d_in < -0.3) if g in (0.0, 0.0443) else (d_in > 0.3)
+        assert (d_in, d_out) == pytest.approx({0.0: (-0.435, 0.298), 0.0443: (-0.414, 0.406), 0.12: (0.396, 0.469),
+                                               0.3: (0.688, 0.143)}[g], abs=6e-3)

@@ -56,9 +56,9 @@ def hubs_for_gap(gap_m: float):
 def inflow_halves_m_s(rig) -> dict:
     """The downward velocity on the disks' cells (m/s, each cell's weight in
     the disk's inflow), over the half of each disk that faces the vehicle's
-    centre and the half that faces away, averaged over the four disks: a
-    fountain rising between the rotors and drawn back in enters the inboard
-    halves. A :func:`flowsim.lbm.hover.run_hover` probe."""
+    centre and the half that faces away, averaged over the four disks (the
+    gaps between neighbouring disks lie on the inboard halves' side). A
+    :func:`flowsim.lbm.hover.run_hover` probe."""
     disks = rig.disks
     w_down = -rig.units.velocity_to_si(rig.sim.velocity()[..., 2])
     x, y, _ = rig.box.centres()

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import json
 import os
 import sys
 import time
@@ -116,10 +115,9 @@ def main(argv=None) -> int:
         set_threads(args.threads)
     say = (lambda m: None) if args.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
     res = study(boxes, args.dx, t_s, avg, progress=say)
-    text = json.dumps(res, indent=1)
-    if args.out:
-        with open(args.out, "w") as f:
-            f.write(text + "\n")
+    from flowsim.lbm.records import write_record
+
+    text = write_record(res, args.out)
     if args.json:
         print(text)
     else:

@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import json
 import os
 import sys
 import time
@@ -164,10 +163,9 @@ def main(argv=None) -> int:
     except FloatingPointError as exc:
         print(f"lbm_rotor_gap: {exc}", file=sys.stderr)
         return 1
-    text = json.dumps(res, indent=1)
-    if args.out:
-        with open(args.out, "w") as f:
-            f.write(text + "\n")
+    from flowsim.lbm.records import write_record
+
+    text = write_record(res, args.out)
     if args.json:
         print(text)
         return 0

@@ -53,7 +53,6 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import json
 import os
 import sys
 import time
@@ -218,10 +217,9 @@ def emit(res: dict, *, as_json: bool, out, detail) -> None:
     or as the free air's inflow and one line per height with the thrust
     ratio beside Cheeseman-Bennett, the inflow ratio and ``detail(row, res)``
     (the rest of the line)."""
-    text = json.dumps(res, indent=1)
-    if out:
-        with open(out, "w") as f:
-            f.write(text + "\n")
+    from flowsim.lbm.records import write_record
+
+    text = write_record(res, out)
     if as_json:
         print(text)
         return

@@ -37,14 +37,16 @@ window in the vertical plane through the disk's axis:
 
     python tools/lbm_single_disk.py [--z-over-r 1 2 4] [--dx 0.04] [--time-s 0.4] [--average-s 0.15]
         [--half-width 1.2] [--above 1.0] [--below 2.0] [--walls wall-function|slip|wall]
-        [--smagorinsky 0.17] [--loading uniform|propeller|linear] [--u-ref-lattice 0.1] [--threads N]
-        [--json] [--out FILE]
-        [--quiet]
+        [--smagorinsky 0.17] [--loading uniform|propeller|linear] [--inflow local|disk]
+        [--u-ref-lattice 0.1] [--threads N] [--json] [--out FILE] [--quiet]
 
 ``--loading`` spreads the disk's thrust (always the blade's thrust at the
 disk's mean inflow) evenly (the default), in the radial shape of a
 constant-pitch propeller, or linearly growing with radius
-(:data:`flowsim.lbm.rotor.LOADINGS`). ``--u-ref-lattice`` sets the lattice
+(:data:`flowsim.lbm.rotor.LOADINGS`). ``--inflow``: each cell's blade
+element at its own inflow (``local``, flowsim's default) or one thrust at
+the disk's mean inflow (``disk``, the default before 2026-12-21;
+:data:`flowsim.lbm.rotor.INFLOWS`). ``--u-ref-lattice`` sets the lattice
 velocity that stands for 40 m/s (flowsim's 0.1): half of it halves the
 lattice Mach number of the flow and the time step (twice the steps), which
 shows whether the lattice's compressibility moves the ratios.
@@ -65,7 +67,7 @@ FIELD_SAMPLES = 30  # velocity snapshots over the averaging window
 
 def hover_disk(z_over_r, *, dx_m: float, t_s: float, average_s: float, half_width_m: float, above_m: float,
                below_m: float, walls: str, smagorinsky: float, loading: str = "uniform",
-               u_ref_lattice: float | None = None) -> dict:
+               u_ref_lattice: float | None = None, inflow: str | None = None) -> dict:
     """One disk at the hover rotor speed; ``z_over_r`` None for free air.
 
     The floor (when there is one) is the box's bottom face, ``z_over_r * R``
@@ -91,7 +93,7 @@ def hover_disk(z_over_r, *, dx_m: float, t_s: float, average_s: float, half_widt
         kinds["z-"] = walls
     sim = LBMSolver(box.shape, units.nu_lattice, boundaries=kinds, smagorinsky=smagorinsky)
     disk = ActuatorDisks(sim, box, units, np.array([[0.0, 0.0, z_disk]]), blade.omega_hover_rad_s, blade,
-                         loading=loading)
+                         loading=loading, **({} if inflow is None else {"inflow": inflow}))
     n_total, n_avg = units.steps(t_s), min(units.steps(t_s), units.steps(average_s))
     every = max(1, n_avg // FIELD_SAMPLES)
     thrust = inflow = 0.0
@@ -251,6 +253,9 @@ def main(argv=None) -> int:
     ap.add_argument("--smagorinsky", type=float, default=None, help="Smagorinsky constant (default flowsim's, 0.17)")
     ap.add_argument("--loading", default="uniform",
                     help="how the disk spreads its thrust: uniform (default), propeller, linear")
+    ap.add_argument("--inflow", default=None,
+                    help="the inflow the blade elements see: the disk's mean (disk) or each cell its own "
+                         "(local); default flowsim's (flowsim.lbm.rotor.DEFAULT_INFLOW)")
     ap.add_argument("--u-ref-lattice", type=float, default=None,
                     help="lattice velocity that stands for 40 m/s (default flowsim's, 0.1): half of it halves "
                          "the lattice Mach number and the time step")
@@ -260,7 +265,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=None, help="also write the JSON to this file")
     args = ap.parse_args(argv)
     from flowsim.lbm.hover import SMAGORINSKY_C
-    from flowsim.lbm.rotor import LOADINGS, BladeElementRotor
+    from flowsim.lbm.rotor import DEFAULT_INFLOW, INFLOWS, LOADINGS, BladeElementRotor
     from flowsim.lbm.units import LatticeUnits
 
     u_lat = LatticeUnits().u_ref_lattice if args.u_ref_lattice is None else args.u_ref_lattice
@@ -276,6 +281,9 @@ def main(argv=None) -> int:
         ap.error(f"the box must reach at least 2 R ({2 * r_m:g} m) to each side and two cells above and below")
     if args.loading not in LOADINGS:
         ap.error(f"--loading must be one of {', '.join(LOADINGS)}, not {args.loading!r}")
+    inflow = DEFAULT_INFLOW if args.inflow is None else args.inflow
+    if inflow not in INFLOWS:
+        ap.error(f"--inflow must be one of {', '.join(INFLOWS)}, not {inflow!r}")
     if not 0 <= c_s < 1 or (args.threads is not None and args.threads < 1):
         ap.error("need 0 <= --smagorinsky < 1 and --threads >= 1")
     if not 0 < u_lat <= 0.3:
@@ -286,7 +294,7 @@ def main(argv=None) -> int:
         set_threads(args.threads)
     cfg = dict(dx_m=args.dx, t_s=args.time_s, average_s=args.average_s, half_width_m=args.half_width,
                above_m=args.above, below_m=args.below, walls=args.walls, smagorinsky=c_s, loading=args.loading,
-               u_ref_lattice=u_lat)
+               u_ref_lattice=u_lat, inflow=inflow)
     return run_and_report(study, args, cfg, name="lbm_single_disk", detail=lambda row, res: (
         f", 1 R above {row['down_1r_above_m_s']:.2f} m/s down (free air "
         f"{res['free_air']['down_1r_above_m_s']:.2f}), at 2 R radial {row['radial_2r_m_s']:+.2f} m/s "

@@ -14,28 +14,30 @@ reported:
 
 Measured with the defaults (0.04 m cells, the derivation's 2.0 / 1.6 /
 2.4 m box, :data:`HALF_WIDTH_M`; 0.4 s runs averaged over their last
-0.15 s; wall-function floor and airframe faces; 2026-12-18, 58-94 s a case
-on a fresh 2-core machine):
+0.15 s; wall-function floor and airframe faces; each disk cell's blade
+element at its own inflow, :data:`.rotor.DEFAULT_INFLOW`; 2026-12-21,
+80-191 s a case on this 2-core machine beside other runs):
 
-- ``ground-effect``: thrust ratios 1.116 / 0.996 / 1.002 at z/R = 1 / 2 / 4,
-  outside the band (Cheeseman-Bennett - 0.01 to Sanchez-Cuevas K_b = 2 +
-  0.01) at z/R = 2, by 0.010, so ``passed`` is false; lift ratios 1.298 /
-  1.123 / 1.027, inside at z/R = 2 and 4; free-air induced velocity 5.445
-  m/s (momentum theory 5.40);
-- ``ceiling``: 1.144 / 1.041 / 1.008 at depth/R = 1 / 2 / 4;
+- ``ground-effect``: thrust ratios 1.196 / 1.034 / 1.006 at z/R = 1 / 2 / 4,
+  inside the band (Cheeseman-Bennett - 0.01 to Sanchez-Cuevas K_b = 2 +
+  0.01), so ``passed`` is true; lift ratios 1.380 / 1.149 / 1.029;
+  free-air induced velocity 5.613 m/s (momentum theory 5.40);
+- ``ceiling``: 1.114 / 1.033 / 1.007 at depth/R = 1 / 2 / 4;
 - ``duct`` (round pipe; the box spans the pipe, the free-air reference is in
-  the default box): 1.173 / 0.929 / 1.005 at floor clearance/R = 1 / 2 / 4.
+  the default box): 1.257 / 0.983 / 1.010 at floor clearance/R = 1 / 2 / 4.
 
 These are the *developing* flow: the rotors start from rest, and over a
-floor the fountain under the airframe keeps growing for another 0.5 s.
-Neither window is converged in the lattice spacing: the rotor ratio at
-z/R = 2 falls on finer lattices (0.959 at 0.0267 m, 0.956 at 0.02 m;
-settled, 0.994 / 0.973 / 0.955 at 0.04 / 0.0267 / 0.02 m), while the
-settled lift ratio at 0.02 m, 1.269 / 1.064 / 1.015, is inside the band at
-z/R = 2 and 4. ``docs/lbm/README.md`` has the whole investigation: the
-resolution and window table (``docs/lbm/ground-effect-resolution.json``),
-the four rotors without the airframe, one disk alone and its inviscid
-free-wake model, the rotor loadings, the boxes and the walls.
+floor the fountain under the airframe keeps growing for another 0.5 s. At
+0.0267 m the rotor ratios stay inside the band (1.174 / 1.021 / 1.018); at
+0.02 m z/R = 2 falls under it (0.990), so they are not converged in the
+lattice spacing. With each disk's mean inflow
+(``--rotor-inflow disk``, the model before 2026-12-21) they were 1.116 /
+0.996 / 1.002, under the band at z/R = 2, and fell further on finer
+lattices (0.959 at 0.0267 m, 0.956 at 0.02 m). ``docs/lbm/README.md`` has
+the whole record: both inflows, the resolution and window table
+(``docs/lbm/ground-effect-resolution.json``), the four rotors without the
+airframe, one disk alone and its inviscid free-wake model, the rotor
+loadings and gaps, the boxes and the walls.
 """
 from __future__ import annotations
 
@@ -49,7 +51,7 @@ from ..vehicle.params import P600
 from . import references
 from .derive import FULL
 from .hover import AIRFRAME_WALL, AIRFRAME_WALLS, FLAT_WALL, build_hover, run_hover
-from .rotor import LOADINGS, BladeElementRotor
+from .rotor import DEFAULT_INFLOW, INFLOWS, LOADINGS, BladeElementRotor
 from .units import LatticeUnits
 
 R_M = P600["rotor_radius_m"]
@@ -74,7 +76,8 @@ def _free_air(units, opts, progress, z_rotor_m: float = 10.0):
     rig = build_hover(FREE_AIR, (0.0, 0.0, z_rotor_m - ROTOR_DZ_M), units=units,
                       half_width_m=opts["half_width_m"], below_m=opts["below_m"],
                       above_m=opts["above_m"], body=opts["body"], airframe_wall=opts["airframe_wall"],
-                      rotor_loading=opts["rotor_loading"], rotor_pos_body_m=opts["rotor_pos_body_m"])
+                      rotor_loading=opts["rotor_loading"], rotor_inflow=opts["rotor_inflow"],
+                      rotor_pos_body_m=opts["rotor_pos_body_m"])
     if progress:
         progress(f"free air: box {rig.info['box_shape']}", force=True)
     return run_hover(rig, opts["t_s"], opts["average_s"], progress, probe=opts["probe"])
@@ -113,7 +116,7 @@ def hover_sweep(kind: str, distances_over_r, *, units: LatticeUnits, opts: dict,
                           length_x_m=kw.get("length_x_m"), below_m=opts["below_m"],
                           above_m=opts["above_m"], body=opts["body"], flat_walls=opts["flat_walls"],
                           airframe_wall=opts["airframe_wall"], rotor_loading=opts["rotor_loading"],
-                          rotor_pos_body_m=opts["rotor_pos_body_m"])
+                          rotor_inflow=opts["rotor_inflow"], rotor_pos_body_m=opts["rotor_pos_body_m"])
         if progress:
             progress(f"{kind} at {d:g} R: box {rig.info['box_shape']}", force=True)
         res = run_hover(rig, opts["t_s"], opts["average_s"], progress, probe=opts["probe"])
@@ -134,6 +137,7 @@ def hover_sweep(kind: str, distances_over_r, *, units: LatticeUnits, opts: dict,
         "airframe_wall": opts["airframe_wall"] if opts["body"] else None,
         "flat_walls": opts["flat_walls"],
         "rotor_loading": opts["rotor_loading"],
+        "rotor_inflow": opts["rotor_inflow"],
         "box_m": {"half_width": opts["half_width_m"], "above": opts["above_m"], "below": opts["below_m"]},
     }
     if opts["rotor_pos_body_m"] is not None:  # a layout study's hubs, not the P600's
@@ -206,7 +210,7 @@ def duct(floor_clearance_over_r=(1.0, 2.0, 4.0), *, units=LatticeUnits(), progre
 def _opts(opts: dict) -> dict:
     base = {"t_s": 0.4, "average_s": 0.15, "half_width_m": HALF_WIDTH_M, "below_m": BELOW_M,
             "above_m": ABOVE_M, "body": True, "duct_length_m": 2.4, "flat_walls": FLAT_WALL,
-            "airframe_wall": AIRFRAME_WALL, "rotor_loading": "uniform",
+            "airframe_wall": AIRFRAME_WALL, "rotor_loading": "uniform", "rotor_inflow": DEFAULT_INFLOW,
             "rotor_pos_body_m": None,  # None: the P600's hubs (build_hover)
             "probe": None}  # a measurement of the flow, run_hover's probe
     unknown = set(opts) - set(base)
@@ -251,6 +255,9 @@ def add_parsers(sub, common, pos_float, pos_int) -> None:
         c.add_argument("--rotor-loading", choices=LOADINGS, default=None,
                        help="how each disk spreads its thrust: uniform (default), the radial shape of a "
                             "constant-pitch propeller, or linear in radius (tip-heavy, for sensitivity)")
+        c.add_argument("--rotor-inflow", choices=INFLOWS, default=None,
+                       help=f"the inflow each disk's blade elements see: the disk's mean, one thrust a rotor "
+                            f"(disk), or each cell its own (local); default {DEFAULT_INFLOW}")
         common(c)
 
 
@@ -260,7 +267,8 @@ def run(args: argparse.Namespace, progress) -> tuple[dict, bool]:
         raise ValueError(f"--dx {args.dx} m leaves less than 1.5 cells per rotor radius ({R_M} m)")
     kw = dict(units=units, progress=progress, t_s=args.time_s, average_s=args.average_s,
               half_width_m=args.half_width, above_m=args.above, below_m=args.below, body=not args.no_body,
-              flat_walls=args.walls, airframe_wall=args.airframe_wall, rotor_loading=args.rotor_loading)
+              flat_walls=args.walls, airframe_wall=args.airframe_wall, rotor_loading=args.rotor_loading,
+              rotor_inflow=args.rotor_inflow)
     fn = {"ground-effect": ground_effect, "ceiling": ceiling, "duct": duct}[args.case]
     if args.case == "duct":
         d = get_scene("duct").duct

@@ -82,8 +82,9 @@ from ..scenes import Scene
 from ..vehicle.params import P600
 from .geometry import Box, box_solid, disk_weights, face_kinds, scene_solid
 from .hover import AIRFRAME_WALL, BODY_HALF_EXTENT_M, FLAT_WALL, SMAGORINSKY_C, wall_function_solid
-from .reduced import ReducedModelFileError, derivation_airframe_wall, derivation_box, load_tables
-from .rotor import ActuatorDisks, BladeElementRotor
+from .reduced import (ReducedModelFileError, derivation_airframe_wall, derivation_box,
+                      derivation_rotor_inflow, load_tables)
+from .rotor import DEFAULT_INFLOW, ActuatorDisks, BladeElementRotor
 from .solver import LBMSolver
 from .units import LatticeUnits
 
@@ -223,9 +224,8 @@ class _Domain:
             fz[tuple(c.T)] = 0.0
         old = self.disks
         self.disks = ActuatorDisks(self.sim, self.box, self.units, hubs, old.omega, self.blade,
-                                   inflow_lag_s=old.inflow_lag_s)
-        self.disks.inflow_m_s[:] = old.inflow_m_s
-        self.disks.thrust_N[:] = old.thrust_N
+                                   inflow_lag_s=old.inflow_lag_s, inflow=old.inflow)
+        self.disks.take_state(old)
         self.hubs = hubs.copy()
 
     def take_flow_from(self, other: "_Domain") -> None:
@@ -244,8 +244,7 @@ class _Domain:
         f[tuple(dst_sl)] = a.f[tuple(src_sl)]
         b.set_populations(f)
         b.time_step = a.time_step
-        self.disks.inflow_m_s[:] = other.disks.inflow_m_s
-        self.disks.thrust_N[:] = other.disks.thrust_N
+        self.disks.take_state(other.disks)
 
     def lift_N(self) -> tuple[float, np.ndarray]:
         """(sum of the rotor thrusts, airframe force ENU) now, N."""
@@ -400,10 +399,11 @@ def file_kappa(tables: dict, dx_m: float, box_m: tuple[float, float, float], bod
     """A reduced-model file's free-air kappa where it holds for a coupling at
     ``dx_m`` on the box ``box_m`` (half width, above, below) with or without
     the airframe: the file's was measured at the same resolution, on the same
-    box, with the same airframe and faces; else None."""
+    box, with the same airframe and faces and rotor inflow; else None."""
     if (abs(float(tables["dx_m"]) - dx_m) < 1e-9
             and np.allclose(derivation_box(tables), box_m, rtol=0, atol=1e-9)
-            and bool(tables["body"]) == body and derivation_airframe_wall(tables) == AIRFRAME_WALL):
+            and bool(tables["body"]) == body and derivation_airframe_wall(tables) == AIRFRAME_WALL
+            and derivation_rotor_inflow(tables) == DEFAULT_INFLOW):
         return float(tables["kappa_free_air"])
     return None
 

@@ -71,7 +71,7 @@ from .coupling import _Domain, file_kappa, omega_for_thrust
 from .hover import AIRFRAME_WALL, SMAGORINSKY_C
 from .reduced import FORMAT_VERSION, ReducedLBMResidual, ReducedModelFileError, derivation_box
 from .runcache import RunCache
-from .rotor import BladeElementRotor
+from .rotor import DEFAULT_INFLOW, BladeElementRotor
 from .units import LatticeUnits
 
 R_M = float(P600["rotor_radius_m"])
@@ -342,7 +342,8 @@ def derive(cfg: dict, progress=print, cache: RunCache | None = None) -> dict:
     prov = {
         "what": "reduced residual model of the P600 (flowsim.lbm.derive)",
         "dx_m": units.dx_m, "dt_s": units.dt_s, "tick_s": TICK_S, "lattice": "D3Q19 BGK+Smagorinsky "
-        f"C_s={SMAGORINSKY_C}, float32", "rotor": "BEM actuator disks, hover calibration 8.09 N at 5000 rpm",
+        f"C_s={SMAGORINSKY_C}, float32", "rotor": "BEM actuator disks, hover calibration 8.09 N at 5000 rpm, "
+        f"{DEFAULT_INFLOW} inflow",
         "airframe": f"0.24x0.24x0.12 m block, momentum exchange, {AIRFRAME_WALL} faces", "box": {k: cfg[k] for k in
                                                                            ("half_width_m", "above_m", "below_m")},
         "run_s": cfg["t_s"], "average_s": cfg["average_s"], "step_s": cfg["step_s"],
@@ -364,7 +365,7 @@ def derive(cfg: dict, progress=print, cache: RunCache | None = None) -> dict:
         "kappa_free_air": np.array(kappa), "dx_m": np.array(units.dx_m), "dt_s": np.array(units.dt_s),
         "box_half_width_m": np.array(cfg["half_width_m"]), "box_above_m": np.array(cfg["above_m"]),
         "box_below_m": np.array(cfg["below_m"]), "body": np.array(True),
-        "airframe_wall": np.array(AIRFRAME_WALL),
+        "airframe_wall": np.array(AIRFRAME_WALL), "rotor_inflow": np.array(DEFAULT_INFLOW),
         "step_responses_json": np.array(json.dumps(steps)),
     }
     if len(al) > 1:

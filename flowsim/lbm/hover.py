@@ -49,7 +49,7 @@ import numpy as np
 from ..scenes import Scene
 from ..vehicle.params import P600
 from .geometry import Box, box_solid, face_kinds, scene_solid
-from .rotor import ActuatorDisks, BladeElementRotor
+from .rotor import DEFAULT_INFLOW, ActuatorDisks, BladeElementRotor
 from .solver import LBMSolver
 from .units import LatticeUnits
 
@@ -121,6 +121,7 @@ def build_hover(
     flat_walls: str = FLAT_WALL,
     airframe_wall: str = AIRFRAME_WALL,
     rotor_loading: str = "uniform",
+    rotor_inflow: str = DEFAULT_INFLOW,
     rotor_pos_body_m=None,
 ) -> HoverRig:
     """Lattice box around a level P600 with its centre of mass at ``com_enu_m``.
@@ -133,7 +134,9 @@ def build_hover(
     wall kind: ``"wall-function"``, ``"slip"`` or ``"wall"``, no-slip);
     other faces are open (pressure outlets). ``airframe_wall``: the airframe
     block's faces, one of :data:`AIRFRAME_WALLS`. ``rotor_loading``: how
-    each disk spreads its thrust (:data:`.rotor.LOADINGS`).
+    each disk spreads its thrust (:data:`.rotor.LOADINGS`); ``rotor_inflow``:
+    whether the blades see each disk's mean inflow or each cell its own
+    (:data:`.rotor.INFLOWS`).
     ``rotor_pos_body_m``: the rotor hubs in body FLU (n x 3, m), for studies
     of the rotor layout (``tools/lbm_rotor_gap.py``); the P600's by default.
     """
@@ -172,7 +175,7 @@ def build_hover(
     if body:
         sim.add_body("airframe", body_mask)
     omega = blade.omega_hover_rad_s if omega_rad_s is None else omega_rad_s
-    disks = ActuatorDisks(sim, box, units, hubs, omega, blade, loading=rotor_loading)
+    disks = ActuatorDisks(sim, box, units, hubs, omega, blade, loading=rotor_loading, inflow=rotor_inflow)
     info = {
         "box_shape": list(box.shape),
         "box_origin_enu_m": [float(v) for v in origin],
@@ -181,6 +184,7 @@ def build_hover(
         "faces": kinds,
         "airframe_wall": airframe_wall if body else None,
         "rotor_loading": rotor_loading,
+        "rotor_inflow": rotor_inflow,
         "rotor_plane_z_m": z_rotor,
         "body_cells": int(body_mask.sum()) if body else 0,
     }

@@ -142,6 +142,12 @@ def derivation_airframe_wall(tables) -> str:
     return str(tables["airframe_wall"]) if "airframe_wall" in tables else "wall"
 
 
+def derivation_rotor_inflow(tables) -> str:
+    """The inflow the rotor disks' blades saw in a file's derivation
+    (:data:`.rotor.INFLOWS`; a file without the key: each disk's mean)."""
+    return str(tables["rotor_inflow"]) if "rotor_inflow" in tables else "disk"
+
+
 def load_tables(path: str | Path) -> dict:
     """Read and check a reduced-model file; returns its arrays (and provenance)."""
     path = Path(path)

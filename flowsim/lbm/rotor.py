@@ -2,12 +2,12 @@
 
 Each rotor is a horizontal disk of cells (see :func:`geometry.disk_weights`).
 Every lattice step the axial inflow through the disk is sampled from the
-flow (weighted mean of the ENU-z velocity over the disk cells, passed through
-a first-order dynamic-inflow lag), blade-element theory at the *fixed* rotor
-speed turns it into thrust, and that thrust is spread back over the same
-cells as a body force on the air (Guo forcing in the kernel). Because the
-thrust depends on the inflow the lattice delivers, a floor that slows the
-inflow raises the thrust: ground effect emerges from the flow.
+flow (the ENU-z velocity on the disk cells, passed through a first-order
+dynamic-inflow lag), blade-element theory at the *fixed* rotor speed turns
+it into thrust, and that thrust is spread back over the same cells as a
+body force on the air (Guo forcing in the kernel). Because the thrust
+depends on the inflow the lattice delivers, a floor that slows the inflow
+raises the thrust: ground effect emerges from the flow.
 
 Blade element (uniform inflow, ideal twist written at 75 % radius; Leishman,
 Principles of Helicopter Aerodynamics, ch. 3):
@@ -23,7 +23,8 @@ out of ground effect) comes from the flow.
 
 How the thrust is spread over the disk (``loading``, :data:`LOADINGS`) is a
 separate choice; the total is always the blade's thrust at the disk's mean
-inflow. ``"uniform"`` (the default): the same force per unit area, which is
+inflow (with ``"local"`` inflow, below, the mean weighted by the loading).
+``"uniform"`` (the default): the same force per unit area, which is
 what the ideal twist above gives at uniform inflow (the classical actuator
 disk). ``"propeller"``: the radial shape that blade elements of a
 constant-pitch propeller (``pitch_m``, Prandtl's tip loss, no lift inside
@@ -32,6 +33,21 @@ over the disk at 0.31 R, 0.89 times at 0.9 R, zero at the tip.
 ``"linear"``: per-area loading growing linearly from the axis, a tip-heavy
 shape for sensitivity studies (``tools/lbm_single_disk.py --loading``,
 ``flowsim validate ground-effect --rotor-loading``), not a propeller.
+
+Which inflow the blade sees (``inflow``, :data:`INFLOWS`) is another.
+``"local"`` (the default, :data:`DEFAULT_INFLOW`, since 2026-12-21): each
+cell's own lagged inflow, as the blade-element actuator disks of
+finite-volume codes take it (OpenFOAM's ``rotorDisk`` source with its
+``local`` inlet flow): a cell's force is its share of the loading times the
+blade's thrust at that cell's inflow, and the rotor's thrust is their sum.
+``"disk"`` (before): the disk's area-mean inflow, one thrust per rotor
+spread by the loading. The blade's thrust is linear in the inflow, so at
+uniform inflow both give the same force on every cell; where the inflow
+varies over the disk, ``"local"`` loads the cells that draw less air more.
+On the lattice the slipstream's edge is smeared over the disk's outer
+cells, which draw less air: in free air at 0.04 m the ring from 0.85 R out
+carries 1.5 times the disks' mean load per area and the inside 0.74-0.84
+times, and the air comes through more evenly (``docs/lbm/README.md``).
 """
 from __future__ import annotations
 
@@ -49,6 +65,8 @@ from .units import LatticeUnits
 
 
 LOADINGS = ("uniform", "propeller", "linear")
+INFLOWS = ("disk", "local")
+DEFAULT_INFLOW = "local"  # what every rig's disks see unless told (build_hover, the live coupling, derive)
 INFLOW_LAG_S = 0.005  # s, the disks' first-order dynamic-inflow lag (ActuatorDisks' default)
 
 
@@ -136,6 +154,16 @@ class BladeElementRotor:
         ct = 0.5 * self.solidity * self.lift_slope_per_rad * (self.theta75_rad / 3.0 - 0.5 * lam)
         return max(0.0, self.rho_kg_m3 * self.area_m2 * tip * tip * ct)
 
+    def thrust_N_array(self, omega_rad_s: np.ndarray, inflow_m_s: np.ndarray) -> np.ndarray:
+        """:meth:`thrust_N` element by element, for arrays of rotor speeds
+        (rad/s) and inflows."""
+        tip = np.asarray(omega_rad_s, dtype=float) * self.radius_m
+        turning = tip > 0
+        tip_or_1 = np.where(turning, tip, 1.0)
+        lam = np.asarray(inflow_m_s, dtype=float) / tip_or_1
+        ct = 0.5 * self.solidity * self.lift_slope_per_rad * (self.theta75_rad / 3.0 - 0.5 * lam)
+        return np.where(turning, np.maximum(0.0, self.rho_kg_m3 * self.area_m2 * tip_or_1**2 * ct), 0.0)
+
 
 class ActuatorDisks:
     """A set of horizontal BEM actuator disks on one lattice.
@@ -143,8 +171,10 @@ class ActuatorDisks:
     ``step_forces()`` is called before every lattice step: it samples the
     inflow, updates the thrusts and writes the force field. ``thrust_N`` holds
     the thrust of each rotor (N, on the vehicle, +ENU z), ``inflow_m_s`` the
-    lagged inflow the blades saw. ``loading`` (:data:`LOADINGS`): how the
-    thrust is spread over each disk; the inflow is always its area mean.
+    lagged inflow the blades saw (its area mean over the disk). ``loading``
+    (:data:`LOADINGS`): how the thrust is spread over each disk; ``inflow``
+    (:data:`INFLOWS`): whether the blade sees the disk's mean inflow or each
+    cell its own (see the module docstring).
     """
 
     def __init__(
@@ -157,10 +187,14 @@ class ActuatorDisks:
         blade: BladeElementRotor = BladeElementRotor(),
         inflow_lag_s: float = INFLOW_LAG_S,
         loading: str = "uniform",
+        inflow: str = DEFAULT_INFLOW,
     ) -> None:
         if loading not in LOADINGS:
             raise ValueError(f"rotor loading must be one of {', '.join(LOADINGS)}, not {loading!r}")
+        if inflow not in INFLOWS:
+            raise ValueError(f"rotor inflow must be one of {', '.join(INFLOWS)}, not {inflow!r}")
         self.sim, self.box, self.units, self.blade, self.loading = sim, box, units, blade, loading
+        self.inflow = inflow
         self.hubs = np.asarray(hubs_enu_m, dtype=float).reshape(-1, 3)
         n = len(self.hubs)
         self.omega = np.broadcast_to(np.asarray(omega_rad_s, dtype=float), (n,)).copy()
@@ -184,6 +218,14 @@ class ActuatorDisks:
         self._starts = np.r_[0, np.cumsum([len(f) for f in self._flat])].astype(np.int64)
         self._cz = sim.st.c[:, 2].astype(np.float64)
         self._v_lat = np.empty(n)
+        if inflow == "local":
+            # every cell its own group of one, for the same compiled loops
+            ncells = len(self._cells_cat)
+            self._ones = np.ones(ncells)
+            self._each = np.arange(ncells + 1, dtype=np.int64)
+            self._rotor_of = np.repeat(np.arange(n), np.diff(self._starts))
+            self._v_cell_lat = np.empty(ncells)
+            self.inflow_cell_m_s = np.zeros(ncells)  # each cell's lagged inflow (m/s)
         # the disks are the only force on the air: the forced kernel needs to
         # sweep only their cells (see LBMSolver.limit_force_to); a solver that
         # already carries a force elsewhere keeps its whole-box forced sweep
@@ -197,6 +239,20 @@ class ActuatorDisks:
         self.inflow_m_s = np.zeros(n)
         self.thrust_N = np.array([blade.thrust_N(o, 0.0) for o in self.omega])
 
+    def take_state(self, other: "ActuatorDisks") -> None:
+        """Carry ``other``'s inflow and thrust over to these disks (the same
+        rotors re-placed on the lattice): each cell's inflow too where both
+        see it by cell and their disks hold as many cells, else each
+        rotor's mean inflow on all its cells."""
+        self.inflow_m_s[:] = other.inflow_m_s
+        self.thrust_N[:] = other.thrust_N
+        if self.inflow != "local":
+            return
+        if other.inflow == "local" and np.array_equal(np.diff(other._starts), np.diff(self._starts)):
+            self.inflow_cell_m_s[:] = other.inflow_cell_m_s
+        else:
+            self.inflow_cell_m_s[:] = other.inflow_m_s[self._rotor_of]
+
     def sample_inflow_m_s(self) -> np.ndarray:
         """Weighted mean downward velocity through each disk (m/s)."""
         sim = self.sim
@@ -207,11 +263,29 @@ class ActuatorDisks:
 
     def step_forces(self) -> None:
         """Sample the inflow, update the thrusts, write the disk forces."""
-        v = self.sample_inflow_m_s()
         a = 1.0 if self.inflow_lag_s <= 0 else min(1.0, self.units.dt_s / self.inflow_lag_s)
+        if self.inflow == "local":
+            self._step_forces_local(a)
+            return
+        v = self.sample_inflow_m_s()
         self.inflow_m_s += a * (v - self.inflow_m_s)
         for r in range(len(self.hubs)):
             self.thrust_N[r] = self.blade.thrust_N(self.omega[r], self.inflow_m_s[r])
         # force on the air: -T (downwards), in lattice units per cell
         _bc.disk_force(self.sim._fbuf.reshape(-1), self.sim.ncell_pad, self._cells_cat, self._wf_cat,
                        self._starts, -self.thrust_N / self.units.force_unit_N)
+
+    def _step_forces_local(self, a: float) -> None:
+        """``step_forces`` with each cell's blade element at its own inflow
+        (``inflow="local"``), lagged by ``a`` of a step."""
+        sim, n = self.sim, len(self.hubs)
+        flat, slot, shift = sim.state_map()
+        _bc.disk_inflow(flat, sim._fbuf.reshape(-1), sim.ncell_pad, self._cells_cat, self._ones,
+                        self._each, self._cz, slot, shift, self._v_cell_lat)
+        v = self.units.velocity_to_si(self._v_cell_lat)
+        self.inflow_cell_m_s += a * (v - self.inflow_cell_m_s)
+        t_cell = self._wf_cat * self.blade.thrust_N_array(self.omega[self._rotor_of], self.inflow_cell_m_s)
+        self.thrust_N[:] = np.bincount(self._rotor_of, t_cell, minlength=n)
+        self.inflow_m_s[:] = np.bincount(self._rotor_of, self._w_cat * self.inflow_cell_m_s, minlength=n)
+        _bc.disk_force(sim._fbuf.reshape(-1), sim.ncell_pad, self._cells_cat, self._ones, self._each,
+                       -t_cell / self.units.force_unit_N)

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from flowsim.lbm import references
+from flowsim.lbm.rotor import DEFAULT_INFLOW, INFLOWS
 from flowsim.lbm.validate import main
 
 SMALL = ["--dx", "0.08", "--time-s", "0.12", "--average-s", "0.04", "--half-width", "0.64", "--above", "1.0",
@@ -51,6 +52,7 @@ def test_poiseuille_and_shear_wave_json(capsys):
     (["ground-effect", "--time-s", "0.1", "--average-s", "0.2", "--dx", "0.08"], "average-s"),
     (["ground-effect", "--airframe-wall", "slip"], "invalid choice"),
     (["ground-effect", "--rotor-loading", "elliptic"], "invalid choice"),
+    (["ceiling", "--rotor-inflow", "annulus"], "invalid choice"),
     (["ground-effect", "--above", "-1"], "positive"),
 ])
 def test_bad_options_exit_2_with_a_message(capsys, argv, msg):
@@ -95,6 +97,13 @@ def test_ground_effect_small_grid(capsys):
     rc, out = _run(capsys, ["ground-effect", "--z-over-r", "1", "--rotor-loading", "linear", *SMALL])
     tip_heavy = json.loads(out.out)
     assert tip_heavy["rotor_loading"] == "linear" and tip_heavy["thrust_ratio"][0] != res["thrust_ratio"][0]
+    # the blade elements see the default's inflow unless told, and the choice reaches the flow
+    assert res["rotor_inflow"] == DEFAULT_INFLOW
+    other = next(k for k in INFLOWS if k != DEFAULT_INFLOW)
+    rc, out = _run(capsys, ["ground-effect", "--z-over-r", "1", "--rotor-inflow", other, *SMALL])
+    alt = json.loads(out.out)
+    assert alt["rotor_inflow"] == other and alt["thrust_ratio"][0] != res["thrust_ratio"][0]
+    assert 1.0 < alt["thrust_ratio"][0] < 1.4
 
 
 def test_ceiling_and_duct_small_grid(capsys):
@@ -227,9 +236,11 @@ def test_single_disk_tool_floor_raises_thrust_and_reports_the_references(capsys,
     eq = references.cheeseman_bennett_equal_speed(z, lambda v: b.thrust_N(b.omega_hover_rad_s, v))
     assert res["cheeseman_bennett_equal_speed"] == pytest.approx(eq.tolist())
     assert res["settings"]["walls"] == "wall-function" and res["settings"]["u_ref_lattice"] == 0.1 and free["box_cells"][0] == 30
+    assert res["settings"]["inflow"] == DEFAULT_INFLOW
     for bad, msg in ((["--z-over-r", "0.1"], "two cells"), (["--dx", "0.2"], "1.5 cells"),
                      (["--average-s", "1", "--time-s", "0.5"], "--average-s"), (["--walls", "mud"], "invalid choice"),
                      (["--loading", "elliptic"], "--loading must be one of"),
+                     (["--inflow", "annulus"], "--inflow must be one of"),
                      (["--u-ref-lattice", "0.5"], "--u-ref-lattice must lie")):
         with pytest.raises(SystemExit) as e:
             mod.main(bad)

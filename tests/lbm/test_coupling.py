@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from flowsim.aero.base import AeroInput
-from flowsim.lbm.coupling import DEFAULT_DATA, LBMResidual, omega_for_thrust
+from flowsim.lbm.coupling import DEFAULT_DATA, LBMResidual, file_kappa, omega_for_thrust
 from flowsim.lbm.reduced import derivation_box, load_tables
-from flowsim.lbm.rotor import BladeElementRotor
+from flowsim.lbm.rotor import DEFAULT_INFLOW, INFLOWS, BladeElementRotor
 from flowsim.scenes import get_scene
 from flowsim.vehicle.params import P600
 
@@ -101,6 +101,10 @@ def test_kappa_comes_from_the_shipped_file_only_on_its_own_box():
                         calibrate_s=0.002)
         kappa, source = r._find_kappa()
         assert "calibration" in source and kappa != float(t["kappa_free_air"])
+    # nor by rotors whose blades see another inflow than the derivation's
+    assert file_kappa(t, float(t["dx_m"]), (hw, above, below), True) == float(t["kappa_free_air"])
+    other = dict(t, rotor_inflow=np.array(next(k for k in INFLOWS if k != DEFAULT_INFLOW)))
+    assert file_kappa(other, float(t["dx_m"]), (hw, above, below), True) is None
 
 
 def test_box_culvert_side_walls_lie_on_the_box_faces_as_wall_functions():

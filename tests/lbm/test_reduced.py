@@ -8,8 +8,9 @@ import pytest
 
 from flowsim.aero.base import AeroInput
 from flowsim.lbm import derive
-from flowsim.lbm.reduced import DEFAULT_PATH, ReducedLBMResidual, ReducedModelFileError, derivation_box, load_tables
-from flowsim.lbm.rotor import LOADINGS
+from flowsim.lbm.reduced import (DEFAULT_PATH, ReducedLBMResidual, ReducedModelFileError, derivation_box,
+                                 derivation_rotor_inflow, load_tables)
+from flowsim.lbm.rotor import DEFAULT_INFLOW, LOADINGS
 from flowsim.scenes import Scene, get_scene
 from flowsim.vehicle.params import P600
 
@@ -125,6 +126,8 @@ def test_shipped_file_is_sane():
     p = m.provenance
     for key in ("dx_m", "dt_s", "date_utc", "cases", "runtime_s", "heldout", "git_commit"):
         assert key in p
+    # derived with the rotors the validations run (flowsim validate, the live coupling)
+    assert derivation_rotor_inflow(m.tables) == DEFAULT_INFLOW and p["rotor"].endswith(f", {DEFAULT_INFLOW} inflow")
     eta = [float(m.eta(z * R)) for z in (1.0, 2.0, 4.0)]
     # ground effect: more lift near the floor, falling with height, ~free air far away
     assert eta[0] > eta[1] > eta[2] > 0.97 and eta[0] > 1.05
@@ -249,10 +252,11 @@ def test_low_culvert_adds_roof_suction_at_the_top_of_its_band_only():
 
     top, bottom = low.z_max_m, low.z_min_m
     assert low.clearances(0, 0, top + DZ)[1] == pytest.approx(0.35, abs=1e-9)  # rotor plane to roof
-    # 1.44 N (the map's residual there 1.80 N against the LBM's 1.62 N, see
-    # docs/lbm/envelope-check.json; 1.02 N with the model derived in the
-    # smaller box of before 2026-12-18, 0.97 N with a no-slip airframe block);
-    # at the bottom 0.21 N (0.10 N before): 0.13 N from the roof, 0.08 N from the side walls
+    # 1.12 N (the map's residual there 1.59 N against the LBM's 1.03 N, see
+    # docs/lbm/envelope-check.json; 1.44 N with the model of 2026-12-18,
+    # whose disks saw their mean inflow, 1.02 N with the one derived in the
+    # smaller box before it, 0.97 N with a no-slip airframe block); at the
+    # bottom 0.17 N (0.21 N and 0.10 N before)
     top_gain = static(low, top) - static(ground, top)
     assert top_gain > 0.8
     assert abs(static(low, bottom) - static(ground, bottom)) < 0.2 * top_gain
@@ -522,12 +526,15 @@ def test_the_settled_model_file_loads_and_is_what_it_says():
 
 
 def test_a_recorded_envelope_check_rescores_a_map_on_its_hovers(tmp_path, capsys):
-    # --check-envelope --lbm-from: the shipped map on the settled hovers that
-    # docs/lbm/envelope-check-settled.json recorded gives that record back,
-    # and the settled map is no closer to them (docs/lbm/README.md)
+    # --check-envelope --lbm-from: the map that docs/lbm/envelope-check-settled.json
+    # was made with (the default before 2026-12-21, whose disks saw their mean
+    # inflow) on the settled hovers it recorded gives that record back, and
+    # the settled map is no closer to them (docs/lbm/README.md)
     docs = Path(__file__).parents[2] / "docs/lbm"
     rec = json.loads((docs / "envelope-check-settled.json").read_text())
-    assert derive.main(["--out", str(DEFAULT_PATH), "--check-envelope", "--lbm-from",
+    before = DEFAULT_PATH.with_name("reduced-residual-disk-inflow.npz")
+    assert derivation_rotor_inflow(load_tables(before)) == "disk"
+    assert derive.main(["--out", str(before), "--check-envelope", "--lbm-from",
                         str(docs / "envelope-check-settled.json")]) == 0
     res = json.loads(capsys.readouterr().out)
     assert res["rms_error_z_N"] == pytest.approx(rec["rms_error_z_N"], rel=1e-9)

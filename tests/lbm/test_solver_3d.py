@@ -4,7 +4,7 @@ import pytest
 
 from flowsim.lbm.geometry import Box, disk_weights, face_kinds, scene_solid
 from flowsim.lbm.hover import build_hover
-from flowsim.lbm.rotor import BladeElementRotor
+from flowsim.lbm.rotor import INFLOWS, BladeElementRotor
 from flowsim.lbm.solver import LBMSolver
 from flowsim.lbm.units import LatticeUnits
 from flowsim.scenes import get_scene
@@ -261,9 +261,10 @@ def test_a_new_state_gets_its_own_sgs_rates_at_the_next_sweep():
     assert (1.0 / still.sgs_rate[still.interior].min() - 0.5) / 3.0 > 5 * still.nu
 
 
+@pytest.mark.parametrize("inflow", INFLOWS)
 @pytest.mark.parametrize("steps", [100, 101])  # AA: after a local step, after a push
-def test_compiled_disk_sampling_matches_numpy(steps):
-    rig = _hover_small()
+def test_compiled_disk_sampling_matches_numpy(steps, inflow):
+    rig = _hover_small(rotor_inflow=inflow)
     rig.step(steps)
     sim, dk = rig.sim, rig.disks
     f = sim.f
@@ -276,8 +277,16 @@ def test_compiled_disk_sampling_matches_numpy(steps):
     assert np.allclose(got, ref, rtol=1e-6, atol=0)
     assert (np.array(ref) > 0).all()  # the disks blow downward
     f = sim.force[..., 2]
-    for c, w, t in zip(dk.cells, dk.weights, dk.thrust_N):
-        assert np.allclose(f[tuple(c.T)], -t * w / dk.units.force_unit_N, rtol=1e-6)
+    if inflow == "disk":  # the rotor's one thrust, spread by area
+        for c, w, t in zip(dk.cells, dk.weights, dk.thrust_N):
+            assert np.allclose(f[tuple(c.T)], -t * w / dk.units.force_unit_N, rtol=1e-6)
+    else:  # each cell's area share of the blade's thrust at its own inflow
+        starts = np.r_[0, np.cumsum([len(c) for c in dk.cells])]
+        for r, (c, w) in enumerate(zip(dk.cells, dk.weights)):
+            v = dk.inflow_cell_m_s[starts[r]:starts[r + 1]]
+            t_cell = w * dk.blade.thrust_N_array(np.full(len(v), dk.omega[r]), v)
+            assert np.allclose(f[tuple(c.T)], -t_cell / dk.units.force_unit_N, rtol=1e-6)
+            assert dk.thrust_N[r] == pytest.approx(t_cell.sum(), rel=1e-9)
 
 
 def test_rotor_loading_spreads_the_same_thrust_by_radius():

@@ -665,3 +665,75 @@ def test_the_rotor_gap_record_adds_up():
         assert (d_in < -0.3) if g in (0.0, 0.0443) else (d_in > 0.3)
         assert (d_in, d_out) == pytest.approx({0.0: (-0.435, 0.298), 0.0443: (-0.414, 0.406), 0.12: (0.396, 0.469),
                                                0.3: (0.688, 0.143)}[g], abs=6e-3)
+
+
+def test_the_rotor_inflow_record_adds_up():
+    # docs/lbm/rotor-inflow.json (docs/lbm/README.md, "Which inflow the blades
+    # see"): with each disk cell's blade element at its own inflow the
+    # ground-effect validation passes at 0.04 and 0.0267 m, where with each
+    # disk's mean inflow (ground-effect-resolution.json) z/R = 2 fell under
+    # the band; at 0.02 m it falls under it too, 0.034 above the disk mean's;
+    # the cells' own inflow loads the ring the lattice smears the
+    # slipstream's edge over
+    rec = json.loads((Path(__file__).parents[2] / "docs/lbm/rotor-inflow.json").read_text())
+    val = rec["validate"]
+    ge, ceil, duct = val["ground_effect"], val["ceiling"], val["duct"]
+    fine, finest = rec["ground_effect_finer"]
+    for res in (ge, ceil, duct, fine, finest):
+        assert res["rotor_inflow"] == "local" and res["passed"] == (res is not finest)
+        assert "--rotor-inflow local" in res["command"]
+        t_free = sum(res["free_air"]["rotor_thrust_N"])
+        assert res["thrust_ratio"] == pytest.approx([sum(r["rotor_thrust_N"]) / t_free for r in res["runs"]], rel=1e-9)
+        assert res["induced_velocity_rel_error"] < 0.10
+    lo, hi = np.array(rec["band"]["low"]), np.array(rec["band"]["high"])
+    ref = ge["reference"]
+    assert lo == pytest.approx(np.array(ref["cheeseman_bennett"]) - 0.01, abs=1e-4)
+    assert hi == pytest.approx(np.array(ref["sanchez_cuevas_kb2"]) + 0.01, abs=1e-4)
+    assert (ge["dx_m"], round(fine["dx_m"], 4), finest["dx_m"]) == (0.04, 0.0267, 0.02)
+    for res in (ge, fine, finest):
+        idx = [[1.0, 2.0, 4.0].index(z) for z in res["z_over_r"]]
+        tr = np.array(res["thrust_ratio"])
+        assert res["thrust_ratio_in_band"] == ((tr >= lo[idx]) & (tr <= hi[idx])).tolist()
+        assert all(res["thrust_ratio_in_band"]) == (res is not finest) and res["case"] == "ground-effect"
+    # the figures docs/lbm/README.md and the README quote
+    assert ge["thrust_ratio"] == pytest.approx([1.196, 1.034, 1.006], abs=6e-4)
+    assert ge["lift_ratio"] == pytest.approx([1.380, 1.149, 1.029], abs=6e-4)
+    assert ge["induced_velocity_free_m_s"] == pytest.approx(5.613, abs=6e-4)
+    assert ge["thrust_per_rotor_free_N"] == pytest.approx(7.63, abs=6e-3)
+    assert ceil["thrust_ratio"] == pytest.approx([1.114, 1.033, 1.007], abs=6e-4)
+    assert duct["thrust_ratio"] == pytest.approx([1.257, 0.983, 1.010], abs=6e-4)
+    assert fine["thrust_ratio"] == pytest.approx([1.174, 1.021, 1.018], abs=6e-4)
+    assert finest["z_over_r"] == [2.0] and finest["thrust_ratio"] == pytest.approx([0.990], abs=6e-4)
+    assert lo[1] - finest["thrust_ratio"][0] == pytest.approx(0.016, abs=6e-4)
+    # against each disk's mean inflow, the resolution record's developing rows in the same box
+    disk = {round(r["dx_m"], 4): r for r in _resolution_record()["runs"] if r["window"] == "developing"
+            and r["airframe_wall"] == "wall-function" and r["box_m"]["half_width"] == 2.0}
+    assert disk[0.04]["thrust_ratio"][1] < lo[1] and disk[0.0267]["thrust_ratio"][1] < lo[1]
+    for res, key in ((ge, 0.04), (fine, 0.0267), (finest, 0.02)):
+        assert res["thrust_ratio"][res["z_over_r"].index(2.0)] > disk[key]["thrust_ratio"][1] + 0.03
+    # one disk alone: it gains at z/R = 1, nearly to Cheeseman-Bennett at equal speed, hardly at 2
+    one = rec["single_disk"]
+    assert one["settings"]["inflow"] == "local"
+    assert [r["thrust_ratio"] for r in one["rows"]] == pytest.approx([1.046, 0.994, 0.998], abs=6e-4)
+    assert abs(one["rows"][0]["thrust_ratio"] - one["cheeseman_bennett_equal_speed"][0]) < 0.005
+    assert one["rows"][1]["thrust_ratio"] < one["cheeseman_bennett_equal_speed"][1] - 0.01
+    # the rings: even load, uneven inflow; each cell's own load, the edge ring loaded
+    prof = rec["profiles"]
+    keys = ("local_free_air", "local_z_over_r_2", "disk_free_air", "disk_z_over_r_2")
+    for key in keys:
+        p = prof[key]
+        rings = p["rings"]
+        assert p["rotor_inflow"] == key.split("_")[0] and p["dx_m"] == 0.04
+        assert sum(r["area_share"] for r in rings) == pytest.approx(1.0)
+        assert sum(r["area_share"] * r["load_over_mean"] for r in rings) == pytest.approx(1.0)
+        # 20 snapshots of the window against the disks' own lagged mean over all its steps
+        assert sum(r["area_share"] * r["inflow_m_s"] for r in rings) == pytest.approx(p["inflow_m_s"], abs=0.02)
+    edge = {key: next(r for r in prof[key]["rings"] if r["r_over_r"] == [0.85, 1.0]) for key in keys}
+    assert edge["local_free_air"]["load_over_mean"] == pytest.approx(1.49, abs=6e-3)
+    assert edge["disk_free_air"]["load_over_mean"] == 1.0
+    assert edge["local_free_air"]["inflow_m_s"] > edge["disk_free_air"]["inflow_m_s"] + 1.0
+    # over the floor the edge ring speeds up by half as much with each cell's own load
+    gain = {k: edge[f"{k}_z_over_r_2"]["inflow_m_s"] - edge[f"{k}_free_air"]["inflow_m_s"] for k in ("local", "disk")}
+    assert gain == pytest.approx({"local": 0.31, "disk": 0.61}, abs=6e-3)
+    for k, want in (("local", 1.034), ("disk", 0.996)):
+        assert prof[f"{k}_z_over_r_2"]["thrust_N"] / prof[f"{k}_free_air"]["thrust_N"] == pytest.approx(want, abs=6e-4)

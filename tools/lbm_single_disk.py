@@ -76,7 +76,7 @@ def hover_disk(z_over_r, *, dx_m: float, t_s: float, average_s: float, half_widt
     import numpy as np
 
     from flowsim.lbm.geometry import Box
-    from flowsim.lbm.rotor import ActuatorDisks, BladeElementRotor
+    from flowsim.lbm.rotor import DEFAULT_INFLOW, ActuatorDisks, BladeElementRotor
     from flowsim.lbm.solver import LBMSolver
     from flowsim.lbm.units import LatticeUnits
 
@@ -93,7 +93,7 @@ def hover_disk(z_over_r, *, dx_m: float, t_s: float, average_s: float, half_widt
         kinds["z-"] = walls
     sim = LBMSolver(box.shape, units.nu_lattice, boundaries=kinds, smagorinsky=smagorinsky)
     disk = ActuatorDisks(sim, box, units, np.array([[0.0, 0.0, z_disk]]), blade.omega_hover_rad_s, blade,
-                         loading=loading, **({} if inflow is None else {"inflow": inflow}))
+                         loading=loading, inflow=DEFAULT_INFLOW if inflow is None else inflow)
     n_total, n_avg = units.steps(t_s), min(units.steps(t_s), units.steps(average_s))
     every = max(1, n_avg // FIELD_SAMPLES)
     thrust = inflow = 0.0

@@ -150,9 +150,7 @@ class BladeElementRotor:
         tip = omega_rad_s * self.radius_m
         if tip <= 0:
             return 0.0
-        lam = inflow_m_s / tip
-        ct = 0.5 * self.solidity * self.lift_slope_per_rad * (self.theta75_rad / 3.0 - 0.5 * lam)
-        return max(0.0, self.rho_kg_m3 * self.area_m2 * tip * tip * ct)
+        return max(0.0, self.rho_kg_m3 * self.area_m2 * tip * tip * self._thrust_coefficient(inflow_m_s / tip))
 
     def thrust_N_array(self, omega_rad_s: np.ndarray, inflow_m_s: np.ndarray) -> np.ndarray:
         """:meth:`thrust_N` element by element, for arrays of rotor speeds
@@ -160,9 +158,12 @@ class BladeElementRotor:
         tip = np.asarray(omega_rad_s, dtype=float) * self.radius_m
         turning = tip > 0
         tip_or_1 = np.where(turning, tip, 1.0)
-        lam = np.asarray(inflow_m_s, dtype=float) / tip_or_1
-        ct = 0.5 * self.solidity * self.lift_slope_per_rad * (self.theta75_rad / 3.0 - 0.5 * lam)
+        ct = self._thrust_coefficient(np.asarray(inflow_m_s, dtype=float) / tip_or_1)
         return np.where(turning, np.maximum(0.0, self.rho_kg_m3 * self.area_m2 * tip_or_1**2 * ct), 0.0)
+
+    def _thrust_coefficient(self, lam):
+        """C_T at inflow ratio ``lam`` (a number or an array), before the clip at zero."""
+        return 0.5 * self.solidity * self.lift_slope_per_rad * (self.theta75_rad / 3.0 - 0.5 * lam)
 
 
 class ActuatorDisks:

@@ -7,6 +7,10 @@
 
 MAVSDK (``udpin://0.0.0.0:14540``), MAVProxy (``--master udpin:0.0.0.0:14550``)
 and QGroundControl connect unchanged.
+
+flowsim binds loopback (127.0.0.1) unless told otherwise: ``--bind 0.0.0.0``
+(with ``--host`` the companion's address) opens it to another host, and
+``--signing-key`` turns MAVLink 2 signing on, as PX4 does with a key.
 """
 from __future__ import annotations
 
@@ -50,6 +54,43 @@ def _param(text: str) -> tuple[str, float]:
     return name, v
 
 
+def _signing_key(text: str) -> bytes:
+    """--signing-key: 64 hex digits, or a file holding them (or the 32 raw bytes)."""
+    from .px4.link import parse_signing_key
+
+    t = text.strip()
+    if len(t) == 64 or (len(t) == 66 and t.lower().startswith("0x")):
+        try:
+            return parse_signing_key(t)
+        except ValueError:
+            pass  # perhaps a file name that long
+    path = Path(text).expanduser()
+    if not path.exists():
+        raise argparse.ArgumentTypeError(
+            "expected 64 hex digits (32 bytes) or a file holding them; no such file: " + repr(text))
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise argparse.ArgumentTypeError(f"cannot read key file {text!r}: {exc.strerror}") from None
+    if len(raw) == 32:
+        return raw
+    try:
+        return parse_signing_key(raw.decode("ascii"))
+    except (UnicodeDecodeError, ValueError) as exc:
+        why = exc if isinstance(exc, ValueError) else "expected 64 hex digits (32 bytes): not text"
+        raise argparse.ArgumentTypeError(f"key file {text!r}: {why}") from None
+
+
+def _is_loopback(host: str) -> bool:
+    import ipaddress
+    import socket
+
+    try:
+        return ipaddress.ip_address(socket.gethostbyname(host)).is_loopback
+    except (OSError, ValueError):
+        return False
+
+
 def _port(text: str) -> int:
     try:
         p = int(text)
@@ -90,8 +131,22 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds of vehicle time")
     ap.add_argument("--seed", type=int, default=0, help="seed of the residual's unsteady part and sensor noise (default 0)")
     ap.add_argument("--sensor-noise", type=float, default=1.0, metavar="K", help="scale of the sensor noise (default 1; 0 = none)")
-    ap.add_argument("--host", default="127.0.0.1", help="address the links send to until a client answers (default 127.0.0.1)")
-    ap.add_argument("--bind", default="0.0.0.0", help="address the links bind (default 0.0.0.0)")
+    ap.add_argument("--host", default="127.0.0.1",
+                    help="address the links (and the truth channel) send to until a client answers (default 127.0.0.1)")
+    ap.add_argument("--bind", default="127.0.0.1",
+                    help="address the MAVLink links and the truth socket bind (default 127.0.0.1: only this host "
+                         "can talk to flowsim). To fly a companion or a GCS on another host, open it up with "
+                         "--bind 0.0.0.0 (or this host's address on that network) and --host THEIR_ADDRESS, "
+                         "and consider --signing-key")
+    ap.add_argument("--signing-key", type=_signing_key, default=None, metavar="HEX64|FILE",
+                    help="MAVLink 2 signing key: 64 hex digits (32 bytes, the format of the companion's "
+                         "[link] signing_key_hex) or a file holding them. Every link then signs what it sends and "
+                         "refuses unsigned or badly signed frames except HEARTBEAT and RADIO_STATUS, as PX4 does "
+                         "with a key provisioned (default: no signing, as PX4 SITL)")
+    ap.add_argument("--allow-setup-signing", action="store_true",
+                    help="accept SETUP_SIGNING from a link, as PX4 does: a key when none is set, a new key (or "
+                         "all zeros: off) only signed with the current one. Off by default: on an open port "
+                         "the first sender could set its own key and lock everyone else out")
     ap.add_argument("--onboard-port", type=_port, default=14540, help="remote port of the offboard/API link (PX4: 14540)")
     ap.add_argument("--onboard-local-port", type=_port, default=14580, help="local port of the offboard link (PX4: 14580)")
     ap.add_argument("--gcs-port", type=_port, default=14550, help="remote port of the GCS link (PX4: 14550)")
@@ -194,7 +249,7 @@ def main(argv: list[str] | None = None) -> int:
         log.warning("--residual lbm runs far slower than real time: consider --lockstep")
 
     from .autopilot.params import ParamStore
-    from .px4.link import UdpLink
+    from .px4.link import Signing, UdpLink
     from .px4.server import Px4Face
     from .runner import Clock, FlowsimLog, Runner, TruthPublisher
     from .sim import SensorNoise, Simulation
@@ -206,6 +261,10 @@ def main(argv: list[str] | None = None) -> int:
         except ValueError as exc:
             print(f"flowsim: --start-y: {exc}", file=sys.stderr)
             return 2
+    if _is_loopback(args.bind) and not _is_loopback(args.host):
+        print(f"flowsim: --host {args.host} is not on this host but the links bind loopback ({args.bind}); "
+              "add --bind 0.0.0.0 (or this host's address) to open flowsim to it", file=sys.stderr)
+        return 2
     params = ParamStore(dict(args.param))
     params.set("MAV_SYS_ID", args.sysid)
     sim = Simulation(
@@ -215,17 +274,24 @@ def main(argv: list[str] | None = None) -> int:
         seed=args.seed,
         sensor_noise=SensorNoise().scaled(args.sensor_noise),
     )
+    signing = Signing(args.signing_key, allow_setup=args.allow_setup_signing)
     try:
         links = [
-            UdpLink("onboard", (args.bind, args.onboard_local_port), (args.host, args.onboard_port), "onboard", args.sysid),
-            UdpLink("gcs", (args.bind, args.gcs_local_port), (args.host, args.gcs_port), "normal", args.sysid),
+            UdpLink("onboard", (args.bind, args.onboard_local_port), (args.host, args.onboard_port), "onboard",
+                    args.sysid, signing=signing),
+            UdpLink("gcs", (args.bind, args.gcs_local_port), (args.host, args.gcs_port), "normal", args.sysid,
+                    signing=signing),
         ]
     except OSError as exc:
-        print(f"flowsim: cannot open the MAVLink ports ({exc}); is another SITL running? "
-              "Pick others with --onboard-local-port / --gcs-local-port.", file=sys.stderr)
+        print(f"flowsim: cannot open the MAVLink ports on {args.bind} ({exc.strerror or exc}); is another SITL "
+              "running? Pick others with --onboard-local-port / --gcs-local-port, or check --bind.", file=sys.stderr)
         return 1
     face = Px4Face(sim, links, sysid=args.sysid)
-    truth = TruthPublisher(args.host, args.truth_port, args.sysid) if args.truth_port else None
+    try:
+        truth = TruthPublisher(args.host, args.truth_port, args.sysid, bind=args.bind) if args.truth_port else None
+    except OSError as exc:
+        print(f"flowsim: cannot open the truth socket on {args.bind} ({exc.strerror or exc})", file=sys.stderr)
+        return 1
     flog = None
     if not args.no_log:
         log_dir = args.log_dir or default_log_dir()
@@ -260,7 +326,9 @@ def main(argv: list[str] | None = None) -> int:
         f"clock {'lockstep' if args.lockstep else ''}{' ' if args.lockstep else ''}"
         f"{'max speed' if args.speed == 0 else f'{args.speed:g}x real time'}; "
         f"offboard link {args.onboard_local_port}->{args.host}:{args.onboard_port}, "
-        f"GCS link {args.gcs_local_port}->{args.host}:{args.gcs_port}"
+        f"GCS link {args.gcs_local_port}->{args.host}:{args.gcs_port}, bound to {args.bind}"
+        + ("; MAVLink 2 signing on" if signing.active else "")
+        + ("; SETUP_SIGNING accepted" if signing.allow_setup else "")
         + (f"; log {flog.path}" if flog else ""),
         file=sys.stderr,
         flush=True,

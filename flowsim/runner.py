@@ -63,9 +63,11 @@ class Clock:
 class TruthPublisher:
     """DEBUG_VECT 'RES_ENU' to an evaluation-only UDP port."""
 
-    def __init__(self, host: str, port: int, sysid: int = 1):
+    def __init__(self, host: str, port: int, sysid: int = 1, bind: str = "127.0.0.1"):
         self.addr = (host, port)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        # bound, so that its (never read) receive side is no more open than the links
+        self.sock.bind((bind, 0))
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=mavlink.MAV_COMP_ID_AUTOPILOT1)
 
     def publish(self, snap: Snapshot) -> None:

@@ -5,12 +5,21 @@ the parameter protocol, mission-protocol stubs that say "no mission",
 SET_MESSAGE_INTERVAL / REQUEST_MESSAGE, offboard setpoints with PX4's
 SET_POSITION_TARGET_LOCAL_NED semantics, and the telemetry streams of each
 link. Frames are converted to ENU here and only here.
+
+Hostile input is answered as PX4 answers it, never with a traceback: a
+command parameter that is NaN, infinite or out of its range gets
+MAV_RESULT_DENIED; HEARTBEAT's rate cannot be changed (PX4
+mavlink_receiver.cpp ``set_message_interval`` refuses it); stream intervals
+are clamped to what the 100 Hz control loop produces; a setpoint cannot
+claim to answer a tick that has not happened (lockstep). Anything that still
+goes wrong handling one message is one rate-limited warning line.
 """
 from __future__ import annotations
 
 import logging
 import math
 import struct
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,12 +31,32 @@ from ..autopilot.params import INT32, PARAMS
 from ..autopilot.position_control import Setpoint
 from ..sim import Simulation, Snapshot
 from . import frames, streams
-from .link import UdpLink
+from .link import Throttled, UdpLink
 
 log = logging.getLogger("flowsim.px4")
 
 M = mavlink
 FORCE_ARM_MAGIC = 21196
+
+# Wall time one poll may spend reading and handling input, and the datagrams
+# read from a link at a time within it: under a flood the control tick still
+# comes every 10 ms.
+POLL_BUDGET_S = 0.003
+POLL_CHUNK_DATAGRAMS = 16
+
+# NAV_TAKEOFF: a take-off altitude further than this above home is refused
+# (PX4 would bound it by its geofence, GF_MAX_VER_DIST; flowsim's scenes are metres tall)
+MAX_TAKEOFF_ALT_M = 1000.0
+
+
+def whole(x: float, lo: int, hi: int) -> int | None:
+    """A float command parameter that encodes an integer, rounded as PX4's
+    Commander rounds it (lroundf), or None when it is NaN, infinite or outside
+    [lo, hi] (the caller answers MAV_RESULT_DENIED)."""
+    if not math.isfinite(x):
+        return None
+    r = math.floor(x + 0.5) if x >= 0 else -math.floor(-x + 0.5)
+    return int(r) if lo <= r <= hi else None
 
 # SET_POSITION_TARGET_LOCAL_NED type_mask bits
 _POS_BITS = (M.POSITION_TARGET_TYPEMASK_X_IGNORE, M.POSITION_TARGET_TYPEMASK_Y_IGNORE, M.POSITION_TARGET_TYPEMASK_Z_IGNORE)
@@ -44,6 +73,8 @@ class FaceStats:
     setpoints_dropped: int = 0
     commands: int = 0
     commands_unsupported: int = 0
+    commands_denied: int = 0
+    messages_shed: int = 0  # parsed but not handled: the poll's time budget was spent (a flood)
     foreign_target: int = 0
 
 
@@ -107,18 +138,37 @@ class Px4Face:
         # lockstep: the vehicle time (ms) a setpoint's time_boot_ms echoed last
         self.last_setpoint_time_ms = -1
         self._pending_once: list[tuple[UdpLink, str]] = []
+        self._error_log = Throttled(log)
+        self._denied_log = Throttled(log)
+        self._setup_signing_log = Throttled(log)
 
     # ----- inbound -----
-    def poll(self) -> int:
-        """Read and handle everything waiting on every link; returns messages handled."""
+    def poll(self, budget_s: float = POLL_BUDGET_S) -> int:
+        """Read and handle what is waiting on every link, for at most about
+        ``budget_s`` of wall clock; returns the messages handled. The budget
+        keeps a flood from holding the 100 Hz loop: what is not read stays in
+        the socket's buffer (and the kernel drops what overflows it); a message
+        parsed after the budget is spent is dropped and counted."""
+        deadline = time.monotonic() + budget_s
         n = 0
-        for link in self.links:
-            for msg in link.receive():
-                n += 1
-                try:
-                    self.handle(link, msg)
-                except Exception:  # a protocol bug must not take the vehicle down
-                    log.exception("error handling %s from %s", msg.get_type(), link.name)
+        busy = list(self.links)
+        while busy:
+            for link in list(busy):
+                msgs = link.receive(POLL_CHUNK_DATAGRAMS)
+                if not link.more_waiting:
+                    busy.remove(link)
+                for msg in msgs:
+                    if time.monotonic() > deadline:
+                        self.stats.messages_shed += 1
+                        continue
+                    n += 1
+                    try:
+                        self.handle(link, msg)
+                    except Exception as exc:  # a protocol bug must not take the vehicle down
+                        self._error_log.warning("error handling %s from %s (dropped): %s: %s",
+                                                msg.get_type(), link.name, type(exc).__name__, exc)
+            if time.monotonic() > deadline:
+                break
         return n
 
     def _for_us(self, msg) -> bool:
@@ -143,7 +193,11 @@ class Px4Face:
                 return
             self.stats.setpoints_accepted += 1
             sim.commander.on_setpoint(sim.t_s, sp)
-            self.last_setpoint_time_ms = max(self.last_setpoint_time_ms, int(msg.time_boot_ms))
+            # lockstep: an echo counts only for a tick already published (a
+            # time_boot_ms from the future would release every tick to come)
+            published_ms = int(round(self.last_snapshot.t_s * 1000)) if self.last_snapshot is not None else -1
+            if msg.time_boot_ms <= published_ms:
+                self.last_setpoint_time_ms = max(self.last_setpoint_time_ms, int(msg.time_boot_ms))
         elif t == "COMMAND_LONG":
             if self._for_us(msg):
                 self._command(link, msg, msg.command, [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7])
@@ -195,7 +249,35 @@ class Px4Face:
                 payload[5] = req[3]
                 payload[12] = 9  # kErrUnknownCommand
                 link.send(M.MAVLink_file_transfer_protocol_message(0, msg.get_srcSystem(), msg.get_srcComponent(), list(payload)))
+        elif t == "SETUP_SIGNING":
+            if self._for_us(msg):
+                self._setup_signing(link, msg)
         # HEARTBEAT, REQUEST_DATA_STREAM, RC_CHANNELS_OVERRIDE...: nothing to do
+
+    def _setup_signing(self, link: UdpLink, msg) -> None:
+        """SETUP_SIGNING as PX4 (mavlink_sign_control.cpp check_for_signing)
+        takes it, when flowsim was started with --allow-setup-signing; with a
+        key already on, only a frame signed with it gets this far (the parser
+        refused the others). No answer is sent: PX4 sends none."""
+        signing = link.signing
+        if signing is None or not signing.allow_setup:
+            self._setup_signing_log.warning(
+                "%s: SETUP_SIGNING ignored: start flowsim with --allow-setup-signing to accept a key "
+                "from a link, or give it one with --signing-key", link.name)
+            return
+        key = bytes(msg.secret_key)
+        if len(key) != 32:
+            key = key.ljust(32, b"\0")[:32]
+        blank = not any(key) and msg.initial_timestamp == 0
+        if blank:
+            if signing.active:
+                signing.set_key(None)
+                log.warning("%s: MAVLink signing turned off by a signed SETUP_SIGNING from system %d",
+                            link.name, msg.get_srcSystem())
+            return
+        signing.set_key(key, msg.initial_timestamp)
+        log.warning("%s: MAVLink signing key set by SETUP_SIGNING from system %d: every link now signs and "
+                    "refuses unsigned frames", link.name, msg.get_srcSystem())
 
     def _send_param(self, link: UdpLink, name: str, index: int | None = None) -> None:
         p = self.sim.params
@@ -229,25 +311,44 @@ class Px4Face:
         pos = sim.pos_enu_m.copy()
         yaw = sim.yaw_enu_rad
         t = sim.t_s
+
+        def deny(why: str) -> None:
+            self.stats.commands_denied += 1
+            self._denied_log.warning("%s: command %d denied: %s", link.name, cmd, why)
+            self._ack(link, msg, cmd, Result.DENIED)
+
         if cmd == M.MAV_CMD_COMPONENT_ARM_DISARM:
-            force = abs(p[1] - FORCE_ARM_MAGIC) < 0.5
-            if p[0] >= 0.5:
-                res = c.arm(t, pos, yaw, force)
-            else:
-                res = c.disarm(t, "commanded", force)
+            # PX4 Commander: param1 rounds to 0 (disarm) or 1 (arm), anything else is
+            # refused ("Unsupported ARM_DISARM param"); param2 21196 forces it
+            action = whole(p[0], 0, 1)
+            if action is None:
+                deny(f"ARM_DISARM param1 {p[0]!r} is neither 0 nor 1")
+                return
+            force = whole(p[1], FORCE_ARM_MAGIC, FORCE_ARM_MAGIC) is not None
+            res = c.arm(t, pos, yaw, force) if action == 1 else c.disarm(t, "commanded", force)
             self._ack(link, msg, cmd, res)
         elif cmd == M.MAV_CMD_DO_SET_MODE:
-            if not (int(p[0]) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED):
+            base = whole(p[0], 0, 255)
+            main = whole(p[1], 0, 255)
+            sub = 0 if math.isnan(p[2]) else whole(p[2], 0, 255)
+            if base is None or main is None or sub is None:
+                deny(f"DO_SET_MODE parameters {p[0]!r}, {p[1]!r}, {p[2]!r} are not a base mode and a custom mode")
+                return
+            if not (base & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED):
                 self._ack(link, msg, cmd, Result.UNSUPPORTED)
                 return
             try:
-                mode = Mode.from_main_sub(int(p[1]), int(p[2]) if math.isfinite(p[2]) else 0)
+                mode = Mode.from_main_sub(main, sub)
             except ValueError:
                 self._ack(link, msg, cmd, Result.DENIED)
                 return
             self._ack(link, msg, cmd, c.set_mode(t, mode, pos, yaw))
         elif cmd == M.MAV_CMD_NAV_TAKEOFF:
+            # param7 NaN: PX4's default take-off altitude (MIS_TAKEOFF_ALT)
             alt_amsl = p[6]
+            if math.isinf(alt_amsl) or abs(alt_amsl - streams.HOME_ALT_AMSL_M) > MAX_TAKEOFF_ALT_M:
+                deny(f"take-off altitude {alt_amsl!r} m AMSL is out of range")
+                return
             rel = alt_amsl - streams.HOME_ALT_AMSL_M if math.isfinite(alt_amsl) else math.nan
             self._ack(link, msg, cmd, c.takeoff(t, rel, pos, yaw))
         elif cmd == M.MAV_CMD_NAV_LAND:
@@ -257,34 +358,55 @@ class Px4Face:
         elif cmd == M.MAV_CMD_NAV_LOITER_UNLIM:
             self._ack(link, msg, cmd, c.set_mode(t, Mode.AUTO_LOITER, pos, yaw))
         elif cmd == M.MAV_CMD_DO_FLIGHTTERMINATION:
-            if p[0] >= 0.5:
+            terminate = whole(p[0], 0, 1)
+            if terminate is None:
+                deny(f"FLIGHTTERMINATION param1 {p[0]!r} is neither 0 nor 1")
+                return
+            if terminate:
                 c.disarm(t, "flight termination", force=True)
             self._ack(link, msg, cmd, Result.ACCEPTED)
         elif cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
-            name = streams.MSG_IDS.get(int(p[0]))
+            msg_id = whole(p[0], 0, 0xFFFFFF)
+            if msg_id is None or not math.isfinite(p[1]):
+                deny(f"SET_MESSAGE_INTERVAL message id {p[0]!r}, interval {p[1]!r} us")
+                return
+            if msg_id == M.MAVLINK_MSG_ID_HEARTBEAT:
+                # PX4 mavlink_receiver.cpp set_message_interval: HEARTBEAT stays at 1 Hz (FAILED)
+                self._ack(link, msg, cmd, Result.FAILED)
+                return
+            name = streams.MSG_IDS.get(msg_id)
             if name not in streams.STREAMABLE:
                 self._ack(link, msg, cmd, Result.UNSUPPORTED)
                 return
             self.schedules[id(link)].set_interval(name, p[1])
             self._ack(link, msg, cmd, Result.ACCEPTED)
         elif cmd == M.MAV_CMD_GET_MESSAGE_INTERVAL:
-            name = streams.MSG_IDS.get(int(p[0]))
+            msg_id = whole(p[0], 0, 0xFFFFFF)
+            if msg_id is None:
+                deny(f"GET_MESSAGE_INTERVAL message id {p[0]!r}")
+                return
+            name = streams.MSG_IDS.get(msg_id)
             if name not in streams.STREAMABLE:
                 self._ack(link, msg, cmd, Result.UNSUPPORTED)
                 return
             iv = self.schedules[id(link)].interval_s[name]
             self._ack(link, msg, cmd, Result.ACCEPTED)
-            link.send(M.MAVLink_message_interval_message(int(p[0]), int(iv * 1e6) if iv > 0 else -1))
+            link.send(M.MAVLink_message_interval_message(msg_id, int(round(iv * 1e6)) if iv > 0 else -1))
         elif cmd in (M.MAV_CMD_REQUEST_MESSAGE, M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
             if cmd == M.MAV_CMD_REQUEST_MESSAGE:
-                name = streams.MSG_IDS.get(int(p[0]))
+                msg_id = whole(p[0], 0, 0xFFFFFF)
+                if msg_id is None:
+                    deny(f"REQUEST_MESSAGE message id {p[0]!r}")
+                    return
+                name = streams.MSG_IDS.get(msg_id)
             else:
                 name = "AUTOPILOT_VERSION"
             if name is None:
                 self._ack(link, msg, cmd, Result.UNSUPPORTED)
                 return
             self._ack(link, msg, cmd, Result.ACCEPTED)
-            self._pending_once.append((link, name))
+            if (link, name) not in self._pending_once:  # a flood of requests is one answer each
+                self._pending_once.append((link, name))
             self._flush_once()
         else:
             self.stats.commands_unsupported += 1

@@ -257,6 +257,13 @@ MSG_IDS = {
 STREAMABLE = set(MSG_IDS.values()) - {"AUTOPILOT_VERSION"}
 
 
+# Stream interval bounds: telemetry is made once per 10 ms control tick, so a
+# shorter interval cannot be served (PX4, too, sends a stream at most once per
+# pass of its MAVLink main loop); longer than an hour counts as an hour.
+MIN_INTERVAL_S = 0.01
+MAX_INTERVAL_S = 3600.0
+
+
 class StreamSchedule:
     """Per-link stream rates and due times, in vehicle time."""
 
@@ -270,13 +277,19 @@ class StreamSchedule:
         self.next_t: dict[str, float] = {n: 0.0 for n in STREAMABLE}
 
     def set_interval(self, name: str, interval_us: float) -> None:
-        """MAVLink semantics: -1 disable, 0 default, else microseconds."""
-        if interval_us < 0:
+        """MAVLink semantics: < 0 disable, 0 default, else microseconds, read
+        as PX4's mavlink_receiver.cpp ``set_message_interval`` reads it (within
+        1e-5 us of 0 is the default) and clamped to [MIN_INTERVAL_S,
+        MAX_INTERVAL_S]. HEARTBEAT's rate cannot be changed (PX4 refuses it
+        too); a NaN interval changes nothing."""
+        if name == "HEARTBEAT" or math.isnan(interval_us):
+            return
+        if interval_us < -1e-5:
             self.interval_s[name] = 0.0
-        elif interval_us == 0:
+        elif interval_us <= 1e-5:
             self.interval_s[name] = self.default_s[name]
         else:
-            self.interval_s[name] = interval_us * 1e-6
+            self.interval_s[name] = min(max(interval_us * 1e-6, MIN_INTERVAL_S), MAX_INTERVAL_S)
         self.next_t[name] = 0.0
 
     def due(self, t_s: float) -> list[str]:

@@ -11,7 +11,7 @@ Where it comes from, each layer overriding keys of the one before
 3. the drop-ins ``<base>.d/*.toml`` beside whichever base file is used, in
    lexical order (``10-link.toml`` before ``20-refit.toml``);
 4. ``overrides``: a dict of dotted keys to values that the CLI passes
-   (``{"link.endpoint": "udpin:0.0.0.0:14540"}``); a string given for a
+   (``{"link.endpoint": "udpin:127.0.0.1:14540"}``); a string given for a
    non-string key is parsed as a TOML value (``"57600"``, ``"true"``).
 
 Usage::
@@ -38,6 +38,7 @@ import dataclasses
 import math
 import os
 import re
+import ipaddress
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -159,6 +160,11 @@ def check_endpoint(value: str) -> str | None:
     host, port = parts[1], parts[2]
     if not _HOST_RE.match(host):
         return f"malformed host {host!r}, expected {_ENDPOINT_VALID}"
+    if re.fullmatch(r"[0-9.]+", host):  # looks like an IPv4 address: must be one
+        try:
+            ipaddress.IPv4Address(host)
+        except ValueError:
+            return f"host {host!r} is not an IPv4 address (four numbers 0..255), expected {_ENDPOINT_VALID}"
     if not port.isdigit() or not 1 <= int(port) <= 65535:
         return f"port {port!r} out of range, expected {_ENDPOINT_VALID}"
     return None
@@ -180,14 +186,24 @@ def check_nonempty(value: str) -> str | None:
     return None if value.strip() else "expected a non-empty path"
 
 
+CONTROL_TICK_S = 0.01  # one tick of the 100 Hz control loop: no period or time constant is shorter
+
+
+def check_off_or_tick(value: float) -> str | None:
+    """0 (off) or at least one control tick."""
+    if 0 < value < CONTROL_TICK_S:
+        return f"must be 0 (off) or at least one control tick ({CONTROL_TICK_S:g} s)"
+    return None
+
+
 # The schema: section -> key -> Key. The sample, the dataclasses and the
 # validation are all generated from this one table.
 SCHEMA: dict[str, dict[str, Key]] = {
     "link": {
-        "endpoint": Key(str, "udpin:0.0.0.0:14540", "MAVLink endpoint of the autopilot, in pymavlink syntax.",
+        "endpoint": Key(str, "udpin:127.0.0.1:14540", "MAVLink endpoint of the autopilot, in pymavlink syntax (loopback by default: the autopilot on this board; udpin:0.0.0.0:14540 listens on every interface, for an autopilot on another host).",
                         check=check_endpoint, valid=_ENDPOINT_VALID),
         "baud": Key(int, 921600, "Serial baud rate (used only when endpoint is a serial device).",
-                    unit="bit/s", min=1),
+                    unit="bit/s", min=50, max=20_000_000),
         "source_system": Key(int, 1, "MAVLink system id the companion sends as (same as the vehicle's).",
                              min=1, max=255),
         "source_component": Key(int, 191, "MAVLink component id the companion sends as (191 = MAV_COMP_ID_ONBOARD_COMPUTER).",
@@ -195,7 +211,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "target_system": Key(int, 0, "System id of the autopilot to fly; 0 = the first autopilot heard.",
                              min=0, max=255),
         "stale_s": Key(float, 0.1, "Telemetry older than this ramps the feedforward to zero.",
-                       unit="s", min=0, min_open=True),
+                       unit="s", min=CONTROL_TICK_S, max=5.0),
         "signing_key_hex": Key(str, "", "MAVLink 2 signing key as 64 hex digits (32 bytes); empty = signing off.",
                                check=check_signing_key,
                                valid='"" (off) or 64 hex digits'),
@@ -203,12 +219,12 @@ SCHEMA: dict[str, dict[str, Key]] = {
     },
     "vehicle": {
         "mass_kg": Key(float, 3.3, "Vehicle take-off mass (3.3 kg: the Amovlab P600).",
-                       unit="kg", min=0, min_open=True),
+                       unit="kg", min=0, min_open=True, max=1000.0),
         "hover_thrust": Key(float, 0.0, "Normalised hover thrust; 0 = read MPC_THR_HOVER from PX4.",
                             unit="fraction of full thrust", min=0, max=1, max_open=True,
                             valid="0 (read from PX4) or > 0 and < 1"),
         "motor_tau_s": Key(float, 0.03, "Motor time constant for the residual target: > 0 subtracts the thrust the motors deliver (first-order lag behind the command) instead of the command, which removes -tau dT/dt from the target (0.03 s: the P600's motors as flowsim models them; on its random trajectories the PRC's error against the true residual falls from 0.76 to 0.15 NRMSE); 0 = the paper's target, the commanded thrust.",
-                           unit="s", min=0),
+                           unit="s", min=0, max=1.0, check=check_off_or_tick, valid="0 (off) or 0.01..1"),
     },
     "predictor": {
         "name": Key(str, "prc", "Residual predictor that feeds the feedforward.",
@@ -229,10 +245,10 @@ SCHEMA: dict[str, dict[str, Key]] = {
     },
     "refit": {
         "enabled": Key(bool, True, "Refit the predictor's readout in flight in a background thread."),
-        "period_s": Key(float, 10.0, "Time between refits, on the vehicle's clock.",
-                        unit="s (vehicle time)", min=0, min_open=True),
+        "period_s": Key(float, 10.0, "Time between refits, on the vehicle's clock (a refit needs at least a second of data).",
+                        unit="s (vehicle time)", min=1.0, max=86400.0),
         "window_s": Key(float, 60.0, "Memory of the refit: each refit keeps the earlier data, discounted by exp(-period/window) per refit (a window alone overfits).",
-                        unit="s (vehicle time)", min=0, min_open=True),
+                        unit="s (vehicle time)", min=1.0, max=86400.0),
         "holdout_fraction": Key(float, 0.2, "Trailing fraction of the window held out to validate a refit before it is swapped in.",
                                 min=0, max=0.5),
         "alpha": Key(float, 1e-5, "Ridge penalty of the refit readout (light: tracks best; the guard readout bounds its extrapolation); 0 = chosen by generalised cross-validation each refit (tens of ms).",
@@ -242,9 +258,10 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "change_forget": Key(float, 0.03, "Weight left to the history when a change is detected (the new flow's rows count fully).",
                              min=0, max=1, min_open=True),
         "adapt_period_s": Key(float, 3.0, "Refit period for one refit period after a detected change.",
-                              unit="s (vehicle time)", min=0, min_open=True),
+                              unit="s (vehicle time)", min=0.5, max=86400.0),
         "offset_tau_s": Key(float, 1.0, "Time constant of the offset tracker: the prediction's recent mean error, added to the next prediction, so that a changed flow's offset is gone within seconds, not at the next refit; 0 = off.",
-                            unit="s (vehicle time)", min=0),
+                            unit="s (vehicle time)", min=0, max=86400.0, check=check_off_or_tick,
+                            valid="0 (off) or 0.01..86400"),
     },
     "flight": {
         "auto_arm": Key(bool, False, "Let the companion switch PX4 to OFFBOARD and arm it; false: stream setpoints that hold the vehicle where it is and wait for the pilot to arm and select OFFBOARD."),
@@ -253,10 +270,11 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "name": Key(str, "multisine", "Altitude trajectory: the paper's multisine or its random walk.",
                     choices=("multisine", "random")),
         "band_min_m": Key(float, 0.15, "Lowest altitude of the trajectory, above home (default: flowsim's confined scene).",
-                          unit="m", min=0),
+                          unit="m", min=0, max=1000.0),
         "band_max_m": Key(float, 2.0, "Highest altitude of the trajectory, above home; must exceed band_min_m.",
-                          unit="m", min=0, min_open=True),
-        "duration_s": Key(float, 0.0, "Trajectory length; 0 = fly until stopped.", unit="s", min=0),
+                          unit="m", min=0, min_open=True, max=1000.0),
+        "duration_s": Key(float, 0.0, "Trajectory length; 0 = fly until stopped.", unit="s", min=0,
+                          check=check_off_or_tick, valid="0 (until stopped) or >= 0.01"),
     },
     "logging": {
         "state_dir": Key(str, "/var/lib/prc-companion", "Where fitted models and state persist (systemd StateDirectory).",
@@ -364,8 +382,13 @@ def _read_toml(path: Path) -> dict:
             return tomllib.load(f)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from None
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not a UTF-8 text file (byte {exc.start}: {exc.reason}); "
+                          f"TOML is UTF-8") from None
+    except (OSError, ValueError) as exc:  # a directory, a FIFO, an unreadable file
+        raise ConfigError(f"{path}: cannot read: {getattr(exc, 'strerror', None) or exc}") from None
+    except RecursionError:
+        raise ConfigError(f"{path}: not valid TOML: nested too deeply") from None
 
 
 def _apply(values: dict[str, Any], origins: dict[str, str], data: Mapping[str, Any], source: str) -> None:

@@ -123,3 +123,19 @@ def test_companion_run_flies_a_trajectory_against_flowsim_and_lands(tmp_path):
     d = read(tmp_path / "run.csv")
     m = d["tracking"] == 1
     assert m.sum() >= 290 and 0.25 < d["z_up_m"][m].min() and d["z_up_m"][m].max() < 1.05
+
+
+def test_help_says_loopback_by_default_and_how_to_force_a_model(capsys):
+    from companion import cli
+    from companion.retrain import build_parser
+
+    with pytest.raises(SystemExit):
+        cli.main(["run", "--help"])
+    out = " ".join(capsys.readouterr().out.split())
+    assert "default udpin:127.0.0.1:14540" in out and "udpin:0.0.0.0:14540 when the autopilot is on another host" in out
+    text = " ".join(build_parser().format_help().split())
+    assert "--force" in text and "fails its validation" in text
+    # a malformed --connect is one line, exit 2, before anything opens
+    assert cli.main(["run", "--connect", "udpin:999.1.1.1:14540"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "not an IPv4 address" in err and "\n" not in err

@@ -31,7 +31,7 @@ def test_defaults_without_any_file(tmp_path):
     empty = write(tmp_path / "empty.toml", "")
     cfg = load_config(empty, env={})
     assert cfg == default_config()
-    assert cfg.link.endpoint == "udpin:0.0.0.0:14540"
+    assert cfg.link.endpoint == "udpin:127.0.0.1:14540"  # loopback by default
     assert cfg.link.baud == 921600 and cfg.link.source_component == 191
     assert cfg.link.signing_key is None
     assert cfg.refit.period_s == 10.0 and cfg.shutdown.on_sigterm == "land"
@@ -157,3 +157,27 @@ def test_schema_defaults_are_valid():
         for name, key in keys.items():
             assert key.validate(key.default)[1] is None, f"[{section}] {name}"
             assert key.doc and "\n" not in key.doc
+
+
+@pytest.mark.parametrize("text, pattern", [
+    ("[link]\nendpoint = 'udpin:999.1.1.1:14540'\n", r"host '999\.1\.1\.1' is not an IPv4 address"),
+    ("[link]\nendpoint = 'udpin:127.0.0.1:0'\n", r"port '0' out of range"),
+    ("[refit]\nperiod_s = 1e-300\n", r"period_s = 1e-300: out of range, expected 1\.\.86400"),
+    ("[refit]\nperiod_s = inf\n", r"period_s = inf: expected a finite number"),
+    ("[link]\nstale_s = 0.001\n", r"stale_s = 0\.001: out of range, expected 0\.01\.\.5"),
+    ("[refit]\noffset_tau_s = 0.001\n", r"at least one control tick \(0\.01 s\)"),
+    ("[trajectory]\nduration_s = 0.001\n", r"at least one control tick"),
+    ("[vehicle]\nmotor_tau_s = 5.0\n", r"motor_tau_s = 5\.0: out of range"),
+])
+def test_values_outside_physical_ranges_are_refused(tmp_path, text, pattern):
+    f = write(tmp_path / "c.toml", text)
+    with pytest.raises(ConfigError, match=pattern):
+        load_config(f, env={})
+
+
+def test_a_config_file_that_is_not_utf8_text_is_one_clear_error(tmp_path):
+    f = tmp_path / "c.toml"
+    f.write_bytes(b"[link]\nendpoint = \"\xff\xfe\"\n")
+    with pytest.raises(ConfigError, match=r"c\.toml: not a UTF-8 text file"):
+        load_config(f, env={})
+    assert load_config(write(tmp_path / "ok.toml", "[refit]\noffset_tau_s = 0\nperiod_s = 1\n"), env={}).refit.period_s == 1.0

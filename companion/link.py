@@ -9,11 +9,31 @@ and nowhere else in the companion.
 
 Bad input never stops the link: undecodable bytes, messages from other
 system ids and NaN fields are counted and dropped.
+
+Trust: the link locks onto one autopilot, the sender of the first autopilot
+HEARTBEAT (not a GCS or onboard controller; PX4 or generic autopilot; the
+system id ``target_system`` when one is pinned): its system and component
+ids and, on UDP, its source address. From then on telemetry from any other
+address or ids is counted (``stats.rx_foreign``) and dropped, and
+setpoints and commands go to that address only (pymavlink's ``udpin`` would
+send to every address that ever wrote to it). Vehicle time
+(``time_boot_ms``) that runs backwards, or forward by more than
+``TIME_SLACK_S`` beyond the local clock's elapsed time, is rejected
+(``stats.rx_time_jump``), never flown; a new time base that holds for
+``RESYNC_S`` without any accepted telemetry (an autopilot reboot, with a
+new heartbeat) is adopted after a log line (``time_epoch`` counts them).
+After a stall only the newest telemetry is used: a backlog is drained and
+the latest LOCAL_POSITION_NED (with the other state messages before it)
+returned, the skipped ones counted in ``stats.rx_skipped``. The companion
+sends its own HEARTBEAT (onboard controller) at 1 Hz once locked.
 """
 from __future__ import annotations
 
+import collections
+import errno
 import logging
 import math
+import select
 import struct
 import time
 from dataclasses import dataclass, field
@@ -39,6 +59,22 @@ PX4_MAIN_OFFBOARD = 6
 
 # type_mask for position + velocity + acceleration + yaw (yaw rate ignored)
 TYPEMASK_PVA_YAW = M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+
+# HEARTBEATs that never make an autopilot: ground stations, companions (our
+# own kind), gimbals, cameras, trackers
+NOT_AUTOPILOT_TYPES = frozenset({
+    M.MAV_TYPE_GCS, M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_TYPE_GIMBAL, M.MAV_TYPE_CAMERA,
+    M.MAV_TYPE_ANTENNA_TRACKER, M.MAV_TYPE_ADSB,
+})
+AUTOPILOTS = frozenset({M.MAV_AUTOPILOT_PX4, M.MAV_AUTOPILOT_GENERIC})
+
+TIME_SLACK_S = 1.0  # vehicle time may run ahead of the local clock's elapsed time by this much
+RESYNC_S = 0.5  # a consistent new time base, with nothing accepted for this long, is adopted
+RESYNC_FRAMES = 10  # ... after at least this many frames of it
+PEER_SILENT_S = 5.0  # the locked autopilot silent this long: a heartbeat from its ids elsewhere re-locks
+HEARTBEAT_PERIOD_S = 1.0  # the companion's own HEARTBEAT
+DRAIN_MAX = 2000  # datagrams read at most per backlog drain (a flood cannot hold the loop)
+LOG_EVERY_S = 5.0  # rate limit of the warnings about hostile or stale input
 
 
 def ned_to_enu(v) -> np.ndarray:
@@ -94,7 +130,11 @@ class LinkStats:
     rx_bad: int = 0
     rx_foreign: int = 0
     rx_nan: int = 0
+    rx_time_jump: int = 0  # telemetry whose vehicle time jumped (forward past the bound, or back)
+    rx_skipped: int = 0  # queued LOCAL_POSITION_NED skipped after a stall (only the newest flown)
     tx_setpoints: int = 0
+    tx_heartbeats: int = 0
+    relocks: int = 0  # time-base changes (autopilot reboots) and address changes adopted
 
 
 class VehicleLink:
@@ -102,7 +142,7 @@ class VehicleLink:
 
     def __init__(
         self,
-        endpoint: str = "udpin:0.0.0.0:14540",
+        endpoint: str = "udpin:127.0.0.1:14540",
         source_system: int = 1,
         source_component: int = M.MAV_COMP_ID_ONBOARD_COMPUTER,
         target_system: int | None = None,
@@ -132,14 +172,34 @@ class VehicleLink:
             # MAVLink 2 signing: sign what we send; refuse unsigned input unless allowed
             self.conn.setup_signing(signing_key, sign_outgoing=True,
                                     allow_unsigned_callback=lambda *a: allow_unsigned)
+        # UDP: read datagrams here (to know who sent each) and send to the
+        # locked autopilot only; mavutil's udpin sends to every address that
+        # ever wrote to it
+        self._udp = isinstance(self.conn, mavutil.mavudp)
+        if self._udp:
+            self.conn.first_byte = False  # MAVLink 2 from the start (MAVLINK20 above)
+            if self.conn.udp_server:
+                self.conn.write = self._write_udp_peer
+        self.pinned_system = target_system  # from the configuration: lock onto this system only
         self.target_system = target_system
         self.target_component = 1
+        self.locked = False  # an autopilot heartbeat has been heard and locked onto
+        self.peer: tuple | None = None  # its UDP source address (None: not UDP, or not locked)
         self.state = VehicleState()
         self.stats = LinkStats()
         self.acks: dict[int, int] = {}
-        self.last_rx_wall = math.nan
+        self.last_rx_wall = math.nan  # monotonic time of the last message from the autopilot
+        self.last_position_wall = math.nan  # ... of the last LOCAL_POSITION_NED accepted
+        self.time_epoch = 0  # incremented when a new vehicle time base is adopted (reboot)
         self.params: dict[str, float] = {}
-        self.on_poll = None  # called on every receive poll (the daemon's watchdog ping)
+        self.on_poll = None  # called on every receive poll (the daemon's watchdog)
+        self.stop_requested = None  # callable: True ends the link's waits early (SIGTERM)
+        self._inbox: collections.deque = collections.deque()
+        self._t_pos = math.nan  # vehicle time of the last accepted LOCAL_POSITION_NED (s)
+        self._wall_pos = math.nan
+        self._resync: list | None = None  # [first t, last t, frames, wall of first, heartbeat seen]
+        self._next_heartbeat = 0.0
+        self._warned: dict[str, float] = {}
 
     def pause_tlog(self, paused: bool) -> None:
         """Stop (or resume) writing the .tlog, e.g. below the disk-space floor."""
@@ -157,49 +217,222 @@ class VehicleLink:
             f.flush()  # kill -9 loses at most about a second
             self._tlog_flushed = time.monotonic()
 
+    def _warn(self, key: str, fmt: str, *args) -> None:
+        """A warning at most once per LOG_EVERY_S per kind (hostile input must not flood the log)."""
+        now = time.monotonic()
+        if now - self._warned.get(key, -math.inf) >= LOG_EVERY_S:
+            self._warned[key] = now
+            log.warning(fmt, *args)
+
+    def _write_udp_peer(self, buf) -> None:
+        """mavudp.write for udpin: to the locked autopilot's address only."""
+        if self.peer is None:
+            return  # no autopilot yet: nobody to talk to
+        try:
+            self.conn.port.sendto(buf, self.peer)
+        except OSError:
+            pass
+
+    def _stopping(self, stop=None) -> bool:
+        stop = stop if stop is not None else self.stop_requested
+        if stop is None:
+            return False
+        return bool(stop.is_set() if hasattr(stop, "is_set") else stop())
+
     # ----- receive -----
+    def _read(self, timeout_s: float) -> bool:
+        """Read what arrives within ``timeout_s`` into the inbox; False if nothing did."""
+        if not self._udp:
+            try:
+                msg = self.conn.recv_match(blocking=timeout_s > 0, timeout=timeout_s)
+            except Exception as exc:  # pymavlink can raise on malformed frames
+                self._bad(exc)
+                return True
+            if msg is None:
+                return False
+            self._inbox.append(msg)
+            return True
+        sock = self.conn.port
+        if timeout_s > 0:
+            try:
+                ready, _, _ = select.select([sock], [], [], timeout_s)
+            except (OSError, ValueError):
+                return False
+            if not ready:
+                return False
+        try:
+            data, addr = sock.recvfrom(65535)
+        except (BlockingIOError, InterruptedError):
+            return False
+        except OSError as exc:
+            if exc.errno not in (errno.ECONNREFUSED, errno.EAGAIN):
+                self._warn("udp", "UDP receive failed on %s: %s", self.endpoint, exc)
+            return False
+        if self.peer is not None and addr != self.peer and not self._peer_silent():
+            # not our autopilot's address: dropped before parsing
+            self.stats.rx_foreign += 1
+            self._warn("foreign-addr", "ignoring MAVLink from %s:%d, not the autopilot at %s:%d (%d so far)",
+                       addr[0], addr[1], self.peer[0], self.peer[1], self.stats.rx_foreign)
+            return True
+        try:
+            msgs = self.conn.mav.parse_buffer(data) or []
+        except Exception as exc:
+            self._bad(exc)
+            return True
+        for m in msgs:
+            m._addr = addr
+            try:
+                self.conn.post_message(m)  # mavutil's bookkeeping: _timestamp, sequence
+            except Exception:
+                m._timestamp = time.time()
+            self._inbox.append(m)
+        return True
+
+    def _peer_silent(self) -> bool:
+        return not time.monotonic() - self.last_rx_wall < PEER_SILENT_S
+
+    def _bad(self, exc) -> None:
+        self.stats.rx_bad += 1
+        if self.stats.rx_bad <= 5:
+            log.warning("dropped malformed MAVLink input: %s", exc)
+
+    def _next(self, timeout_s: float):
+        if not self._inbox:
+            self._read(timeout_s)
+        return self._inbox.popleft() if self._inbox else None
+
     def recv(self, timeout_s: float = 0.1):
-        """Next valid message from our autopilot, or None on timeout."""
+        """Next valid message from our autopilot, or None on timeout.
+
+        When a backlog has built up (the companion stalled), it is read at
+        once and only the newest LOCAL_POSITION_NED is returned, with every
+        state message before it folded into :attr:`state`.
+        """
         deadline = time.monotonic() + timeout_s
         while True:
             if self.on_poll is not None:
                 self.on_poll()
             self._flush_tlog()
-            try:
-                msg = self.conn.recv_match(blocking=True, timeout=max(deadline - time.monotonic(), 0.0))
-            except Exception as exc:  # pymavlink can raise on malformed frames
-                self.stats.rx_bad += 1
-                if self.stats.rx_bad <= 5:
-                    log.warning("dropped malformed MAVLink input: %s", exc)
-                msg = None
-                if time.monotonic() < deadline:
-                    continue
-            if msg is None:
-                return None
-            t = msg.get_type()
-            if t != "BAD_DATA":
-                self._log(msg)
-            if t == "BAD_DATA":
-                self.stats.rx_bad += 1
-                if self.stats.rx_bad <= 5 or self.stats.rx_bad % 1000 == 0:
-                    log.warning("dropped malformed MAVLink input (%d so far)", self.stats.rx_bad)
-                continue
-            src = msg.get_srcSystem()
-            if self.target_system is None:
-                if t == "HEARTBEAT" and msg.get_srcComponent() == 1 and msg.type != M.MAV_TYPE_GCS:
-                    self.target_system = src
-                    log.info("autopilot found: system %d", src)
-                else:
-                    continue
-            if src != self.target_system or msg.get_srcComponent() != self.target_component:
-                self.stats.rx_foreign += 1
-                continue
-            self.stats.rx_messages += 1
-            self.last_rx_wall = time.monotonic()
-            if self._absorb(msg):
+            self._send_heartbeat()
+            msg = self._next(max(deadline - time.monotonic(), 0.0))
+            if msg is not None and self._accept(msg):
+                if msg.get_type() == "LOCAL_POSITION_NED":
+                    msg = self._newest_position(msg)
                 return msg
             if time.monotonic() >= deadline:
                 return None
+
+    def _accept(self, msg) -> bool:
+        """Filter, lock, check and absorb one message; True if it is the autopilot's and valid."""
+        t = msg.get_type()
+        if t == "BAD_DATA":
+            self.stats.rx_bad += 1
+            if self.stats.rx_bad <= 5 or self.stats.rx_bad % 1000 == 0:
+                log.warning("dropped malformed MAVLink input (%d so far)", self.stats.rx_bad)
+            return False
+        self._log(msg)
+        src, comp = msg.get_srcSystem(), msg.get_srcComponent()
+        addr = getattr(msg, "_addr", None)
+        if not self.locked or (self._udp and addr != self.peer):
+            if not (t == "HEARTBEAT" and self._is_autopilot(msg)):
+                self.stats.rx_foreign += 1
+                return False
+            if self.locked and (src, comp) != (self.target_system, self.target_component):
+                self.stats.rx_foreign += 1  # another autopilot while ours is silent
+                return False
+            self._lock(src, comp, addr)
+        elif src != self.target_system or comp != self.target_component:
+            self.stats.rx_foreign += 1
+            self._warn("foreign-id", "ignoring MAVLink from system %d component %d, not the autopilot %d/%d "
+                       "(%d so far)", src, comp, self.target_system, self.target_component, self.stats.rx_foreign)
+            return False
+        if not self._absorb(msg):
+            return False
+        self.stats.rx_messages += 1
+        self.last_rx_wall = time.monotonic()
+        return True
+
+    def _is_autopilot(self, msg) -> bool:
+        return (msg.type not in NOT_AUTOPILOT_TYPES and msg.autopilot in AUTOPILOTS
+                and (self.pinned_system is None or msg.get_srcSystem() == self.pinned_system))
+
+    def _lock(self, src: int, comp: int, addr) -> None:
+        where = f" at {addr[0]}:{addr[1]}" if addr else ""
+        if self.locked:
+            self.stats.relocks += 1
+            log.warning("autopilot %d/%d silent for %.0f s, now heard%s: re-locked onto that address",
+                        src, comp, time.monotonic() - self.last_rx_wall, where)
+        else:
+            log.info("autopilot found: system %d component %d%s on %s", src, comp, where, self.endpoint)
+        self.target_system, self.target_component = src, comp
+        self.peer = addr if self._udp else None
+        self.locked = True
+        self._next_heartbeat = 0.0  # introduce ourselves at once
+
+    def _newest_position(self, msg):
+        """``msg`` or, if more telemetry is already queued, the newest accepted
+        LOCAL_POSITION_NED (everything queued before it absorbed in order)."""
+        for _ in range(DRAIN_MAX):
+            if not self._read(0.0):
+                break
+        last = max((i for i, m in enumerate(self._inbox) if m.get_type() == "LOCAL_POSITION_NED"), default=-1)
+        skipped = 0
+        for _ in range(last + 1):
+            m = self._inbox.popleft()
+            if self._accept(m) and m.get_type() == "LOCAL_POSITION_NED":
+                msg = m
+                skipped += 1
+        if skipped:
+            self.stats.rx_skipped += skipped
+            self._warn("backlog", "telemetry backlog (the companion fell behind): skipped %d queued positions, "
+                       "flying the newest (t=%.2f s); %d skipped so far",
+                       skipped, msg.time_boot_ms * 1e-3, self.stats.rx_skipped)
+        return msg
+
+    def _send_heartbeat(self) -> None:
+        """Our own HEARTBEAT at 1 Hz, as PX4 and ground stations expect of a companion."""
+        now = time.monotonic()
+        if now < self._next_heartbeat or not self.locked:
+            return
+        self._next_heartbeat = now + HEARTBEAT_PERIOD_S
+        try:
+            self.conn.mav.heartbeat_send(M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0, 0,
+                                         M.MAV_STATE_ACTIVE)
+            self.stats.tx_heartbeats += 1
+        except Exception as exc:  # a serial port gone away: the receive side reports it
+            self._warn("tx", "cannot send HEARTBEAT: %s", exc)
+
+    def _vehicle_time_ok(self, t_s: float) -> bool:
+        """Whether a LOCAL_POSITION_NED's vehicle time may be flown (see the module's doc)."""
+        now = time.monotonic()
+        if not math.isfinite(self._t_pos):
+            self._t_pos, self._wall_pos = t_s, now
+            return True
+        ahead = t_s - self._t_pos
+        if 0.0 <= ahead <= (now - self._wall_pos) + TIME_SLACK_S:
+            self._t_pos, self._wall_pos = t_s, now
+            self._resync = None
+            return True
+        self.stats.rx_time_jump += 1
+        self._warn("time", "rejected telemetry whose vehicle time jumped from %.3f s to %.3f s "
+                   "(%d rejected so far)", self._t_pos, t_s, self.stats.rx_time_jump)
+        # a new time base (a reboot) that holds, with nothing accepted meanwhile
+        r = self._resync
+        if r is None or not 0.0 <= t_s - r[1] <= (now - r[5]) + TIME_SLACK_S:
+            self._resync = [t_s, t_s, 1, now, False, now]
+            return False
+        r[1], r[2], r[5] = t_s, r[2] + 1, now
+        backwards = t_s < self._t_pos
+        if r[2] >= RESYNC_FRAMES and now - r[3] >= RESYNC_S and now - self._wall_pos >= RESYNC_S \
+                and (r[4] or not backwards):
+            log.warning("autopilot's vehicle time restarted at %.3f s (was %.3f s)%s: adopting the new time base",
+                        r[0], self._t_pos, ", after a new heartbeat: a reboot" if r[4] else "")
+            self._t_pos, self._wall_pos = t_s, now
+            self._resync = None
+            self.time_epoch += 1
+            self.stats.relocks += 1
+            return True
+        return False
 
     @staticmethod
     def _finite(*values) -> bool:
@@ -213,13 +446,18 @@ class VehicleLink:
             s.armed = bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
             s.custom_mode = msg.custom_mode
             s.system_status = msg.system_status
+            if self._resync is not None:
+                self._resync[4] = True
         elif t == "LOCAL_POSITION_NED":
             if not self._finite(msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz):
                 self.stats.rx_nan += 1
                 return False
+            if not self._vehicle_time_ok(msg.time_boot_ms * 1e-3):
+                return False
             s.t_s = msg.time_boot_ms * 1e-3
             s.pos_enu_m = ned_to_enu((msg.x, msg.y, msg.z))
             s.vel_enu_m_s = ned_to_enu((msg.vx, msg.vy, msg.vz))
+            self.last_position_wall = time.monotonic()
         elif t == "ATTITUDE_QUATERNION":
             q = (msg.q1, msg.q2, msg.q3, msg.q4)
             if not self._finite(*q):
@@ -260,20 +498,32 @@ class VehicleLink:
         return True
 
     # ----- waits -----
-    def wait_heartbeat(self, timeout_s: float = 10.0) -> None:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            m = self.recv(0.2)
-            if m is not None and self.target_system is not None:
-                return
-        raise TimeoutError(f"no PX4 heartbeat on {self.endpoint} within {timeout_s:g} s")
+    def wait_heartbeat(self, timeout_s: float = 10.0, stop=None, retry_s: float = 5.0) -> bool:
+        """Wait for an autopilot's HEARTBEAT and lock onto it: True once locked,
+        False as soon as ``stop`` (an Event, or a callable; default
+        :attr:`stop_requested`) says so; TimeoutError after ``timeout_s``
+        (``inf``: for ever). Logs every ``retry_s`` (then less often) while it waits."""
+        t0 = time.monotonic()
+        deadline = t0 + timeout_s
+        next_log = t0 + retry_s
+        while not self.locked:
+            if self._stopping(stop):
+                return False
+            now = time.monotonic()
+            if now >= deadline:
+                raise TimeoutError(f"no PX4 heartbeat on {self.endpoint} within {timeout_s:g} s")
+            if now >= next_log:
+                log.warning("no heartbeat from the autopilot on %s for %.0f s; still waiting", self.endpoint, now - t0)
+                next_log = now + min(max(retry_s, now - t0), 60.0)
+            self.recv(min(0.2, max(deadline - now, 0.0)))
+        return True
 
     def read_param(self, name: str, timeout_s: float = 3.0) -> float | None:
         """PARAM_REQUEST_READ, retried; the float value or None."""
         self.params.pop(name, None)
         deadline = time.monotonic() + timeout_s
         next_send = 0.0
-        while time.monotonic() < deadline:
+        while time.monotonic() < deadline and not self._stopping():
             if time.monotonic() >= next_send:
                 self.conn.mav.param_request_read_send(self.target_system, self.target_component, name.encode(), -1)
                 next_send = time.monotonic() + 0.5
@@ -302,9 +552,12 @@ class VehicleLink:
         results = {}
         for name, mid in wanted.items():
             for _ in range(3):
+                if self._stopping():
+                    return results
                 self.request_interval(mid, rate_hz)
                 deadline = time.monotonic() + wait_s / 3
-                while M.MAV_CMD_SET_MESSAGE_INTERVAL not in self.acks and time.monotonic() < deadline:
+                while M.MAV_CMD_SET_MESSAGE_INTERVAL not in self.acks and time.monotonic() < deadline \
+                        and not self._stopping():
                     self.recv(0.05)
                 if M.MAV_CMD_SET_MESSAGE_INTERVAL in self.acks:
                     break

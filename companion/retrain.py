@@ -57,6 +57,7 @@ from reservoir.dataset import (
 
 __all__ = [
     "RetrainError",
+    "ModelRejected",
     "SOURCE_KINDS",
     "source_kind",
     "from_csv",
@@ -80,6 +81,15 @@ TRAIN_PHASES = ("SETTLING", "TRACKING")
 
 class RetrainError(ValueError):
     """A log cannot be turned into a training set (names the file and what it lacks)."""
+
+
+class ModelRejected(RetrainError):
+    """The fitted model failed its own validation; it was not written (``force`` writes it anyway)."""
+
+
+# inputs and targets beyond these are no flight of a multicopter (a log's
+# garbage, e.g. 1e308): such rows are dropped like NaN ones
+PHYSICAL_LIMITS = {"vz_up_m_s": 100.0, "thrust_up_N": 1e5, "z_up_m": 1e5, TARGET_COLUMN: 1e5}
 
 
 def source_kind(path: str | os.PathLike) -> str:
@@ -535,6 +545,10 @@ def load_training_set(
                 ds = from_csv(p)
             except DatasetError as exc:
                 raise RetrainError(str(exc)) from None
+            except UnicodeDecodeError:
+                raise RetrainError(f"{p}: not a dataset CSV (binary, not UTF-8 text)") from None
+            except ValueError as exc:
+                raise RetrainError(f"{p}: not a readable dataset CSV ({exc})") from None
         elif kind == "tlog":
             ds = from_tlog(p, mass_kg=mass_kg, hover_thrust=hover_thrust, residual=residual)
         else:
@@ -569,6 +583,9 @@ def retrain(
     rate_hz: float = 100.0,
     min_height_m: float = 0.05,
     alpha: float | str | None = None,
+    check: bool = False,
+    force: bool = False,
+    max_nrmse: float = 1.0,
 ) -> dict:
     """Fit the readout of ``predictor``'s default reservoir and validate it.
 
@@ -580,6 +597,14 @@ def retrain(
     n_validate (fitted / scored pairs), nrmse and rmse_N on validation,
     rmse_train_N, nrmse_last_known (predicting the last residual known at
     t_k, for comparison), fit_s, source kinds and the sources.
+
+    With ``check``, the model must pass its own validation before it is
+    written: validation NRMSE below ``max_nrmse`` (1: no better than the
+    mean) and the checks the companion makes when it loads a model
+    (:func:`companion.modelcheck.validate_model`: finite weights, predictions
+    inside the vehicle's weight). A failure raises :class:`ModelRejected`
+    and writes nothing, unless ``force``; ``report["validation"]`` lists the
+    failures ([] when it passed).
     """
     from reservoir.registry import make_predictor
     from reservoir.tasks import nrmse as _nrmse
@@ -593,6 +618,15 @@ def retrain(
             raise RetrainError("give the logs (paths) or a dataset")
         dataset = load_training_set(paths, mass_kg=mass_kg, hover_thrust=hover_thrust, residual=residual,
                                     rate_hz=rate_hz, min_height_m=min_height_m)
+    cols = dataset.columns
+    with np.errstate(invalid="ignore"):
+        wild = np.zeros(len(dataset), dtype=bool)
+        for k, lim in PHYSICAL_LIMITS.items():
+            if k in cols:
+                wild |= np.abs(cols[k]) > lim
+    if wild.any():
+        dataset = _select(dataset, ~wild)
+        dataset.meta["rows_out_of_physical_range"] = int(wild.sum())
     U, y, valid = training_pairs(dataset)
     if not np.all(np.isfinite(U)):
         dataset = _select(dataset, np.ones(len(dataset), dtype=bool))
@@ -606,7 +640,10 @@ def retrain(
     fit_rows[:washout] = False
     val_rows = valid[n_tr:]
     if fit_rows.sum() < 10 or val_rows.sum() < 2:
-        raise RetrainError(f"too few usable rows to fit and validate ({int(valid.sum())} pairs of {n} rows)")
+        wild_n = dataset.meta.get("rows_out_of_physical_range", 0)
+        raise RetrainError(f"too few usable rows to fit and validate ({int(valid.sum())} pairs of {n} rows"
+                           + (f"; {wild_n} rows dropped with values out of any physical range" if wild_n else "")
+                           + ")")
     t0 = time.perf_counter()
     pred.fit(U[:n_tr], y_fit[:n_tr])
     fit_s = time.perf_counter() - t0
@@ -645,6 +682,21 @@ def retrain(
         t0 = time.perf_counter()
         pred.fit(U, y_fit)
         report["fit_all_s"] = time.perf_counter() - t0
+    if check:
+        from .modelcheck import ModelError, validate_model
+
+        problems = []
+        if not report["nrmse"] < max_nrmse:
+            problems.append(f"validation NRMSE {report['nrmse']:.3g} >= {max_nrmse:g}"
+                            + (", no better than predicting the mean" if max_nrmse == 1.0 else ""))
+        try:
+            validate_model(pred, mass_kg, "(the fitted model)")
+        except ModelError as exc:
+            problems.append(str(exc).replace("cannot load model (the fitted model): ", ""))
+        report["validation"] = problems
+        if problems and not force:
+            raise ModelRejected(f"the model fails its validation ({'; '.join(problems)}); not written to {out} "
+                                f"(--force writes it anyway; more or more varied data, or a larger --alpha)")
     if out is not None:
         report["model"] = str(pred.save(out))
     return report
@@ -688,18 +740,37 @@ def build_parser() -> argparse.ArgumentParser:
                     help="ridge penalty, a number or 'gcv' (default: the predictor's, 1e-4)")
     ap.add_argument("--fit-all", action="store_true",
                     help="after validating, refit on all rows and save that (default: save the validated fit)")
+    ap.add_argument("--force", action="store_true",
+                    help="write the model even when it fails its validation (validation NRMSE >= 1, no better "
+                         "than predicting the mean, or predictions beyond the vehicle's weight); without it such "
+                         "a model is not written and the exit status is 3")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     return ap
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    for name, v, ok in (("--mass", args.mass, 0 < args.mass <= 1000), ("--rate", args.rate, 1 <= args.rate <= 10000),
+                        ("--min-height", args.min_height, 0 <= args.min_height <= 100),
+                        ("--hover-thrust", args.hover_thrust, args.hover_thrust is None or 0 < args.hover_thrust < 1)):
+        if not ok:  # (NaN fails too)
+            print(f"companion retrain: error: {name} {v}: out of range", file=sys.stderr)
+            return 2
     try:
-        rep = retrain(args.logs, args.out, predictor=args.predictor, fit_all=args.fit_all, mass_kg=args.mass,
-                      hover_thrust=args.hover_thrust, residual=args.residual, rate_hz=args.rate,
-                      min_height_m=args.min_height, alpha=args.alpha)
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            rep = retrain(args.logs, args.out, predictor=args.predictor, fit_all=args.fit_all, mass_kg=args.mass,
+                          hover_thrust=args.hover_thrust, residual=args.residual, rate_hz=args.rate,
+                          min_height_m=args.min_height, alpha=args.alpha, check=True, force=args.force)
+    except ModelRejected as exc:
+        print(f"companion retrain: error: {exc}", file=sys.stderr)
+        return 3
     except (RetrainError, DatasetError, OSError) as exc:
         print(f"companion retrain: error: {exc}", file=sys.stderr)
+        return 2
+    except (ValueError, ArithmeticError, np.linalg.LinAlgError, MemoryError) as exc:
+        # a log whose numbers the fit cannot use: one line, not a traceback
+        print(f"companion retrain: error: cannot fit a readout on these logs ({type(exc).__name__}: "
+              f"{' '.join(str(exc).split())})", file=sys.stderr)
         return 2
     if args.json:
         print(json.dumps(rep, indent=2, default=float))
@@ -712,10 +783,9 @@ def main(argv: Sequence[str] | None = None) -> int:
               f"{rep['n_validate']} validated: NRMSE {rep['nrmse']:.3f} (RMSE {rep['rmse_N']:.3f} N; "
               f"last known residual: NRMSE {rep['nrmse_last_known']:.3f})")
         print(f"model written to {rep['model']} ({rep['saved_fit']} rows)")
-    if not rep["better_than_mean"]:
-        print(f"companion retrain: warning: validation NRMSE {rep['nrmse']:.3g} >= 1, no better than "
-              f"predicting the mean; do not fly this readout (more or more varied data, or a larger --alpha)",
-              file=sys.stderr)
+    if rep.get("validation"):
+        print(f"companion retrain: warning: written with --force although it fails its validation "
+              f"({'; '.join(rep['validation'])}); do not fly this readout", file=sys.stderr)
     return 0
 
 

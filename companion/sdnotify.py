@@ -1,7 +1,9 @@
 """sd_notify(3) without a dependency (after nobodd's ``systemd.py``).
 
 A no-op outside systemd (``NOTIFY_SOCKET`` unset). Ping the watchdog from the
-control loop itself, so that a stalled loop is what systemd catches::
+control loop itself, and only while it makes progress (the daemon's
+``Watchdog``: a tick ran recently, or it is legitimately waiting for the
+autopilot), so that a stalled or stuck loop is what systemd catches::
 
     from companion import sdnotify
     sdnotify.ready("flying multisine")       # Type=notify: start-up done

@@ -66,7 +66,11 @@ def test_ulog_residual_matches_the_data_readme():
 @needs_ulog
 def test_ulog_retrain_json_and_model(tmp_path, capsys):
     out = tmp_path / "m.npz"
-    assert rt.main([str(ULOG), "--out", str(out), "--json"]) == 0
+    # a take-off and landing is too little to fit on: the readout fails its
+    # validation, so it is written only with --force
+    assert rt.main([str(ULOG), "--out", str(out), "--json"]) == 3
+    assert "fails its validation" in capsys.readouterr().err and not out.exists()
+    assert rt.main([str(ULOG), "--out", str(out), "--json", "--force"]) == 0
     rep = json.loads(capsys.readouterr().out)
     for k in ("n_samples", "nrmse", "rmse_N", "n_train", "n_validate", "source_kinds", "fit_s", "sources", "model"):
         assert k in rep

@@ -1,0 +1,105 @@
+"""Load a fitted model file and check it is fit to fly, with one-line errors.
+
+``companion run --model``, ``companion daemon`` (``[predictor] model_path``)
+and ``companion retrain`` (on the model it wrote) go through here::
+
+    from companion.modelcheck import ModelError, load_model, validate_model
+    pred = load_model("prc", "model.npz", mass_kg=3.3)   # ModelError: "cannot load model model.npz: why"
+
+A file is refused when it cannot be read as the predictor's format (a
+truncated file, random bytes, a zip that is not an .npz, missing keys, a
+pickle inside: NumPy is never allowed to unpickle), when its readout (or its
+guard readout) has a weight that is not finite, or when, driven through its
+own reservoir with inputs inside the input scaling it was fitted with (its
+stored statistics of the training inputs: the middle of the range, then
+slow sweeps across the middle half of it), a readout predicts a residual
+larger than the vehicle's weight (``mass_kg * g``), which no flow it could
+have been fitted on produces.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = ["ModelError", "load_model", "validate_model", "G_M_S2"]
+
+G_M_S2 = 9.80665
+CHECK_STEPS = 400  # reservoir steps driven for the range check (a few ms)
+
+
+class ModelError(ValueError):
+    """A model file that cannot be flown; the message is one line naming the file and why."""
+
+
+def _why(exc: BaseException, path: str) -> str:
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    for prefix in (f"{path}: ", f"{path} "):
+        if text.startswith(prefix):
+            text = text[len(prefix):]
+    return text
+
+
+def load_model(name: str, path, mass_kg: float = 3.3, truth_port: int = 14650):  # noqa: ARG001
+    """The predictor ``name`` loaded from ``path`` and validated; ModelError otherwise.
+
+    Model files are PRC predictors (``prc``, ``prc-laser``: what ``companion
+    retrain`` and the in-flight refit write)."""
+    from reservoir import registry
+
+    path = str(path)
+    if name not in ("prc", "prc-laser"):
+        raise ModelError(f"cannot load model {path}: model files are for --predictor prc or prc-laser, not {name!r}")
+    try:
+        pred = registry.load_predictor(path)
+    except Exception as exc:  # whatever a hostile file makes NumPy or zipfile raise
+        raise ModelError(f"cannot load model {path}: {_why(exc, path)}") from None
+    validate_model(pred, mass_kg, path)
+    return pred
+
+
+def _check_inputs(pred) -> np.ndarray:
+    """Inputs (CHECK_STEPS, n_inputs) inside the model's input scaling: the
+    middle of the range, then slow sines over the middle half of it."""
+    sc = pred.reservoir.input_scaling
+    lo, hi = np.asarray(sc["lo"], dtype=float), np.asarray(sc["hi"], dtype=float)
+    mid, half = (lo + hi) / 2, (hi - lo) / 2
+    k = np.arange(CHECK_STEPS)[:, None]
+    n_in = len(lo)
+    phase = np.arange(n_in)[None, :] * 2.1
+    sweep = np.where(k < CHECK_STEPS // 2, 0.0, 0.5 * np.sin(2 * np.pi * k / 150.0 + phase))
+    return mid + half * sweep
+
+
+def validate_model(pred, mass_kg: float = 3.3, source: str = "model") -> None:
+    """Raise ModelError unless ``pred``'s readouts are finite and predict less
+    than the vehicle's weight on inputs inside their own input scaling."""
+    readouts = [("readout", getattr(pred, "readout", None)), ("guard readout", getattr(pred, "guard", None))]
+    readouts = [(n, r) for n, r in readouts if r is not None and getattr(r, "coef_", None) is not None]
+    for what, r in readouts:
+        if not (np.all(np.isfinite(r.coef_)) and np.all(np.isfinite(r.intercept_))):
+            raise ModelError(f"cannot load model {source}: its {what}'s weights are not all finite")
+    if not readouts or not hasattr(pred, "collect_features"):
+        return
+    weight = mass_kg * G_M_S2
+    try:
+        with np.errstate(all="ignore"):
+            R = pred.collect_features(_check_inputs(pred))
+            washout = int(getattr(pred, "washout", 20))
+            R = R[washout:]
+            worst = []
+            for what, r in readouts:
+                y = np.asarray(r.predict(R), dtype=float).reshape(-1)
+                worst.append((what, float(np.max(np.abs(y))) if np.all(np.isfinite(y)) else math.inf))
+    except Exception as exc:
+        raise ModelError(f"cannot load model {source}: its reservoir cannot be driven ({_why(exc, source)})") from None
+    finally:
+        try:
+            pred.reset()
+        except Exception:
+            pass
+    for what, peak in worst:
+        if not peak <= weight:
+            raise ModelError(
+                f"cannot load model {source}: its {what} predicts residuals up to {peak:.3g} N on inputs inside "
+                f"its own training range, more than the vehicle's weight ({weight:.1f} N for {mass_kg:g} kg)")

@@ -82,6 +82,11 @@ def test_set_message_interval_cannot_silence_or_speed_up_heartbeat(tmp_path, int
         m.mav.command_long_send(1, 1, M.MAV_CMD_GET_MESSAGE_INTERVAL, 0, M.MAVLINK_MSG_ID_ATTITUDE, 0, 0, 0, 0, 0, 0)
         iv = recv_type(m, "MESSAGE_INTERVAL", cond=lambda x: x.message_id == M.MAVLINK_MSG_ID_ATTITUDE)
         assert iv is not None and iv.interval_us == 10000
+        # the longest interval still fits MESSAGE_INTERVAL's int32 (us)
+        assert command(m, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ALTITUDE, 3e12) == M.MAV_RESULT_ACCEPTED
+        m.mav.command_long_send(1, 1, M.MAV_CMD_GET_MESSAGE_INTERVAL, 0, M.MAVLINK_MSG_ID_ALTITUDE, 0, 0, 0, 0, 0, 0)
+        iv = recv_type(m, "MESSAGE_INTERVAL", cond=lambda x: x.message_id == M.MAVLINK_MSG_ID_ALTITUDE)
+        assert iv is not None and iv.interval_us == 2**31 - 1
         n = _heartbeats(m, 3.2)
         assert 2 <= n <= 5, f"{n} heartbeats in 3.2 s after SET_MESSAGE_INTERVAL(HEARTBEAT, {interval_us})"
 
@@ -146,7 +151,7 @@ def test_a_burst_of_garbage_leaves_flowsim_alive_and_quiet(tmp_path):
         assert b is not None, "the vehicle clock fell behind real time"
         assert time.monotonic() - t0 < 30
     err = _stderr(fs)
-    assert "Traceback" not in err, err[-3000:]
+    assert "Traceback" not in err and "error handling" not in err, err[-3000:]
     # rate-limited: a few warning lines, not one per bad frame (the INFO lines
     # are the vehicle's events: the fuzz's valid LAND/TAKEOFF/RTL commands)
     warnings = [ln for ln in err.splitlines() if " WARNING: " in ln]

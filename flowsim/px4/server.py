@@ -74,7 +74,6 @@ class FaceStats:
     commands: int = 0
     commands_unsupported: int = 0
     commands_denied: int = 0
-    messages_shed: int = 0  # parsed but not handled: the poll's time budget was spent (a flood)
     foreign_target: int = 0
 
 
@@ -146,9 +145,12 @@ class Px4Face:
     def poll(self, budget_s: float = POLL_BUDGET_S) -> int:
         """Read and handle what is waiting on every link, for at most about
         ``budget_s`` of wall clock; returns the messages handled. The budget
-        keeps a flood from holding the 100 Hz loop: what is not read stays in
-        the socket's buffer (and the kernel drops what overflows it); a message
-        parsed after the budget is spent is dropped and counted."""
+        keeps a flood from holding the 100 Hz loop: once it is spent no further
+        chunk is read, and what is not read stays in the socket's buffer (the
+        kernel drops what overflows it). A message already parsed is always
+        handled: dropping one (a lockstep setpoint, on a machine that
+        preempted the poll for a few ms) stalled the lockstep for its 1 s
+        timeout and then let the clock run free."""
         deadline = time.monotonic() + budget_s
         n = 0
         busy = list(self.links)
@@ -158,9 +160,6 @@ class Px4Face:
                 if not link.more_waiting:
                     busy.remove(link)
                 for msg in msgs:
-                    if time.monotonic() > deadline:
-                        self.stats.messages_shed += 1
-                        continue
                     n += 1
                     try:
                         self.handle(link, msg)
@@ -391,7 +390,8 @@ class Px4Face:
                 return
             iv = self.schedules[id(link)].interval_s[name]
             self._ack(link, msg, cmd, Result.ACCEPTED)
-            link.send(M.MAVLink_message_interval_message(msg_id, int(round(iv * 1e6)) if iv > 0 else -1))
+            # interval_us is an int32: at most 2147 s on the wire
+            link.send(M.MAVLink_message_interval_message(msg_id, min(int(round(iv * 1e6)), 2**31 - 1) if iv > 0 else -1))
         elif cmd in (M.MAV_CMD_REQUEST_MESSAGE, M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
             if cmd == M.MAV_CMD_REQUEST_MESSAGE:
                 msg_id = whole(p[0], 0, 0xFFFFFF)

@@ -203,9 +203,21 @@ class LeadIn(Trajectory):
         )
 
 
+def multisine_phases(seed: int | None) -> tuple[float, ...]:
+    """The multisine's phases for a seed: seed 0 (or None) the paper's
+    :data:`PHASES_RAD`, any other seed five phases drawn uniformly in
+    [0, 2 pi), so that another seed flies another trajectory."""
+    if not seed:
+        return PHASES_RAD
+    rng = np.random.default_rng([0x6D75_6C74, int(seed)])  # its own stream: not the random walk's
+    return tuple(float(x) for x in rng.uniform(0.0, 2.0 * math.pi, size=len(FREQS_HZ)))
+
+
 def make_trajectory(name: str, z_min_m: float, z_max_m: float, duration_s: float, seed: int | None = 0,
                     amplitudes: str = "auto") -> Trajectory:
-    """``multisine`` or ``random`` within a scene's band.
+    """``multisine`` or ``random`` within a scene's band; ``seed`` picks the
+    random walk's waypoints and the multisine's phases
+    (:func:`multisine_phases`: seed 0 keeps the paper's).
 
     ``amplitudes``: ``high``, ``ground`` or ``auto`` (ground amplitudes if the
     band is narrower than the high-altitude multisine needs).
@@ -216,7 +228,7 @@ def make_trajectory(name: str, z_min_m: float, z_max_m: float, duration_s: float
         if amplitudes not in ("high", "ground"):
             raise ValueError(f"amplitudes must be high, ground or auto, not {amplitudes!r}")
         A = AMPS_HIGH_M if amplitudes == "high" else AMPS_GROUND_M
-        return LeadIn(Multisine(A, z_min_m, z_max_m, duration_s))
+        return LeadIn(Multisine(A, z_min_m, z_max_m, duration_s, phases_rad=multisine_phases(seed)))
     if name == "random":
         return LeadIn(RandomWalk(z_min_m, z_max_m, duration_s, seed=seed))
     raise ValueError(f"unknown trajectory {name!r}; choose multisine or random")

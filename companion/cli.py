@@ -1,7 +1,7 @@
 """``companion``: the deep-PRC feedforward companion for PX4.
 
     companion demo [--predictor prc] [--duration 60] [--json]
-    companion run --connect udpin:0.0.0.0:14540 --predictor none --scene-band 0.3:2.2
+    companion run --connect udpin:127.0.0.1:14540 --predictor none --scene-band 0.3:2.2
     companion daemon --config /etc/prc-companion/companion.toml
     companion retrain LOG... --out MODEL.npz [--json]
 """
@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import signal
 import sys
 from pathlib import Path
@@ -26,6 +27,18 @@ def _band(text: str) -> tuple[float, float]:
     if not 0 <= lo < hi:
         raise argparse.ArgumentTypeError("need 0 <= ZMIN < ZMAX")
     return lo, hi
+
+
+def _scene_change(text: str) -> tuple[float, str]:
+    t, sep, name = text.partition(":")
+    try:
+        t_s = float(t)
+    except ValueError:
+        t_s = math.nan
+    if not sep or not math.isfinite(t_s) or t_s <= 0 or name not in SCENES:
+        raise argparse.ArgumentTypeError(f"expected T:SCENE with T > 0 s and SCENE one of {', '.join(SCENES)}, "
+                                         f"got {text!r}")
+    return t_s, name
 
 
 def _positive(text: str) -> float:
@@ -46,9 +59,20 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--trajectory", default="multisine", choices=["multisine", "random"])
     d.add_argument("--predictor", default="prc", choices=PREDICTORS,
                    help="feedforward source for the second flight (default prc; oracle = flowsim's truth, evaluation only)")
-    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--seed", type=int, default=0,
+                   help="seed of the test flights: their trajectory (the multisine's phases; 0: the paper's) "
+                        "and their unsteady flow (default 0)")
+    d.add_argument("--train-trajectory", default="random", choices=["multisine", "random"],
+                   help="trajectory of the training flight (default random: it moves the thrust enough to "
+                        "identify the motors' lag and spans the climb rates the test flies)")
+    d.add_argument("--train-seed", type=int, default=None, help="seed of the training flight (default: --seed + 1)")
     d.add_argument("--no-refit", action="store_true",
-                   help="keep the readout fitted on flight 1 (default: refit it every 10 s of flight 2)")
+                   help="keep the readout fitted on the training flight (default: refit it every 10 s in flight)")
+    d.add_argument("--no-offset-tracker", action="store_true",
+                   help="between refits, do not add the prediction's recent mean error (the offset tracker)")
+    d.add_argument("--scene-change", type=_scene_change, default=None, metavar="T:SCENE",
+                   help="switch flowsim to SCENE at vehicle time T s (since flowsim's start) in the test flights; "
+                        "the JSON gains scene_change (recovery_s, first_accepted_refit_after_change_s, ...)")
     d.add_argument("--out", type=Path, default=Path("demo-out"), help="where datasets and logs go (default ./demo-out)")
     d.add_argument("--residual", default=None, choices=["reduced", "analytic", "none"],
                    help="flowsim's residual model for both flights (default: flowsim's, the reduced LBM model)")
@@ -60,7 +84,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="write demo.png (default: written whenever the plots extra, matplotlib, is installed)")
 
     r = sub.add_parser("run", help="fly a trajectory against whatever PX4 answers on --connect, until stopped, then land")
-    r.add_argument("--connect", default="udpin:0.0.0.0:14540", help="pymavlink endpoint (default udpin:0.0.0.0:14540)")
+    r.add_argument("--connect", default="udpin:127.0.0.1:14540",
+                   help="pymavlink endpoint (default udpin:127.0.0.1:14540, loopback only; "
+                        "udpin:0.0.0.0:14540 when the autopilot is on another host)")
     r.add_argument("--baud", type=int, default=921600, help="serial baud rate (default 921600)")
     r.add_argument("--trajectory", default="multisine", choices=["multisine", "random"])
     r.add_argument("--amplitudes", default="auto", choices=["auto", "high", "ground"])
@@ -69,7 +95,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--scene", default="confined", choices=sorted(SCENES), help="scene whose band to use (default confined)")
     r.add_argument("--duration", type=_positive, default=None, metavar="S", help="trajectory length (default: until stopped)")
     r.add_argument("--predictor", default="none", choices=PREDICTORS)
-    r.add_argument("--model", default=None, help="fitted model file (.npz) for the predictor")
+    r.add_argument("--model", default=None,
+                   help="fitted model file (.npz) for the predictor; without one prc starts unfitted and learns in flight")
+    r.add_argument("--no-refit", action="store_true",
+                   help="keep the model's readout as it is (default for prc: refit it every 10 s of flight)")
     r.add_argument("--no-feedforward", action="store_true", help="predict and log, but send no feedforward")
     r.add_argument("--wait-for-pilot", action="store_true",
                    help="never arm or switch modes: hold the vehicle until the pilot arms and selects OFFBOARD")
@@ -131,7 +160,12 @@ def _cmd_demo(args) -> int:
         flowsim_args += ["--reduced-model", str(args.reduced_model.resolve())]
     try:
         res = run_demo(args.scene, args.duration, args.predictor, args.seed, args.out, args.trajectory,
-                       quiet=args.json, refit=not args.no_refit, flowsim_args=flowsim_args)
+                       quiet=args.json, refit=not args.no_refit, flowsim_args=flowsim_args,
+                       train_trajectory=args.train_trajectory, train_seed=args.train_seed,
+                       scene_change=args.scene_change, offset_tracker=not args.no_offset_tracker)
+    except ValueError as exc:  # a scene change with no common band, a training flight equal to the test
+        print(f"companion demo: {exc}", file=sys.stderr)
+        return 2
     except RuntimeError as exc:  # a flight that did not complete, or a flowsim that would not start
         print(f"\ncompanion demo: {exc}", file=sys.stderr)
         return 1
@@ -149,18 +183,40 @@ def _cmd_run(args) -> int:
     from .predictors import make_predictor
     from .trajectory import band_above_home, make_trajectory
 
+    from .config import check_endpoint
+
+    bad = check_endpoint(args.connect)
+    if bad:
+        print(f"companion run: --connect {args.connect!r}: {bad}", file=sys.stderr)
+        return 2
+    if args.model is not None and args.predictor in ("none", "oracle"):
+        print(f"companion run: --model is a fitted model for --predictor prc or prc-laser, not {args.predictor}",
+              file=sys.stderr)
+        return 2
+    try:
+        pred = make_predictor(args.predictor, args.model, args.truth_port, mass_kg=args.mass)
+    except (OSError, ValueError) as exc:  # modelcheck.ModelError: "cannot load model FILE: why"
+        print(f"companion: {exc}", file=sys.stderr)
+        return 2
     lo, hi = args.scene_band or band_above_home(args.scene)
     duration = args.duration or 24 * 3600.0
     traj = make_trajectory(args.trajectory, lo, hi, duration, seed=args.seed, amplitudes=args.amplitudes)
-    pred = make_predictor(args.predictor, args.model, args.truth_port)
     try:
         link = VehicleLink(args.connect, baud=args.baud)
     except ConnectionError as exc:
         print(f"companion: {exc}", file=sys.stderr)
         return 1
+    refit = None
+    if not args.no_refit and hasattr(pred, "new_readout"):
+        # learns in flight: from a model file, or from nothing (a cold start)
+        from .predictors import cold_start_scaling
+        from .refit import RefitManager
+
+        cold_start_scaling(pred, args.mass, (lo, hi))
+        refit = RefitManager(pred, max_abs_target_N=0.5 * args.mass * 9.80665)
     flight = Flight(link, traj, pred, FlightConfig(mass_kg=args.mass, feedforward=not args.no_feedforward,
                                                    auto_arm=not args.wait_for_pilot),
-                    dataset_path=args.dataset)
+                    dataset_path=args.dataset, refit=refit)
     signal.signal(signal.SIGINT, lambda *a: flight.stop())
     signal.signal(signal.SIGTERM, lambda *a: flight.stop())
     try:

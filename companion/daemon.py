@@ -20,7 +20,8 @@ from . import sdnotify
 from .config import Config
 from .flight import Flight, FlightConfig, Phase
 from .link import VehicleLink
-from .predictors import make_predictor
+from .modelcheck import validate_model
+from .predictors import cold_start_scaling, make_predictor
 from .refit import RefitManager
 from .trajectory import make_trajectory
 
@@ -28,25 +29,54 @@ log = logging.getLogger("companion.daemon")
 
 
 class Watchdog:
-    """Rate-limited WATCHDOG=1 at half the interval systemd asked for."""
+    """Rate-limited WATCHDOG=1 at half the interval systemd asked for, and
+    only while the control loop makes progress.
 
-    def __init__(self):
+    Progress (:meth:`progressing`): the flight is still connecting (waiting
+    for the autopilot, asking for its streams), or a tick ran within
+    ``stuck_s``, or no position telemetry has been accepted within
+    ``stuck_s`` (nothing to tick on: a stale link, which the loop handles).
+    Telemetry arriving while no tick runs is a stuck loop: no ping, and
+    systemd restarts the daemon.
+    """
+
+    def __init__(self, stuck_s: float = 1.0):
         iv = sdnotify.watchdog_interval_s()
         self.period_s = iv / 2 if iv else None
+        self.stuck_s = stuck_s
         self._last = 0.0
+        self._ticks = -1
+        self._t_tick = time.monotonic()
+        self.withheld = 0  # pings withheld because the loop made no progress
 
-    def ping(self) -> None:
+    def progressing(self, flight, link) -> bool:
+        now = time.monotonic()
+        if flight.ticks != self._ticks:
+            self._ticks, self._t_tick = flight.ticks, now
+        if flight.phase is Phase.CONNECTING or now - self._t_tick <= self.stuck_s:
+            return True
+        return not now - link.last_position_wall <= self.stuck_s  # (NaN: none yet)
+
+    def ping(self, flight=None, link=None) -> None:
         if self.period_s is None:
             return
         now = time.monotonic()
         if now - self._last >= self.period_s:
+            if flight is not None and link is not None and not self.progressing(flight, link):
+                self.withheld += 1
+                if self.withheld == 1:
+                    log.error("telemetry arrives but the control loop has not ticked for %.1f s: "
+                              "watchdog pings withheld", now - self._t_tick)
+                return
             self._last = now
             sdnotify.watchdog_ping()
 
 
-def reload_readout(pred, readout_file: Path, why: str) -> bool:
+def reload_readout(pred, readout_file: Path, why: str, mass_kg: float = 3.3) -> bool:
     """Swap in the last accepted readout from the state directory, if it fits
-    the reservoir; a corrupt or mismatched file is refused and logged."""
+    the reservoir and passes :func:`~companion.modelcheck.validate_model`; a
+    corrupt, mismatched or unflyable file is refused and logged, and the
+    readout flying is kept."""
     if not hasattr(pred, "set_readout") or not readout_file.exists():
         return False
     from reservoir import Ridge
@@ -55,7 +85,16 @@ def reload_readout(pred, readout_file: Path, why: str) -> bool:
     try:
         readout = Ridge.load(readout_file)
         guard = Ridge.load(guard_file) if guard_file.exists() and hasattr(pred, "set_guard") else None
+        flying = pred.readout
         pred.set_readout(readout)
+        try:
+            validate_model(pred, mass_kg, str(readout_file))
+        except ValueError:
+            if flying is not None:
+                pred.set_readout(flying)
+            else:
+                pred.clear_readout()  # back to unfitted: the refit learns it in flight
+            raise
     except (OSError, ValueError) as exc:
         log.warning("%s: refused %s (%s); keeping the readout flying", why, readout_file, exc)
         return False
@@ -87,26 +126,32 @@ def run_daemon(cfg: Config) -> int:
         allow_unsigned=not cfg.link.require_signing,
         tlog_path=str(log_dir / f"companion-{stamp}.tlog") if cfg.logging.tlog else None,
     )
-    link.on_poll = wd.ping
+    link.on_poll = lambda: wd.ping(flight, link)  # flight: assigned below, before the first poll
     try:
-        pred = make_predictor(cfg.predictor.name, cfg.predictor.model_path or None)
-    except (OSError, ValueError) as exc:  # a corrupt or mismatched model file: refuse to start
-        log.error("cannot load the model %s: %s", cfg.predictor.model_path, exc)
+        pred = make_predictor(cfg.predictor.name, cfg.predictor.model_path or None, mass_kg=cfg.vehicle.mass_kg)
+    except (OSError, ValueError) as exc:  # a corrupt, mismatched or unflyable model file: refuse to start
+        log.error("%s", exc)
         link.close()
         return 1
     if hasattr(pred, "guard_N"):
         pred.guard_N = cfg.predictor.guard_N
     readout_file = Path(cfg.logging.state_dir) / "readout.npz"
 
-    reload_readout(pred, readout_file, "start")
+    # no model file: the input ranges from what the configuration knows, before
+    # the reload (a readout refitted on an earlier flight was fitted to them)
+    cold_start_scaling(pred, cfg.vehicle.mass_kg, (cfg.trajectory.band_min_m, cfg.trajectory.band_max_m))
+    reload_readout(pred, readout_file, "start", cfg.vehicle.mass_kg)
     refit = None
-    if cfg.refit.enabled and hasattr(pred, "new_readout") and pred.readout is not None:
+    if cfg.refit.enabled and hasattr(pred, "new_readout"):
+        # with or without a readout: without one it flies with no feedforward
+        # until the first window is in, then fits, validates and swaps
         refit = RefitManager(pred, period_s=cfg.refit.period_s, holdout_fraction=cfg.refit.holdout_fraction,
                              alpha=cfg.refit.alpha or "gcv", forget_s=cfg.refit.window_s,
                              change_ratio=cfg.refit.change_ratio, change_forget=cfg.refit.change_forget,
                              adapt_period_s=min(cfg.refit.adapt_period_s, cfg.refit.period_s),
                              offset_tau_s=cfg.refit.offset_tau_s,
-                             state_dir=cfg.logging.state_dir)
+                             state_dir=cfg.logging.state_dir,
+                             events_path=log_dir / f"companion-{stamp}.refits.jsonl")
     duration = cfg.trajectory.duration_s or 24 * 3600.0
     traj = make_trajectory(cfg.trajectory.name, cfg.trajectory.band_min_m, cfg.trajectory.band_max_m, duration)
     fcfg = FlightConfig(
@@ -135,13 +180,14 @@ def run_daemon(cfg: Config) -> int:
         if action == "land":
             flight.stop()
         else:
-            if action == "hold" and link.target_system is not None:
+            if action == "hold" and link.locked:
                 link.command(176, 1, 4, 3)  # DO_SET_MODE AUTO.LOITER (Hold)
             flight.abort(f"stopped by signal {signum}: {action}")
 
     signal.signal(signal.SIGTERM, on_term)
     signal.signal(signal.SIGINT, on_term)
-    signal.signal(signal.SIGHUP, lambda signum, frame: reload_readout(pred, readout_file, "SIGHUP"))
+    signal.signal(signal.SIGHUP, lambda signum, frame: reload_readout(pred, readout_file, "SIGHUP",
+                                                                      cfg.vehicle.mass_kg))
     sdnotify.ready(f"link {cfg.link.endpoint}, predictor {pred.name}")
     try:
         res = flight.run()

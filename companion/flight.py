@@ -33,14 +33,14 @@ from reservoir.dataset import COLUMNS, DatasetWriter
 from reservoir.predictor import Predictor
 
 from .estimator import LateralResidualEstimator, ResidualEstimator
-from .feedforward import Feedforward
+from .feedforward import Feedforward, SkillGate
 from .link import PX4_AUTO_LAND, VehicleLink
 from .predictors import ZeroPredictor
 from .trajectory import Ramp, Trajectory
 
 log = logging.getLogger("companion.flight")
 
-DATASET_COLUMNS = tuple(COLUMNS) + ("tracking", "t_traj_s", "phase")
+DATASET_COLUMNS = tuple(COLUMNS) + ("tracking", "t_traj_s", "phase", "ff_gate_open")
 
 
 def free_space_mb(path) -> float:
@@ -75,7 +75,9 @@ class FlightConfig:
     ff_rate_limit_m_s3: float = 100.0
     stale_s: float = 0.1  # telemetry older than this: the feedforward ramps to zero
     residual_method: str = "velocity"
-    motor_tau_s: float = 0.03  # the P600's motors; > 0: the residual subtracts their lagged thrust; 0: the command
+    # > 0: the residual subtracts the motors' lagged thrust (companion.identify finds
+    # the lag from telemetry); 0: the commanded thrust, the paper's target
+    motor_tau_s: float = 0.0
     stream_s: float = 1.0
     settle_s: float = 2.0  # hold at the start until settled this long
     climb_speed_m_s: float = 1.0
@@ -87,6 +89,7 @@ class FlightConfig:
     min_free_mb: float = 0.0  # stop recording (not flying) when the disk has less free
     keep_rows: bool = True  # also keep every row in memory (the result's columns); off for a daemon
     auto_arm: bool = True  # switch PX4 to OFFBOARD and arm it; False: wait for the pilot to
+    skill_gate: bool = True  # no feedforward while the prediction does worse than the target's mean (SkillGate)
 
 
 @dataclass
@@ -176,9 +179,17 @@ class Flight:
     # ----- main loop -----
     def run(self, timeout_s: float | None = None) -> FlightResult:
         link, cfg = self.link, self.cfg
-        link.wait_heartbeat(cfg.connect_timeout_s)
-        link.request_control_streams(cfg.control_rate_hz)
+        # a stop (SIGTERM) or an abort ends the link's waits at once, the
+        # heartbeat wait included (which may be for ever: a daemon)
+        link.stop_requested = lambda: self._stop.is_set() or bool(self._abort_reason)
+        locked = link.wait_heartbeat(cfg.connect_timeout_s, link.stop_requested)
+        if locked:
+            link.request_control_streams(cfg.control_rate_hz)
+        else:
+            self._enter(Phase.ABORTED, math.nan, self._abort_reason or "stop requested before take-off")
         hover = cfg.hover_thrust_norm
+        if hover is None and not locked:
+            hover = 0.5  # never flown: the estimator exists only for the result's counters
         if hover is None:
             hover = link.read_param("MPC_THR_HOVER")
             if hover is None or not 0.05 < hover < 0.95:
@@ -189,6 +200,11 @@ class Flight:
                                      motor_tau_s=cfg.motor_tau_s)
         self.lat_est = LateralResidualEstimator(cfg.mass_kg, self.hover_thrust_norm, motor_tau_s=cfg.motor_tau_s)
         self.ff = Feedforward(cfg.mass_kg, cfg.ff_max_fraction, cfg.ff_rate_limit_m_s3, cfg.stale_s)
+        # not for "none" (nothing to gate) nor the oracle (the truth itself: the
+        # target it would be scored on carries the hover-thrust scaling's offset)
+        gate = cfg.skill_gate and self.pred.name not in ("none", "oracle")
+        self.gate = SkillGate(dt_s=1.0 / cfg.control_rate_hz) if gate else None
+        self._p_hist = [math.nan, math.nan]  # predictions of ticks k-1 and k-2, for the gate
         meta = {
             "source": "companion",
             "mass_kg": cfg.mass_kg,
@@ -213,7 +229,23 @@ class Flight:
                 if timeout_s is not None and time.monotonic() - wall0 > timeout_s:
                     self._enter(Phase.ABORTED, link.state.t_s, f"no completion within {timeout_s:g} s of wall clock")
                     break
+                if self._stop.is_set() and not time.monotonic() - self._wall_last_tick < 1.0:
+                    # stopped with no telemetry to tick on (none yet, or the link is
+                    # down): a tick would decide; without one, do it here, now
+                    flying = self.phase in (Phase.CLIMBING, Phase.SETTLING, Phase.TRACKING, Phase.LANDING)
+                    if flying:
+                        link.land()
+                    self._enter(Phase.ABORTED, link.state.t_s,
+                                "stop requested; no telemetry: AUTO.LAND sent" if flying
+                                else "stop requested before take-off")
+                    break
                 msg = link.recv(0.05)
+                if msg is not None and link.time_epoch != getattr(self, "_time_epoch", 0):
+                    # the autopilot's clock restarted (a reboot): a new time base
+                    self._time_epoch = link.time_epoch
+                    self._t_prev = math.nan
+                    if self.phase in (Phase.STREAMING, Phase.SWITCHING, Phase.ARMING):
+                        self._enter(Phase.CONNECTING, link.state.t_s, "the autopilot's clock restarted")
                 if msg is not None and msg.get_type() == "LOCAL_POSITION_NED":
                     if math.isfinite(self._t_prev) and link.state.t_s <= self._t_prev:
                         self.duplicate_ticks += 1  # repeated or out-of-order telemetry
@@ -239,6 +271,7 @@ class Flight:
                 "setpoints_sent": link.stats.tx_setpoints,
                 "ff_clamped": self.ff.clamped,
                 "ff_rejected": self.ff.rejected,
+                "ff_gate_closed_ticks": self.gate.closed_ticks if self.gate is not None else 0,
                 "predict_errors": self.predict_errors,
                 "guard_hits": int(getattr(self.pred, "guard_hits", 0)),  # ticks the PRC's guard readout stood in
                 "stale_events": self.stale_events,
@@ -389,7 +422,8 @@ class Flight:
                 u = np.array(sample.u)
                 if self.refit is not None:
                     r = self.pred.features_one(u)
-                    pred = float(self.pred.predict_features(r))
+                    # no readout yet (a cold start): no prediction until the first refit
+                    pred = float(self.pred.predict_features(r)) if self.pred.readout is not None else math.nan
                     if self.phase in (Phase.SETTLING, Phase.TRACKING):
                         self.refit.on_tick(t, r, residual_prev, pred)
                     pred += self.refit.offset_N
@@ -400,6 +434,11 @@ class Flight:
                 if self.predict_errors <= 5:
                     log.warning("predictor failed (%s); no feedforward this tick", exc)
         ff_on = cfg.feedforward and self.phase in (Phase.SETTLING, Phase.TRACKING)
+        if self.gate is not None:
+            # the prediction of two ticks ago meets the residual it predicted
+            self.gate.update(residual_prev, self._p_hist[1])
+            self._p_hist[1], self._p_hist[0] = self._p_hist[0], pred
+            ff_on = ff_on and self.gate.open
         a_ff = self.ff.update(pred, dt, enabled=ff_on)
         self._last_ref = (ref_z, ref_vz, ref_az)
         if self.phase is not Phase.DONE:
@@ -433,6 +472,7 @@ class Flight:
             "tracking": 1 if tracking else 0,
             "t_traj_s": t_traj,
             "phase": PHASE_CODES[self.phase],
+            "ff_gate_open": float(self.gate.open) if self.gate is not None else 1.0,
         }
         if self.on_tick is not None:
             self.on_tick(self, sample, pred, a_ff)

@@ -90,8 +90,19 @@ class OraclePredictor(Predictor):
         self.sock.close()
 
 
-def make_predictor(name: str, model_path: str | None = None, truth_port: int = 14650) -> Predictor:
-    """A predictor for the slot by name; reservoir models load from ``model_path``."""
+def make_predictor(name: str, model_path: str | None = None, truth_port: int = 14650,
+                   mass_kg: float = 3.3) -> Predictor:
+    """A predictor for the slot by name; reservoir models load from ``model_path``,
+    checked fit to fly (:func:`companion.modelcheck.load_model`: a ModelError,
+    a ValueError, names the file and why)."""
+    if model_path is not None and name not in ("none", "oracle"):
+        from .modelcheck import load_model
+
+        return load_model(name, model_path, mass_kg, truth_port)
+    return _make(name, model_path, truth_port)
+
+
+def _make(name: str, model_path: str | None = None, truth_port: int = 14650) -> Predictor:
     if name == "none":
         return ZeroPredictor()
     if name == "oracle":
@@ -109,3 +120,24 @@ def _load(name: str, path: str) -> Predictor:
     if name not in ("prc", "prc-laser"):
         raise ValueError(f"loading a saved model is supported for prc only, not {name!r}")
     return PRCPredictor.load(path)
+
+
+def cold_start_scaling(predictor, mass_kg: float, band_m: tuple[float, float], v_max_m_s: float = 3.4) -> bool:
+    """Give a reservoir predictor that has never been fitted the input
+    ranges a user knows before any flight: climb rate within +-``v_max_m_s``
+    (the trajectories' limit), thrust from 0 to twice the weight
+    (``mass_kg``), altitude across the trajectory's ``band_m`` above home with
+    0.3 m either side. Returns False (and changes nothing) for a predictor
+    without a reservoir or one whose scaling is already set (a model file,
+    or a readout reloaded from the state directory)."""
+    res = getattr(predictor, "reservoir", None)
+    if res is None or res.scaling_fitted or getattr(predictor, "readout", None) is not None:
+        return False
+    from reservoir.dataset import G_M_S2
+
+    lo, hi = band_m
+    res.set_scaling([-v_max_m_s, 0.0, lo - 0.3], [v_max_m_s, 2.0 * mass_kg * G_M_S2, hi + 0.3])
+    log.info("cold start: no readout; the reservoir's input ranges from the vehicle and the trajectory "
+             "(climb rate +-%.1f m/s, thrust 0-%.0f N, altitude %.2f-%.2f m); the first refit fits it in flight",
+             v_max_m_s, 2.0 * mass_kg * G_M_S2, lo - 0.3, hi + 0.3)
+    return True

@@ -57,6 +57,7 @@ disagree by more than the predictor's ``guard_N`` (see
 from __future__ import annotations
 
 import enum
+import json
 import logging
 import math
 import queue
@@ -156,6 +157,19 @@ class RefitEvent:
     wall_end: float = math.nan
     refit_ms: float = math.nan  # solve + scoring + swap: the window's close to the new readout flying
     trigger: str = "period"  # "period", "change" (the first window after a detected change) or "adapt"
+    window_start_s: float = math.nan  # vehicle time the window opened
+    rmse_mean_N: float = math.nan  # held-out RMSE of the training rows' mean (the skill floor)
+
+    def as_dict(self) -> dict:
+        """JSON-ready: the outcome by name, NaN and inf as None."""
+        out = {}
+        for k, v in self.__dict__.items():
+            if isinstance(v, RefitOutcome):
+                v = v.name
+            elif isinstance(v, float) and not math.isfinite(v):
+                v = None
+            out[k] = v
+        return out
 
 
 @dataclass
@@ -181,7 +195,8 @@ class RefitManager:
                  control_dt_s: float = 0.01, min_samples: int = 200, forget_s: float = 60.0,
                  max_abs_target_N: float = 0.5 * 3.3 * 9.80665, synchronous: bool = False,
                  change_ratio: float = 2.5, change_forget: float = 0.03, adapt_period_s: float = 3.0,
-                 offset_tau_s: float = OFFSET_TAU_S, offset_max_N: float = 5.0):
+                 offset_tau_s: float = OFFSET_TAU_S, offset_max_N: float = 5.0,
+                 events_path: str | Path | None = None):
         if period_s <= 0 or not 0 < holdout_fraction < 0.5:
             raise ValueError("refit period must be > 0 s and the holdout fraction in (0, 0.5)")
         for attr in ("features_one", "predict_features", "new_readout", "set_readout"):
@@ -234,6 +249,8 @@ class RefitManager:
         self.change_hold_s = 0.5
         self.version = 0 if predictor.readout is None else 1
         self.events: list[RefitEvent] = []
+        # every event also as one JSON line (appended, flushed): the log of what the readout learnt
+        self.events_path = Path(events_path) if events_path else None
         self._q: queue.Queue = queue.Queue()
         self._pending = 0  # jobs queued or running (tick thread increments, worker decrements)
         self._lock = threading.Lock()
@@ -432,6 +449,8 @@ class RefitManager:
 
     def _refit(self, t_s: float, w: _Window, Xh: np.ndarray, yh: np.ndarray) -> None:
         self._wall_start = time.monotonic()
+        self._window_t0 = w.t0
+        self._skill_floor = math.nan
         n_train, n_hold = w.n_acc, len(yh)
         old = self.pred.readout
         acc = self._acc
@@ -459,7 +478,7 @@ class RefitManager:
         # flight, scoring the spread of the error instead (what the tracker
         # cannot remove) accepted more refits and did slightly worse (0.506
         # vs 0.496 N after the change)
-        skill_floor = float(np.sqrt(np.mean((yh - w.y[:n_train].mean()) ** 2)))
+        skill_floor = self._skill_floor = float(np.sqrt(np.mean((yh - w.y[:n_train].mean()) ** 2)))
         if rmse_new <= rmse_old and rmse_new < skill_floor:
             self.pred.set_readout(acc)  # copies the weights: acc keeps accumulating
             self.version += 1
@@ -489,11 +508,19 @@ class RefitManager:
 
     def _record(self, t_s, outcome, n_train, n_hold, new, old, ms, refit_ms, trigger) -> None:
         ev = RefitEvent(t_s, outcome, n_train, n_hold, new, old, ms, self.version,
-                        getattr(self, "_wall_start", math.nan), time.monotonic(), refit_ms, trigger)
+                        getattr(self, "_wall_start", math.nan), time.monotonic(), refit_ms, trigger,
+                        getattr(self, "_window_t0", math.nan), getattr(self, "_skill_floor", math.nan))
         self.events.append(ev)
-        log.info("[t=%.2f] %s refit %s (train %d, holdout %d, RMSE new %.3f N vs flying %.3f N, "
-                 "solve %.2f ms, to flying %.2f ms, version %d)", t_s, trigger, outcome.value, n_train, n_hold,
-                 new, old, ms, refit_ms, self.version)
+        log.info("[t=%.2f] %s refit of the window from t=%.2f: %s (train %d, holdout %d, RMSE new %.3f N vs "
+                 "flying %.3f N vs the mean %.3f N, solve %.2f ms, to flying %.2f ms, readout version %d)", t_s,
+                 trigger, ev.window_start_s, outcome.value, n_train, n_hold, new, old, ev.rmse_mean_N, ms, refit_ms,
+                 self.version)
+        if self.events_path is not None:
+            try:
+                with open(self.events_path, "a") as f:
+                    f.write(json.dumps(ev.as_dict()) + "\n")
+            except OSError as exc:
+                log.warning("could not append to the refit log %s: %s", self.events_path, exc)
 
     def close(self, timeout_s: float = 2.0) -> None:
         deadline = time.monotonic() + timeout_s

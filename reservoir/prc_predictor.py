@@ -133,6 +133,12 @@ class PRCPredictor(Predictor):
             live.meta["reservoir_config"] = self.reservoir.config()
         self._readout = live  # one reference assignment: atomic for readers
 
+    def clear_readout(self) -> None:
+        """Back to unfitted (no readout, no guard): it predicts nothing until
+        a readout is set again."""
+        self._readout = None
+        self._guard = None
+
     # ------------------------------------------------------------ online
     def features_one(self, u) -> np.ndarray:
         """Advance the reservoir by one tick with ``u`` = [vz_up_m_s, thrust_up_N, z_up_m].

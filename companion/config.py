@@ -44,6 +44,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
+from .refit import CHANGE_RATIO, OFFSET_TAU_S, PRIOR_ALPHA, RECENT_S
+
 __all__ = [
     "ConfigError", "Config", "Key", "SCHEMA", "DEFAULT_PATH", "ENV_VAR",
     "load_config", "default_config", "render_sample", "config_files", "parse_override",
@@ -223,7 +225,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "hover_thrust": Key(float, 0.0, "Normalised hover thrust; 0 = read MPC_THR_HOVER from PX4.",
                             unit="fraction of full thrust", min=0, max=1, max_open=True,
                             valid="0 (read from PX4) or > 0 and < 1"),
-        "motor_tau_s": Key(float, 0.03, "Motor time constant for the residual target: > 0 subtracts the thrust the motors deliver (first-order lag behind the command) instead of the command, which removes -tau dT/dt from the target (0.03 s: the P600's motors as flowsim models them; on its random trajectories the PRC's error against the true residual falls from 0.76 to 0.15 NRMSE); 0 = the paper's target, the commanded thrust.",
+        "motor_tau_s": Key(float, 0.0, "Motor time constant for the residual target: > 0 subtracts the thrust the motors deliver (first-order lag behind the command) instead of the command, which removes -tau dT/dt from the target; 0 = the paper's target, the commanded thrust (the default: the lag of a vehicle's motors is not known before it flies; companion.identify finds it from a flight's thrust and accelerometer, as `companion demo` does).",
                            unit="s", min=0, max=1.0, check=check_off_or_tick, valid="0 (off) or 0.01..1"),
     },
     "predictor": {
@@ -253,15 +255,20 @@ SCHEMA: dict[str, dict[str, Key]] = {
                                 min=0, max=0.5),
         "alpha": Key(float, 1e-5, "Ridge penalty of the refit readout (light: tracks best; the guard readout bounds its extrapolation); 0 = chosen by generalised cross-validation each refit (tens of ms).",
                      min=0, valid="0 (GCV) or > 0"),
-        "change_ratio": Key(float, 2.5, "Change detection: when the readout's 1 s RMS error exceeds this many times its 30 s level for 0.5 s, refit on the new flow at once; 0 = off.",
+        "change_ratio": Key(float, CHANGE_RATIO, "Change detection (off by default: it fired on held-out flights whose flow had not changed): when the readout's 1 s RMS error exceeds this many times its 30 s level for 0.5 s, refit on the new flow at once; 0 = off.",
                             min=0, check=check_change_ratio, valid="0 (off) or > 1"),
         "change_forget": Key(float, 0.03, "Weight left to the history when a change is detected (the new flow's rows count fully).",
                              min=0, max=1, min_open=True),
         "adapt_period_s": Key(float, 3.0, "Refit period for one refit period after a detected change.",
                               unit="s (vehicle time)", min=0.5, max=86400.0),
-        "offset_tau_s": Key(float, 1.0, "Time constant of the offset tracker: the prediction's recent mean error, added to the next prediction, so that a changed flow's offset is gone within seconds, not at the next refit; 0 = off.",
+        "offset_tau_s": Key(float, OFFSET_TAU_S, "Time constant of the offset tracker: the prediction's recent mean error, added to the next prediction, so that a changed flow's offset is gone within seconds, not at the next refit; 0 = off.",
                             unit="s (vehicle time)", min=0, max=86400.0, check=check_off_or_tick,
                             valid="0 (off) or 0.01..86400"),
+        "recent_s": Key(float, RECENT_S, "Memory of the second candidate each refit weighs: the recent rows alone (forgotten over this time constant), fitted near the flying readout's weights; the candidate with the lower held-out error is the one judged, so that after a change of flow the new flow's readout wins within one window; 0 = off (the history alone).",
+                        unit="s (vehicle time)", min=0, max=86400.0, check=check_off_or_tick,
+                        valid="0 (off) or 0.01..86400"),
+        "prior_alpha": Key(float, PRIOR_ALPHA, "How strongly the recent candidate is held to the flying readout's weights (the penalty on their difference, in the reservoir's feature units).",
+                           min=0, min_open=True),
     },
     "flight": {
         "auto_arm": Key(bool, False, "Let the companion switch PX4 to OFFBOARD and arm it; false: stream setpoints that hold the vehicle where it is and wait for the pilot to arm and select OFFBOARD."),

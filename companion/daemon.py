@@ -150,6 +150,7 @@ def run_daemon(cfg: Config) -> int:
                              change_ratio=cfg.refit.change_ratio, change_forget=cfg.refit.change_forget,
                              adapt_period_s=min(cfg.refit.adapt_period_s, cfg.refit.period_s),
                              offset_tau_s=cfg.refit.offset_tau_s,
+                             recent_s=cfg.refit.recent_s, prior_alpha=cfg.refit.prior_alpha,
                              state_dir=cfg.logging.state_dir,
                              events_path=log_dir / f"companion-{stamp}.refits.jsonl")
     duration = cfg.trajectory.duration_s or 24 * 3600.0

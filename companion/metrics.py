@@ -42,6 +42,16 @@ def tracking_metrics(cols: dict[str, np.ndarray]) -> dict:
         out["prediction_rmse_N"] = float(np.sqrt(np.mean(err**2)))
         sd = float(np.std(y[mm]))
         out["prediction_nrmse"] = out["prediction_rmse_N"] / sd if sd > 0 else math.nan
+    if "residual_true_N" in cols and np.any(p != 0):
+        # the same against flowsim's true residual (evaluation only): what the flow did, without the
+        # target's telemetry noise
+        yt = cols["residual_true_N"][1:]
+        mt = m[:-1] & np.isfinite(p) & np.isfinite(yt)
+        if np.any(mt):
+            et = p[mt] - yt[mt]
+            out["prediction_rmse_true_N"] = float(np.sqrt(np.mean(et**2)))
+            sdt = float(np.std(yt[mt]))
+            out["prediction_nrmse_true"] = out["prediction_rmse_true_N"] / sdt if sdt > 0 else math.nan
     return out
 
 

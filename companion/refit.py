@@ -12,14 +12,36 @@ and the swap. For 200 features that is well under a millisecond (see
 ``tools/bench_refit.py``); it runs in a background thread (or, for lockstep
 experiments, in the tick that closes the window).
 
-The candidate is swapped in only if it is not worse than the readout flying
-on the held-out tail and does better there than the training rows' mean (a
-readout with no skill is never swapped in, even over a worse one); the swap replaces the
-readout's weights as one tuple, so the tick never sees half a readout. The
-held-out rows join the statistics after the swap. Accepted readouts can be
-persisted (atomic ``.npz``).
+**Two candidates.** Each refit solves the history (above) and, with
+``recent_s > 0``, a second readout from the recent rows alone (their own
+statistics, forgotten over ``recent_s``) held near the flying readout's
+weights (:meth:`reservoir.Ridge.solved_toward`, penalty ``prior_alpha``):
+what the new rows say moves the weights, what they do not excite keeps what
+the flying readout knew. The one with the lower error on the held-out tail
+is judged. After a change of flow the history candidate, outweighed by the
+old flow's minute of data, barely moved; the recent one won (replayed on
+validation flights, seed 21, ground to confined and to duct: the error
+against the true residual 5-25 s after the change fell from 0.197-0.248 to
+0.175-0.201 N and from 0.224-0.467 to 0.196-0.328 N).
 
-**Change detection.** Each tick also scores the flying readout on the pair
+**Acceptance.** The candidate is swapped in if it is not worse than the
+readout flying on the held-out tail; the first readout (nothing flying: a
+cold start) must also do better there than the training rows' mean, so a
+readout with no skill never flies first. A readout later doing worse than
+the mean on the flight is the flight's :class:`~companion.feedforward.SkillGate`'s
+to stop: on a 2 s tail the flow barely changes, and the mean beat every
+readout there right after a change of flow (refits at +5 s rejected as
+having no skill, the first accepted one 25 s after the change). The swap
+replaces the readout's weights as one tuple, so the tick never sees half a
+readout. The held-out rows join the statistics after the swap. Accepted
+readouts can be persisted (atomic ``.npz``).
+
+**Change detection** (off by default, ``change_ratio = 0``: on held-out
+test flights it fired where the flow had not changed, the errors of a test
+multisine exceeding the level it learnt in the calm first 5 s after a
+training random walk, and threw the history away; replayed on the
+validation scene changes it never fired, and the recent candidate did the
+adapting). With ``change_ratio > 1``, each tick also scores the flying readout on the pair
 that just became known: a fast (1 s) and a slow (30 s) exponential average
 of the squared error. When the fast one exceeds ``change_ratio``² times the
 slow one, the environment has changed (the readout no longer fits): the
@@ -74,6 +96,13 @@ log = logging.getLogger("companion.refit")
 REFIT_ALPHA = 1e-5
 #: default time constant of the offset tracker (see the module docstring)
 OFFSET_TAU_S = 1.0
+#: defaults of the recent candidate (see the module docstring), chosen on
+#: validation flights (seed 21, ground to confined and to duct), not on the
+#: demo's test seeds
+RECENT_S = 5.0
+PRIOR_ALPHA = 1000.0
+#: change detection off by default (see the module docstring)
+CHANGE_RATIO = 0.0
 
 
 class OffsetTracker:
@@ -138,7 +167,7 @@ class RefitOutcome(enum.Enum):
 
     ACCEPTED = "accepted: the new readout is not worse on the held-out slice"
     REJECTED = "rejected: the new readout is worse on the held-out slice than the one flying"
-    NO_SKILL = "rejected: the new readout predicts the held-out slice no better than its mean"
+    NO_SKILL = "rejected: the first readout predicts the held-out slice no better than the training rows' mean"
     TOO_FEW = "skipped: too few valid samples in the window"
     FAILED = "failed: the solve raised"
 
@@ -194,9 +223,10 @@ class RefitManager:
                  alpha: float | str | None = REFIT_ALPHA, state_dir: str | Path | None = None,
                  control_dt_s: float = 0.01, min_samples: int = 200, forget_s: float = 60.0,
                  max_abs_target_N: float = 0.5 * 3.3 * 9.80665, synchronous: bool = False,
-                 change_ratio: float = 2.5, change_forget: float = 0.03, adapt_period_s: float = 3.0,
+                 change_ratio: float = CHANGE_RATIO, change_forget: float = 0.03, adapt_period_s: float = 3.0,
                  offset_tau_s: float = OFFSET_TAU_S, offset_max_N: float = 5.0,
-                 events_path: str | Path | None = None):
+                 events_path: str | Path | None = None, recent_s: float = RECENT_S, prior_alpha: float = PRIOR_ALPHA,
+                 solve: bool = True):
         if period_s <= 0 or not 0 < holdout_fraction < 0.5:
             raise ValueError("refit period must be > 0 s and the holdout fraction in (0, 0.5)")
         for attr in ("features_one", "predict_features", "new_readout", "set_readout"):
@@ -221,6 +251,13 @@ class RefitManager:
         self.outliers = 0
         self.forget_s = float(forget_s)
         self._acc = predictor.new_readout(alpha)  # the history every refit solves from
+        # recent_s > 0: a second candidate each refit, fitted on the recent rows
+        # alone (forgetting over recent_s) and held near the flying readout
+        if not (recent_s >= 0 and prior_alpha > 0):
+            raise ValueError(f"recent_s must be >= 0 (0: off) and prior_alpha > 0, got {recent_s}, {prior_alpha}")
+        self.recent_s, self.prior_alpha = float(recent_s), float(prior_alpha)
+        self.solve = bool(solve)  # False: no refit, the offset tracker alone (an ablation)
+        self._recent = predictor.new_readout(alpha) if recent_s > 0 else None
         self.period_s = float(period_s)
         self.holdout_fraction = holdout_fraction
         self.alpha = alpha
@@ -406,7 +443,7 @@ class RefitManager:
         self._win = self._new_window(t_s, length, math.exp(-length / self.forget_s), nxt[1])
         if w.n == 0:
             return
-        job = ("refit", t_s, w, w.X[w.n_acc:w.n].copy(), w.y[w.n_acc:w.n].copy())
+        job = ("refit" if self.solve else "absorb", t_s, w, w.X[w.n_acc:w.n].copy(), w.y[w.n_acc:w.n].copy())
         if self.synchronous:
             self._run(job)
         elif self._pending and w.trigger == "period":
@@ -440,12 +477,19 @@ class RefitManager:
     def _run(self, job) -> None:
         kind, t_s, w, Xh, yh = job
         if kind == "absorb":
-            self._acc.decay(math.exp(-(t_s - w.t0) / self.forget_s))
-            self._acc.merge(w.acc)
-            if len(yh):
-                self._acc.partial_fit(Xh, yh)
+            for stats, tau_s in self._memories():
+                stats.decay(math.exp(-(t_s - w.t0) / tau_s))
+                stats.merge(w.acc)
+                if len(yh):
+                    stats.partial_fit(Xh, yh)
             return
         self._refit(t_s, w, Xh, yh)
+
+    def _memories(self):
+        """(statistics, forgetting time constant) of the history and, if on, the recent rows."""
+        yield self._acc, self.forget_s
+        if self._recent is not None:
+            yield self._recent, self.recent_s
 
     def _refit(self, t_s: float, w: _Window, Xh: np.ndarray, yh: np.ndarray) -> None:
         self._wall_start = time.monotonic()
@@ -464,6 +508,13 @@ class RefitManager:
             acc.decay(w.forget)
             acc.merge(w.acc)
             acc.solve()
+            cand = acc
+            if self._recent is not None:
+                rec = self._recent
+                rec.decay(math.exp(-(t_s - w.t0) / self.recent_s))
+                rec.merge(w.acc)
+                if old is not None:  # (a cold start has no flying readout to stay near)
+                    cand = rec.solved_toward(old, self.prior_alpha)
         except Exception as exc:  # a singular window must not end the flight
             log.warning("refit failed: %s", exc)
             self._record(t_s, RefitOutcome.FAILED, n_train, n_hold, math.nan, math.nan, 0.0, 0.0, w.trigger)
@@ -471,6 +522,14 @@ class RefitManager:
         solve_ms = (time.perf_counter() - t0) * 1e3
         e_new = yh - acc.predict(Xh).reshape(-1)
         rmse_new = float(np.sqrt(np.mean(e_new**2)))
+        self._candidate = "history"
+        if cand is not acc:  # the better of the two on the held-out rows
+            e_rec = yh - cand.predict(Xh).reshape(-1)
+            rmse_rec = float(np.sqrt(np.mean(e_rec**2)))
+            if rmse_rec < rmse_new:
+                e_new, rmse_new, self._candidate = e_rec, rmse_rec, "recent"
+            else:
+                cand = acc
         rmse_old = float(np.sqrt(np.mean((old.predict(Xh).reshape(-1) - yh) ** 2))) if old is not None else math.inf
         # no skill: predicting the training rows' mean does as well (the
         # slice's own mean would be an oracle, unfair on a short slice).
@@ -479,8 +538,8 @@ class RefitManager:
         # cannot remove) accepted more refits and did slightly worse (0.506
         # vs 0.496 N after the change)
         skill_floor = self._skill_floor = float(np.sqrt(np.mean((yh - w.y[:n_train].mean()) ** 2)))
-        if rmse_new <= rmse_old and rmse_new < skill_floor:
-            self.pred.set_readout(acc)  # copies the weights: acc keeps accumulating
+        if rmse_new <= rmse_old and (old is not None or rmse_new < skill_floor):
+            self.pred.set_readout(cand)  # copies the weights: the statistics keep accumulating
             self.version += 1
             outcome = RefitOutcome.ACCEPTED
             self.offset.restart(float(np.mean(e_new)))  # the new readout's own bias, from the next tick
@@ -503,7 +562,8 @@ class RefitManager:
                     self.pred.guard.save(self.state_dir / "guard.npz")
             except OSError as exc:
                 log.warning("could not persist the readout: %s", exc)
-        acc.partial_fit(Xh, yh)  # the held-out rows count from the next refit on
+        for stats, _ in self._memories():
+            stats.partial_fit(Xh, yh)  # the held-out rows count from the next refit on
         self._record(t_s, outcome, n_train, n_hold, rmse_new, rmse_old, solve_ms, refit_ms, w.trigger)
 
     def _record(self, t_s, outcome, n_train, n_hold, new, old, ms, refit_ms, trigger) -> None:

@@ -239,6 +239,33 @@ class Ridge:
         r.solve()  # reads the shared statistics, writes only r's own buffers
         return r.frozen()
 
+    def solved_toward(self, prior: "Ridge", alpha: float) -> "Ridge":
+        """A weights-only readout that fits these statistics while staying
+        near ``prior``'s weights: it minimises the squared error plus
+        ``alpha ||W - W_prior||²`` (the intercept free), so that
+        directions the data do not excite keep the prior's weights instead
+        of falling to zero. What an in-flight refit on recent data alone
+        uses to adapt without forgetting what the flying readout knew."""
+        if not (np.isfinite(alpha) and alpha > 0):
+            raise ValueError(f"alpha must be a number > 0, got {alpha!r}")
+        if prior.coef_ is None or prior.coef_.shape[0] != self.n_features:
+            raise ValueError("the prior readout must be fitted, with as many features as these statistics")
+        from scipy.linalg import cho_factor, cho_solve
+
+        C, cxy, _, mx, my = self._centred()
+        C.flat[:: C.shape[0] + 1] += alpha
+        W = cho_solve(cho_factor(C, lower=False, check_finite=False), cxy + alpha * prior.coef_,
+                      check_finite=False)
+        if self.fit_intercept:
+            b = (self._yshift + my) - (self._shift + mx) @ W
+        else:
+            b = np.zeros(W.shape[1])
+        r = Ridge(alpha=float(alpha), fit_intercept=self.fit_intercept)
+        r.meta = dict(self.meta)
+        r._y1d = self._y1d
+        r._set_weights(W, b, alpha)
+        return r
+
     def empty_like(self) -> "Ridge":
         """An empty readout with this one's settings, metadata and shift.
 

@@ -2,13 +2,14 @@
 solve, a swap only when the held-out error is not worse."""
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
 import pytest
 
 from companion.refit import RefitManager, RefitOutcome
-from reservoir import PRCPredictor
+from reservoir import PRCPredictor, Ridge
 
 
 def _series(n, seed, gain):
@@ -97,7 +98,7 @@ def test_a_refit_solves_the_discounted_history_plus_the_window():
 def test_a_change_of_flow_is_detected_and_refitted_within_seconds():
     U, y = _series(3000, 0, gain=3.0)
     pred = PRCPredictor(seed=0).fit(U, np.roll(y, -1))
-    mgr = RefitManager(pred, period_s=10.0, synchronous=True)
+    mgr = RefitManager(pred, period_s=10.0, synchronous=True, change_ratio=2.5, recent_s=0)  # (off by default)
     mgr.seed(pred.collect_features(U), np.roll(y, -1))
     Ua, ya = _series(2000, 5, gain=3.0)  # 20 s of the known flow: no alarm
     Ub, _ = _series(1500, 6, gain=-3.0)  # then the flow changes: its shape and its mean
@@ -262,3 +263,43 @@ assert min(ready) >= 1 and after == ready, (before, ready, after)
 """
     r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
+
+
+def test_after_a_change_of_flow_the_recent_candidate_is_flown_within_one_window():
+    """Features whose relation to the target changes at t = 60 s: the refit
+    that closes next is accepted and flies a readout of the new relation;
+    with the history alone (recent_s = 0) it still predicts the old one."""
+    from reservoir import PRCPredictor
+
+    rng = np.random.default_rng(11)
+    n_feat, dt = 40, 0.01
+    w_old, w_new = rng.normal(size=n_feat), rng.normal(size=n_feat)
+
+    def fly(recent_s):
+        pred = PRCPredictor(n_layers=1, n_nodes=n_feat)
+        pred.reservoir.set_scaling([-1, -1, -1], [1, 1, 1])
+        X0 = rng.normal(size=(3000, n_feat))
+        pred.set_readout(Ridge(alpha=1e-6).fit(X0, X0 @ w_old))
+        # (these features have unit variance, the reservoir's far less: a prior
+        # penalty of the data's order, 800 rows a window here)
+        m = RefitManager(pred, synchronous=True, offset_tau_s=0.0, change_ratio=0, recent_s=recent_s,
+                         prior_alpha=50.0)
+        m.seed(X0, X0 @ w_old)
+        gen = np.random.default_rng(5)
+        ys = []
+        for k in range(int(75 / dt)):
+            t = k * dt
+            x = gen.normal(size=n_feat)
+            ys.append(x @ (w_old if t < 60.0 else w_new) + 0.1 * gen.normal())
+            # the target of tick k-2's features becomes known at tick k
+            m.on_tick(t, x, ys[k - 2] if k >= 2 else math.nan)
+        return m, pred
+
+    m, pred = fly(5.0)
+    after = [e for e in m.events if e.t_s > 60.0]
+    assert after and after[0].outcome is RefitOutcome.ACCEPTED and after[0].t_s - 60.0 <= 12.0, after
+    Xt = rng.normal(size=(500, n_feat))
+    err_recent = np.sqrt(np.mean((pred.readout.predict(Xt).ravel() - Xt @ w_new) ** 2))
+    m0, pred0 = fly(0.0)
+    err_history = np.sqrt(np.mean((pred0.readout.predict(Xt).ravel() - Xt @ w_new) ** 2))
+    assert err_recent < 0.5 * err_history, (err_recent, err_history)

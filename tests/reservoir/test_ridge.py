@@ -174,3 +174,24 @@ def test_empty_like_shares_the_shift_so_merge_is_addition():
     ref = Ridge(alpha=1e-2).fit(X, y)
     np.testing.assert_allclose(hist.coef_, ref.coef_, rtol=1e-8, atol=1e-9)
     assert Ridge(alpha=0.5).empty_like().alpha == 0.5  # no statistics yet: an empty one
+
+
+def test_solved_toward_keeps_the_prior_where_the_data_say_nothing():
+    from reservoir import Ridge
+
+    rng = np.random.default_rng(3)
+    X = rng.normal(size=(400, 3))
+    X[:, 2] = 0.0  # the third feature never moves: the data say nothing about its weight
+    y = X @ np.array([1.0, -2.0, 0.0]) + 0.5 + 0.01 * rng.normal(size=400)
+    prior = Ridge(alpha=1e-6).fit(rng.normal(size=(50, 3)), rng.normal(size=50))
+    prior._set_weights(np.array([[0.0], [0.0], [7.0]]), np.array([0.0]), 1e-6)
+    stats = Ridge(alpha=1e-6)
+    stats.partial_fit(X, y)
+    near = stats.solved_toward(prior, alpha=1e-3)
+    assert np.allclose(near.coef_[:2, 0], [1.0, -2.0], atol=1e-2)  # the data win where they speak
+    assert near.coef_[2, 0] == pytest.approx(7.0)  # the prior stays where they do not
+    assert near.predict(X[:5]).ravel() == pytest.approx(y[:5], abs=0.05)
+    held = stats.solved_toward(prior, alpha=1e9)  # a huge penalty: the prior's weights
+    assert np.allclose(held.coef_[:, 0], [0.0, 0.0, 7.0], atol=1e-3)
+    with pytest.raises(ValueError):
+        stats.solved_toward(prior, alpha=0.0)

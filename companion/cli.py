@@ -68,6 +68,9 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--train-seed", type=int, default=None, help="seed of the training flight (default: --seed + 1)")
     d.add_argument("--no-refit", action="store_true",
                    help="keep the readout fitted on the training flight (default: refit it every 10 s in flight)")
+    d.add_argument("--cold-start", action="store_true",
+                   help="no training flight: the feedforward flight starts with no readout and learns it in flight "
+                        "(as the daemon does without a model); the JSON gains first_accepted_refit_after_tracking_s")
     d.add_argument("--no-offset-tracker", action="store_true",
                    help="between refits, do not add the prediction's recent mean error (the offset tracker)")
     d.add_argument("--scene-change", type=_scene_change, default=None, metavar="T:SCENE",
@@ -162,7 +165,8 @@ def _cmd_demo(args) -> int:
         res = run_demo(args.scene, args.duration, args.predictor, args.seed, args.out, args.trajectory,
                        quiet=args.json, refit=not args.no_refit, flowsim_args=flowsim_args,
                        train_trajectory=args.train_trajectory, train_seed=args.train_seed,
-                       scene_change=args.scene_change, offset_tracker=not args.no_offset_tracker)
+                       scene_change=args.scene_change, offset_tracker=not args.no_offset_tracker,
+                       cold_start=args.cold_start)
     except ValueError as exc:  # a scene change with no common band, a training flight equal to the test
         print(f"companion demo: {exc}", file=sys.stderr)
         return 2

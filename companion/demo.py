@@ -24,7 +24,7 @@ from reservoir.dataset import read as read_dataset
 from .identify import identify_motor_tau, residual_with_lag
 
 from .lockstep import fly_lockstep
-from .predictors import make_predictor
+from .predictors import cold_start_scaling, make_predictor
 from .refit import RefitManager, seed_rows
 from .trajectory import band_above_home, make_trajectory
 
@@ -126,13 +126,15 @@ def run_demo(scene: str = "confined", duration_s: float = 60.0, predictor: str =
              refit: bool = True, flowsim_args: list[str] | None = None, refit_kw: dict | None = None,
              flight_kw: dict | None = None, train_trajectory: str = "random", train_seed: int | None = None,
              scene_change: tuple[float, str] | None = None, offset_tracker: bool = True,
-             identify_lag: bool = True) -> dict:
+             identify_lag: bool = True, cold_start: bool = False) -> dict:
     """Three flights: one to train on (``train_trajectory``, ``train_seed``,
     no feedforward, the first scene only), then the test trajectory
     (``trajectory``, ``seed``: another trajectory and another unsteady flow)
     without and with the feedforward, the two paired (same trajectory, same
     flow, same ``scene_change``). The motors' lag in the residual target is
-    identified from the training flight (:mod:`companion.identify`)."""
+    identified from the training flight (:mod:`companion.identify`).
+    ``cold_start``: no training flight; the feedforward flight starts with
+    no readout and learns it in flight, as the daemon does without a model."""
     out = Path(out_dir)
     train_seed = seed + 1 if train_seed is None else int(train_seed)
     if train_seed == seed and train_trajectory == trajectory:
@@ -164,7 +166,13 @@ def run_demo(scene: str = "confined", duration_s: float = 60.0, predictor: str =
         if not quiet:
             print(("\r" + " " * 60 + "\r") + msg, file=sys.stderr, flush=True)
 
-    learned = predictor not in ("none", "oracle")
+    learned = predictor not in ("none", "oracle") and not cold_start
+    if cold_start:
+        if predictor not in ("prc", "prc-laser"):
+            raise ValueError(f"a cold start learns a reservoir readout in flight: --predictor prc or prc-laser, "
+                             f"not {predictor}")
+        if not refit:
+            raise ValueError("a cold start learns in flight: it needs the refit (drop --no-refit)")
     fit_info: dict = {}
     seed_data = None
     pred_obj = make_predictor(predictor) if predictor != "oracle" else None
@@ -191,6 +199,8 @@ def run_demo(scene: str = "confined", duration_s: float = 60.0, predictor: str =
         fit_info = {"fit_s": time.perf_counter() - t0, "train": train}
         if refit and hasattr(pred_obj, "collect_features"):
             seed_data = seed_rows(pred_obj, ds)
+    if cold_start:
+        cold_start_scaling(pred_obj, float(flight_kw.get("mass_kg", 3.3)), band)
     n = 3 if learned else 2
     say(f"flight {n - 1}/{n}: {scene} scene, {trajectory} seed {seed}, {duration_s:g} s, no feedforward"
         + (f", scene change to {scene_change[1]} at t={scene_change[0]:g} s" if scene_change else ""))
@@ -228,6 +238,11 @@ def run_demo(scene: str = "confined", duration_s: float = 60.0, predictor: str =
     if lag is not None:
         res["motor_lag"] = lag.as_dict()
     res["refits"] = ff["refit_events"]
+    res["cold_start"] = cold_start
+    if cold_start:
+        t_track = ff["tracking_start_t_s"]
+        acc = [e["t_s"] - t_track for e in ff["refit_events"] if e["outcome"] == "ACCEPTED"]
+        res["first_accepted_refit_after_tracking_s"] = min(acc) if acc else None
     if scene_change is not None:
         res["scene_change"] = {"to": scene_change[1],
                                **scene_change_metrics(ff["columns"], scene_change[0], ff["refit_events"]),

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from reservoir.dataset import COLUMNS, DatasetWriter
+from reservoir.dataset import COLUMNS, G_M_S2, DatasetWriter
 from reservoir.predictor import Predictor
 
 from .estimator import LateralResidualEstimator, ResidualEstimator
@@ -435,8 +435,12 @@ class Flight:
                     log.warning("predictor failed (%s); no feedforward this tick", exc)
         ff_on = cfg.feedforward and self.phase in (Phase.SETTLING, Phase.TRACKING)
         if self.gate is not None:
-            # the prediction of two ticks ago meets the residual it predicted
-            self.gate.update(residual_prev, self._p_hist[1])
+            # the prediction of two ticks ago meets the residual it predicted, in the
+            # air only: on the ground the "residual" is the floor holding the weight up
+            # (the same bound as the refit's)
+            airborne = self.phase in (Phase.SETTLING, Phase.TRACKING)
+            if airborne and abs(residual_prev) <= 0.5 * cfg.mass_kg * G_M_S2:
+                self.gate.update(residual_prev, self._p_hist[1])
             self._p_hist[1], self._p_hist[0] = self._p_hist[0], pred
             ff_on = ff_on and self.gate.open
         a_ff = self.ff.update(pred, dt, enabled=ff_on)

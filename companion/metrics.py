@@ -19,6 +19,7 @@ def tracking_metrics(cols: dict[str, np.ndarray]) -> dict:
     e = _finite(e)
     out = {
         "samples": int(m.sum()),
+        "tracking_start_t_s": float(cols["t_s"][m][0]),  # vehicle time the trajectory began
         "duration_s": float(np.nanmax(cols["t_traj_s"][m])),
         "rmse_m": float(np.sqrt(np.mean(e**2))),
         "max_abs_error_m": float(np.max(np.abs(e))),

@@ -12,6 +12,11 @@ and the swap. For 200 features that is well under a millisecond (see
 ``tools/bench_refit.py``); it runs in a background thread (or, for lockstep
 experiments, in the tick that closes the window).
 
+**Cold start.** With no readout flying (no model file), the windows are
+``adapt_period_s`` (3 s) long until a first readout is accepted, so the
+first fit is tried as soon as a few seconds of flight are in rather than
+at the first 10 s boundary; the rows add up across those windows.
+
 **Two candidates.** Each refit solves the history (above) and, with
 ``recent_s > 0``, a second readout from the recent rows alone (their own
 statistics, forgotten over ``recent_s``) held near the flying readout's
@@ -185,7 +190,9 @@ class RefitEvent:
     wall_start: float = math.nan  # time.monotonic() when the worker began, and ended
     wall_end: float = math.nan
     refit_ms: float = math.nan  # solve + scoring + swap: the window's close to the new readout flying
-    trigger: str = "period"  # "period", "change" (the first window after a detected change) or "adapt"
+    # "period", "cold" (a cold start's short windows until a first readout flies),
+    # "change" (the first window after a detected change) or "adapt"
+    trigger: str = "period"
     window_start_s: float = math.nan  # vehicle time the window opened
     rmse_mean_N: float = math.nan  # held-out RMSE of the training rows' mean (the skill floor)
 
@@ -433,6 +440,10 @@ class RefitManager:
         w = self._win
         if t_s < self._adapt_until - 1e-9:
             nxt = (min(self.adapt_period_s, self._adapt_until - t_s), "adapt")
+        elif self.pred.readout is None:
+            # a cold start: nothing flies yet, so try again every adapt_period_s
+            # (the rows add up across windows) until a first readout is accepted
+            nxt = (self.adapt_period_s, "cold")
         else:
             nxt = (self.period_s, "period")
             if w.trigger != "period":  # adaptation over: the detector re-learns the level on the new flow

@@ -130,3 +130,34 @@ def test_the_demo_trains_and_tests_on_different_flights_and_takes_a_scene_change
     za, zb = np.asarray(train["z_ref_up_m"])[trk_a], np.asarray(test["z_ref_up_m"])[trk_b]
     k = min(len(za), len(zb))
     assert np.max(np.abs(za[:k] - zb[:k])) > 0.2
+
+
+def test_a_readout_worse_than_the_mean_stops_feeding_forward(tmp_path):
+    """A readout that predicts a residual of 3 N that is not there: once the
+    gate has seen 10 s of it, the flight sends no feedforward, and the flight
+    is no worse for the readout than without it."""
+    from companion.demo import fly_once
+    from companion.predictors import cold_start_scaling
+    from reservoir import PRCPredictor, Ridge
+
+    pred = PRCPredictor()
+    cold_start_scaling(pred, 3.3, (0.15, 2.0))
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(100, pred.reservoir.n_features))
+    pred.set_readout(Ridge(alpha=1e9).fit(X, 3.0 + 0.01 * rng.normal(size=100)))  # ~3 N whatever the flow
+    r = fly_once("confined", 20.0, pred, True, tmp_path, "bad", 4, "multisine")
+    ds = read(r["dataset"])
+    trk = np.asarray(ds["tracking"]) == 1
+    gate = np.asarray(ds["ff_gate_open"])[trk]
+    ff = np.asarray(ds["ff_acc_up_m_s2"])[trk]
+    assert np.all(np.asarray(ds["prediction_N"])[trk] > 2.5)  # it kept predicting its 3 N
+    assert gate.mean() < 0.1 and np.all(ff[-1500:] == 0.0), (gate.mean(), np.abs(ff).max())
+    assert r["link"]["ff_gate_closed_ticks"] > 1000
+    base = fly_once("confined", 20.0, make_predictor_none(), False, tmp_path, "none", 4, "multisine")
+    assert r["rmse_m"] <= 1.1 * base["rmse_m"], (r["rmse_m"], base["rmse_m"])
+
+
+def make_predictor_none():
+    from companion.predictors import make_predictor
+
+    return make_predictor("none")

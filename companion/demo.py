@@ -21,7 +21,7 @@ import numpy as np
 
 from reservoir.dataset import read as read_dataset
 
-from .identify import identify_motor_tau, residual_with_lag
+from .identify import identify_from_dataset, residual_with_lag
 
 from .lockstep import fly_lockstep
 from .predictors import cold_start_scaling, make_predictor
@@ -58,6 +58,15 @@ def fly_once(scene: str, duration_s: float, predictor, ff: bool, out_dir: Path, 
     out["columns"] = f.columns  # for the caller's own metrics (not JSON: the caller drops it)
     out["refit_events"] = [e.as_dict() for e in manager.events] if manager is not None else []
     return out
+
+
+def identify_lag_flight(scene: str, out_dir: str | Path, seed: int = 99, duration_s: float = 30.0):
+    """Fly a random trajectory without feedforward to identify the motors'
+    lag (:mod:`companion.identify`; the multisine does not move the thrust
+    enough), for experiments whose own flights cannot: returns the
+    :class:`~companion.identify.MotorLagFit`."""
+    r = fly_once(scene, duration_s, make_predictor("none"), False, Path(out_dir), "identify", seed, "random")
+    return identify_from_dataset(read_dataset(r["dataset"]))
 
 
 def scene_band(scene: str, scene_change: tuple[float, str] | None = None) -> tuple[float, float]:
@@ -185,9 +194,7 @@ def run_demo(scene: str = "confined", duration_s: float = 60.0, predictor: str =
                          flight_kw=flight_kw, band=band)
         ds = read_dataset(train["dataset"])
         if identify_lag and "motor_tau_s" not in flight_kw:
-            trk = np.asarray(ds["tracking"]) == 1
-            lag = identify_motor_tau(np.asarray(ds["thrust_up_N"])[trk], np.asarray(ds["az_up_m_s2"])[trk],
-                                     float(ds.meta.get("mass_kg", 3.3)))
+            lag = identify_from_dataset(ds)
             flight_kw["motor_tau_s"] = lag.tau_s
             ds.columns["residual_N"] = residual_with_lag(ds.columns, lag.tau_s, float(ds.meta.get("mass_kg", 3.3)),
                                                          str(ds.meta.get("residual_method", "velocity")))

@@ -105,3 +105,11 @@ def residual_with_lag(columns, motor_tau_s: float, mass_kg: float, method: str =
         if k:
             out[k - 1] = v
     return out
+
+
+def identify_from_dataset(ds) -> MotorLagFit:
+    """:func:`identify_motor_tau` on a recorded flight's trajectory rows
+    (``tracking == 1``; all rows when the dataset has no such column)."""
+    rows = np.asarray(ds["tracking"]) == 1 if "tracking" in ds.columns else slice(None)
+    return identify_motor_tau(np.asarray(ds["thrust_up_N"])[rows], np.asarray(ds["az_up_m_s2"])[rows],
+                              float(ds.meta.get("mass_kg", 3.3)))

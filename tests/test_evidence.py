@@ -28,7 +28,7 @@ def test_evidence_quick_writes_every_stage(tmp_path):
     out = tmp_path / "ev"
     # shorter than --quick's defaults so the test stays within a few minutes on 2 cores
     cmd = [sys.executable, str(REPO / "tools" / "evidence.py"), "--quick", "--out", str(out),
-           "--duration", "10", "--adapt-duration", "30", "--epochs", "2"]
+           "--duration", "10", "--adapt-duration", "30", "--epochs", "2", "--seeds", "0"]  # seed 0: the paper's multisine
     p = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=420)
     assert p.returncode == 0, p.stderr[-3000:]
     report = (out / "report.md").read_text()

@@ -1,14 +1,15 @@
 #!/usr/bin/env python
 """The learning-in-flight ablation: held-out closed-loop flights, one table.
 
-    python tools/ablation.py [--quick] [--json] [--out DIR]
+    python tools/ablation.py [--cells SCENE:TRAJ,...] [--quick] [--json] [--out DIR]
 
-For each scene a training flight (the random trajectory, seed 100 + its
-index, no feedforward) identifies the motors' lag and trains the
-predictors. Then, for each test seed and test trajectory (the multisine,
-its phases drawn from the seed, and the random trajectory of seed 50 +
-seed; neither is the training flight's trajectory nor its unsteady flow),
-the test trajectory is flown without feedforward and with each of:
+For each scene a training flight (the random trajectory, seed 100 + the
+scene's index in ``SCENE_ORDER``, no feedforward) identifies the motors' lag
+and trains the predictors. Then, for each cell (scene and test trajectory:
+the multisine, its phases drawn from the test seed, or the random
+trajectory of seed 50 + the test seed; neither is the training flight's
+trajectory nor its unsteady flow) and test seed, the test trajectory is
+flown without feedforward and with each of:
 
 - ``prc frozen``: the readout fitted on the training flight, never refitted;
 - ``prc refit``: refitted every 10 s in flight (the offset tracker off);
@@ -18,12 +19,14 @@ the test trajectory is flown without feedforward and with each of:
   training seed; ``ground-effect``: Sanchez-Cuevas' model, nothing to fit.
 
 Every flight's record is appended to ``DIR/ablation.jsonl`` as it lands (a
-rerun skips what is there: an interrupted run goes on where it stopped), and
-the table (median and range over test seeds and training seeds of the
-altitude RMSE reduction, and of the one-step prediction NRMSE against
-flowsim's true residual) is written to ``DIR/ablation.md`` and printed;
-``--json`` prints it as one object instead. ``--quick`` is a smoke run (the
-confined scene, one seed, 12 s flights, 3 epochs).
+rerun skips what is there: an interrupted run goes on where it stopped;
+runs of other cells into other directories can be joined into one file and
+tabled with ``--table-only``), and the table (median and range over test
+seeds, and training seeds, of the altitude RMSE reduction and of the
+one-step prediction NRMSE against flowsim's true residual) is written to
+``DIR/ablation.md`` and printed; ``--json`` prints it as one object
+instead. ``--quick`` is a smoke run (confined:multisine, one seed, 12 s
+flights, 3 epochs).
 """
 from __future__ import annotations
 
@@ -38,7 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from companion.demo import fly_once, scene_band
-from companion.identify import identify_motor_tau, residual_with_lag
+from companion.identify import identify_from_dataset, residual_with_lag
 from companion.predictors import make_predictor
 from reservoir.registry import make_predictor as make_learner
 from companion.refit import OFFSET_TAU_S, seed_rows
@@ -52,7 +55,9 @@ PRC_VARIANTS = {  # label: (refit in flight, offset tracker)
     "prc both": (True, True),
 }
 BASELINES = ("mlp", "tcn", "ground-effect")
+SCENE_ORDER = ("ground", "confined", "duct", "ceiling", "open", "low-culvert")
 TRAIN_SEED_BASE, RANDOM_TEST_SEED_BASE = 100, 50
+DEFAULT_CELLS = ["ground:multisine", "confined:multisine", "confined:random", "duct:multisine"]
 
 
 def _commit() -> str:
@@ -87,10 +92,8 @@ def _train(scene: str, index: int, duration_s: float, out: Path, band, log) -> t
     log(f"[{scene}] training flight: random trajectory, seed {seed}")
     r = fly_once(scene, duration_s, make_predictor("none"), False, out, f"{scene}-train", seed, "random", band=band)
     ds = read_dataset(r["dataset"])
-    trk = np.asarray(ds["tracking"]) == 1
-    mass = float(ds.meta.get("mass_kg", 3.3))
-    lag = identify_motor_tau(np.asarray(ds["thrust_up_N"])[trk], np.asarray(ds["az_up_m_s2"])[trk], mass)
-    ds.columns["residual_N"] = residual_with_lag(ds.columns, lag.tau_s, mass)
+    lag = identify_from_dataset(ds)
+    ds.columns["residual_N"] = residual_with_lag(ds.columns, lag.tau_s, float(ds.meta.get("mass_kg", 3.3)))
     return ds, lag, seed
 
 
@@ -114,7 +117,11 @@ def run(args, log) -> dict:
         done[key] = rec
         return rec
 
-    for i, scene in enumerate(args.scenes):
+    for scene in args.scenes:
+        trajectories = [t for sc, t in args.cells if sc == scene]
+        if not trajectories:
+            continue
+        i = SCENE_ORDER.index(scene)  # the training seed follows the scene, whatever else runs
         band = scene_band(scene)
         ds, lag, train_seed = _train(scene, i, args.duration, out / "flights", band, log)
         fkw = {"motor_tau_s": lag.tau_s}
@@ -129,13 +136,13 @@ def run(args, log) -> dict:
             for ts in (args.train_seeds if name in ("mlp", "tcn") else [None]):
                 kw = {"seed": ts, "epochs": args.epochs} if ts is not None else {}
                 label = name if ts is None else f"{name} s{ts}"
-                if all(f"{scene}|{traj}|{s}|{label}" in done for traj in args.trajectories for s in args.seeds):
+                if all(f"{scene}|{traj}|{s}|{label}" in done for traj in trajectories for s in args.seeds):
                     continue
                 log(f"[{scene}] fitting {label}")
                 p = make_learner(name, **kw)
                 p.fit_dataset(ds, horizon=1)
                 baselines[label] = p
-        for traj in args.trajectories:
+        for traj in trajectories:
             for s in args.seeds:
                 seed = s if traj == "multisine" else RANDOM_TEST_SEED_BASE + s
                 common = dict(scene=scene, duration_s=args.duration, out_dir=out / "flights", seed=seed,
@@ -188,7 +195,8 @@ def summarise(records: list[dict], args) -> dict:
                          "worse_than_no_ff": int(sum(x < 0 for x in red)),
                          "prediction_nrmse_true": _stat([r.get("prediction_nrmse_true") for r in rs])})
     return {"commit": _commit(), "date": time.strftime("%Y-%m-%d"), "duration_s": args.duration,
-            "scenes": args.scenes, "trajectories": args.trajectories, "test_seeds": args.seeds,
+            "cells": [f"{sc}:{t}" for sc, t in sorted({(r["scene"], r["trajectory"]) for r in records})],
+            "test_seeds": args.seeds,
             "train_seeds": args.train_seeds, "epochs": args.epochs, "rows": rows}
 
 
@@ -227,30 +235,46 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
     ap.add_argument("--out", type=Path, default=Path("runs/ablation"), help="where flights and records go")
-    ap.add_argument("--scenes", type=_csv(str), default=["ground", "confined", "duct"])
-    ap.add_argument("--trajectories", type=_csv(str), default=["multisine", "random"])
+    ap.add_argument("--cells", type=_csv(str), default=DEFAULT_CELLS,
+                    help=f"SCENE:TRAJECTORY pairs to fly (default {','.join(DEFAULT_CELLS)})")
+    ap.add_argument("--table-only", action="store_true",
+                    help="fly nothing: write the table from the records in --out (several runs' "
+                         "ablation.jsonl may be joined there)")
     ap.add_argument("--seeds", type=_csv(int), default=[0, 1, 2], help="test seeds (default 0,1,2)")
     ap.add_argument("--train-seeds", type=_csv(int), default=[0, 1, 2], help="mlp/tcn training seeds")
     ap.add_argument("--epochs", type=int, default=200, help="mlp/tcn epochs (default 200, the paper's)")
     ap.add_argument("--duration", type=float, default=60.0, help="trajectory length per flight, s (default 60)")
-    ap.add_argument("--quick", action="store_true", help="smoke run: confined, multisine, one seed, 12 s, 3 epochs")
+    ap.add_argument("--quick", action="store_true", help="smoke run: confined:multisine, one seed, 12 s, 3 epochs")
     ap.add_argument("--json", action="store_true", help="print the table as one JSON object")
     args = ap.parse_args(argv)
     if args.quick:
-        args.scenes, args.trajectories, args.seeds, args.train_seeds = ["confined"], ["multisine"], [0], [0]
+        args.cells, args.seeds, args.train_seeds = ["confined:multisine"], [0], [0]
         args.duration, args.epochs = 12.0, 3
-    from flowsim.scenes import SCENES
-
-    bad = [s for s in args.scenes if s not in SCENES] + [t for t in args.trajectories if t not in ("multisine", "random")]
-    if bad or not args.duration > 0 or args.epochs < 1:
-        ap.error(f"unknown scene or trajectory {bad}, or a duration/epochs out of range")
+    cells = []
+    for c in args.cells:
+        sc, _, traj = c.partition(":")
+        if sc not in SCENE_ORDER or traj not in ("multisine", "random"):
+            ap.error(f"--cells: {c!r} is not SCENE:TRAJECTORY with SCENE one of {', '.join(SCENE_ORDER)} "
+                     "and TRAJECTORY multisine or random")
+        cells.append((sc, traj))
+    args.cells = cells
+    args.scenes = list(dict.fromkeys(sc for sc, _ in cells))
+    if not args.duration > 0 or args.epochs < 1:
+        ap.error("--duration must be > 0 and --epochs >= 1")
 
     def log(msg):
         if not args.json:
             print(msg, file=sys.stderr, flush=True)
 
     try:
-        summary = run(args, log)
+        if args.table_only:
+            records = list(_load_done(args.out / "ablation.jsonl").values())
+            if not records:
+                print(f"ablation: no records in {args.out / 'ablation.jsonl'}", file=sys.stderr)
+                return 1
+            summary = summarise(records, args)
+        else:
+            summary = run(args, log)
     except (RuntimeError, ValueError, OSError) as exc:
         print(f"ablation: {exc}", file=sys.stderr)
         return 1

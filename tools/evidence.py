@@ -96,12 +96,12 @@ def _paths(repo: str) -> None:
 # Top-level functions: they run in a worker process (local pool or Dask).
 
 def task_record(repo: str, regime: str, scene: str, trajectory: str, amplitudes: str, duration_s: float,
-                seed: int, out: str) -> dict:
+                seed: int, out: str, motor_tau_s: float = 0.0) -> dict:
     _paths(repo)
     from record_flight import record
 
     t0 = time.monotonic()
-    n = record(scene, trajectory, duration_s, seed, out, amplitudes, True)
+    n = record(scene, trajectory, duration_s, seed, out, amplitudes, True, motor_tau_s=motor_tau_s)
     return {"regime": regime, "scene": scene, "trajectory": trajectory, "amplitudes": amplitudes,
             "duration_s": duration_s, "seed": seed, "file": out, "rows": n, "wall_s": time.monotonic() - t0}
 
@@ -149,7 +149,7 @@ def task_closed_loop(repo: str, scene: str, duration_s: float, seed: int, out_di
 
 
 def task_adaptation(repo: str, duration_s: float, pre_s: float, seed: int, epochs: int, out_dir: str,
-                    known: str = ADAPT_KNOWN, new: str = ADAPT_NEW) -> dict:
+                    known: str = ADAPT_KNOWN, new: str = ADAPT_NEW, motor_tau_s: float = 0.0) -> dict:
     """Known scene, then the new one mid-trajectory; PRC refits in flight."""
     _paths(repo)
     from companion.lockstep import fly_lockstep
@@ -168,8 +168,9 @@ def task_adaptation(repo: str, duration_s: float, pre_s: float, seed: int, epoch
     # vehicle time at which tracking starts (lockstep: deterministic)
     from companion.predictors import make_predictor as make_slot
 
+    fkw = {"motor_tau_s": motor_tau_s}
     fA = fly_lockstep(known, traj, make_slot("none"), out_dir=out, label="known", seed=seed, feedforward=False,
-                      timeout_s=3600)
+                      timeout_s=3600, flight_kw=fkw)
     dsA_path = fA.dataset
     colsA = fA.columns
     trk = np.flatnonzero(colsA["tracking"] == 1)
@@ -199,7 +200,7 @@ def task_adaptation(repo: str, duration_s: float, pre_s: float, seed: int, epoch
     mgr.seed(*seed_rows(prc_fly, dsA_t))  # as the demo and the daemon seed theirs
     extra = ["--scene-change", f"{t_change:g}:{new}"]
     fB = fly_lockstep(known, traj, prc_fly, out_dir=out, label="adapt", seed=seed, flowsim_args=extra,
-                      refit=mgr, timeout_s=3600)
+                      refit=mgr, timeout_s=3600, flight_kw=fkw)
     dsB_path, argsB = fB.dataset, fB.flowsim_args
     dsB = read(dsB_path)
     mB = dsB["tracking"] == 1
@@ -871,10 +872,20 @@ def main(argv=None) -> int:
     adapt = None
     try:
         futs = {}
+        motor_tau_s = 0.0
+        if {"prediction", "adaptation"} & stages:
+            # the motors' lag, identified as a companion would (the closed-loop
+            # stage's demo does it on its own training flight)
+            from companion.demo import identify_lag_flight
+
+            lag = identify_lag_flight(known, out / "identify", seed=99, duration_s=20.0 if quick else 60.0)
+            motor_tau_s = lag.tau_s
+            print(f"evidence: motor time constant identified on a random-trajectory flight: "
+                  f"{motor_tau_s * 1e3:.1f} ms (identified: {lag.identified})", file=sys.stderr)
         # the longest chain first
         if "adaptation" in stages:
             futs[pool.submit(task_adaptation, repo, adapt_dur, pre_s, seeds[0], epochs, str(out / "adapt"),
-                             known, new)] = ("adapt",)
+                             known, new, motor_tau_s)] = ("adapt",)
         for s in CLOSED_LOOP_SCENES if "closed-loop" in stages else ():
             for sd in seeds:
                 futs[pool.submit(task_closed_loop, repo, s, duration, sd, str(out / "closed-loop" / f"{s}-{sd}"))] = ("cl",)
@@ -885,7 +896,7 @@ def main(argv=None) -> int:
         for reg, scene, traj, amps in regimes:
             for sd in seeds:
                 f = str(out / "data" / f"{reg}-seed{sd}.csv")
-                futs[pool.submit(task_record, repo, reg, scene, traj, amps, duration, sd, f)] = ("rec", reg)
+                futs[pool.submit(task_record, repo, reg, scene, traj, amps, duration, sd, f, motor_tau_s)] = ("rec", reg)
         pending_rec = {reg: trials for reg, *_ in regimes}
         bar = _bar(len(futs) + len(regimes), "evidence tasks")
         todo = set(futs)

@@ -33,7 +33,7 @@ from reservoir.dataset import DatasetWriter, read  # noqa: E402
 
 
 def record(scene: str, trajectory: str, duration_s: float, seed: int, out: str, amplitudes: str = "auto",
-           tracking_only: bool = True, start_y_m: float | None = None) -> int:
+           tracking_only: bool = True, start_y_m: float | None = None, motor_tau_s: float = 0.0) -> int:
     lo, hi = band_above_home(scene)
     traj = make_trajectory(trajectory, lo, hi, duration_s, seed=seed, amplitudes=amplitudes)
     extra = [] if start_y_m is None else ["--start-y", repr(float(start_y_m))]
@@ -42,7 +42,7 @@ def record(scene: str, trajectory: str, duration_s: float, seed: int, out: str, 
         with fs:
             link = VehicleLink(fs.endpoint)
             try:
-                res = Flight(link, traj, make_predictor("none"), FlightConfig(feedforward=False)).run(timeout_s=3600)
+                res = Flight(link, traj, make_predictor("none"), FlightConfig(feedforward=False, motor_tau_s=motor_tau_s)).run(timeout_s=3600)
             finally:
                 link.close()
         if res.phase is not Phase.DONE:

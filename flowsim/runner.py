@@ -39,6 +39,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from reservoir.dataset import DatasetWriter, residual_velocity_difference, thrust_up_from_norm
 
+from .px4.link import Throttled
 from .px4.server import Px4Face
 from .sim import CONTROL_DT_S, Simulation, Snapshot
 
@@ -176,6 +177,8 @@ class Runner:
         self.truth = truth
         self.flog = flog
         self.scene_changes = sorted(scene_changes or [])
+        # a flight has a handful of events; 20 at once, then one a second with a count of the rest
+        self._event_log = Throttled(log, burst=20, period_s=1.0)
         self.stats = RunStats()
         self._stop = False
         self._lockstep_engaged = False
@@ -286,8 +289,11 @@ class Runner:
         return self.stats
 
     def _event(self, text: str, t_s: float | None = None) -> None:
+        """An event (mode change, failsafe, scene change): always into the
+        log's events file, and onto stderr unless a flood of them (fuzzed
+        valid commands) would bury everything else there."""
         t = self.sim.t_s if t_s is None else t_s
-        log.info("[t=%.2f] %s", t, text)
+        self._event_log.info("[t=%.2f] %s", t, text)
         if self.flog is not None:
             self.flog.event(t, text)
 

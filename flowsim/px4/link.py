@@ -85,12 +85,18 @@ class Throttled:
         self._last = -float("inf")
 
     def warning(self, fmt: str, *args) -> None:
+        self.log(logging.WARNING, fmt, *args)
+
+    def info(self, fmt: str, *args) -> None:
+        self.log(logging.INFO, fmt, *args)
+
+    def log(self, level: int, fmt: str, *args) -> None:
         self.count += 1
         now = time.monotonic()
         if self.count <= self.burst or now - self._last >= self.period_s:
             if self.held:
                 fmt += f" ({self.held} more like it not logged)"
-            self.logger.warning(fmt, *args)
+            self.logger.log(level, fmt, *args)
             self._last = now
             self.held = 0
         else:

@@ -9,9 +9,22 @@ refit every 10 s in a background thread. Reported: the tick latency from a
 LOCAL_POSITION_NED parsed to its setpoint sent (median, p99, max), split into
 ticks while a refit was running and ticks without; late ticks (a gap between
 consecutive ticks of more than 15 ms of wall clock); the companion's CPU use;
-its resident memory at the start and the end (growth per hour; the wall
-clock's tick times themselves are kept in memory for the statistics, 8 bytes
-a tick); refit solve times.
+its resident memory at the start and the end (growth per hour); refit solve
+times.
+
+Memory over time: the resident set size (RSS, /proc/self/statm) is sampled
+every ``--sample-s`` seconds of wall clock (default 30) from the flight
+loop's own thread, and the growth after ``--warm-up-s`` (default 120 s: the
+imports, the first refits' buffers and the allocator settle) is the slope
+of a least-squares line through the post-warm-up samples, in MB/h
+(``rss_series``, ``rss_growth_after_warmup_mb_per_h``). The soak's own
+bookkeeping (the wall clock of every tick) is one array allocated and
+touched before the flight, so it does not show as growth. The flight's
+``tick_latency_s`` (a deque of Python floats, 32 bytes a tick, bounded at
+360000 ticks: one hour) does grow for the first hour, by about 11.5 MB/h:
+it is part of the companion, so it stays in the RSS, and its estimated
+size at each sample is reported beside it, with the fit of the RSS less
+that buffer (``..._excl_latency_buffer_mb_per_h``).
 """
 from __future__ import annotations
 
@@ -27,8 +40,6 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
-
 from companion.flight import Flight, FlightConfig  # noqa: E402
 from companion.link import VehicleLink  # noqa: E402
 from companion.refit import RefitManager  # noqa: E402
@@ -42,11 +53,37 @@ def rss_mb() -> float:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 1e6
 
 
+LATENCY_BYTES_PER_TICK = 32  # a float object (24 B) and its slot in the deque's block (8 B)
+
+
+def growth_mb_per_h(series: list[tuple[float, float]], warm_up_s: float) -> dict:
+    """Least-squares slope of RSS (MB) against time (s) over the samples at or
+    after ``warm_up_s``, in MB/h; None with fewer than 3 such samples."""
+    pts = [(t, mb) for t, mb in series if t >= warm_up_s]
+    out = {"samples": len(pts), "span_s": round(pts[-1][0] - pts[0][0], 1) if len(pts) >= 2 else 0.0}
+    if len(pts) < 3 or pts[-1][0] <= pts[0][0]:
+        out["mb_per_h"] = None
+        return out
+    t = np.array([p[0] for p in pts])
+    y = np.array([p[1] for p in pts])
+    slope, icpt = np.polyfit(t, y, 1)
+    out["mb_per_h"] = float(slope * 3600.0)
+    out["residual_rms_mb"] = float(np.sqrt(np.mean((y - (slope * t + icpt)) ** 2)))
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--minutes", type=float, default=60.0, help="soak length in minutes of vehicle time (default 60)")
+    ap.add_argument("--sample-s", type=float, default=30.0, help="RSS sampling period, wall clock (default 30 s)")
+    ap.add_argument("--warm-up-s", type=float, default=120.0,
+                    help="samples before this (wall clock from the first tick) are left out of the growth fit "
+                         "(default 120 s)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
+    if not (a.minutes > 0 and a.sample_s > 0 and a.warm_up_s >= 0):
+        print("soak.py: --minutes and --sample-s must be > 0, --warm-up-s >= 0", file=sys.stderr)
+        return 2
     duration = a.minutes * 60.0
     # a PRC readout fitted on a short synthetic series, so the loop does the
     # full work (features, readout, refit) from the first tick
@@ -55,18 +92,29 @@ def main(argv=None) -> int:
     pred = PRCPredictor(seed=0).fit(U, 0.3 * rng.normal(size=3000))
     lo, hi = band_above_home("confined")
     fs = FlowsimProcess("confined", lockstep=False, speed=1.0, seed=0)
-    ticks_wall = []
-    rss = []
+    timeout_s = duration * 1.5 + 120
+    # every tick's wall clock, in one array written now (np.full touches its
+    # pages: their RSS is counted before the first sample, not as growth)
+    ticks_wall = np.full(int(timeout_s * 110) + 1000, np.nan)
+    n_ticks = [0]
+    rss = []  # (monotonic, RSS MB, the flight's latency deque's estimated MB)
+    next_sample = [0.0]
     t_vehicle = []
 
     def on_tick(flight, sample, p, a_ff):
         now = time.monotonic()
-        ticks_wall.append(now)
+        k = n_ticks[0]
+        if k < len(ticks_wall):
+            ticks_wall[k] = now
+        n_ticks[0] = k + 1
         if not t_vehicle:
             t_vehicle.append(sample.t_s)
         t_vehicle[1:] = [sample.t_s]
-        if len(ticks_wall) % 6000 == 1:
-            rss.append((now, rss_mb()))
+        if now >= next_sample[0]:
+            rss.append((now, rss_mb(), len(flight.tick_latency_s) * LATENCY_BYTES_PER_TICK / 1e6))
+            next_sample[0] = (next_sample[0] or now) + a.sample_s
+            if next_sample[0] <= now:  # a stall longer than a period: resume the grid from now
+                next_sample[0] = now + a.sample_s
 
     with fs:
         link = VehicleLink(fs.endpoint)
@@ -74,18 +122,22 @@ def main(argv=None) -> int:
         flight = Flight(link, make_trajectory("multisine", lo, hi, duration), pred, FlightConfig(keep_rows=False),
                         on_tick=on_tick, refit=mgr)
         c0, w0 = time.process_time(), time.monotonic()
-        res = flight.run(timeout_s=duration * 1.5 + 120)
+        res = flight.run(timeout_s=timeout_s)
         cpu, wall = time.process_time() - c0, time.monotonic() - w0
         link.close()
-    rss.append((time.monotonic(), rss_mb()))
+    rss.append((time.monotonic(), rss_mb(), len(flight.tick_latency_s) * LATENCY_BYTES_PER_TICK / 1e6))
+    ticks_wall = ticks_wall[:min(n_ticks[0], len(ticks_wall))]
     lat = np.array(flight.tick_latency_s) * 1e6
-    tw = np.array(ticks_wall)[-len(lat):]
+    tw = ticks_wall[-len(lat):]
     busy = np.zeros(len(lat), bool)
     for ev in mgr.events:
         busy |= (tw >= ev.wall_start) & (tw <= ev.wall_end)
-    gaps = np.diff(np.array(ticks_wall))
+    gaps = np.diff(ticks_wall)
     solve = [e.solve_ms for e in mgr.events if e.solve_ms > 0]
     hours = (rss[-1][0] - rss[0][0]) / 3600.0
+    t_rss0 = rss[0][0]
+    fit = growth_mb_per_h([(t - t_rss0, mb) for t, mb, _ in rss], a.warm_up_s)
+    fit_excl = growth_mb_per_h([(t - t_rss0, mb - buf) for t, mb, buf in rss], a.warm_up_s)
     out = {
         "vehicle_s": t_vehicle[-1] - t_vehicle[0],
         "ticks": res.ticks,
@@ -103,6 +155,13 @@ def main(argv=None) -> int:
         "rss_mb_start": rss[0][1],
         "rss_mb_end": rss[-1][1],
         "rss_growth_mb_per_h": (rss[-1][1] - rss[0][1]) / hours if hours > 0 else None,
+        "rss_sample_s": a.sample_s,
+        "warm_up_s": a.warm_up_s,
+        # [seconds since the first sample, RSS MB, the flight's tick-latency deque MB (estimated)]
+        "rss_series": [[round(t - t_rss0, 1), round(mb, 3), round(buf, 3)] for t, mb, buf in rss],
+        "rss_growth_after_warmup": fit,
+        "rss_growth_after_warmup_mb_per_h": fit["mb_per_h"],
+        "rss_growth_after_warmup_excl_latency_buffer_mb_per_h": fit_excl["mb_per_h"],
         "refits": len(mgr.events),
         "refits_accepted": sum(e.outcome.name == "ACCEPTED" for e in mgr.events),
         "refit_solve_ms": {"median": float(np.median(solve)), "max": float(np.max(solve))} if solve else None,
@@ -113,6 +172,8 @@ def main(argv=None) -> int:
         print(json.dumps(out, indent=2))
     else:
         for k, v in out.items():
+            if k == "rss_series":
+                v = " ".join(f"{t:g}s:{mb:.1f}" for t, mb, _ in v)
             print(f"{k:24s} {v}")
     return 0
 

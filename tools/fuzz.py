@@ -1,8 +1,11 @@
 #!/usr/bin/env python3
-"""Fuzz a running flowsim over loopback UDP and report how it held up.
+"""Fuzz a running flowsim, or a flying companion, over loopback UDP and report how it held up.
 
     python tools/fuzz.py --target flowsim --frames 1000000 --json
     python tools/fuzz.py --frames 200000 --rate 20000 --signing   # flowsim with a key
+    python tools/fuzz.py --target companion --frames 1000000 --rate 2000 --json
+    python tools/fuzz.py --target companion --case stall --json   # SIGSTOP 3 s, SIGCONT
+    python tools/fuzz.py --target companion --case kill9 --json   # kill -9 the daemon mid-flight
 
 Starts flowsim (real time, ``companion.sitl.FlowsimProcess``, free loopback
 ports), connects a monitor client to each link (it talks first, so the links
@@ -17,8 +20,36 @@ heartbeat rate and the vehicle clock's tick rate seen by the monitor before,
 during and after the fuzz, flowsim's CPU use and RSS (/proc/PID/stat and
 /proc/PID/status) and the monitor's view of the arming state.
 
+``--target companion``: a real flowsim (real time, lockstep off, ``--speed
+1``), a relay between it and the companion (the autopilot's address, as the
+companion sees it: it counts the companion's SET_POSITION_TARGET_LOCAL_NED
+and the telemetry it relays) and a real companion, ``companion -v run
+--predictor none --duration S`` as a subprocess. Once the companion is
+flying the trajectory, another process sends ``--frames`` datagrams (at
+``--rate``, default 2000/s) to its port: from a second socket (another
+address: random bytes, truncated frames, bad CRC, valid frames with random
+payloads and ids, NaN/inf telemetry and commands, LOCAL_POSITION_NED with
+time jumps, HEARTBEATs spoofing the autopilot) and, a fraction
+``--inside-fraction`` (default 0.5) of them, through the relay, from the
+autopilot's own address (the same kinds; frames with the autopilot's ids
+never carry a HEARTBEAT: unsigned MAVLink cannot tell those from the
+autopilot's own). Reported: its exit status and whether it crashed, the
+tracebacks in its stderr, its setpoint rate beside flowsim's telemetry rate
+before, during (5 s windows) and after the fuzz, whether the flight
+completed (exit 0, "trajectory complete"), its CPU and RSS (/proc).
+``--case stall``: SIGSTOP the companion 3 s into the trajectory for
+``--stall-s`` (3), SIGCONT: the setpoints of the first 0.5 s after and how
+old the telemetry each answered was (wall clock since the relay passed it
+on, and vehicle time behind the newest relayed). ``--case kill9``: the
+daemon (``companion -v daemon``, the sample configuration, dataset CSV and
+.tlog on) killed with SIGKILL 4-5 s into the trajectory: whether both files
+read back and how much of the end is missing (the CSV's last row against
+the last setpoint the relay saw, the .tlog's last record against the kill's
+wall clock).
+
 All traffic goes to 127.0.0.1; the run is bounded by ``--frames`` and
-``--max-seconds``. Needs the package installed (``pip install -e .``).
+``--max-seconds``; every child process is stopped on the way out. Needs the
+package installed (``pip install -e .``).
 """
 from __future__ import annotations
 
@@ -27,8 +58,10 @@ import json
 import math
 import os
 import random
+import signal
 import socket
 import struct
+import subprocess
 import sys
 import tempfile
 import threading
@@ -339,28 +372,680 @@ def fuzz(args) -> dict:
     return report
 
 
+# ===================================================================== the companion
+# flowsim's ids (PX4's defaults): what the companion locks onto
+AP_SYS, AP_COMP = 1, 1
+MSG_LPN = M.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+MSG_SETPOINT = M.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
+TRACKING_LINE = "flying the trajectory"
+
+
+def _frames_in(data: bytes):
+    """(msg id, payload) of each MAVLink 2 frame in a datagram (headers only: cheap)."""
+    i, n = 0, len(data)
+    while i + 12 <= n and data[i] == 0xFD:
+        plen, incompat = data[i + 1], data[i + 2]
+        msg_id = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
+        yield msg_id, data[i + 10: i + 10 + plen]
+        i += 12 + plen + (13 if incompat & 1 else 0)
+
+
+def _time_boot_ms(payload: bytes) -> int:
+    # LOCAL_POSITION_NED and SET_POSITION_TARGET_LOCAL_NED: time_boot_ms is the
+    # first field on the wire (MAVLink 2 trims trailing zero bytes: pad them back)
+    return struct.unpack("<I", (payload[:4] + b"\0\0\0\0")[:4])[0]
+
+
+class SetpointProxy(threading.Thread):
+    """flowsim <-> companion over loopback, as an autopilot's link: flowsim
+    sends to ``listen_port`` and the companion sees every datagram from this
+    relay's one companion-side socket (the autopilot's address, to it). It
+    records the wall clock of every LOCAL_POSITION_NED relayed (by its
+    time_boot_ms) and of every SET_POSITION_TARGET_LOCAL_NED the companion
+    sends (with the time_boot_ms it echoes: the telemetry it answers), and
+    relays what arrives on its injection port to the companion from the
+    autopilot's address (hostile frames from inside the link)."""
+
+    def __init__(self, listen_port: int, companion_port: int):
+        super().__init__(daemon=True)
+        self.fs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.fs.bind(("127.0.0.1", listen_port))
+        self.c = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.c.bind(("127.0.0.1", 0))
+        self.inj = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.inj.bind(("127.0.0.1", 0))
+        for s in (self.c, self.inj):
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
+        self.inj_port = self.inj.getsockname()[1]
+        self.c_addr = ("127.0.0.1", companion_port)
+        self.fs_addr = None
+        self.stop = False
+        self.lock = threading.Lock()
+        self.lpn_wall: dict[int, float] = {}  # time_boot_ms -> monotonic, the last 60 s
+        self.lpn_count = 0
+        self.latest_ms = -1  # newest LOCAL_POSITION_NED relayed
+        self.setpoints: list[tuple[float, int, int]] = []  # (monotonic, echoed ms, newest ms relayed then)
+        self.injected = 0
+
+    def run(self) -> None:
+        import select
+
+        socks = [self.fs, self.c, self.inj]
+        while not self.stop:
+            try:
+                ready = select.select(socks, [], [], 0.05)[0]
+            except (OSError, ValueError):
+                return
+            for s in ready:
+                try:
+                    data, addr = s.recvfrom(65535)
+                except OSError:
+                    continue
+                now = time.monotonic()
+                if s is self.inj:
+                    self._send(self.c, data, self.c_addr)
+                    self.injected += 1
+                elif s is self.fs:
+                    self.fs_addr = addr
+                    for mid, pl in _frames_in(data):
+                        if mid == MSG_LPN:
+                            ms = _time_boot_ms(pl)
+                            with self.lock:
+                                self.lpn_wall[ms] = now
+                                self.lpn_count += 1
+                                self.latest_ms = ms
+                                if len(self.lpn_wall) > 12000:
+                                    for k in list(self.lpn_wall)[:6000]:
+                                        del self.lpn_wall[k]
+                    self._send(self.c, data, self.c_addr)
+                else:
+                    for mid, pl in _frames_in(data):
+                        if mid == MSG_SETPOINT:
+                            with self.lock:
+                                self.setpoints.append((now, _time_boot_ms(pl), self.latest_ms))
+                    if self.fs_addr is not None:
+                        self._send(self.fs, data, self.fs_addr)
+
+    @staticmethod
+    def _send(sock, data, addr) -> None:
+        try:
+            sock.sendto(data, addr)
+        except OSError:
+            pass
+
+    def counts(self) -> tuple[int, int]:
+        with self.lock:
+            return len(self.setpoints), self.lpn_count
+
+    def ages_since(self, t0: float, t1: float) -> list[dict]:
+        """Setpoints sent in [t0, t1): how old the telemetry they answer was
+        (wall clock since it was relayed) and how far behind the newest relayed.
+        ``tick``: the first setpoint that answers that telemetry (a tick that
+        flew it); the repeats are the stale-telemetry hold (the last reference,
+        its feedforward ramping out)."""
+        out = []
+        with self.lock:
+            seen_ms = set()
+            for w, ms, newest in self.setpoints:
+                if w < t0:
+                    seen_ms.add(ms)
+                    continue
+                if w >= t1:
+                    break
+                seen = self.lpn_wall.get(ms)
+                out.append({"t_s": round(w - t0, 4), "age_s": round(w - seen, 4) if seen is not None else None,
+                            "behind_newest_s": round((newest - ms) * 1e-3, 3), "tick": ms not in seen_ms})
+                seen_ms.add(ms)
+        return out
+
+    def close(self) -> None:
+        self.stop = True
+        self.join(2.0)
+        for s in (self.fs, self.c, self.inj):
+            s.close()
+
+
+class CompanionFrames(Frames):
+    """Hostile datagrams for the companion's port, each sent from outside (a
+    second socket: another address) or from inside (the relay: the
+    autopilot's own address). Frames with the autopilot's ids never carry
+    a HEARTBEAT (an unsigned link cannot tell the autopilot's own heartbeat
+    from a forged one; with signing off, that is what MAVLink is)."""
+
+    KINDS = ("random_bytes", "truncated", "bad_crc", "random_payload", "random_payload_autopilot",
+             "nan_inf_telemetry", "nan_inf_command", "time_jump", "spoofed_heartbeat")
+    AP_KINDS = ("random_payload_autopilot", "nan_inf_telemetry", "time_jump")
+
+    def __init__(self, seed: int, inside_fraction: float, latest_ms):
+        super().__init__(seed, False)
+        self.kinds = list(self.KINDS)
+        self.sent = {k: 0 for k in self.kinds}
+        self.inside_fraction = inside_fraction
+        self.latest_ms = latest_ms  # callable: the newest vehicle time relayed
+        self.ap = M.MAVLink(None, srcSystem=AP_SYS, srcComponent=AP_COMP)
+        self.ap_ids = [i for i in self.ids if i != M.MAVLINK_MSG_ID_HEARTBEAT]
+
+    def _ap_random(self) -> bytes:
+        rng = self.rng
+        msg_id = rng.choice(self.ap_ids)
+        cls = M.mavlink_map[msg_id]
+        payload = rng.randbytes(cls.unpacker.size)
+        hdr = struct.pack("<BBBBBBBHB", 0xFD, len(payload), 0, 0, rng.randrange(256), AP_SYS, AP_COMP,
+                          msg_id & 0xFFFF, msg_id >> 16)
+        crc = x25crc(hdr[1:] + payload)
+        crc.accumulate(bytes([cls.crc_extra]))
+        return hdr + payload + struct.pack("<H", crc.crc)
+
+    def _nan_inf_telemetry(self) -> bytes:
+        rng, ap = self.rng, self.ap
+        bad = lambda: rng.choice((NAN, INF, -INF))  # noqa: E731
+        f = lambda: rng.choice(HOSTILE_FLOATS)  # noqa: E731
+        t_ms = max(self.latest_ms(), 0) + 10
+        c = rng.randrange(5)
+        if c == 0:
+            v = [f() for _ in range(6)]
+            v[rng.randrange(6)] = bad()  # at least one: a frame all finite would be a position
+            return M.MAVLink_local_position_ned_message(t_ms, *v).pack(ap)
+        if c == 1:
+            q = [f() for _ in range(4)]
+            q[rng.randrange(4)] = bad()
+            return M.MAVLink_attitude_quaternion_message(t_ms, *q, f(), f(), f()).pack(ap)
+        if c == 2:
+            a = [f() for _ in range(3)]
+            a[rng.randrange(3)] = bad()
+            return M.MAVLink_attitude_message(t_ms, *a, f(), f(), f()).pack(ap)
+        if c == 3:
+            return M.MAVLink_attitude_target_message(t_ms, 0, [f() for _ in range(4)], f(), f(), f(),
+                                                     rng.choice((NAN, INF, -INF, 1e38, -1.0, 2.0))).pack(ap)
+        acc = [f() for _ in range(3)]
+        acc[rng.randrange(3)] = bad()
+        return M.MAVLink_highres_imu_message(t_ms * 1000, *acc, *[f() for _ in range(10)], 0xFFFF, 0).pack(ap)
+
+    def _time_jump(self) -> bytes:
+        rng = self.rng
+        now = max(self.latest_ms(), 0)
+        c = rng.randrange(4)
+        if c == 0:  # far future, the issue's 4e9 among them
+            t = rng.choice((4_000_000_000, 2**32 - 1, now + 10**6))
+        elif c == 1:  # ahead by more than the bound (1 s beyond the local clock)
+            t = now + rng.choice((1500, 2000, 5000, 60_000))
+        elif c == 2:  # back
+            t = max(now - rng.choice((200, 1000, 30_000)), 0)
+        else:
+            return M.MAVLink_system_time_message(rng.choice((2**64 - 1, 0, 10**18)), 2**32 - 1).pack(self.ap)
+        t = min(t, 2**32 - 1)
+        return M.MAVLink_local_position_ned_message(t, 0.0, 0.0, rng.choice((-50.0, 0.0, -1.5)), 0.0, 0.0,
+                                                    rng.choice((0.0, 20.0))).pack(self.ap)
+
+    def next_routed(self) -> tuple[bytes, bool]:
+        """A frame and whether it goes from inside (the autopilot's address)."""
+        rng = self.rng
+        kind = rng.choice(self.kinds)
+        self.sent[kind] += 1
+        inside = kind != "spoofed_heartbeat" and rng.random() < self.inside_fraction
+        if kind == "random_payload_autopilot":
+            return self._ap_random(), inside
+        if kind == "nan_inf_telemetry":
+            return self._nan_inf_telemetry(), inside
+        if kind == "time_jump":
+            return self._time_jump(), inside
+        if kind == "spoofed_heartbeat":  # the autopilot's ids, disarmed or another mode, from another address
+            base = rng.choice((0, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED))
+            return M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, base,
+                                               rng.choice((0, 4 << 16 | 6 << 24)), M.MAV_STATE_STANDBY, 3).pack(self.ap), False
+        if kind == "nan_inf_command":
+            cmd = rng.choice(COMMANDS)
+            f = lambda: rng.choice(HOSTILE_FLOATS)  # noqa: E731
+            return M.MAVLink_command_long_message(AP_SYS, rng.choice((0, 191)), cmd, 0,
+                                                  *[f() for _ in range(7)]).pack(self.mav), inside
+        # the flowsim kinds: random ids (another system or component)
+        self.sent[kind] -= 1  # Frames.next counts it again
+        saved = self.kinds
+        self.kinds = [kind]
+        try:
+            frame = Frames.next(self)
+        finally:
+            self.kinds = saved
+        return frame, inside
+
+
+def _companion_sender(frames_n: int, rate: float, max_seconds: float, seed: int, inside_fraction: float,
+                      companion_port: int, inject_port: int, latest_ms, stop, result) -> None:
+    """The fuzz's sender, in its own process (the relay's thread keeps the GIL to itself)."""
+    fr = CompanionFrames(seed, inside_fraction, lambda: latest_ms.value)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    outside, inside = ("127.0.0.1", companion_port), ("127.0.0.1", inject_port)
+    t0 = time.monotonic()
+    t_stop = t0 + max_seconds
+    sent = errors = n_inside = 0
+    try:
+        while sent < frames_n and not stop.is_set():
+            frame, ins = fr.next_routed()
+            try:
+                sock.sendto(frame, inside if ins else outside)
+            except OSError:
+                errors += 1
+            sent += 1
+            n_inside += ins
+            if sent % 100 == 0:
+                now = time.monotonic()
+                if now >= t_stop:
+                    break
+                if rate > 0:
+                    ahead = t0 + sent / rate - now
+                    if ahead > 0:
+                        time.sleep(ahead)
+    finally:
+        sock.close()
+        result.put({"frames_sent": sent, "send_errors": errors, "inside": n_inside,
+                    "seconds": time.monotonic() - t0, "by_kind": fr.sent})
+
+
+class CompanionRun:
+    """A real flowsim (real time, lockstep off), the relay and a real companion
+    (``companion -v run`` or ``companion -v daemon``) as a subprocess."""
+
+    def __init__(self, tmp: Path, duration_s: float, seed: int, daemon: bool = False,
+                 flowsim_args: list[str] | None = None):
+        from companion.sitl import SitlPorts, free_udp_port
+
+        self.tmp = tmp
+        self.ports = SitlPorts()
+        self.cport = free_udp_port()
+        self.proxy = SetpointProxy(self.ports.onboard, self.cport)
+        self.fs = FlowsimProcess("confined", lockstep=False, speed=1.0, seed=seed, ports=self.ports,
+                                 stderr_path=tmp / "flowsim.stderr", extra_args=flowsim_args)
+        self.err_path = tmp / "companion.stderr"
+        endpoint = f"udpin:127.0.0.1:{self.cport}"
+        if daemon:
+            from importlib.resources import files
+
+            sample = str(files("companion") / "companion.sample.toml")
+            self.cmd = [sys.executable, "-m", "companion", "-v", "daemon", "--config", sample,
+                        "--set", f"link.endpoint={endpoint}", "--set", "predictor.name=none",
+                        "--set", "flight.auto_arm=true", "--set", f"trajectory.duration_s={duration_s}",
+                        "--set", f"logging.log_dir={tmp / 'log'}", "--set", f"logging.state_dir={tmp / 'state'}"]
+        else:
+            self.cmd = [sys.executable, "-m", "companion", "-v", "run", "--connect", endpoint,
+                        "--predictor", "none", "--scene", "confined", "--duration", f"{duration_s:g}",
+                        "--seed", str(seed), "--dataset", str(tmp / "flight.csv")]
+        self.proc = None
+        self._err = None
+
+    def start(self) -> None:
+        self.proxy.start()
+        self.fs.start()
+        env = dict(os.environ, PYTHONUNBUFFERED="1", OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
+        env.pop("PRC_COMPANION_CONFIG", None)
+        env.pop("NOTIFY_SOCKET", None)
+        self._err = open(self.err_path, "wb")
+        self.proc = subprocess.Popen(self.cmd, stdout=subprocess.DEVNULL, stderr=self._err, env=env,
+                                     cwd=str(self.tmp))
+
+    def stderr(self) -> str:
+        return self.err_path.read_text(errors="replace") if self.err_path.exists() else ""
+
+    def wait_tracking(self, timeout_s: float = 120.0) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and self.proc.poll() is None:
+            if TRACKING_LINE in self.stderr():
+                return True
+            time.sleep(0.1)
+        return False
+
+    def wait_exit(self, timeout_s: float) -> int | None:
+        try:
+            return self.proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            return None
+
+    def close(self) -> dict:
+        out = {}
+        if self.proc is not None:
+            if self.proc.poll() is None:
+                try:
+                    os.kill(self.proc.pid, signal.SIGCONT)  # a stopped one cannot take SIGTERM
+                except OSError:
+                    pass
+                self.proc.terminate()
+                try:
+                    self.proc.wait(5)
+                except subprocess.TimeoutExpired:
+                    self.proc.kill()
+                    self.proc.wait()
+                out["companion_left_running"] = True
+            out["companion_exit_status"] = self.proc.returncode
+        if self._err is not None:
+            self._err.close()
+        out["flowsim_crashed"] = self.fs.proc is not None and self.fs.proc.poll() is not None
+        out["flowsim_exit_status"] = self.fs.stop()
+        self.proxy.close()
+        return out
+
+
+def _stderr_report(text: str) -> dict:
+    lines = text.splitlines()
+    return {
+        "tracebacks": text.count("Traceback (most recent call last)"),
+        "stderr_lines": len(lines),
+        "warning_lines": sum(1 for ln in lines if " WARNING: " in ln),
+        "error_lines": sum(1 for ln in lines if " ERROR: " in ln),
+        "trajectory_complete": "trajectory complete" in text,
+        "stderr_tail": lines[-4:],
+    }
+
+
+def _rate_window(proxy: SetpointProxy, pid: int, last: dict) -> tuple[dict, dict]:
+    """Setpoint and telemetry rates, CPU and RSS since ``last``; the new mark."""
+    sp, lpn = proxy.counts()
+    p = proc_sample(pid)
+    mark = {"sp": sp, "lpn": lpn, **p}
+    dt = p["t"] - last["t"]
+    w = {"wall_s": round(dt, 2),
+         "setpoint_hz": round((sp - last["sp"]) / dt, 2) if dt > 0 else None,
+         "telemetry_hz": round((lpn - last["lpn"]) / dt, 2) if dt > 0 else None,
+         "cpu_percent": round(cpu_percent(last, p), 1), "rss_mb": round(p["rss_mb"], 1)}
+    return w, mark
+
+
+def _mark(proxy: SetpointProxy, pid: int) -> dict:
+    sp, lpn = proxy.counts()
+    return {"sp": sp, "lpn": lpn, **proc_sample(pid)}
+
+
+def fuzz_companion(args) -> dict:
+    import multiprocessing as mp
+
+    tmp = Path(tempfile.mkdtemp(prefix="companion-fuzz-"))
+    rate = args.rate if args.rate is not None else 2000.0
+    planned = min(args.frames / rate, args.max_seconds) if rate > 0 else args.max_seconds
+    duration = 3.0 + planned + 10.0 + 10.0  # before, the fuzz, after, a margin
+    run = CompanionRun(tmp, duration, args.seed)
+    report: dict = {"target": "companion", "case": "fuzz", "frames_requested": args.frames, "rate": rate,
+                    "inside_fraction": args.inside_fraction, "seed": args.seed, "trajectory_s": duration,
+                    "dir": str(tmp)}
+    ctx = mp.get_context("spawn")
+    stop = ctx.Event()
+    result = ctx.Queue()
+    latest = ctx.Value("q", -1, lock=False)
+    sender = None
+    try:
+        run.start()
+        if not run.wait_tracking():
+            report["error"] = "the companion never started tracking: " + " | ".join(run.stderr().splitlines()[-3:])
+            return report
+        pid = run.proc.pid
+        time.sleep(1.0)
+        mark = _mark(run.proxy, pid)
+        report["rss_mb_start"] = round(mark["rss_mb"], 1)
+        time.sleep(3.0)
+        report["before"], mark = _rate_window(run.proxy, pid, mark)
+        sender = ctx.Process(target=_companion_sender, daemon=True,
+                             args=(args.frames, rate, args.max_seconds, args.seed, args.inside_fraction,
+                                   run.cport, run.proxy.inj_port, latest, stop, result))
+        sender.start()
+        windows = []
+        t_end = time.monotonic() + args.max_seconds + 30
+        next_w = time.monotonic() + 5.0
+        while sender.is_alive() and time.monotonic() < t_end:
+            latest.value = run.proxy.latest_ms
+            if run.proc.poll() is not None:
+                break
+            if time.monotonic() >= next_w:
+                w, mark = _rate_window(run.proxy, pid, mark)
+                windows.append(w)
+                next_w = time.monotonic() + 5.0
+            time.sleep(0.005)
+        stop.set()
+        sender.join(10)
+        try:
+            sent = result.get(timeout=10)
+        except Exception:  # queue.Empty: the sender died before it could say
+            sent = {}
+        if sender.exitcode not in (0, None):
+            report["sender_error"] = f"the sender process exited with status {sender.exitcode}"
+        w, mark = _rate_window(run.proxy, pid, mark)
+        windows.append(w)
+        full = [x for x in windows if x["wall_s"] >= 2.0] or windows
+        sps = [x["setpoint_hz"] for x in full if x["setpoint_hz"] is not None]
+        tls = [x["telemetry_hz"] for x in full if x["telemetry_hz"] is not None]
+        report["fuzz"] = {**sent, "seconds": round(sent.get("seconds", 0), 2),
+                          "frames_per_s": round(sent["frames_sent"] / sent["seconds"], 1) if sent.get("seconds") else None,
+                          "relayed_inside": run.proxy.injected,
+                          "setpoint_hz_min": min(sps) if sps else None,
+                          "setpoint_hz_mean": round(sum(sps) / len(sps), 2) if sps else None,
+                          "telemetry_hz_min": min(tls) if tls else None,
+                          "telemetry_hz_mean": round(sum(tls) / len(tls), 2) if tls else None,
+                          "windows": windows}
+        time.sleep(5.0)
+        if run.proc.poll() is None:
+            report["after"], mark = _rate_window(run.proxy, pid, mark)
+        report["rss_mb_end"] = round(proc_sample(pid)["rss_mb"], 1)
+        rc = run.wait_exit(duration + 90)
+        report["companion_exit_status"] = rc
+    finally:
+        stop.set()
+        if sender is not None and sender.is_alive():
+            sender.terminate()
+            sender.join(5)
+        report.update(run.close())
+    report.update(_stderr_report(run.stderr()))
+    rc = report.get("companion_exit_status")
+    # killed by a signal, or an exception that ended it (a traceback and a non-zero status)
+    report["crashed"] = rc is not None and (rc < 0 or (rc != 0 and report["tracebacks"] > 0))
+    fz, a = report.get("fuzz", {}), report.get("after", {})
+    report["goal_95hz_met"] = bool((fz.get("setpoint_hz_min") or 0) >= 95 and (a.get("setpoint_hz") or 0) >= 95)
+    report["ok"] = bool(
+        report.get("companion_exit_status") == 0 and report["trajectory_complete"] and report["tracebacks"] == 0
+        and report["error_lines"] == 0 and not report.get("flowsim_crashed")
+        and fz.get("frames_sent", 0) >= min(args.frames, 1)
+        # the companion sends what telemetry it gets: judged against flowsim's rate on this machine
+        and all(x["setpoint_hz"] is not None and x["telemetry_hz"] and x["setpoint_hz"] >= 0.95 * x["telemetry_hz"]
+                for x in [*[w for w in fz.get("windows", []) if w["wall_s"] >= 2.0], a] if x)
+    )
+    return report
+
+
+def stall_companion(args) -> dict:
+    """SIGSTOP the companion mid-trajectory for ``--stall-s``, then SIGCONT.
+
+    flowsim's COM_OF_LOSS_T (PX4's offboard-loss timeout, 1 s by default) is
+    set above the stall, as a user expecting such stalls would set it:
+    otherwise the vehicle fails safe out of OFFBOARD, as PX4's does, and
+    there is no flight to resume."""
+    tmp = Path(tempfile.mkdtemp(prefix="companion-stall-"))
+    of_loss = args.stall_s + 2.0
+    run = CompanionRun(tmp, 12.0 + args.stall_s, args.seed, flowsim_args=["--param", f"COM_OF_LOSS_T={of_loss:g}"])
+    report: dict = {"target": "companion", "case": "stall", "stall_s": args.stall_s, "seed": args.seed,
+                    "flowsim_COM_OF_LOSS_T": of_loss, "dir": str(tmp)}
+    try:
+        run.start()
+        if not run.wait_tracking():
+            report["error"] = "the companion never started tracking: " + " | ".join(run.stderr().splitlines()[-3:])
+            return report
+        time.sleep(3.0)
+        pid = run.proc.pid
+        t_stop = time.monotonic()
+        os.kill(pid, signal.SIGSTOP)
+        time.sleep(args.stall_s)
+        t_cont = time.monotonic()
+        os.kill(pid, signal.SIGCONT)
+        time.sleep(2.5)
+        first = run.proxy.ages_since(t_cont, t_cont + 0.5)
+        later = [x for x in run.proxy.ages_since(t_cont, t_cont + 2.5) if x["t_s"] >= 0.5]
+        report["setpoints_during_stall"] = len(run.proxy.ages_since(t_stop + 0.01, t_cont))
+        report["setpoints_first_0_5_s"] = len(first)
+        report["ticks_first_0_5_s"] = sum(x["tick"] for x in first)
+        report["first_setpoints"] = first[:6]
+        ticks = [x for x in first if x["tick"]]
+        ages = [x["age_s"] for x in ticks if x["age_s"] is not None]
+        report["max_telemetry_age_flown_first_0_5_s"] = max(ages) if ages else None
+        report["max_behind_newest_flown_first_0_5_s"] = max((x["behind_newest_s"] for x in ticks), default=None)
+        # from the first tick on the newest telemetry (within 0.1 s of it) to 0.5 s: stale ticks after it
+        fresh = next((k for k, x in enumerate(ticks) if x["behind_newest_s"] <= 0.1), None)
+        report["first_fresh_tick_s"] = ticks[fresh]["t_s"] if fresh is not None else None
+        report["stale_ticks_after_first_fresh"] = sum(1 for x in ticks[fresh:] if x["behind_newest_s"] > 0.1) \
+            if fresh is not None else None
+        a2 = [x["age_s"] for x in later if x["tick"] and x["age_s"] is not None]
+        report["max_telemetry_age_flown_0_5_to_2_5_s"] = max(a2) if a2 else None
+        report["setpoint_hz_0_5_to_2_5_s"] = round(len(later) / 2.0, 1)
+        report["ticks_hz_0_5_to_2_5_s"] = round(sum(x["tick"] for x in later) / 2.0, 1)
+        report["companion_exit_status"] = run.wait_exit(60)
+    finally:
+        report.update(run.close())
+    err = run.stderr()
+    report.update(_stderr_report(err))
+    report["link_lines_after_resume"] = [ln.split(" ", 2)[-1] for ln in err.splitlines()
+                                         if "telemetry backlog" in ln or "vehicle time" in ln][-4:]
+    report["ok"] = bool(report.get("companion_exit_status") == 0 and report["trajectory_complete"]
+                        and report["tracebacks"] == 0 and report.get("ticks_first_0_5_s", 0) >= 25
+                        and (report.get("first_fresh_tick_s") if report.get("first_fresh_tick_s") is not None
+                             else 9) <= 0.1
+                        and (report.get("max_telemetry_age_flown_0_5_to_2_5_s") or 9) <= 0.1)
+    return report
+
+
+def kill9_companion(args) -> dict:
+    """kill -9 the daemon mid-flight; read what its dataset CSV and .tlog kept."""
+    from reservoir.dataset import read as read_dataset
+
+    tmp = Path(tempfile.mkdtemp(prefix="companion-kill9-"))
+    run = CompanionRun(tmp, 30.0, args.seed, daemon=True)
+    report: dict = {"target": "companion", "case": "kill9", "seed": args.seed, "dir": str(tmp)}
+    try:
+        run.start()
+        if not run.wait_tracking():
+            report["error"] = "the daemon never started tracking: " + " | ".join(run.stderr().splitlines()[-3:])
+            return report
+        time.sleep(4.0 + random.Random(args.seed).random())
+        os.kill(run.proc.pid, signal.SIGKILL)
+        kill_mono, kill_wall = time.monotonic(), time.time()
+        run.proc.wait(10)
+        report["companion_exit_status"] = run.proc.returncode
+        time.sleep(0.2)
+        with run.proxy.lock:
+            flown = [(w, ms) for w, ms, _ in run.proxy.setpoints if w <= kill_mono]
+        last_flown_ms = flown[-1][1] if flown else None
+        report["last_setpoint_before_kill_s"] = round(kill_mono - flown[-1][0], 4) if flown else None
+    finally:
+        report.update(run.close())
+    logs = sorted((tmp / "log").glob("companion-*.csv"))
+    csv_part = {"file": str(logs[-1]) if logs else None}
+    if logs:
+        raw = logs[-1].read_bytes()
+        csv_part["bytes"] = len(raw)
+        csv_part["torn_last_line"] = not raw.endswith(b"\n")
+        try:
+            ds = read_dataset(logs[-1])
+            t = ds["t_s"]
+            csv_part.update(readable=True, rows=int(len(t)),
+                            last_t_s=float(t[-1]) if len(t) else None,
+                            missing_s=round(last_flown_ms * 1e-3 - float(t[-1]), 3)
+                            if len(t) and last_flown_ms is not None else None)
+        except Exception as exc:  # the report says so; that is the finding
+            csv_part.update(readable=False, error=f"{type(exc).__name__}: {exc}")
+    report["dataset_csv"] = csv_part
+    tlogs = sorted((tmp / "log").glob("companion-*.tlog"))
+    tl = {"file": str(tlogs[-1]) if tlogs else None}
+    if tlogs:
+        tl["bytes"] = tlogs[-1].stat().st_size
+        try:
+            m = mavutil.mavlink_connection(str(tlogs[-1]), dialect="common", robust_parsing=True)
+            n = bad = 0
+            last_ts = None
+            last_sp_ts = None
+            while True:
+                msg = m.recv_msg()
+                if msg is None:
+                    break
+                if msg.get_type() == "BAD_DATA":
+                    bad += 1
+                    continue
+                n += 1
+                last_ts = msg._timestamp
+                if msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
+                    last_sp_ts = msg._timestamp
+            m.close()
+            tl.update(readable=True, messages=n, bad_records=bad,
+                      missing_s=round(kill_wall - last_ts, 3) if last_ts else None,
+                      last_setpoint_missing_s=round(kill_wall - last_sp_ts, 3) if last_sp_ts else None)
+        except Exception as exc:
+            tl.update(readable=False, error=f"{type(exc).__name__}: {exc}")
+    report["tlog"] = tl
+    report.update(_stderr_report(run.stderr()))
+    report["ok"] = bool(report.get("companion_exit_status") == -signal.SIGKILL and csv_part.get("readable")
+                        and tl.get("readable") and (csv_part.get("missing_s") or 9) <= 1.0
+                        and (tl.get("missing_s") or 9) <= 1.0)
+    return report
+
+
+def _print_companion(r: dict) -> None:
+    if "error" in r:
+        print(f"fuzz.py: {r['error']}")
+    if r.get("case") == "fuzz":
+        fz, b, a = r.get("fuzz", {}), r.get("before", {}), r.get("after", {})
+        print(f"frames sent {fz.get('frames_sent')} in {fz.get('seconds')} s ({fz.get('frames_per_s')}/s, "
+              f"{fz.get('inside')} from the autopilot's address); crashed {r.get('crashed')}; "
+              f"tracebacks {r.get('tracebacks')}; exit {r.get('companion_exit_status')}; "
+              f"trajectory complete {r.get('trajectory_complete')}")
+        print(f"setpoint Hz: before {b.get('setpoint_hz')}, during min {fz.get('setpoint_hz_min')} mean "
+              f"{fz.get('setpoint_hz_mean')}, after {a.get('setpoint_hz')} (flowsim's telemetry: during min "
+              f"{fz.get('telemetry_hz_min')}, after {a.get('telemetry_hz')}); RSS MB {r.get('rss_mb_start')} -> "
+              f"{r.get('rss_mb_end')}")
+    elif r.get("case") == "stall":
+        print(f"stalled {r['stall_s']} s: {r.get('setpoints_first_0_5_s')} setpoints ({r.get('ticks_first_0_5_s')} "
+              f"ticks) in the first 0.5 s after; largest telemetry age flown {r.get('max_telemetry_age_flown_first_0_5_s')}"
+              f" s, behind the newest {r.get('max_behind_newest_flown_first_0_5_s')} s; first fresh tick at "
+              f"{r.get('first_fresh_tick_s')} s; exit {r.get('companion_exit_status')}")
+    else:
+        c, t = r.get("dataset_csv", {}), r.get("tlog", {})
+        print(f"kill -9: CSV readable {c.get('readable')}, {c.get('rows')} rows, missing {c.get('missing_s')} s; "
+              f"tlog readable {t.get('readable')}, {t.get('messages')} messages, missing {t.get('missing_s')} s")
+    print("OK" if r.get("ok") else "NOT OK")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="fuzz.py", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--target", choices=["flowsim"], default="flowsim",
-                    help="what to fuzz (flowsim; the companion's harness is not here yet)")
+    ap.add_argument("--target", choices=["flowsim", "companion"], default="flowsim",
+                    help="what to fuzz (default flowsim)")
+    ap.add_argument("--case", choices=["fuzz", "stall", "kill9"], default="fuzz",
+                    help="--target companion: the fuzz (default), a SIGSTOP/SIGCONT stall, or kill -9")
+    ap.add_argument("--inside-fraction", type=float, default=0.5,
+                    help="--target companion: share of frames sent from the autopilot's address (default 0.5)")
+    ap.add_argument("--stall-s", type=float, default=3.0, help="--case stall: how long it stays stopped (default 3)")
     ap.add_argument("--frames", type=int, default=100000, help="datagrams to send (default 100000)")
-    ap.add_argument("--rate", type=float, default=0.0,
-                    help="datagrams per second (default 0: as fast as this process sends)")
+    ap.add_argument("--rate", type=float, default=None,
+                    help="datagrams per second (0: as fast as this process sends; default 0 for flowsim, "
+                         "2000 for the companion)")
     ap.add_argument("--max-seconds", type=float, default=600.0, help="stop sending after this long (default 600)")
     ap.add_argument("--seed", type=int, default=1, help="seed of the frames (default 1)")
     ap.add_argument("--signing", action="store_true", help="start flowsim with a signing key; the monitor signs")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     args = ap.parse_args(argv)
-    if args.frames < 0 or not (args.max_seconds > 0) or args.rate < 0:
-        print("fuzz.py: --frames, --rate must be >= 0 and --max-seconds > 0", file=sys.stderr)
+    if args.frames < 0 or not (args.max_seconds > 0) or (args.rate is not None and args.rate < 0) \
+            or not 0 <= args.inside_fraction <= 1 or not 0 < args.stall_s <= 60:
+        print("fuzz.py: --frames, --rate must be >= 0, --max-seconds > 0, --inside-fraction in 0..1, "
+              "--stall-s in (0, 60]", file=sys.stderr)
         return 2
+    if args.target == "flowsim" and args.case != "fuzz":
+        print("fuzz.py: --case stall and kill9 are for --target companion", file=sys.stderr)
+        return 2
+    # SIGTERM (or a closed terminal) unwinds through the finally blocks that stop the children
+    signal.signal(signal.SIGTERM, lambda *a: (_ for _ in ()).throw(KeyboardInterrupt()))
     try:
-        report = fuzz(args)
+        if args.target == "companion":
+            report = {"fuzz": fuzz_companion, "stall": stall_companion, "kill9": kill9_companion}[args.case](args)
+        else:
+            if args.rate is None:
+                args.rate = 0.0
+            report = fuzz(args)
     except KeyboardInterrupt:
         print("fuzz.py: interrupted", file=sys.stderr)
         return 130
     if args.json:
         print(json.dumps(report, indent=1))
+    elif args.target == "companion":
+        _print_companion(report)
     else:
         fz = report.get("fuzz", {})
         print(f"frames sent {fz.get('frames_sent')} in {fz.get('seconds')} s ({fz.get('frames_per_s')}/s); "

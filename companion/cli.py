@@ -218,8 +218,9 @@ def _cmd_run(args) -> int:
 
         cold_start_scaling(pred, args.mass, (lo, hi))
         refit = RefitManager(pred, max_abs_target_N=0.5 * args.mass * 9.80665)
+    # keep_rows off: a run flies until stopped (24 h by default); its rows go to --dataset
     flight = Flight(link, traj, pred, FlightConfig(mass_kg=args.mass, feedforward=not args.no_feedforward,
-                                                   auto_arm=not args.wait_for_pilot),
+                                                   auto_arm=not args.wait_for_pilot, keep_rows=False),
                     dataset_path=args.dataset, refit=refit)
     signal.signal(signal.SIGINT, lambda *a: flight.stop())
     signal.signal(signal.SIGTERM, lambda *a: flight.stop())

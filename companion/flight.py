@@ -292,8 +292,8 @@ class Flight:
             return
         now = time.monotonic()
         gap = now - self._wall_last_tick
-        if gap < self.cfg.stale_s:
-            return
+        if gap < self.cfg.stale_s or now - self._wall_last_decay < 1.0 / self.cfg.control_rate_hz:
+            return  # (at most one setpoint a control period: any other message arriving calls this)
         if self.ff.acc_up_m_s2 != 0.0:
             if self.stale_events == 0 or gap < self.cfg.stale_s + 0.06:
                 log.warning("telemetry stale for %.0f ms: feedforward ramps to zero", gap * 1e3)

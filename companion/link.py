@@ -454,7 +454,10 @@ class VehicleLink:
             return True
         ahead = t_s - self._t_pos
         if 0.0 <= ahead <= (now - self._wall_pos) + TIME_SLACK_S:
-            self._t_pos, self._wall_pos = t_s, now
+            # the local time this vehicle time stands for moves on by the vehicle
+            # time, never past now: a backlog read after a stall (stale telemetry,
+            # read late) must not make the fresh telemetry behind it look like a jump
+            self._t_pos, self._wall_pos = t_s, min(now, self._wall_pos + ahead)
             self._resync = None
             return True
         self.stats.rx_time_jump += 1

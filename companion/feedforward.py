@@ -67,15 +67,17 @@ class SkillGate:
     deviation's, the prediction is doing worse on the flight it is in than
     predicting nothing new would, and :attr:`open` is False: the flight
     sends no feedforward (the prediction is still scored, so the gate opens
-    again when the readout, refitted or not, recovers). For its first
-    ``warm_up_s`` of scored predictions (default ``tau_s``) it stays open:
-    a readout that passed its validation flies until there is enough of
-    this flight to judge it on.
+    again when the readout, refitted or not, recovers). It opens only once
+    it has scored ``warm_up_s`` of predictions (default ``tau_s``): a readout
+    earns the feedforward on the flight it is in. (Open from the start, it
+    let a cold start's first readout, validated on 0.6 s, fly 10 s of
+    feedforward that made the altitude error worse than none: -18.7 % over
+    that flight, seed 2.)
 
     Replayed on two recorded confined-scene flights (multisine and random,
     60 s), a readout with a held-out NRMSE of 0.23 against the true residual
-    kept the gate open on every tick; one predicting the mirror image of
-    the residual shut it on every tick after the warm-up.
+    had the gate open on every tick after the warm-up; one predicting the
+    mirror image of the residual, on none.
     """
 
     def __init__(self, tau_s: float = 10.0, mean_tau_s: float = 60.0, warm_up_s: float | None = None,
@@ -94,7 +96,7 @@ class SkillGate:
         self.mean_N = math.nan
         self.err2 = 0.0  # mean squared prediction error (N^2)
         self.dev2 = 0.0  # mean squared deviation of the target from its running mean (N^2)
-        self.open = True
+        self.open = False
         self.closed_ticks = 0  # scored ticks on which the gate was shut
 
     def update(self, target_N: float, prediction_N: float) -> bool:
@@ -109,7 +111,7 @@ class SkillGate:
         self.mean_N += max(self.k_mean, 1.0 / self.n) * (target_N - self.mean_N)
         self.err2 += k * ((target_N - prediction_N) ** 2 - self.err2)
         self.dev2 += k * ((target_N - self.mean_N) ** 2 - self.dev2)
-        self.open = self.n < self.n_warm or self.err2 < self.dev2
+        self.open = self.n >= self.n_warm and self.err2 < self.dev2
         if not self.open:
             self.closed_ticks += 1
         return self.open

@@ -61,11 +61,16 @@ DEFAULT_CELLS = ["ground:multisine", "confined:multisine", "confined:random", "d
 
 
 def _commit() -> str:
+    """The checkout's commit, ``+dirty`` when the tracked files differ from it."""
+    here = Path(__file__).resolve().parent
     try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                              cwd=Path(__file__).resolve().parent, timeout=10).stdout.strip() or "unknown"
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                              cwd=here, timeout=10).stdout.strip() or "unknown"
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
+                               text=True, cwd=here, timeout=10).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         return "unknown"
+    return head + ("+dirty" if dirty else "")
 
 
 def _load_done(path: Path) -> dict:
@@ -103,13 +108,14 @@ def run(args, log) -> dict:
     jsonl = out / "ablation.jsonl"
     done = _load_done(jsonl)
     records = list(done.values())
+    commit = _commit()  # the code that flies, taken now: the tree may change while it runs
 
     def flight(key, info, **kw):
         if key in done:
             return done[key]
         t0 = time.monotonic()
         r = fly_once(**kw)
-        rec = {"key": key, **info, **{k: v for k, v in r.items() if k not in ("columns", "refit_events", "link")},
+        rec = {"key": key, "commit": commit, **info, **{k: v for k, v in r.items() if k not in ("columns", "refit_events", "link")},
                "refits_accepted": sum(e["outcome"] == "ACCEPTED" for e in r["refit_events"]),
                "ff_gate_closed_ticks": r["link"].get("ff_gate_closed_ticks", 0), "wall_s": time.monotonic() - t0}
         _append(jsonl, rec)
@@ -132,7 +138,7 @@ def run(args, log) -> dict:
         prc.save(prc_file)
         seed_data = seed_rows(prc, ds)
         baselines = {}
-        for name in BASELINES:
+        for name in (b for b in BASELINES if b in args.variants):
             for ts in (args.train_seeds if name in ("mlp", "tcn") else [None]):
                 kw = {"seed": ts, "epochs": args.epochs} if ts is not None else {}
                 label = name if ts is None else f"{name} s{ts}"
@@ -153,7 +159,7 @@ def run(args, log) -> dict:
                 log(f"[{scene}] {traj} seed {seed}: no feedforward")
                 base = flight(f"{tag}|none", {**info, "variant": "none"}, predictor=make_predictor("none"),
                               ff=False, label=f"{scene}-{traj}-{seed}-none", **common)
-                for label, (refit, offset) in PRC_VARIANTS.items():
+                for label, (refit, offset) in ((k, v) for k, v in PRC_VARIANTS.items() if k in args.variants):
                     log(f"[{scene}] {traj} seed {seed}: {label}")
                     flight(f"{tag}|{label}", {**info, "variant": label, "rmse_no_ff_m": base["rmse_m"]},
                            predictor=PRCPredictor.load(prc_file), ff=True,
@@ -194,7 +200,8 @@ def summarise(records: list[dict], args) -> dict:
                          "rmse_reduction": _stat(red),
                          "worse_than_no_ff": int(sum(x < 0 for x in red)),
                          "prediction_nrmse_true": _stat([r.get("prediction_nrmse_true") for r in rs])})
-    return {"commit": _commit(), "date": time.strftime("%Y-%m-%d"), "duration_s": args.duration,
+    commits = sorted({r.get("commit", "unknown") for r in records})
+    return {"commit": ", ".join(commits), "date": time.strftime("%Y-%m-%d"), "duration_s": args.duration,
             "cells": [f"{sc}:{t}" for sc, t in sorted({(r["scene"], r["trajectory"]) for r in records})],
             "test_seeds": args.seeds,
             "train_seeds": args.train_seeds, "epochs": args.epochs, "rows": rows}
@@ -237,6 +244,9 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=Path("runs/ablation"), help="where flights and records go")
     ap.add_argument("--cells", type=_csv(str), default=DEFAULT_CELLS,
                     help=f"SCENE:TRAJECTORY pairs to fly (default {','.join(DEFAULT_CELLS)})")
+    ap.add_argument("--variants", type=_csv(str), default=list(PRC_VARIANTS) + list(BASELINES),
+                    help="which feedforwards to fly (default all: " + ", ".join(list(PRC_VARIANTS) + list(BASELINES))
+                         + ")")
     ap.add_argument("--table-only", action="store_true",
                     help="fly nothing: write the table from the records in --out (several runs' "
                          "ablation.jsonl may be joined there)")
@@ -259,6 +269,9 @@ def main(argv=None) -> int:
         cells.append((sc, traj))
     args.cells = cells
     args.scenes = list(dict.fromkeys(sc for sc, _ in cells))
+    unknown = set(args.variants) - set(PRC_VARIANTS) - set(BASELINES)
+    if unknown:
+        ap.error(f"--variants: unknown {sorted(unknown)}")
     if not args.duration > 0 or args.epochs < 1:
         ap.error("--duration must be > 0 and --epochs >= 1")
 

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import math
 import os
-import select
 import signal
 import socket
 import subprocess
@@ -33,6 +32,7 @@ from companion.link import VehicleLink  # noqa: E402
 from companion.predictors import make_predictor  # noqa: E402
 from companion.sitl import FlowsimProcess, SitlPorts, free_udp_port  # noqa: E402
 from companion.trajectory import band_above_home, make_trajectory  # noqa: E402
+from udprelay import Relay
 
 SAMPLE = Path(__file__).resolve().parents[1] / "companion" / "companion.sample.toml"
 DURATION_S = 5.0
@@ -45,42 +45,6 @@ def _lpn(mav, t_ms, z_ned=-1.0, vz=0.0) -> bytes:
 def _hb(mav, armed=False, mav_type=M.MAV_TYPE_QUADROTOR, autopilot=M.MAV_AUTOPILOT_PX4) -> bytes:
     base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (M.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
     return M.MAVLink_heartbeat_message(mav_type, autopilot, base, 0, M.MAV_STATE_STANDBY, 3).pack(mav)
-
-
-class Proxy(threading.Thread):
-    """flowsim <-> companion; ``inject`` sends from the autopilot's side (its address)."""
-
-    def __init__(self, listen_port: int, companion_port: int):
-        super().__init__(daemon=True)
-        self.fs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.fs.bind(("127.0.0.1", listen_port))
-        self.c = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.c_addr = ("127.0.0.1", companion_port)
-        self.fs_addr = None
-        self.stop = threading.Event()
-        self.parser = M.MAVLink(None)
-        self.parser.robust_parsing = True
-        self.heartbeats: list[tuple[float, int, int]] = []  # companion's: (wall, type, autopilot)
-        self.setpoints = 0
-
-    def inject(self, frame: bytes) -> None:
-        self.c.sendto(frame, self.c_addr)
-
-    def run(self):
-        while not self.stop.is_set():
-            for s in select.select([self.fs, self.c], [], [], 0.02)[0]:
-                data, addr = s.recvfrom(65535)
-                if s is self.fs:
-                    self.fs_addr = addr
-                    self.c.sendto(data, self.c_addr)
-                    continue
-                for m in self.parser.parse_buffer(data) or []:
-                    if m.get_type() == "HEARTBEAT":
-                        self.heartbeats.append((time.monotonic(), m.type, m.autopilot))
-                    elif m.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
-                        self.setpoints += 1
-                if self.fs_addr:
-                    self.fs.sendto(data, self.fs_addr)
 
 
 @pytest.fixture(scope="module")
@@ -96,7 +60,7 @@ def hostile_flight(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("hostile")
     ports = SitlPorts()
     cport = free_udp_port()
-    proxy = Proxy(ports.onboard, cport)
+    proxy = Relay(ports.onboard, cport)
     proxy.start()
     spoofer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     spoofer.bind(("127.0.0.1", 0))

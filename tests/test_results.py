@@ -59,3 +59,16 @@ def test_the_readme_quotes_the_committed_tables(where):
         if r["scene"] == "confined" and r["variant"] in ("prc both", "prc frozen"):
             st = r["rmse_reduction"]
             assert f"{100 * st['median']:.1f} [{100 * st['min']:.1f}, {100 * st['max']:.1f}]" in readme, r
+
+
+def test_the_readme_quotes_the_learning_in_flight_record():
+    rec = json.loads((RESULTS / "learning-in-flight.json").read_text())["runs"]
+    readme = " ".join((REPO / "README.md").read_text().split())
+    cold = " / ".join(f"{100 * rec[f'cold-{s}']['rmse_reduction']:.1f}" for s in range(3))
+    assert f"{cold} % lower altitude RMSE" in readme, cold
+    for to in ("confined", "duct"):
+        rec_s = " / ".join(f"{rec[f'g2{to}-{s}']['scene_change']['recovery_s']:.1f}" for s in range(3))
+        assert f"{rec_s} s ({to})" in readme, rec_s
+    firsts = [rec[f"g2{to}-{s}"]["scene_change"]["first_accepted_refit_after_change_s"]
+              for to in ("confined", "duct") for s in range(3)]
+    assert f"{min(firsts):.1f}-{max(firsts):.1f} s after the change" in readme, firsts

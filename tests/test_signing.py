@@ -2,15 +2,14 @@
 a forged frame cannot lock the real autopilot's signed stream out."""
 from __future__ import annotations
 
-import select
 import socket
-import threading
 import time
 
 from pymavlink.dialects.v20 import common as M
 
 from companion.link import VehicleLink
 from companion.sitl import FlowsimProcess, SitlPorts, free_udp_port
+from udprelay import Relay
 
 KEY = bytes(range(32))
 
@@ -53,33 +52,6 @@ def test_signed_link_refuses_unsigned_and_wrongly_signed_traffic():
 FS_KEY = bytes(range(1, 33))
 
 
-class _Relay(threading.Thread):
-    """flowsim <-> companion over loopback; ``inject`` sends from the relay's
-    companion-side socket: the autopilot's own address, as the companion sees it."""
-
-    def __init__(self, listen_port: int, companion_port: int):
-        super().__init__(daemon=True)
-        self.fs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.fs.bind(("127.0.0.1", listen_port))
-        self.c = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.c_addr = ("127.0.0.1", companion_port)
-        self.fs_addr = None
-        self.stop = threading.Event()
-
-    def inject(self, frame: bytes) -> None:
-        self.c.sendto(frame, self.c_addr)
-
-    def run(self):
-        while not self.stop.is_set():
-            for s in select.select([self.fs, self.c], [], [], 0.02)[0]:
-                data, addr = s.recvfrom(65535)
-                if s is self.fs:
-                    self.fs_addr = addr
-                    self.c.sendto(data, self.c_addr)
-                elif self.fs_addr:
-                    self.fs.sendto(data, self.fs_addr)
-
-
 def _accepted_within(link: VehicleLink, seconds: float) -> tuple[int, int]:
     """(messages, LOCAL_POSITION_NED) accepted from the autopilot within ``seconds``."""
     n0 = link.stats.rx_messages
@@ -99,7 +71,7 @@ def test_a_forged_far_future_signing_timestamp_does_not_lock_the_autopilot_out(t
     'old'. The companion checks in the C library's order (signature first)."""
     ports = SitlPorts()
     cport = free_udp_port()
-    relay = _Relay(ports.onboard, cport)
+    relay = Relay(ports.onboard, cport)
     relay.start()
     fs = FlowsimProcess("confined", lockstep=False, speed=1.0, seed=4, ports=ports,
                         extra_args=["--signing-key", FS_KEY.hex()], stderr_path=tmp_path / "fs.err")

@@ -2,57 +2,22 @@
 100 ms of the telemetry going stale (itself 100 ms), and comes back after."""
 from __future__ import annotations
 
-import math
-import select
-import socket
 import threading
 import time
 
-from pymavlink.dialects.v20 import common as M
 
 from companion.flight import Flight, FlightConfig, Phase
 from companion.link import VehicleLink
 from companion.predictors import make_predictor
 from companion.sitl import FlowsimProcess, SitlPorts, free_udp_port
 from companion.trajectory import band_above_home, make_trajectory
-
-
-class PausingProxy(threading.Thread):
-    """Forwards both ways; drops flowsim -> companion while `paused`."""
-
-    def __init__(self, listen_port, companion_port):
-        super().__init__(daemon=True)
-        self.fs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.fs.bind(("127.0.0.1", listen_port))
-        self.c = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.c_addr = ("127.0.0.1", companion_port)
-        self.fs_addr = None
-        self.paused = threading.Event()
-        self.stop = threading.Event()
-        self.parser = M.MAVLink(None)
-        self.parser.robust_parsing = True
-        self.setpoints = []  # (wall time, afz NED)
-
-    def run(self):
-        while not self.stop.is_set():
-            for s in select.select([self.fs, self.c], [], [], 0.02)[0]:
-                data, addr = s.recvfrom(65535)
-                if s is self.fs:
-                    self.fs_addr = addr
-                    if not self.paused.is_set():
-                        self.c.sendto(data, self.c_addr)
-                else:
-                    for m in self.parser.parse_buffer(data) or []:
-                        if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
-                            self.setpoints.append((time.monotonic(), m.afz))
-                    if self.fs_addr:
-                        self.fs.sendto(data, self.fs_addr)
+from udprelay import Relay
 
 
 def test_stale_telemetry_ramps_the_feedforward_to_zero(tmp_path):
     ports = SitlPorts()
     cport = free_udp_port()
-    proxy = PausingProxy(ports.onboard, cport)
+    proxy = Relay(ports.onboard, cport)
     proxy.start()
     fs = FlowsimProcess("confined", lockstep=False, speed=1.0, seed=6, ports=ports, stderr_path=tmp_path / "fs.err")
     lo, hi = band_above_home("confined")

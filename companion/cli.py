@@ -214,10 +214,10 @@ def _cmd_run(args) -> int:
     if not args.no_refit and hasattr(pred, "new_readout"):
         # learns in flight: from a model file, or from nothing (a cold start)
         from .predictors import cold_start_scaling
-        from .refit import RefitManager
+        from .refit import RefitManager, max_abs_target_N
 
         cold_start_scaling(pred, args.mass, (lo, hi))
-        refit = RefitManager(pred, max_abs_target_N=0.5 * args.mass * 9.80665)
+        refit = RefitManager(pred, max_abs_target_N=max_abs_target_N(args.mass))
     # keep_rows off: a run flies until stopped (24 h by default); its rows go to --dataset
     flight = Flight(link, traj, pred, FlightConfig(mass_kg=args.mass, feedforward=not args.no_feedforward,
                                                    auto_arm=not args.wait_for_pilot, keep_rows=False),

@@ -22,7 +22,7 @@ from .flight import Flight, FlightConfig, Phase
 from .link import VehicleLink
 from .modelcheck import validate_model
 from .predictors import cold_start_scaling, make_predictor
-from .refit import RefitManager
+from .refit import RefitManager, max_abs_target_N
 from .trajectory import make_trajectory
 
 log = logging.getLogger("companion.daemon")
@@ -151,6 +151,7 @@ def run_daemon(cfg: Config) -> int:
                              adapt_period_s=min(cfg.refit.adapt_period_s, cfg.refit.period_s),
                              offset_tau_s=cfg.refit.offset_tau_s,
                              recent_s=cfg.refit.recent_s, prior_alpha=cfg.refit.prior_alpha,
+                             max_abs_target_N=max_abs_target_N(cfg.vehicle.mass_kg),
                              state_dir=cfg.logging.state_dir,
                              events_path=log_dir / f"companion-{stamp}.refits.jsonl")
     duration = cfg.trajectory.duration_s or 24 * 3600.0

@@ -29,13 +29,14 @@ from pathlib import Path
 
 import numpy as np
 
-from reservoir.dataset import COLUMNS, G_M_S2, DatasetWriter
+from reservoir.dataset import COLUMNS, DatasetWriter
 from reservoir.predictor import Predictor
 
 from .estimator import LateralResidualEstimator, ResidualEstimator
 from .feedforward import Feedforward, SkillGate
 from .link import PX4_AUTO_LAND, VehicleLink
 from .predictors import ZeroPredictor
+from .refit import max_abs_target_N
 from .trajectory import Ramp, Trajectory
 
 log = logging.getLogger("companion.flight")
@@ -149,6 +150,7 @@ class Flight:
         self.predict_errors = 0
         self.stale_events = 0
         self.duplicate_ticks = 0
+        self._time_epoch = 0  # the link's time base this flight's ticks are on
         self.tick_latency_s: collections.deque = collections.deque(maxlen=360_000)
 
     def stop(self) -> None:
@@ -205,6 +207,7 @@ class Flight:
         gate = cfg.skill_gate and self.pred.name not in ("none", "oracle")
         self.gate = SkillGate(dt_s=1.0 / cfg.control_rate_hz) if gate else None
         self._p_hist = [math.nan, math.nan]  # predictions of ticks k-1 and k-2, for the gate
+        self._max_target_N = max_abs_target_N(cfg.mass_kg)
         meta = {
             "source": "companion",
             "mass_kg": cfg.mass_kg,
@@ -240,7 +243,7 @@ class Flight:
                                 else "stop requested before take-off")
                     break
                 msg = link.recv(0.05)
-                if msg is not None and link.time_epoch != getattr(self, "_time_epoch", 0):
+                if msg is not None and link.time_epoch != self._time_epoch:
                     # the autopilot's clock restarted (a reboot): a new time base
                     self._time_epoch = link.time_epoch
                     self._t_prev = math.nan
@@ -439,7 +442,7 @@ class Flight:
             # air only: on the ground the "residual" is the floor holding the weight up
             # (the same bound as the refit's)
             airborne = self.phase in (Phase.SETTLING, Phase.TRACKING)
-            if airborne and abs(residual_prev) <= 0.5 * cfg.mass_kg * G_M_S2:
+            if airborne and abs(residual_prev) <= self._max_target_N:
                 self.gate.update(residual_prev, self._p_hist[1])
             self._p_hist[1], self._p_hist[0] = self._p_hist[0], pred
             ff_on = ff_on and self.gate.open

@@ -205,6 +205,7 @@ class RefitEvent:
     trigger: str = "period"
     window_start_s: float = math.nan  # vehicle time the window opened
     rmse_mean_N: float = math.nan  # held-out RMSE of the training rows' mean (the skill floor)
+    candidate: str = ""  # the candidate judged: "history" or "recent" ("" when nothing was solved)
 
     def as_dict(self) -> dict:
         """JSON-ready: the outcome by name, NaN and inf as None."""
@@ -516,6 +517,7 @@ class RefitManager:
         self._wall_start = time.monotonic()
         self._window_t0 = w.t0
         self._skill_floor = math.nan
+        self._candidate = ""
         n_train, n_hold = w.n_acc, len(yh)
         old = self.pred.readout
         acc = self._acc
@@ -590,12 +592,13 @@ class RefitManager:
     def _record(self, t_s, outcome, n_train, n_hold, new, old, ms, refit_ms, trigger) -> None:
         ev = RefitEvent(t_s, outcome, n_train, n_hold, new, old, ms, self.version,
                         getattr(self, "_wall_start", math.nan), time.monotonic(), refit_ms, trigger,
-                        getattr(self, "_window_t0", math.nan), getattr(self, "_skill_floor", math.nan))
+                        getattr(self, "_window_t0", math.nan), getattr(self, "_skill_floor", math.nan),
+                        getattr(self, "_candidate", ""))
         self.events.append(ev)
-        log.info("[t=%.2f] %s refit of the window from t=%.2f: %s (train %d, holdout %d, RMSE new %.3f N vs "
+        log.info("[t=%.2f] %s refit of the window from t=%.2f: %s (train %d, holdout %d, RMSE new %.3f N (%s) vs "
                  "flying %.3f N vs the mean %.3f N, solve %.2f ms, to flying %.2f ms, readout version %d)", t_s,
-                 trigger, ev.window_start_s, outcome.value, n_train, n_hold, new, old, ev.rmse_mean_N, ms, refit_ms,
-                 self.version)
+                 trigger, ev.window_start_s, outcome.value, n_train, n_hold, new, ev.candidate or "-", old,
+                 ev.rmse_mean_N, ms, refit_ms, self.version)
         if self.events_path is not None:
             try:
                 with open(self.events_path, "a") as f:

@@ -26,28 +26,22 @@ from pathlib import Path
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from companion.estimator import ResidualEstimator, Sample  # noqa: E402
+import numpy as np  # noqa: E402
 
-MAX_GAP_S = 0.05  # the estimator's default: a longer telemetry gap gives no target
-# Sample's fields, in its order, from the dataset's columns
-SAMPLE_COLUMNS = ("t_s", "z_up_m", "vz_up_m_s", "az_up_m_s2", "thrust_norm", "thrust_up_N", "thrust_fb_up_N")
+from companion.identify import SAMPLE_COLUMNS, residual_with_lag  # noqa: E402
 
 
 def retarget(rows: list[dict], motor_tau_s: float, mass_kg: float) -> int:
     """Rewrite ``residual_N`` in ``rows`` (in place) with the companion's own
-    estimator, fed the rows as its ticks; returns how many changed."""
-    # the hover thrust only scales a normalised thrust; the rows carry thrust_up_N itself
-    est = ResidualEstimator(mass_kg, 0.5, "velocity", max_gap_s=MAX_GAP_S, motor_tau_s=motor_tau_s)
-    new = [math.nan] * len(rows)
-    for k, r in enumerate(rows):
-        v = est.update(Sample(*(float(r.get(c) or math.nan) for c in SAMPLE_COLUMNS)))
-        if k:
-            new[k - 1] = v  # the residual over [t_{k-1}, t_k] is row k-1's target
+    estimator, fed the rows as its ticks (:func:`companion.identify.residual_with_lag`);
+    returns how many changed."""
+    cols = {c: np.array([float(r.get(c) or math.nan) for r in rows]) for c in SAMPLE_COLUMNS}
+    new = residual_with_lag(cols, motor_tau_s, mass_kg)
     changed = 0
     for r, v in zip(rows, new):
         old = r.get("residual_N", "")
         if old not in ("", "nan") and math.isfinite(float(old)):
-            r["residual_N"] = repr(v)
+            r["residual_N"] = repr(float(v))
             changed += 1
     return changed
 

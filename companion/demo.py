@@ -60,13 +60,27 @@ def fly_once(scene: str, duration_s: float, predictor, ff: bool, out_dir: Path, 
     return out
 
 
+def training_flight(scene: str, duration_s: float, out_dir: str | Path, label: str, seed: int,
+                    trajectory: str = "random", identify_lag: bool = True, **fly_kw):
+    """A flight without feedforward to train on (``fly_kw`` to :func:`fly_once`).
+    With ``identify_lag``, the motors' lag is identified from its telemetry
+    (:mod:`companion.identify`) and its residual target recomputed with it.
+    Returns (its summary, its dataset, the MotorLagFit or None)."""
+    r = fly_once(scene, duration_s, make_predictor("none"), False, Path(out_dir), label, seed, trajectory, **fly_kw)
+    ds = read_dataset(r["dataset"])
+    lag = None
+    if identify_lag:
+        lag = identify_from_dataset(ds)
+        ds.columns["residual_N"] = residual_with_lag(ds.columns, lag.tau_s, float(ds.meta.get("mass_kg", 3.3)),
+                                                     str(ds.meta.get("residual_method", "velocity")))
+    return r, ds, lag
+
+
 def identify_lag_flight(scene: str, out_dir: str | Path, seed: int = 99, duration_s: float = 30.0):
     """Fly a random trajectory without feedforward to identify the motors'
-    lag (:mod:`companion.identify`; the multisine does not move the thrust
-    enough), for experiments whose own flights cannot: returns the
-    :class:`~companion.identify.MotorLagFit`."""
-    r = fly_once(scene, duration_s, make_predictor("none"), False, Path(out_dir), "identify", seed, "random")
-    return identify_from_dataset(read_dataset(r["dataset"]))
+    lag (the multisine does not move the thrust enough), for experiments
+    whose own flights cannot: returns the :class:`~companion.identify.MotorLagFit`."""
+    return training_flight(scene, duration_s, out_dir, "identify", seed)[2]
 
 
 def scene_band(scene: str, scene_change: tuple[float, str] | None = None) -> tuple[float, float]:
@@ -189,15 +203,12 @@ def run_demo(scene: str = "confined", duration_s: float = 60.0, predictor: str =
     if learned:
         say(f"flight 1/3 (training): {scene} scene, {train_trajectory} seed {train_seed}, {duration_s:g} s, "
             "no feedforward")
-        train = fly_once(scene, duration_s, make_predictor("none"), False, out, "train", train_seed,
-                         train_trajectory, progress=progress_factory("train"), flowsim_args=flowsim_args,
-                         flight_kw=flight_kw, band=band)
-        ds = read_dataset(train["dataset"])
-        if identify_lag and "motor_tau_s" not in flight_kw:
-            lag = identify_from_dataset(ds)
+        train, ds, lag = training_flight(scene, duration_s, out, "train", train_seed, train_trajectory,
+                                         identify_lag and "motor_tau_s" not in flight_kw,
+                                         progress=progress_factory("train"), flowsim_args=flowsim_args,
+                                         flight_kw=flight_kw, band=band)
+        if lag is not None:
             flight_kw["motor_tau_s"] = lag.tau_s
-            ds.columns["residual_N"] = residual_with_lag(ds.columns, lag.tau_s, float(ds.meta.get("mass_kg", 3.3)),
-                                                         str(ds.meta.get("residual_method", "velocity")))
             say(f"  motor time constant identified from its telemetry: {lag.tau_s * 1e3:.1f} ms"
                 + ("" if lag.identified else " (not identifiable: the paper's commanded thrust)"))
         say(f"fitting {predictor} on the training flight's {train['samples']} tracking samples")

@@ -40,13 +40,11 @@ from pathlib import Path
 
 import numpy as np
 
-from companion.demo import fly_once, scene_band
-from companion.identify import identify_from_dataset, residual_with_lag
+from companion.demo import fly_once, scene_band, training_flight
 from companion.predictors import make_predictor
 from reservoir.registry import make_predictor as make_learner
 from companion.refit import OFFSET_TAU_S, seed_rows
 from reservoir import PRCPredictor
-from reservoir.dataset import read as read_dataset
 
 PRC_VARIANTS = {  # label: (refit in flight, offset tracker)
     "prc frozen": (False, False),
@@ -95,10 +93,7 @@ def _train(scene: str, index: int, duration_s: float, out: Path, band, log) -> t
     """The scene's training flight: its dataset retargeted with the lag it identified."""
     seed = TRAIN_SEED_BASE + index
     log(f"[{scene}] training flight: random trajectory, seed {seed}")
-    r = fly_once(scene, duration_s, make_predictor("none"), False, out, f"{scene}-train", seed, "random", band=band)
-    ds = read_dataset(r["dataset"])
-    lag = identify_from_dataset(ds)
-    ds.columns["residual_N"] = residual_with_lag(ds.columns, lag.tau_s, float(ds.meta.get("mass_kg", 3.3)))
+    _, ds, lag = training_flight(scene, duration_s, out, f"{scene}-train", seed, band=band)
     return ds, lag, seed
 
 

@@ -1,4 +1,13 @@
-"""The deep-PRC feedforward companion for PX4 (MAVLink)."""
+"""companion: what runs on the companion board, beside the autopilot.
+
+It speaks standard MAVLink to PX4 (:mod:`.link`, the only place frames are
+converted), estimates the state and the residual target (:mod:`.estimator`),
+predicts the residual with a learner from ``reservoir`` (:mod:`.predictors`),
+flies the trajectory with the feedforward (:mod:`.flight`,
+:mod:`.feedforward`), refits the readout in flight (:mod:`.refit`), retrains
+from logs (:mod:`.retrain`) and runs as a systemd service (:mod:`.daemon`,
+:mod:`.config`). It never imports the simulator: on the board there is none.
+"""
 import os as _os
 
 # One BLAS/OpenMP thread (set before numpy loads; the systemd unit sets the

@@ -1,6 +1,5 @@
 """``companion``: the deep-PRC feedforward companion for PX4.
 
-    companion demo [--predictor prc] [--duration 60] [--json]
     companion run --connect udpin:127.0.0.1:14540 --predictor none --scene-band 0.3:2.2
     companion daemon --config /etc/prc-companion/companion.toml
     companion retrain LOG... --out MODEL.npz [--json]
@@ -9,14 +8,16 @@ from __future__ import annotations
 
 import argparse
 import logging
-import math
 import signal
 import sys
 from pathlib import Path
 
-from flowsim.scenes import SCENES
+from flightcore.scenes import SCENES
 
-PREDICTORS = ["none", "oracle", "prc", "prc-laser", "esn", "mlp", "tcn", "ground-effect"]
+from . import __version__
+from flightcore.vehicle import P600_MASS_KG
+
+PREDICTORS = ["none", "prc", "prc-laser", "esn", "mlp", "tcn", "ground-effect"]
 
 
 def _band(text: str) -> tuple[float, float]:
@@ -29,19 +30,7 @@ def _band(text: str) -> tuple[float, float]:
     return lo, hi
 
 
-def _scene_change(text: str) -> tuple[float, str]:
-    t, sep, name = text.partition(":")
-    try:
-        t_s = float(t)
-    except ValueError:
-        t_s = math.nan
-    if not sep or not math.isfinite(t_s) or t_s <= 0 or name not in SCENES:
-        raise argparse.ArgumentTypeError(f"expected T:SCENE with T > 0 s and SCENE one of {', '.join(SCENES)}, "
-                                         f"got {text!r}")
-    return t_s, name
-
-
-def _positive(text: str) -> float:
+def positive_float(text: str) -> float:
     v = float(text)
     if not v > 0:
         raise argparse.ArgumentTypeError("must be > 0")
@@ -51,40 +40,8 @@ def _positive(text: str) -> float:
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="companion", description=__doc__.splitlines()[0])
     ap.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
+    ap.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = ap.add_subparsers(dest="cmd", required=True)
-
-    d = sub.add_parser("demo", help="start flowsim, fly without then with the feedforward, print the comparison")
-    d.add_argument("--scene", default="confined", choices=sorted(SCENES))
-    d.add_argument("--duration", type=_positive, default=60.0, metavar="S", help="trajectory length per flight (default 60 s)")
-    d.add_argument("--trajectory", default="multisine", choices=["multisine", "random"])
-    d.add_argument("--predictor", default="prc", choices=PREDICTORS,
-                   help="feedforward source for the second flight (default prc; oracle = flowsim's truth, evaluation only)")
-    d.add_argument("--seed", type=int, default=0,
-                   help="seed of the test flights: their trajectory (the multisine's phases; 0: the paper's) "
-                        "and their unsteady flow (default 0)")
-    d.add_argument("--train-trajectory", default="random", choices=["multisine", "random"],
-                   help="trajectory of the training flight (default random: it moves the thrust enough to "
-                        "identify the motors' lag and spans the climb rates the test flies)")
-    d.add_argument("--train-seed", type=int, default=None, help="seed of the training flight (default: --seed + 1)")
-    d.add_argument("--no-refit", action="store_true",
-                   help="keep the readout fitted on the training flight (default: refit it every 10 s in flight)")
-    d.add_argument("--cold-start", action="store_true",
-                   help="no training flight: the feedforward flight starts with no readout and learns it in flight "
-                        "(as the daemon does without a model); the JSON gains first_accepted_refit_after_tracking_s")
-    d.add_argument("--no-offset-tracker", action="store_true",
-                   help="between refits, do not add the prediction's recent mean error (the offset tracker)")
-    d.add_argument("--scene-change", type=_scene_change, default=None, metavar="T:SCENE",
-                   help="switch flowsim to SCENE at vehicle time T s (since flowsim's start) in the test flights; "
-                        "the JSON gains scene_change (recovery_s, first_accepted_refit_after_change_s, ...)")
-    d.add_argument("--out", type=Path, default=Path("demo-out"), help="where datasets and logs go (default ./demo-out)")
-    d.add_argument("--residual", default=None, choices=["reduced", "analytic", "none"],
-                   help="flowsim's residual model for both flights (default: flowsim's, the reduced LBM model)")
-    d.add_argument("--reduced-model", type=Path, default=None, metavar="FILE",
-                   help="reduced residual file for flowsim to fly (python -m flowsim.lbm.derive --out FILE; "
-                        "default: the shipped one)")
-    d.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
-    d.add_argument("--plot", action="store_true",
-                   help="write demo.png (default: written whenever the plots extra, matplotlib, is installed)")
 
     r = sub.add_parser("run", help="fly a trajectory against whatever PX4 answers on --connect, until stopped, then land")
     r.add_argument("--connect", default="udpin:127.0.0.1:14540",
@@ -96,7 +53,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--scene-band", type=_band, default=None, metavar="ZMIN:ZMAX",
                    help="altitude band above home for the trajectory (default: the --scene's band, above home)")
     r.add_argument("--scene", default="confined", choices=sorted(SCENES), help="scene whose band to use (default confined)")
-    r.add_argument("--duration", type=_positive, default=None, metavar="S", help="trajectory length (default: until stopped)")
+    r.add_argument("--duration", type=positive_float, default=None, metavar="S", help="trajectory length (default: until stopped)")
     r.add_argument("--predictor", default="none", choices=PREDICTORS)
     r.add_argument("--model", default=None,
                    help="fitted model file (.npz) for the predictor; without one prc starts unfitted and learns in flight")
@@ -105,9 +62,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-feedforward", action="store_true", help="predict and log, but send no feedforward")
     r.add_argument("--wait-for-pilot", action="store_true",
                    help="never arm or switch modes: hold the vehicle until the pilot arms and selects OFFBOARD")
-    r.add_argument("--truth-port", type=int, default=14650, help="flowsim's truth port, for --predictor oracle only")
     r.add_argument("--dataset", type=Path, default=None, help="where to record the flight (CSV)")
-    r.add_argument("--mass", type=_positive, default=3.3, help="vehicle mass in kg (default 3.3, the P600)")
+    r.add_argument("--mass", type=positive_float, default=P600_MASS_KG,
+                   help=f"vehicle mass in kg (default {P600_MASS_KG}, the Amovlab P600)")
     r.add_argument("--seed", type=int, default=0)
     rt = sub.add_parser("retrain", add_help=False,
                         help="fit a readout from recorded logs (own CSV, MAVLink .tlog, PX4 .ulg); see 'companion retrain --help'")
@@ -142,45 +99,6 @@ def _cmd_daemon(args) -> int:
     return run_daemon(cfg)
 
 
-def _cmd_demo(args) -> int:
-    from .demo import print_result, run_demo
-
-    flowsim_args = []
-    if args.residual is not None:
-        flowsim_args += ["--residual", args.residual]
-    if args.reduced_model is not None:
-        if args.residual not in (None, "reduced"):
-            print(f"companion demo: --reduced-model is a file for --residual reduced, not {args.residual}",
-                  file=sys.stderr)
-            return 2
-        from flowsim.lbm.reduced import ReducedModelFileError, load_tables
-
-        try:  # refuse now, not after flowsim has refused it under a waiting flight
-            load_tables(args.reduced_model)
-        except ReducedModelFileError as exc:
-            print(f"companion demo: --reduced-model: {exc}", file=sys.stderr)
-            return 2
-        flowsim_args += ["--reduced-model", str(args.reduced_model.resolve())]
-    try:
-        res = run_demo(args.scene, args.duration, args.predictor, args.seed, args.out, args.trajectory,
-                       quiet=args.json, refit=not args.no_refit, flowsim_args=flowsim_args,
-                       train_trajectory=args.train_trajectory, train_seed=args.train_seed,
-                       scene_change=args.scene_change, offset_tracker=not args.no_offset_tracker,
-                       cold_start=args.cold_start)
-    except ValueError as exc:  # a scene change with no common band, a training flight equal to the test
-        print(f"companion demo: {exc}", file=sys.stderr)
-        return 2
-    except RuntimeError as exc:  # a flight that did not complete, or a flowsim that would not start
-        print(f"\ncompanion demo: {exc}", file=sys.stderr)
-        return 1
-    from .plots import have_matplotlib, plot_demo
-
-    if args.plot or have_matplotlib():
-        res["plot"] = str(plot_demo(res, args.out / "demo.png"))
-    print_result(res, args.json)
-    return 0
-
-
 def _cmd_run(args) -> int:
     from .flight import Flight, FlightConfig, Phase
     from .link import VehicleLink
@@ -193,12 +111,12 @@ def _cmd_run(args) -> int:
     if bad:
         print(f"companion run: --connect {args.connect!r}: {bad}", file=sys.stderr)
         return 2
-    if args.model is not None and args.predictor in ("none", "oracle"):
+    if args.model is not None and args.predictor == "none":
         print(f"companion run: --model is a fitted model for --predictor prc or prc-laser, not {args.predictor}",
               file=sys.stderr)
         return 2
     try:
-        pred = make_predictor(args.predictor, args.model, args.truth_port, mass_kg=args.mass)
+        pred = make_predictor(args.predictor, args.model, mass_kg=args.mass)
     except (OSError, ValueError) as exc:  # modelcheck.ModelError: "cannot load model FILE: why"
         print(f"companion: {exc}", file=sys.stderr)
         return 2
@@ -250,8 +168,6 @@ def main(argv: list[str] | None = None) -> int:
         level=logging.WARNING - 10 * min(args.verbose, 2),
         format="%(asctime)s %(name)s %(levelname)s: %(message)s",
     )
-    if args.cmd == "demo":
-        return _cmd_demo(args)
     if args.cmd == "run":
         return _cmd_run(args)
     if args.cmd == "daemon":

@@ -39,10 +39,15 @@ import math
 import os
 import re
 import ipaddress
-import tomllib
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Mapping
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # Python 3.10 (JetPack 6): the same parser, from PyPI
+    import tomli as tomllib
 
 from .refit import CHANGE_RATIO, OFFSET_TAU_S, PRIOR_ALPHA, RECENT_S
 
@@ -225,7 +230,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "hover_thrust": Key(float, 0.0, "Normalised hover thrust; 0 = read MPC_THR_HOVER from PX4.",
                             unit="fraction of full thrust", min=0, max=1, max_open=True,
                             valid="0 (read from PX4) or > 0 and < 1"),
-        "motor_tau_s": Key(float, 0.0, "Motor time constant for the residual target: > 0 subtracts the thrust the motors deliver (first-order lag behind the command) instead of the command, which removes -tau dT/dt from the target; 0 = the paper's target, the commanded thrust (the default: the lag of a vehicle's motors is not known before it flies; companion.identify finds it from a flight's thrust and accelerometer, as `companion demo` does).",
+        "motor_tau_s": Key(float, 0.0, "Motor time constant for the residual target: > 0 subtracts the thrust the motors deliver (first-order lag behind the command) instead of the command, which removes -tau dT/dt from the target; 0 = the paper's target, the commanded thrust (the default: the lag of a vehicle's motors is not known before it flies; companion.identify finds it from a flight's thrust and accelerometer, as `prc-sitl demo` does).",
                            unit="s", min=0, max=1.0, check=check_off_or_tick, valid="0 (off) or 0.01..1"),
     },
     "predictor": {

@@ -4,7 +4,7 @@
 f_u(k)``, with ``f_u`` the world-z thrust commanded at tick ``k``
 (ATTITUDE_TARGET.thrust scaled by the free-air hover thrust MPC_THR_HOVER,
 projected by the attitude). The accelerometer variant ``m (a_z + g) - f_u``
-is less noisy. Both are pure functions in :mod:`reservoir.dataset`; this
+is less noisy. Both are pure functions in :mod:`flightcore.dataset`; this
 module holds the one tick of memory they need and refuses bad samples.
 
 With ``motor_tau_s > 0`` the thrust subtracted is what the motors deliver
@@ -24,8 +24,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from reservoir.dataset import (G_M_S2, motor_lag_step, residual_accelerometer, residual_velocity_difference,
-                               thrust_up_from_norm)
+from flightcore.residual import motor_lag_step, residual_accelerometer, residual_velocity_difference, thrust_up_from_norm
+from flightcore.constants import G_M_S2
 
 METHODS = ("velocity", "accel")
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 
-from reservoir.dataset import G_M_S2
+from flightcore.constants import G_M_S2
 
 
 class Feedforward:

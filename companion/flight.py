@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from reservoir.dataset import COLUMNS, DatasetWriter
+from flightcore.dataset import COLUMNS, DatasetWriter
 from reservoir.predictor import Predictor
 
 from .estimator import LateralResidualEstimator, ResidualEstimator

@@ -1,7 +1,7 @@
 """What the companion identifies about its vehicle from the flight's own telemetry.
 
 The motors' time constant. The residual target subtracts the thrust the
-motors deliver (:func:`reservoir.dataset.motor_lag_step`); the paper
+motors deliver (:func:`flightcore.dataset.motor_lag_step`); the paper
 subtracts the command, which is ``motor_tau_s = 0``. A companion on a real
 P600 does not know its motors' lag, so it identifies it: the accelerometer
 measures ``m (a_z + g) = T_delivered + residual``, the residual (the flow)
@@ -19,7 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from reservoir.dataset import G_M_S2, motor_lag_step
+from flightcore.residual import motor_lag_step
+from flightcore.constants import G_M_S2
 
 from .estimator import ResidualEstimator, Sample
 

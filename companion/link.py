@@ -44,6 +44,8 @@ import os
 
 import numpy as np
 
+from flightcore.constants import G_M_S2
+
 # PX4 speaks MAVLink 2 (and signing needs it): make pymavlink's mavutil use
 # the v2 dialects; it reads this variable when a connection is made.
 os.environ.setdefault("MAVLINK20", "1")
@@ -163,7 +165,7 @@ class VehicleState:
         r33 = 1 - 2 * (x * x + y * y)
         f = self.specific_force_frd_m_s2
         down = r31 * f[0] + r32 * f[1] + r33 * f[2]
-        return -down - 9.80665
+        return -down - G_M_S2
 
 
 @dataclass

@@ -22,9 +22,11 @@ import math
 
 import numpy as np
 
+from flightcore.constants import G_M_S2
+from flightcore.vehicle import P600_MASS_KG
+
 __all__ = ["ModelError", "load_model", "validate_model", "G_M_S2"]
 
-G_M_S2 = 9.80665
 CHECK_STEPS = 400  # reservoir steps driven for the range check (a few ms)
 
 
@@ -40,7 +42,7 @@ def _why(exc: BaseException, path: str) -> str:
     return text
 
 
-def load_model(name: str, path, mass_kg: float = 3.3, truth_port: int = 14650):  # noqa: ARG001
+def load_model(name: str, path, mass_kg: float = P600_MASS_KG):
     """The predictor ``name`` loaded from ``path`` and validated; ModelError otherwise.
 
     Model files are PRC predictors (``prc``, ``prc-laser``: what ``companion
@@ -71,7 +73,7 @@ def _check_inputs(pred) -> np.ndarray:
     return mid + half * sweep
 
 
-def validate_model(pred, mass_kg: float = 3.3, source: str = "model") -> None:
+def validate_model(pred, mass_kg: float = P600_MASS_KG, source: str = "model") -> None:
     """Raise ModelError unless ``pred``'s readouts are finite and predict less
     than the vehicle's weight on inputs inside their own input scaling."""
     readouts = [("readout", getattr(pred, "readout", None)), ("guard readout", getattr(pred, "guard", None))]

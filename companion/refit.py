@@ -115,7 +115,7 @@ MAX_TARGET_FRACTION_OF_WEIGHT = 0.5
 
 def max_abs_target_N(mass_kg: float) -> float:
     """The largest residual target (N) the refit and the skill gate take in."""
-    from reservoir.dataset import G_M_S2
+    from flightcore.constants import G_M_S2
 
     return MAX_TARGET_FRACTION_OF_WEIGHT * mass_kg * G_M_S2
 
@@ -170,7 +170,7 @@ def seed_rows(predictor, ds) -> tuple[np.ndarray, np.ndarray]:
     :meth:`RefitManager.seed` a refit with what the predictor was fitted on:
     the reservoir driven through every row with a finite input (the seed drops
     the rows whose target is unknown)."""
-    from reservoir.dataset import training_pairs
+    from flightcore.dataset import training_pairs
 
     U, y, _ = training_pairs(ds, 1)
     ok = np.all(np.isfinite(U), axis=1)

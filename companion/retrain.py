@@ -2,7 +2,7 @@
 
 The training set comes from any mix of
 
-- the companion's own dataset CSV (``reservoir.dataset`` format, ``.csv``),
+- the companion's own dataset CSV (``flightcore.dataset`` format, ``.csv``),
 - a MAVLink telemetry log (``.tlog``, as :mod:`companion.link` writes it:
   LOCAL_POSITION_NED, ATTITUDE_QUATERNION, ATTITUDE_TARGET, HIGHRES_IMU),
 - a PX4 ULog (``.ulg``: vehicle_local_position, vehicle_thrust_setpoint,
@@ -11,7 +11,7 @@ The training set comes from any mix of
 
 Logs are turned into the dataset's columns (world ENU, z up, SI) and the
 residual target is reconstructed by the same formulas the companion uses in
-flight (:mod:`reservoir.dataset`): the velocity difference
+flight (:mod:`flightcore.dataset`): the velocity difference
 ``m((vz[k+1] - vz[k])/Ts + g) - f_u[k]`` or the accelerometer variant
 ``m(a_z + g) - f_u``. The readout is fitted through the default reservoir of
 the chosen predictor on the first two thirds of the rows (time order) and
@@ -42,18 +42,9 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from reservoir.dataset import (
-    COLUMNS,
-    G_M_S2,
-    TARGET_COLUMN,
-    Dataset,
-    DatasetError,
-    read as read_dataset,
-    residual_accelerometer,
-    residual_velocity_difference,
-    thrust_up_from_norm,
-    training_pairs,
-)
+from flightcore.dataset import COLUMNS, TARGET_COLUMN, Dataset, DatasetError, read as read_dataset, training_pairs
+from flightcore.residual import residual_accelerometer, residual_velocity_difference, thrust_up_from_norm
+from flightcore.constants import G_M_S2
 
 __all__ = [
     "RetrainError",

@@ -242,7 +242,7 @@ LANDED_COM_HEIGHT_M = 0.15
 def band_above_home(scene: str, landed_com_height_m: float = LANDED_COM_HEIGHT_M) -> tuple[float, float]:
     """A flowsim scene's altitude band (centre of mass above the floor),
     expressed as altitude above home, which is what the companion flies."""
-    from flowsim.scenes import get_scene
+    from flightcore.scenes import get_scene
 
     sc = get_scene(scene)
     return sc.z_min_m - landed_com_height_m, sc.z_max_m - landed_com_height_m

@@ -22,7 +22,7 @@ import sys
 from pathlib import Path
 
 from . import __version__
-from .scenes import SCENES, get_scene
+from flightcore.scenes import SCENES, get_scene
 
 
 def default_log_dir() -> Path:
@@ -168,7 +168,7 @@ def scene_started_at_y(scene, y_m: float):
     import dataclasses
     import math
 
-    from .vehicle.params import P600
+    from flowsim.vehicle.params import P600
 
     if not math.isfinite(y_m):
         raise ValueError(f"must be finite, got {y_m}")

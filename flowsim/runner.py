@@ -37,7 +37,9 @@ from pathlib import Path
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from reservoir.dataset import DatasetWriter, residual_velocity_difference, thrust_up_from_norm
+from flightcore.dataset import DatasetWriter
+from flightcore.residual import residual_velocity_difference, thrust_up_from_norm
+from flightcore.constants import G_M_S2
 
 from .px4.link import Throttled
 from .px4.server import Px4Face
@@ -281,7 +283,7 @@ class Runner:
                 face.publish(snap)
                 if self.flog is not None:
                     R = sim.R_body_to_enu
-                    az_up = float((R @ snap.specific_force_flu_m_s2)[2] - 9.80665)
+                    az_up = float((R @ snap.specific_force_flu_m_s2)[2] - G_M_S2)
                     self.flog.write(snap, az_up)
                 last_t_ms = int(round(snap.t_s * 1000))
         finally:

@@ -22,10 +22,10 @@ from .aero.base import AeroInput, ResidualModel
 from .autopilot.commander import Commander
 from .autopilot.params import ParamStore
 from .autopilot.position_control import ControlOutput, PositionController, Setpoint
-from .rotations import quat_to_rot
-from .scenes import Scene, get_scene
+from flightcore.rotations import quat_to_rot
+from flightcore.scenes import Scene, get_scene
 from .vehicle import dynamics as dyn
-from .vehicle.params import G_M_S2, P600
+from flowsim.vehicle.params import G_M_S2, P600
 
 CONTROL_DT_S = 0.01  # 100 Hz control loop (paper: PX4 emulated at 100 Hz)
 PHYSICS_STEPS = 10  # 1 kHz physics

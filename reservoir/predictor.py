@@ -6,7 +6,7 @@ the classical ground-effect model alike. A predictor is fed one sample per
 control tick, ``u = [vz_up_m_s, thrust_up_N, z_up_m]`` (the paper's
 ``xi_t``), and returns its estimate of the residual force (N, world ENU z)
 over the interval a setpoint sent now acts on (``residual_N[k + 1]``, see
-:mod:`reservoir.dataset`). A predictor that needs history keeps it itself.
+:mod:`flightcore.dataset`). A predictor that needs history keeps it itself.
 """
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from .dataset import Dataset, training_pairs
+from flightcore.dataset import Dataset, training_pairs
 
 
 @dataclass(frozen=True)

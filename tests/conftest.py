@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import pytest
-from companion.sitl import FlowsimProcess
+from harness.sitl import FlowsimProcess
 
 
 @pytest.fixture

@@ -40,7 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
-from companion.demo import fly_once, scene_band, training_flight
+from harness.demo import fly_once, scene_band, training_flight
 from companion.predictors import make_predictor
 from reservoir.registry import make_predictor as make_learner
 from companion.refit import OFFSET_TAU_S, seed_rows

@@ -127,7 +127,7 @@ def _solver_fns(sim) -> dict:
 def bench_d3q19(n: int, steps: int, repeats: int) -> dict:
     from flowsim.lbm.hover import build_hover
     from flowsim.lbm.units import LatticeUnits
-    from flowsim.scenes import get_scene
+    from flightcore.scenes import get_scene
 
     dx = 0.04
     half = n * dx / 2

@@ -39,7 +39,7 @@ def main(argv=None) -> int:
     set_threads(args.threads)
     from flowsim.aero.base import AeroInput, NoResidual
     from flowsim.lbm.coupling import LBMResidual
-    from flowsim.scenes import get_scene
+    from flightcore.scenes import get_scene
     from flowsim.sim import Simulation
     from flowsim.vehicle.params import P600
 

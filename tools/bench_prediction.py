@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Residual-prediction benchmark of every predictor on recorded datasets.
 
-Reads datasets in the :mod:`reservoir.dataset` CSV format (flowsim and the
+Reads datasets in the :mod:`flightcore.dataset` CSV format (flowsim and the
 companion write them), concatenates them in the order given, splits in time
 order (first two thirds train, last third validates; no shuffling), trains
 each predictor on ``(inputs[k], residual_N[k + 1])`` and runs it online over
@@ -40,7 +40,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 
-from reservoir import dataset as dsmod  # noqa: E402
+from flightcore import dataset as dsmod  # noqa: E402
 from reservoir.registry import available_predictors, make_predictor  # noqa: E402
 
 DEFAULT = ("prc", "prc-laser", "esn", "reservoirpy-esn", "mlp", "tcn", "ground-effect")
@@ -168,7 +168,7 @@ def figures(results, outdir: Path) -> list[str]:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("datasets", nargs="+", help="dataset CSV files (reservoir.dataset format)")
+    ap.add_argument("datasets", nargs="+", help="dataset CSV files (flightcore.dataset format)")
     ap.add_argument("--predictors", default=",".join(DEFAULT),
                     help="comma-separated names (default: all installed of %(default)s)")
     ap.add_argument("--epochs", type=int, default=200, help="MLP/TCN epochs (paper: 200)")

@@ -25,7 +25,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from companion.flight import Flight, FlightConfig  # noqa: E402
 from companion.link import VehicleLink  # noqa: E402
 from companion.predictors import make_predictor  # noqa: E402
-from companion.sitl import FlowsimProcess, free_udp_port  # noqa: E402
+from harness.sitl import FlowsimProcess, free_udp_port  # noqa: E402
 from companion.trajectory import band_above_home, make_trajectory  # noqa: E402
 
 

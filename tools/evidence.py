@@ -134,7 +134,7 @@ def task_closed_loop(repo: str, scene: str, duration_s: float, seed: int, out_di
     """No feedforward, then the PRC's; ``hte=0`` flies both with PX4's hover
     thrust estimator off (MPC_USE_HTE=0)."""
     _paths(repo)
-    from companion.demo import run_demo
+    from harness.demo import run_demo
 
     r = run_demo(scene=scene, duration_s=duration_s, predictor="prc", seed=seed, out_dir=out_dir,
                  trajectory="multisine", quiet=True, refit=True,
@@ -152,10 +152,10 @@ def task_adaptation(repo: str, duration_s: float, pre_s: float, seed: int, epoch
                     known: str = ADAPT_KNOWN, new: str = ADAPT_NEW, motor_tau_s: float = 0.0) -> dict:
     """Known scene, then the new one mid-trajectory; PRC refits in flight."""
     _paths(repo)
-    from companion.lockstep import fly_lockstep
+    from harness.lockstep import fly_lockstep
     from companion.refit import RefitManager, seed_rows
     from companion.trajectory import band_above_home, make_trajectory
-    from reservoir.dataset import ahead, read, training_pairs
+    from flightcore.dataset import ahead, read, training_pairs
     from reservoir.registry import available_predictors, make_predictor
 
     out = Path(out_dir)
@@ -429,7 +429,7 @@ def fig_closed_loop(cl: list[dict], path: Path) -> str | None:
     plt = _plt()
     if plt is None or not cl:
         return None
-    from reservoir.dataset import read
+    from flightcore.dataset import read
 
     scenes = [s for s in CLOSED_LOOP_SCENES if any(r["scene"] == s for r in cl)]
     fig, ax = plt.subplots(2, len(scenes), figsize=(6 * len(scenes), 7), squeeze=False)
@@ -836,7 +836,7 @@ def main(argv=None) -> int:
     if not stages or stages - set(STAGES):
         ap.error(f"--stages takes a comma-separated subset of {', '.join(STAGES)}, got {a.stages!r}")
     quick = a.quick
-    from flowsim.scenes import SCENES
+    from flightcore.scenes import SCENES
 
     known, _, new = a.adapt_scenes.partition(":")
     if known not in SCENES or new not in SCENES or known == new:
@@ -876,7 +876,7 @@ def main(argv=None) -> int:
         if {"prediction", "adaptation"} & stages:
             # the motors' lag, identified as a companion would (the closed-loop
             # stage's demo does it on its own training flight)
-            from companion.demo import identify_lag_flight
+            from harness.demo import identify_lag_flight
 
             lag = identify_lag_flight(known, out / "identify", seed=99, duration_s=20.0 if quick else 60.0)
             motor_tau_s = lag.tau_s

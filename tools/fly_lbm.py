@@ -55,7 +55,7 @@ def _report(f, scene: str, duration_s: float) -> dict:
 
 def fly(scene: str, duration_s: float, out: Path, seed: int = 1, band_m: float = 1.0) -> dict:
     """One flight without feedforward against the live LBM."""
-    from companion.lockstep import fly_lockstep
+    from harness.lockstep import fly_lockstep
     from companion.predictors import make_predictor
 
     f = fly_lockstep(scene, _traj(scene, duration_s, seed, band_m), make_predictor("none"), out_dir=out,
@@ -68,9 +68,9 @@ def fly_ff(scene: str, duration_s: float, out: Path, seed: int = 1, band_m: floa
     """The demo against the live LBM: a flight without feedforward, the PRC
     fitted on its data, then the same trajectory with the PRC's feedforward
     and the readout re-fitting in flight."""
-    from companion.lockstep import fly_lockstep
+    from harness.lockstep import fly_lockstep
     from companion.refit import RefitManager, seed_rows
-    from reservoir.dataset import read
+    from flightcore.dataset import read
     from reservoir.registry import make_predictor
 
     base = fly(scene, duration_s, out, seed, band_m)

@@ -7,7 +7,7 @@
     python tools/fuzz.py --target companion --case stall --json   # SIGSTOP 3 s, SIGCONT
     python tools/fuzz.py --target companion --case kill9 --json   # kill -9 the daemon mid-flight
 
-Starts flowsim (real time, ``companion.sitl.FlowsimProcess``, free loopback
+Starts flowsim (real time, ``harness.sitl.FlowsimProcess``, free loopback
 ports), connects a monitor client to each link (it talks first, so the links
 answer it), then sends ``--frames`` hostile datagrams from another socket at
 both links' ports: random bytes, truncated frames, frames with a bad CRC,
@@ -72,7 +72,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as M
 from pymavlink.generator.mavcrc import x25crc
 
-from companion.sitl import FlowsimProcess
+from harness.sitl import FlowsimProcess
 
 CONTROL_HZ = 100.0
 NAN, INF = float("nan"), float("inf")
@@ -647,7 +647,7 @@ class CompanionRun:
 
     def __init__(self, tmp: Path, duration_s: float, seed: int, daemon: bool = False,
                  flowsim_args: list[str] | None = None):
-        from companion.sitl import SitlPorts, free_udp_port
+        from harness.sitl import SitlPorts, free_udp_port
 
         self.tmp = tmp
         self.ports = SitlPorts()
@@ -907,7 +907,7 @@ def stall_companion(args) -> dict:
 
 def kill9_companion(args) -> dict:
     """kill -9 the daemon mid-flight; read what its dataset CSV and .tlog kept."""
-    from reservoir.dataset import read as read_dataset
+    from flightcore.dataset import read as read_dataset
 
     tmp = Path(tempfile.mkdtemp(prefix="companion-kill9-"))
     run = CompanionRun(tmp, 30.0, args.seed, daemon=True)

@@ -52,7 +52,7 @@ def main(argv=None) -> int:
     from flowsim.lbm.reduced import DEFAULT_PATH, ReducedLBMResidual
     from flowsim.lbm.rotor import BladeElementRotor
     from flowsim.lbm.units import LatticeUnits
-    from flowsim.scenes import get_scene
+    from flightcore.scenes import get_scene
     from flowsim.vehicle.params import P600
 
     try:

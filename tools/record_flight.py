@@ -24,12 +24,12 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from companion.flight import DATASET_COLUMNS, Flight, FlightConfig, Phase  # noqa: E402
 from companion.link import VehicleLink  # noqa: E402
-from companion.metrics import merge_truth_columns  # noqa: E402
+from harness.metrics import merge_truth_columns  # noqa: E402
 from companion.predictors import make_predictor  # noqa: E402
-from companion.sitl import FlowsimProcess  # noqa: E402
+from harness.sitl import FlowsimProcess  # noqa: E402
 from companion.trajectory import band_above_home, make_trajectory  # noqa: E402
-from flowsim.scenes import SCENES  # noqa: E402
-from reservoir.dataset import DatasetWriter, read  # noqa: E402
+from flightcore.scenes import SCENES  # noqa: E402
+from flightcore.dataset import DatasetWriter, read  # noqa: E402
 
 
 def record(scene: str, trajectory: str, duration_s: float, seed: int, out: str, amplitudes: str = "auto",

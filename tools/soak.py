@@ -43,7 +43,7 @@ import numpy as np  # noqa: E402
 from companion.flight import Flight, FlightConfig  # noqa: E402
 from companion.link import VehicleLink  # noqa: E402
 from companion.refit import RefitManager  # noqa: E402
-from companion.sitl import FlowsimProcess  # noqa: E402
+from harness.sitl import FlowsimProcess  # noqa: E402
 from companion.trajectory import band_above_home, make_trajectory  # noqa: E402
 from reservoir import PRCPredictor  # noqa: E402
 

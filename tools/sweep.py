@@ -109,11 +109,11 @@ def sweep_task(repo: str, params: dict, seed: int, scene: str, duration_s: float
     import numpy as np
 
     import bench_prediction as bp
-    from companion.demo import fly_once
+    from harness.demo import fly_once
     from companion.predictors import make_predictor as make_slot
-    from companion.metrics import merge_truth
+    from harness.metrics import merge_truth
     from companion.refit import seed_rows
-    from reservoir.dataset import Dataset, read
+    from flightcore.dataset import Dataset, read
     from reservoir.registry import make_predictor
 
     t0 = time.monotonic()

@@ -6,8 +6,8 @@
 set -u
 for s in 0 1 2; do
   for to in confined duct; do
-    companion demo --scene ground --scene-change 40:$to --no-offset-tracker --duration 60 --seed $s \
+    prc-sitl demo --scene ground --scene-change 40:$to --no-offset-tracker --duration 60 --seed $s \
       --out g2$to-$s --json > g2$to-$s.json 2> g2$to-$s.err
   done
-  companion demo --cold-start --duration 60 --seed $s --out cold-$s --json > cold-$s.json 2> cold-$s.err
+  prc-sitl demo --cold-start --duration 60 --seed $s --out cold-$s --json > cold-$s.json 2> cold-$s.err
 done

@@ -35,10 +35,9 @@ import math
 
 import numpy as np
 
-from reservoir.baselines.ground_effect import sanchez_cuevas_ratio
-
-from ..scenes import Scene
-from ..vehicle.params import (
+from flightcore.ground_effect import sanchez_cuevas_ratio
+from flightcore.scenes import Scene
+from flowsim.vehicle.params import (
     P600,
     ROTOR_SPACING_ADJACENT_M,
     ROTOR_SPACING_OPPOSITE_M,

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..scenes import Scene
+from flightcore.scenes import Scene
 
 
 @dataclass(frozen=True)

@@ -21,8 +21,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..rotations import rot_to_quat
-from ..vehicle.params import G_M_S2
+from flightcore.rotations import rot_to_quat
+from flowsim.vehicle.params import G_M_S2
 
 
 @dataclass

@@ -46,8 +46,9 @@ from typing import Callable
 
 import numpy as np
 
-from ..scenes import Scene, get_scene
-from ..vehicle.params import P600
+from flightcore.scenes import Scene, get_scene
+from flightcore.constants import G_M_S2
+from flowsim.vehicle.params import P600
 from . import references
 from .derive import FULL
 from .hover import AIRFRAME_WALL, AIRFRAME_WALLS, FLAT_WALL, build_hover, run_hover
@@ -58,7 +59,7 @@ R_M = P600["rotor_radius_m"]
 ROTOR_DZ_M = float(P600["rotor_pos_body_m"][0, 2])  # rotor plane above the centre of mass
 FREE_AIR = Scene("free-air", "no surface near the vehicle", ground_z_m=None)
 _BLADE = BladeElementRotor()  # the hover rig's rotors (build_hover's default)
-V_I_MT_M_S = float(references.induced_velocity_m_s(P600["mass_kg"] * 9.80665 / 4))
+V_I_MT_M_S = float(references.induced_velocity_m_s(P600["mass_kg"] * G_M_S2 / 4))
 #: the lattice box around the vehicle (m): half width, and how far it reaches
 #: above and below the rotor plane where no ceiling or floor is nearer (the
 #: derivation's, :data:`.derive.FULL`). The free-air reference hover is what

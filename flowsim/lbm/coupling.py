@@ -78,8 +78,8 @@ from pathlib import Path
 import numpy as np
 
 from ..aero.base import AeroInput, ResidualModel
-from ..scenes import Scene
-from ..vehicle.params import P600
+from flightcore.scenes import Scene
+from flowsim.vehicle.params import P600
 from .geometry import Box, box_solid, disk_weights, face_kinds, scene_solid
 from .hover import AIRFRAME_WALL, BODY_HALF_EXTENT_M, FLAT_WALL, SMAGORINSKY_C, wall_function_solid
 from .reduced import (ReducedModelFileError, derivation_airframe_wall, derivation_box,

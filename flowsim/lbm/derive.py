@@ -64,8 +64,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..scenes import Duct, Scene
-from ..vehicle.params import P600
+from flightcore.scenes import Duct, Scene
+from flowsim.vehicle.params import P600
 from . import set_threads
 from .coupling import _Domain, file_kappa, omega_for_thrust
 from .hover import AIRFRAME_WALL, SMAGORINSKY_C
@@ -442,7 +442,7 @@ def check_envelope(path: Path, cfg: dict, cases=ENVELOPE, progress=print) -> dic
     grid does not hold) and compare the vertical and the lateral residual
     with the reduced model in ``path`` (its deterministic static part). The
     lattice box is widened to hold the nearest side wall (:func:`scene_run`)."""
-    from ..scenes import get_scene
+    from flightcore.scenes import get_scene
 
     model = ReducedLBMResidual.from_file(path, unsteady=False)
     units = LatticeUnits(dx_m=cfg["dx_m"])
@@ -506,7 +506,7 @@ def _envelope_row(model, label, scene_name, y_m, z_m, factor, kappa, lbm) -> dic
     """One envelope case: the LBM's (mean, std) of the vertical residual and of
     the force across the duct (``lbm``), the model's static part beside them."""
     from ..aero.base import AeroInput
-    from ..scenes import get_scene
+    from flightcore.scenes import get_scene
 
     scene = get_scene(scene_name)
     com = np.array([0.0, y_m, z_m])
@@ -546,7 +546,7 @@ def fly(path: Path, dx_m: float, h0_over_r: float, h1_over_r: float, v_m_s: floa
     against the reduced model in ``path`` (deterministic part) on the same
     inputs. Returns the scored series (h, v_z, LBM, reduced) and the errors."""
     from ..aero.base import AeroInput
-    from ..scenes import get_scene
+    from flightcore.scenes import get_scene
     from .coupling import LBMResidual
 
     scene = get_scene("ground")
@@ -612,7 +612,7 @@ def identify_flight(path: Path, progress=print) -> dict:
     """Identify the flight terms (height lag ``tau_s``, climb-rate gain
     ``k_vz``) from a training descent flown with the live coupling, score them
     on a held-out climb, and write them into ``path``."""
-    from ..vehicle.params import induced_velocity_hover_m_s
+    from flowsim.vehicle.params import induced_velocity_hover_m_s
     from .reduced import load_tables
 
     tables = load_tables(path)

@@ -46,8 +46,8 @@ from typing import Callable
 
 import numpy as np
 
-from ..scenes import Scene
-from ..vehicle.params import P600
+from flightcore.scenes import Scene
+from flowsim.vehicle.params import P600
 from .geometry import Box, box_solid, face_kinds, scene_solid
 from .rotor import DEFAULT_INFLOW, ActuatorDisks, BladeElementRotor
 from .solver import LBMSolver

@@ -50,8 +50,8 @@ from pathlib import Path
 import numpy as np
 
 from ..aero.base import AeroInput, ResidualModel
-from ..scenes import Scene
-from ..vehicle.params import P600
+from flightcore.scenes import Scene
+from flowsim.vehicle.params import P600
 
 FORMAT_VERSION = 1
 DEFAULT_PATH = Path(__file__).with_name("data") / "reduced-residual.npz"
@@ -237,7 +237,7 @@ class ReducedLBMResidual(ResidualModel):
         # flight terms (optional; 0 = off): static map lag, climb-rate gain
         self.flight_tau = float(tables["flight_tau_s"]) if "flight_tau_s" in tables else 0.0
         self.flight_k_vz = float(tables["flight_k_vz"]) if "flight_k_vz" in tables else 0.0
-        from ..vehicle.params import induced_velocity_hover_m_s
+        from flowsim.vehicle.params import induced_velocity_hover_m_s
 
         self.v_i = induced_velocity_hover_m_s()
         self.unsteady = unsteady

@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 
-from ..vehicle.params import (
+from flowsim.vehicle.params import (
     P600,
     RHO_AIR_KG_M3,
     ROTOR_SPACING_ADJACENT_M,

@@ -57,7 +57,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..vehicle.params import P600, RHO_AIR_KG_M3, hover_thrust_per_rotor_N, induced_velocity_hover_m_s
+from flowsim.vehicle.params import P600, RHO_AIR_KG_M3, hover_thrust_per_rotor_N, induced_velocity_hover_m_s
 from . import _bc
 from .geometry import Box, disk_weights
 from .solver import LBMSolver

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from ..vehicle.params import RHO_AIR_KG_M3
+from flowsim.vehicle.params import RHO_AIR_KG_M3
 
 NU_AIR_M2_S = 1.5e-5  # m^2/s, kinematic viscosity of air at about 15-20 C, sea level
 

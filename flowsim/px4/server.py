@@ -30,7 +30,9 @@ from ..autopilot.commander import Mode, Result
 from ..autopilot.params import INT32, PARAMS
 from ..autopilot.position_control import Setpoint
 from ..sim import Simulation, Snapshot
-from . import frames, streams
+from flightcore import frames
+
+from . import streams
 from .link import Throttled, UdpLink
 
 log = logging.getLogger("flowsim.px4")

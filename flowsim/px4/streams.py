@@ -3,7 +3,7 @@
 Rates are PX4's per link mode (px4-mavlink.md): "onboard" on the API link
 (14540), "normal" on the GCS link (14550), with SITL's 50 Hz for the GCS
 attitude/position streams. SET_MESSAGE_INTERVAL changes a rate per link.
-Each builder converts ENU/FLU to NED/FRD through :mod:`flowsim.px4.frames`.
+Each builder converts ENU/FLU to NED/FRD through :mod:`flightcore.frames`.
 """
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from ..sim import Snapshot
-from . import frames
+from flightcore import frames
 
 # message name -> rate in Hz (0: not streamed by default)
 RATES_HZ = {

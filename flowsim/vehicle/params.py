@@ -1,4 +1,8 @@
-"""Amovlab P600 parameters: each value with its unit and its source.
+"""flowsim's model of the Amovlab P600: each value with its unit and its source.
+
+The published geometry and mass come from :mod:`flightcore.vehicle`; the
+rest (inertia, motor lag, thrust limit, drag) are the simulator's estimates,
+which the companion never reads.
 
 Frames: body FLU (x forward, y left, z up), world ENU. Rotors in an X
 configuration, numbered as PX4's quad-X mixer numbers them (1 front right,
@@ -10,16 +14,16 @@ import math
 
 import numpy as np
 
-G_M_S2 = 9.80665  # m/s^2, standard gravity (PX4 CONSTANTS_ONE_G)
-RHO_AIR_KG_M3 = 1.225  # kg/m^3, ISA sea level
+from flightcore.constants import G_M_S2, RHO_AIR_KG_M3
+from flightcore.vehicle import (P600_LANDED_COM_HEIGHT_M, P600_MASS_KG, P600_ROTOR_RADIUS_M,
+                                P600_ROTOR_SPACING_ADJACENT_M, P600_ROTOR_SPACING_OPPOSITE_M, P600_WHEELBASE_M)
 
-_ARM_M = 0.300  # m, centre to rotor hub: half the 600 mm wheelbase (Amovlab P600 spec)
-_S = _ARM_M / math.sqrt(2.0)
+_S = P600_ROTOR_SPACING_ADJACENT_M / 2.0
 
 P600 = {
-    "mass_kg": 3.3,  # kg, Amovlab P600 with Allspark NX (paper, Sec. V-A)
-    "wheelbase_m": 0.600,  # m, motor to opposite motor (Amovlab P600 spec; paper)
-    "rotor_radius_m": 0.19,  # m, 15-inch class propeller (paper, Sec. V-A)
+    "mass_kg": P600_MASS_KG,
+    "wheelbase_m": P600_WHEELBASE_M,
+    "rotor_radius_m": P600_ROTOR_RADIUS_M,
     # Rotor hub positions in body FLU (m), PX4 quad-X order.
     "rotor_pos_body_m": np.array(
         [
@@ -36,7 +40,7 @@ P600 = {
     "inertia_kg_m2": np.diag([0.054, 0.054, 0.098]),
     # Maximum thrust per rotor (N): chosen so that hover needs half of it,
     # matching PX4's default MPC_THR_HOVER = 0.5 (thrust-to-weight 2.0).
-    "thrust_max_N": 2.0 * 3.3 * G_M_S2 / 4.0,
+    "thrust_max_N": 2.0 * P600_MASS_KG * G_M_S2 / 4.0,
     # Yaw reaction torque per newton of thrust (m): typical of 15-inch props
     # (RotorPy's hummingbird k_m/k_eta = 0.013; larger props ~0.016).
     "torque_per_thrust_m": 0.016,
@@ -47,13 +51,13 @@ P600 = {
     # Cd ~ 1.0 and a 0.08 m^2 frontal/planform area.
     "drag_quadratic_N_s2_m2": 0.5 * RHO_AIR_KG_M3 * 1.0 * 0.08,
     # Height of the centre of mass above the floor when landed (m): landing gear.
-    "landed_com_height_m": 0.15,
+    "landed_com_height_m": P600_LANDED_COM_HEIGHT_M,
 }
 
 # Rotor spacings the ground-effect model needs (Sanchez-Cuevas et al. 2017):
 # d adjacent rotors, b opposite rotors.
-ROTOR_SPACING_ADJACENT_M = 2.0 * _S  # 0.424 m
-ROTOR_SPACING_OPPOSITE_M = 2.0 * _ARM_M  # 0.600 m
+ROTOR_SPACING_ADJACENT_M = P600_ROTOR_SPACING_ADJACENT_M
+ROTOR_SPACING_OPPOSITE_M = P600_ROTOR_SPACING_OPPOSITE_M
 
 
 def hover_thrust_per_rotor_N(params: dict = P600) -> float:

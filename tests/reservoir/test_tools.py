@@ -6,7 +6,8 @@ import sys
 import numpy as np
 import pytest
 
-from reservoir import DatasetWriter, dataset
+from flightcore import dataset
+from flightcore.dataset import DatasetWriter
 from reservoir.baselines.ground_effect import sanchez_cuevas_ratio
 
 from toolmod import load_tool as _load

@@ -1,0 +1,415 @@
+"""A hostile companion link (issue 33): spoofed datagrams, time jumps, stalls,
+stops that stop, bad files.
+
+Real processes over loopback: a flowsim, a proxy between it and the companion
+(so that injected frames come from the autopilot's own address), a second
+socket that spoofs the autopilot from another address, and ``companion``
+subprocesses for the CLI and the daemon.
+"""
+from __future__ import annotations
+
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from pymavlink.dialects.v20 import common as M  # noqa: E402
+
+from companion import cli  # noqa: E402
+from companion.flight import Flight, FlightConfig, Phase  # noqa: E402
+from companion.link import VehicleLink  # noqa: E402
+from companion.predictors import make_predictor  # noqa: E402
+from harness.sitl import FlowsimProcess, SitlPorts, free_udp_port  # noqa: E402
+from companion.trajectory import band_above_home, make_trajectory  # noqa: E402
+from udprelay import Relay
+
+SAMPLE = Path(__file__).resolve().parents[2] / "companion" / "companion.sample.toml"
+DURATION_S = 5.0
+
+
+def _lpn(mav, t_ms, z_ned=-1.0, vz=0.0) -> bytes:
+    return M.MAVLink_local_position_ned_message(int(t_ms), 0.0, 0.0, z_ned, 0.0, 0.0, vz).pack(mav)
+
+
+def _hb(mav, armed=False, mav_type=M.MAV_TYPE_QUADROTOR, autopilot=M.MAV_AUTOPILOT_PX4) -> bytes:
+    base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (M.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
+    return M.MAVLink_heartbeat_message(mav_type, autopilot, base, 0, M.MAV_STATE_STANDBY, 3).pack(mav)
+
+
+@pytest.fixture(scope="module")
+def hostile_flight(tmp_path_factory):
+    """One flight (6 s of multisine, flowsim at twice real time) under attack:
+
+    1.5 s into the trajectory, from a second socket (another source port, the
+    autopilot's own ids): a disarmed HEARTBEAT, LOCAL_POSITION_NED 50 m up,
+    and one with time_boot_ms = 4e9; through the proxy (the autopilot's own
+    address and ids): one LOCAL_POSITION_NED with time_boot_ms = 4e9 and one
+    from 30 s in the past. 3 s in: the companion stalls for 0.3 s.
+    """
+    tmp = tmp_path_factory.mktemp("hostile")
+    ports = SitlPorts()
+    cport = free_udp_port()
+    proxy = Relay(ports.onboard, cport)
+    proxy.start()
+    spoofer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    spoofer.bind(("127.0.0.1", 0))
+    spoofer.setblocking(False)
+    fake = M.MAVLink(None, srcSystem=1, srcComponent=1)
+    rec = {"ticks": [], "tracking_t": [], "spoofed": 0, "injected": False, "stall": None, "z": []}
+
+    def on_tick(flight, sample, pred, a_ff):
+        st = flight.link.state
+        rec["ticks"].append((time.monotonic(), st.t_s))
+        rec["z"].append(float(st.pos_enu_m[2]))
+        if flight.phase is Phase.TRACKING:
+            t_traj = st.t_s - flight._t_traj0
+            rec["tracking_t"].append(t_traj)
+            if t_traj > 1.5 and not rec["injected"]:
+                rec["injected"] = True
+                t_ms = st.t_s * 1000
+                for frame in (_hb(fake, armed=False), _lpn(fake, t_ms + 20, z_ned=-50.0),
+                              _lpn(fake, 4e9), _hb(fake, armed=False)):
+                    spoofer.sendto(frame, ("127.0.0.1", cport))
+                    rec["spoofed"] += 1
+                proxy.inject(_lpn(fake, 4e9, z_ned=-50.0))
+                proxy.inject(_lpn(fake, max(t_ms - 30_000, 0), z_ned=-50.0))
+            if t_traj > 3.0 and rec["stall"] is None:
+                rec["stall"] = (time.monotonic(), st.t_s)
+                time.sleep(0.3)  # the companion stalls; telemetry queues up
+
+    fs = FlowsimProcess("confined", lockstep=False, speed=2.0, seed=7, ports=ports, stderr_path=tmp / "fs.err")
+    lo, hi = band_above_home("confined")
+    try:
+        with fs:
+            link = VehicleLink(f"udpin:127.0.0.1:{cport}")
+            try:
+                res = Flight(link, make_trajectory("multisine", lo, hi, DURATION_S), make_predictor("none"),
+                             FlightConfig(feedforward=False), on_tick=on_tick).run(timeout_s=90)
+            finally:
+                link.close()
+    finally:
+        proxy.stop.set()
+        proxy.join(2)
+    try:
+        back = spoofer.recv(65535)
+    except BlockingIOError:
+        back = b""
+    spoofer.close()
+    return SimpleNamespace(res=res, link=link, rec=rec, proxy=proxy, spoofer_got=back, fs=fs)
+
+
+def test_spoofed_frames_from_another_address_change_nothing(hostile_flight):
+    h = hostile_flight
+    assert h.rec["injected"], "the flight never reached the attack"
+    # the flight went on: no landing before the trajectory's end, no abort
+    assert h.res.phase is Phase.DONE, h.res.reason
+    assert h.res.reason == "trajectory complete"
+    assert max(h.rec["tracking_t"]) >= DURATION_S - 0.1
+    # the state never took the spoofed position (50 m up)
+    assert max(h.rec["z"]) < 5.0
+    # counted, and nothing was sent back to the spoofer's address
+    assert h.link.stats.rx_foreign >= h.rec["spoofed"]
+    assert h.spoofer_got == b""
+    assert h.link.peer is not None and h.link.peer[1] != 0
+
+
+def test_a_time_jump_from_the_autopilots_own_address_is_rejected(hostile_flight):
+    h = hostile_flight
+    assert h.link.stats.rx_time_jump >= 2  # 4e9 ahead, 30 s back
+    assert h.link.time_epoch == 0  # never adopted as a new time base
+    ts = np.array([t for _, t in h.rec["ticks"]])
+    assert np.all(np.diff(ts) > 0) and ts.max() < 1000  # never flown
+
+
+def test_after_a_stall_only_the_newest_telemetry_is_flown(hostile_flight):
+    h = hostile_flight
+    wall0, t0 = h.rec["stall"]
+    after = [(w, t) for w, t in h.rec["ticks"] if w > wall0 + 0.25]
+    assert after
+    # the first tick after the stall flies the newest telemetry (0.3 s of wall
+    # clock later: 0.3 to 0.6 s of vehicle time on a loaded machine), not the
+    # next one queued (t0 + 0.01 s): the queued ones are skipped, not flown one
+    # tick each
+    assert after[0][1] - t0 > 0.15, after[:3]
+    assert h.link.stats.rx_skipped >= 15
+
+
+def test_the_companion_sends_its_own_heartbeat_at_1_hz(hostile_flight):
+    hb = hostile_flight.proxy.heartbeats
+    assert hb, "no HEARTBEAT from the companion"
+    assert all(t == M.MAV_TYPE_ONBOARD_CONTROLLER and a == M.MAV_AUTOPILOT_INVALID for _, t, a in hb)
+    walls = [w for w, _, _ in hb]
+    span = walls[-1] - walls[0]
+    assert span > 3 and abs(len(walls) - 1 - span) <= 2  # 1 Hz
+    gaps = np.diff(walls)
+    assert gaps.max() < 1.6  # (the 0.3 s stall included)
+
+
+# ------------------------------------------------------------- link alone
+
+def _feed(port, frames, sock=None):
+    s = sock or socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    for f in frames:
+        s.sendto(f, ("127.0.0.1", port))
+    return s
+
+
+def test_lock_pin_and_reboot_without_a_flowsim():
+    port = free_udp_port()
+    link = VehicleLink(f"udpin:127.0.0.1:{port}", target_system=3)
+    ap3 = M.MAVLink(None, srcSystem=3, srcComponent=1)
+    ap1 = M.MAVLink(None, srcSystem=1, srcComponent=1)
+    gcs = M.MAVLink(None, srcSystem=3, srcComponent=1)
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        # a GCS heartbeat and another system's autopilot do not lock (target_system = 3 is pinned)
+        _feed(port, [_hb(gcs, mav_type=M.MAV_TYPE_GCS, autopilot=M.MAV_AUTOPILOT_INVALID), _hb(ap1)], s)
+        with pytest.raises(TimeoutError):
+            link.wait_heartbeat(0.4)
+        _feed(port, [_hb(ap3)], s)
+        assert link.wait_heartbeat(2.0) and link.target_system == 3 and link.peer[1] == s.getsockname()[1]
+        # a backlog: only the newest position is returned
+        _feed(port, [_lpn(ap3, 100_000 + 10 * k) for k in range(50)], s)
+        time.sleep(0.1)
+        m = link.recv(0.5)
+        assert m.get_type() == "LOCAL_POSITION_NED" and m.time_boot_ms == 100_490
+        assert link.stats.rx_skipped == 49
+        # a reboot: the clock restarts at 0 with a new heartbeat: adopted after a while, with a log line
+        t_end = time.monotonic() + 1.5
+        k = 0
+        while time.monotonic() < t_end and link.time_epoch == 0:
+            frames = [_lpn(ap3, 10 * k)] + ([_hb(ap3)] if k % 20 == 0 else [])
+            _feed(port, frames, s)
+            link.recv(0.02)
+            k += 1
+        assert link.time_epoch == 1 and link.state.t_s < 2.0
+    finally:
+        link.close()
+        s.close()
+
+
+def test_wait_heartbeat_returns_at_once_when_stopped():
+    link = VehicleLink(f"udpin:127.0.0.1:{free_udp_port()}")
+    stop = threading.Event()
+    threading.Timer(0.3, stop.set).start()
+    t0 = time.monotonic()
+    try:
+        assert link.wait_heartbeat(float("inf"), stop) is False
+    finally:
+        link.close()
+    assert time.monotonic() - t0 < 0.8
+
+
+def test_watchdog_pings_only_while_the_loop_makes_progress():
+    from companion.daemon import Watchdog
+
+    wd = Watchdog(stuck_s=0.2)
+    flight = SimpleNamespace(ticks=0, phase=Phase.CONNECTING)
+    link = SimpleNamespace(last_position_wall=math.nan)
+    assert wd.progressing(flight, link)  # connecting
+    flight.phase = Phase.TRACKING
+    time.sleep(0.25)
+    assert wd.progressing(flight, link)  # no telemetry at all: a stale link, handled
+    link.last_position_wall = time.monotonic()
+    assert not wd.progressing(flight, link)  # telemetry arrives, no tick for 0.25 s: stuck
+    flight.ticks = 1
+    assert wd.progressing(flight, link)  # ticking again
+
+
+# ------------------------------------------------------------- the daemon
+
+def test_sigterm_during_the_heartbeat_wait_exits_within_2_s(tmp_path):
+    port = free_udp_port()
+    sock_path = str(tmp_path / "notify.sock")
+    ns = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    ns.bind(sock_path)
+    ns.settimeout(0.1)
+    env = dict(os.environ, NOTIFY_SOCKET=sock_path, WATCHDOG_USEC="1000000", PYTHONUNBUFFERED="1")
+    env.pop("WATCHDOG_PID", None)
+    env.pop("PRC_COMPANION_CONFIG", None)
+    p = subprocess.Popen(
+        [sys.executable, "-m", "companion", "daemon", "--config", str(SAMPLE),
+         "--set", f"link.endpoint=udpin:127.0.0.1:{port}", "--set", "predictor.name=none",
+         "--set", f"logging.log_dir={tmp_path / 'log'}", "--set", f"logging.state_dir={tmp_path / 'state'}"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+    got: list[str] = []
+    try:
+        deadline = time.monotonic() + 40
+        while "READY=1" not in got and time.monotonic() < deadline:
+            try:
+                got.extend(ns.recv(4096).decode().split("\n"))
+            except socket.timeout:
+                pass
+        assert "READY=1" in got, got
+        t_ready = time.monotonic()
+        while time.monotonic() < t_ready + 5.6:  # past the first "still waiting" line
+            try:
+                got.extend(ns.recv(4096).decode().split("\n"))
+            except socket.timeout:
+                pass
+        assert got.count("WATCHDOG=1") >= 8  # waiting for the autopilot is progress
+        t0 = time.monotonic()
+        p.send_signal(signal.SIGTERM)
+        out, err = p.communicate(timeout=10)
+        dt = time.monotonic() - t0
+    finally:
+        if p.poll() is None:
+            p.kill()
+        ns.close()
+    err = err.decode()
+    assert dt < 2.0, f"exit took {dt:.2f} s"
+    assert p.returncode == 0, err[-2000:]
+    assert f"no heartbeat from the autopilot on udpin:127.0.0.1:{port} for 5 s; still waiting" in err
+    assert "Traceback" not in err
+
+
+# ------------------------------------------------------------- bad files
+
+def _good_model(tmp: Path) -> Path:
+    from companion import retrain as rt
+    from flightcore.dataset import DatasetWriter
+    from flightcore.constants import G_M_S2
+
+    rng = np.random.default_rng(3)
+    n, m = 2000, 3.3
+    vz = np.convolve(rng.normal(0, 1, n + 50), np.ones(50) / 50 * 4, "valid")[:n]
+    z = 0.3 + 1.5 * (np.sin(np.arange(n) / 150) + 1) / 2
+    thrust = m * G_M_S2 + rng.normal(0, 2, n)
+    res = np.full(n, np.nan)
+    res[2:] = 4.0 * np.exp(-z[1:-1] / 0.4) + 1.5 * vz[:-2]
+    csv = tmp / "good.csv"
+    with DatasetWriter(csv, meta={"mass_kg": m}) as w:
+        for k in range(n):
+            w.write({"t_s": 0.01 * k, "z_up_m": z[k], "vz_up_m_s": vz[k], "thrust_norm": 0.5,
+                     "thrust_up_N": thrust[k], "residual_N": res[k]})
+    rt.retrain([csv], tmp / "good.npz")
+    return tmp / "good.npz"
+
+
+def _bad_models(good: Path, d: Path) -> dict[str, Path]:
+    import io
+    import json
+    import zipfile
+
+    raw = good.read_bytes()
+    out: dict[str, Path] = {}
+
+    def put(name, data):
+        out[name] = d / name
+        out[name].write_bytes(data)
+
+    def npz(name, arrays):
+        out[name] = d / name
+        with open(out[name], "wb") as f:
+            np.savez(f, **arrays)
+
+    put("truncated.npz", raw[: len(raw) // 2])
+    put("random.npz", np.random.default_rng(0).bytes(5000))
+    put("empty.npz", b"")
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as z:
+        z.writestr("hello.txt", "a zip, not an npz")
+    put("plainzip.npz", buf.getvalue())
+    z = dict(np.load(good, allow_pickle=False))
+    npz("nomasks.npz", {k: v for k, v in z.items() if k != "masks"})
+    npz("noreadout.npz", {k: v for k, v in z.items() if not k.startswith("readout/")})
+    npz("weights1e30.npz", {**z, "readout/coef": z["readout/coef"] * 1e30})
+    npz("guard1e30.npz", {**z, "guard/coef": z["guard/coef"] * 1e30})
+    npz("nan.npz", {**z, "readout/coef": np.full_like(z["readout/coef"], np.nan)})
+    npz("pickle.npz", {**z, "masks": np.array([{"x": 1}], dtype=object)})
+    npz("badheader.npz", {**z, "header": np.array("{not json")})
+    head = json.loads(str(z["header"][()]))
+    head["reservoir_config"] = {"x": 1}
+    npz("badconfig.npz", {**z, "header": np.array(json.dumps(head))})
+    return out
+
+
+@pytest.fixture(scope="module")
+def models(tmp_path_factory):
+    d = tmp_path_factory.mktemp("models")
+    good = _good_model(d)
+    return good, _bad_models(good, d)
+
+
+def test_companion_run_refuses_every_bad_model_with_one_line(models, capsys):
+    good, bad = models
+    port = free_udp_port()
+    for name, path in bad.items():
+        rc = cli.main(["run", "--predictor", "prc", "--model", str(path), "--connect", f"udpin:127.0.0.1:{port}"])
+        err = capsys.readouterr().err.strip()
+        assert rc == 2, (name, err)
+        assert err.startswith(f"companion: cannot load model {path}: ") and "\n" not in err, (name, err)
+    # the good one loads (and is checked) before anything flies
+    from companion.modelcheck import load_model
+
+    assert load_model("prc", good).readout is not None
+
+
+def test_bad_files_in_real_subprocesses_answer_one_line(models, tmp_path):
+    _, bad = models
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    env.pop("PRC_COMPANION_CONFIG", None)
+
+    def run(*args):
+        r = subprocess.run([sys.executable, "-m", "companion", *args], capture_output=True, text=True,
+                           env=env, timeout=60)
+        lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+        assert r.returncode != 0 and "Traceback" not in r.stderr and len(lines) == 1, (args, r.stderr)
+        return r.returncode, lines[0]
+
+    rc, line = run("run", "--predictor", "prc", "--model", str(bad["random.npz"]),
+                   "--connect", f"udpin:127.0.0.1:{free_udp_port()}")
+    assert rc == 2 and "cannot load model" in line
+    # the daemon refuses weights of 1e30 (finite, but predicting beyond the vehicle's weight)
+    rc, line = run("daemon", "--config", str(SAMPLE), "--set", f"predictor.model_path={bad['weights1e30.npz']}",
+                   "--set", f"link.endpoint=udpin:127.0.0.1:{free_udp_port()}",
+                   "--set", f"logging.log_dir={tmp_path / 'log'}", "--set", f"logging.state_dir={tmp_path / 'st'}")
+    assert "cannot load" in line and "weight" in line
+    binary = tmp_path / "bin.toml"
+    binary.write_bytes(b"[link]\nendpoint = \"\xff\xfe\"\n")
+    rc, line = run("daemon", "--config", str(binary), "--check")
+    assert rc == 2 and "not a UTF-8 text file" in line
+    rc, line = run("daemon", "--config", str(SAMPLE), "--check", "--set", "link.endpoint=udpin:999.1.1.1:14540")
+    assert rc == 2 and "not an IPv4 address" in line
+    csv = tmp_path / "bin.csv"
+    csv.write_bytes(np.random.default_rng(1).bytes(3000))
+    rc, line = run("retrain", str(csv), "--out", str(tmp_path / "m.npz"))
+    assert rc == 2 and "not a dataset CSV" in line
+
+
+def test_retrain_refuses_bad_logs_and_a_model_that_fails_validation(models, tmp_path, capsys):
+    from flightcore.dataset import DatasetWriter
+
+    good_csv = models[0].parent / "good.csv"
+    huge = tmp_path / "huge.csv"
+    lines = good_csv.read_text().splitlines()
+    huge.write_text("\n".join(ln if not ln[:1].isdigit() else ",".join("1e308" for _ in ln.split(","))
+                              for ln in lines) + "\n")
+    empty = tmp_path / "empty.csv"
+    empty.write_text("")
+    for f in (huge, empty):
+        rc = cli.main(["retrain", str(f), "--out", str(tmp_path / "m.npz")])
+        err = capsys.readouterr().err.strip()
+        assert rc == 2 and "\n" not in err and err.startswith("companion retrain: error:"), (f, err)
+    rng = np.random.default_rng(1)
+    noise = tmp_path / "noise.csv"
+    with DatasetWriter(noise, meta={"mass_kg": 3.3}) as w:
+        for k in range(1500):
+            w.write({"t_s": 0.01 * k, "z_up_m": 1.0 + 0.3 * math.sin(k / 50), "vz_up_m_s": rng.normal(0, 0.3),
+                     "thrust_norm": 0.5, "thrust_up_N": 32 + rng.normal(0, 1), "residual_N": rng.normal(0, 1)})
+    out = tmp_path / "noise.npz"
+    assert cli.main(["retrain", str(noise), "--out", str(out)]) == 3
+    assert "fails its validation" in capsys.readouterr().err and not out.exists()
+    assert cli.main(["retrain", str(noise), "--out", str(out), "--force"]) == 0
+    assert "written with --force" in capsys.readouterr().err and out.exists()

@@ -1,0 +1,259 @@
+"""Pure parts: frames, trajectories, residual target, feedforward, physics."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from companion.estimator import LateralResidualEstimator, ResidualEstimator, thrust_axis_enu
+from companion.feedforward import Feedforward
+from companion.trajectory import A_MAX_M_S2, AMPS_GROUND_M, FREQS_HZ, V_MAX_M_S, LeadIn, Multisine, RandomWalk, make_trajectory
+from flowsim.aero.analytic import ProximityResidual
+from flowsim.aero.base import AeroInput
+from flightcore import frames
+from flightcore.scenes import SCENES, get_scene
+from flowsim.sim import Simulation
+from flowsim.vehicle.dynamics import _mix_prioritised, mixer_matrix
+from flowsim.vehicle.params import P600, induced_velocity_hover_m_s
+from flightcore.dataset import DatasetWriter, read
+
+
+def test_enu_ned_round_trip_and_north_heading():
+    v = np.array([1.0, 2.0, 3.0])  # east, north, up
+    assert np.allclose(frames.enu_to_ned(v), [2.0, 1.0, -3.0])
+    assert np.allclose(frames.ned_to_enu(frames.enu_to_ned(v)), v)
+    # body x along world north (ENU yaw pi/2) is PX4 heading 0
+    q = np.array([math.cos(math.pi / 4), 0, 0, math.sin(math.pi / 4)])
+    R = frames.rot_enu_flu_to_ned_frd(frames.quat_to_rot(q))
+    roll, pitch, yaw = frames.euler_ned_frd(R)
+    assert abs(roll) < 1e-12 and abs(pitch) < 1e-12 and abs(yaw) < 1e-12
+    # pitching the nose up in FLU is a positive NED pitch
+    th = 0.1
+    q_pitch = np.array([math.cos(-th / 2), 0, math.sin(-th / 2), 0])  # FLU: nose up is -y rotation
+    _, pitch, _ = frames.euler_ned_frd(frames.rot_enu_flu_to_ned_frd(frames.quat_to_rot(q_pitch)))
+    assert pitch == pytest.approx(th)
+
+
+def test_multisine_uses_the_paper_frequencies_and_respects_limits_and_band():
+    traj = Multisine(AMPS_GROUND_M, z_min_m=0.15, z_max_m=2.0, duration_s=200.0)
+    t = np.arange(0, 200, 0.01)
+    refs = [traj.at(x) for x in t]
+    z = np.array([r.z_up_m for r in refs])
+    v = np.array([r.vz_up_m_s for r in refs])
+    a = np.array([r.az_up_m_s2 for r in refs])
+    assert z.min() == pytest.approx(0.15, abs=1e-6) and z.max() <= 2.0 + 1e-9
+    assert np.abs(v).max() <= V_MAX_M_S and np.abs(a).max() <= A_MAX_M_S2
+    # derivatives are consistent with the position
+    assert np.allclose(np.gradient(z, 0.01)[1:-1], v[1:-1], atol=2e-3)
+    spectrum = np.abs(np.fft.rfft(z - z.mean()))
+    f = np.fft.rfftfreq(len(z), 0.01)
+    peaks = sorted(f[np.argsort(spectrum)[-5:]])
+    assert np.allclose(peaks, FREQS_HZ, atol=0.006)
+
+
+def test_random_walk_stays_in_band_within_limits_and_is_seeded():
+    a = RandomWalk(0.0, 10.0, 200.0, seed=4)
+    b = RandomWalk(0.0, 10.0, 200.0, seed=4)
+    c = RandomWalk(0.0, 10.0, 200.0, seed=5)
+    assert np.array_equal(a._z, b._z) and not np.array_equal(a._z, c._z)
+    assert a._z.min() >= -0.05 and a._z.max() <= 10.05
+    assert np.abs(a._v).max() <= V_MAX_M_S + 1e-9 and np.abs(a._a).max() <= A_MAX_M_S2 + 1e-9
+    assert np.ptp(a._z) > 3.0  # it really wanders
+
+
+def test_lead_in_starts_at_rest_and_joins_the_trajectory():
+    inner = Multisine(AMPS_GROUND_M, 0.2, 2.0, 60.0)
+    traj = LeadIn(inner, 3.0)
+    r0 = traj.at(0.0)
+    assert r0.vz_up_m_s == 0.0 and r0.az_up_m_s2 == 0.0 and r0.z_up_m == pytest.approx(inner.at(0).z_up_m)
+    assert traj.at(3.5) == inner.at(3.5)
+    with pytest.raises(ValueError):
+        make_trajectory("zigzag", 0, 1, 10)
+
+
+def test_residual_target_recovers_a_known_force():
+    m, h = 3.3, 0.5
+    est = ResidualEstimator(m, h, "velocity")
+    dt, delta = 0.01, 2.0  # a 2 N upward residual on top of hover thrust
+    vz = 0.0
+    out = []
+    for k in range(10):
+        s = est.sample(k * dt, 1.0, vz, delta / m, 0.5, 1.0)
+        out.append(est.update(s))
+        vz += delta / m * dt
+    assert math.isnan(out[0])
+    assert np.allclose(out[1:], delta, atol=1e-9)
+    acc = ResidualEstimator(m, h, "accel")
+    acc.update(acc.sample(0.0, 1.0, 0.0, delta / m, 0.5, 1.0))
+    assert acc.update(acc.sample(0.01, 1.0, 0.0, delta / m, 0.5, 1.0)) == pytest.approx(delta)
+    # a gap in the telemetry gives no target rather than a wrong one
+    assert math.isnan(est.update(est.sample(5.0, 1.0, 0.0, 0.0, 0.5, 1.0)))
+    assert math.isnan(est.update(est.sample(5.01, 1.0, math.nan, 0.0, 0.5, 1.0)))
+
+
+def test_motor_lag_aware_target_sees_no_residual_in_a_thrust_step():
+    """Free air, no residual: the command steps up 20 % and the motors follow
+    with a 30 ms lag (integrated finely here). The paper's target shows a
+    spurious negative residual of -tau dT/dt; with motor_tau_s it stays ~0."""
+    m, h, tau, dt = 3.3, 0.5, 0.03, 0.01
+    g = 9.80665
+    paper = ResidualEstimator(m, h, "velocity")
+    lagged = ResidualEstimator(m, h, "velocity", motor_tau_s=tau)
+    vz, T_act, sub = 0.0, m * g, 100
+    r_paper, r_lag = [], []
+    for k in range(40):
+        u = h if k < 10 else 1.2 * h  # normalised command, held over the tick
+        for est, out in ((paper, r_paper), (lagged, r_lag)):
+            out.append(est.update(est.sample(k * dt, 1.0, vz, 0.0, u, 1.0)))
+        T_cmd = u / h * m * g
+        for _ in range(sub):  # the vehicle: motors lag the command, no residual force
+            T_act += (T_cmd - T_act) * (1 - math.exp(-dt / sub / tau))
+            vz += (T_act / m - g) * dt / sub
+    r_paper, r_lag = np.array(r_paper[1:]), np.array(r_lag[1:])
+    assert r_paper.min() < -3.0  # the step looks like a 3+ N downward residual
+    assert np.abs(r_lag).max() < 0.05
+    with pytest.raises(ValueError):
+        ResidualEstimator(m, h, motor_tau_s=-0.01)
+
+
+def test_lateral_residual_from_a_tilted_thrust():
+    """Beyond the paper: across world x/y. Level, the thrust has no horizontal
+    part; rolled by phi (right wing down, facing north) it pushes east (ENU
+    +x), so a vehicle that holds still while tilted is being pushed back by a
+    residual force of T sin(phi) the other way."""
+    level = thrust_axis_enu((1.0, 0.0, 0.0, 0.0))
+    assert level == pytest.approx([0.0, 0.0, 1.0])
+    phi = 0.1
+    q_roll = (math.cos(phi / 2), math.sin(phi / 2), 0.0, 0.0)  # roll about the FRD x (north) axis
+    b = thrust_axis_enu(q_roll)
+    # right wing down, facing north: the thrust tilts east (ENU +x)
+    assert b == pytest.approx([math.sin(phi), 0.0, math.cos(phi)], abs=1e-12)
+    m, h, g = 3.3, 0.5, 9.80665
+    est = LateralResidualEstimator(m, h)
+    thrust = h / math.cos(phi)  # enough to hold the height while tilted
+    T = thrust / h * m * g
+    f_tilt = est.thrust_xy_N(thrust, q_roll)
+    assert f_tilt == pytest.approx((T * math.sin(phi), 0.0), abs=1e-9)
+    assert math.isnan(est.update(0.0, 0.0, 0.0, thrust, f_tilt)[0])  # first tick: nothing to difference
+    assert est.update(0.01, 0.0, 0.0, thrust, f_tilt) == pytest.approx((-T * math.sin(phi), 0.0), abs=1e-9)
+    # accelerating east at 0.2 m/s^2 with a level thrust: a residual of m a pushed it
+    est.reset()
+    level_f = est.thrust_xy_N(h, (1.0, 0.0, 0.0, 0.0))
+    est.update(1.0, 0.0, 0.0, h, level_f)
+    assert est.update(1.01, 0.002, 0.0, h, level_f) == pytest.approx((m * 0.2, 0.0))
+    # a gap, or a NaN attitude: no target
+    assert np.isnan(est.update(1.5, 0.0, 0.0, h, level_f)).all()
+    assert np.isnan(est.update(1.51, 0.0, 0.0, h, est.thrust_xy_N(h, (math.nan, 0.0, 0.0, 0.0)))).all()
+    with pytest.raises(ValueError):
+        LateralResidualEstimator(m, h, motor_tau_s=-1.0)
+
+
+def test_feedforward_sign_clamp_rate_limit_nan_and_stale_ramp():
+    ff = Feedforward(3.3, max_fraction_of_weight=0.3, rate_limit_m_s3=100.0, stale_ramp_s=0.1)
+    # an upward residual needs less thrust: negative (downward) feedforward
+    for _ in range(100):
+        a = ff.update(3.3, 0.01)
+    assert a == pytest.approx(-1.0)
+    # clamp at 30 % of g
+    for _ in range(100):
+        a = ff.update(-1000.0, 0.01)
+    assert a == pytest.approx(0.3 * 9.80665)
+    # rate limit: at most 1 m/s^2 per 10 ms tick
+    b = ff.update(0.0, 0.01)
+    assert a - b == pytest.approx(1.0)
+    # NaN is no prediction: the feedforward goes towards zero, never NaN
+    for _ in range(10):
+        c = ff.update(math.nan, 0.01)
+    assert c == 0.0 and ff.rejected == 10
+    # stale telemetry: gone within the ramp time
+    for _ in range(100):
+        ff.update(-30.0, 0.01)
+    assert ff.acc_up_m_s2 > 2.9
+    for _ in range(10):
+        ff.decay(0.01)
+    assert ff.acc_up_m_s2 == 0.0
+
+
+def test_scene_clearances():
+    c = get_scene("confined")
+    down, up, side = c.clearances(0.0, 0.0, 1.0)
+    assert down == pytest.approx(1.0) and up == pytest.approx(1.6) and side == pytest.approx(1.2)
+    d = get_scene("duct")
+    down, up, side = d.clearances(0.0, 0.0, 1.2)
+    assert down == pytest.approx(1.2) and up == pytest.approx(1.2) and side == pytest.approx(1.2)
+    o = get_scene("open")
+    assert math.isinf(o.clearances(0, 0, 10)[1])
+    with pytest.raises(ValueError, match="unknown scene"):
+        get_scene("cave")
+    assert set(SCENES) == {"open", "ground", "ceiling", "duct", "confined", "low-culvert"}
+
+
+def _aero(z, vz=0.0, T=8.09):
+    pos = np.array([0.0, 0.0, z])
+    rotors = pos + np.array(P600["rotor_pos_body_m"])
+    return AeroInput(0.0, pos, np.array([0.0, 0.0, vz]), np.eye(3), rotors, np.full(4, T))
+
+
+def test_proximity_residual_ground_effect_and_memory():
+    g = get_scene("ground")
+    model = ProximityResidual(seed=0, unsteady_frac=0.0)
+    f_low = model.step(_aero(0.25), g, 0.01)[2]
+    model.reset(0)
+    f_high = model.step(_aero(5.0), g, 0.01)[2]
+    assert f_low > 1.0 and abs(f_high) < 0.5  # lift near the ground, none far from it
+    # the same state after a different history gives a different residual
+    a = ProximityResidual(seed=0, unsteady_frac=0.0)
+    b = ProximityResidual(seed=0, unsteady_frac=0.0)
+    for _ in range(100):
+        a.step(_aero(0.4, vz=0.0), g, 0.01)
+        b.step(_aero(0.4, vz=-1.0), g, 0.01)
+    fa, fb = a.step(_aero(0.4), g, 0.01)[2], b.step(_aero(0.4), g, 0.01)[2]
+    assert abs(fa - fb) > 0.3
+    assert induced_velocity_hover_m_s() == pytest.approx(5.40, abs=0.01)
+
+
+def test_mixer_keeps_roll_pitch_before_yaw():
+    mix = mixer_matrix()
+    mix_inv = np.linalg.inv(mix)
+    tmax = P600["thrust_max_N"]
+    cmd = _mix_prioritised(mix_inv, 32.4, np.array([0.0, 0.0, 50.0]), tmax)  # absurd yaw demand
+    assert np.all(cmd >= -1e-9) and np.all(cmd <= tmax + 1e-9)
+    w = mix @ cmd
+    assert w[0] == pytest.approx(32.4) and abs(w[1]) < 1e-9 and abs(w[2]) < 1e-9
+
+
+def test_hover_is_steady_and_thrust_matches_weight():
+    sim = Simulation("open", seed=0)
+    c = sim.commander
+    from flowsim.autopilot.position_control import Setpoint
+    from flowsim.autopilot.commander import Mode
+
+    for _ in range(120):
+        sim.step()
+    sp = Setpoint.hold([0, 0, 6.0], sim.yaw_enu_rad)
+    c.on_setpoint(sim.t_s, sp)
+    assert c.set_mode(sim.t_s, Mode.OFFBOARD, sim.pos_enu_m, sim.yaw_enu_rad) == 0
+    assert c.arm(sim.t_s, sim.pos_enu_m, sim.yaw_enu_rad) == 0
+    zs, th = [], []
+    for k in range(2500):
+        c.on_setpoint(sim.t_s, sp)
+        s = sim.step()
+        if k > 1500:
+            zs.append(s.pos_enu_m[2])
+            th.append(s.thrust_norm)
+    assert abs(np.mean(zs) - 6.0) < 0.05
+    assert np.mean(th) == pytest.approx(0.5, abs=0.03)  # MPC_THR_HOVER of the P600 model
+
+
+def test_dataset_round_trip_and_torn_last_line(tmp_path):
+    p = tmp_path / "d.csv"
+    with DatasetWriter(p, meta={"mass_kg": 3.3}) as w:
+        for k in range(5):
+            w.write({"t_s": k * 0.01, "z_up_m": 1.0 + k, "vz_up_m_s": 0.0, "thrust_up_N": 32.0})
+    with open(p, "a") as f:
+        f.write("0.05,1.5")  # a crash mid-line
+    d = read(p)
+    assert len(d) == 5 and d.meta["mass_kg"] == 3.3
+    assert np.allclose(d["z_up_m"], [1, 2, 3, 4, 5]) and np.isnan(d["residual_N"]).all()
+    assert d.inputs.shape == (5, 3) and np.allclose(d.inputs[:, 1], 32.0)

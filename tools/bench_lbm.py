@@ -52,10 +52,9 @@ import time
 
 import numpy as np
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from flowsim.lbm.kernels import cpu_vector_isa, empty_field, stream_collide_kernel  # noqa: E402
-from flowsim.lbm.solver import LBMSolver  # noqa: E402
+from flowsim.lbm.kernels import cpu_vector_isa, empty_field, stream_collide_kernel
+from flowsim.lbm.solver import LBMSolver
 
 ROOFLINE = {"D2Q9": 370.0, "D3Q19": 175.0}  # MLUPS, aero-and-lbm.md (2 threads, f32)
 LBMPY_REFERENCE = {"D2Q9": 651.0, "D3Q19": 167.0}

@@ -10,17 +10,15 @@ rotor radii over the ground scene's floor (1 % thrust jitter, drifting
 real-time factor (vehicle seconds per wall second), lattice updates per
 second, and the one-off start-up (box build, free-air kappa, spin-up).
 
-    python tools/bench_lbm_coupling.py [--dx 0.04] [--ticks 30] [--threads 1] [--json]
+    python -m tools.bench_lbm_coupling [--dx 0.04] [--ticks 30] [--threads 1] [--json]
 """
 from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
 
 def main(argv=None) -> int:

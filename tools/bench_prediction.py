@@ -12,7 +12,7 @@ median and p99 (µs, Python loop), MACs per step and history length.
 ``--json`` prints one JSON object; ``--figures DIR`` writes PNGs like the
 paper's Figs 3 and 5 when matplotlib is installed.
 
-    python tools/bench_prediction.py flight1.csv [flight2.csv ...]
+    python -m tools.bench_prediction flight1.csv [flight2.csv ...]
         [--predictors prc,esn,mlp,tcn,ground-effect] [--epochs 200] [--json]
 
 With ``--target residual_true_N`` the errors are measured against the
@@ -30,18 +30,17 @@ import os
 for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_v, "1")
 
-import argparse  # noqa: E402
-import json  # noqa: E402
-import sys  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from flightcore import dataset as dsmod  # noqa: E402
-from reservoir.registry import available_predictors, make_predictor  # noqa: E402
+from flightcore import dataset as dsmod
+from reservoir.registry import available_predictors, make_predictor
 
 DEFAULT = ("prc", "prc-laser", "esn", "reservoirpy-esn", "mlp", "tcn", "ground-effect")
 

@@ -29,9 +29,8 @@ import time
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as the companion runs
 os.environ.setdefault("OMP_NUM_THREADS", "1")
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-import numpy as np  # noqa: E402
+import numpy as np
 
 
 def _series(n: int, seed: int):

@@ -8,7 +8,7 @@ installed); then Ridge.solve() after partial_fit on a 1000 x 200 window, the
 per-tick partial_fit, and a direct fit. BLAS is pinned to one thread (env
 vars set before numpy is imported, and threadpoolctl when available).
 
-    python tools/bench_reservoir.py [--steps 3000] [--json]
+    python -m tools.bench_reservoir [--steps 3000] [--json]
 """
 from __future__ import annotations
 
@@ -17,19 +17,17 @@ import os
 for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_v, "1")
 
-import argparse  # noqa: E402
-import json  # noqa: E402
-import platform  # noqa: E402
-import sys  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
+import argparse
+import json
+import platform
+import sys
+import time
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import numpy as np  # noqa: E402
+import numpy as np
 
 try:
-    from threadpoolctl import threadpool_limits  # noqa: E402
+    from threadpoolctl import threadpool_limits
 except ImportError:  # pragma: no cover
     threadpool_limits = None
 

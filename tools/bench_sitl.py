@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """flowsim's real-time factor and the companion's per-tick latency and CPU.
 
-    python tools/bench_sitl.py [--json] [--seconds 30]
+    python -m tools.bench_sitl [--json] [--seconds 30]
 
 1. flowsim alone, fastest mode: Simulation + PX4 face (every stream encoded
    and sent on both links) stepped as fast as possible, no client.
@@ -20,13 +20,12 @@ import time
 
 import numpy as np
 
-sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
-from companion.flight import Flight, FlightConfig  # noqa: E402
-from companion.link import VehicleLink  # noqa: E402
-from companion.predictors import make_predictor  # noqa: E402
-from harness.sitl import FlowsimProcess, free_udp_port  # noqa: E402
-from companion.trajectory import band_above_home, make_trajectory  # noqa: E402
+from companion.flight import Flight, FlightConfig
+from companion.link import VehicleLink
+from companion.predictors import make_predictor
+from harness.sitl import FlowsimProcess, free_udp_port
+from companion.trajectory import band_above_home, make_trajectory
 
 
 def bench_flowsim_alone(seconds: float) -> dict:

@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Reproduce the paper's experiments end to end over MAVLink; write a report.
 
-    python tools/evidence.py [--quick] [--out DIR] [--trials N] [--duration S]
+    python -m tools.evidence [--quick] [--out DIR] [--trials N] [--duration S]
         [--seeds 1,2,...] [--scheduler ADDRESS|local] [--workers N] [--sweep FILE.md]
 
 Every flight is a real flowsim (lockstep, on its own free loopback ports)
@@ -43,20 +43,18 @@ import os
 for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_v, "1")
 
-import argparse  # noqa: E402
-import json  # noqa: E402
-import math  # noqa: E402
-import platform  # noqa: E402
-import shlex  # noqa: E402
-import sys  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
+import argparse
+import json
+import math
+import platform
+import shlex
+import sys
+import time
+from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-sys.path.insert(0, str(REPO / "tools"))
 
-import numpy as np  # noqa: E402
+import numpy as np
 
 # name, scene, trajectory, amplitudes
 REGIMES = [
@@ -78,10 +76,7 @@ ROLL_S = 2.0  # trailing window of the error-over-time curves
 RECOVERY_BLOCK_S = 5.0  # "back within 1.2x": the error over this long a block that starts then
 
 
-def _paths(repo: str) -> None:
-    for p in (repo, os.path.join(repo, "tools")):
-        if p not in sys.path:
-            sys.path.insert(0, p)
+def _worker_setup(repo: str) -> None:  # noqa: ARG001 (the repo: kept for the task signature)
     for v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(v, "1")
     try:
@@ -97,8 +92,8 @@ def _paths(repo: str) -> None:
 
 def task_record(repo: str, regime: str, scene: str, trajectory: str, amplitudes: str, duration_s: float,
                 seed: int, out: str, motor_tau_s: float = 0.0) -> dict:
-    _paths(repo)
-    from record_flight import record
+    _worker_setup(repo)
+    from tools.record_flight import record
 
     t0 = time.monotonic()
     n = record(scene, trajectory, duration_s, seed, out, amplitudes, True, motor_tau_s=motor_tau_s)
@@ -108,8 +103,8 @@ def task_record(repo: str, regime: str, scene: str, trajectory: str, amplitudes:
 
 def task_bench(repo: str, regime: str, files: list[str], predictors: list[str], epochs: int, figdir: str,
                costdir: str | None = None) -> dict:
-    _paths(repo)
-    import bench_prediction as bp
+    _worker_setup(repo)
+    from tools import bench_prediction as bp
     from reservoir.registry import available_predictors
 
     ds = bp.load(files)
@@ -133,7 +128,7 @@ def task_bench(repo: str, regime: str, files: list[str], predictors: list[str], 
 def task_closed_loop(repo: str, scene: str, duration_s: float, seed: int, out_dir: str, hte: int = 1) -> dict:
     """No feedforward, then the PRC's; ``hte=0`` flies both with PX4's hover
     thrust estimator off (MPC_USE_HTE=0)."""
-    _paths(repo)
+    _worker_setup(repo)
     from harness.demo import run_demo
 
     r = run_demo(scene=scene, duration_s=duration_s, predictor="prc", seed=seed, out_dir=out_dir,
@@ -151,7 +146,7 @@ def task_closed_loop(repo: str, scene: str, duration_s: float, seed: int, out_di
 def task_adaptation(repo: str, duration_s: float, pre_s: float, seed: int, epochs: int, out_dir: str,
                     known: str = ADAPT_KNOWN, new: str = ADAPT_NEW, motor_tau_s: float = 0.0) -> dict:
     """Known scene, then the new one mid-trajectory; PRC refits in flight."""
-    _paths(repo)
+    _worker_setup(repo)
     from harness.lockstep import fly_lockstep
     from companion.refit import RefitManager, seed_rows
     from companion.trajectory import band_above_home, make_trajectory
@@ -852,7 +847,7 @@ def main(argv=None) -> int:
     out = Path(a.out).resolve()
     (out / "data").mkdir(parents=True, exist_ok=True)
     (out / "figures").mkdir(parents=True, exist_ok=True)
-    cmd = "python tools/evidence.py " + " ".join(shlex.quote(x) for x in (argv if argv is not None else sys.argv[1:]))
+    cmd = "python -m tools.evidence " + " ".join(shlex.quote(x) for x in (argv if argv is not None else sys.argv[1:]))
     repo = str(REPO)
     t_start = time.monotonic()
     pool = Pool(a.scheduler, a.workers)

@@ -1,11 +1,11 @@
 #!/usr/bin/env python3
 """Fuzz a running flowsim, or a flying companion, over loopback UDP and report how it held up.
 
-    python tools/fuzz.py --target flowsim --frames 1000000 --json
-    python tools/fuzz.py --frames 200000 --rate 20000 --signing   # flowsim with a key
-    python tools/fuzz.py --target companion --frames 1000000 --rate 2000 --json
-    python tools/fuzz.py --target companion --case stall --json   # SIGSTOP 3 s, SIGCONT
-    python tools/fuzz.py --target companion --case kill9 --json   # kill -9 the daemon mid-flight
+    python -m tools.fuzz --target flowsim --frames 1000000 --json
+    python -m tools.fuzz --frames 200000 --rate 20000 --signing   # flowsim with a key
+    python -m tools.fuzz --target companion --frames 1000000 --rate 2000 --json
+    python -m tools.fuzz --target companion --case stall --json   # SIGSTOP 3 s, SIGCONT
+    python -m tools.fuzz --target companion --case kill9 --json   # kill -9 the daemon mid-flight
 
 Starts flowsim (real time, ``harness.sitl.FlowsimProcess``, free loopback
 ports), connects a monitor client to each link (it talks first, so the links

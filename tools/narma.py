@@ -8,7 +8,7 @@ by GCV on the training part. Reservoirs: DeepPRC map 4x50 and 1x200, DeepPRC
 laser 4x50, the project's ESN 200 and reservoirpy's ESN 200 (when installed,
 same hyper-parameters).
 
-    python tools/narma.py [--seeds 5] [--no-laser] [--json]
+    python -m tools.narma [--seeds 5] [--no-laser] [--json]
 """
 from __future__ import annotations
 
@@ -17,18 +17,16 @@ import os
 for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_v, "1")
 
-import argparse  # noqa: E402
-import json  # noqa: E402
-import sys  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
+import argparse
+import json
+import sys
+import time
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from reservoir import DeepPRC, EchoStateNetwork, Ridge  # noqa: E402
-from reservoir.tasks import narma10, nrmse  # noqa: E402
+from reservoir import DeepPRC, EchoStateNetwork, Ridge
+from reservoir.tasks import narma10, nrmse
 
 N_TRAIN, N_TEST, WASHOUT = 2000, 1000, 100
 

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Record one flight (no feedforward) as a dataset, with flowsim's truth.
 
-    python tools/record_flight.py --scene ground --trajectory multisine --duration 200 --seed 1 --out ground-ms-1.csv
+    python -m tools.record_flight --scene ground --trajectory multisine --duration 200 --seed 1 --out ground-ms-1.csv
 
 flowsim runs in lockstep on loopback; the companion flies the trajectory in
 the scene's band and records every tick; the true residual from flowsim's
@@ -16,20 +16,18 @@ scene's culvert: 0.39 m from the near wall, where the flow pulls sideways).
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import tempfile
 
-sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
-from companion.flight import DATASET_COLUMNS, Flight, FlightConfig, Phase  # noqa: E402
-from companion.link import VehicleLink  # noqa: E402
-from harness.metrics import merge_truth_columns  # noqa: E402
-from companion.predictors import make_predictor  # noqa: E402
-from harness.sitl import FlowsimProcess  # noqa: E402
-from companion.trajectory import band_above_home, make_trajectory  # noqa: E402
-from flightcore.scenes import SCENES  # noqa: E402
-from flightcore.dataset import DatasetWriter, read  # noqa: E402
+from companion.flight import DATASET_COLUMNS, Flight, FlightConfig, Phase
+from companion.link import VehicleLink
+from harness.metrics import merge_truth_columns
+from companion.predictors import make_predictor
+from harness.sitl import FlowsimProcess
+from companion.trajectory import band_above_home, make_trajectory
+from flightcore.scenes import SCENES
+from flightcore.dataset import DatasetWriter, read
 
 
 def record(scene: str, trajectory: str, duration_s: float, seed: int, out: str, amplitudes: str = "auto",

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Soak the companion at 100 Hz against flowsim in real time.
 
-    python tools/soak.py [--minutes 60] [--json]
+    python -m tools.soak [--minutes 60] [--json]
 
 flowsim runs at real time (100 Hz wall clock); the companion flies the
 confined-scene multisine (repeating) with a PRC feedforward and the readout
@@ -38,14 +38,14 @@ import time
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as the systemd unit pins it
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from companion.flight import Flight, FlightConfig  # noqa: E402
-from companion.link import VehicleLink  # noqa: E402
-from companion.refit import RefitManager  # noqa: E402
-from harness.sitl import FlowsimProcess  # noqa: E402
-from companion.trajectory import band_above_home, make_trajectory  # noqa: E402
-from reservoir import PRCPredictor  # noqa: E402
+from companion.flight import Flight, FlightConfig
+from companion.link import VehicleLink
+from companion.refit import RefitManager
+from harness.sitl import FlowsimProcess
+from companion.trajectory import band_above_home, make_trajectory
+from reservoir import PRCPredictor
 
 
 def rss_mb() -> float:

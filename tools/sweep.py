@@ -1,10 +1,10 @@
 #!/usr/bin/env python
 """Trials and parameter sweeps of the deep PRC as tasks on Dask distributed.
 
-    python tools/sweep.py [--scheduler tcp://host:8786] [--workers 2] [--trials N]
+    python -m tools.sweep [--scheduler tcp://host:8786] [--workers 2] [--trials N]
         [--param injection_db=-10,-5,0] [--param feedback_db=-40,-30,-20]
         [--scene confined] [--duration 30] [--out sweep-out]
-    python tools/sweep.py --datasets ground-1.csv ground-2.csv --param ...   # offline, no flights
+    python -m tools.sweep --datasets ground-1.csv ground-2.csv --param ...   # offline, no flights
 
 Offline (``--datasets``), the recordings are joined end to end in the order
 given and the last third of the whole, the end of the last file, validates:
@@ -37,17 +37,16 @@ import os
 for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_v, "1")
 
-import argparse  # noqa: E402
-import inspect  # noqa: E402
-import itertools  # noqa: E402
-import json  # noqa: E402
-import math  # noqa: E402
-import sys  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
+import argparse
+import inspect
+import itertools
+import json
+import math
+import sys
+import time
+from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
 
 EXTRA_HINT = "pip install 'prc-companion[evidence]' (dask[distributed] and tqdm)"
 
@@ -103,12 +102,9 @@ def grid(params: dict[str, list]) -> list[dict]:
 def sweep_task(repo: str, params: dict, seed: int, scene: str, duration_s: float, trajectory: str,
                out_dir: str, predictor: str = "prc-laser") -> dict:
     """One experiment on its own flowsim/companion pair (runs on a Dask worker)."""
-    for p in (repo, os.path.join(repo, "tools")):
-        if p not in sys.path:
-            sys.path.insert(0, p)
     import numpy as np
 
-    import bench_prediction as bp
+    from tools import bench_prediction as bp
     from harness.demo import fly_once
     from companion.predictors import make_predictor as make_slot
     from harness.metrics import merge_truth
@@ -153,10 +149,7 @@ def sweep_task(repo: str, params: dict, seed: int, scene: str, duration_s: float
 def offline_task(repo: str, params: dict, files: list[str], predictor: str = "prc-laser") -> dict:
     """The PRC with these parameters on recorded datasets (``--datasets``):
     offline one-step NRMSE only, no flight (runs on a Dask worker)."""
-    for p in (repo, os.path.join(repo, "tools")):
-        if p not in sys.path:
-            sys.path.insert(0, p)
-    import bench_prediction as bp
+    from tools import bench_prediction as bp
 
     t0 = time.monotonic()
     ev = bp.evaluate(predictor, bp.load(files), dict(params), target="residual_true_N")

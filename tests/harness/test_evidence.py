@@ -27,7 +27,7 @@ STAGES = (
 def test_evidence_quick_writes_every_stage(tmp_path):
     out = tmp_path / "ev"
     # shorter than --quick's defaults so the test stays within a few minutes on 2 cores
-    cmd = [sys.executable, str(REPO / "tools" / "evidence.py"), "--quick", "--out", str(out),
+    cmd = [sys.executable, "-m", "tools.evidence", "--quick", "--out", str(out),
            "--duration", "10", "--adapt-duration", "30", "--epochs", "2", "--seeds", "0"]  # seed 0: the paper's multisine
     p = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=420)
     assert p.returncode == 0, p.stderr[-3000:]
@@ -60,7 +60,7 @@ def test_evidence_one_stage_only(tmp_path):
     """--stages redoes one stage (here the closed loop, one short trial) and
     says 'not run' for the others; a bad stage name is refused."""
     out = tmp_path / "ev"
-    cmd = [sys.executable, str(REPO / "tools" / "evidence.py"), "--quick", "--out", str(out), "--duration", "8",
+    cmd = [sys.executable, "-m", "tools.evidence", "--quick", "--out", str(out), "--duration", "8",
            "--stages", "closed-loop", "--workers", "1"]
     p = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr[-3000:]
@@ -81,7 +81,7 @@ def test_sweep_two_tasks_on_local_cluster(tmp_path):
     if importlib.util.find_spec("dask") is None or importlib.util.find_spec("distributed") is None:
         pytest.skip("dask[distributed] not installed: pip install 'prc-companion[evidence]'")
     out = tmp_path / "sw"
-    cmd = [sys.executable, str(REPO / "tools" / "sweep.py"), "--param", "injection_db=-10,-5",
+    cmd = [sys.executable, "-m", "tools.sweep", "--param", "injection_db=-10,-5",
            "--duration", "6", "--workers", "2", "--out", str(out)]
     p = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr[-3000:]
@@ -102,7 +102,7 @@ def test_sweep_two_tasks_on_local_cluster(tmp_path):
 def test_sweep_rejects_unknown_parameter(tmp_path):
     if importlib.util.find_spec("dask") is None:
         pytest.skip("dask[distributed] not installed: pip install 'prc-companion[evidence]'")
-    p = subprocess.run([sys.executable, str(REPO / "tools" / "sweep.py"), "--param", "bogus=1,2",
+    p = subprocess.run([sys.executable, "-m", "tools.sweep", "--param", "bogus=1,2",
                         "--out", str(tmp_path)], cwd=REPO, capture_output=True, text=True, timeout=60)
     assert p.returncode != 0 and "bogus" in p.stderr
 
@@ -111,12 +111,12 @@ def test_offline_sweep_scores_recorded_data_without_flying(tmp_path):
     if importlib.util.find_spec("dask") is None or importlib.util.find_spec("distributed") is None:
         pytest.skip("dask[distributed] not installed: pip install 'prc-companion[evidence]'")
     csv = tmp_path / "ground.csv"
-    rec = subprocess.run([sys.executable, str(REPO / "tools" / "record_flight.py"), "--scene", "ground",
+    rec = subprocess.run([sys.executable, "-m", "tools.record_flight", "--scene", "ground",
                           "--duration", "10", "--seed", "3", "--out", str(csv)],
                          cwd=REPO, capture_output=True, text=True, timeout=300)
     assert rec.returncode == 0, rec.stderr[-3000:]
     out = tmp_path / "sw"
-    p = subprocess.run([sys.executable, str(REPO / "tools" / "sweep.py"), "--param", "feedback_db=-40,-20",
+    p = subprocess.run([sys.executable, "-m", "tools.sweep", "--param", "feedback_db=-40,-20",
                         "--datasets", str(csv), "--workers", "2", "--out", str(out)],
                        cwd=REPO, capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr[-3000:]
@@ -126,7 +126,7 @@ def test_offline_sweep_scores_recorded_data_without_flying(tmp_path):
     assert np.isfinite(a["nrmse"]) and np.isfinite(b["nrmse"]) and a["nrmse"] != b["nrmse"]
     assert not any((out / d).is_dir() for d in ("task-000-seed0", "task-001-seed0"))  # nothing flown
     assert "offline" in (out / "sweep.md").read_text()
-    bad = subprocess.run([sys.executable, str(REPO / "tools" / "sweep.py"), "--param", "feedback_db=-40",
+    bad = subprocess.run([sys.executable, "-m", "tools.sweep", "--param", "feedback_db=-40",
                           "--datasets", str(tmp_path / "missing.csv"), "--out", str(out)],
                          cwd=REPO, capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "no such file" in bad.stderr

@@ -16,6 +16,7 @@ import math
 
 import numpy as np
 
+from flightcore import ground_effect
 from flowsim.vehicle.params import (
     P600,
     RHO_AIR_KG_M3,
@@ -25,8 +26,8 @@ from flowsim.vehicle.params import (
 
 
 def cheeseman_bennett(z_m, radius_m: float = P600["rotor_radius_m"]):
-    z = np.asarray(z_m, dtype=float)
-    return 1.0 / (1.0 - (radius_m / (4.0 * z)) ** 2)
+    """:func:`flightcore.ground_effect.cheeseman_bennett_ratio`, unclamped, as an array."""
+    return np.asarray(ground_effect.cheeseman_bennett_ratio(np.asarray(z_m, dtype=float), radius_m, 0.0))
 
 
 def sanchez_cuevas(
@@ -36,16 +37,8 @@ def sanchez_cuevas(
     d_m: float = ROTOR_SPACING_ADJACENT_M,
     b_m: float = ROTOR_SPACING_OPPOSITE_M,
 ):
-    z = np.asarray(z_m, dtype=float)
-    r2 = radius_m**2
-    denom = (
-        1.0
-        - (radius_m / (4.0 * z)) ** 2
-        - r2 * z / (d_m**2 + 4.0 * z**2) ** 1.5
-        - 0.5 * r2 * z / (2.0 * d_m**2 + 4.0 * z**2) ** 1.5
-        - 2.0 * r2 * k_b * z / (b_m**2 + 4.0 * z**2) ** 1.5
-    )
-    return 1.0 / denom
+    """:func:`flightcore.ground_effect.sanchez_cuevas_ratio`, unclamped, as an array."""
+    return np.asarray(ground_effect.sanchez_cuevas_ratio(np.asarray(z_m, dtype=float), radius_m, d_m, b_m, k_b, 0.0))
 
 
 def induced_velocity_m_s(thrust_N, radius_m: float = P600["rotor_radius_m"], rho: float = RHO_AIR_KG_M3):

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from flightcore.dataset import read as read_dataset
+from flightcore.vehicle import P600_MASS_KG
 
 from companion.identify import identify_from_dataset, residual_with_lag
 
@@ -72,7 +73,7 @@ def training_flight(scene: str, duration_s: float, out_dir: str | Path, label: s
     lag = None
     if identify_lag:
         lag = identify_from_dataset(ds)
-        ds.columns["residual_N"] = residual_with_lag(ds.columns, lag.tau_s, float(ds.meta.get("mass_kg", 3.3)),
+        ds.columns["residual_N"] = residual_with_lag(ds.columns, lag.tau_s, float(ds.meta.get("mass_kg", P600_MASS_KG)),
                                                      str(ds.meta.get("residual_method", "velocity")))
     return r, ds, lag
 
@@ -219,7 +220,7 @@ def run_demo(scene: str = "confined", duration_s: float = 60.0, predictor: str =
         if refit and hasattr(pred_obj, "collect_features"):
             seed_data = seed_rows(pred_obj, ds)
     if cold_start:
-        cold_start_scaling(pred_obj, float(flight_kw.get("mass_kg", 3.3)), band)
+        cold_start_scaling(pred_obj, float(flight_kw.get("mass_kg", P600_MASS_KG)), band)
     n = 3 if learned else 2
     say(f"flight {n - 1}/{n}: {scene} scene, {trajectory} seed {seed}, {duration_s:g} s, no feedforward"
         + (f", scene change to {scene_change[1]} at t={scene_change[0]:g} s" if scene_change else ""))

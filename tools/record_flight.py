@@ -28,6 +28,7 @@ from harness.sitl import FlowsimProcess
 from companion.trajectory import band_above_home, make_trajectory
 from flightcore.scenes import SCENES
 from flightcore.dataset import DatasetWriter, read
+from flightcore.vehicle import P600_MASS_KG
 
 
 def record(scene: str, trajectory: str, duration_s: float, seed: int, out: str, amplitudes: str = "auto",
@@ -50,7 +51,7 @@ def record(scene: str, trajectory: str, duration_s: float, seed: int, out: str, 
     merge_truth_columns(cols, truth.columns)
     keep = cols["tracking"] == 1 if tracking_only else slice(None)
     meta = {"source": "companion+flowsim", "scene": scene, "trajectory": trajectory, "amplitudes": amplitudes,
-            "duration_s": duration_s, "seed": seed, "mass_kg": 3.3, "control_dt_s": 0.01, "start_y_m": start_y_m}
+            "duration_s": duration_s, "seed": seed, "mass_kg": P600_MASS_KG, "control_dt_s": 0.01, "start_y_m": start_y_m}
     n = 0
     with DatasetWriter(out, meta=meta, columns=DATASET_COLUMNS) as w:
         for k in range(len(cols["t_s"])) if not tracking_only else [i for i, f in enumerate(keep) if f]:

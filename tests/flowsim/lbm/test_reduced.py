@@ -252,7 +252,7 @@ def test_low_culvert_adds_roof_suction_at_the_top_of_its_band_only():
     top, bottom = low.z_max_m, low.z_min_m
     assert low.clearances(0, 0, top + DZ)[1] == pytest.approx(0.35, abs=1e-9)  # rotor plane to roof
     # 1.12 N (the map's residual there 1.59 N against the LBM's 1.03 N, see
-    # docs/lbm/envelope-check.json; 1.44 N with the model of 2026-12-18,
+    # research/lbm/envelope-check.json; 1.44 N with the model of 2026-12-18,
     # whose disks saw their mean inflow, 1.02 N with the one derived in the
     # smaller box before it, 0.97 N with a no-slip airframe block); at the
     # bottom 0.17 N (0.21 N and 0.10 N before)

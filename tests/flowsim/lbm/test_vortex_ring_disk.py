@@ -1,15 +1,20 @@
-"""tools/vortex_ring_disk.py: the inviscid free-wake check on one disk over a floor."""
+"""research/tools/vortex_ring_disk.py: the inviscid free-wake check on one disk over a floor."""
+import importlib.util
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+TOOL = Path(__file__).resolve().parents[3] / "research" / "tools" / "vortex_ring_disk.py"
+
 
 @pytest.fixture(scope="module")
 def mod():
-    from toolmod import load_tool
-
-    return load_tool("vortex_ring_disk")
+    spec = importlib.util.spec_from_file_location("vortex_ring_disk", TOOL)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 def test_ring_field_is_a_vortex_ring_and_the_image_closes_the_floor(mod):

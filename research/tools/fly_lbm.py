@@ -11,7 +11,7 @@ with the PRC fitted on that flight and refitting in flight. Prints each
 flight's vehicle and wall time, real-time factor,
 altitude RMSE and the true residual the flow produced.
 
-    python tools/fly_lbm.py [--scene ground] [--duration 8] [--ff] [--out lbm-flight] [--json]
+    python research/tools/fly_lbm.py [--scene ground] [--duration 8] [--ff] [--out lbm-flight] [--json]
 
 About 17 wall seconds per vehicle second here (0.04 m lattice, 2 threads):
 the default flight (24 s of vehicle time) takes about 7 minutes.
@@ -24,7 +24,7 @@ import os
 import sys
 from pathlib import Path
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", ".."))
 
 
 LBM_ARGS = ["--residual", "lbm", "--lockstep-timeout", "30"]  # a tick can take most of a second

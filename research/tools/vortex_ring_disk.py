@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """One rotor disk over a floor in an inviscid free-vortex-ring wake: a check on the LBM's single disk.
 
-``tools/lbm_single_disk.py`` finds one blade-element actuator disk over a
+``research/tools/lbm_single_disk.py`` finds one blade-element actuator disk over a
 floor short of Cheeseman-Bennett at z/R = 2 and 4. This tool computes the
 same disk with no lattice at all: the axisymmetric, inviscid wake of a
 uniformly loaded actuator disk as vortex rings (Leishman, Principles of
@@ -40,12 +40,12 @@ mixing, no ring breaking up.
 Printed per height: the thrust ratio beside Cheeseman-Bennett at equal power
 and at equal speed, the inflow ratio, and the inflow ratios inside 0.7 R
 and on the edge ring from 0.7 R to R (``inner_inflow_ratio``,
-``edge_inflow_ratio``), which ``tools/lbm_single_disk.py`` reports too
+``edge_inflow_ratio``), which ``research/tools/lbm_single_disk.py`` reports too
 (``w_down_inner_m_s``, ``w_down_edge_m_s``); and ``wake_radius_r``, the
 mean radius (in R) of the rings between 0.25 R and 0.5 R under the disk
 over the window: how far the wake has contracted just under it.
 
-    python tools/vortex_ring_disk.py [--z-over-r 1 2 4] [--core 0.05] [--dt 0.001] [--time-s 1.0]
+    python research/tools/vortex_ring_disk.py [--z-over-r 1 2 4] [--core 0.05] [--dt 0.001] [--time-s 1.0]
         [--average-s 0.4] [--wake-depth 30] [--wall-jet-radius 8] [--json] [--out FILE] [--quiet]
 """
 from __future__ import annotations
@@ -59,7 +59,7 @@ import time
 import numpy as np
 from scipy.special import ellipe, ellipk
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", ".."))
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from lbm_single_disk import run_and_report  # noqa: E402  (reported as the lattice's disk is)
 
@@ -177,7 +177,7 @@ def study(z_over_r, progress=print, **cfg) -> dict:
     z_m = np.asarray(z_over_r, dtype=float) * blade.radius_m
     return {
         "what": "one uniformly loaded BEM actuator disk at the hover rotor speed, inviscid free-vortex-ring wake, "
-                "the floor as mirror images (tools/vortex_ring_disk.py)",
+                "the floor as mirror images (research/tools/vortex_ring_disk.py)",
         "settings": dict(cfg), "radius_m": blade.radius_m, "free_air": free, "rows": rows,
         "z_over_r": list(z_over_r), "thrust_ratio": [r["thrust_ratio"] for r in rows],
         "inflow_ratio": [r["inflow_ratio"] for r in rows],

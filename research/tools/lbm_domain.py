@@ -8,9 +8,9 @@ box given, and prints per box the free-air kappa (lift per commanded newton),
 each node's rotor thrust, lift ratio to free air and the vertical residual
 as the derivation defines it (lift over kappa, less the commanded thrust).
 Where the numbers stop moving as the box grows, the box is large enough;
-``docs/lbm/domain-study.json`` is this tool's output at 0.04 m.
+``research/lbm/domain-study.json`` is this tool's output at 0.04 m.
 
-    python tools/lbm_domain.py [--boxes 1.0:0.8:1.2,1.5:1.2:1.8,2.0:1.6:2.4,2.4:2.0:3.0]
+    python research/tools/lbm_domain.py [--boxes 1.0:0.8:1.2,1.5:1.2:1.8,2.0:1.6:2.4,2.4:2.0:3.0]
         [--dx 0.04] [--time-s 0.22] [--average-s 0.10] [--threads 2] [--json] [--out FILE] [--quiet]
 """
 from __future__ import annotations
@@ -21,7 +21,7 @@ import os
 import sys
 import time
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", ".."))
 
 DEFAULT_BOXES = "1.0:0.8:1.2,1.5:1.2:1.8,2.0:1.6:2.4,2.4:2.0:3.0"
 
@@ -79,7 +79,7 @@ def study(boxes, dx_m: float, t_s: float, average_s: float, progress=print) -> d
         progress(f"box {hw:g} / {above:g} / {below:g} m: kappa {kappa:.4f}, residual "
                  + ", ".join(f"{k} {g['residual_N']:+.2f} N" for k, g in got.items() if k != "free air")
                  + f" ({row['wall_s']:.0f} s)")
-    return {"what": "derivation nodes (tools/lbm_domain.py) in growing lattice boxes",
+    return {"what": "derivation nodes (research/tools/lbm_domain.py) in growing lattice boxes",
             "dx_m": dx_m, "run_s": t_s, "average_s": average_s, "commanded_N": 4 * T_h,
             "git_commit": derive._git_commit(), "rows": rows,
             "date_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}

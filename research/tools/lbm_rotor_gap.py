@@ -5,7 +5,7 @@ On the P600 the gap between adjacent rotor disks is 0.044 m (adjacent hubs
 0.424 m apart, rotor radius 0.19 m): about one cell at the paper's 0.04 m
 and two at 0.02 m. The rotors' thrust ratio at z/R = 2 from ``flowsim
 validate ground-effect`` falls as the lattice gets finer while one disk
-alone does not move (``docs/lbm/README.md``). This tool moves the four hubs
+alone does not move (``research/lbm/README.md``). This tool moves the four hubs
 along their arms so that the gap is what you ask for, the rotors still at
 the free-air hover rotor speed and at the same height, and runs the
 validation's hover sweep (:func:`flowsim.lbm.cases3d.ground_effect`, the
@@ -13,7 +13,7 @@ same box, window and walls) for each gap: free air, then the floor at each
 z/R. A gap the lattice resolves lets the four wall jets' fountain rise
 between the disks; a gap under a cell closes it.
 
-    python tools/lbm_rotor_gap.py [--gap-m 0 0.044 0.12 0.2] [--z-over-r 2] [--dx 0.04]
+    python research/tools/lbm_rotor_gap.py [--gap-m 0 0.044 0.12 0.2] [--z-over-r 2] [--dx 0.04]
         [--airframe] [--halves] [--time-s 0.4] [--average-s 0.15] [--threads N] [--json] [--out FILE] [--quiet]
 
 Rotors only by default (``--airframe`` adds the P600's airframe block,
@@ -31,7 +31,7 @@ import os
 import sys
 import time
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", ".."))
 
 import numpy as np  # noqa: E402
 
@@ -114,7 +114,7 @@ def study(gaps_m, z_over_r, *, dx_m: float, airframe: bool, t_s: float, average_
     return {
         "what": ("the P600's four rotors (rotors only unless airframe) over a wall-function floor with "
                  "the gap between neighbouring disks varied, at the free-air hover rotor speed, in "
-                 "flowsim validate ground-effect's box and window (tools/lbm_rotor_gap.py)"),
+                 "flowsim validate ground-effect's box and window (research/tools/lbm_rotor_gap.py)"),
         "p600_gap_m": P600_GAP_M,
         "dx_m": dx_m, "airframe": airframe, "t_s": t_s, "average_s": average_s,
         "rows": rows,

@@ -13,7 +13,7 @@ the shipped reduced model's static value at that hover. The derivation
 averages 0.12-0.22 s of flow and ``flowsim validate`` 0.25-0.40 s: this
 shows what the flow does after that.
 
-    python tools/lbm_settling.py [--scene ground] [--z 0.8] [--y 0] [--time-s 1.0]
+    python research/tools/lbm_settling.py [--scene ground] [--z 0.8] [--y 0] [--time-s 1.0]
         [--block-s 0.1] [--dx 0.04] [--half-width 2.0] [--above 1.6] [--below 2.4]
         [--model FILE] [--json]
 """
@@ -25,7 +25,7 @@ import os
 import sys
 import time
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", ".."))
 
 
 def main(argv=None) -> int:

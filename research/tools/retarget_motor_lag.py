@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Recompute a recorded flight's residual target with the motors' lag.
 
-    python tools/retarget_motor_lag.py IN.csv OUT.csv [--motor-tau 0.03] [--mass 3.3]
+    python research/tools/retarget_motor_lag.py IN.csv OUT.csv [--motor-tau 0.03] [--mass 3.3]
 
 Reads a dataset CSV (the companion's or record_flight's), replaces
 ``residual_N`` (row k: the residual over [t_k, t_k+1]) by
@@ -24,7 +24,7 @@ import os
 import sys
 from pathlib import Path
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", ".."))
 
 import numpy as np  # noqa: E402
 
@@ -74,7 +74,7 @@ def main(argv=None) -> int:
     meta_in = Path(str(a.input) + ".meta.json")
     meta = json.loads(meta_in.read_text()) if meta_in.exists() else {}
     meta["residual_target"] = {"motor_tau_s": a.motor_tau, "mass_kg": a.mass, "from": str(a.input),
-                               "by": "tools/retarget_motor_lag.py"}
+                               "by": "research/tools/retarget_motor_lag.py"}
     Path(str(a.output) + ".meta.json").write_text(json.dumps(meta, indent=1))
     print(f"{a.output}: {n} targets recomputed with motor tau {a.motor_tau:g} s", file=sys.stderr)
     return 0

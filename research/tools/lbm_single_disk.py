@@ -35,7 +35,7 @@ window in the vertical plane through the disk's axis:
   that hold a cell centre), to see where over the disk the floor changes
   the inflow.
 
-    python tools/lbm_single_disk.py [--z-over-r 1 2 4] [--dx 0.04] [--time-s 0.4] [--average-s 0.15]
+    python research/tools/lbm_single_disk.py [--z-over-r 1 2 4] [--dx 0.04] [--time-s 0.4] [--average-s 0.15]
         [--half-width 1.2] [--above 1.0] [--below 2.0] [--walls wall-function|slip|wall]
         [--smagorinsky 0.17] [--loading uniform|propeller|linear] [--inflow local|disk]
         [--u-ref-lattice 0.1] [--threads N] [--json] [--out FILE] [--quiet]
@@ -59,7 +59,7 @@ import os
 import sys
 import time
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", ".."))
 
 FLOOR_KINDS = ("wall-function", "slip", "wall")
 FIELD_SAMPLES = 30  # velocity snapshots over the averaging window
@@ -186,7 +186,7 @@ def study(z_over_r, progress=print, **cfg) -> dict:
                  f"1 R above {res['down_1r_above_m_s']:.2f} m/s down ({res['wall_s']:.0f} s)")
     z_m = [r["disk_height_m"] for r in rows]  # the references at the lattice's heights (whole cells)
     return {
-        "what": "one BEM actuator disk, no airframe, at the hover rotor speed, over a floor (tools/lbm_single_disk.py)",
+        "what": "one BEM actuator disk, no airframe, at the hover rotor speed, over a floor (research/tools/lbm_single_disk.py)",
         "settings": dict(cfg), "radius_m": r_m, "free_air": free, "rows": rows,
         "z_over_r": list(z_over_r), "z_over_r_lattice": [z / r_m for z in z_m],
         "thrust_ratio": [r["thrust_ratio"] for r in rows],
@@ -202,7 +202,7 @@ def study(z_over_r, progress=print, **cfg) -> dict:
 def run_and_report(study, args, cfg: dict, *, name: str, detail) -> int:
     """Run ``study(args.z_over_r, progress=..., **cfg)`` with progress on
     stderr unless ``args.quiet``, and :func:`emit` its result; a diverged
-    flow is a message and exit status 1. ``tools/vortex_ring_disk.py`` ends
+    flow is a message and exit status 1. ``research/tools/vortex_ring_disk.py`` ends
     so too."""
     say = (lambda m: None) if args.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
     try:

@@ -12,6 +12,7 @@ from companion.flight import Flight, FlightConfig, Phase
 from companion.link import VehicleLink
 from harness.metrics import merge_truth
 from companion.predictors import make_predictor
+from harness.oracle import OraclePredictor
 from harness.sitl import FlowsimProcess
 from companion.trajectory import band_above_home, make_trajectory
 from flightcore.dataset import read
@@ -43,7 +44,7 @@ def _fly(tmp_path, label, duration_s=4.0, predictor="none", seed=3):
     traj = make_trajectory("multisine", lo, hi, duration_s)
     with fs:
         link = VehicleLink(fs.endpoint)
-        pred = make_predictor(predictor, truth_port=fs.ports.truth)
+        pred = OraclePredictor(fs.ports.truth) if predictor == "oracle" else make_predictor(predictor)
         try:
             res = Flight(link, traj, pred, FlightConfig(feedforward=predictor != "none"),
                          dataset_path=tmp_path / f"{label}.csv").run(timeout_s=240)

@@ -20,7 +20,7 @@ EXTRAS: dict[str, tuple[str, str]] = {
     "sympy": ("lbm", "the live lattice-Boltzmann solver and `python -m flowsim.lbm.derive`"),
     "mavsdk": ("mavsdk", "MAVSDK-Python clients against flowsim"),
     "pyulog": ("ulog", "reading PX4 .ulg logs"),
-    "matplotlib": ("plots", "plots"),
+    "matplotlib": ("plots", "plotting"),
     "torch": ("torch", "the MLP and TCN baselines (install PyTorch's CPU build first: pip install torch)"),
     "reservoirpy": ("reservoirpy", "reservoirpy's echo-state network, side by side in the benchmarks"),
     "dask": ("cluster", "trials and sweeps on a Dask cluster"),

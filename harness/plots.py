@@ -4,6 +4,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from flightcore.dataset import read
+from flightcore.extras import require
 
 
 def have_matplotlib() -> bool:
@@ -14,15 +15,16 @@ def have_matplotlib() -> bool:
     return True
 
 
+def require_pyplot():
+    """matplotlib.pyplot on the Agg backend, or :class:`flightcore.extras.MissingExtraError`
+    (an ImportError) naming the ``plots`` extra."""
+    require("matplotlib").use("Agg")
+    return require("matplotlib.pyplot")
+
+
 def plot_demo(result: dict, path: str | Path) -> Path:
     """Altitude tracking and residual of both demo flights, one PNG."""
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        raise ImportError("plotting needs the plots extra: pip install 'prc-companion[plots]'") from None
+    plt = require_pyplot()
     fig, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
     for label, key, color in (("no feedforward", "no_ff", "tab:red"), (f"feedforward ({result['predictor']})", "ff", "tab:blue")):
         d = read(result[key]["dataset"])

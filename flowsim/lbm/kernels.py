@@ -48,19 +48,17 @@ from typing import Callable
 
 import numpy as np
 
-_INSTALL_HINT = (
-    "flowsim.lbm needs lbmpy and pystencils (the LBM code generator): "
-    "pip install 'lbmpy==2.0' 'pystencils==2.0'"
-)
+from flightcore.extras import install_hint, require
+
+#: the one line a missing code generator is refused with (the ``lbm`` extra)
+_INSTALL_HINT = install_hint("lbmpy")
 
 
 def _import_lbmpy():
-    try:
-        import lbmpy  # noqa: F401
-        import pystencils  # noqa: F401
-        import sympy  # noqa: F401
-    except ImportError as exc:  # fail loudly, naming what to install
-        raise ImportError(f"{_INSTALL_HINT} ({exc})") from exc
+    """lbmpy, pystencils and sympy, or :class:`flightcore.extras.MissingExtraError`
+    (an ImportError) naming the ``lbm`` extra."""
+    for module in ("lbmpy", "pystencils", "sympy"):
+        require(module)
 
 
 @dataclass(frozen=True)

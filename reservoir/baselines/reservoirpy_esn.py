@@ -9,20 +9,22 @@ from __future__ import annotations
 
 import numpy as np
 
+from flightcore.extras import install_hint, require
+
 from ..predictor import NotFittedError, Predictor, PredictorCost, check_series
 from ..ridge import Ridge, fit_after_washout
 
 __all__ = ["ReservoirpyESNPredictor", "require_reservoirpy", "make_reservoirpy_reservoir"]
 
-RPY_HINT = "the reservoirpy ESN baseline needs reservoirpy: pip install 'prc-companion[reservoirpy]'"
+#: the one line a missing reservoirpy is refused with (the ``reservoirpy`` extra)
+RPY_HINT = install_hint("reservoirpy")
 
 
 def require_reservoirpy():
-    try:
-        import reservoirpy
-        from reservoirpy.nodes import Reservoir  # noqa: F401
-    except ImportError as exc:
-        raise ImportError(RPY_HINT) from exc
+    """reservoirpy (with its nodes), or :class:`flightcore.extras.MissingExtraError`
+    (an ImportError) naming the ``reservoirpy`` extra."""
+    reservoirpy = require("reservoirpy")
+    require("reservoirpy.nodes")
     return reservoirpy
 
 

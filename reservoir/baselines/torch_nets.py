@@ -24,22 +24,20 @@ from collections import deque
 
 import numpy as np
 
+from flightcore.extras import install_hint, require
+
 from ..predictor import NotFittedError, Predictor, PredictorCost, check_sample, check_series
 
 __all__ = ["MLPPredictor", "TCNPredictor", "require_torch"]
 
-TORCH_HINT = (
-    "the MLP and TCN baselines need PyTorch: pip install 'prc-companion[torch]' "
-    "(CPU build: pip install torch==2.13.0)"
-)
+#: the one line a missing PyTorch is refused with (the ``torch`` extra)
+TORCH_HINT = install_hint("torch")
 
 
 def require_torch():
-    try:
-        import torch
-    except ImportError as exc:  # pragma: no cover - depends on the environment
-        raise ImportError(TORCH_HINT) from exc
-    return torch
+    """torch, or :class:`flightcore.extras.MissingExtraError` (an ImportError)
+    naming the ``torch`` extra."""
+    return require("torch")
 
 
 def _block(torch, n_in, n_out, dropout):

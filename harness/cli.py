@@ -73,6 +73,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _cmd_demo(args) -> int:
+    if args.plot:  # refuse now, in one line naming the extra, not after the flights
+        from flightcore.extras import MissingExtraError
+        from harness.plots import require_pyplot
+
+        try:
+            require_pyplot()
+        except MissingExtraError as exc:
+            print(f"prc-sitl demo: --plot: {exc}", file=sys.stderr)
+            return 2
     from harness.demo import print_result, run_demo
 
     flowsim_args = []

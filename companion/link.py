@@ -31,19 +31,18 @@ from __future__ import annotations
 
 import collections
 import errno
-import hashlib
 import logging
 import math
 import select
 import struct
 import time
-import types
 from dataclasses import dataclass, field
 
 import os
 
 import numpy as np
 
+from flightcore import mavsign
 from flightcore.constants import G_M_S2
 
 # PX4 speaks MAVLink 2 (and signing needs it): make pymavlink's mavutil use
@@ -79,46 +78,6 @@ PEER_SILENT_S = 5.0  # the locked autopilot silent this long: a heartbeat from i
 HEARTBEAT_PERIOD_S = 1.0  # the companion's own HEARTBEAT
 DRAIN_MAX = 2000  # datagrams read at most per backlog drain (a flood cannot hold the loop)
 LOG_EVERY_S = 5.0  # rate limit of the warnings about hostile or stale input
-
-
-MAX_SIGNING_STREAMS = 16  # MAVLINK_MAX_SIGNING_STREAMS of MAVLink's C library
-
-
-def _check_signature(mav, msgbuf: bytearray, src_system: int, src_component: int) -> bool:
-    """A signed frame checked in the order of MAVLink's C library
-    (mavlink_helpers.h, ``mavlink_signature_check``, what PX4 and ground
-    stations run): the signature first, and only then the timestamp against
-    its stream's (link id, system, component); only a frame that passes both
-    moves the stream's timestamp and ours.
-
-    pymavlink's own ``MAVLink.check_signature`` stores the stream's timestamp
-    before it looks at the signature: one forged frame with the autopilot's
-    ids and link id and a far-future timestamp, however badly signed, would
-    make every later genuine frame "old" and lock the autopilot's telemetry
-    out for good. Installed on the link's parser when a key is set."""
-    s = mav.signing
-    if len(msgbuf) < 13:
-        return False
-    h = hashlib.sha256()
-    h.update(s.secret_key)
-    h.update(msgbuf[:-6])
-    if h.digest()[:6] != bytes(msgbuf[-6:]):
-        return False  # not signed with our key: changes nothing
-    tlow, thigh = struct.unpack("<IH", msgbuf[-12:-6])
-    timestamp = tlow + (thigh << 32)
-    stream = (msgbuf[-13], src_system, src_component)
-    last = s.stream_timestamps.get(stream)
-    if last is not None:
-        if timestamp <= last:
-            return False  # replayed or reordered
-    else:
-        if len(s.stream_timestamps) >= MAX_SIGNING_STREAMS:
-            return False  # the C library's fixed stream table is full
-        if timestamp + 6000 * 1000 < s.timestamp:
-            return False  # a new stream more than a minute behind our clock
-    s.stream_timestamps[stream] = timestamp
-    s.timestamp = max(s.timestamp, timestamp)
-    return True
 
 
 def ned_to_enu(v) -> np.ndarray:
@@ -216,8 +175,8 @@ class VehicleLink:
             # MAVLink 2 signing: sign what we send; refuse unsigned input unless allowed
             self.conn.setup_signing(signing_key, sign_outgoing=True,
                                     allow_unsigned_callback=lambda *a: allow_unsigned)
-            # the C library's order of checks, not pymavlink's (see _check_signature)
-            self.conn.mav.check_signature = types.MethodType(_check_signature, self.conn.mav)
+            # the C library's order of checks, not pymavlink's (see flightcore.mavsign)
+            mavsign.install(self.conn.mav, mavsign.MAX_SIGNING_STREAMS)
         # UDP: read datagrams here (to know who sent each) and send to the
         # locked autopilot only; mavutil's udpin sends to every address that
         # ever wrote to it

@@ -19,15 +19,15 @@ are refused, except the few PX4 lets through unsigned.
 from __future__ import annotations
 
 import errno
-import hashlib
 import logging
 import socket
-import struct
 import time
-import types
 from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink
+
+from flightcore import mavsign
+from flightcore.mavsign import parse_signing_key, signing_timestamp_now  # noqa: F401 (flowsim.cli imports them here)
 
 log = logging.getLogger("flowsim.link")
 
@@ -45,30 +45,9 @@ MAX_DATAGRAMS_PER_POLL = 256
 # configured for a traffic receiver; flowsim has none.
 UNSIGNED_ACCEPTED = frozenset({mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_RADIO_STATUS})
 
-# MAVLink signing timestamps: units of 10 us since 2015-01-01 00:00:00 UTC
-_SIGNING_EPOCH_S = 1420070400
 # a SETUP_SIGNING initial timestamp further ahead of the wall clock than this is
 # taken as the wall clock (a time jump would lock every other signer out)
 MAX_SIGNING_LEAD_S = 86400.0
-
-
-def signing_timestamp_now() -> int:
-    return int((time.time() - _SIGNING_EPOCH_S) * 1e5)
-
-
-def parse_signing_key(text: str) -> bytes:
-    """A 32-byte MAVLink signing key from 64 hex digits, as the companion's
-    ``[link] signing_key_hex`` takes it (the key itself, not a passphrase).
-    Raises ValueError naming the problem."""
-    t = text.strip()
-    if t.lower().startswith("0x"):
-        t = t[2:]
-    if len(t) != 64:
-        raise ValueError(f"expected 64 hex digits (32 bytes), got {len(t)} characters")
-    try:
-        return bytes.fromhex(t)
-    except ValueError:
-        raise ValueError("expected 64 hex digits (32 bytes): not hexadecimal") from None
 
 
 class Throttled:
@@ -140,7 +119,9 @@ class Signing:
 
     def _apply(self, link: "UdpLink", link_id: int) -> None:
         s = link.mav.signing
-        link.mav.check_signature = types.MethodType(_check_signature, link.mav)
+        # the C library's order of checks, not pymavlink's; PX4's stream table is
+        # not emulated (no limit on the number of streams)
+        mavsign.install(link.mav, max_streams=None)
         s.link_id = link_id & 0xFF
         s.stream_timestamps = self.stream_timestamps
         if self.key is None:
@@ -163,33 +144,6 @@ class Signing:
         for i, link in enumerate(self._links):
             link.mav.signing.timestamp = self._timestamp
             self._apply(link, i)
-
-
-def _check_signature(mav, msgbuf: bytearray, src_system: int, src_component: int) -> bool:
-    """A frame's signature, checked as MAVLink's C library does (mavlink_helpers.h,
-    ``mavlink_signature_check``, which PX4 uses): the signature first, then the
-    timestamp against its stream's, and only a good frame moves either
-    timestamp. (pymavlink's own check stores the stream timestamp before it
-    checks the signature, so one forged frame with a far-future timestamp
-    would lock a real signer's stream out.)"""
-    s = mav.signing
-    h = hashlib.sha256()
-    h.update(s.secret_key)
-    h.update(msgbuf[:-6])
-    if h.digest()[:6] != bytes(msgbuf[-6:]):
-        return False
-    tlow, thigh = struct.unpack("<IH", msgbuf[-12:-6])
-    timestamp = tlow + (thigh << 32)
-    key = (msgbuf[-13], src_system, src_component)
-    last = s.stream_timestamps.get(key)
-    if last is not None:
-        if timestamp <= last:
-            return False  # replayed or reordered
-    elif timestamp + 6000 * 1000 < s.timestamp:
-        return False  # a new stream more than a minute behind our clock
-    s.stream_timestamps[key] = timestamp
-    s.timestamp = max(s.timestamp, timestamp)
-    return True
 
 
 def _accept_unsigned(mav, msg_id: int) -> bool:

@@ -10,6 +10,9 @@ import pytest
 from companion import config as C
 from companion.config import ConfigError, default_config, load_config, parse_override, render_sample
 
+# fast and extra-free: CI runs these in the board's install too (Python 3.10, core only)
+pytestmark = pytest.mark.board
+
 SAMPLE = Path(C.__file__).with_name("companion.sample.toml")
 KEY_LINE = re.compile(r"^# ([a-z][A-Za-z0-9_]*) = ")
 

@@ -20,6 +20,9 @@ from pathlib import Path
 
 import pytest
 
+# fast and extra-free: CI runs these in the board's install too (Python 3.10, core only)
+pytestmark = pytest.mark.board
+
 ROOT = Path(__file__).resolve().parents[2]
 PROJECT = ("flightcore", "reservoir", "flowsim", "companion", "harness")
 # package -> the project's packages it may import (besides itself)

@@ -18,6 +18,9 @@ from flowsim.vehicle.dynamics import _mix_prioritised, mixer_matrix
 from flowsim.vehicle.params import P600, induced_velocity_hover_m_s
 from flightcore.dataset import DatasetWriter, read
 
+# fast and extra-free: CI runs these in the board's install too (Python 3.10, core only)
+pytestmark = pytest.mark.board
+
 
 def test_enu_ned_round_trip_and_north_heading():
     v = np.array([1.0, 2.0, 3.0])  # east, north, up

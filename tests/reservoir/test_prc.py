@@ -7,6 +7,9 @@ import pytest
 from reservoir import DeepPRC, Ridge, ReservoirStateError, db_to_field_ratio, db_to_power_ratio
 from reservoir.calibration import compare_modes
 
+# fast and extra-free: CI runs these in the board's install too (Python 3.10, core only)
+pytestmark = pytest.mark.board
+
 MODES = ["map", "laser"]
 
 

@@ -5,6 +5,9 @@ import pytest
 from reservoir import ReadoutFileError, ReadoutMismatchError, Ridge
 from reservoir.predictor import NotFittedError
 
+# fast and extra-free: CI runs these in the board's install too (Python 3.10, core only)
+pytestmark = pytest.mark.board
+
 
 def _data(T=300, n=20, k=None, seed=0):
     rng = np.random.default_rng(seed)

@@ -1,6 +1,7 @@
 """The committed results: the ablation table is what its records say, and
-the README quotes that table. Regenerate both with
-``python tools/ablation.py --out runs/ablation`` (see docs/results/README.md)."""
+the README's results table and the figures it quotes are the records'.
+Regenerate the records with ``python tools/ablation.py --out runs/ablation``
+(see docs/results/README.md)."""
 from __future__ import annotations
 
 import json
@@ -51,14 +52,78 @@ def test_each_ablation_flight_was_held_out_and_paired(where):
             assert r["rmse_no_ff_m"] == base[(r["scene"], r["trajectory"], r["test_seed"])]["rmse_m"]
 
 
-@pytest.mark.parametrize("where", RUNS, ids=lambda p: p.name)
-def test_the_readme_quotes_the_committed_tables(where):
-    committed = json.loads((where / "ablation.json").read_text())
-    readme = (REPO / "README.md").read_text()
+def _fmt(st, scale=100.0, digits=1):
+    f = f"{{:.{digits}f}}"
+    return f"{f.format(st['median'] * scale)} [{f.format(st['min'] * scale)}, {f.format(st['max'] * scale)}]"
+
+
+def _readme_results_table():
+    """The README's one results table: {row label: [cell, ...]}, and its column heads."""
+    section = (REPO / "README.md").read_text().split("\n## Results\n", 1)[1].split("\n## ", 1)[0]
+    lines = [ln for ln in section.splitlines() if ln.startswith("|")]
+    split = [[c.strip() for c in ln.strip().strip("|").split("|")] for ln in lines]
+    head, body = split[0], split[2:]
+    return section, head, {r[0]: r[1:] for r in body}
+
+
+README_ROWS = {  # the README's row labels: the ablation's variants
+    "PRC, default (refit + offset tracker)": "prc both",
+    "PRC, refit only": "prc refit",
+    "PRC, offset tracker only": "prc offset",
+    "PRC, frozen after training": "prc frozen",
+    "MLP": "mlp",
+    "TCN": "tcn",
+    "ground effect (Sanchez-Cuevas)": "ground-effect",
+}
+BASELINES = ("mlp", "tcn", "ground-effect")
+GOALS = {"prc both": 0.75, "prc refit": 0.75, "prc frozen": 0.50}  # issue 28, confined cells (median)
+
+
+def test_the_readme_results_table_is_the_committed_table():
+    committed = json.loads((RESULTS / "ablation.json").read_text())
+    rows = {(r["scene"], r["trajectory"], r["variant"]): r for r in committed["rows"]}
+    section, head, table = _readme_results_table()
+    # it says when and at which commit the flights were flown
+    assert f"`{committed['commit']}`" in section and committed["date"] in section
+    cells = [tuple(h.split(" ")) for h in head[1:-1]]  # "ground multisine" -> (scene, trajectory)
+    assert head[-1] == "goal (confined)" and sorted(cells) == sorted(tuple(c.split(":")) for c in committed["cells"])
+    assert set(table) == set(README_ROWS) | {"none: altitude RMSE (cm)", "best baseline's NRMSE",
+                                             "PRC default: prediction NRMSE (true residual)"}
+    for label, variant in README_ROWS.items():
+        assert table[label][:-1] == [_fmt(rows[c + (variant,)]["rmse_reduction"]) for c in cells], label
+    assert table["none: altitude RMSE (cm)"][:-1] == [
+        f"{rows[c + ('prc both',)]['rmse_no_ff_cm']['median']:.2f}" for c in cells]
+    assert table["PRC default: prediction NRMSE (true residual)"][:-1] == [
+        f"{rows[c + ('prc both',)]['prediction_nrmse_true']['median']:.3f}" for c in cells]
+    best = []
+    for c in cells:
+        b = min(BASELINES, key=lambda v: rows[c + (v,)]["prediction_nrmse_true"]["median"])
+        best.append(f"{rows[c + (b,)]['prediction_nrmse_true']['median']:.3f} ({b})")
+    assert table["best baseline's NRMSE"][:-1] == best
+    # where a confined cell falls short of its goal, the goal column says so
+    for label, variant in README_ROWS.items():
+        goal = table[label][-1]
+        if variant not in GOALS:
+            assert goal == "", label
+            continue
+        met = {c[1]: rows[c + (variant,)]["rmse_reduction"]["median"] >= GOALS[variant]
+               for c in cells if c[0] == "confined"}
+        assert goal.startswith(f"{100 * GOALS[variant]:.0f} %:"), label
+        if not any(met.values()):
+            assert goal.endswith("**not met**"), label
+        else:
+            for trajectory, ok in met.items():
+                assert (f"met on {trajectory}" if ok else f"**not met** on {trajectory}") in goal, label
+
+
+def test_the_readme_quotes_the_rerun_of_the_confined_cells():
+    # docs/results/head/: the confined cells with today's skill gate, quoted beside the table
+    committed = json.loads((RESULTS / "head" / "ablation.json").read_text())
+    readme = " ".join((REPO / "README.md").read_text().split())
     for r in committed["rows"]:
         if r["scene"] == "confined" and r["variant"] in ("prc both", "prc frozen"):
-            st = r["rmse_reduction"]
-            assert f"{100 * st['median']:.1f} [{100 * st['min']:.1f}, {100 * st['max']:.1f}]" in readme, r
+            assert f"{_fmt(r['rmse_reduction'])} %" in readme, r
+    assert "`" + committed["commit"].split("+")[0] + "`" in readme
 
 
 def test_the_readme_quotes_the_learning_in_flight_record():

@@ -6,7 +6,7 @@ import sys
 import numpy as np
 import pytest
 
-from flightcore import dataset
+from flightcore import dataset, residual
 from flightcore.dataset import DatasetWriter
 from reservoir.baselines.ground_effect import sanchez_cuevas_ratio
 
@@ -124,7 +124,7 @@ def test_retarget_motor_lag_reproduces_the_papers_target_at_zero_and_reads_back(
     # make the recorded target the paper's, from the same columns
     vz, T = ds["vz_up_m_s"], ds["thrust_up_N"]
     paper = np.full(len(T), np.nan)
-    paper[:-1] = dataset.residual_velocity_difference(vz[:-1], vz[1:], T[:-1], 3.3, 0.01)
+    paper[:-1] = residual.residual_velocity_difference(vz[:-1], vz[1:], T[:-1], 3.3, 0.01)
     mod = _load("retarget_motor_lag")
     out0, out3 = tmp_path / "tau0.csv", tmp_path / "tau30.csv"
     assert mod.main([str(f), str(out0), "--motor-tau", "0"]) == 0

@@ -17,11 +17,9 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import os
 import sys
 import time
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", ".."))
 
 DEFAULT_BOXES = "1.0:0.8:1.2,1.5:1.2:1.8,2.0:1.6:2.4,2.4:2.0:3.0"
 

@@ -27,15 +27,12 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import os
 import sys
 import time
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", ".."))
+import numpy as np
 
-import numpy as np  # noqa: E402
-
-from flowsim.vehicle.params import P600  # noqa: E402
+from flowsim.vehicle.params import P600
 
 R_M = P600["rotor_radius_m"]
 _HUBS = np.asarray(P600["rotor_pos_body_m"], float)

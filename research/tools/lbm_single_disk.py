@@ -55,11 +55,9 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import os
 import sys
 import time
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", ".."))
 
 FLOOR_KINDS = ("wall-function", "slip", "wall")
 FIELD_SAMPLES = 30  # velocity snapshots over the averaging window

@@ -20,15 +20,12 @@ import argparse
 import csv
 import json
 import math
-import os
 import sys
 from pathlib import Path
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", ".."))
+import numpy as np
 
-import numpy as np  # noqa: E402
-
-from companion.identify import SAMPLE_COLUMNS, residual_with_lag  # noqa: E402
+from companion.identify import SAMPLE_COLUMNS, residual_with_lag
 
 
 def retarget(rows: list[dict], motor_tau_s: float, mass_kg: float) -> int:

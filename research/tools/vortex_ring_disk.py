@@ -52,6 +52,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import importlib.util
 import os
 import sys
 import time
@@ -59,9 +60,18 @@ import time
 import numpy as np
 from scipy.special import ellipe, ellipk
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", ".."))
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from lbm_single_disk import run_and_report  # noqa: E402  (reported as the lattice's disk is)
+
+def _sibling(name: str):
+    """A study tool beside this one, loaded from its file (research/tools is no package)."""
+    path = os.path.join(os.path.dirname(os.path.abspath(__file__)), f"{name}.py")
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+run_and_report = _sibling("lbm_single_disk").run_and_report  # reported as the lattice's disk is
+
 
 N_SAMPLES = 40  # points over the disk, at the midpoints of equal-area rings
 

@@ -1,6 +1,6 @@
 """The committed results: the ablation table is what its records say, and
 the README's results table and the figures it quotes are the records'.
-Regenerate the records with ``python tools/ablation.py --out runs/ablation``
+Regenerate the records with ``python -m tools.ablation --out runs/ablation``
 (see docs/results/README.md)."""
 from __future__ import annotations
 

@@ -33,9 +33,9 @@ floor the fountain under the airframe keeps growing for another 0.5 s. At
 lattice spacing. With each disk's mean inflow
 (``--rotor-inflow disk``, the model before 2026-12-21) they were 1.116 /
 0.996 / 1.002, under the band at z/R = 2, and fell further on finer
-lattices (0.959 at 0.0267 m, 0.956 at 0.02 m). ``docs/lbm/README.md`` has
+lattices (0.959 at 0.0267 m, 0.956 at 0.02 m). ``research/lbm/README.md`` has
 the whole record: both inflows, the resolution and window table
-(``docs/lbm/ground-effect-resolution.json``), the four rotors without the
+(``research/lbm/ground-effect-resolution.json``), the four rotors without the
 airframe, one disk alone and its inviscid free-wake model, the rotor
 loadings and gaps, the boxes and the walls.
 """

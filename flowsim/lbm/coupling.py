@@ -263,7 +263,7 @@ class LBMResidual(ResidualModel):
     half_width_m, above_m, below_m : box size around the vehicle (default
         1.0 / 0.8 / 1.2 m, for speed; the shipped model was derived in
         2.0 / 1.6 / 2.4 m boxes, in which the residual near a floor or roof
-        is 0.2-0.8 N higher: ``tools/lbm_domain.py``).
+        is 0.2-0.8 N higher: ``research/tools/lbm_domain.py``).
     kappa : free-air lift / commanded thrust of this lattice; ``None`` reads
         it from the shipped reduced-model file when that was made at the same
         dx and box, else measures it (``calibrate_s`` of free-air flow).

@@ -8,7 +8,7 @@ functions) but larger, 2.0 m either side of the vehicle and 1.6 m above and
 2.4 m below the rotor plane where no surface is nearer (:data:`FULL`; before
 2026-12-18 1.0 / 0.8 / 1.2 m, the live coupling's default, in which the
 free-air hover drew less inflow and every residual near a floor or roof came
-out 0.2-0.8 N lower: ``tools/lbm_domain.py``, ``docs/lbm/domain-study.json``):
+out 0.2-0.8 N lower: ``research/tools/lbm_domain.py``, ``research/lbm/domain-study.json``):
 
 1. a free-air hover (no surface within the box): the lattice's free-air lift
    ``kappa`` (rotors + airframe download, per commanded newton);
@@ -552,7 +552,7 @@ def fly(path: Path, dx_m: float, h0_over_r: float, h1_over_r: float, v_m_s: floa
     scene = get_scene("ground")
     model = ReducedLBMResidual.from_file(path, unsteady=False)
     # the live box is the one the file's map was derived on, whose free-air
-    # kappa it holds (a smaller box shifts the residual: tools/lbm_domain.py)
+    # kappa it holds (a smaller box shifts the residual: research/tools/lbm_domain.py)
     box = derivation_box(model.tables)
     live = LBMResidual(dx_m=dx_m, half_width_m=box[0], above_m=box[1], below_m=box[2],
                        kappa=file_kappa(model.tables, dx_m, box, True))

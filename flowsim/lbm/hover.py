@@ -32,7 +32,7 @@ Walls: flat floors, ceilings and duct sides lie on the box faces and are
 several hundred, where a no-slip wall under the Smagorinsky closure shears
 the rotors' wall jet 10-40 times harder than the log law does, at any
 resolution, and the ground effect at z/R = 2 came out below free air (see
-``docs/lbm/README.md``). So, since 2026-12-18, is the round duct's voxelised wall
+``research/lbm/README.md``). So, since 2026-12-18, is the round duct's voxelised wall
 (:func:`wall_function_solid`), where it can be: a link that crosses one
 stair face of it reflects and carries the log law's stress, a link across a
 stair's edge or into its corner still bounces back.
@@ -138,7 +138,7 @@ def build_hover(
     whether the blades see each disk's mean inflow or each cell its own
     (:data:`.rotor.INFLOWS`).
     ``rotor_pos_body_m``: the rotor hubs in body FLU (n x 3, m), for studies
-    of the rotor layout (``tools/lbm_rotor_gap.py``); the P600's by default.
+    of the rotor layout (``research/tools/lbm_rotor_gap.py``); the P600's by default.
     """
     if airframe_wall not in AIRFRAME_WALLS:
         raise ValueError(f"airframe_wall must be one of {', '.join(AIRFRAME_WALLS)}, not {airframe_wall!r}")

@@ -1,5 +1,5 @@
-"""The LBM studies' JSON records (``tools/lbm_*.py --out FILE``, kept in
-``docs/lbm/``): written whole or not at all, so that a study stopped while
+"""The LBM studies' JSON records (``research/tools/lbm_*.py --out FILE``, kept in
+``research/lbm/``): written whole or not at all, so that a study stopped while
 writing its record leaves the record it replaces in place."""
 from __future__ import annotations
 

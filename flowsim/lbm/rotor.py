@@ -31,7 +31,7 @@ constant-pitch propeller (``pitch_m``, Prandtl's tip loss, no lift inside
 ``root_cutout``) give at the hover point, held fixed: 1.30 times its mean
 over the disk at 0.31 R, 0.89 times at 0.9 R, zero at the tip.
 ``"linear"``: per-area loading growing linearly from the axis, a tip-heavy
-shape for sensitivity studies (``tools/lbm_single_disk.py --loading``,
+shape for sensitivity studies (``research/tools/lbm_single_disk.py --loading``,
 ``flowsim validate ground-effect --rotor-loading``), not a propeller.
 
 Which inflow the blade sees (``inflow``, :data:`INFLOWS`) is another.
@@ -47,7 +47,7 @@ varies over the disk, ``"local"`` loads the cells that draw less air more.
 On the lattice the slipstream's edge is smeared over the disk's outer
 cells, which draw less air: in free air at 0.04 m the ring from 0.85 R out
 carries 1.5 times the disks' mean load per area and the inside 0.74-0.84
-times, and the air comes through more evenly (``docs/lbm/README.md``).
+times, and the air comes through more evenly (``research/lbm/README.md``).
 """
 from __future__ import annotations
 

@@ -90,7 +90,7 @@ def test_duct_takeoff_position_is_supported():
 def test_kappa_comes_from_the_shipped_file_only_on_its_own_box():
     # the free-air kappa of the derivation is reused only by a coupling on the
     # same lattice and box: a smaller box draws a different free-air flow
-    # (tools/lbm_domain.py), so any other box calibrates its own
+    # (research/tools/lbm_domain.py), so any other box calibrates its own
     t = load_tables(DEFAULT_DATA)
     hw, above, below = derivation_box(t)
     r = LBMResidual(dx_m=float(t["dx_m"]), half_width_m=hw, above_m=above, below_m=below)

@@ -17,7 +17,10 @@ from flightcore.scenes import SCENES
 from . import __version__
 from flightcore.vehicle import P600_MASS_KG
 
-PREDICTORS = ["none", "prc", "prc-laser", "esn", "mlp", "tcn", "ground-effect"]
+from .predictors import MODEL_FILE_PREDICTORS, PREDICTOR_NAMES
+
+#: the ``--predictor`` choices: every predictor the companion flies (harness.cli adds "oracle")
+PREDICTORS = list(PREDICTOR_NAMES)
 
 
 def _band(text: str) -> tuple[float, float]:
@@ -112,8 +115,8 @@ def _cmd_run(args) -> int:
         print(f"companion run: --connect {args.connect!r}: {bad}", file=sys.stderr)
         return 2
     if args.model is not None and args.predictor == "none":
-        print(f"companion run: --model is a fitted model for --predictor prc or prc-laser, not {args.predictor}",
-              file=sys.stderr)
+        print(f"companion run: --model is a fitted model for --predictor {' or '.join(MODEL_FILE_PREDICTORS)}, "
+              f"not {args.predictor}", file=sys.stderr)
         return 2
     try:
         pred = make_predictor(args.predictor, args.model, mass_kg=args.mass)
@@ -128,8 +131,10 @@ def _cmd_run(args) -> int:
     except ConnectionError as exc:
         print(f"companion: {exc}", file=sys.stderr)
         return 1
+    from reservoir.predictor import OnlineLearner
+
     refit = None
-    if not args.no_refit and hasattr(pred, "new_readout"):
+    if not args.no_refit and isinstance(pred, OnlineLearner):
         # learns in flight: from a model file, or from nothing (a cold start)
         from .predictors import cold_start_scaling
         from .refit import RefitManager, max_abs_target_N

@@ -49,6 +49,7 @@ if sys.version_info >= (3, 11):
 else:  # Python 3.10 (JetPack 6): the same parser, from PyPI
     import tomli as tomllib
 
+from .predictors import PREDICTOR_NAMES
 from .refit import CHANGE_RATIO, OFFSET_TAU_S, PRIOR_ALPHA, RECENT_S
 
 __all__ = [
@@ -235,7 +236,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
     },
     "predictor": {
         "name": Key(str, "prc", "Residual predictor that feeds the feedforward.",
-                    choices=("none", "prc", "prc-laser", "esn", "ground-effect")),
+                    choices=PREDICTOR_NAMES),
         "model_path": Key(str, "", "Fitted model file (.npz) to start from; empty = start unfitted, refit in flight.",
                           valid='a file path, or "" (none)'),
         "guard_N": Key(float, 2.0, "PRC guard readout: where the flying readout's prediction departs from the heavily penalised guard's by more than this, the guard's is used (inputs outside the flow it was fitted on); 0 = off.",

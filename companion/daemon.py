@@ -20,6 +20,8 @@ from . import sdnotify
 from .config import Config
 from .flight import Flight, FlightConfig, Phase
 from .link import VehicleLink
+from reservoir.predictor import OnlineLearner
+
 from .modelcheck import validate_model
 from .predictors import cold_start_scaling, make_predictor
 from .refit import RefitManager, max_abs_target_N
@@ -77,14 +79,14 @@ def reload_readout(pred, readout_file: Path, why: str, mass_kg: float = 3.3) -> 
     the reservoir and passes :func:`~companion.modelcheck.validate_model`; a
     corrupt, mismatched or unflyable file is refused and logged, and the
     readout flying is kept."""
-    if not hasattr(pred, "set_readout") or not readout_file.exists():
+    if not isinstance(pred, OnlineLearner) or not readout_file.exists():
         return False
     from reservoir import Ridge
 
     guard_file = readout_file.with_name("guard.npz")
     try:
         readout = Ridge.load(readout_file)
-        guard = Ridge.load(guard_file) if guard_file.exists() and hasattr(pred, "set_guard") else None
+        guard = Ridge.load(guard_file) if guard_file.exists() else None
         flying = pred.readout
         pred.set_readout(readout)
         try:
@@ -129,11 +131,13 @@ def run_daemon(cfg: Config) -> int:
     link.on_poll = lambda: wd.ping(flight, link)  # flight: assigned below, before the first poll
     try:
         pred = make_predictor(cfg.predictor.name, cfg.predictor.model_path or None, mass_kg=cfg.vehicle.mass_kg)
-    except (OSError, ValueError) as exc:  # a corrupt, mismatched or unflyable model file: refuse to start
+    # a corrupt, mismatched or unflyable model file, or a predictor whose extra
+    # is not installed (MissingExtraError names it): refuse to start, in one line
+    except (OSError, ValueError, ImportError) as exc:
         log.error("%s", exc)
         link.close()
         return 1
-    if hasattr(pred, "guard_N"):
+    if isinstance(pred, OnlineLearner):
         pred.guard_N = cfg.predictor.guard_N
     readout_file = Path(cfg.logging.state_dir) / "readout.npz"
 
@@ -142,7 +146,7 @@ def run_daemon(cfg: Config) -> int:
     cold_start_scaling(pred, cfg.vehicle.mass_kg, (cfg.trajectory.band_min_m, cfg.trajectory.band_max_m))
     reload_readout(pred, readout_file, "start", cfg.vehicle.mass_kg)
     refit = None
-    if cfg.refit.enabled and hasattr(pred, "new_readout"):
+    if cfg.refit.enabled and isinstance(pred, OnlineLearner):
         # with or without a readout: without one it flies with no feedforward
         # until the first window is in, then fits, validates and swaps
         refit = RefitManager(pred, period_s=cfg.refit.period_s, holdout_fraction=cfg.refit.holdout_fraction,

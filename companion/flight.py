@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from flightcore.dataset import COLUMNS, DatasetWriter
-from reservoir.predictor import Predictor
+from reservoir.predictor import OnlineLearner, Predictor
 
 from .estimator import LateralResidualEstimator, ResidualEstimator
 from .feedforward import Feedforward, SkillGate
@@ -202,9 +202,10 @@ class Flight:
                                      motor_tau_s=cfg.motor_tau_s)
         self.lat_est = LateralResidualEstimator(cfg.mass_kg, self.hover_thrust_norm, motor_tau_s=cfg.motor_tau_s)
         self.ff = Feedforward(cfg.mass_kg, cfg.ff_max_fraction, cfg.ff_rate_limit_m_s3, cfg.stale_s)
-        # not for "none" (nothing to gate) nor the oracle (the truth itself: the
-        # target it would be scored on carries the hover-thrust scaling's offset)
-        gate = cfg.skill_gate and self.pred.name not in ("none", "oracle")
+        # not for a predictor that says so (Predictor.gate_feedforward): "none"
+        # (nothing to gate), the oracle (the truth itself: the target it would be
+        # scored on carries the hover-thrust scaling's offset)
+        gate = cfg.skill_gate and self.pred.gate_feedforward
         self.gate = SkillGate(dt_s=1.0 / cfg.control_rate_hz) if gate else None
         self._p_hist = [math.nan, math.nan]  # predictions of ticks k-1 and k-2, for the gate
         self._max_target_N = max_abs_target_N(cfg.mass_kg)
@@ -276,7 +277,8 @@ class Flight:
                 "ff_rejected": self.ff.rejected,
                 "ff_gate_closed_ticks": self.gate.closed_ticks if self.gate is not None else 0,
                 "predict_errors": self.predict_errors,
-                "guard_hits": int(getattr(self.pred, "guard_hits", 0)),  # ticks the PRC's guard readout stood in
+                # ticks the PRC's guard readout stood in
+                "guard_hits": int(self.pred.guard_hits) if isinstance(self.pred, OnlineLearner) else 0,
                 "stale_events": self.stale_events,
                 "estimator_gaps": self.est.gaps,
                 "duplicate_ticks": self.duplicate_ticks,

@@ -50,8 +50,9 @@ def load_model(name: str, path, mass_kg: float = P600_MASS_KG):
     from reservoir import registry
 
     path = str(path)
-    if name not in ("prc", "prc-laser"):
-        raise ModelError(f"cannot load model {path}: model files are for --predictor prc or prc-laser, not {name!r}")
+    if name not in registry.MODEL_FILE_PREDICTORS:
+        raise ModelError(f"cannot load model {path}: model files are for --predictor "
+                         f"{' or '.join(registry.MODEL_FILE_PREDICTORS)}, not {name!r}")
     try:
         pred = registry.load_predictor(path)
     except Exception as exc:  # whatever a hostile file makes NumPy or zipfile raise
@@ -76,12 +77,16 @@ def _check_inputs(pred) -> np.ndarray:
 def validate_model(pred, mass_kg: float = P600_MASS_KG, source: str = "model") -> None:
     """Raise ModelError unless ``pred``'s readouts are finite and predict less
     than the vehicle's weight on inputs inside their own input scaling."""
-    readouts = [("readout", getattr(pred, "readout", None)), ("guard readout", getattr(pred, "guard", None))]
+    from reservoir.predictor import OnlineLearner
+
+    if not isinstance(pred, OnlineLearner):
+        return  # no readout to check
+    readouts = [("readout", pred.readout), ("guard readout", pred.guard)]
     readouts = [(n, r) for n, r in readouts if r is not None and getattr(r, "coef_", None) is not None]
     for what, r in readouts:
         if not (np.all(np.isfinite(r.coef_)) and np.all(np.isfinite(r.intercept_))):
             raise ModelError(f"cannot load model {source}: its {what}'s weights are not all finite")
-    if not readouts or not hasattr(pred, "collect_features"):
+    if not readouts:
         return
     weight = mass_kg * G_M_S2
     try:

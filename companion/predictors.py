@@ -1,22 +1,29 @@
 """The companion's predictor slot.
 
 Any :class:`reservoir.Predictor` fits (the deep PRC, the ESN, the MLP, the
-TCN, the ground-effect model), plus ``none``, which predicts zero (no
-feedforward; the baseline flight). The simulator's oracle lives in the
-harness (:mod:`harness.oracle`), never on the board.
+TCN, the ground-effect model: :mod:`reservoir.registry`), plus ``none``,
+which predicts zero (no feedforward; the baseline flight).
+:data:`PREDICTOR_NAMES` is the one list of them (the CLI's ``--predictor``,
+the configuration's ``[predictor] name``). One that learns in flight is a
+:class:`reservoir.predictor.OnlineLearner`. The simulator's oracle lives in
+the harness (:mod:`harness.oracle`), never on the board.
 """
 from __future__ import annotations
 
 import logging
 
 from flightcore.vehicle import P600_MASS_KG
-from reservoir.predictor import Predictor, PredictorCost, check_sample
+from reservoir import registry
+from reservoir.predictor import OnlineLearner, Predictor, PredictorCost
 
 log = logging.getLogger("companion.predictors")
 
 
 class ZeroPredictor(Predictor):
+    """Predicts zero: no feedforward (the baseline flight)."""
+
     name = "none"
+    gate_feedforward = False  # nothing to gate
 
     def fit(self, U, y):
         return self
@@ -31,33 +38,23 @@ class ZeroPredictor(Predictor):
         return PredictorCost(0, 0, 0)
 
 
+#: every predictor the companion can fly, by name: "none", then the registry's
+PREDICTOR_NAMES: tuple[str, ...] = (ZeroPredictor.name,) + registry.PREDICTOR_NAMES
+#: the predictors a fitted model file (.npz) is for
+MODEL_FILE_PREDICTORS: tuple[str, ...] = registry.MODEL_FILE_PREDICTORS
+
+
 def make_predictor(name: str, model_path: str | None = None, mass_kg: float = P600_MASS_KG) -> Predictor:
     """A predictor for the slot by name; reservoir models load from ``model_path``,
     checked fit to fly (:func:`companion.modelcheck.load_model`: a ModelError,
     a ValueError, names the file and why)."""
-    if model_path is not None and name != "none":
+    if model_path is not None and name != ZeroPredictor.name:
         from .modelcheck import load_model
 
         return load_model(name, model_path, mass_kg)
-    return _make(name, model_path)
-
-
-def _make(name: str, model_path: str | None = None) -> Predictor:
-    if name == "none":
+    if name == ZeroPredictor.name:
         return ZeroPredictor()
-    from reservoir import registry
-
-    if model_path is not None:
-        return registry.load_predictor(model_path) if hasattr(registry, "load_predictor") else _load(name, model_path)
     return registry.make_predictor(name)
-
-
-def _load(name: str, path: str) -> Predictor:
-    from reservoir import PRCPredictor
-
-    if name not in ("prc", "prc-laser"):
-        raise ValueError(f"loading a saved model is supported for prc only, not {name!r}")
-    return PRCPredictor.load(path)
 
 
 def cold_start_scaling(predictor, mass_kg: float, band_m: tuple[float, float], v_max_m_s: float = 3.4) -> bool:
@@ -68,8 +65,10 @@ def cold_start_scaling(predictor, mass_kg: float, band_m: tuple[float, float], v
     0.3 m either side. Returns False (and changes nothing) for a predictor
     without a reservoir or one whose scaling is already set (a model file,
     or a readout reloaded from the state directory)."""
+    if not isinstance(predictor, OnlineLearner):
+        return False
     res = getattr(predictor, "reservoir", None)
-    if res is None or res.scaling_fitted or getattr(predictor, "readout", None) is not None:
+    if res is None or res.scaling_fitted or predictor.readout is not None:
         return False
     from flightcore.constants import G_M_S2
 

@@ -95,6 +95,8 @@ from pathlib import Path
 
 import numpy as np
 
+from reservoir.predictor import OnlineLearner
+
 log = logging.getLogger("companion.refit")
 
 #: default ridge penalty of the in-flight refit (see the module docstring)
@@ -247,9 +249,9 @@ class RefitManager:
                  solve: bool = True):
         if period_s <= 0 or not 0 < holdout_fraction < 0.5:
             raise ValueError("refit period must be > 0 s and the holdout fraction in (0, 0.5)")
-        for attr in ("features_one", "predict_features", "new_readout", "set_readout"):
-            if not hasattr(predictor, attr):
-                raise TypeError(f"in-flight refit needs a reservoir predictor (prc); {predictor.name!r} has no {attr}()")
+        if not isinstance(predictor, OnlineLearner):
+            raise TypeError(f"in-flight refit needs a reservoir predictor (prc), one that learns online; "
+                            f"{predictor.name!r} does not")
         if forget_s <= 0:
             raise ValueError("the forgetting time constant must be > 0 s")
         if change_ratio != 0 and change_ratio <= 1:
@@ -336,7 +338,7 @@ class RefitManager:
         acc.predict(X[n_rows:])
         acc.predict_one(X[n_rows])
         acc.partial_fit(X[n_rows:], y[n_rows:])
-        if getattr(self.pred, "guard_N", 0) > 0:
+        if self.pred.guard_N > 0:
             acc.solved_at(self.pred.guard_alpha)
         dt = time.perf_counter() - t0
         log.debug("refit kernels ready in %.3f s", dt)
@@ -572,7 +574,7 @@ class RefitManager:
             outcome = RefitOutcome.REJECTED
         refit_ms = (time.perf_counter() - t0) * 1e3
         guard = None
-        if outcome is RefitOutcome.ACCEPTED and getattr(self.pred, "guard_N", 0) > 0:
+        if outcome is RefitOutcome.ACCEPTED and self.pred.guard_N > 0:
             # the guard from the same statistics, after the swap (off the path
             # to the new readout flying; until then the previous guard holds)
             guard = acc.solved_at(self.pred.guard_alpha)

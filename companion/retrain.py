@@ -45,6 +45,7 @@ import numpy as np
 from flightcore.dataset import COLUMNS, TARGET_COLUMN, Dataset, DatasetError, read as read_dataset, training_pairs
 from flightcore.residual import residual_accelerometer, residual_velocity_difference, thrust_up_from_norm
 from flightcore.constants import G_M_S2
+from reservoir.registry import MODEL_FILE_PREDICTORS
 
 __all__ = [
     "RetrainError",
@@ -600,8 +601,8 @@ def retrain(
     from reservoir.registry import make_predictor
     from reservoir.tasks import nrmse as _nrmse
 
-    if predictor not in ("prc", "prc-laser"):
-        raise RetrainError(f"predictor must be prc or prc-laser, not {predictor!r}")
+    if predictor not in MODEL_FILE_PREDICTORS:
+        raise RetrainError(f"predictor must be {' or '.join(MODEL_FILE_PREDICTORS)}, not {predictor!r}")
     if not 0 < train_fraction < 1:
         raise RetrainError("train_fraction must be in (0, 1)")
     if dataset is None:
@@ -715,7 +716,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument("logs", nargs="+", type=Path, metavar="LOG", help="dataset .csv, MAVLink .tlog or PX4 .ulg")
     ap.add_argument("--out", type=Path, required=True, metavar="MODEL.npz", help="model file to write")
-    ap.add_argument("--predictor", choices=["prc", "prc-laser"], default="prc",
+    ap.add_argument("--predictor", choices=list(MODEL_FILE_PREDICTORS), default="prc",
                     help="reservoir (default prc: the map; prc-laser: the laser model, slower)")
     ap.add_argument("--residual", choices=RESIDUAL_METHODS, default="velocity",
                     help="target reconstructed from logs: velocity difference (default) or accelerometer")

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from flightcore.dataset import read as read_dataset
+from reservoir.predictor import OnlineLearner
 from flightcore.vehicle import P600_MASS_KG
 
 from companion.identify import identify_from_dataset, residual_with_lag
@@ -217,7 +218,7 @@ def run_demo(scene: str = "confined", duration_s: float = 60.0, predictor: str =
         t0 = time.perf_counter()
         pred_obj.fit_dataset(ds, horizon=1)
         fit_info = {"fit_s": time.perf_counter() - t0, "train": train}
-        if refit and hasattr(pred_obj, "collect_features"):
+        if refit and isinstance(pred_obj, OnlineLearner):
             seed_data = seed_rows(pred_obj, ds)
     if cold_start:
         cold_start_scaling(pred_obj, float(flight_kw.get("mass_kg", P600_MASS_KG)), band)
@@ -228,7 +229,7 @@ def run_demo(scene: str = "confined", duration_s: float = 60.0, predictor: str =
                     progress=progress_factory("no-ff"), flowsim_args=test_args, flight_kw=flight_kw, band=band)
     say(f"  altitude RMSE {base['rmse_m'] * 100:.2f} cm ({base['wall_s']:.1f} s wall)")
     say(f"flight {n}/{n}: the same, feedforward from {predictor}")
-    refit = refit and hasattr(pred_obj, "new_readout")
+    refit = refit and isinstance(pred_obj, OnlineLearner)
     ff = fly_once(scene, duration_s, pred_obj, True, out, "ff", seed, trajectory, predictor_name=predictor,
                   progress=progress_factory("ff"), refit=refit, seed_data=seed_data, flowsim_args=test_args,
                   refit_kw=refit_kw, flight_kw=flight_kw, band=band)

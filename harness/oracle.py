@@ -22,6 +22,7 @@ class OraclePredictor(Predictor):
     """EVALUATION ONLY: flowsim's true residual, read from its truth port."""
 
     name = "oracle"
+    gate_feedforward = False  # the truth itself: no skill gate
 
     def __init__(self, port: int = 14650, bind: str = "127.0.0.1"):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

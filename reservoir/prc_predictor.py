@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .predictor import NotFittedError, Predictor, PredictorCost, check_series
+from .predictor import NotFittedError, OnlineLearner, PredictorCost, check_series
 from .prc import DeepPRC
 from .ridge import (
     ReadoutFileError,
@@ -42,7 +42,7 @@ FORMAT = "prc-companion/prc-predictor"
 FORMAT_VERSION = 1
 
 
-class PRCPredictor(Predictor):
+class PRCPredictor(OnlineLearner):
     """Deep PRC reservoir plus ridge readout; ``name`` "prc" (map) or "prc-laser".
 
     Parameters

@@ -12,10 +12,14 @@ from __future__ import annotations
 
 import abc
 from dataclasses import asdict, dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from flightcore.dataset import Dataset, training_pairs
+
+if TYPE_CHECKING:  # (the readout's type; importing it here would load the kernels)
+    from .ridge import Ridge
 
 
 @dataclass(frozen=True)
@@ -60,6 +64,12 @@ class Predictor(abc.ABC):
 
     #: short name used on the command line and in reports (``prc``, ``mlp``...)
     name: str = "predictor"
+    #: whether a flight's skill gate (:class:`companion.feedforward.SkillGate`)
+    #: may withhold this predictor's feedforward while it does worse than the
+    #: target's mean: True for a learner; False for a predictor with nothing
+    #: to gate (the zero predictor) or one that is the truth itself (the
+    #: simulator's oracle)
+    gate_feedforward: bool = True
 
     @abc.abstractmethod
     def fit(self, U: np.ndarray, y: np.ndarray) -> "Predictor":
@@ -94,3 +104,66 @@ class Predictor(abc.ABC):
         U = check_series(U)
         self.reset()
         return np.array([self.predict_one(u) for u in U])
+
+
+class OnlineLearner(Predictor):
+    """A predictor whose readout learns in flight: what the in-flight refit
+    (:class:`companion.refit.RefitManager`) and the daemon's readout reload
+    use, and nothing more. :class:`reservoir.PRCPredictor` is one.
+
+    Per tick, :meth:`features_one` advances the fixed part (the reservoir) and
+    returns its features, :meth:`predict_features` applies the readout to
+    them. Beside the flight, a statistics accumulator from :meth:`new_readout`
+    (a :class:`reservoir.Ridge` stamped with this predictor's identity) is fed
+    ``(features, target)`` rows and solved; :meth:`set_readout` swaps the
+    solved readout in, checked, in one assignment (a prediction in another
+    thread sees the old readout or the new one, never a mix). The optional
+    *guard readout* (:attr:`guard_N` > 0: :meth:`set_guard`, solved at the
+    heavy penalty :attr:`guard_alpha`) stands in where the readout departs
+    from it by more than ``guard_N`` newtons.
+    """
+
+    #: the guard readout's threshold (N); 0: no guard
+    guard_N: float = 0.0
+    #: the guard readout's ridge penalty
+    guard_alpha: float = 0.1
+    #: ticks the guard readout stood in for the readout
+    guard_hits: int = 0
+
+    @property
+    @abc.abstractmethod
+    def readout(self) -> "Ridge | None":
+        """The readout flying (a fitted Ridge), or None before any fit."""
+
+    @property
+    @abc.abstractmethod
+    def guard(self) -> "Ridge | None":
+        """The guard readout, or None."""
+
+    @abc.abstractmethod
+    def features_one(self, u) -> np.ndarray:
+        """Advance by one tick with sample ``u`` (shape (3,)); its features, a new array."""
+
+    @abc.abstractmethod
+    def predict_features(self, r: np.ndarray) -> float:
+        """The readout (or the guard, see the class docstring) applied to features ``r`` (N)."""
+
+    @abc.abstractmethod
+    def collect_features(self, U) -> np.ndarray:
+        """Reset, then the features of every row of ``U`` (T, 3), in order: (T, n_features)."""
+
+    @abc.abstractmethod
+    def new_readout(self, alpha: float | str | None = None) -> "Ridge":
+        """An empty accumulator whose metadata names this predictor (None: its own penalty)."""
+
+    @abc.abstractmethod
+    def set_readout(self, ridge: "Ridge") -> None:
+        """Swap in a solved readout, checked to fit this predictor (ValueError otherwise)."""
+
+    @abc.abstractmethod
+    def set_guard(self, ridge: "Ridge | None") -> None:
+        """Swap in a guard readout (checked like :meth:`set_readout`), or None."""
+
+    @abc.abstractmethod
+    def clear_readout(self) -> None:
+        """Back to unfitted: no readout, no guard."""

@@ -15,8 +15,7 @@ from pathlib import Path
 from flightcore.scenes import SCENES
 
 from . import __version__
-from flightcore.vehicle import P600_MASS_KG
-
+from .config import SCHEMA
 from .predictors import MODEL_FILE_PREDICTORS, PREDICTOR_NAMES
 
 #: the ``--predictor`` choices: every predictor the companion flies (harness.cli adds "oracle")
@@ -41,17 +40,21 @@ def positive_float(text: str) -> float:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    # the defaults of the flags that are also configuration keys: the schema's (written once)
+    endpoint, baud = SCHEMA["link"]["endpoint"].default, SCHEMA["link"]["baud"].default
+    traj, mass_kg = SCHEMA["trajectory"]["name"], SCHEMA["vehicle"]["mass_kg"].default
+    period_s = SCHEMA["refit"]["period_s"].default
     ap = argparse.ArgumentParser(prog="companion", description=__doc__.splitlines()[0])
     ap.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
     ap.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = ap.add_subparsers(dest="cmd", required=True)
 
     r = sub.add_parser("run", help="fly a trajectory against whatever PX4 answers on --connect, until stopped, then land")
-    r.add_argument("--connect", default="udpin:127.0.0.1:14540",
-                   help="pymavlink endpoint (default udpin:127.0.0.1:14540, loopback only; "
+    r.add_argument("--connect", default=endpoint,
+                   help=f"pymavlink endpoint (default {endpoint}, loopback only; "
                         "udpin:0.0.0.0:14540 when the autopilot is on another host)")
-    r.add_argument("--baud", type=int, default=921600, help="serial baud rate (default 921600)")
-    r.add_argument("--trajectory", default="multisine", choices=["multisine", "random"])
+    r.add_argument("--baud", type=int, default=baud, help=f"serial baud rate (default {baud})")
+    r.add_argument("--trajectory", default=traj.default, choices=list(traj.choices))
     r.add_argument("--amplitudes", default="auto", choices=["auto", "high", "ground"])
     r.add_argument("--scene-band", type=_band, default=None, metavar="ZMIN:ZMAX",
                    help="altitude band above home for the trajectory (default: the --scene's band, above home)")
@@ -61,13 +64,13 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--model", default=None,
                    help="fitted model file (.npz) for the predictor; without one prc starts unfitted and learns in flight")
     r.add_argument("--no-refit", action="store_true",
-                   help="keep the model's readout as it is (default for prc: refit it every 10 s of flight)")
+                   help=f"keep the model's readout as it is (default for prc: refit it every {period_s:g} s of flight)")
     r.add_argument("--no-feedforward", action="store_true", help="predict and log, but send no feedforward")
     r.add_argument("--wait-for-pilot", action="store_true",
                    help="never arm or switch modes: hold the vehicle until the pilot arms and selects OFFBOARD")
     r.add_argument("--dataset", type=Path, default=None, help="where to record the flight (CSV)")
-    r.add_argument("--mass", type=positive_float, default=P600_MASS_KG,
-                   help=f"vehicle mass in kg (default {P600_MASS_KG}, the Amovlab P600)")
+    r.add_argument("--mass", type=positive_float, default=mass_kg,
+                   help=f"vehicle mass in kg (default {mass_kg:g}, the Amovlab P600)")
     r.add_argument("--seed", type=int, default=0)
     rt = sub.add_parser("retrain", add_help=False,
                         help="fit a readout from recorded logs (own CSV, MAVLink .tlog, PX4 .ulg); see 'companion retrain --help'")

@@ -31,6 +31,19 @@ the file, the key and what is valid, e.g.
 ``render_sample()`` writes the commented sample (``companion.sample.toml``,
 shipped as package data) from the schema: every key commented out at its
 default, with its unit, valid values and a one-line doc.
+
+From a Config to the objects that fly, by the schema: a key that sets a
+runtime object names what it feeds (``Key.feeds``: a
+:class:`~companion.flight.FlightConfig` field, a
+:class:`~companion.refit.RefitManager` or :class:`~companion.link.VehicleLink`
+keyword, an attribute of a predictor that learns online) and, unless the
+daemon's policy differs, takes its default from there, so that each default
+is written once. :func:`flight_config`, :func:`refit_kwargs`,
+:func:`link_kwargs` and :func:`configure_predictor` build them::
+
+    link = VehicleLink(**link_kwargs(cfg, tlog_path=...))
+    fcfg = flight_config(cfg, connect_timeout_s=math.inf, keep_rows=False)
+    refit = RefitManager(pred, **refit_kwargs(cfg, state_dir=...))
 """
 from __future__ import annotations
 
@@ -49,12 +62,22 @@ if sys.version_info >= (3, 11):
 else:  # Python 3.10 (JetPack 6): the same parser, from PyPI
     import tomli as tomllib
 
+import inspect
+
+from flightcore.vehicle import P600_MASS_KG
+from reservoir.predictor import OnlineLearner
+from reservoir.prc_predictor import PRCPredictor
+
+from .flight import FlightConfig
+from .link import VehicleLink
 from .predictors import PREDICTOR_NAMES
-from .refit import CHANGE_RATIO, OFFSET_TAU_S, PRIOR_ALPHA, RECENT_S
+from .estimator import METHODS
+from .refit import RefitManager, max_abs_target_N
 
 __all__ = [
-    "ConfigError", "Config", "Key", "SCHEMA", "DEFAULT_PATH", "ENV_VAR",
+    "ConfigError", "Config", "Key", "Conversion", "SCHEMA", "DEFAULT_PATH", "ENV_VAR", "RUNTIME_TARGETS",
     "load_config", "default_config", "render_sample", "config_files", "parse_override",
+    "runtime_values", "flight_config", "refit_kwargs", "link_kwargs", "configure_predictor",
 ]
 
 DEFAULT_PATH = Path("/etc/prc-companion/companion.toml")
@@ -69,9 +92,57 @@ class ConfigError(ValueError):
 
 # --------------------------------------------------------------------------- schema
 
+# --------------------------------------------------------------------------- what a key feeds
+
+def _keyword_defaults(fn) -> dict[str, Any]:
+    return {n: p.default for n, p in inspect.signature(fn).parameters.items() if p.default is not p.empty}
+
+
+#: target -> (what it is, {runtime name: its default}): what ``Key.feeds`` may name
+RUNTIME_TARGETS: dict[str, tuple[str, dict[str, Any]]] = {
+    "flight": ("a companion.flight.FlightConfig field",
+               {f.name: f.default for f in dataclasses.fields(FlightConfig)}),
+    "refit": ("a companion.refit.RefitManager keyword", _keyword_defaults(RefitManager.__init__)),
+    "link": ("a companion.link.VehicleLink keyword", _keyword_defaults(VehicleLink.__init__)),
+    "predictor": ("an attribute of a predictor that learns online (reservoir.predictor.OnlineLearner)",
+                  _keyword_defaults(PRCPredictor.__init__)),
+}
+
+
+@dataclass(frozen=True)
+class Conversion:
+    """A key whose value means something else at runtime: ``to_runtime``
+    maps the configured value onto the runtime's, ``from_runtime`` the
+    runtime's default back onto the key's (its inverse)."""
+
+    to_runtime: Callable[[Any], Any]
+    from_runtime: Callable[[Any], Any]
+
+
+#: 0 in the file, None at runtime ("none given": read it from PX4, fly the first autopilot heard)
+ZERO_IS_NONE = Conversion(lambda v: v or None, lambda d: 0 if d is None else d)
+#: 0 in the file, "gcv" at runtime (the penalty chosen by generalised cross-validation)
+ZERO_IS_GCV = Conversion(lambda v: v or "gcv", lambda d: 0 if d == "gcv" else d)
+#: the key as 64 hex digits, the runtime's as 32 bytes ("" / None: signing off)
+HEX_IS_BYTES = Conversion(lambda v: bytes.fromhex(v) if v else None, lambda d: d.hex() if d else "")
+#: the key says the opposite of the runtime's flag
+NEGATED = Conversion(lambda v: not v, lambda d: not d)
+
+#: a Key's default taken from what it feeds (the one place it is written)
+FROM_RUNTIME: Any = type("FromRuntime", (), {"__repr__": lambda self: "FROM_RUNTIME"})()
+
+
 @dataclass(frozen=True)
 class Key:
-    """One configuration key: its type, default, valid values, unit and doc."""
+    """One configuration key: its type, default, valid values, unit and doc,
+    and what it feeds at runtime.
+
+    ``feeds``: ``"TARGET.NAME"`` (a target of :data:`RUNTIME_TARGETS`), the
+    runtime field or keyword the key's value (through ``convert``) sets;
+    "" for a key the daemon reads itself. A key that feeds something and
+    whose default is :data:`FROM_RUNTIME` takes the runtime's default; one
+    with a default of its own is the daemon's policy where it differs from a
+    flight's (a daemon waits for the pilot, rotates its logs)."""
 
     type: type  # int, float, bool or str
     default: Any
@@ -84,6 +155,41 @@ class Key:
     choices: tuple[str, ...] = ()
     check: Callable[[Any], str | None] | None = None  # returns a complaint or None
     valid: str = ""  # how to describe valid values when check is set
+    feeds: str = ""  # "flight.mass_kg", "refit.forget_s", ...: see the class docstring
+    convert: Conversion | None = None  # the value at runtime is convert.to_runtime(value)
+
+    def __post_init__(self):
+        if self.feeds:
+            target, _, name = self.feeds.partition(".")
+            if target not in RUNTIME_TARGETS or name not in RUNTIME_TARGETS[target][1]:
+                raise ValueError(f"Key feeds {self.feeds!r}: not {RUNTIME_TARGETS.get(target, ('a known target',))[0]}")
+        if self.default is FROM_RUNTIME:
+            if not self.feeds:
+                raise ValueError("a Key that feeds nothing needs a default of its own")
+            d = self.runtime_default
+            if self.convert is not None:
+                d = self.convert.from_runtime(d)
+            if self.type in (int, float) and not isinstance(d, bool):
+                d = self.type(d)
+            object.__setattr__(self, "default", d)
+
+    @property
+    def target(self) -> str:
+        """"flight", "refit", "link", "predictor", or "" (fed to nothing)."""
+        return self.feeds.partition(".")[0]
+
+    @property
+    def runtime_name(self) -> str:
+        return self.feeds.partition(".")[2]
+
+    @property
+    def runtime_default(self) -> Any:
+        """The default of what the key feeds (what a flight without this configuration uses)."""
+        return RUNTIME_TARGETS[self.target][1][self.runtime_name]
+
+    def to_runtime(self, value: Any) -> Any:
+        """The configured ``value`` as what it feeds takes it."""
+        return self.convert.to_runtime(value) if self.convert is not None else value
 
     def describe_valid(self) -> str:
         if self.valid:
@@ -194,7 +300,8 @@ def check_nonempty(value: str) -> str | None:
     return None if value.strip() else "expected a non-empty path"
 
 
-CONTROL_TICK_S = 0.01  # one tick of the 100 Hz control loop: no period or time constant is shorter
+#: one tick of the control loop (FlightConfig.control_rate_hz): no period or time constant is shorter
+CONTROL_TICK_S = 1.0 / RUNTIME_TARGETS["flight"][1]["control_rate_hz"]
 
 
 def check_off_or_tick(value: float) -> str | None:
@@ -208,76 +315,83 @@ def check_off_or_tick(value: float) -> str | None:
 # validation are all generated from this one table.
 SCHEMA: dict[str, dict[str, Key]] = {
     "link": {
-        "endpoint": Key(str, "udpin:127.0.0.1:14540", "MAVLink endpoint of the autopilot, in pymavlink syntax (loopback by default: the autopilot on this board; udpin:0.0.0.0:14540 listens on every interface, for an autopilot on another host).",
-                        check=check_endpoint, valid=_ENDPOINT_VALID),
-        "baud": Key(int, 921600, "Serial baud rate (used only when endpoint is a serial device).",
-                    unit="bit/s", min=50, max=20_000_000),
-        "source_system": Key(int, 1, "MAVLink system id the companion sends as (same as the vehicle's).",
-                             min=1, max=255),
-        "source_component": Key(int, 191, "MAVLink component id the companion sends as (191 = MAV_COMP_ID_ONBOARD_COMPUTER).",
-                                min=1, max=255),
-        "target_system": Key(int, 0, "System id of the autopilot to fly; 0 = the first autopilot heard.",
-                             min=0, max=255),
-        "stale_s": Key(float, 0.1, "Telemetry older than this ramps the feedforward to zero.",
-                       unit="s", min=CONTROL_TICK_S, max=5.0),
-        "signing_key_hex": Key(str, "", "MAVLink 2 signing key as 64 hex digits (32 bytes); empty = signing off.",
+        "endpoint": Key(str, FROM_RUNTIME, "MAVLink endpoint of the autopilot, in pymavlink syntax (loopback by default: the autopilot on this board; udpin:0.0.0.0:14540 listens on every interface, for an autopilot on another host).",
+                        check=check_endpoint, valid=_ENDPOINT_VALID, feeds="link.endpoint"),
+        "baud": Key(int, FROM_RUNTIME, "Serial baud rate (used only when endpoint is a serial device).",
+                    unit="bit/s", min=50, max=20_000_000, feeds="link.baud"),
+        "source_system": Key(int, FROM_RUNTIME, "MAVLink system id the companion sends as (same as the vehicle's).",
+                             min=1, max=255, feeds="link.source_system"),
+        "source_component": Key(int, FROM_RUNTIME, "MAVLink component id the companion sends as (191 = MAV_COMP_ID_ONBOARD_COMPUTER).",
+                                min=1, max=255, feeds="link.source_component"),
+        "target_system": Key(int, FROM_RUNTIME, "System id of the autopilot to fly; 0 = the first autopilot heard.",
+                             min=0, max=255, feeds="link.target_system", convert=ZERO_IS_NONE),
+        "stale_s": Key(float, FROM_RUNTIME, "Telemetry older than this ramps the feedforward to zero.",
+                       unit="s", min=CONTROL_TICK_S, max=5.0, feeds="flight.stale_s"),
+        "signing_key_hex": Key(str, FROM_RUNTIME, "MAVLink 2 signing key as 64 hex digits (32 bytes); empty = signing off.",
                                check=check_signing_key,
-                               valid='"" (off) or 64 hex digits'),
-        "require_signing": Key(bool, False, "Refuse unsigned messages from the autopilot (needs signing_key_hex)."),
+                               valid='"" (off) or 64 hex digits', feeds="link.signing_key", convert=HEX_IS_BYTES),
+        # the daemon's own default: unsigned input accepted (VehicleLink's: refused)
+        "require_signing": Key(bool, False, "Refuse unsigned messages from the autopilot (needs signing_key_hex).",
+                               feeds="link.allow_unsigned", convert=NEGATED),
     },
     "vehicle": {
-        "mass_kg": Key(float, 3.3, "Vehicle take-off mass (3.3 kg: the Amovlab P600).",
-                       unit="kg", min=0, min_open=True, max=1000.0),
-        "hover_thrust": Key(float, 0.0, "Normalised hover thrust; 0 = read MPC_THR_HOVER from PX4.",
+        "mass_kg": Key(float, FROM_RUNTIME, f"Vehicle take-off mass ({P600_MASS_KG:g} kg: the Amovlab P600).",
+                       unit="kg", min=0, min_open=True, max=1000.0, feeds="flight.mass_kg"),
+        "hover_thrust": Key(float, FROM_RUNTIME, "Normalised hover thrust; 0 = read MPC_THR_HOVER from PX4.",
                             unit="fraction of full thrust", min=0, max=1, max_open=True,
-                            valid="0 (read from PX4) or > 0 and < 1"),
-        "motor_tau_s": Key(float, 0.0, "Motor time constant for the residual target: > 0 subtracts the thrust the motors deliver (first-order lag behind the command) instead of the command, which removes -tau dT/dt from the target; 0 = the paper's target, the commanded thrust (the default: the lag of a vehicle's motors is not known before it flies; companion.identify finds it from a flight's thrust and accelerometer, as `prc-sitl demo` does).",
-                           unit="s", min=0, max=1.0, check=check_off_or_tick, valid="0 (off) or 0.01..1"),
+                            valid="0 (read from PX4) or > 0 and < 1", feeds="flight.hover_thrust_norm",
+                            convert=ZERO_IS_NONE),
+        "motor_tau_s": Key(float, FROM_RUNTIME, "Motor time constant for the residual target: > 0 subtracts the thrust the motors deliver (first-order lag behind the command) instead of the command, which removes -tau dT/dt from the target; 0 = the paper's target, the commanded thrust (the default: the lag of a vehicle's motors is not known before it flies; companion.identify finds it from a flight's thrust and accelerometer, as `prc-sitl demo` does).",
+                           unit="s", min=0, max=1.0, check=check_off_or_tick, valid="0 (off) or 0.01..1",
+                           feeds="flight.motor_tau_s"),
     },
     "predictor": {
         "name": Key(str, "prc", "Residual predictor that feeds the feedforward.",
                     choices=PREDICTOR_NAMES),
         "model_path": Key(str, "", "Fitted model file (.npz) to start from; empty = start unfitted, refit in flight.",
                           valid='a file path, or "" (none)'),
-        "guard_N": Key(float, 2.0, "PRC guard readout: where the flying readout's prediction departs from the heavily penalised guard's by more than this, the guard's is used (inputs outside the flow it was fitted on); 0 = off.",
-                       unit="N", min=0),
-        "residual_method": Key(str, "velocity", "Residual target: velocity = m((vz_t - vz_t-1)/Ts + g) - f_u, accel = m a_z - f_u.",
-                               choices=("velocity", "accel")),
+        "guard_N": Key(float, FROM_RUNTIME, "PRC guard readout: where the flying readout's prediction departs from the heavily penalised guard's by more than this, the guard's is used (inputs outside the flow it was fitted on); 0 = off.",
+                       unit="N", min=0, feeds="predictor.guard_N"),
+        "residual_method": Key(str, FROM_RUNTIME, "Residual target: velocity = m((vz_t - vz_t-1)/Ts + g) - f_u, accel = m a_z - f_u.",
+                               choices=METHODS, feeds="flight.residual_method"),
     },
     "feedforward": {
-        "enabled": Key(bool, True, "Send the predicted residual as acceleration feedforward (false: predict and log only)."),
-        "max_fraction_of_weight": Key(float, 0.3, "Clamp of the feedforward force as a fraction of the vehicle's weight.",
-                                      unit="fraction of m g", min=0, max=1),
-        "rate_limit_m_s3": Key(float, 100.0, "Rate limit (jerk) of the feedforward acceleration.",
-                               unit="m/s^3", min=0, min_open=True),
+        "enabled": Key(bool, FROM_RUNTIME, "Send the predicted residual as acceleration feedforward (false: predict and log only).",
+                       feeds="flight.feedforward"),
+        "max_fraction_of_weight": Key(float, FROM_RUNTIME, "Clamp of the feedforward force as a fraction of the vehicle's weight.",
+                                      unit="fraction of m g", min=0, max=1, feeds="flight.ff_max_fraction"),
+        "rate_limit_m_s3": Key(float, FROM_RUNTIME, "Rate limit (jerk) of the feedforward acceleration.",
+                               unit="m/s^3", min=0, min_open=True, feeds="flight.ff_rate_limit_m_s3"),
     },
     "refit": {
         "enabled": Key(bool, True, "Refit the predictor's readout in flight in a background thread."),
-        "period_s": Key(float, 10.0, "Time between refits, on the vehicle's clock (a refit needs at least a second of data).",
-                        unit="s (vehicle time)", min=1.0, max=86400.0),
-        "window_s": Key(float, 60.0, "Memory of the refit: each refit keeps the earlier data, discounted by exp(-period/window) per refit (a window alone overfits).",
-                        unit="s (vehicle time)", min=1.0, max=86400.0),
-        "holdout_fraction": Key(float, 0.2, "Trailing fraction of the window held out to validate a refit before it is swapped in.",
-                                min=0, max=0.5),
-        "alpha": Key(float, 1e-5, "Ridge penalty of the refit readout (light: tracks best; the guard readout bounds its extrapolation); 0 = chosen by generalised cross-validation each refit (tens of ms).",
-                     min=0, valid="0 (GCV) or > 0"),
-        "change_ratio": Key(float, CHANGE_RATIO, "Change detection (off by default: it fired on held-out flights whose flow had not changed): when the readout's 1 s RMS error exceeds this many times its 30 s level for 0.5 s, refit on the new flow at once; 0 = off.",
-                            min=0, check=check_change_ratio, valid="0 (off) or > 1"),
-        "change_forget": Key(float, 0.03, "Weight left to the history when a change is detected (the new flow's rows count fully).",
-                             min=0, max=1, min_open=True),
-        "adapt_period_s": Key(float, 3.0, "Refit period for one refit period after a detected change.",
-                              unit="s (vehicle time)", min=0.5, max=86400.0),
-        "offset_tau_s": Key(float, OFFSET_TAU_S, "Time constant of the offset tracker: the prediction's recent mean error, added to the next prediction, so that a changed flow's offset is gone within seconds, not at the next refit; 0 = off.",
+        "period_s": Key(float, FROM_RUNTIME, "Time between refits, on the vehicle's clock (a refit needs at least a second of data).",
+                        unit="s (vehicle time)", min=1.0, max=86400.0, feeds="refit.period_s"),
+        "window_s": Key(float, FROM_RUNTIME, "Memory of the refit: each refit keeps the earlier data, discounted by exp(-period/window) per refit (a window alone overfits).",
+                        unit="s (vehicle time)", min=1.0, max=86400.0, feeds="refit.forget_s"),
+        "holdout_fraction": Key(float, FROM_RUNTIME, "Trailing fraction of the window held out to validate a refit before it is swapped in.",
+                                min=0, max=0.5, feeds="refit.holdout_fraction"),
+        "alpha": Key(float, FROM_RUNTIME, "Ridge penalty of the refit readout (light: tracks best; the guard readout bounds its extrapolation); 0 = chosen by generalised cross-validation each refit (tens of ms).",
+                     min=0, valid="0 (GCV) or > 0", feeds="refit.alpha", convert=ZERO_IS_GCV),
+        "change_ratio": Key(float, FROM_RUNTIME, "Change detection (off by default: it fired on held-out flights whose flow had not changed): when the readout's 1 s RMS error exceeds this many times its 30 s level for 0.5 s, refit on the new flow at once; 0 = off.",
+                            min=0, check=check_change_ratio, valid="0 (off) or > 1", feeds="refit.change_ratio"),
+        "change_forget": Key(float, FROM_RUNTIME, "Weight left to the history when a change is detected (the new flow's rows count fully).",
+                             min=0, max=1, min_open=True, feeds="refit.change_forget"),
+        "adapt_period_s": Key(float, FROM_RUNTIME, "Refit period for one refit period after a detected change (at most period_s).",
+                              unit="s (vehicle time)", min=0.5, max=86400.0, feeds="refit.adapt_period_s"),
+        "offset_tau_s": Key(float, FROM_RUNTIME, "Time constant of the offset tracker: the prediction's recent mean error, added to the next prediction, so that a changed flow's offset is gone within seconds, not at the next refit; 0 = off.",
                             unit="s (vehicle time)", min=0, max=86400.0, check=check_off_or_tick,
-                            valid="0 (off) or 0.01..86400"),
-        "recent_s": Key(float, RECENT_S, "Memory of the second candidate each refit weighs: the recent rows alone (forgotten over this time constant), fitted near the flying readout's weights; the candidate with the lower held-out error is the one judged, so that after a change of flow the new flow's readout wins within one window; 0 = off (the history alone).",
+                            valid="0 (off) or 0.01..86400", feeds="refit.offset_tau_s"),
+        "recent_s": Key(float, FROM_RUNTIME, "Memory of the second candidate each refit weighs: the recent rows alone (forgotten over this time constant), fitted near the flying readout's weights; the candidate with the lower held-out error is the one judged, so that after a change of flow the new flow's readout wins within one window; 0 = off (the history alone).",
                         unit="s (vehicle time)", min=0, max=86400.0, check=check_off_or_tick,
-                        valid="0 (off) or 0.01..86400"),
-        "prior_alpha": Key(float, PRIOR_ALPHA, "How strongly the recent candidate is held to the flying readout's weights (the penalty on their difference, in the reservoir's feature units).",
-                           min=0, min_open=True),
+                        valid="0 (off) or 0.01..86400", feeds="refit.recent_s"),
+        "prior_alpha": Key(float, FROM_RUNTIME, "How strongly the recent candidate is held to the flying readout's weights (the penalty on their difference, in the reservoir's feature units).",
+                           min=0, min_open=True, feeds="refit.prior_alpha"),
     },
     "flight": {
-        "auto_arm": Key(bool, False, "Let the companion switch PX4 to OFFBOARD and arm it; false: stream setpoints that hold the vehicle where it is and wait for the pilot to arm and select OFFBOARD."),
+        # the daemon's own default: it waits for the pilot (a flight's: it arms)
+        "auto_arm": Key(bool, False, "Let the companion switch PX4 to OFFBOARD and arm it; false: stream setpoints that hold the vehicle where it is and wait for the pilot to arm and select OFFBOARD.",
+                        feeds="flight.auto_arm"),
     },
     "trajectory": {
         "name": Key(str, "multisine", "Altitude trajectory: the paper's multisine or its random walk.",
@@ -294,10 +408,11 @@ SCHEMA: dict[str, dict[str, Key]] = {
                          check=check_nonempty, valid="a directory path"),
         "log_dir": Key(str, "/var/log/prc-companion", "Where flight datasets and tlogs go (systemd LogsDirectory).",
                        check=check_nonempty, valid="a directory path"),
+        # the daemon's own defaults: it rotates its logs and keeps a floor (a flight: neither)
         "rotate_mb": Key(int, 100, "Start a new log file when the current one reaches this size.",
-                         unit="MB", min=1),
+                         unit="MB", min=1, feeds="flight.dataset_rotate_mb"),
         "min_free_mb": Key(int, 200, "Stop writing logs when the log file system has less free space than this.",
-                           unit="MB", min=0),
+                           unit="MB", min=0, feeds="flight.min_free_mb"),
         "tlog": Key(bool, True, "Also record the raw MAVLink stream as a .tlog."),
     },
     "shutdown": {
@@ -501,6 +616,55 @@ def _check_together(values, origins) -> None:
 def default_config() -> Config:
     """The schema's defaults, no file read."""
     return Config(**{s: SECTION_CLASSES[s]() for s in SCHEMA})
+
+
+# --------------------------------------------------------------------------- runtime objects
+
+def fed_keys(target: str) -> list[tuple[str, str, Key]]:
+    """(section, key name, Key) of every key that feeds ``target`` ("flight", "refit", ...)."""
+    if target not in RUNTIME_TARGETS:
+        raise ValueError(f"unknown runtime target {target!r}; known: {', '.join(RUNTIME_TARGETS)}")
+    return [(s, n, k) for s, keys in SCHEMA.items() for n, k in keys.items() if k.target == target]
+
+
+def runtime_values(cfg: Config, target: str) -> dict[str, Any]:
+    """{runtime name: value} of every key of ``cfg`` that feeds ``target``, converted."""
+    return {k.runtime_name: k.to_runtime(getattr(getattr(cfg, s), n)) for s, n, k in fed_keys(target)}
+
+
+def flight_config(cfg: Config, **fixed: Any) -> FlightConfig:
+    """The :class:`FlightConfig` the configuration says, ``fixed`` fields set
+    beside it (what the daemon fixes: ``connect_timeout_s``, ``keep_rows``)."""
+    return FlightConfig(**{**runtime_values(cfg, "flight"), **fixed})
+
+
+def refit_kwargs(cfg: Config, **extra: Any) -> dict[str, Any]:
+    """Keywords of :class:`RefitManager` (after the predictor) the
+    configuration says, ``extra`` beside them (``state_dir``, ``events_path``).
+    Two are derived: the adaptation period is at most the routine one, and the
+    largest residual target taken in is the configured mass's
+    (:func:`~companion.refit.max_abs_target_N`)."""
+    kw = runtime_values(cfg, "refit")
+    kw["adapt_period_s"] = min(kw["adapt_period_s"], kw["period_s"])
+    kw["max_abs_target_N"] = max_abs_target_N(cfg.vehicle.mass_kg)
+    kw.update(extra)
+    return kw
+
+
+def link_kwargs(cfg: Config, **extra: Any) -> dict[str, Any]:
+    """Keywords of :class:`VehicleLink` the configuration says (``extra``
+    beside them: ``tlog_path``)."""
+    return {**runtime_values(cfg, "link"), **extra}
+
+
+def configure_predictor(pred, cfg: Config) -> bool:
+    """Set the configured attributes (``[predictor] guard_N``) on a predictor
+    that learns online; False (and nothing changed) for any other."""
+    if not isinstance(pred, OnlineLearner):
+        return False
+    for name, value in runtime_values(cfg, "predictor").items():
+        setattr(pred, name, value)
+    return True
 
 
 # --------------------------------------------------------------------------- the sample

@@ -12,19 +12,22 @@ corrupt or mismatched file is refused and the readout flying is kept.
 from __future__ import annotations
 
 import logging
+import math
 import signal
 import time
 from pathlib import Path
 
+from flightcore.vehicle import P600_MASS_KG
+
 from . import sdnotify
-from .config import Config
-from .flight import Flight, FlightConfig, Phase
+from .config import Config, configure_predictor, flight_config, link_kwargs, refit_kwargs
+from .flight import Flight, Phase
 from .link import VehicleLink
 from reservoir.predictor import OnlineLearner
 
 from .modelcheck import validate_model
 from .predictors import cold_start_scaling, make_predictor
-from .refit import RefitManager, max_abs_target_N
+from .refit import RefitManager
 from .trajectory import make_trajectory
 
 log = logging.getLogger("companion.daemon")
@@ -74,7 +77,7 @@ class Watchdog:
             sdnotify.watchdog_ping()
 
 
-def reload_readout(pred, readout_file: Path, why: str, mass_kg: float = 3.3) -> bool:
+def reload_readout(pred, readout_file: Path, why: str, mass_kg: float = P600_MASS_KG) -> bool:
     """Swap in the last accepted readout from the state directory, if it fits
     the reservoir and passes :func:`~companion.modelcheck.validate_model`; a
     corrupt, mismatched or unflyable file is refused and logged, and the
@@ -118,16 +121,8 @@ def run_daemon(cfg: Config) -> int:
         log.error("cannot create the log directory %s: %s", log_dir, exc)
         return 1
     wd = Watchdog()
-    link = VehicleLink(
-        cfg.link.endpoint,
-        source_system=cfg.link.source_system,
-        source_component=cfg.link.source_component,
-        target_system=cfg.link.target_system or None,
-        baud=cfg.link.baud,
-        signing_key=cfg.link.signing_key,
-        allow_unsigned=not cfg.link.require_signing,
-        tlog_path=str(log_dir / f"companion-{stamp}.tlog") if cfg.logging.tlog else None,
-    )
+    link = VehicleLink(**link_kwargs(
+        cfg, tlog_path=str(log_dir / f"companion-{stamp}.tlog") if cfg.logging.tlog else None))
     link.on_poll = lambda: wd.ping(flight, link)  # flight: assigned below, before the first poll
     try:
         pred = make_predictor(cfg.predictor.name, cfg.predictor.model_path or None, mass_kg=cfg.vehicle.mass_kg)
@@ -137,8 +132,7 @@ def run_daemon(cfg: Config) -> int:
         log.error("%s", exc)
         link.close()
         return 1
-    if isinstance(pred, OnlineLearner):
-        pred.guard_N = cfg.predictor.guard_N
+    configure_predictor(pred, cfg)
     readout_file = Path(cfg.logging.state_dir) / "readout.npz"
 
     # no model file: the input ranges from what the configuration knows, before
@@ -149,31 +143,14 @@ def run_daemon(cfg: Config) -> int:
     if cfg.refit.enabled and isinstance(pred, OnlineLearner):
         # with or without a readout: without one it flies with no feedforward
         # until the first window is in, then fits, validates and swaps
-        refit = RefitManager(pred, period_s=cfg.refit.period_s, holdout_fraction=cfg.refit.holdout_fraction,
-                             alpha=cfg.refit.alpha or "gcv", forget_s=cfg.refit.window_s,
-                             change_ratio=cfg.refit.change_ratio, change_forget=cfg.refit.change_forget,
-                             adapt_period_s=min(cfg.refit.adapt_period_s, cfg.refit.period_s),
-                             offset_tau_s=cfg.refit.offset_tau_s,
-                             recent_s=cfg.refit.recent_s, prior_alpha=cfg.refit.prior_alpha,
-                             max_abs_target_N=max_abs_target_N(cfg.vehicle.mass_kg),
-                             state_dir=cfg.logging.state_dir,
-                             events_path=log_dir / f"companion-{stamp}.refits.jsonl")
+        refit = RefitManager(pred, **refit_kwargs(cfg, state_dir=cfg.logging.state_dir,
+                                                  events_path=log_dir / f"companion-{stamp}.refits.jsonl"))
     duration = cfg.trajectory.duration_s or 24 * 3600.0
     traj = make_trajectory(cfg.trajectory.name, cfg.trajectory.band_min_m, cfg.trajectory.band_max_m, duration)
-    fcfg = FlightConfig(
-        mass_kg=cfg.vehicle.mass_kg,
-        hover_thrust_norm=cfg.vehicle.hover_thrust or None,
-        motor_tau_s=cfg.vehicle.motor_tau_s,
-        feedforward=cfg.feedforward.enabled,
-        ff_max_fraction=cfg.feedforward.max_fraction_of_weight,
-        ff_rate_limit_m_s3=cfg.feedforward.rate_limit_m_s3,
-        stale_s=cfg.link.stale_s,
-        residual_method=cfg.predictor.residual_method,
-        connect_timeout_s=float("inf"),  # a daemon waits for the vehicle to power up
-        dataset_rotate_mb=cfg.logging.rotate_mb,
-        min_free_mb=cfg.logging.min_free_mb,
+    fcfg = flight_config(
+        cfg,
+        connect_timeout_s=math.inf,  # a daemon waits for the vehicle to power up
         keep_rows=False,  # hours at 100 Hz: the rows go to the dataset file only
-        auto_arm=cfg.flight.auto_arm,
     )
     dataset = log_dir / f"companion-{stamp}.csv"
     flight = Flight(link, traj, pred, fcfg, dataset_path=dataset, meta={"config_files": [str(p) for p in cfg.files]},

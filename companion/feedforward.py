@@ -11,14 +11,21 @@ import math
 
 from flightcore.constants import G_M_S2
 
+#: default clamp of the feedforward force, as a fraction of the vehicle's weight
+MAX_FRACTION_OF_WEIGHT = 0.3
+#: default rate limit (jerk) of the feedforward acceleration (m/s^3)
+RATE_LIMIT_M_S3 = 100.0
+#: default time over which stale telemetry ramps the feedforward from the clamp to zero (s)
+STALE_RAMP_S = 0.1
+
 
 class Feedforward:
     def __init__(
         self,
         mass_kg: float,
-        max_fraction_of_weight: float = 0.3,
-        rate_limit_m_s3: float = 100.0,
-        stale_ramp_s: float = 0.1,
+        max_fraction_of_weight: float = MAX_FRACTION_OF_WEIGHT,
+        rate_limit_m_s3: float = RATE_LIMIT_M_S3,
+        stale_ramp_s: float = STALE_RAMP_S,
     ):
         if not 0 <= max_fraction_of_weight <= 1:
             raise ValueError("the feedforward clamp must be a fraction of the weight in [0, 1]")

@@ -30,10 +30,11 @@ from pathlib import Path
 import numpy as np
 
 from flightcore.dataset import COLUMNS, DatasetWriter
+from flightcore.vehicle import P600_MASS_KG
 from reservoir.predictor import OnlineLearner, Predictor
 
 from .estimator import LateralResidualEstimator, ResidualEstimator
-from .feedforward import Feedforward, SkillGate
+from .feedforward import MAX_FRACTION_OF_WEIGHT, RATE_LIMIT_M_S3, STALE_RAMP_S, Feedforward, SkillGate
 from .link import PX4_AUTO_LAND, VehicleLink
 from .predictors import ZeroPredictor
 from .refit import max_abs_target_N
@@ -69,12 +70,16 @@ PHASE_CODES = {p: i for i, p in enumerate(Phase)}
 
 @dataclass
 class FlightConfig:
-    mass_kg: float = 3.3
+    """How one flight flies. These are the defaults of every flight: the
+    daemon's configuration (:mod:`companion.config`) takes its defaults for
+    the keys that feed a field from here (:func:`companion.config.flight_config`)."""
+
+    mass_kg: float = P600_MASS_KG
     hover_thrust_norm: float | None = None  # None: read MPC_THR_HOVER from PX4
     feedforward: bool = True
-    ff_max_fraction: float = 0.3
-    ff_rate_limit_m_s3: float = 100.0
-    stale_s: float = 0.1  # telemetry older than this: the feedforward ramps to zero
+    ff_max_fraction: float = MAX_FRACTION_OF_WEIGHT
+    ff_rate_limit_m_s3: float = RATE_LIMIT_M_S3
+    stale_s: float = STALE_RAMP_S  # telemetry older than this: the feedforward ramps to zero (over as long)
     residual_method: str = "velocity"
     # > 0: the residual subtracts the motors' lagged thrust (companion.identify finds
     # the lag from telemetry); 0: the commanded thrust, the paper's target

@@ -95,6 +95,8 @@ from pathlib import Path
 
 import numpy as np
 
+from flightcore.constants import G_M_S2
+from flightcore.vehicle import P600_MASS_KG
 from reservoir.predictor import OnlineLearner
 
 log = logging.getLogger("companion.refit")
@@ -117,8 +119,6 @@ MAX_TARGET_FRACTION_OF_WEIGHT = 0.5
 
 def max_abs_target_N(mass_kg: float) -> float:
     """The largest residual target (N) the refit and the skill gate take in."""
-    from flightcore.constants import G_M_S2
-
     return MAX_TARGET_FRACTION_OF_WEIGHT * mass_kg * G_M_S2
 
 
@@ -242,7 +242,7 @@ class RefitManager:
     def __init__(self, predictor, period_s: float = 10.0, holdout_fraction: float = 0.2,
                  alpha: float | str | None = REFIT_ALPHA, state_dir: str | Path | None = None,
                  control_dt_s: float = 0.01, min_samples: int = 200, forget_s: float = 60.0,
-                 max_abs_target_N: float = max_abs_target_N(3.3), synchronous: bool = False,
+                 max_abs_target_N: float = max_abs_target_N(P600_MASS_KG), synchronous: bool = False,
                  change_ratio: float = CHANGE_RATIO, change_forget: float = 0.03, adapt_period_s: float = 3.0,
                  offset_tau_s: float = OFFSET_TAU_S, offset_max_N: float = 5.0,
                  events_path: str | Path | None = None, recent_s: float = RECENT_S, prior_alpha: float = PRIOR_ALPHA,

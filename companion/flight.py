@@ -33,7 +33,7 @@ from flightcore.dataset import COLUMNS, DatasetWriter
 from flightcore.vehicle import P600_MASS_KG
 from reservoir.predictor import OnlineLearner, Predictor
 
-from .estimator import LateralResidualEstimator, ResidualEstimator
+from .estimator import LateralResidualEstimator, ResidualEstimator, Sample
 from .feedforward import MAX_FRACTION_OF_WEIGHT, RATE_LIMIT_M_S3, STALE_RAMP_S, Feedforward, SkillGate
 from .link import PX4_AUTO_LAND, VehicleLink
 from .predictors import ZeroPredictor
@@ -96,6 +96,27 @@ class FlightConfig:
     keep_rows: bool = True  # also keep every row in memory (the result's columns); off for a daemon
     auto_arm: bool = True  # switch PX4 to OFFBOARD and arm it; False: wait for the pilot to
     skill_gate: bool = True  # no feedforward while the prediction does worse than the target's mean (SkillGate)
+
+
+@dataclass
+class _Tick:
+    """What one control tick knows, step by step (:meth:`Flight._tick`)."""
+
+    t: float  # vehicle time of the LOCAL_POSITION_NED that made the tick (s)
+    dt: float  # vehicle time since the previous tick (s)
+    ref_z: float  # altitude reference (m, up)
+    ref_vz: float = 0.0  # its climb rate (m/s)
+    ref_az: float = 0.0  # its acceleration (m/s^2)
+    tracking: bool = False  # on the trajectory
+    t_traj: float = math.nan  # time along the trajectory (s)
+    thrust_norm: float = math.nan  # this tick's thrust command, normalised
+    az_up_m_s2: float = math.nan  # this tick's accelerometer, world up, gravity removed
+    sample: Sample | None = None
+    residual_prev_N: float = math.nan  # the previous tick's vertical residual target
+    thrust_xy_N: tuple[float, float] = (math.nan, math.nan)  # this tick's horizontal thrust, ENU
+    lateral_prev_N: tuple[float, float] = (math.nan, math.nan)  # the previous tick's x, y residual targets
+    pred: float = math.nan  # predicted residual (N)
+    a_ff: float = 0.0  # feedforward sent (m/s^2, up)
 
 
 @dataclass
@@ -315,28 +336,63 @@ class Flight:
         self.link.send_setpoint(st.t_s, [self._hold_xy[0], self._hold_xy[1], z], [0, 0, vz], [0, 0, az + a_ff], self._yaw_ned)
 
     def _tick(self) -> None:
-        link, cfg, st = self.link, self.cfg, self.link.state
-        t = st.t_s
+        """One control tick, on a new LOCAL_POSITION_NED: the steps below, in
+        this order (each reads what the ones before it left in the tick's
+        :class:`_Tick`)."""
+        k = self._begin_tick()
+        self._read_telemetry(k)
+        self._update_estimates(k)
+        self._close_previous_row(k)
+        self._advance_sequence(k)
+        self._follow_reference(k)
+        self._predict(k)
+        self._feed_forward(k)
+        self._send_tick_setpoint(k)
+        self._record_row(k)
+        if self.on_tick is not None:
+            self.on_tick(self, k.sample, k.pred, k.a_ff)
+
+    def _begin_tick(self) -> "_Tick":
+        """Count the tick, note its wall time (the stale-link watch) and the
+        vehicle time since the last one (one control period for the first)."""
+        t = self.link.state.t_s
         self.ticks += 1
         self._wall_last_tick = time.monotonic()
         self._wall_last_decay = self._wall_last_tick
-        dt = t - self._t_prev if math.isfinite(self._t_prev) else 1.0 / cfg.control_rate_hz
+        dt = t - self._t_prev if math.isfinite(self._t_prev) else 1.0 / self.cfg.control_rate_hz
         self._t_prev = t
-        # thrust and attitude must be from this tick (50 ms tolerance for a real PX4)
-        thrust = st.thrust_norm if abs(st.t_thrust_s - t) <= 0.05 else math.nan
-        az = st.accel_up_m_s2() if abs(st.t_imu_s - t) <= 0.05 else math.nan
+        # until the sequence says otherwise: hold the altitude the vehicle is at
+        return _Tick(t=t, dt=dt, ref_z=self.link.state.pos_enu_m[2])
+
+    def _read_telemetry(self, k: "_Tick") -> None:
+        """The thrust command and the accelerometer's world-up acceleration of
+        this tick: NaN when the message is not from this tick (50 ms tolerance
+        for a real PX4)."""
+        st = self.link.state
+        k.thrust_norm = st.thrust_norm if abs(st.t_thrust_s - k.t) <= 0.05 else math.nan
+        k.az_up_m_s2 = st.accel_up_m_s2() if abs(st.t_imu_s - k.t) <= 0.05 else math.nan
+
+    def _update_estimates(self, k: "_Tick") -> None:
+        """This tick's sample, and the residual targets of the previous tick
+        that it closes: vertical (the paper's) and, with an attitude from this
+        tick, across the flow (beyond the paper)."""
+        st = self.link.state
         # the thrust of this tick was computed from the setpoint sent last tick
-        sample = self.est.sample(t, st.pos_enu_m[2], st.vel_enu_m_s[2], az, thrust, st.r33, self.ff.acc_up_m_s2)
-        residual_prev = self.est.update(sample)
-        # across the flow (beyond the paper): the attitude must be from this tick too
-        thrust_xy = self.lat_est.thrust_xy_N(thrust, st.q_ned_frd) if abs(st.t_att_s - t) <= 0.05 \
+        k.sample = self.est.sample(k.t, st.pos_enu_m[2], st.vel_enu_m_s[2], k.az_up_m_s2, k.thrust_norm, st.r33,
+                                   self.ff.acc_up_m_s2)
+        k.residual_prev_N = self.est.update(k.sample)
+        k.thrust_xy_N = self.lat_est.thrust_xy_N(k.thrust_norm, st.q_ned_frd) if abs(st.t_att_s - k.t) <= 0.05 \
             else (math.nan, math.nan)
         vel = st.vel_enu_m_s
-        lateral_prev = self.lat_est.update(t, float(vel[0]), float(vel[1]), thrust, thrust_xy)
+        k.lateral_prev_N = self.lat_est.update(k.t, float(vel[0]), float(vel[1]), k.thrust_norm, k.thrust_xy_N)
+
+    def _close_previous_row(self, k: "_Tick") -> None:
+        """The previous tick's row, now that its residual targets are known:
+        kept and written; once a second, the dataset's storage checked."""
         if self._pending is not None:
-            self._pending["residual_N"] = residual_prev
-            self._pending["residual_x_N"], self._pending["residual_y_N"] = lateral_prev
-            if cfg.keep_rows:
+            self._pending["residual_N"] = k.residual_prev_N
+            self._pending["residual_x_N"], self._pending["residual_y_N"] = k.lateral_prev_N
+            if self.cfg.keep_rows:
                 self._rows.append(self._pending)
             if self.writer is not None:
                 self.writer.write(self._pending)
@@ -344,7 +400,11 @@ class Flight:
         if self.ticks % 100 == 0 and self.dataset_path is not None:
             self._check_storage()
 
-        # ---- the sequence ----
+    def _advance_sequence(self, k: "_Tick") -> None:
+        """The offboard sequence up to the vehicle being the companion's:
+        connecting, a stop, streaming, OFFBOARD, arming (retried, or waiting
+        for the pilot), and the failsafe check once it flies."""
+        link, cfg, st, t = self.link, self.cfg, self.link.state, k.t
         if self.phase is Phase.CONNECTING:
             self._hold_xy = st.pos_enu_m[:2].copy()
             self._yaw_ned = st.yaw_ned_rad if math.isfinite(st.yaw_ned_rad) else 0.0
@@ -354,9 +414,6 @@ class Flight:
                 self._enter(Phase.LANDING, t, "stop requested")
             else:
                 self._enter(Phase.ABORTED, t, "stop requested before take-off")
-        ref_z, ref_vz, ref_az = st.pos_enu_m[2], 0.0, 0.0
-        tracking = False
-        t_traj = math.nan
         ph = self.phase
         if ph in (Phase.STREAMING, Phase.SWITCHING, Phase.ARMING) and not (st.in_offboard and st.armed):
             # until the companion has the vehicle, the setpoint holds it where
@@ -391,33 +448,39 @@ class Flight:
         if self.phase in (Phase.CLIMBING, Phase.SETTLING, Phase.TRACKING):
             if not st.armed or not st.in_offboard:
                 self._enter(Phase.ABORTED, t, "the vehicle left OFFBOARD or disarmed (failsafe or pilot)")
+
+    def _follow_reference(self, k: "_Tick") -> None:
+        """The altitude reference of the phase the vehicle flies in (the climb's
+        ramp, the trajectory's start, the trajectory, the landing's hold), and
+        the phase changes it decides: settled, trajectory complete, landed."""
+        link, cfg, st, t = self.link, self.cfg, self.link.state, k.t
         ph = self.phase
         if ph is Phase.CLIMBING:
             r = self._ramp.at(t - self._t_phase)
-            ref_z, ref_vz, ref_az = r.z_up_m, r.vz_up_m_s, r.az_up_m_s2
+            k.ref_z, k.ref_vz, k.ref_az = r.z_up_m, r.vz_up_m_s, r.az_up_m_s2
             if t - self._t_phase >= self._ramp.duration_s:
                 self._t_unsettled = t
                 self._enter(Phase.SETTLING, t)
         elif ph is Phase.SETTLING:
             r = self.traj.at(0.0)
-            ref_z = r.z_up_m
+            k.ref_z = r.z_up_m
             # settled: within 2 cm and 5 cm/s of the start for settle_s (at most 4x that)
-            if abs(st.pos_enu_m[2] - ref_z) > 0.02 or abs(st.vel_enu_m_s[2]) > 0.05:
+            if abs(st.pos_enu_m[2] - k.ref_z) > 0.02 or abs(st.vel_enu_m_s[2]) > 0.05:
                 self._t_unsettled = t
             waited = t - self._t_phase
             if (waited >= cfg.settle_s and t - self._t_unsettled >= cfg.settle_s) or waited >= 4 * cfg.settle_s:
                 self._t_traj0 = t
                 self._enter(Phase.TRACKING, t)
         if self.phase is Phase.TRACKING:
-            t_traj = t - self._t_traj0
-            if t_traj >= self.traj.duration_s:
+            k.t_traj = t - self._t_traj0
+            if k.t_traj >= self.traj.duration_s:
                 self._enter(Phase.LANDING, t, "trajectory complete")
             else:
-                r = self.traj.at(t_traj)
-                ref_z, ref_vz, ref_az = r.z_up_m, r.vz_up_m_s, r.az_up_m_s2
-                tracking = True
+                r = self.traj.at(k.t_traj)
+                k.ref_z, k.ref_vz, k.ref_az = r.z_up_m, r.vz_up_m_s, r.az_up_m_s2
+                k.tracking = True
         if self.phase is Phase.LANDING:
-            ref_z = st.pos_enu_m[2]
+            k.ref_z = st.pos_enu_m[2]
             if not st.armed and self._tries > 0:
                 self._enter(Phase.DONE, t)
             elif st.custom_mode != PX4_AUTO_LAND and self._retry_due(t):
@@ -425,48 +488,74 @@ class Flight:
             elif self._tries == 0:
                 self._tries = 1
 
-        # ---- prediction and feedforward ----
-        pred = math.nan
-        if sample.finite():
-            try:
-                u = np.array(sample.u)
-                if self.refit is not None:
-                    r = self.pred.features_one(u)
-                    # no readout yet (a cold start): no prediction until the first refit
-                    pred = float(self.pred.predict_features(r)) if self.pred.readout is not None else math.nan
-                    if self.phase in (Phase.SETTLING, Phase.TRACKING):
-                        self.refit.on_tick(t, r, residual_prev, pred)
-                    pred += self.refit.offset_N
-                else:
-                    pred = float(self.pred.predict_one(u))
-            except Exception as exc:
-                self.predict_errors += 1
-                if self.predict_errors <= 5:
-                    log.warning("predictor failed (%s); no feedforward this tick", exc)
-        ff_on = cfg.feedforward and self.phase in (Phase.SETTLING, Phase.TRACKING)
+    def _predict(self, k: "_Tick") -> None:
+        """The predicted residual (N) over the interval this tick's setpoint
+        acts on, from this tick's sample; with an in-flight refit, the features
+        go to it (with the target that just became known) and its offset is
+        added. NaN when there is none (no finite sample, no readout yet, or the
+        predictor failed: counted, logged the first five times)."""
+        sample = k.sample
+        if not sample.finite():
+            return
+        try:
+            u = np.array(sample.u)
+            if self.refit is not None:
+                r = self.pred.features_one(u)
+                # no readout yet (a cold start): no prediction until the first refit
+                k.pred = float(self.pred.predict_features(r)) if self.pred.readout is not None else math.nan
+                self._refit_step(k, r)
+                k.pred += self.refit.offset_N
+            else:
+                k.pred = float(self.pred.predict_one(u))
+        except Exception as exc:
+            self.predict_errors += 1
+            if self.predict_errors <= 5:
+                log.warning("predictor failed (%s); no feedforward this tick", exc)
+
+    def _refit_step(self, k: "_Tick", features: np.ndarray) -> None:
+        """Refit bookkeeping, in the air only: this tick's features and the
+        prediction flown from them, and the target that just became known."""
+        if self.phase in (Phase.SETTLING, Phase.TRACKING):
+            self.refit.on_tick(k.t, features, k.residual_prev_N, k.pred)
+
+    def _feed_forward(self, k: "_Tick") -> None:
+        """The feedforward acceleration to send (m/s^2, up): on in the air when
+        asked for and while the skill gate is open, clamped and rate-limited
+        by :class:`Feedforward`. The gate scores the prediction of two ticks
+        ago against the residual it predicted, in the air only: on the ground
+        the "residual" is the floor holding the weight up (the same bound as
+        the refit's)."""
+        airborne = self.phase in (Phase.SETTLING, Phase.TRACKING)
+        ff_on = self.cfg.feedforward and airborne
         if self.gate is not None:
-            # the prediction of two ticks ago meets the residual it predicted, in the
-            # air only: on the ground the "residual" is the floor holding the weight up
-            # (the same bound as the refit's)
-            airborne = self.phase in (Phase.SETTLING, Phase.TRACKING)
-            if airborne and abs(residual_prev) <= self._max_target_N:
-                self.gate.update(residual_prev, self._p_hist[1])
-            self._p_hist[1], self._p_hist[0] = self._p_hist[0], pred
+            if airborne and abs(k.residual_prev_N) <= self._max_target_N:
+                self.gate.update(k.residual_prev_N, self._p_hist[1])
+            self._p_hist[1], self._p_hist[0] = self._p_hist[0], k.pred
             ff_on = ff_on and self.gate.open
-        a_ff = self.ff.update(pred, dt, enabled=ff_on)
-        self._last_ref = (ref_z, ref_vz, ref_az)
+        k.a_ff = self.ff.update(k.pred, k.dt, enabled=ff_on)
+
+    def _send_tick_setpoint(self, k: "_Tick") -> None:
+        """This tick's setpoint (none once landed and disarmed): the held
+        horizontal position and heading, the altitude reference, and the
+        feedforward added to the reference's acceleration. Kept for the
+        stale-link watch, which repeats it."""
+        self._last_ref = (k.ref_z, k.ref_vz, k.ref_az)
         if self.phase is not Phase.DONE:
-            link.send_setpoint(
-                t, [self._hold_xy[0], self._hold_xy[1], ref_z], [0.0, 0.0, ref_vz], [0.0, 0.0, ref_az + a_ff], self._yaw_ned
-            )
+            self.link.send_setpoint(k.t, [self._hold_xy[0], self._hold_xy[1], k.ref_z], [0.0, 0.0, k.ref_vz],
+                                    [0.0, 0.0, k.ref_az + k.a_ff], self._yaw_ned)
+
+    def _record_row(self, k: "_Tick") -> None:
+        """This tick's dataset row, pending until the next tick closes its
+        residual targets (:meth:`_close_previous_row`)."""
+        st, sample = self.link.state, k.sample
         self._pending = {
-            "t_s": t,
+            "t_s": k.t,
             "x_enu_m": st.pos_enu_m[0],
             "y_enu_m": st.pos_enu_m[1],
             "vx_enu_m_s": st.vel_enu_m_s[0],
             "vy_enu_m_s": st.vel_enu_m_s[1],
-            "thrust_x_N": thrust_xy[0],
-            "thrust_y_N": thrust_xy[1],
+            "thrust_x_N": k.thrust_xy_N[0],
+            "thrust_y_N": k.thrust_xy_N[1],
             "residual_x_N": math.nan,
             "residual_y_N": math.nan,
             "z_up_m": sample.z_up_m,
@@ -475,21 +564,19 @@ class Flight:
             "thrust_norm": sample.thrust_norm,
             "thrust_up_N": sample.thrust_up_N,
             "thrust_fb_up_N": sample.thrust_fb_up_N,
-            "z_ref_up_m": ref_z,
-            "vz_ref_up_m_s": ref_vz,
-            "az_ref_up_m_s2": ref_az,
+            "z_ref_up_m": k.ref_z,
+            "vz_ref_up_m_s": k.ref_vz,
+            "az_ref_up_m_s2": k.ref_az,
             "residual_N": math.nan,
             "residual_true_N": math.nan,
-            "prediction_N": pred,
-            "ff_acc_up_m_s2": a_ff,
+            "prediction_N": k.pred,
+            "ff_acc_up_m_s2": k.a_ff,
             "readout_version": float(self.refit.version if self.refit is not None else getattr(self.pred, "readout_version", 0)),
-            "tracking": 1 if tracking else 0,
-            "t_traj_s": t_traj,
+            "tracking": 1 if k.tracking else 0,
+            "t_traj_s": k.t_traj,
             "phase": PHASE_CODES[self.phase],
             "ff_gate_open": float(self.gate.open) if self.gate is not None else 1.0,
         }
-        if self.on_tick is not None:
-            self.on_tick(self, sample, pred, a_ff)
 
     def _check_storage(self) -> None:
         """Once a second: rotate the dataset past its size limit; pause the

@@ -15,3 +15,25 @@ def flowsim_rt(tmp_path):
     fs.stop()
 
 
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_setup(item):
+    return (yield from _skip_on_missing_extra())
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_call(item):
+    return (yield from _skip_on_missing_extra())
+
+
+def _skip_on_missing_extra():
+    """A test that needs an extra the install lacks (the board's core-only
+    venv) is skipped with the one line that names the extra, not failed; a
+    test that checks that message catches it itself and still runs."""
+    from flightcore.extras import MissingExtraError
+
+    try:
+        return (yield)
+    except MissingExtraError as exc:
+        pytest.skip(str(exc).split(" (")[0])

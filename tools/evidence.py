@@ -31,7 +31,7 @@ and seeds, and a "targets" section. Flights run in parallel: on a local
 process pool (``--workers``, default 2) or, with ``--scheduler``, as tasks
 on Dask distributed (``local`` starts a LocalCluster; ``tcp://host:8786`` a
 real one, whose workers need this project installed and DIR on a shared
-filesystem). Dask is the optional extra ``evidence``.
+filesystem). Dask is the optional extra ``cluster``.
 
 ``--quick`` (about 4-5 minutes on 2 cores): 15 s flights, one trial, MLP and
 TCN trained for 3 epochs instead of the paper's 200.
@@ -267,7 +267,7 @@ class Pool:
             try:
                 from dask.distributed import Client, LocalCluster
             except ImportError as exc:
-                raise SystemExit("--scheduler needs Dask: pip install 'prc-companion[evidence]' "
+                raise SystemExit("--scheduler needs Dask: pip install 'prc-companion[cluster]' "
                                  f"(dask[distributed], tqdm): {exc}")
             if scheduler == "local":
                 self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,

@@ -28,7 +28,7 @@ DIR/sweep.md`` includes it).
 The tasks run on a Dask LocalCluster (``--workers`` processes, one thread
 each) by default, or on the cluster behind ``--scheduler`` (its workers need
 this project installed, and ``--out`` on a filesystem they share). Dask is
-the optional extra ``evidence``: pip install 'prc-companion[evidence]'.
+the optional extra ``cluster``: pip install 'prc-companion[cluster]'.
 """
 from __future__ import annotations
 
@@ -48,7 +48,7 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 
-EXTRA_HINT = "pip install 'prc-companion[evidence]' (dask[distributed] and tqdm)"
+EXTRA_HINT = "pip install 'prc-companion[cluster]' (dask[distributed] and tqdm)"
 
 
 def _need_dask():

@@ -79,7 +79,7 @@ def test_evidence_one_stage_only(tmp_path):
 
 def test_sweep_two_tasks_on_local_cluster(tmp_path):
     if importlib.util.find_spec("dask") is None or importlib.util.find_spec("distributed") is None:
-        pytest.skip("dask[distributed] not installed: pip install 'prc-companion[evidence]'")
+        pytest.skip("dask[distributed] not installed: pip install 'prc-companion[cluster]'")
     out = tmp_path / "sw"
     cmd = [sys.executable, "-m", "tools.sweep", "--param", "injection_db=-10,-5",
            "--duration", "6", "--workers", "2", "--out", str(out)]
@@ -101,7 +101,7 @@ def test_sweep_two_tasks_on_local_cluster(tmp_path):
 
 def test_sweep_rejects_unknown_parameter(tmp_path):
     if importlib.util.find_spec("dask") is None:
-        pytest.skip("dask[distributed] not installed: pip install 'prc-companion[evidence]'")
+        pytest.skip("dask[distributed] not installed: pip install 'prc-companion[cluster]'")
     p = subprocess.run([sys.executable, "-m", "tools.sweep", "--param", "bogus=1,2",
                         "--out", str(tmp_path)], cwd=REPO, capture_output=True, text=True, timeout=60)
     assert p.returncode != 0 and "bogus" in p.stderr
@@ -109,7 +109,7 @@ def test_sweep_rejects_unknown_parameter(tmp_path):
 
 def test_offline_sweep_scores_recorded_data_without_flying(tmp_path):
     if importlib.util.find_spec("dask") is None or importlib.util.find_spec("distributed") is None:
-        pytest.skip("dask[distributed] not installed: pip install 'prc-companion[evidence]'")
+        pytest.skip("dask[distributed] not installed: pip install 'prc-companion[cluster]'")
     csv = tmp_path / "ground.csv"
     rec = subprocess.run([sys.executable, "-m", "tools.record_flight", "--scene", "ground",
                           "--duration", "10", "--seed", "3", "--out", str(csv)],

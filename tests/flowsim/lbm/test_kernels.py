@@ -6,7 +6,8 @@ from flowsim.lbm.kernels import D2Q9, D3Q19, stream_collide_kernel
 
 @pytest.mark.parametrize("info,name", [(D2Q9, "D2Q9"), (D3Q19, "D3Q19")])
 def test_stencil_order_matches_lbmpy(info, name):
-    from lbmpy import LBStencil, Stencil
+    lbmpy = pytest.importorskip("lbmpy", reason="needs the lbm extra: pip install 'prc-companion[lbm]'")
+    LBStencil, Stencil = lbmpy.LBStencil, lbmpy.Stencil
 
     st = LBStencil(getattr(Stencil, name))
     assert np.array_equal(np.array(list(st)), info.c)

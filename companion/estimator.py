@@ -17,13 +17,18 @@ of 0.735 (ground, random; 0.103 vs 0.156 on the multisine).
 :class:`LateralResidualEstimator` (beyond the paper) does the same across
 world ENU x and y: ``m (v[k+1] - v[k]) / Ts - T[k] b[k]``, with ``T`` the
 thrust magnitude (the same free-air scaling, the same motor lag) and ``b``
-the horizontal part of the thrust axis from ATTITUDE_QUATERNION.
+the horizontal part of the thrust axis (world ENU, from ATTITUDE_QUATERNION).
+
+Everything here is world ENU / body FLU: the MAVLink adapter
+(:mod:`companion.link`) hands over the tilt as ``r33_enu_flu`` (``R_enu<-flu[2, 2]``)
+and the thrust axis in world ENU.
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
 
+from flightcore import frames
 from flightcore.residual import motor_lag_step, residual_accelerometer, residual_velocity_difference, thrust_up_from_norm
 from flightcore.constants import G_M_S2
 
@@ -77,10 +82,11 @@ class ResidualEstimator:
         self.gaps = 0
 
     def sample(self, t_s: float, z_up_m: float, vz_up_m_s: float, az_up_m_s2: float,
-               thrust_norm: float, r33: float, ff_acc_up_m_s2: float = 0.0) -> Sample:
-        """``ff_acc_up_m_s2``: the feedforward in the setpoint PX4 flew this
+               thrust_norm: float, r33_enu_flu: float, ff_acc_up_m_s2: float = 0.0) -> Sample:
+        """``r33_enu_flu``: the world-up component of body up (cos of the
+        tilt); ``ff_acc_up_m_s2``: the feedforward in the setpoint PX4 flew this
         tick with (sent the tick before); PX4 turns it into ``m a_ff`` of thrust."""
-        f_up = float(thrust_up_from_norm(thrust_norm, self.hover_thrust_norm, self.mass_kg, r33))
+        f_up = float(thrust_up_from_norm(thrust_norm, self.hover_thrust_norm, self.mass_kg, r33_enu_flu))
         return Sample(t_s, z_up_m, vz_up_m_s, az_up_m_s2, thrust_norm, f_up, f_up - self.mass_kg * ff_acc_up_m_s2)
 
     def update(self, s: Sample) -> float:
@@ -109,13 +115,9 @@ class ResidualEstimator:
         self._thrust_now = math.nan
 
 
-def thrust_axis_enu(q_ned_frd) -> tuple[float, float, float]:
-    """Unit vector along which the rotors push (body -z FRD = body +z FLU), in
-    world ENU, from a NED/FRD attitude quaternion (w, x, y, z). Plain floats:
-    it runs every tick."""
-    w, x, y, z = q_ned_frd
-    # minus the third column of R_ned<-frd, then NED -> ENU (x_e = y_n, y_e = x_n, z_e = -z_n)
-    return (-2.0 * (y * z - w * x), -2.0 * (x * z + w * y), 1.0 - 2.0 * (x * x + y * y))
+#: Deprecated (the link hands over the thrust axis itself, VehicleState.thrust_axis_enu):
+#: :func:`flightcore.frames.thrust_axis_enu`, from a NED/FRD quaternion
+thrust_axis_enu = frames.thrust_axis_enu
 
 
 class LateralResidualEstimator:
@@ -137,10 +139,15 @@ class LateralResidualEstimator:
         self._prev: tuple | None = None  # t, vx, vy, thrust_norm, commanded thrust x, y
         self._norm_now = math.nan  # what the motors deliver at the start of the tick, normalised
 
-    def thrust_xy_N(self, thrust_norm: float, q_ned_frd) -> tuple[float, float]:
-        """Commanded horizontal thrust (N, ENU x, y) of one tick."""
+    def thrust_xy_N(self, thrust_norm: float, thrust_axis_enu) -> tuple[float, float]:
+        """Commanded horizontal thrust (N, ENU x, y) of one tick, along
+        ``thrust_axis_enu`` (body up in world ENU, a unit 3-vector).
+        Deprecated: a NED/FRD quaternion (w, x, y, z) in its place is read
+        through :func:`flightcore.frames.thrust_axis_enu`."""
         mag = thrust_norm / self.hover_thrust_norm * self.mass_kg * G_M_S2
-        bx, by, _ = thrust_axis_enu(q_ned_frd)
+        if len(thrust_axis_enu) == 4:
+            thrust_axis_enu = frames.thrust_axis_enu(thrust_axis_enu)
+        bx, by, _ = thrust_axis_enu
         return mag * bx, mag * by
 
     def update(self, t_s: float, vx_enu_m_s: float, vy_enu_m_s: float, thrust_norm: float,

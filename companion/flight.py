@@ -35,7 +35,7 @@ from reservoir.predictor import OnlineLearner, Predictor
 
 from .estimator import LateralResidualEstimator, ResidualEstimator, Sample
 from .feedforward import MAX_FRACTION_OF_WEIGHT, RATE_LIMIT_M_S3, STALE_RAMP_S, Feedforward, SkillGate
-from .link import PX4_AUTO_LAND, VehicleLink
+from .link import PX4_AUTO_LAND, YAW_ENU_NORTH_RAD, VehicleLink
 from .predictors import ZeroPredictor
 from .refit import max_abs_target_N
 from .trajectory import Ramp, Trajectory
@@ -43,6 +43,8 @@ from .trajectory import Ramp, Trajectory
 log = logging.getLogger("companion.flight")
 
 DATASET_COLUMNS = tuple(COLUMNS) + ("tracking", "t_traj_s", "phase", "ff_gate_open")
+#: the heading held when the telemetry has none: north, as PX4 boots
+YAW_ENU_UNKNOWN = YAW_ENU_NORTH_RAD
 
 
 def free_space_mb(path) -> float:
@@ -164,7 +166,7 @@ class Flight:
         self._tries = 0
         self._t_last_try = -math.inf
         self._hold_xy = np.zeros(2)
-        self._yaw_ned = 0.0
+        self._yaw_enu_rad = YAW_ENU_UNKNOWN
         self._ramp: Ramp | None = None
         self._t_traj0 = math.nan
         self._t_unsettled = math.nan
@@ -333,7 +335,8 @@ class Flight:
         self._wall_last_decay = now
         st = self.link.state
         z, vz, az = self._last_ref
-        self.link.send_setpoint(st.t_s, [self._hold_xy[0], self._hold_xy[1], z], [0, 0, vz], [0, 0, az + a_ff], self._yaw_ned)
+        self.link.send_setpoint(st.t_s, [self._hold_xy[0], self._hold_xy[1], z], [0, 0, vz], [0, 0, az + a_ff],
+                                self._yaw_enu_rad)
 
     def _tick(self) -> None:
         """One control tick, on a new LOCAL_POSITION_NED: the steps below, in
@@ -370,7 +373,7 @@ class Flight:
         for a real PX4)."""
         st = self.link.state
         k.thrust_norm = st.thrust_norm if abs(st.t_thrust_s - k.t) <= 0.05 else math.nan
-        k.az_up_m_s2 = st.accel_up_m_s2() if abs(st.t_imu_s - k.t) <= 0.05 else math.nan
+        k.az_up_m_s2 = st.acc_up_m_s2 if abs(st.t_imu_s - k.t) <= 0.05 else math.nan
 
     def _update_estimates(self, k: "_Tick") -> None:
         """This tick's sample, and the residual targets of the previous tick
@@ -378,11 +381,11 @@ class Flight:
         tick, across the flow (beyond the paper)."""
         st = self.link.state
         # the thrust of this tick was computed from the setpoint sent last tick
-        k.sample = self.est.sample(k.t, st.pos_enu_m[2], st.vel_enu_m_s[2], k.az_up_m_s2, k.thrust_norm, st.r33,
-                                   self.ff.acc_up_m_s2)
+        k.sample = self.est.sample(k.t, st.pos_enu_m[2], st.vel_enu_m_s[2], k.az_up_m_s2, k.thrust_norm,
+                                   st.r33_enu_flu, self.ff.acc_up_m_s2)
         k.residual_prev_N = self.est.update(k.sample)
-        k.thrust_xy_N = self.lat_est.thrust_xy_N(k.thrust_norm, st.q_ned_frd) if abs(st.t_att_s - k.t) <= 0.05 \
-            else (math.nan, math.nan)
+        k.thrust_xy_N = self.lat_est.thrust_xy_N(k.thrust_norm, st.thrust_axis_enu) \
+            if abs(st.t_att_s - k.t) <= 0.05 else (math.nan, math.nan)
         vel = st.vel_enu_m_s
         k.lateral_prev_N = self.lat_est.update(k.t, float(vel[0]), float(vel[1]), k.thrust_norm, k.thrust_xy_N)
 
@@ -407,7 +410,7 @@ class Flight:
         link, cfg, st, t = self.link, self.cfg, self.link.state, k.t
         if self.phase is Phase.CONNECTING:
             self._hold_xy = st.pos_enu_m[:2].copy()
-            self._yaw_ned = st.yaw_ned_rad if math.isfinite(st.yaw_ned_rad) else 0.0
+            self._yaw_enu_rad = st.yaw_enu_rad if math.isfinite(st.yaw_enu_rad) else YAW_ENU_UNKNOWN
             self._enter(Phase.STREAMING, t)
         if self._stop.is_set() and self.phase not in (Phase.LANDING, Phase.DONE, Phase.ABORTED):
             if st.armed:
@@ -419,8 +422,8 @@ class Flight:
             # until the companion has the vehicle, the setpoint holds it where
             # it is: a pilot may select OFFBOARD while hovering
             self._hold_xy = st.pos_enu_m[:2].copy()
-            if math.isfinite(st.yaw_ned_rad):
-                self._yaw_ned = st.yaw_ned_rad
+            if math.isfinite(st.yaw_enu_rad):
+                self._yaw_enu_rad = st.yaw_enu_rad
         if ph is Phase.STREAMING:
             if t - self._t_phase >= cfg.stream_s:
                 self._enter(Phase.SWITCHING, t, "" if cfg.auto_arm else "waiting for the pilot to select OFFBOARD")
@@ -542,7 +545,7 @@ class Flight:
         self._last_ref = (k.ref_z, k.ref_vz, k.ref_az)
         if self.phase is not Phase.DONE:
             self.link.send_setpoint(k.t, [self._hold_xy[0], self._hold_xy[1], k.ref_z], [0.0, 0.0, k.ref_vz],
-                                    [0.0, 0.0, k.ref_az + k.a_ff], self._yaw_ned)
+                                    [0.0, 0.0, k.ref_az + k.a_ff], self._yaw_enu_rad)
 
     def _record_row(self, k: "_Tick") -> None:
         """This tick's dataset row, pending until the next tick closes its

@@ -5,7 +5,12 @@ flowsim: it asks for the 100 Hz streams it needs with SET_MESSAGE_INTERVAL,
 follows the vehicle's clock (``time_boot_ms`` / ``time_usec``), sends
 commands as COMMAND_LONG and reads their COMMAND_ACK, and streams
 SET_POSITION_TARGET_LOCAL_NED. NED is converted to ENU here, the boundary,
-and nowhere else in the companion.
+and nowhere else in the companion (its log readers aside,
+:mod:`companion.retrain`): :class:`VehicleState` holds world-ENU / body-FLU
+quantities only (the thrust axis, ``r33_enu_flu``, the specific force in the
+world, an ENU heading), and :meth:`VehicleLink.send_setpoint` takes ENU
+vectors and an ENU heading (``yaw_enu_rad``). The conversions are
+:mod:`flightcore.frames`'.
 
 Bad input never stops the link: undecodable bytes, messages from other
 system ids and NaN fields are counted and dropped.
@@ -42,7 +47,7 @@ import os
 
 import numpy as np
 
-from flightcore import mavsign
+from flightcore import frames, mavsign
 from flightcore.constants import G_M_S2
 
 # PX4 speaks MAVLink 2 (and signing needs it): make pymavlink's mavutil use
@@ -80,28 +85,25 @@ DRAIN_MAX = 2000  # datagrams read at most per backlog drain (a flood cannot hol
 LOG_EVERY_S = 5.0  # rate limit of the warnings about hostile or stale input
 
 
-def ned_to_enu(v) -> np.ndarray:
-    return np.array([v[1], v[0], -v[2]], dtype=float)
-
-
-def quat_ned_frd_r33_enu(q) -> float:
-    """World-z component of body z (ENU/FLU), i.e. cos(tilt), from a NED/FRD
-    quaternion: the same number in both conventions."""
-    w, x, y, z = q
-    return 1.0 - 2.0 * (x * x + y * y)
+#: the thrust axis of a level vehicle, world ENU (before any attitude is heard)
+LEVEL_THRUST_AXIS_ENU = frames.thrust_axis_enu((1.0, 0.0, 0.0, 0.0))
+#: facing north (PX4's heading 0) as an ENU heading
+YAW_ENU_NORTH_RAD = frames.yaw_ned_to_enu(0.0)
 
 
 @dataclass
 class VehicleState:
-    """The latest telemetry, world ENU, SI units, vehicle time."""
+    """The latest telemetry, world ENU / body FLU, SI units, vehicle time."""
 
     t_s: float = math.nan  # time of the LOCAL_POSITION_NED that made this tick
     pos_enu_m: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
     vel_enu_m_s: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
-    r33: float = math.nan  # cos(tilt) from ATTITUDE_QUATERNION/ATTITUDE
-    yaw_ned_rad: float = math.nan
-    q_ned_frd: np.ndarray = field(default_factory=lambda: np.array([1.0, 0.0, 0.0, 0.0]))
-    specific_force_frd_m_s2: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    r33_enu_flu: float = math.nan  # R_enu<-flu[2, 2], cos(tilt), from ATTITUDE_QUATERNION/ATTITUDE
+    yaw_enu_rad: float = math.nan  # heading: body x from east, counter-clockwise
+    # body up (FLU z, where the rotors push) in world ENU, from ATTITUDE_QUATERNION
+    thrust_axis_enu: tuple[float, float, float] = LEVEL_THRUST_AXIS_ENU
+    # the accelerometer's specific force in world ENU (HIGHRES_IMU by the latest ATTITUDE_QUATERNION)
+    specific_force_enu_m_s2: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
     thrust_norm: float = math.nan  # ATTITUDE_TARGET.thrust
     armed: bool = False
     custom_mode: int = 0
@@ -115,16 +117,10 @@ class VehicleState:
     def in_offboard(self) -> bool:
         return (self.custom_mode >> 16) & 0xFF == PX4_MAIN_OFFBOARD
 
-    def accel_up_m_s2(self) -> float:
-        """World-z kinematic acceleration from the accelerometer (gravity removed)."""
-        w, x, y, z = self.q_ned_frd
-        # third row of R_ned_frd gives the down component
-        r31 = 2 * (x * z - w * y)
-        r32 = 2 * (y * z + w * x)
-        r33 = 1 - 2 * (x * x + y * y)
-        f = self.specific_force_frd_m_s2
-        down = r31 * f[0] + r32 * f[1] + r33 * f[2]
-        return -down - G_M_S2
+    @property
+    def acc_up_m_s2(self) -> float:
+        """World-up kinematic acceleration from the accelerometer (gravity removed)."""
+        return self.specific_force_enu_m_s2[2] - G_M_S2
 
 
 @dataclass
@@ -191,6 +187,9 @@ class VehicleLink:
         self.locked = False  # an autopilot heartbeat has been heard and locked onto
         self.peer: tuple | None = None  # its UDP source address (None: not UDP, or not locked)
         self.state = VehicleState()
+        # the attitude and the accelerometer as MAVLink has them (NED/FRD): here only
+        self._q_ned_frd = np.array([1.0, 0.0, 0.0, 0.0])
+        self._specific_force_frd_m_s2 = np.full(3, np.nan)
         self.stats = LinkStats()
         self.acks: dict[int, int] = {}
         self.last_rx_wall = math.nan  # monotonic time of the last message from the autopilot
@@ -463,26 +462,27 @@ class VehicleLink:
             if not self._vehicle_time_ok(msg.time_boot_ms * 1e-3):
                 return False
             s.t_s = msg.time_boot_ms * 1e-3
-            s.pos_enu_m = ned_to_enu((msg.x, msg.y, msg.z))
-            s.vel_enu_m_s = ned_to_enu((msg.vx, msg.vy, msg.vz))
+            s.pos_enu_m = frames.ned_to_enu((msg.x, msg.y, msg.z))
+            s.vel_enu_m_s = frames.ned_to_enu((msg.vx, msg.vy, msg.vz))
             self.last_position_wall = time.monotonic()
         elif t == "ATTITUDE_QUATERNION":
             q = (msg.q1, msg.q2, msg.q3, msg.q4)
             if not self._finite(*q):
                 self.stats.rx_nan += 1
                 return False
-            s.q_ned_frd = np.array(q)
-            s.r33 = quat_ned_frd_r33_enu(q)
-            w, x, y, z = q
-            s.yaw_ned_rad = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+            self._q_ned_frd = np.array(q)
+            s.r33_enu_flu = frames.r33_enu_flu(q)
+            s.thrust_axis_enu = frames.thrust_axis_enu(q)
+            s.yaw_enu_rad = frames.yaw_ned_to_enu(frames.yaw_ned_from_quat_ned_frd(q))
+            self._update_specific_force()
             s.t_att_s = msg.time_boot_ms * 1e-3
         elif t == "ATTITUDE":
             if not self._finite(msg.roll, msg.pitch, msg.yaw):
                 self.stats.rx_nan += 1
                 return False
             if not math.isfinite(s.t_att_s) or msg.time_boot_ms * 1e-3 > s.t_att_s:
-                s.r33 = math.cos(msg.roll) * math.cos(msg.pitch)
-                s.yaw_ned_rad = msg.yaw
+                s.r33_enu_flu = math.cos(msg.roll) * math.cos(msg.pitch)
+                s.yaw_enu_rad = frames.yaw_ned_to_enu(msg.yaw)
         elif t == "ATTITUDE_TARGET":
             if not self._finite(msg.thrust) or not 0.0 <= msg.thrust <= 1.0:
                 self.stats.rx_nan += 1
@@ -494,7 +494,8 @@ class VehicleLink:
             if not self._finite(*a):
                 self.stats.rx_nan += 1
                 return False
-            s.specific_force_frd_m_s2 = np.array(a)
+            self._specific_force_frd_m_s2 = np.array(a)
+            self._update_specific_force()
             s.t_imu_s = msg.time_usec * 1e-6
         elif t == "EXTENDED_SYS_STATE":
             s.landed_state = msg.landed_state
@@ -504,6 +505,10 @@ class VehicleLink:
             name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
             self.params[name.rstrip("\x00")] = msg.param_value
         return True
+
+    def _update_specific_force(self) -> None:
+        """The accelerometer's specific force in the world, by the latest attitude."""
+        self.state.specific_force_enu_m_s2 = frames.frd_to_enu(self._q_ned_frd, self._specific_force_frd_m_s2)
 
     # ----- waits -----
     def wait_heartbeat(self, timeout_s: float = 10.0, stop=None, retry_s: float = 5.0) -> bool:
@@ -580,9 +585,11 @@ class VehicleLink:
         pos_enu_m,
         vel_enu_m_s,
         acc_enu_m_s2,
-        yaw_ned_rad: float,
+        yaw_enu_rad: float,
     ) -> None:
-        """SET_POSITION_TARGET_LOCAL_NED with position, velocity, acceleration.
+        """SET_POSITION_TARGET_LOCAL_NED with position, velocity, acceleration
+        and heading, all given in world ENU (``yaw_enu_rad``: body x from
+        east, counter-clockwise), sent in NED.
 
         PX4 adds the acceleration to its velocity loop's output as a
         feedforward; up in ENU is negative z in NED. ``time_boot_ms`` echoes
@@ -592,18 +599,17 @@ class VehicleLink:
         p = np.asarray(pos_enu_m, dtype=float)
         v = np.asarray(vel_enu_m_s, dtype=float)
         a = np.asarray(acc_enu_m_s2, dtype=float)
-        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v)) and np.all(np.isfinite(a)) and math.isfinite(yaw_ned_rad)):
-            raise ValueError(f"refusing to send a non-finite setpoint: p={p} v={v} a={a} yaw={yaw_ned_rad}")
+        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v)) and np.all(np.isfinite(a)) and math.isfinite(yaw_enu_rad)):
+            raise ValueError(f"refusing to send a non-finite setpoint: p={p} v={v} a={a} yaw={yaw_enu_rad}")
+        p_ned, v_ned, a_ned = frames.enu_to_ned(p), frames.enu_to_ned(v), frames.enu_to_ned(a)
         self.conn.mav.set_position_target_local_ned_send(
             int(round(t_s * 1000)) & 0xFFFFFFFF,
             self.target_system,
             self.target_component,
             M.MAV_FRAME_LOCAL_NED,
             TYPEMASK_PVA_YAW,
-            p[1], p[0], -p[2],
-            v[1], v[0], -v[2],
-            a[1], a[0], -a[2],
-            yaw_ned_rad,
+            *p_ned, *v_ned, *a_ned,
+            frames.yaw_enu_to_ned(yaw_enu_rad),
             0.0,
         )
         self.stats.tx_setpoints += 1

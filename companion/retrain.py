@@ -9,8 +9,9 @@ The training set comes from any mix of
   vehicle_attitude, hover_thrust_estimate, vehicle_acceleration,
   vehicle_land_detected).
 
-Logs are turned into the dataset's columns (world ENU, z up, SI) and the
-residual target is reconstructed by the same formulas the companion uses in
+Logs are turned into the dataset's columns (world ENU, z up, SI; the logs
+are NED/FRD by definition, converted in one place, :func:`log_ned_to_enu`)
+and the residual target is reconstructed by the same formulas the companion uses in
 flight (:mod:`flightcore.dataset`): the velocity difference
 ``m((vz[k+1] - vz[k])/Ts + g) - f_u[k]`` or the accelerometer variant
 ``m(a_z + g) - f_u``. The readout is fitted through the default reservoir of
@@ -37,11 +38,13 @@ import math
 import os
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Sequence
 
 import numpy as np
 
+from flightcore import frames
 from flightcore.dataset import COLUMNS, TARGET_COLUMN, Dataset, DatasetError, read as read_dataset, training_pairs
 from flightcore.residual import residual_accelerometer, residual_velocity_difference, thrust_up_from_norm
 from flightcore.constants import G_M_S2
@@ -171,10 +174,27 @@ def from_csv(path: str | os.PathLike) -> Dataset:
 
 # ----------------------------------------------------------------- MAVLink .tlog
 
-def _r3_ned_frd(q: np.ndarray) -> np.ndarray:
-    """Third row of body(FRD)->world(NED) for quaternions (w, x, y, z), shape (T, 3)."""
-    w, x, y, z = q.T
-    return np.column_stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)])
+@dataclass(frozen=True)
+class LogENU:
+    """A log's kinematics in the dataset's frame (world ENU, body FLU), per row."""
+
+    z_up_m: np.ndarray
+    vz_up_m_s: np.ndarray
+    r33_enu_flu: np.ndarray  # world-up component of body up: cos of the tilt
+    up: dict  # name -> world-up component of that body-FRD vector
+
+
+def log_ned_to_enu(z_ned_m, vz_ned_m_s, q_ned_frd, **frd_vectors) -> LogENU:
+    """The one place where a log's NED/FRD quantities (a .tlog's MAVLink
+    messages, a .ulg's uORB topics: NED by definition) become the dataset's
+    world-ENU ones: the altitude and climb rate up, ``r33_enu_flu`` of the
+    attitude quaternions ``q_ned_frd`` (T, 4), and the world-up component of
+    each body-FRD vector given by name, (T, 3) each (the accelerometer's
+    specific force, PX4's thrust setpoint)."""
+    q = np.asarray(q_ned_frd, dtype=np.float64)
+    return LogENU(z_up_m=-np.asarray(z_ned_m, dtype=np.float64), vz_up_m_s=-np.asarray(vz_ned_m_s, dtype=np.float64),
+                  r33_enu_flu=frames.r33_enu_flu(q),
+                  up={name: frames.frd_to_up(q, v) for name, v in frd_vectors.items()})
 
 
 def _interp(t_grid: np.ndarray, t: np.ndarray, x: np.ndarray, max_gap_s: float) -> np.ndarray:
@@ -295,18 +315,18 @@ def from_tlog(
     a = np.array([(m.time_boot_ms * 1e-3, m.q1, m.q2, m.q3, m.q4) for m in att], dtype=np.float64)
     ta, qa = _unique_sorted(a[:, 0], a[:, 1:])
     q = _interp_quat(t, ta, qa, max_gap_s)
-    r3 = _r3_ned_frd(q)
-    th = np.array([(m.time_boot_ms * 1e-3, m.thrust) for m in tgt], dtype=np.float64)
-    tt, thr = _unique_sorted(th[:, 0], th[:, 1])
-    thrust_norm = _interp(t, tt, thr, max_gap_s)
-    thrust_up = thrust_up_from_norm(thrust_norm, hover_thrust, mass_kg, r3[:, 2])
-    az_up = np.full(n, np.nan)
+    body = {}
     if imu:
         im = np.array([(m.time_usec * 1e-6, m.xacc, m.yacc, m.zacc) for m in imu], dtype=np.float64)
         ti, acc = _unique_sorted(im[:, 0], im[:, 1:])
-        f = np.column_stack([_interp(t, ti, acc[:, i], max_gap_s) for i in range(3)])
-        az_up = -np.sum(r3 * f, axis=1) - G_M_S2
-    vz_up = -vz_ned
+        body["specific_force"] = np.column_stack([_interp(t, ti, acc[:, i], max_gap_s) for i in range(3)])
+    enu = log_ned_to_enu(z_ned, vz_ned, q, **body)
+    th = np.array([(m.time_boot_ms * 1e-3, m.thrust) for m in tgt], dtype=np.float64)
+    tt, thr = _unique_sorted(th[:, 0], th[:, 1])
+    thrust_norm = _interp(t, tt, thr, max_gap_s)
+    thrust_up = thrust_up_from_norm(thrust_norm, hover_thrust, mass_kg, enu.r33_enu_flu)
+    az_up = enu.up["specific_force"] - G_M_S2 if imu else np.full(n, np.nan)
+    vz_up = enu.vz_up_m_s
     res = np.full(n, np.nan)
     if residual == "velocity":
         dt = np.diff(t)
@@ -315,7 +335,7 @@ def from_tlog(
         res[:-1] = r
     else:
         res = residual_accelerometer(az_up, thrust_up, mass_kg)
-    cols = {"t_s": t, "z_up_m": -z_ned, "vz_up_m_s": vz_up, "az_up_m_s2": az_up,
+    cols = {"t_s": t, "z_up_m": enu.z_up_m, "vz_up_m_s": vz_up, "az_up_m_s2": az_up,
             "thrust_norm": thrust_norm, "thrust_up_N": thrust_up, TARGET_COLUMN: res}
     keep = np.ones(n, dtype=bool)
     ext = mine("EXTENDED_SYS_STATE")
@@ -442,13 +462,16 @@ def from_ulog(
     grid = t0 + dt * np.arange(int(math.floor((t1 - t0) / dt)) + 1)
     n = len(grid)
 
-    z_up = -_interp(grid, t_lp, z_ned, gap(t_lp))
-    vz_up = -_interp(grid, t_lp, vz_ned, gap(t_lp))
     q = _interp_quat(grid, t_at, q_at, gap(t_at))
-    r3 = _r3_ned_frd(q)
     Tg = np.column_stack([_interp(grid, t_ts, T_b[:, i], gap(t_ts)) for i in range(3)])
+    body = {"thrust": Tg}
+    if va is not None:
+        t_va, A = _unique_sorted(_ulog_time(va), np.column_stack([va[f"xyz[{i}]"] for i in range(3)]))
+        body["specific_force"] = np.column_stack([_interp(grid, t_va, A[:, i], gap(t_va)) for i in range(3)])
+    enu = log_ned_to_enu(_interp(grid, t_lp, z_ned, gap(t_lp)), _interp(grid, t_lp, vz_ned, gap(t_lp)), q, **body)
+    z_up, vz_up = enu.z_up_m, enu.vz_up_m_s
     thrust_norm = np.linalg.norm(Tg, axis=1)  # the collective command
-    thrust_up_norm = -np.sum(r3 * Tg, axis=1)  # world up component (NED down, negated)
+    thrust_up_norm = enu.up["thrust"]  # its world-up component
 
     # where the vehicle is: landed flag (held), height above the ground
     landed = np.zeros(n, dtype=bool)
@@ -487,11 +510,8 @@ def from_ulog(
         raise RetrainError(f"px4 log {path}: hover thrust {hover_thrust} is not in (0, 1)")
     thrust_up = thrust_up_from_norm(thrust_up_norm, hover_thrust, mass_kg, 1.0)
 
-    az_up = np.full(n, np.nan)
-    if va is not None:
-        t_va, A = _unique_sorted(_ulog_time(va), np.column_stack([va[f"xyz[{i}]"] for i in range(3)]))
-        Ag = np.column_stack([_interp(grid, t_va, A[:, i], gap(t_va)) for i in range(3)])
-        az_up = -np.sum(r3 * Ag, axis=1) - G_M_S2  # specific force (FRD) -> world up, gravity removed
+    # the specific force's world-up component, gravity removed
+    az_up = enu.up["specific_force"] - G_M_S2 if va is not None else np.full(n, np.nan)
     res = np.full(n, np.nan)
     if residual == "velocity":
         res[:-1] = residual_velocity_difference(vz_up[:-1], vz_up[1:], thrust_up[:-1], mass_kg, dt)

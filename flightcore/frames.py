@@ -3,7 +3,9 @@
 Physics inside flowsim is world ENU (x east, y north, z up) with body FLU
 (x forward, y left, z up). MAVLink is world NED (x north, y east, z down)
 with body FRD. Every MAVLink message flowsim sends or reads goes through
-these functions.
+these functions, and so do the companion's MAVLink adapter
+(:mod:`companion.link`) and its log readers (:mod:`companion.retrain`),
+the two places where the companion meets NED.
 """
 from __future__ import annotations
 
@@ -63,3 +65,55 @@ def yaw_ned_to_enu(yaw_ned_rad: float) -> float:
 
 
 yaw_enu_to_ned = yaw_ned_to_enu
+
+
+# ----- MAVLink's NED/FRD attitude quaternion (w, x, y, z), read into ENU/FLU -----
+# Every function below takes R_ned<-frd as a quaternion, one of shape (4,) or
+# many of shape (..., 4), and returns world-ENU / body-FLU quantities.
+
+
+def _wxyz(q_ned_frd):
+    q = np.asarray(q_ned_frd, dtype=float)
+    return q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+
+
+def frd_to_enu(q_ned_frd, v_frd) -> np.ndarray:
+    """Body-FRD vector(s) ``v_frd`` (..., 3) in world ENU, by the NED/FRD
+    attitude quaternion(s): ``T_ENU_NED @ R_ned<-frd @ v`` (e.g. the
+    accelerometer's specific force in the world)."""
+    w, x, y, z = _wxyz(q_ned_frd)
+    v = np.asarray(v_frd, dtype=float)
+    a, b, c = v[..., 0], v[..., 1], v[..., 2]
+    north = (1 - 2 * (y * y + z * z)) * a + 2 * (x * y - w * z) * b + 2 * (x * z + w * y) * c
+    east = 2 * (x * y + w * z) * a + (1 - 2 * (x * x + z * z)) * b + 2 * (y * z - w * x) * c
+    down = 2 * (x * z - w * y) * a + 2 * (y * z + w * x) * b + (1 - 2 * (x * x + y * y)) * c
+    return np.stack([east, north, -down], axis=-1)
+
+
+def frd_to_up(q_ned_frd, v_frd) -> np.ndarray:
+    """The world-up (ENU z) component of body-FRD vector(s): ``frd_to_enu(...)[..., 2]``."""
+    w, x, y, z = _wxyz(q_ned_frd)
+    v = np.asarray(v_frd, dtype=float)
+    return -(2 * (x * z - w * y) * v[..., 0] + 2 * (y * z + w * x) * v[..., 1] + (1 - 2 * (x * x + y * y)) * v[..., 2])
+
+
+def r33_enu_flu(q_ned_frd):
+    """``R_enu<-flu[2, 2]``, the world-up component of body up (cos of the
+    tilt), from the NED/FRD quaternion(s): the same number as ``R_ned<-frd[2, 2]``."""
+    w, x, y, z = _wxyz(q_ned_frd)
+    return 1.0 - 2.0 * (x * x + y * y)
+
+
+def thrust_axis_enu(q_ned_frd) -> tuple[float, float, float]:
+    """Unit vector along which the rotors push (body +z FLU = -z FRD) in
+    world ENU, from one NED/FRD quaternion: the third column of ``R_enu<-flu``.
+    Plain floats: the companion's link runs it on every attitude message."""
+    w, x, y, z = q_ned_frd
+    # minus the third column of R_ned<-frd, then NED -> ENU (x_e = y_n, y_e = x_n, z_e = -z_n)
+    return (-2.0 * (y * z - w * x), -2.0 * (x * z + w * y), 1.0 - 2.0 * (x * x + y * y))
+
+
+def yaw_ned_from_quat_ned_frd(q_ned_frd) -> float:
+    """PX4's heading (rad, from north, clockwise) of one NED/FRD quaternion."""
+    w, x, y, z = q_ned_frd
+    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))

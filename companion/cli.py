@@ -109,7 +109,7 @@ def _cmd_run(args) -> int:
     from .flight import Flight, FlightConfig, Phase
     from .link import VehicleLink
     from .predictors import make_predictor
-    from .trajectory import band_above_home, make_trajectory
+    from .trajectory import UNTIL_STOPPED_S, band_above_home, make_trajectory
 
     from .config import check_endpoint
 
@@ -127,8 +127,8 @@ def _cmd_run(args) -> int:
         print(f"companion: {exc}", file=sys.stderr)
         return 2
     lo, hi = args.scene_band or band_above_home(args.scene)
-    duration = args.duration or 24 * 3600.0
-    traj = make_trajectory(args.trajectory, lo, hi, duration, seed=args.seed, amplitudes=args.amplitudes)
+    duration_s = args.duration or UNTIL_STOPPED_S
+    traj = make_trajectory(args.trajectory, lo, hi, duration_s, seed=args.seed, amplitudes=args.amplitudes)
     try:
         link = VehicleLink(args.connect, baud=args.baud)
     except ConnectionError as exc:

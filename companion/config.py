@@ -48,6 +48,7 @@ is written once. :func:`flight_config`, :func:`refit_kwargs`,
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import math
 import os
 import re
@@ -62,16 +63,14 @@ if sys.version_info >= (3, 11):
 else:  # Python 3.10 (JetPack 6): the same parser, from PyPI
     import tomli as tomllib
 
-import inspect
-
 from flightcore.vehicle import P600_MASS_KG
 from reservoir.predictor import OnlineLearner
 from reservoir.prc_predictor import PRCPredictor
 
 from .flight import FlightConfig
 from .link import VehicleLink
-from .predictors import PREDICTOR_NAMES
 from .estimator import METHODS
+from .predictors import PREDICTOR_NAMES
 from .refit import RefitManager, max_abs_target_N
 
 __all__ = [
@@ -89,8 +88,6 @@ DEFAULT_SOURCE = "default"
 class ConfigError(ValueError):
     """A configuration file or override is invalid; the message says where and why."""
 
-
-# --------------------------------------------------------------------------- schema
 
 # --------------------------------------------------------------------------- what a key feeds
 
@@ -131,6 +128,8 @@ NEGATED = Conversion(lambda v: not v, lambda d: not d)
 #: a Key's default taken from what it feeds (the one place it is written)
 FROM_RUNTIME: Any = type("FromRuntime", (), {"__repr__": lambda self: "FROM_RUNTIME"})()
 
+
+# --------------------------------------------------------------------------- schema
 
 @dataclass(frozen=True)
 class Key:

@@ -28,7 +28,7 @@ from reservoir.predictor import OnlineLearner
 from .modelcheck import validate_model
 from .predictors import cold_start_scaling, make_predictor
 from .refit import RefitManager
-from .trajectory import make_trajectory
+from .trajectory import UNTIL_STOPPED_S, make_trajectory
 
 log = logging.getLogger("companion.daemon")
 
@@ -145,8 +145,8 @@ def run_daemon(cfg: Config) -> int:
         # until the first window is in, then fits, validates and swaps
         refit = RefitManager(pred, **refit_kwargs(cfg, state_dir=cfg.logging.state_dir,
                                                   events_path=log_dir / f"companion-{stamp}.refits.jsonl"))
-    duration = cfg.trajectory.duration_s or 24 * 3600.0
-    traj = make_trajectory(cfg.trajectory.name, cfg.trajectory.band_min_m, cfg.trajectory.band_max_m, duration)
+    duration_s = cfg.trajectory.duration_s or UNTIL_STOPPED_S
+    traj = make_trajectory(cfg.trajectory.name, cfg.trajectory.band_min_m, cfg.trajectory.band_max_m, duration_s)
     fcfg = flight_config(
         cfg,
         connect_timeout_s=math.inf,  # a daemon waits for the vehicle to power up

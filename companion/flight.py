@@ -104,21 +104,21 @@ class FlightConfig:
 class _Tick:
     """What one control tick knows, step by step (:meth:`Flight._tick`)."""
 
-    t: float  # vehicle time of the LOCAL_POSITION_NED that made the tick (s)
-    dt: float  # vehicle time since the previous tick (s)
-    ref_z: float  # altitude reference (m, up)
-    ref_vz: float = 0.0  # its climb rate (m/s)
-    ref_az: float = 0.0  # its acceleration (m/s^2)
+    t_s: float  # vehicle time of the LOCAL_POSITION_NED that made the tick (s)
+    dt_s: float  # vehicle time since the previous tick (s)
+    z_ref_up_m: float  # altitude reference (m, up)
+    vz_ref_up_m_s: float = 0.0  # its climb rate (m/s)
+    az_ref_up_m_s2: float = 0.0  # its acceleration (m/s^2)
     tracking: bool = False  # on the trajectory
-    t_traj: float = math.nan  # time along the trajectory (s)
+    t_traj_s: float = math.nan  # time along the trajectory (s)
     thrust_norm: float = math.nan  # this tick's thrust command, normalised
     az_up_m_s2: float = math.nan  # this tick's accelerometer, world up, gravity removed
     sample: Sample | None = None
     residual_prev_N: float = math.nan  # the previous tick's vertical residual target
     thrust_xy_N: tuple[float, float] = (math.nan, math.nan)  # this tick's horizontal thrust, ENU
     lateral_prev_N: tuple[float, float] = (math.nan, math.nan)  # the previous tick's x, y residual targets
-    pred: float = math.nan  # predicted residual (N)
-    a_ff: float = 0.0  # feedforward sent (m/s^2, up)
+    pred_N: float = math.nan  # predicted residual (N)
+    ff_acc_up_m_s2: float = 0.0  # feedforward sent (m/s^2, up)
 
 
 @dataclass
@@ -165,12 +165,12 @@ class Flight:
         self._t_phase = math.nan
         self._tries = 0
         self._t_last_try = -math.inf
-        self._hold_xy = np.zeros(2)
+        self._hold_xy_enu_m = np.zeros(2)  # the horizontal position held (world ENU x, y)
         self._yaw_enu_rad = YAW_ENU_UNKNOWN
         self._ramp: Ramp | None = None
         self._t_traj0 = math.nan
         self._t_unsettled = math.nan
-        self._last_ref = (0.0, 0.0, 0.0)
+        self._last_ref = (0.0, 0.0, 0.0)  # the last setpoint's (z_up_m, vz_up_m_s, az_up_m_s2)
         self._t_prev = math.nan
         self._wall_last_tick = math.nan
         self._wall_last_decay = math.nan  # last stale-decay step (or tick), wall clock
@@ -334,8 +334,9 @@ class Flight:
         a_ff = self.ff.decay(now - self._wall_last_decay)
         self._wall_last_decay = now
         st = self.link.state
-        z, vz, az = self._last_ref
-        self.link.send_setpoint(st.t_s, [self._hold_xy[0], self._hold_xy[1], z], [0, 0, vz], [0, 0, az + a_ff],
+        z_up_m, vz_up_m_s, az_up_m_s2 = self._last_ref
+        x_m, y_m = self._hold_xy_enu_m
+        self.link.send_setpoint(st.t_s, [x_m, y_m, z_up_m], [0, 0, vz_up_m_s], [0, 0, az_up_m_s2 + a_ff],
                                 self._yaw_enu_rad)
 
     def _tick(self) -> None:
@@ -353,7 +354,7 @@ class Flight:
         self._send_tick_setpoint(k)
         self._record_row(k)
         if self.on_tick is not None:
-            self.on_tick(self, k.sample, k.pred, k.a_ff)
+            self.on_tick(self, k.sample, k.pred_N, k.ff_acc_up_m_s2)
 
     def _begin_tick(self) -> "_Tick":
         """Count the tick, note its wall time (the stale-link watch) and the
@@ -365,15 +366,15 @@ class Flight:
         dt = t - self._t_prev if math.isfinite(self._t_prev) else 1.0 / self.cfg.control_rate_hz
         self._t_prev = t
         # until the sequence says otherwise: hold the altitude the vehicle is at
-        return _Tick(t=t, dt=dt, ref_z=self.link.state.pos_enu_m[2])
+        return _Tick(t_s=t, dt_s=dt, z_ref_up_m=self.link.state.pos_enu_m[2])
 
     def _read_telemetry(self, k: "_Tick") -> None:
         """The thrust command and the accelerometer's world-up acceleration of
         this tick: NaN when the message is not from this tick (50 ms tolerance
         for a real PX4)."""
         st = self.link.state
-        k.thrust_norm = st.thrust_norm if abs(st.t_thrust_s - k.t) <= 0.05 else math.nan
-        k.az_up_m_s2 = st.acc_up_m_s2 if abs(st.t_imu_s - k.t) <= 0.05 else math.nan
+        k.thrust_norm = st.thrust_norm if abs(st.t_thrust_s - k.t_s) <= 0.05 else math.nan
+        k.az_up_m_s2 = st.acc_up_m_s2 if abs(st.t_imu_s - k.t_s) <= 0.05 else math.nan
 
     def _update_estimates(self, k: "_Tick") -> None:
         """This tick's sample, and the residual targets of the previous tick
@@ -381,13 +382,13 @@ class Flight:
         tick, across the flow (beyond the paper)."""
         st = self.link.state
         # the thrust of this tick was computed from the setpoint sent last tick
-        k.sample = self.est.sample(k.t, st.pos_enu_m[2], st.vel_enu_m_s[2], k.az_up_m_s2, k.thrust_norm,
+        k.sample = self.est.sample(k.t_s, st.pos_enu_m[2], st.vel_enu_m_s[2], k.az_up_m_s2, k.thrust_norm,
                                    st.r33_enu_flu, self.ff.acc_up_m_s2)
         k.residual_prev_N = self.est.update(k.sample)
         k.thrust_xy_N = self.lat_est.thrust_xy_N(k.thrust_norm, st.thrust_axis_enu) \
-            if abs(st.t_att_s - k.t) <= 0.05 else (math.nan, math.nan)
+            if abs(st.t_att_s - k.t_s) <= 0.05 else (math.nan, math.nan)
         vel = st.vel_enu_m_s
-        k.lateral_prev_N = self.lat_est.update(k.t, float(vel[0]), float(vel[1]), k.thrust_norm, k.thrust_xy_N)
+        k.lateral_prev_N = self.lat_est.update(k.t_s, float(vel[0]), float(vel[1]), k.thrust_norm, k.thrust_xy_N)
 
     def _close_previous_row(self, k: "_Tick") -> None:
         """The previous tick's row, now that its residual targets are known:
@@ -407,9 +408,9 @@ class Flight:
         """The offboard sequence up to the vehicle being the companion's:
         connecting, a stop, streaming, OFFBOARD, arming (retried, or waiting
         for the pilot), and the failsafe check once it flies."""
-        link, cfg, st, t = self.link, self.cfg, self.link.state, k.t
+        link, cfg, st, t = self.link, self.cfg, self.link.state, k.t_s
         if self.phase is Phase.CONNECTING:
-            self._hold_xy = st.pos_enu_m[:2].copy()
+            self._hold_xy_enu_m = st.pos_enu_m[:2].copy()
             self._yaw_enu_rad = st.yaw_enu_rad if math.isfinite(st.yaw_enu_rad) else YAW_ENU_UNKNOWN
             self._enter(Phase.STREAMING, t)
         if self._stop.is_set() and self.phase not in (Phase.LANDING, Phase.DONE, Phase.ABORTED):
@@ -421,7 +422,7 @@ class Flight:
         if ph in (Phase.STREAMING, Phase.SWITCHING, Phase.ARMING) and not (st.in_offboard and st.armed):
             # until the companion has the vehicle, the setpoint holds it where
             # it is: a pilot may select OFFBOARD while hovering
-            self._hold_xy = st.pos_enu_m[:2].copy()
+            self._hold_xy_enu_m = st.pos_enu_m[:2].copy()
             if math.isfinite(st.yaw_enu_rad):
                 self._yaw_enu_rad = st.yaw_enu_rad
         if ph is Phase.STREAMING:
@@ -456,34 +457,34 @@ class Flight:
         """The altitude reference of the phase the vehicle flies in (the climb's
         ramp, the trajectory's start, the trajectory, the landing's hold), and
         the phase changes it decides: settled, trajectory complete, landed."""
-        link, cfg, st, t = self.link, self.cfg, self.link.state, k.t
+        link, cfg, st, t = self.link, self.cfg, self.link.state, k.t_s
         ph = self.phase
         if ph is Phase.CLIMBING:
             r = self._ramp.at(t - self._t_phase)
-            k.ref_z, k.ref_vz, k.ref_az = r.z_up_m, r.vz_up_m_s, r.az_up_m_s2
+            k.z_ref_up_m, k.vz_ref_up_m_s, k.az_ref_up_m_s2 = r.z_up_m, r.vz_up_m_s, r.az_up_m_s2
             if t - self._t_phase >= self._ramp.duration_s:
                 self._t_unsettled = t
                 self._enter(Phase.SETTLING, t)
         elif ph is Phase.SETTLING:
             r = self.traj.at(0.0)
-            k.ref_z = r.z_up_m
+            k.z_ref_up_m = r.z_up_m
             # settled: within 2 cm and 5 cm/s of the start for settle_s (at most 4x that)
-            if abs(st.pos_enu_m[2] - k.ref_z) > 0.02 or abs(st.vel_enu_m_s[2]) > 0.05:
+            if abs(st.pos_enu_m[2] - k.z_ref_up_m) > 0.02 or abs(st.vel_enu_m_s[2]) > 0.05:
                 self._t_unsettled = t
             waited = t - self._t_phase
             if (waited >= cfg.settle_s and t - self._t_unsettled >= cfg.settle_s) or waited >= 4 * cfg.settle_s:
                 self._t_traj0 = t
                 self._enter(Phase.TRACKING, t)
         if self.phase is Phase.TRACKING:
-            k.t_traj = t - self._t_traj0
-            if k.t_traj >= self.traj.duration_s:
+            k.t_traj_s = t - self._t_traj0
+            if k.t_traj_s >= self.traj.duration_s:
                 self._enter(Phase.LANDING, t, "trajectory complete")
             else:
-                r = self.traj.at(k.t_traj)
-                k.ref_z, k.ref_vz, k.ref_az = r.z_up_m, r.vz_up_m_s, r.az_up_m_s2
+                r = self.traj.at(k.t_traj_s)
+                k.z_ref_up_m, k.vz_ref_up_m_s, k.az_ref_up_m_s2 = r.z_up_m, r.vz_up_m_s, r.az_up_m_s2
                 k.tracking = True
         if self.phase is Phase.LANDING:
-            k.ref_z = st.pos_enu_m[2]
+            k.z_ref_up_m = st.pos_enu_m[2]
             if not st.armed and self._tries > 0:
                 self._enter(Phase.DONE, t)
             elif st.custom_mode != PX4_AUTO_LAND and self._retry_due(t):
@@ -505,11 +506,11 @@ class Flight:
             if self.refit is not None:
                 r = self.pred.features_one(u)
                 # no readout yet (a cold start): no prediction until the first refit
-                k.pred = float(self.pred.predict_features(r)) if self.pred.readout is not None else math.nan
+                k.pred_N = float(self.pred.predict_features(r)) if self.pred.readout is not None else math.nan
                 self._refit_step(k, r)
-                k.pred += self.refit.offset_N
+                k.pred_N += self.refit.offset_N
             else:
-                k.pred = float(self.pred.predict_one(u))
+                k.pred_N = float(self.pred.predict_one(u))
         except Exception as exc:
             self.predict_errors += 1
             if self.predict_errors <= 5:
@@ -519,7 +520,7 @@ class Flight:
         """Refit bookkeeping, in the air only: this tick's features and the
         prediction flown from them, and the target that just became known."""
         if self.phase in (Phase.SETTLING, Phase.TRACKING):
-            self.refit.on_tick(k.t, features, k.residual_prev_N, k.pred)
+            self.refit.on_tick(k.t_s, features, k.residual_prev_N, k.pred_N)
 
     def _feed_forward(self, k: "_Tick") -> None:
         """The feedforward acceleration to send (m/s^2, up): on in the air when
@@ -533,26 +534,27 @@ class Flight:
         if self.gate is not None:
             if airborne and abs(k.residual_prev_N) <= self._max_target_N:
                 self.gate.update(k.residual_prev_N, self._p_hist[1])
-            self._p_hist[1], self._p_hist[0] = self._p_hist[0], k.pred
+            self._p_hist[1], self._p_hist[0] = self._p_hist[0], k.pred_N
             ff_on = ff_on and self.gate.open
-        k.a_ff = self.ff.update(k.pred, k.dt, enabled=ff_on)
+        k.ff_acc_up_m_s2 = self.ff.update(k.pred_N, k.dt_s, enabled=ff_on)
 
     def _send_tick_setpoint(self, k: "_Tick") -> None:
         """This tick's setpoint (none once landed and disarmed): the held
         horizontal position and heading, the altitude reference, and the
         feedforward added to the reference's acceleration. Kept for the
         stale-link watch, which repeats it."""
-        self._last_ref = (k.ref_z, k.ref_vz, k.ref_az)
+        self._last_ref = (k.z_ref_up_m, k.vz_ref_up_m_s, k.az_ref_up_m_s2)
         if self.phase is not Phase.DONE:
-            self.link.send_setpoint(k.t, [self._hold_xy[0], self._hold_xy[1], k.ref_z], [0.0, 0.0, k.ref_vz],
-                                    [0.0, 0.0, k.ref_az + k.a_ff], self._yaw_enu_rad)
+            x_m, y_m = self._hold_xy_enu_m
+            self.link.send_setpoint(k.t_s, [x_m, y_m, k.z_ref_up_m], [0.0, 0.0, k.vz_ref_up_m_s],
+                                    [0.0, 0.0, k.az_ref_up_m_s2 + k.ff_acc_up_m_s2], self._yaw_enu_rad)
 
     def _record_row(self, k: "_Tick") -> None:
         """This tick's dataset row, pending until the next tick closes its
         residual targets (:meth:`_close_previous_row`)."""
         st, sample = self.link.state, k.sample
         self._pending = {
-            "t_s": k.t,
+            "t_s": k.t_s,
             "x_enu_m": st.pos_enu_m[0],
             "y_enu_m": st.pos_enu_m[1],
             "vx_enu_m_s": st.vel_enu_m_s[0],
@@ -567,16 +569,16 @@ class Flight:
             "thrust_norm": sample.thrust_norm,
             "thrust_up_N": sample.thrust_up_N,
             "thrust_fb_up_N": sample.thrust_fb_up_N,
-            "z_ref_up_m": k.ref_z,
-            "vz_ref_up_m_s": k.ref_vz,
-            "az_ref_up_m_s2": k.ref_az,
+            "z_ref_up_m": k.z_ref_up_m,
+            "vz_ref_up_m_s": k.vz_ref_up_m_s,
+            "az_ref_up_m_s2": k.az_ref_up_m_s2,
             "residual_N": math.nan,
             "residual_true_N": math.nan,
-            "prediction_N": k.pred,
-            "ff_acc_up_m_s2": k.a_ff,
+            "prediction_N": k.pred_N,
+            "ff_acc_up_m_s2": k.ff_acc_up_m_s2,
             "readout_version": float(self.refit.version if self.refit is not None else getattr(self.pred, "readout_version", 0)),
             "tracking": 1 if k.tracking else 0,
-            "t_traj_s": k.t_traj,
+            "t_traj_s": k.t_traj_s,
             "phase": PHASE_CODES[self.phase],
             "ff_gate_open": float(self.gate.open) if self.gate is not None else 1.0,
         }

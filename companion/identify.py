@@ -21,6 +21,7 @@ import numpy as np
 
 from flightcore.residual import motor_lag_step
 from flightcore.constants import G_M_S2
+from flightcore.vehicle import P600_MASS_KG
 
 from .estimator import ResidualEstimator, Sample
 
@@ -113,4 +114,4 @@ def identify_from_dataset(ds) -> MotorLagFit:
     (``tracking == 1``; all rows when the dataset has no such column)."""
     rows = np.asarray(ds["tracking"]) == 1 if "tracking" in ds.columns else slice(None)
     return identify_motor_tau(np.asarray(ds["thrust_up_N"])[rows], np.asarray(ds["az_up_m_s2"])[rows],
-                              float(ds.meta.get("mass_kg", 3.3)))
+                              float(ds.meta.get("mass_kg", P600_MASS_KG)))

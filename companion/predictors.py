@@ -16,6 +16,8 @@ from flightcore.vehicle import P600_MASS_KG
 from reservoir import registry
 from reservoir.predictor import OnlineLearner, Predictor, PredictorCost
 
+from .trajectory import V_MAX_M_S
+
 log = logging.getLogger("companion.predictors")
 
 
@@ -57,7 +59,7 @@ def make_predictor(name: str, model_path: str | None = None, mass_kg: float = P6
     return registry.make_predictor(name)
 
 
-def cold_start_scaling(predictor, mass_kg: float, band_m: tuple[float, float], v_max_m_s: float = 3.4) -> bool:
+def cold_start_scaling(predictor, mass_kg: float, band_m: tuple[float, float], v_max_m_s: float = V_MAX_M_S) -> bool:
     """Give a reservoir predictor that has never been fitted the input
     ranges a user knows before any flight: climb rate within +-``v_max_m_s``
     (the trajectories' limit), thrust from 0 to twice the weight

@@ -48,6 +48,7 @@ from flightcore import frames
 from flightcore.dataset import COLUMNS, TARGET_COLUMN, Dataset, DatasetError, read as read_dataset, training_pairs
 from flightcore.residual import residual_accelerometer, residual_velocity_difference, thrust_up_from_norm
 from flightcore.constants import G_M_S2
+from flightcore.vehicle import P600_MASS_KG
 from reservoir.registry import MODEL_FILE_PREDICTORS
 
 __all__ = [
@@ -65,7 +66,7 @@ __all__ = [
 
 SOURCE_KINDS = {".csv": "csv", ".tlog": "tlog", ".ulg": "ulog"}
 RESIDUAL_METHODS = ("velocity", "accel")
-DEFAULT_MASS_KG = 3.3
+DEFAULT_MASS_KG = P600_MASS_KG
 DEFAULT_HOVER_THRUST = 0.5
 # hover_thrust_estimate counts as converged below this variance (or twice the
 # smallest variance the log reaches, whichever is larger)

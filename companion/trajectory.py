@@ -21,12 +21,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from flightcore.vehicle import P600_LANDED_COM_HEIGHT_M
+
 FREQS_HZ = (0.04, 0.10, 0.13, 0.17, 0.37)
 PHASES_RAD = (0.0, math.pi / 4, math.pi / 2, math.pi / 3, math.pi / 6)
 AMPS_HIGH_M = (2.0, 1.5, 0.97, 0.5, 0.33)
 AMPS_GROUND_M = (0.4, 0.3, 0.19, 0.1, 0.06)
 V_MAX_M_S = 3.4
 A_MAX_M_S2 = 10.7
+#: the length of a trajectory flown "until stopped" (a run, a daemon): a day
+UNTIL_STOPPED_S = 24 * 3600.0
 
 
 @dataclass(frozen=True)
@@ -236,7 +240,7 @@ def make_trajectory(name: str, z_min_m: float, z_max_m: float, duration_s: float
 
 # Height of the P600's centre of mass above the floor when landed: PX4's home
 # (and the companion's altitude zero) sits there.
-LANDED_COM_HEIGHT_M = 0.15
+LANDED_COM_HEIGHT_M = P600_LANDED_COM_HEIGHT_M
 
 
 def band_above_home(scene: str, landed_com_height_m: float = LANDED_COM_HEIGHT_M) -> tuple[float, float]:

@@ -18,13 +18,12 @@ import time
 from pathlib import Path
 
 from flightcore.vehicle import P600_MASS_KG
+from reservoir.predictor import OnlineLearner
 
 from . import sdnotify
 from .config import Config, configure_predictor, flight_config, link_kwargs, refit_kwargs
 from .flight import Flight, Phase
 from .link import VehicleLink
-from reservoir.predictor import OnlineLearner
-
 from .modelcheck import validate_model
 from .predictors import cold_start_scaling, make_predictor
 from .refit import RefitManager

@@ -28,7 +28,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from flightcore import frames
 from flightcore.residual import motor_lag_step, residual_accelerometer, residual_velocity_difference, thrust_up_from_norm
 from flightcore.constants import G_M_S2
 
@@ -115,11 +114,6 @@ class ResidualEstimator:
         self._thrust_now = math.nan
 
 
-#: Deprecated (the link hands over the thrust axis itself, VehicleState.thrust_axis_enu):
-#: :func:`flightcore.frames.thrust_axis_enu`, from a NED/FRD quaternion
-thrust_axis_enu = frames.thrust_axis_enu
-
-
 class LateralResidualEstimator:
     """The residual force across world ENU x and y over the previous tick
     (beyond the paper, which models z only): velocity difference less the
@@ -141,12 +135,8 @@ class LateralResidualEstimator:
 
     def thrust_xy_N(self, thrust_norm: float, thrust_axis_enu) -> tuple[float, float]:
         """Commanded horizontal thrust (N, ENU x, y) of one tick, along
-        ``thrust_axis_enu`` (body up in world ENU, a unit 3-vector).
-        Deprecated: a NED/FRD quaternion (w, x, y, z) in its place is read
-        through :func:`flightcore.frames.thrust_axis_enu`."""
+        ``thrust_axis_enu`` (body up in world ENU, a unit 3-vector)."""
         mag = thrust_norm / self.hover_thrust_norm * self.mass_kg * G_M_S2
-        if len(thrust_axis_enu) == 4:
-            thrust_axis_enu = frames.thrust_axis_enu(thrust_axis_enu)
         bx, by, _ = thrust_axis_enu
         return mag * bx, mag * by
 

@@ -6,7 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from companion.estimator import LateralResidualEstimator, ResidualEstimator, thrust_axis_enu
+from companion.estimator import LateralResidualEstimator, ResidualEstimator
+from flightcore.frames import thrust_axis_enu
 from companion.feedforward import Feedforward
 from companion.trajectory import A_MAX_M_S2, AMPS_GROUND_M, FREQS_HZ, V_MAX_M_S, LeadIn, Multisine, RandomWalk, make_trajectory
 from flowsim.aero.analytic import ProximityResidual
@@ -136,18 +137,18 @@ def test_lateral_residual_from_a_tilted_thrust():
     est = LateralResidualEstimator(m, h)
     thrust = h / math.cos(phi)  # enough to hold the height while tilted
     T = thrust / h * m * g
-    f_tilt = est.thrust_xy_N(thrust, q_roll)
+    f_tilt = est.thrust_xy_N(thrust, b)
     assert f_tilt == pytest.approx((T * math.sin(phi), 0.0), abs=1e-9)
     assert math.isnan(est.update(0.0, 0.0, 0.0, thrust, f_tilt)[0])  # first tick: nothing to difference
     assert est.update(0.01, 0.0, 0.0, thrust, f_tilt) == pytest.approx((-T * math.sin(phi), 0.0), abs=1e-9)
     # accelerating east at 0.2 m/s^2 with a level thrust: a residual of m a pushed it
     est.reset()
-    level_f = est.thrust_xy_N(h, (1.0, 0.0, 0.0, 0.0))
+    level_f = est.thrust_xy_N(h, level)
     est.update(1.0, 0.0, 0.0, h, level_f)
     assert est.update(1.01, 0.002, 0.0, h, level_f) == pytest.approx((m * 0.2, 0.0))
     # a gap, or a NaN attitude: no target
     assert np.isnan(est.update(1.5, 0.0, 0.0, h, level_f)).all()
-    assert np.isnan(est.update(1.51, 0.0, 0.0, h, est.thrust_xy_N(h, (math.nan, 0.0, 0.0, 0.0)))).all()
+    assert np.isnan(est.update(1.51, 0.0, 0.0, h, est.thrust_xy_N(h, thrust_axis_enu((math.nan, 0.0, 0.0, 0.0))))).all()
     with pytest.raises(ValueError):
         LateralResidualEstimator(m, h, motor_tau_s=-1.0)
 

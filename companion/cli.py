@@ -161,6 +161,12 @@ def _cmd_run(args) -> int:
     return 0 if res.phase is Phase.DONE else 1
 
 
+def setup_logging(verbose: int) -> None:
+    """Warnings by default; ``-v`` info, ``-vv`` debug; one line per record."""
+    logging.basicConfig(level=logging.WARNING - 10 * min(verbose, 2),
+                        format="%(asctime)s %(name)s %(levelname)s: %(message)s")
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     # 'companion [-v] retrain ...': the retrain tool parses its own arguments
@@ -168,14 +174,10 @@ def main(argv: list[str] | None = None) -> int:
     if first is not None and argv[first] == "retrain":
         from .retrain import main as retrain_main
 
-        logging.basicConfig(level=logging.WARNING - 10 * min(argv[:first].count("-v"), 2),
-                            format="%(asctime)s %(name)s %(levelname)s: %(message)s")
+        setup_logging(argv[:first].count("-v"))
         return retrain_main(argv[first + 1:])
     args = build_parser().parse_args(argv)
-    logging.basicConfig(
-        level=logging.WARNING - 10 * min(args.verbose, 2),
-        format="%(asctime)s %(name)s %(levelname)s: %(message)s",
-    )
+    setup_logging(args.verbose)
     if args.cmd == "run":
         return _cmd_run(args)
     if args.cmd == "daemon":

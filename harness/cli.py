@@ -9,15 +9,15 @@ comparison.
 from __future__ import annotations
 
 import argparse
-import logging
 import math
 import sys
 from pathlib import Path
 
-from companion.cli import PREDICTORS as BOARD_PREDICTORS, positive_float
+from companion.cli import PREDICTORS as BOARD_PREDICTORS, positive_float, setup_logging
 from flightcore.scenes import SCENES
 
 PREDICTORS = BOARD_PREDICTORS + ["oracle"]
+
 
 def _scene_change(text: str) -> tuple[float, str]:
     t, sep, name = text.partition(":")
@@ -32,7 +32,7 @@ def _scene_change(text: str) -> tuple[float, str]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="prc-sitl", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="prc-sitl", description="the companion flown against flowsim on one host")
     ap.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
     sub = ap.add_subparsers(dest="cmd", required=True)
 
@@ -122,10 +122,7 @@ def _cmd_demo(args) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    logging.basicConfig(
-        level=logging.WARNING - 10 * min(args.verbose, 2),
-        format="%(asctime)s %(name)s %(levelname)s: %(message)s",
-    )
+    setup_logging(args.verbose)
     if args.cmd == "demo":
         return _cmd_demo(args)
     return 2

@@ -60,7 +60,7 @@ def test_evidence_one_stage_only(tmp_path):
     """--stages redoes one stage (here the closed loop, one short trial) and
     says 'not run' for the others; a bad stage name is refused."""
     out = tmp_path / "ev"
-    cmd = [sys.executable, "-m", "tools.evidence", "--quick", "--out", str(out), "--duration", "8",
+    cmd = [sys.executable, "-m", "tools.evidence", "--quick", "--out", str(out), "--duration", "4",
            "--stages", "closed-loop", "--workers", "1"]
     p = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr[-3000:]

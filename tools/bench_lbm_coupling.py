@@ -39,13 +39,14 @@ def main(argv=None) -> int:
     from flowsim.lbm.coupling import LBMResidual
     from flightcore.scenes import get_scene
     from flowsim.sim import Simulation
+    from flightcore.constants import G_M_S2
     from flowsim.vehicle.params import P600
 
     scene = get_scene("ground")
     res = LBMResidual(dx_m=args.dx, half_width_m=args.half_width)
     z = args.h_over_r * P600["rotor_radius_m"] - P600["rotor_pos_body_m"][0, 2]
     com = np.array([0.0, 0.0, z])
-    T_h = P600["mass_kg"] * 9.80665 / 4
+    T_h = P600["mass_kg"] * G_M_S2 / 4
     rng = np.random.default_rng(0)
 
     def inp(k):

@@ -1,4 +1,4 @@
-"""Pure parts: frames, trajectories, residual target, feedforward, physics."""
+"""The companion's pure parts: trajectories, the residual target, the feedforward."""
 from __future__ import annotations
 
 import math
@@ -7,36 +7,12 @@ import numpy as np
 import pytest
 
 from companion.estimator import LateralResidualEstimator, ResidualEstimator
-from flightcore.frames import thrust_axis_enu
 from companion.feedforward import Feedforward
 from companion.trajectory import A_MAX_M_S2, AMPS_GROUND_M, FREQS_HZ, V_MAX_M_S, LeadIn, Multisine, RandomWalk, make_trajectory
-from flowsim.aero.analytic import ProximityResidual
-from flowsim.aero.base import AeroInput
-from flightcore import frames
-from flightcore.scenes import SCENES, get_scene
-from flowsim.sim import Simulation
-from flowsim.vehicle.dynamics import _mix_prioritised, mixer_matrix
-from flowsim.vehicle.params import P600, induced_velocity_hover_m_s
-from flightcore.dataset import DatasetWriter, read
+from flightcore.frames import thrust_axis_enu
 
 # fast and extra-free: CI runs these in the board's install too (Python 3.10, core only)
 pytestmark = pytest.mark.board
-
-
-def test_enu_ned_round_trip_and_north_heading():
-    v = np.array([1.0, 2.0, 3.0])  # east, north, up
-    assert np.allclose(frames.enu_to_ned(v), [2.0, 1.0, -3.0])
-    assert np.allclose(frames.ned_to_enu(frames.enu_to_ned(v)), v)
-    # body x along world north (ENU yaw pi/2) is PX4 heading 0
-    q = np.array([math.cos(math.pi / 4), 0, 0, math.sin(math.pi / 4)])
-    R = frames.rot_enu_flu_to_ned_frd(frames.quat_to_rot(q))
-    roll, pitch, yaw = frames.euler_ned_frd(R)
-    assert abs(roll) < 1e-12 and abs(pitch) < 1e-12 and abs(yaw) < 1e-12
-    # pitching the nose up in FLU is a positive NED pitch
-    th = 0.1
-    q_pitch = np.array([math.cos(-th / 2), 0, math.sin(-th / 2), 0])  # FLU: nose up is -y rotation
-    _, pitch, _ = frames.euler_ned_frd(frames.rot_enu_flu_to_ned_frd(frames.quat_to_rot(q_pitch)))
-    assert pitch == pytest.approx(th)
 
 
 def test_multisine_uses_the_paper_frequencies_and_respects_limits_and_band():
@@ -177,87 +153,3 @@ def test_feedforward_sign_clamp_rate_limit_nan_and_stale_ramp():
     for _ in range(10):
         ff.decay(0.01)
     assert ff.acc_up_m_s2 == 0.0
-
-
-def test_scene_clearances():
-    c = get_scene("confined")
-    down, up, side = c.clearances(0.0, 0.0, 1.0)
-    assert down == pytest.approx(1.0) and up == pytest.approx(1.6) and side == pytest.approx(1.2)
-    d = get_scene("duct")
-    down, up, side = d.clearances(0.0, 0.0, 1.2)
-    assert down == pytest.approx(1.2) and up == pytest.approx(1.2) and side == pytest.approx(1.2)
-    o = get_scene("open")
-    assert math.isinf(o.clearances(0, 0, 10)[1])
-    with pytest.raises(ValueError, match="unknown scene"):
-        get_scene("cave")
-    assert set(SCENES) == {"open", "ground", "ceiling", "duct", "confined", "low-culvert"}
-
-
-def _aero(z, vz=0.0, T=8.09):
-    pos = np.array([0.0, 0.0, z])
-    rotors = pos + np.array(P600["rotor_pos_body_m"])
-    return AeroInput(0.0, pos, np.array([0.0, 0.0, vz]), np.eye(3), rotors, np.full(4, T))
-
-
-def test_proximity_residual_ground_effect_and_memory():
-    g = get_scene("ground")
-    model = ProximityResidual(seed=0, unsteady_frac=0.0)
-    f_low = model.step(_aero(0.25), g, 0.01)[2]
-    model.reset(0)
-    f_high = model.step(_aero(5.0), g, 0.01)[2]
-    assert f_low > 1.0 and abs(f_high) < 0.5  # lift near the ground, none far from it
-    # the same state after a different history gives a different residual
-    a = ProximityResidual(seed=0, unsteady_frac=0.0)
-    b = ProximityResidual(seed=0, unsteady_frac=0.0)
-    for _ in range(100):
-        a.step(_aero(0.4, vz=0.0), g, 0.01)
-        b.step(_aero(0.4, vz=-1.0), g, 0.01)
-    fa, fb = a.step(_aero(0.4), g, 0.01)[2], b.step(_aero(0.4), g, 0.01)[2]
-    assert abs(fa - fb) > 0.3
-    assert induced_velocity_hover_m_s() == pytest.approx(5.40, abs=0.01)
-
-
-def test_mixer_keeps_roll_pitch_before_yaw():
-    mix = mixer_matrix()
-    mix_inv = np.linalg.inv(mix)
-    tmax = P600["thrust_max_N"]
-    cmd = _mix_prioritised(mix_inv, 32.4, np.array([0.0, 0.0, 50.0]), tmax)  # absurd yaw demand
-    assert np.all(cmd >= -1e-9) and np.all(cmd <= tmax + 1e-9)
-    w = mix @ cmd
-    assert w[0] == pytest.approx(32.4) and abs(w[1]) < 1e-9 and abs(w[2]) < 1e-9
-
-
-def test_hover_is_steady_and_thrust_matches_weight():
-    sim = Simulation("open", seed=0)
-    c = sim.commander
-    from flowsim.autopilot.position_control import Setpoint
-    from flowsim.autopilot.commander import Mode
-
-    for _ in range(120):
-        sim.step()
-    sp = Setpoint.hold([0, 0, 6.0], sim.yaw_enu_rad)
-    c.on_setpoint(sim.t_s, sp)
-    assert c.set_mode(sim.t_s, Mode.OFFBOARD, sim.pos_enu_m, sim.yaw_enu_rad) == 0
-    assert c.arm(sim.t_s, sim.pos_enu_m, sim.yaw_enu_rad) == 0
-    zs, th = [], []
-    for k in range(2500):
-        c.on_setpoint(sim.t_s, sp)
-        s = sim.step()
-        if k > 1500:
-            zs.append(s.pos_enu_m[2])
-            th.append(s.thrust_norm)
-    assert abs(np.mean(zs) - 6.0) < 0.05
-    assert np.mean(th) == pytest.approx(0.5, abs=0.03)  # MPC_THR_HOVER of the P600 model
-
-
-def test_dataset_round_trip_and_torn_last_line(tmp_path):
-    p = tmp_path / "d.csv"
-    with DatasetWriter(p, meta={"mass_kg": 3.3}) as w:
-        for k in range(5):
-            w.write({"t_s": k * 0.01, "z_up_m": 1.0 + k, "vz_up_m_s": 0.0, "thrust_up_N": 32.0})
-    with open(p, "a") as f:
-        f.write("0.05,1.5")  # a crash mid-line
-    d = read(p)
-    assert len(d) == 5 and d.meta["mass_kg"] == 3.3
-    assert np.allclose(d["z_up_m"], [1, 2, 3, 4, 5]) and np.isnan(d["residual_N"]).all()
-    assert d.inputs.shape == (5, 3) and np.allclose(d.inputs[:, 1], 32.0)

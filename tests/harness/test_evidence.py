@@ -25,6 +25,7 @@ STAGES = (
 
 @pytest.mark.slow
 def test_evidence_quick_writes_every_stage(tmp_path):
+    pytest.importorskip("matplotlib", reason="the paper's figures need the plots extra: pip install 'prc-companion[plots]'")
     out = tmp_path / "ev"
     # shorter than --quick's defaults so the test stays within a few minutes on 2 cores
     cmd = [sys.executable, "-m", "tools.evidence", "--quick", "--out", str(out),

@@ -72,7 +72,9 @@ state_dir = "{tmp_path / 'state'}"
             n_ping = got.count("WATCHDOG=1") - before
             assert n_ping >= 8, f"only {n_ping} watchdog pings in 8 s (WatchdogSec 1 s: every 0.5 s)"
             p.send_signal(signal.SIGTERM)
-            drain(1.0)
+            deadline = time.monotonic() + 3.0  # a shared 2-core CI box answered in just over 1 s once
+            while "STOPPING=1" not in got and time.monotonic() < deadline:
+                drain(0.1)
             assert "STOPPING=1" in got
             out, err = p.communicate(timeout=60)
         finally:

@@ -448,3 +448,76 @@ def map_step_readout_packed(u, blob, out, w, b):
     for i in range(out.shape[0]):
         acc += w[i] * out[i]
     return acc
+
+
+# ------------------------------------------------------------------ GCV
+@njit(cache=True, nogil=True)
+def gcv_rss_tridiag(a, tau, d, e, B, cyy, grid, rss, trinv):
+    """Residual sums of squares and hat-matrix traces of the ridge fits at every penalty of ``grid``.
+
+    ``a``, ``tau``, ``d``, ``e``: LAPACK ``dsytrd`` (lower) of the centred
+    Gram matrix C = Q T Q^T (reflectors below the subdiagonal of ``a``, T with
+    diagonal ``d`` and subdiagonal ``e``); ``B`` (n, k) the centred X^T y,
+    ``cyy`` (k,) the centred y^T y. For each alpha, with q = Q^T B and
+    v = (T + alpha I)^{-1} q (one O(n) LDL^T solve), the residual is
+    ``cyy - 2 v.q + v.T v``: the eigen-basis formula
+    ``cyy - sum (lam + 2 alpha) z^2 / (lam + alpha)^2`` without the
+    eigenvectors. ``rss`` (len(grid), k) receives them, ``trinv`` (len(grid),)
+    the trace of (T + alpha I)^{-1} (so the fit's degrees of freedom are
+    ``n - alpha trinv``), from the twisted factorisation: with the pivots
+    p_i of the top-down and r_i of the bottom-up LDL^T, the i-th diagonal
+    element of the inverse is 1 / (p_i + r_i - T_ii - alpha).
+    """
+    n, k = B.shape
+    q = B.copy()
+    # q = H(n-2) ... H(0) B, H(i) = I - tau_i v v^T, v = [0..0, 1, a[i+2:, i]]
+    for i in range(n - 1):
+        t = tau[i]
+        if t == 0.0:
+            continue
+        for c in range(k):
+            s = q[i + 1, c]
+            for j in range(i + 2, n):
+                s += a[j, i] * q[j, c]
+            s *= t
+            q[i + 1, c] -= s
+            for j in range(i + 2, n):
+                q[j, c] -= s * a[j, i]
+    dd = np.empty(n)
+    ll = np.empty(n)
+    rr = np.empty(n)
+    v = np.empty(n)
+    for g in range(grid.shape[0]):
+        al = grid[g]
+        # LDL^T of T + alpha I
+        dd[0] = d[0] + al
+        for i in range(1, n):
+            ll[i] = e[i - 1] / dd[i - 1]
+            dd[i] = d[i] + al - ll[i] * e[i - 1]
+        rr[n - 1] = d[n - 1] + al
+        for i in range(n - 2, -1, -1):
+            rr[i] = d[i] + al - e[i] * e[i] / rr[i + 1]
+        tr = 0.0
+        for i in range(n):
+            tr += 1.0 / (dd[i] + rr[i] - d[i] - al)
+        trinv[g] = tr
+        for c in range(k):
+            v[0] = q[0, c]
+            for i in range(1, n):
+                v[i] = q[i, c] - ll[i] * v[i - 1]
+            for i in range(n):
+                v[i] /= dd[i]
+            for i in range(n - 2, -1, -1):
+                v[i] -= ll[i + 1] * v[i + 1]
+            vq = 0.0
+            vtv = 0.0
+            for i in range(n):
+                tv = d[i] * v[i]
+                if i > 0:
+                    tv += e[i - 1] * v[i - 1]
+                if i < n - 1:
+                    tv += e[i] * v[i + 1]
+                vq += v[i] * q[i, c]
+                vtv += v[i] * tv
+            rss[g, c] = cyy[c] - 2.0 * vq + vtv
+    return 0

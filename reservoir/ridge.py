@@ -404,23 +404,34 @@ class Ridge:
         return r
 
     def _gcv(self, C, cxy, cyy) -> float:
-        lam, V = np.linalg.eigh(C)
-        lam = np.maximum(lam, 0.0)
-        z = V.T @ cxy  # (n, k)
+        """The grid penalty of least GCV score ``RSS n / (n - dof)^2``.
+
+        One tridiagonal reduction of C (LAPACK ``dsytrd``, a third of an
+        eigendecomposition's cost) and then, per penalty, O(n) solves with
+        the tridiagonal matrix (:func:`reservoir._kernels.gcv_rss_tridiag`):
+        the same scores as the eigen-basis formulas, to rounding.
+        """
+        from scipy.linalg import lapack
+
+        m = C.shape[0]
         n = self.n_seen
-        grid = self.alphas if self.alphas is not None else _gcv_grid(max(lam.mean(), 1e-300))
+        grid = self.alphas if self.alphas is not None else _gcv_grid(max(np.trace(C) / m, 1e-300))
+        grid = np.ascontiguousarray(grid, dtype=np.float64)
+        a, d, e, tau, info = lapack.dsytrd(C, lower=1)
+        if info != 0:  # pragma: no cover - LAPACK argument error
+            raise RuntimeError(f"dsytrd failed (info {info})")
+        rss = np.empty((len(grid), cxy.shape[1]))
+        trinv = np.empty(len(grid))
+        K.gcv_rss_tridiag(a, tau, d, e, np.ascontiguousarray(cxy), np.asarray(cyy, dtype=np.float64),
+                          grid, rss, trinv)
+        dof = m - grid * trinv + (1.0 if self.fit_intercept else 0.0)
         best, best_a = np.inf, float(grid[0])
-        for a in grid:
-            f = lam / (lam + a)
-            # RSS = cyy - 2 w^T cxy + w^T C w with w = V diag(1/(lam+a)) z
-            rss = cyy - np.sum((2 * f - f * f)[:, None] * z * z / np.maximum(lam, 1e-300)[:, None]
-                               * (lam > 0)[:, None], axis=0)
-            dof = f.sum() + (1.0 if self.fit_intercept else 0.0)
-            if dof >= n:
+        for i, al in enumerate(grid):
+            if dof[i] >= n:
                 continue
-            score = float(np.sum(np.maximum(rss, 0.0))) * n / (n - dof) ** 2
+            score = float(np.sum(np.maximum(rss[i], 0.0))) * n / (n - dof[i]) ** 2
             if score < best:
-                best, best_a = score, float(a)
+                best, best_a = score, float(al)
         self.gcv_score_ = best
         return best_a
 

@@ -96,6 +96,29 @@ def test_multi_target_and_no_intercept():
     np.testing.assert_array_equal(n.intercept_, 0.0)
 
 
+@pytest.mark.parametrize("fit_intercept", [True, False])
+def test_gcv_scores_match_the_eigen_basis_formula(fit_intercept):
+    # the tridiagonal GCV must choose what the textbook formula chooses:
+    # score(a) = RSS(a) n / (n - dof(a))^2 from the eigendecomposition of C
+    X, y = _data(T=120, n=40, seed=3)
+    y = y + 2.0 * np.random.default_rng(4).normal(size=len(y))  # noisy: an interior optimum
+    r = Ridge(alpha="gcv", fit_intercept=fit_intercept).fit(X, y)
+    Xc = X - X.mean(0) if fit_intercept else X
+    yc = y - y.mean() if fit_intercept else y
+    lam, V = np.linalg.eigh(Xc.T @ Xc)
+    z = V.T @ (Xc.T @ yc)
+    grid = lam.mean() * np.logspace(-9, 1, 41)
+    scores = []
+    for a in grid:
+        f = lam / (lam + a)
+        rss = yc @ yc - np.sum((2 * f - f * f) * z * z / lam)
+        dof = f.sum() + fit_intercept
+        scores.append(rss * len(y) / (len(y) - dof) ** 2)
+    assert r.alpha_ == pytest.approx(grid[int(np.argmin(scores))], rel=1e-12)
+    assert r.gcv_score_ == pytest.approx(min(scores), rel=1e-9)
+    assert grid[0] < r.alpha_ < grid[-1]
+
+
 def test_gcv_picks_a_sensible_alpha():
     rng = np.random.default_rng(1)
     X = rng.normal(size=(200, 50))

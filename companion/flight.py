@@ -33,9 +33,10 @@ from flightcore.dataset import COLUMNS, DatasetWriter
 from flightcore.vehicle import P600_MASS_KG
 from reservoir.predictor import OnlineLearner, Predictor
 
+from .commands import CommandRequest
 from .estimator import LateralResidualEstimator, ResidualEstimator, Sample
 from .feedforward import MAX_FRACTION_OF_WEIGHT, RATE_LIMIT_M_S3, STALE_RAMP_S, Feedforward, SkillGate
-from .link import PX4_AUTO_LAND, YAW_ENU_NORTH_RAD, VehicleLink
+from .link import M, PX4_AUTO_LAND, YAW_ENU_NORTH_RAD, VehicleLink
 from .predictors import ZeroPredictor
 from .refit import max_abs_target_N
 from .trajectory import Ramp, Trajectory
@@ -164,7 +165,7 @@ class Flight:
         self._part = 0
         self._t_phase = math.nan
         self._tries = 0
-        self._t_last_try = -math.inf
+        self._cmd: CommandRequest | None = None  # the command this phase waits on
         self._hold_xy_enu_m = np.zeros(2)  # the horizontal position held (world ENU x, y)
         self._yaw_enu_rad = YAW_ENU_UNKNOWN
         self._ramp: Ramp | None = None
@@ -195,16 +196,20 @@ class Flight:
         self.phase = phase
         self._t_phase = t_s
         self._tries = 0
-        self._t_last_try = -math.inf
+        self._cmd = None
         if why:
             self.reason = why
 
-    def _retry_due(self, t_s: float) -> bool:
-        if t_s - self._t_last_try >= self.cfg.retry_s:
-            self._t_last_try = t_s
+    def _command(self, t_s: float, name: str, command_id: int, send, limited: bool = True) -> bool:
+        """Ask PX4 for ``name`` (one COMMAND_LONG, its ACK awaited, resent only
+        per the command protocol: :class:`companion.commands.CommandRequest`);
+        False once ``max_retries`` transmissions got nowhere."""
+        if self._cmd is None or self._cmd.command_id != command_id:
+            self._cmd = CommandRequest(name, command_id, send, retry_s=self.cfg.retry_s,
+                                       max_transmissions=self.cfg.max_retries if limited else None)
+        if self._cmd.poll(t_s, self.link.acks):
             self._tries += 1
-            return True
-        return False
+        return not self._cmd.gave_up
 
     # ----- main loop -----
     def run(self, timeout_s: float | None = None) -> FlightResult:
@@ -433,10 +438,9 @@ class Flight:
                 self._enter(Phase.ARMING, t, "" if cfg.auto_arm else "waiting for the pilot to arm")
             elif not cfg.auto_arm:
                 pass
-            elif self._tries >= cfg.max_retries:
-                self._enter(Phase.ABORTED, t, f"PX4 refused OFFBOARD {cfg.max_retries} times")
-            elif self._retry_due(t):
-                link.set_mode_offboard()
+            elif not self._command(t, "OFFBOARD", M.MAV_CMD_DO_SET_MODE, link.set_mode_offboard):
+                self._enter(Phase.ABORTED, t, f"PX4 refused OFFBOARD {cfg.max_retries} times "
+                                              f"({self._cmd.describe_outcome()})")
         elif ph is Phase.ARMING:
             if not st.in_offboard and not cfg.auto_arm:
                 self._enter(Phase.SWITCHING, t, "the pilot left OFFBOARD before arming")
@@ -445,10 +449,9 @@ class Flight:
                 self._enter(Phase.CLIMBING, t)
             elif not cfg.auto_arm:
                 pass
-            elif self._tries >= cfg.max_retries:
-                self._enter(Phase.ABORTED, t, f"PX4 refused to arm {cfg.max_retries} times")
-            elif self._retry_due(t):
-                link.arm()
+            elif not self._command(t, "ARM", M.MAV_CMD_COMPONENT_ARM_DISARM, link.arm):
+                self._enter(Phase.ABORTED, t, f"PX4 refused to arm {cfg.max_retries} times "
+                                              f"({self._cmd.describe_outcome()})")
         if self.phase in (Phase.CLIMBING, Phase.SETTLING, Phase.TRACKING):
             if not st.armed or not st.in_offboard:
                 self._enter(Phase.ABORTED, t, "the vehicle left OFFBOARD or disarmed (failsafe or pilot)")
@@ -487,8 +490,8 @@ class Flight:
             k.z_ref_up_m = st.pos_enu_m[2]
             if not st.armed and self._tries > 0:
                 self._enter(Phase.DONE, t)
-            elif st.custom_mode != PX4_AUTO_LAND and self._retry_due(t):
-                link.land()
+            elif st.custom_mode != PX4_AUTO_LAND:
+                self._command(t, "AUTO.LAND", M.MAV_CMD_NAV_LAND, link.land, limited=False)
             elif self._tries == 0:
                 self._tries = 1
 

@@ -546,10 +546,13 @@ class VehicleLink:
         return None
 
     # ----- send -----
-    def command(self, command: int, *params: float) -> None:
+    def command(self, command: int, *params: float, confirmation: int = 0) -> None:
+        """COMMAND_LONG to the locked autopilot; its COMMAND_ACK lands in
+        :attr:`acks` (cleared here). ``confirmation`` counts retransmissions
+        (:mod:`companion.commands`)."""
         p = list(params) + [0.0] * (7 - len(params))
         self.acks.pop(command, None)
-        self.conn.mav.command_long_send(self.target_system, self.target_component, command, 0, *p)
+        self.conn.mav.command_long_send(self.target_system, self.target_component, command, confirmation, *p)
 
     def request_interval(self, msg_id: int, rate_hz: float) -> None:
         self.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / rate_hz)
@@ -614,14 +617,16 @@ class VehicleLink:
         )
         self.stats.tx_setpoints += 1
 
-    def set_mode_offboard(self) -> None:
-        self.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_MAIN_OFFBOARD, 0)
+    def set_mode_offboard(self, confirmation: int = 0) -> None:
+        self.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_MAIN_OFFBOARD, 0,
+                     confirmation=confirmation)
 
-    def arm(self) -> None:
-        self.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    def arm(self, confirmation: int = 0) -> None:
+        self.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1, confirmation=confirmation)
 
-    def land(self) -> None:
-        self.command(M.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
+    def land(self, confirmation: int = 0) -> None:
+        self.command(M.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan, math.nan,
+                     confirmation=confirmation)
 
     def close(self) -> None:
         if self._tlog is not None:

@@ -3,7 +3,8 @@ that need to stand on the wire: it forwards both ways over loopback, can
 drop flowsim -> companion while ``paused`` is set, ``inject`` sends a frame
 from its companion-side socket (the autopilot's own address, as the
 companion sees it), and it records what the companion sends: setpoints
-(wall time, afz NED) and heartbeats (wall time, type, autopilot)."""
+(wall time, afz NED), heartbeats (wall time, type, autopilot) and commands
+(wall time, COMMAND_LONG id, confirmation)."""
 from __future__ import annotations
 
 import select
@@ -28,6 +29,7 @@ class Relay(threading.Thread):
         self.parser.robust_parsing = True
         self.setpoints: list[tuple[float, float]] = []
         self.heartbeats: list[tuple[float, int, int]] = []
+        self.commands: list[tuple[float, int, int]] = []
 
     def inject(self, frame: bytes) -> None:
         self.c.sendto(frame, self.c_addr)
@@ -46,6 +48,8 @@ class Relay(threading.Thread):
                         self.setpoints.append((time.monotonic(), m.afz))
                     elif m.get_type() == "HEARTBEAT":
                         self.heartbeats.append((time.monotonic(), m.type, m.autopilot))
+                    elif m.get_type() == "COMMAND_LONG":
+                        self.commands.append((time.monotonic(), m.command, m.confirmation))
                 if self.fs_addr:
                     self.fs.sendto(data, self.fs_addr)
 

@@ -156,6 +156,16 @@ def test_the_companion_sends_its_own_heartbeat_at_1_hz(hostile_flight):
     assert gaps.max() < 1.6  # (the 0.3 s stall included)
 
 
+def test_each_command_is_sent_once_and_its_ack_awaited(hostile_flight):
+    """OFFBOARD, ARM and AUTO.LAND go out once each, unrepeated after PX4
+    ACCEPTED them (the HEARTBEAT shows the change up to a second later)."""
+    sent = [(cmd, conf) for _, cmd, conf in hostile_flight.proxy.commands
+            if cmd in (M.MAV_CMD_DO_SET_MODE, M.MAV_CMD_COMPONENT_ARM_DISARM, M.MAV_CMD_NAV_LAND)]
+    assert hostile_flight.res.phase is Phase.DONE, hostile_flight.res.reason
+    assert sent == [(M.MAV_CMD_DO_SET_MODE, 0), (M.MAV_CMD_COMPONENT_ARM_DISARM, 0), (M.MAV_CMD_NAV_LAND, 0)], sent
+    assert hostile_flight.link.acks[M.MAV_CMD_COMPONENT_ARM_DISARM] == M.MAV_RESULT_ACCEPTED
+
+
 # ------------------------------------------------------------- link alone
 
 def _feed(port, frames, sock=None):

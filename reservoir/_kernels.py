@@ -224,15 +224,16 @@ def laser_step(u, lo, inv_half, masks, p, tre, tim, carriers, noise, drive, out)
 
 
 @njit(cache=True, nogil=True)
-def laser_run(U, lo, inv_half, masks, p, tre, tim, carriers, noise, drive, out):
+def laser_run_packed(U, blob, noise, out):
     """``laser_step`` over every row of ``U`` (T, n_inputs); ``out`` (T, n_feat).
 
     ``noise`` is (T, L, K, 2) here (or (1, 1, 1, 2) when noise is off).
     Returns the index + 1 of the first non-finite row (0 when all are fine).
     """
+    lo, ih, masks, p, tre, tim, car, drive = _laser_views(blob)
     for t in range(U.shape[0]):
         nz = noise[t] if noise.shape[0] == U.shape[0] else noise[0]
-        if laser_step(U[t], lo, inv_half, masks, p, tre, tim, carriers, nz, drive, out[t]):
+        if laser_step(U[t], lo, ih, masks, p, tre, tim, car, nz, drive, out[t]):
             return t + 1
     return 0
 
@@ -448,6 +449,36 @@ def map_step_readout_packed(u, blob, out, w, b):
     for i in range(out.shape[0]):
         acc += w[i] * out[i]
     return acc
+
+
+# Laser blob header (floats): [n_in, L, N, width, lo, ih, masks, p, tre, tim,
+# carriers, drive], the last eight the offsets of those arrays.
+LHDR = 12
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _laser_views(blob):
+    n_in = int(blob[0])
+    L = int(blob[1])
+    n = int(blob[2])
+    w = int(blob[3])
+    o = blob
+    lo = o[int(o[4]) : int(o[4]) + n_in]
+    ih = o[int(o[5]) : int(o[5]) + n_in]
+    masks = o[int(o[6]) : int(o[6]) + n_in * n].reshape((n_in, n))
+    p = o[int(o[7]) : int(o[7]) + N_LASER_PARAMS]
+    tre = o[int(o[8]) : int(o[8]) + L * w].reshape((L, w))
+    tim = o[int(o[9]) : int(o[9]) + L * w].reshape((L, w))
+    car = o[int(o[10]) : int(o[10]) + L]
+    drive = o[int(o[11]) : int(o[11]) + n]
+    return lo, ih, masks, p, tre, tim, car, drive
+
+
+@njit(cache=True, nogil=True)
+def laser_step_packed(u, blob, noise, out):
+    """:func:`laser_step` on the arrays packed in ``blob`` (one dispatch of 4 arguments)."""
+    lo, ih, masks, p, tre, tim, car, drive = _laser_views(blob)
+    return laser_step(u, lo, ih, masks, p, tre, tim, car, noise, drive, out)
 
 
 # ------------------------------------------------------------------ GCV

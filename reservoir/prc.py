@@ -280,6 +280,7 @@ class DeepPRC:
     # ------------------------------------------------------------ set-up
     def _setup_laser(self) -> None:
         lp = self.laser
+        masks = self.masks
         if lp.scheme not in ("heun", "rk4"):
             raise ValueError(f"laser scheme must be 'heun' or 'rk4', got {lp.scheme!r}")
         sub = lp.theta / lp.dt
@@ -307,14 +308,24 @@ class DeepPRC:
         p[K.P_PREF] = pref
         p[K.P_CLIP] = self.clip
         p[K.P_SCHEME] = {"heun": 0, "rk4": 1}[lp.scheme]
-        self._p = p
         self._sub = sub
         self._K = self.n_nodes * sub
         self._D = (self.n_nodes + self.delay_offset_nodes) * sub
         width = self._D + self._K + 1
-        self._tre = np.full((self.n_layers, width), math.sqrt(pref))
-        self._tim = np.zeros((self.n_layers, width))
-        self._car = np.full(self.n_layers, nss)
+        L, n, n_in = self.n_layers, self.n_nodes, self.n_inputs
+        blob, views = _pack(K.LHDR, [(n_in,), (n_in,), (n_in, n), (K.N_LASER_PARAMS,), (L, width),
+                                     (L, width), (L,), (n,)])
+        blob[:4] = (n_in, L, n, width)
+        self._blob = blob
+        # numpy views into the blob: the packed kernel sees the same memory
+        self._lo, self._inv_half, self.masks, self._p, self._tre, self._tim, self._car, self._drive = views
+        self._lo[:] = -1.0
+        self._inv_half[:] = 1.0
+        self.masks[:] = masks
+        self._p[:] = p
+        self._tre[:] = math.sqrt(pref)
+        self._tim[:] = 0.0
+        self._car[:] = nss
         if lp.noise_beta > 0:
             self._noise = np.empty((self.n_layers, self._K, 2))
         else:
@@ -339,30 +350,16 @@ class DeepPRC:
                 raise ValueError("map_params contains NaN or inf")
         mp[:, K.M_CLIP] = self.clip
         L, n, n_in = self.n_layers, self.n_nodes, self.n_inputs
-        sizes = [n_in, n_in, n_in * n, L * K.N_MAP_PARAMS, L * n, L * (n + 2), n]
-        offs = np.cumsum([K.HDR] + sizes[:-1])
-        blob = np.zeros(K.HDR + sum(sizes))
+        blob, views = _pack(K.HDR, [(n_in,), (n_in,), (n_in, n), (L, K.N_MAP_PARAMS), (L, n), (L, n + 2), (n,)])
         blob[:3] = (n_in, L, n)
-        blob[3 : K.HDR] = offs
         self._blob = blob
-
-        def view(i, shape):
-            a = blob[offs[i] : offs[i] + sizes[i]]
-            return a.reshape(shape)
-
         # numpy views into the blob: the packed kernel sees the same memory
-        self._lo = view(0, (n_in,))
+        self._lo, self._inv_half, masks, self._mp, self._x, self._aux, self._drive = views
         self._lo[:] = -1.0
-        self._inv_half = view(1, (n_in,))
         self._inv_half[:] = 1.0
-        self._masks_view = view(2, (n_in, n))
-        self._masks_view[:] = self.masks
-        self.masks = self._masks_view
-        self._mp = view(3, (L, K.N_MAP_PARAMS))
+        masks[:] = self.masks
+        self.masks = masks
         self._mp[:] = mp
-        self._x = view(4, (L, n))
-        self._aux = view(5, (L, n + 2))
-        self._drive = view(6, (n,))
         self._out = np.empty(self.n_features)
 
     def _compute_rest_state(self) -> dict:
@@ -451,10 +448,7 @@ class DeepPRC:
         else:
             if self._p[K.P_NOISE] > 0:
                 self._noise_rng.standard_normal(out=self._noise)
-            rc = K.laser_step(
-                u, self._lo, self._inv_half, self.masks, self._p, self._tre, self._tim,
-                self._car, self._noise, self._drive, out,
-            )
+            rc = K.laser_step_packed(u, self._blob, self._noise, out)
         if rc:
             raise ValueError(f"input sample contains NaN or inf: {u.tolist()}")
         return out
@@ -498,17 +492,13 @@ class DeepPRC:
                     nz = self._noise_rng.standard_normal((b - a,) + self._noise.shape)
                 else:
                     nz = np.zeros((b - a,) + self._noise.shape)
-                rc = K.laser_run(U[a:b], self._lo, self._inv_half, self.masks, self._p, self._tre,
-                                 self._tim, self._car, nz, self._drive, out[a:b])
+                rc = K.laser_run_packed(U[a:b], self._blob, nz, out[a:b])
                 if rc:
                     rc += a
                     break
         else:
             nz = np.zeros((1,) + self._noise.shape)
-            rc = K.laser_run(
-                U, self._lo, self._inv_half, self.masks, self._p, self._tre, self._tim,
-                self._car, nz, self._drive, out,
-            )
+            rc = K.laser_run_packed(U, self._blob, nz, out)
         if rc:
             raise ValueError(f"input series contains NaN or inf (row {rc - 1})")
         return out
@@ -641,6 +631,17 @@ class DeepPRC:
             f"DeepPRC(mode={self.mode!r}, n_layers={self.n_layers}, n_nodes={self.n_nodes}, "
             f"n_inputs={self.n_inputs}, injection_db={self.injection_db}, feedback_db={self.feedback_db})"
         )
+
+
+def _pack(header: int, shapes: list) -> tuple[np.ndarray, list]:
+    """One float64 blob of ``header`` floats then arrays of ``shapes``; the
+    offsets are written into the header after its first ``header - len(shapes)``
+    slots. Returns the blob and numpy views of each array into it."""
+    sizes = [int(np.prod(sh)) for sh in shapes]
+    offs = np.cumsum([header] + sizes[:-1])
+    blob = np.zeros(header + sum(sizes))
+    blob[header - len(shapes) : header] = offs
+    return blob, [blob[o : o + z].reshape(sh) for o, z, sh in zip(offs, sizes, shapes)]
 
 
 def default_map_params(n_layers: int) -> np.ndarray:

@@ -4,8 +4,9 @@
 Measures, from a Python loop (one 3-dim sample per call, as the companion):
 DeepPRC laser 4x50, DeepPRC map 4x50 (reservoir step alone and step + 200-
 term readout), the project's ESN 200 and reservoirpy's ESN 200 (when
-installed); then Ridge.solve() after partial_fit on a 1000 x 200 window, the
-per-tick partial_fit, and a direct fit. BLAS is pinned to one thread (env
+installed); then Ridge.solve() after partial_fit on a 1000 x 200 window (fixed
+alpha and GCV), the per-tick partial_fit, a direct fit, and reservoirpy's
+Ridge fit on the same window. BLAS is pinned to one thread (env
 vars set before numpy is imported, and threadpoolctl when available).
 
     python -m tools.bench_reservoir [--steps 3000] [--json]
@@ -120,9 +121,29 @@ def bench_ridge(repeats: int = 50) -> dict:
         out[f"fit_{T}x200_ms"] = float(np.median(ts) * 1e3)
     g = Ridge(alpha="gcv")
     g.partial_fit(X, y)
-    t0 = time.perf_counter()
     g.solve()
-    out["solve_gcv_1000x200_ms"] = (time.perf_counter() - t0) * 1e3
+    ts = []
+    for _ in range(max(5, repeats // 5)):
+        t0 = time.perf_counter()
+        g.solve()
+        ts.append(time.perf_counter() - t0)
+    out["solve_gcv_1000x200_ms"] = float(np.median(ts) * 1e3)
+    out["gcv_over_fixed_solve"] = out["solve_gcv_1000x200_ms"] / out["solve_1000x200"]["median_ms"]
+    try:
+        from reservoir.baselines.reservoirpy_esn import require_reservoirpy
+
+        require_reservoirpy()
+        from reservoirpy.nodes import Ridge as RpRidge
+
+        ts = []
+        for _ in range(10):
+            rr = RpRidge(ridge=1e-4)
+            t0 = time.perf_counter()
+            rr.fit(X, y[:, None])
+            ts.append(time.perf_counter() - t0)
+        out["reservoirpy_ridge_fit_1000x200_ms"] = float(np.median(ts) * 1e3)
+    except ImportError as exc:
+        out["reservoirpy_ridge_fit_1000x200_ms"] = f"skipped: {exc}"
     return out
 
 
@@ -153,6 +174,7 @@ def main(argv=None) -> int:
         res["map_speedup_vs_reservoirpy"] = ratio
         targets["map_ge_6x_faster_than_reservoirpy"] = ratio >= 6.0
     targets["solve_le_0.3ms"] = res["ridge"]["solve_1000x200"]["median_ms"] <= 0.3
+    targets["gcv_solve_le_2x_fixed"] = res["ridge"]["gcv_over_fixed_solve"] <= 2.0
     res["targets_met"] = targets
     if a.json:
         print(json.dumps(res, indent=1))
@@ -172,7 +194,9 @@ def main(argv=None) -> int:
           f"p99 {r['solve_1000x200']['p99_ms']:.3f} ms")
     for T in (700, 1000, 100_000):
         print(f"ridge fit {T}x200: {r[f'fit_{T}x200_ms']:.2f} ms")
-    print(f"ridge solve with GCV 1000x200: {r['solve_gcv_1000x200_ms']:.2f} ms")
+    print(f"ridge solve with GCV 1000x200: {r['solve_gcv_1000x200_ms']:.2f} ms "
+          f"({r['gcv_over_fixed_solve']:.1f}x the fixed-alpha solve)")
+    print(f"reservoirpy Ridge fit 1000x200: {r['reservoirpy_ridge_fit_1000x200_ms']} ms")
     print("targets:", ", ".join(f"{k} {'met' if v else 'MISSED'}" for k, v in targets.items()))
     return 0
 

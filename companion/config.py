@@ -324,7 +324,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
                                 min=1, max=255, feeds="link.source_component"),
         "target_system": Key(int, FROM_RUNTIME, "System id of the autopilot to fly; 0 = the first autopilot heard.",
                              min=0, max=255, feeds="link.target_system", convert=ZERO_IS_NONE),
-        "stale_s": Key(float, FROM_RUNTIME, "Telemetry older than this ramps the feedforward to zero.",
+        "stale_s": Key(float, FROM_RUNTIME, "Telemetry older than this is stale: the feedforward ramps from its clamp to zero over as long again.",
                        unit="s", min=CONTROL_TICK_S, max=5.0, feeds="flight.stale_s"),
         "signing_key_hex": Key(str, FROM_RUNTIME, "MAVLink 2 signing key as 64 hex digits (32 bytes); empty = signing off.",
                                check=check_signing_key,

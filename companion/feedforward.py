@@ -15,8 +15,11 @@ from flightcore.constants import G_M_S2
 MAX_FRACTION_OF_WEIGHT = 0.3
 #: default rate limit (jerk) of the feedforward acceleration (m/s^3)
 RATE_LIMIT_M_S3 = 100.0
-#: default time over which stale telemetry ramps the feedforward from the clamp to zero (s)
-STALE_RAMP_S = 0.1
+#: telemetry older than this (s) is stale, and the feedforward then ramps from
+#: the clamp to zero over as long: gone 90 ms after the last telemetry (and at
+#: most one 10 ms control period later), within the 100 ms the hostile-input
+#: goal sets (issue 33); 4 missed 100 Hz ticks before the ramp starts
+STALE_RAMP_S = 0.045
 
 
 class Feedforward:

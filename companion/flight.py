@@ -276,7 +276,10 @@ class Flight:
                                 "stop requested; no telemetry: AUTO.LAND sent" if flying
                                 else "stop requested before take-off")
                     break
-                msg = link.recv(0.05)
+                # flying: wake at least every control period, so the stale-link
+                # ramp (below) runs on time when the telemetry stops
+                flying = self.phase in (Phase.SETTLING, Phase.TRACKING)
+                msg = link.recv(1.0 / cfg.control_rate_hz if flying else 0.05)
                 if msg is not None and link.time_epoch != self._time_epoch:
                     # the autopilot's clock restarted (a reboot): a new time base
                     self._time_epoch = link.time_epoch
@@ -336,7 +339,10 @@ class Flight:
             if self.stale_events == 0 or gap < self.cfg.stale_s + 0.06:
                 log.warning("telemetry stale for %.0f ms: feedforward ramps to zero", gap * 1e3)
             self.stale_events += 1
-        a_ff = self.ff.decay(now - self._wall_last_decay)
+        # the ramp starts when the telemetry went stale (not at the last tick):
+        # from the clamp to zero over stale_s, so the feedforward is gone
+        # 2 x stale_s after the last telemetry, plus at most one control period
+        a_ff = self.ff.decay(now - max(self._wall_last_decay, self._wall_last_tick + self.cfg.stale_s))
         self._wall_last_decay = now
         st = self.link.state
         z_up_m, vz_up_m_s, az_up_m_s2 = self._last_ref

@@ -1,5 +1,6 @@
 """A stale link: when telemetry stops, the feedforward ramps to zero within
-100 ms of the telemetry going stale (itself 100 ms), and comes back after."""
+100 ms of the last telemetry (stale after 45 ms, then a 45 ms ramp), the
+setpoint stream goes on, and the feedforward comes back after."""
 from __future__ import annotations
 
 import threading
@@ -49,11 +50,19 @@ def test_stale_telemetry_ramps_the_feedforward_to_zero(tmp_path):
     assert res.phase is Phase.DONE, res.reason
     assert "t0" in pause and abs(pause["a_ff"]) > 0.05, "the feedforward was not active before the pause"
     t0 = pause["t0"]
-    during = [(t - t0, -afz) for t, afz in proxy.setpoints if t0 < t < t0 + 0.55]  # up, m/s^2
+    # t0: the tick on the last telemetry relayed before the pause
+    during = [(t - t0, -afz - pause["az_ref"]) for t, afz in proxy.setpoints if t0 < t < t0 + 0.55]  # ff up, m/s^2
     assert during, "the companion sent no setpoints while the telemetry was stale"
-    # sent while stale, 0.1 s of staleness + the 0.1 s ramp later: reference only, no feedforward
-    late = [a for dt, a in during if dt > 0.21]
-    assert late and all(abs(a - pause["az_ref"]) < 1e-3 for a in late), (pause, late[:5])
+    gone = next((dt for dt, ff in during if abs(ff) < 1e-3), None)
+    assert gone is not None and gone <= 0.100, during[:12]
+    assert all(abs(ff) < 1e-3 for dt, ff in during if dt >= gone), during[:12]
+    # a ramp, not a step: what was sent before it reached zero shrank toward it
+    ramp = [abs(ff) for dt, ff in during if dt < gone]
+    assert all(b <= a + 1e-9 for a, b in zip(ramp, ramp[1:])) and all(a <= abs(pause["a_ff"]) + 1e-6 for a in ramp)
+    # and the stream held on: after the last tick's own setpoint, one within
+    # 60 ms (stale at 45 ms), then one a control period (a loaded machine: < 50 ms)
+    walls = [dt for dt, _ in during if dt > 0.01]
+    assert walls[0] < 0.06 and max(b - a for a, b in zip(walls, walls[1:])) < 0.05, walls[:12]
     assert res.stats["stale_events"] > 0
     # and the feedforward is back once the telemetry is
     after = [a_ff for t, _, a_ff in refs if t > t0 + 1.0]

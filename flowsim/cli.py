@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import os
 import signal
 import sys
@@ -183,6 +184,29 @@ def scene_started_at_y(scene, y_m: float):
     return moved
 
 
+# Parameters that PX4 gives in metres above home and whose defaults (a
+# 2.5 m take-off, a 60 m return) would fly into the roof of a low scene.
+_ROOF_FITTED = ("MIS_TAKEOFF_ALT", "RTL_RETURN_ALT", "RTL_DESCEND_ALT")
+
+
+def scene_fitted_params(scene, given: set[str]) -> dict[str, float]:
+    """Heights a user of PX4 would set for a scene with a roof, as an airframe
+    file for a low room would: MIS_TAKEOFF_ALT, RTL_RETURN_ALT and
+    RTL_DESCEND_ALT capped so the vehicle stays within the scene's flight band
+    (its ``z_max_m``, measured from where it stands). Parameters the user gave
+    with --param are left alone; a scene without a roof changes nothing."""
+    from flowsim.vehicle.params import P600
+
+    from .autopilot.params import PARAMS
+
+    _, up, _ = scene.clearances(*scene.start_enu_m)
+    if not math.isfinite(up):
+        return {}
+    home_z = scene.floor_z_m + P600["landed_com_height_m"] if scene.floor_z_m is not None else scene.start_enu_m[2]
+    cap = round(scene.z_max_m - home_z, 2)
+    return {n: cap for n in _ROOF_FITTED if n not in given and PARAMS[n].default > cap}
+
+
 def make_residual(name: str, seed: int, reduced_model: Path | None = None):
     if name == "none":
         from .aero.base import NoResidual
@@ -267,6 +291,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     params = ParamStore(dict(args.param))
     params.set("MAV_SYS_ID", args.sysid)
+    for name, value in scene_fitted_params(scene, {n for n, _ in args.param}).items():
+        params.set(name, value)
+        log.info("%s = %g m: fitted under the %s scene's roof (set it with --param to override)",
+                 name, value, scene.name)
     sim = Simulation(
         scene,
         residual=make_residual(args.residual, args.seed, args.reduced_model),

@@ -164,7 +164,7 @@ class Simulation:
             self.pos_ctl.update_hover_thrust(
                 self._acc_enu[2], self._thrust_norm * R[2, 2], vel, CONTROL_DT_S
             )
-            out = self.pos_ctl.update(sp, pos, vel, CONTROL_DT_S, landed=cmd.landed)
+            out = self.pos_ctl.update(sp, pos, vel, CONTROL_DT_S, landed=cmd.landed, yaw_rad=self.yaw_enu_rad)
             self._thrust_norm = out.thrust_norm
             self._q_sp = out.q_sp_wxyz
             self._yawrate_ff = out.yawrate_ff_rad_s

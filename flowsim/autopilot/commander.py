@@ -1,9 +1,23 @@
 """PX4's commander, reduced to what a companion and a GCS meet.
 
 Arming and disarming (with PX4's auto-disarm), the flight modes with PX4's
-``custom_mode`` encoding, the land detector, and the offboard proof of life
-with its failsafe after COM_OF_LOSS_T. It produces the setpoint the position
-controller follows in each mode; all times are vehicle time.
+``custom_mode`` encoding, the land detector, the offboard proof of life and
+the failsafe chain after its loss, and the auto modes' setpoints (takeoff,
+hold with reposition, mission via :mod:`.navigator`, return, land). It
+produces the setpoint the position controller follows in each mode; all
+times are vehicle time.
+
+Mirrors PX4 src/modules/commander: Commander.cpp (arming, mode changes and
+their refusal, "Switching to ... is currently not possible"; AUTO.LAND always
+accepted), failsafe/failsafe.cpp (fromOffboardLossActParam, checkModeFallback:
+COM_OBL_RC_ACT, COM_POSCTL_NAVL, a mode that cannot run -> Return) and
+failsafe/framework.cpp (Hold for COM_FAIL_ACT_T before the action). flowsim
+has no RC: modes that need manual control (Manual, Altitude, Position,
+Stabilized, Acro) are refused, and the RC-loss check never fires because
+there was no RC at arming (failsafe.cpp ``_rc_lost_at_arming``).
+
+What a user is told goes out as STATUSTEXT (:attr:`Commander.statustexts`,
+PX4's mavlink_log_critical/info wording).
 """
 from __future__ import annotations
 
@@ -13,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import navigator as nav
 from .position_control import Setpoint
 
 
@@ -58,6 +73,19 @@ class Failsafe(enum.Enum):
     OFFBOARD_LOST = "offboard setpoints lost for longer than COM_OF_LOSS_T"
 
 
+# MAV_SEVERITY values (common.xml) of the STATUSTEXTs the commander sends
+SEV_CRITICAL = 2
+SEV_WARNING = 4
+SEV_INFO = 6
+
+# PX4's names of the modes, as its "Switching to ... is currently not possible" uses them
+MODE_NAMES = {
+    "MANUAL": "Manual", "ALTCTL": "Altitude", "POSCTL": "Position", "AUTO_READY": "Ready",
+    "AUTO_TAKEOFF": "Takeoff", "AUTO_LOITER": "Hold", "AUTO_MISSION": "Mission", "AUTO_RTL": "Return",
+    "AUTO_LAND": "Land", "ACRO": "Acro", "OFFBOARD": "Offboard", "STABILIZED": "Stabilized",
+}
+
+
 class Result(enum.IntEnum):
     """MAV_RESULT values the commander answers with."""
 
@@ -68,25 +96,45 @@ class Result(enum.IntEnum):
     FAILED = 4
 
 
-# Modes the commander can fly without an RC; others are refused.
-_FLYABLE = {
-    Mode.POSCTL,
-    Mode.ALTCTL,
-    Mode.AUTO_TAKEOFF,
-    Mode.AUTO_LOITER,
-    Mode.AUTO_RTL,
-    Mode.AUTO_LAND,
-    Mode.OFFBOARD,
-}
+# Modes that need manual control (PX4 mode_req_manual_control): refused
+# without an RC, and a failsafe that would end in one falls back further.
+NEEDS_RC = frozenset({Mode.MANUAL, Mode.ALTCTL, Mode.POSCTL, Mode.STABILIZED, Mode.ACRO})
+# Modes the commander flies (AUTO.READY is PX4-internal and refused)
+_FLYABLE = frozenset({Mode.AUTO_TAKEOFF, Mode.AUTO_LOITER, Mode.AUTO_MISSION, Mode.AUTO_RTL, Mode.AUTO_LAND,
+                      Mode.OFFBOARD})
 
+# failsafe.cpp fromOffboardLossActParam: COM_OBL_RC_ACT -> the mode it asks for
+# (6 Terminate and 7 Disarm are handled apart)
 _OFFBOARD_LOSS_ACTION = {
     0: Mode.POSCTL,
     1: Mode.ALTCTL,
-    2: Mode.AUTO_LOITER,  # Manual: no RC here, hold instead
+    2: Mode.STABILIZED,
     3: Mode.AUTO_RTL,
     4: Mode.AUTO_LAND,
     5: Mode.AUTO_LOITER,
-}  # 6 Terminate, 7 Disarm: disarm
+}
+
+
+def failsafe_target(obl_rc_act: int, posctl_navl: int) -> Mode | None:
+    """Where PX4 ends up after an offboard loss with no RC (failsafe.cpp
+    checkModeFallback): COM_OBL_RC_ACT's mode; Position without RC goes to
+    Land with COM_POSCTL_NAVL 1, else on to Altitude and Stabilized, which
+    cannot run either, so to Return. None: terminate/disarm."""
+    target = _OFFBOARD_LOSS_ACTION.get(int(obl_rc_act), None if int(obl_rc_act) in (6, 7) else Mode.POSCTL)
+    if target is Mode.POSCTL and int(posctl_navl) == 1:
+        return Mode.AUTO_LAND
+    if target in NEEDS_RC:
+        return Mode.AUTO_RTL
+    return target
+
+
+class RtlPhase(enum.Enum):
+    """PX4 navigator rtl_direct.cpp phases (climb, return, descend, land)."""
+
+    CLIMB = "climb"
+    RETURN = "return"
+    DESCEND = "descend"
+    LAND = "land"
 
 
 @dataclass
@@ -116,14 +164,45 @@ class Commander:
         self._sp_last_t = -math.inf
         self._contact_since: float | None = 0.0
         self.events: list[Event] = []
+        self.statustexts: list[tuple[int, str]] = []  # (MAV_SEVERITY, text) for the MAVLink face
+        self.mission = nav.Mission()
+        self.reposition_enu_m: np.ndarray | None = None  # Hold's DO_REPOSITION target
+        self.cruise_speed_m_s = math.nan  # DO_CHANGE_SPEED; NaN: MPC_XY_CRUISE
+        self.rtl_phase = RtlPhase.CLIMB
+        self.rtl_alt_m = math.nan  # absolute ENU z of the return leg
+        self._failsafe_pending: Mode | None = None  # action after the COM_FAIL_ACT_T hold
+        self._failsafe_due_t = math.inf
+        self._last_reject_t = -math.inf
+        self._mission_done_said = False
 
     # ----- events -----
     def _log(self, t_s: float, text: str) -> None:
         self.events.append(Event(t_s, text))
 
+    def _say(self, t_s: float, severity: int, text: str) -> None:
+        """An event a user is told: logged, and sent as STATUSTEXT."""
+        self._log(t_s, text)
+        self.statustexts.append((severity, text))
+
     def pop_events(self) -> list[Event]:
         ev, self.events = self.events, []
         return ev
+
+    def pop_statustexts(self) -> list[tuple[int, str]]:
+        st, self.statustexts = self.statustexts, []
+        return st
+
+    def _reject_mode(self, t_s: float, mode: Mode) -> Result:
+        """Commander::printRejectMode: one line a second at most."""
+        if t_s - self._last_reject_t >= 1.0:
+            self._last_reject_t = t_s
+            self._say(t_s, SEV_CRITICAL, f"Switching to {MODE_NAMES[mode.name]} is currently not possible")
+        return Result.TEMPORARILY_REJECTED
+
+    @property
+    def cruise_m_s(self) -> float:
+        """Auto-mode horizontal speed: DO_CHANGE_SPEED's, else MPC_XY_CRUISE."""
+        return self.cruise_speed_m_s if math.isfinite(self.cruise_speed_m_s) else self.p["MPC_XY_CRUISE"]
 
     # ----- offboard proof of life -----
     def on_setpoint(self, t_s: float, sp: Setpoint | None) -> None:
@@ -144,11 +223,15 @@ class Commander:
     def arm(self, t_s: float, pos_enu_m, yaw_rad: float, force: bool = False) -> Result:
         if self.armed:
             return Result.ACCEPTED
+        # Commander::arm / HealthAndArmingChecks: refusals are told as PX4 tells them
         if not self.landed and not force:
-            self._log(t_s, "arming refused: not landed")
+            self._say(t_s, SEV_CRITICAL, "Arming denied: vehicle not landed")
             return Result.TEMPORARILY_REJECTED
         if t_s < 1.0 and not force:
-            self._log(t_s, "arming refused: estimator not ready yet")
+            self._say(t_s, SEV_CRITICAL, "Arming denied: Resolve system health failures first")
+            return Result.TEMPORARILY_REJECTED
+        if self.mode is Mode.AUTO_MISSION and not self.mission.valid and not force:
+            self._say(t_s, SEV_CRITICAL, "Arming denied: No valid mission available")
             return Result.TEMPORARILY_REJECTED
         self.armed = True
         self.t_armed = t_s
@@ -162,22 +245,58 @@ class Commander:
         if not self.armed:
             return Result.ACCEPTED
         if not self.landed and not force:
-            self._log(t_s, "disarming refused: in air")
+            self._say(t_s, SEV_CRITICAL, "Disarming denied: not landed")
             return Result.TEMPORARILY_REJECTED
         self.armed = False
         self._log(t_s, f"disarmed: {reason}")
+        self._failsafe_pending = None
         return Result.ACCEPTED
 
     def set_mode(self, t_s: float, mode: Mode, pos_enu_m, yaw_rad: float) -> Result:
+        if mode is self.mode and self._failsafe_pending is None and not self.in_failsafe:
+            return Result.ACCEPTED  # PX4: already in the mode
         if mode not in _FLYABLE:
-            self._log(t_s, f"mode {mode.label} refused: needs an RC")
-            return Result.TEMPORARILY_REJECTED
+            # no RC here: a mode that needs manual control cannot run (mode_req_manual_control)
+            return self._reject_mode(t_s, mode)
         if mode is Mode.OFFBOARD and not self.offboard_available(t_s):
-            self._log(t_s, "OFFBOARD refused: no setpoint stream (send setpoints first)")
-            return Result.TEMPORARILY_REJECTED
+            return self._reject_mode(t_s, mode)
+        if mode is Mode.AUTO_MISSION and not self.mission.valid:
+            return self._reject_mode(t_s, mode)
         if mode is Mode.AUTO_TAKEOFF:
             return self.takeoff(t_s, math.nan, pos_enu_m, yaw_rad)
         self._enter(t_s, mode, pos_enu_m, yaw_rad)
+        return Result.ACCEPTED
+
+    def reposition(self, t_s: float, target_enu_m, pos_enu_m, yaw_rad: float, speed_m_s: float) -> Result:
+        """DO_REPOSITION with MAV_DO_REPOSITION_FLAGS_CHANGE_MODE: Hold, flying
+        to the target (Commander.cpp switches to AUTO.LOITER, navigator
+        loiter.cpp flies there). NaN coordinates keep the current ones."""
+        res = self.set_mode(t_s, Mode.AUTO_LOITER, pos_enu_m, yaw_rad)
+        if res != Result.ACCEPTED:
+            return res
+        if self.mode is not Mode.AUTO_LOITER:
+            self._enter(t_s, Mode.AUTO_LOITER, pos_enu_m, yaw_rad)
+        if math.isfinite(speed_m_s) and speed_m_s > 0:
+            self.cruise_speed_m_s = speed_m_s
+        if self.landed:
+            # navigator: a reposition is flown only in air
+            self._say(t_s, SEV_WARNING, "Reposition is only possible when flying")
+            return Result.ACCEPTED
+        tgt = np.array(target_enu_m, dtype=float)
+        cur = np.asarray(pos_enu_m, dtype=float)
+        self.reposition_enu_m = np.where(np.isfinite(tgt), tgt, cur)
+        self.hold_enu_m = self.reposition_enu_m.copy()
+        return Result.ACCEPTED
+
+    def change_speed(self, speed_m_s: float) -> Result:
+        """DO_CHANGE_SPEED (param2 m/s; -1 or 0: back to MPC_XY_CRUISE)."""
+        self.cruise_speed_m_s = speed_m_s if speed_m_s > 0 else math.nan
+        return Result.ACCEPTED
+
+    def set_home(self, t_s: float, home_enu_m) -> Result:
+        """DO_SET_HOME: Return and Land go here from now on."""
+        self.home_enu_m = np.array(home_enu_m, dtype=float)
+        self._say(t_s, SEV_INFO, "Home position set")
         return Result.ACCEPTED
 
     def takeoff(self, t_s: float, alt_above_home_m: float, pos_enu_m, yaw_rad: float) -> Result:
@@ -187,14 +306,32 @@ class Commander:
         self._enter(t_s, Mode.AUTO_TAKEOFF, pos_enu_m, yaw_rad)
         return Result.ACCEPTED
 
+    def _takeoff_reached(self, z_m: float) -> bool:
+        """navigator mission_block.cpp, NAV_CMD_TAKEOFF for multicopters: the
+        altitude within NAV_MC_ALT_RAD (half the takeoff height if that is
+        smaller)."""
+        above_home = self.takeoff_alt_m - self.home_enu_m[2]
+        rad = self.p["NAV_MC_ALT_RAD"]
+        if 0 < above_home < rad:
+            rad = above_home / 2.0
+        return z_m > self.takeoff_alt_m - rad
+
     def _enter(self, t_s: float, mode: Mode, pos_enu_m, yaw_rad: float) -> None:
         if mode is not self.mode:
             self._log(t_s, f"mode {self.mode.label} -> {mode.label}")
         self.mode = mode
         self.t_mode = t_s
         self.failsafe = Failsafe.NONE
+        self._failsafe_pending = None
         self.hold_enu_m = np.array(pos_enu_m, dtype=float)
         self.hold_yaw_rad = yaw_rad
+        self.reposition_enu_m = None
+        if mode is Mode.AUTO_RTL:
+            # rtl_direct.cpp: climb to RTL_RETURN_ALT above home (never down), fly home, descend, land
+            self.rtl_alt_m = max(float(pos_enu_m[2]), self.home_enu_m[2] + self.p["RTL_RETURN_ALT"])
+            self.rtl_phase = RtlPhase.CLIMB
+        if mode is Mode.AUTO_MISSION:
+            self.mission.set_current(self.mission.current if not self.mission.finished else 0)
 
     # ----- per-tick update -----
     def _update_land_detector(self, t_s: float, contact: bool) -> None:
@@ -218,7 +355,8 @@ class Commander:
         self._update_land_detector(t_s, contact)
         if not self.armed:
             return
-        # auto-disarm (COM_DISARM_PRFLT before takeoff, COM_DISARM_LAND after)
+        # auto-disarm (COM_DISARM_PRFLT before takeoff, COM_DISARM_LAND after); the
+        # mode stays what it was (PX4 shows Land, Return or Mission after landing)
         if self.landed and not self._wants_to_climb():
             if not self.ever_airborne_since_arm:
                 limit, since, name = self.p["COM_DISARM_PRFLT"], self.t_armed, "COM_DISARM_PRFLT"
@@ -226,29 +364,63 @@ class Commander:
                 limit, since, name = self.p["COM_DISARM_LAND"], self.t_landed, "COM_DISARM_LAND"
             if limit > 0 and t_s - since > limit:
                 self.disarm(t_s, f"landed for {name}={limit:g} s")
-                if self.mode in (Mode.AUTO_LAND, Mode.AUTO_RTL):
-                    self._enter(t_s, Mode.AUTO_LOITER, pos_enu_m, yaw_rad)
                 return
-        # offboard loss failsafe
+        # offboard loss failsafe (failsafe.cpp checkModeFallback, framework.cpp's hold delay)
         if self.mode is Mode.OFFBOARD and t_s - self._sp_last_t > self.p["COM_OF_LOSS_T"]:
-            action = int(self.p["COM_OBL_RC_ACT"])
-            self._log(t_s, f"failsafe: {Failsafe.OFFBOARD_LOST.value}, action {action}")
-            target = _OFFBOARD_LOSS_ACTION.get(action)
-            self._enter(t_s, target or Mode.AUTO_LOITER, pos_enu_m, yaw_rad)
-            if target is None:
-                self.disarm(t_s, "failsafe action terminate/disarm", force=True)
+            self._offboard_lost(t_s, pos_enu_m, yaw_rad)
+        if self._failsafe_pending is not None and t_s >= self._failsafe_due_t:
+            target, self._failsafe_pending = self._failsafe_pending, None
+            self._say(t_s, SEV_CRITICAL, f"Failsafe activated: switching to {MODE_NAMES[target.name]}")
+            self._enter(t_s, target, pos_enu_m, yaw_rad)
             self.failsafe = Failsafe.OFFBOARD_LOST
-        # takeoff complete -> Hold
-        if self.mode is Mode.AUTO_TAKEOFF and pos_enu_m[2] >= self.takeoff_alt_m - 0.1:
-            self._enter(t_s, Mode.AUTO_LOITER, [pos_enu_m[0], pos_enu_m[1], self.takeoff_alt_m], yaw_rad)
-        # RTL: home reached horizontally -> land
+        # takeoff complete -> Hold at the takeoff setpoint (takeoff.cpp: loiter item
+        # from the current position setpoint)
+        if self.mode is Mode.AUTO_TAKEOFF and self._takeoff_reached(pos_enu_m[2]):
+            self._say(t_s, SEV_INFO, "Takeoff complete")  # mode_completed -> Hold
+            self._enter(t_s, Mode.AUTO_LOITER, [self.hold_enu_m[0], self.hold_enu_m[1], self.takeoff_alt_m], yaw_rad)
         if self.mode is Mode.AUTO_RTL:
-            if math.hypot(pos_enu_m[0] - self.home_enu_m[0], pos_enu_m[1] - self.home_enu_m[1]) < 0.5:
-                self._enter(t_s, Mode.AUTO_LAND, pos_enu_m, yaw_rad)
+            self._update_rtl(pos_enu_m)
+
+    def _offboard_lost(self, t_s: float, pos_enu_m, yaw_rad: float) -> None:
+        target = failsafe_target(self.p["COM_OBL_RC_ACT"], self.p["COM_POSCTL_NAVL"])
+        self._log(t_s, f"failsafe: {Failsafe.OFFBOARD_LOST.value}, COM_OBL_RC_ACT "
+                       f"{int(self.p['COM_OBL_RC_ACT'])} -> {target.label if target else 'disarm'}")
+        if target is None:
+            self._say(t_s, SEV_CRITICAL, "Failsafe activated: No offboard signal, Disarm")
+            self._enter(t_s, Mode.AUTO_LOITER if self.mode is Mode.OFFBOARD else self.mode, pos_enu_m, yaw_rad)
+            self.disarm(t_s, "failsafe action terminate/disarm", force=True)
+            self.failsafe = Failsafe.OFFBOARD_LOST
+            return
+        delay = self.p["COM_FAIL_ACT_T"]
+        # framework.cpp: in air, Hold for COM_FAIL_ACT_T before any action past Hold
+        self._enter(t_s, Mode.AUTO_LOITER, pos_enu_m, yaw_rad)
+        self.failsafe = Failsafe.OFFBOARD_LOST
+        if target is Mode.AUTO_LOITER:
+            self._say(t_s, SEV_CRITICAL, "Failsafe activated: No offboard signal, Hold")
+        elif delay > 0 and not self.landed:
+            self._say(t_s, SEV_CRITICAL, f"No offboard signal: {MODE_NAMES[target.name]} in {delay:g} seconds")
+            self._failsafe_pending, self._failsafe_due_t = target, t_s + delay
+        else:
+            self._failsafe_pending, self._failsafe_due_t = target, t_s
+
+    def _update_rtl(self, pos_enu_m) -> None:
+        home = self.home_enu_m
+        horiz = math.hypot(pos_enu_m[0] - home[0], pos_enu_m[1] - home[1])
+        ph = self.rtl_phase
+        if ph is RtlPhase.CLIMB and pos_enu_m[2] > self.rtl_alt_m - self.p["NAV_MC_ALT_RAD"]:
+            self.rtl_phase = ph = RtlPhase.RETURN
+        if ph is RtlPhase.RETURN and horiz < self.p["NAV_ACC_RAD"]:
+            self.rtl_phase = ph = RtlPhase.DESCEND
+        descend_alt = min(self.rtl_alt_m, home[2] + self.p["RTL_DESCEND_ALT"])
+        if ph is RtlPhase.DESCEND and pos_enu_m[2] < descend_alt + self.p["NAV_MC_ALT_RAD"]:
+            self.rtl_phase = RtlPhase.LAND
 
     def _wants_to_climb(self) -> bool:
         if self.mode is Mode.AUTO_TAKEOFF:
             return True
+        if self.mode is Mode.AUTO_MISSION and self.mission.valid and not self.mission.finished:
+            it = self.mission.items[self.mission.current]
+            return it.command != nav.NAV_LAND
         if self.mode is Mode.OFFBOARD and self.offboard_sp is not None:
             sp = self.offboard_sp
             return bool(
@@ -275,19 +447,56 @@ class Commander:
                 sp.vel_enu_m_s[2] = self.p["MPC_TKO_SPEED"] * min(1.0, (t_s - self.t_mode) / ramp)
             return sp
         if m is Mode.AUTO_LAND:
-            sp = Setpoint.hold(self.hold_enu_m, self.hold_yaw_rad)
-            sp.pos_enu_m[2] = math.nan
-            sp.vel_enu_m_s[2] = -self.p["MPC_LAND_SPEED"]
-            return sp
+            return self._land_setpoint(self.hold_enu_m)
         if m is Mode.AUTO_RTL:
-            sp = Setpoint.hold([self.home_enu_m[0], self.home_enu_m[1], self.hold_enu_m[2]], self.hold_yaw_rad)
-            d = np.asarray(pos_enu_m[:2]) - self.home_enu_m[:2]
-            n = float(np.linalg.norm(d))
-            if n > 1.0:  # fly home at 2 m/s
-                sp.pos_enu_m[:2] = math.nan
-                sp.vel_enu_m_s[:2] = -2.0 * d / n
-            return sp
+            return self._rtl_setpoint(pos_enu_m)
+        if m is Mode.AUTO_MISSION:
+            return self._mission_setpoint(pos_enu_m, t_s)
+        if m is Mode.AUTO_LOITER and self.reposition_enu_m is not None:
+            return nav.goto_setpoint(pos_enu_m, self.reposition_enu_m, self.cruise_m_s, self.p["MPC_ACC_HOR"],
+                                     self.hold_yaw_rad)
         return Setpoint.hold(self.hold_enu_m, self.hold_yaw_rad)
+
+    def _land_setpoint(self, xy_enu_m) -> Setpoint:
+        sp = Setpoint.hold([xy_enu_m[0], xy_enu_m[1], 0.0], self.hold_yaw_rad)
+        sp.pos_enu_m[2] = math.nan
+        sp.vel_enu_m_s[2] = -self.p["MPC_LAND_SPEED"]
+        return sp
+
+    def _rtl_setpoint(self, pos_enu_m) -> Setpoint:
+        home = self.home_enu_m
+        ph = self.rtl_phase
+        if ph is RtlPhase.CLIMB:
+            return Setpoint.hold([self.hold_enu_m[0], self.hold_enu_m[1], self.rtl_alt_m], self.hold_yaw_rad)
+        if ph is RtlPhase.RETURN:
+            return nav.goto_setpoint(pos_enu_m, [home[0], home[1], self.rtl_alt_m], self.cruise_m_s,
+                                     self.p["MPC_ACC_HOR"], self.hold_yaw_rad)
+        if ph is RtlPhase.DESCEND:
+            descend_alt = min(self.rtl_alt_m, home[2] + self.p["RTL_DESCEND_ALT"])
+            return Setpoint.hold([home[0], home[1], descend_alt], self.hold_yaw_rad)
+        return self._land_setpoint(home)
+
+    def _mission_setpoint(self, pos_enu_m, t_s: float) -> Setpoint:
+        if not self.armed or not self.mission.valid:
+            return Setpoint.hold(self.hold_enu_m, self.hold_yaw_rad)
+        cruise = self.cruise_m_s
+        sp, request, new_cruise = self.mission.step(
+            t_s, pos_enu_m, self.landed, self.p, self.home_enu_m, self.hold_enu_m, self.hold_yaw_rad, cruise)
+        if new_cruise != cruise:  # a DO_CHANGE_SPEED item
+            self.cruise_speed_m_s = new_cruise
+        if request == "rtl":
+            self._say(t_s, SEV_INFO, "Mission: return to launch")
+            self._enter(t_s, Mode.AUTO_RTL, pos_enu_m, self.hold_yaw_rad)
+            return self._rtl_setpoint(pos_enu_m)
+        if request == "done":
+            if not self._mission_done_said:
+                self._mission_done_said = True
+                self._say(t_s, SEV_INFO, "Mission finished, landed" if self.landed else "Mission finished, loitering")
+            if np.all(np.isfinite(sp.pos_enu_m)):
+                self.hold_enu_m = sp.pos_enu_m.copy()
+        else:
+            self._mission_done_said = False
+        return sp
 
     @property
     def in_failsafe(self) -> bool:

@@ -129,7 +129,10 @@ class PositionController:
             self.vel_int[2] += a_new - a
             self.hover_thrust = new
 
-    def update(self, sp: Setpoint, pos: np.ndarray, vel: np.ndarray, dt_s: float, landed: bool) -> ControlOutput:
+    def update(self, sp: Setpoint, pos: np.ndarray, vel: np.ndarray, dt_s: float, landed: bool,
+               yaw_rad: float = math.nan) -> ControlOutput:
+        """One step; ``yaw_rad`` is the current heading, the yaw setpoint
+        when the setpoint leaves yaw unset."""
         p = self.p
         pos_gain = np.array([p["MPC_XY_P"], p["MPC_XY_P"], p["MPC_Z_P"]])
         vp = np.array([p["MPC_XY_VEL_P_ACC"], p["MPC_XY_VEL_P_ACC"], p["MPC_Z_VEL_P_ACC"]])
@@ -180,7 +183,9 @@ class PositionController:
             # PX4 limits the vertical integrator so it alone cannot exceed g
             self.vel_int[2] = min(max(self.vel_int[2], -G_M_S2), G_M_S2)
 
-        yaw = sp.yaw_rad if math.isfinite(sp.yaw_rad) else 0.0
+        # PositionControl.cpp: a NaN yaw setpoint is the current yaw (no yaw
+        # correction), so a yaw-rate feed-forward alone turns the vehicle
+        yaw = sp.yaw_rad if math.isfinite(sp.yaw_rad) else (yaw_rad if math.isfinite(yaw_rad) else 0.0)
         q_sp = attitude_from_body_z(body_z, yaw)
         yawrate = sp.yawrate_rad_s if math.isfinite(sp.yawrate_rad_s) else 0.0
         return ControlOutput(thrust_c, q_sp, yawrate, acc_sp, vel_sp)

@@ -1,10 +1,12 @@
 """flowsim's PX4 face: the MAVLink protocol a real PX4 speaks, over UDP.
 
 Commands (every one acknowledged, UNSUPPORTED where PX4 would not do it),
-the parameter protocol, mission-protocol stubs that say "no mission",
+the parameter protocol, the mission protocol (:mod:`.mission`),
 SET_MESSAGE_INTERVAL / REQUEST_MESSAGE, offboard setpoints with PX4's
-SET_POSITION_TARGET_LOCAL_NED semantics, and the telemetry streams of each
-link. Frames are converted to ENU here and only here.
+SET_POSITION_TARGET_LOCAL_NED semantics, STATUSTEXT for what the commander
+tells a user, forwarding between links as PX4 SITL's ``mavlink start -f``
+does (Mavlink::forward_message), and the telemetry streams of each link.
+Frames are converted to ENU here and only here.
 
 Hostile input is answered as PX4 answers it, never with a traceback: a
 command parameter that is NaN, infinite or out of its range gets
@@ -26,7 +28,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 from pymavlink.generator.mavcrc import x25crc
 
-from ..autopilot.commander import Mode, Result
+from ..autopilot.commander import SEV_CRITICAL, Mode, Result
 from ..autopilot.params import INT32, PARAMS
 from ..autopilot.position_control import Setpoint
 from ..sim import Simulation, Snapshot
@@ -34,6 +36,7 @@ from flightcore import frames
 
 from . import streams
 from .link import Throttled, UdpLink
+from .mission import MissionProtocol
 
 log = logging.getLogger("flowsim.px4")
 
@@ -80,17 +83,23 @@ class FaceStats:
 
 
 def parse_setpoint(msg, sim: Simulation, home_enu_m: np.ndarray) -> tuple[Setpoint | None, str]:
-    """PX4's reading of SET_POSITION_TARGET_LOCAL_NED, in ENU.
+    """PX4's reading of SET_POSITION_TARGET_LOCAL_NED, in ENU (mavlink_receiver.cpp
+    handle_message_set_position_target_local_ned).
+
+    MAV_FRAME_LOCAL_NED: each field as given, an ignored one NaN.
+    MAV_FRAME_BODY_NED: the velocity is rotated by the current heading and the
+    acceleration by the current attitude (any ignore bit of a vector drops the
+    whole vector); the position is not used; yaw and yaw rate are taken as they
+    are (an absolute NED heading: not added to the current one).
+    A setpoint with no position, velocity or acceleration left is invalid: PX4
+    neither counts it as proof of life nor uses it.
 
     Returns (setpoint, "") or (None, why it was dropped).
     """
     frame = msg.coordinate_frame
     if frame not in (M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_NED):
-        return None, f"frame {frame} not accepted (only LOCAL_NED 1 and BODY_NED 8)"
+        return None, f"SET_POSITION_TARGET_LOCAL_NED coordinate frame {frame} unsupported"
     mask = msg.type_mask
-    acc_set = any(not (mask & b) for b in _ACC_BITS)
-    if acc_set and mask & _FORCE_BIT:
-        return None, "FORCE bit with acceleration: PX4 drops the whole message"
 
     def vec(values, bits):
         return np.array([v if not (mask & b) else math.nan for v, b in zip(values, bits)], dtype=float)
@@ -101,19 +110,25 @@ def parse_setpoint(msg, sim: Simulation, home_enu_m: np.ndarray) -> tuple[Setpoi
     for name, arr in (("position", p_ned), ("velocity", v_ned), ("acceleration", a_ned)):
         if np.any(np.isinf(arr)):
             return None, f"infinite {name}"
+    if frame == M.MAV_FRAME_BODY_NED:
+        p_ned = np.full(3, np.nan)
+        if any(mask & b for b in _VEL_BITS):
+            v_ned = np.full(3, np.nan)
+        else:
+            psi = frames.yaw_enu_to_ned(sim.yaw_enu_rad)
+            c, s_ = math.cos(psi), math.sin(psi)
+            v_ned = np.array([c * v_ned[0] - s_ * v_ned[1], s_ * v_ned[0] + c * v_ned[1], v_ned[2]])
+        if any(mask & b for b in _ACC_BITS):
+            a_ned = np.full(3, np.nan)
+        else:
+            R_ned_frd = frames.rot_enu_flu_to_ned_frd(sim.R_body_to_enu)
+            a_ned = R_ned_frd @ a_ned
+    if np.any(np.isfinite(a_ned)) and mask & _FORCE_BIT:
+        return None, "SET_POSITION_TARGET_LOCAL_NED force not supported"
+    if not (np.any(np.isfinite(p_ned)) or np.any(np.isfinite(v_ned)) or np.any(np.isfinite(a_ned))):
+        return None, "SET_POSITION_TARGET_LOCAL_NED invalid"
     yaw_ned = msg.yaw if not (mask & _YAW_BIT) and math.isfinite(msg.yaw) else math.nan
     yawrate_ned = msg.yaw_rate if not (mask & _YAWRATE_BIT) and math.isfinite(msg.yaw_rate) else math.nan
-    if frame == M.MAV_FRAME_BODY_NED:
-        # vectors given in the heading-aligned frame; position relative to the vehicle
-        psi = frames.yaw_enu_to_ned(sim.yaw_enu_rad)
-        c, s = math.cos(psi), math.sin(psi)
-        Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-        cur_ned = frames.enu_to_ned(sim.pos_enu_m - home_enu_m)
-        p_ned = Rz @ np.nan_to_num(p_ned, nan=0.0) + cur_ned if np.any(np.isfinite(p_ned)) else p_ned
-        v_ned = np.where(np.isfinite(v_ned), Rz @ np.nan_to_num(v_ned), np.nan)
-        a_ned = np.where(np.isfinite(a_ned), Rz @ np.nan_to_num(a_ned), np.nan)
-        if math.isfinite(yaw_ned):
-            yaw_ned += psi
     sp = Setpoint(
         pos_enu_m=frames.ned_to_enu(p_ned) + home_enu_m,
         vel_enu_m_s=frames.ned_to_enu(v_ned),
@@ -142,6 +157,9 @@ class Px4Face:
         self._error_log = Throttled(log)
         self._denied_log = Throttled(log)
         self._setup_signing_log = Throttled(log)
+        self.missions = MissionProtocol(self)
+        self._ping_seq = 0
+        self._invalid_sp_t = -math.inf  # last "setpoint invalid" STATUSTEXT (wall clock)
 
     # ----- inbound -----
     def poll(self, budget_s: float = POLL_BUDGET_S) -> int:
@@ -170,6 +188,7 @@ class Px4Face:
                                                 msg.get_type(), link.name, type(exc).__name__, exc)
             if time.monotonic() > deadline:
                 break
+        self.missions.tick()
         return n
 
     def _for_us(self, msg) -> bool:
@@ -180,9 +199,32 @@ class Px4Face:
             self.stats.foreign_target += 1
         return ok
 
+    def _forward(self, link: UdpLink, msg) -> None:
+        """PX4 Mavlink::forward_message (SITL starts both links with -f): a
+        message not addressed to this autopilot alone goes out unchanged on
+        the other links; HEARTBEATs too while MAV_HB_FORW_EN is 1. So a GCS
+        sees the companion's HEARTBEAT and the companion the GCS's."""
+        ts = getattr(msg, "target_system", 0)
+        tc = getattr(msg, "target_component", 0)
+        if ts == self.sysid and tc == self.compid:
+            return
+        if msg.get_msgId() == M.MAVLINK_MSG_ID_HEARTBEAT and not int(self.sim.params["MAV_HB_FORW_EN"]):
+            return
+        buf = bytes(msg.get_msgbuf())
+        for other in self.links:
+            if other is not link and other.client_sysid != msg.get_srcSystem():
+                other.send_raw(buf)
+
+    def statustext(self, link: UdpLink | None, severity: int, text: str) -> None:
+        """STATUSTEXT to one link, or to every link (PX4's mavlink_log goes to all)."""
+        m = M.MAVLink_statustext_message(severity, text.encode()[:50])
+        for l in ([link] if link is not None else self.links):
+            l.send(m)
+
     def handle(self, link: UdpLink, msg) -> None:
         t = msg.get_type()
         sim = self.sim
+        self._forward(link, msg)
         if t == "SET_POSITION_TARGET_LOCAL_NED":
             if not self._for_us(msg):
                 return
@@ -191,6 +233,10 @@ class Px4Face:
                 self.stats.setpoints_dropped += 1
                 if self.stats.setpoints_dropped <= 5:
                     log.warning("setpoint dropped: %s", why)
+                now = time.monotonic()
+                if now - self._invalid_sp_t > 2.0:  # mavlink_log_critical, at most one per 2 s here
+                    self._invalid_sp_t = now
+                    self.statustext(link, SEV_CRITICAL, why)
                 return
             self.stats.setpoints_accepted += 1
             sim.commander.on_setpoint(sim.t_s, sp)
@@ -203,8 +249,10 @@ class Px4Face:
             if self._for_us(msg):
                 self._command(link, msg, msg.command, [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7])
         elif t == "COMMAND_INT":
+            # x, y: degrees * 1e7 (PX4 handle_message_command_int divides them)
             if self._for_us(msg):
-                self._command(link, msg, msg.command, [msg.param1, msg.param2, msg.param3, msg.param4, msg.x, msg.y, msg.z])
+                self._command(link, msg, msg.command, [msg.param1, msg.param2, msg.param3, msg.param4,
+                                                       msg.x / 1e7, msg.y / 1e7, msg.z], frame=msg.frame)
         elif t == "PARAM_REQUEST_LIST":
             if self._for_us(msg):
                 for i, name in enumerate(sim.params.names()):
@@ -225,12 +273,9 @@ class Px4Face:
                 except ValueError as exc:
                     log.warning("PARAM_SET %s refused: %s", msg.param_id, exc)
                 self._send_param(link, msg.param_id)
-        elif t == "MISSION_REQUEST_LIST":
+        elif t.startswith("MISSION_"):
             if self._for_us(msg):
-                link.send(M.MAVLink_mission_count_message(msg.get_srcSystem(), msg.get_srcComponent(), 0, msg.mission_type))
-        elif t == "MISSION_CLEAR_ALL":
-            if self._for_us(msg):
-                link.send(M.MAVLink_mission_ack_message(msg.get_srcSystem(), msg.get_srcComponent(), M.MAV_MISSION_ACCEPTED, msg.mission_type))
+                self.missions.handle(link, msg)
         elif t == "PING":
             if msg.target_system == 0 and msg.target_component == 0:
                 link.send(M.MAVLink_ping_message(msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()))
@@ -305,7 +350,26 @@ class Px4Face:
     def _ack(self, link: UdpLink, msg, command: int, result: int) -> None:
         link.send(M.MAVLink_command_ack_message(command, int(result), 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
 
-    def _command(self, link: UdpLink, msg, cmd: int, p: list[float]) -> None:
+    def _global_to_enu(self, lat_deg: float, lon_deg: float, alt_m: float, frame: int) -> np.ndarray | None:
+        """A command's latitude/longitude/altitude (NaN: keep) in world ENU, or
+        None when a value is not a coordinate. ``frame``: GLOBAL(_INT) is AMSL,
+        GLOBAL_RELATIVE_ALT(_INT) above home (PX4 commander)."""
+        out = np.full(3, np.nan)
+        if math.isfinite(lat_deg) or math.isfinite(lon_deg):
+            if not (math.isfinite(lat_deg) and math.isfinite(lon_deg)) or abs(lat_deg) > 90 or abs(lon_deg) > 180:
+                return None
+            n, e, _ = streams.geodetic_to_ned(lat_deg, lon_deg, streams.HOME_ALT_AMSL_M)
+            out[:2] = (frames.ned_to_enu(np.array([n, e, 0.0])) + self.home_enu_m)[:2]
+        if math.isinf(alt_m) or (math.isfinite(alt_m) and abs(alt_m) > 10000):
+            return None
+        if math.isfinite(alt_m):
+            if frame in (M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
+                out[2] = self.sim.commander.home_enu_m[2] + alt_m
+            else:
+                out[2] = self.home_enu_m[2] + (alt_m - streams.HOME_ALT_AMSL_M)
+        return out
+
+    def _command(self, link: UdpLink, msg, cmd: int, p: list[float], frame: int = M.MAV_FRAME_GLOBAL) -> None:
         self.stats.commands += 1
         sim = self.sim
         c = sim.commander
@@ -358,6 +422,59 @@ class Px4Face:
             self._ack(link, msg, cmd, c.set_mode(t, Mode.AUTO_RTL, pos, yaw))
         elif cmd == M.MAV_CMD_NAV_LOITER_UNLIM:
             self._ack(link, msg, cmd, c.set_mode(t, Mode.AUTO_LOITER, pos, yaw))
+        elif cmd == M.MAV_CMD_MISSION_START:
+            # param1: first item (NaN or 0: the current one, PX4 Commander)
+            first = 0 if not math.isfinite(p[0]) else whole(p[0], 0, 0xFFFF)
+            if first is None or (first and not c.mission.set_current(first)):
+                deny(f"MISSION_START first item {p[0]!r} is not in the mission")
+                return
+            self._ack(link, msg, cmd, c.set_mode(t, Mode.AUTO_MISSION, pos, yaw))
+        elif cmd == M.MAV_CMD_DO_SET_MISSION_CURRENT:
+            seq = whole(p[0], 0, 0xFFFF)
+            if seq is None or not c.mission.set_current(seq):
+                deny(f"DO_SET_MISSION_CURRENT item {p[0]!r} is not in the mission")
+                return
+            self._ack(link, msg, cmd, Result.ACCEPTED)
+        elif cmd == M.MAV_CMD_DO_REPOSITION:
+            # Commander.cpp: only with MAV_DO_REPOSITION_FLAGS_CHANGE_MODE (bit 0) and no other
+            # bit; it switches to Hold, and navigator flies to the point (speed param1, -1 default)
+            flags = whole(p[1], 0, 0xFFFFFFFF) if math.isfinite(p[1]) else 0
+            if flags is None:
+                deny(f"DO_REPOSITION flags {p[1]!r}")
+                return
+            if not flags & 1 or flags & ~1:
+                self._ack(link, msg, cmd, Result.UNSUPPORTED)
+                return
+            tgt = self._global_to_enu(p[4], p[5], p[6], frame)
+            if tgt is None or math.isinf(p[0]):
+                deny(f"DO_REPOSITION to {p[4]!r}, {p[5]!r}, {p[6]!r} (frame {frame})")
+                return
+            self._ack(link, msg, cmd, c.reposition(t, tgt, pos, yaw, p[0] if math.isfinite(p[0]) else math.nan))
+        elif cmd == M.MAV_CMD_DO_CHANGE_SPEED:
+            # param2: speed in m/s (-1: default); PX4 applies it to the auto modes' cruise speed
+            if not math.isfinite(p[1]) or p[1] > 100.0:
+                deny(f"DO_CHANGE_SPEED speed {p[1]!r} m/s")
+                return
+            self._ack(link, msg, cmd, c.change_speed(p[1]))
+        elif cmd == M.MAV_CMD_DO_SET_HOME:
+            # param1 1: here; else param5..7 (PX4 Commander handle_command)
+            use_current = whole(p[0], 0, 1) if math.isfinite(p[0]) else 0
+            if use_current is None:
+                deny(f"DO_SET_HOME param1 {p[0]!r} is neither 0 nor 1")
+                return
+            if use_current:
+                home = pos.copy()
+            else:
+                home = self._global_to_enu(p[4], p[5], p[6], M.MAV_FRAME_GLOBAL if frame not in (
+                    M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT) else frame)
+                if home is None or not np.all(np.isfinite(home)):
+                    deny(f"DO_SET_HOME to {p[4]!r}, {p[5]!r}, {p[6]!r}")
+                    return
+            self._ack(link, msg, cmd, c.set_home(t, home))
+        elif cmd == M.MAV_CMD_REQUEST_PROTOCOL_VERSION:
+            # mavlink_receiver.cpp: ACCEPTED, then PROTOCOL_VERSION (MAVLink 2: 200, from 100)
+            self._ack(link, msg, cmd, Result.ACCEPTED)
+            link.send(streams.ProtocolVersionMessage(200, 100, 200))
         elif cmd == M.MAV_CMD_DO_FLIGHTTERMINATION:
             terminate = whole(p[0], 0, 1)
             if terminate is None:
@@ -425,19 +542,50 @@ class Px4Face:
         self._pending_once.clear()
 
     def _status(self, link: UdpLink) -> dict:
-        return {"rx_bad": link.stats.rx_bad}
+        c = self.sim.commander
+        ms = c.mission
+        if not ms.valid:
+            state = M.MISSION_STATE_NO_MISSION
+        elif ms.finished:
+            state = M.MISSION_STATE_COMPLETE
+        elif c.mode is Mode.AUTO_MISSION:
+            state = M.MISSION_STATE_ACTIVE
+        else:
+            state = M.MISSION_STATE_NOT_STARTED if ms.current == 0 else M.MISSION_STATE_PAUSED
+        # MISSION_CURRENT: seq, total, mission_state, mission_mode (1: in a mission mode)
+        mission = (ms.current, len(ms.items), state, int(c.mode is Mode.AUTO_MISSION))
+        return {"rx_bad": link.stats.rx_bad, "home_enu_m": c.home_enu_m, "mission": mission,
+                "ping_seq": self._ping_seq}
+
+    def _tell(self) -> None:
+        """What the commander has to say and the mission's progress, to every link."""
+        c = self.sim.commander
+        for severity, text in c.pop_statustexts():
+            self.statustext(None, severity, text)
+        for seq in c.mission.pop_reached():
+            for l in self.links:
+                l.send(M.MAVLink_mission_item_reached_message(seq))
+        if c.mission.current_changed:
+            c.mission.current_changed = False
+            for l in self.links:
+                if (l, "MISSION_CURRENT") not in self._pending_once:
+                    self._pending_once.append((l, "MISSION_CURRENT"))
 
     # ----- outbound -----
     def publish(self, snap: Snapshot) -> None:
         """Send every stream that is due at the snapshot's vehicle time."""
         self.last_snapshot = snap
+        self._tell()
         tm = streams.Telemetry(snap, self.home_enu_m)
         for link in self.links:
             status = self._status(link)
-            for name in self.schedules[id(link)].due(snap.t_s):
+            due = self.schedules[id(link)].due(snap.t_s)
+            for name in due:
                 m = streams.build(name, tm, link.mav, status)
                 if m is not None:
                     link.send(m)
+            if "PING" in due:
+                self._ping_seq += 1
         self._flush_once()
 
     def republish(self, everything: bool = False) -> None:

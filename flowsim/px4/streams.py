@@ -1,13 +1,16 @@
 """PX4's telemetry streams: which messages, how often, built from a Snapshot.
 
-Rates are PX4's per link mode (px4-mavlink.md): "onboard" on the API link
-(14540), "normal" on the GCS link (14550), with SITL's 50 Hz for the GCS
-attitude/position streams. SET_MESSAGE_INTERVAL changes a rate per link.
+Rates are PX4's per link mode (px4-mavlink.md; PX4 mavlink_main.cpp
+configure_streams): "onboard" on the API link (14540), "normal" on the GCS
+link (14550), with the 50 Hz that PX4 SITL's px4-rc.mavlinksim sets for the
+GCS link's attitude, position and target streams. SET_MESSAGE_INTERVAL
+changes a rate per link.
 Each builder converts ENU/FLU to NED/FRD through :mod:`flightcore.frames`.
 """
 from __future__ import annotations
 
 import math
+import struct
 import time
 
 import numpy as np
@@ -37,14 +40,22 @@ RATES_HZ = {
         "SYSTEM_TIME": 1,
         "BATTERY_STATUS": 0.5,
         "HOME_POSITION": 0.5,
+        "GPS_RAW_INT": 5,  # every GNSS update (SITL's GPS: 5 Hz)
+        "PING": 1,
+        "MISSION_CURRENT": 1,  # mavlink_mission.cpp: also at once on every change
     },
     "normal": {
         "HEARTBEAT": 1,
-        "ATTITUDE": 50,  # SITL: 15 on hardware
-        "GLOBAL_POSITION_INT": 5,
-        "LOCAL_POSITION_NED": 50,  # SITL: 1 on hardware
-        "ATTITUDE_TARGET": 50,  # SITL: 2 on hardware
-        "POSITION_TARGET_LOCAL_NED": 1.5,
+        # px4-rc.mavlinksim raises these to 50 Hz on SITL's GCS link
+        "ATTITUDE": 50,  # 15 on hardware
+        "ATTITUDE_QUATERNION": 50,  # not streamed on hardware
+        "GLOBAL_POSITION_INT": 50,  # 5 on hardware
+        "LOCAL_POSITION_NED": 50,  # 1 on hardware
+        "ATTITUDE_TARGET": 50,  # 2 on hardware
+        "POSITION_TARGET_LOCAL_NED": 50,  # 1.5 on hardware
+        "GPS_RAW_INT": 1,
+        "PING": 0.1,
+        "MISSION_CURRENT": 1,
         "ALTITUDE": 1,
         "VFR_HUD": 4,
         "SYS_STATUS": 1,
@@ -77,6 +88,64 @@ _SENSORS = (
     | mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
     | mavlink.MAV_SYS_STATUS_PREARM_CHECK
 )
+
+
+def geodetic_to_ned(lat_deg: float, lon_deg: float, alt_amsl_m: float) -> tuple[float, float, float]:
+    """The inverse of :func:`ned_to_geodetic` (degrees in, metres NED out)."""
+    n = math.radians(lat_deg - HOME_LAT_DEG) * EARTH_RADIUS_M
+    e = math.radians(lon_deg - HOME_LON_DEG) * EARTH_RADIUS_M * math.cos(math.radians(HOME_LAT_DEG))
+    return n, e, HOME_ALT_AMSL_M - alt_amsl_m
+
+
+class ProtocolVersionMessage(mavlink.MAVLink_message):
+    """PROTOCOL_VERSION (300), which PX4 sends on MAV_CMD_REQUEST_PROTOCOL_VERSION;
+    pymavlink's common dialect here lacks it (it lives in standard.xml of newer
+    releases), so it is defined from the XML: version, min_version,
+    max_version (uint16), spec_version_hash, library_version_hash (uint8[8])."""
+
+    id = 300
+    msgname = "PROTOCOL_VERSION"
+    fieldnames = ["version", "min_version", "max_version", "spec_version_hash", "library_version_hash"]
+    ordered_fieldnames = fieldnames
+    fieldtypes = ["uint16_t", "uint16_t", "uint16_t", "uint8_t", "uint8_t"]
+    fielddisplays_by_name: dict = {}
+    fieldenums_by_name: dict = {}
+    fieldunits_by_name: dict = {}
+    native_format = bytearray(b"<HHHBB")
+    orders = [0, 1, 2, 3, 4]
+    lengths = [1, 1, 1, 8, 8]
+    array_lengths = [0, 0, 0, 8, 8]
+    crc_extra = 217
+    unpacker = struct.Struct("<HHH8s8s")
+    instance_field = None
+    instance_offset = -1
+
+    def __init__(self, version: int, min_version: int, max_version: int):
+        mavlink.MAVLink_message.__init__(self, ProtocolVersionMessage.id, ProtocolVersionMessage.msgname)
+        self._fieldnames = ProtocolVersionMessage.fieldnames
+        self._instance_field = None
+        self._instance_offset = -1
+        self.version, self.min_version, self.max_version = version, min_version, max_version
+        self.spec_version_hash = self.library_version_hash = bytes(8)
+
+    def pack(self, mav, force_mavlink1: bool = False) -> bytes:
+        payload = self.unpacker.pack(self.version, self.min_version, self.max_version,
+                                     self.spec_version_hash, self.library_version_hash)
+        return self._pack(mav, self.crc_extra, payload, force_mavlink1=force_mavlink1)
+
+
+_AUTO_FLAGS = mavlink.MAV_MODE_FLAG_AUTO_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
+_MANUAL_STAB = mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+# PX4 get_mavlink_navigation_mode (mavlink_messages): base_mode flags by main mode
+_BASE_MODE_BY_MAIN = {
+    1: _MANUAL_STAB,  # MANUAL (multicopter: stabilised)
+    2: _MANUAL_STAB,  # ALTCTL
+    3: _MANUAL_STAB | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED,  # POSCTL
+    4: _AUTO_FLAGS,  # AUTO.*
+    5: mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED,  # ACRO
+    6: _AUTO_FLAGS,  # OFFBOARD
+    7: _MANUAL_STAB,  # STABILIZED
+}
 
 
 def ned_to_geodetic(pos_ned_m) -> tuple[int, int, float]:
@@ -116,7 +185,7 @@ def build(name: str, tm: Telemetry, mav: mavlink.MAVLink, status: dict):
     s = tm.s
     m = mavlink
     if name == "HEARTBEAT":
-        base = m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        base = m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | _BASE_MODE_BY_MAIN.get((s.mode_custom >> 16) & 0xFF, 0)
         if s.armed:
             base |= m.MAV_MODE_FLAG_SAFETY_ARMED
         if s.failsafe:
@@ -220,10 +289,29 @@ def build(name: str, tm: Telemetry, mav: mavlink.MAVLink, status: dict):
             0, m.MAV_BATTERY_FUNCTION_ALL, m.MAV_BATTERY_TYPE_LIPO, 2500, cells, 1500, -1, -1, 95
         )
     if name == "HOME_POSITION":
+        # the commander's home (DO_SET_HOME moves it) in the local frame and as WGS84
+        home_ned = frames.enu_to_ned(np.asarray(status.get("home_enu_m", tm.home_enu_m)) - tm.home_enu_m)
+        lat, lon, alt = ned_to_geodetic(home_ned)
         return m.MAVLink_home_position_message(
-            int(round(HOME_LAT_DEG * 1e7)), int(round(HOME_LON_DEG * 1e7)), int(round(HOME_ALT_AMSL_M * 1000)),
-            0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, tm.time_usec,
+            lat, lon, int(round(alt * 1000)), *map(_f, home_ned), [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, tm.time_usec,
         )
+    if name == "GPS_RAW_INT":
+        # PX4 SITL's simulated receiver: a 3D fix, 10 satellites, about 0.3 m accuracy
+        gs = math.hypot(tm.vel_ned[0], tm.vel_ned[1])
+        cog = int(round(math.degrees(math.atan2(tm.vel_ned[1], tm.vel_ned[0])) % 360 * 100)) if gs > 0.1 else 65535
+        return m.MAVLink_gps_raw_int_message(
+            tm.time_usec, m.GPS_FIX_TYPE_3D_FIX, tm.lat, tm.lon, int(round(tm.alt_amsl * 1000)), 70, 100,
+            int(round(gs * 100)), cog, 10, int(round(tm.alt_amsl * 1000)), 300, 400, 100, 0, 0,
+        )
+    if name == "PING":
+        # PX4 MavlinkStreamPing: a ping request to every system; answers only measure the link
+        seq = status.get("ping_seq", 0)
+        return m.MAVLink_ping_message(tm.time_usec, seq & 0xFFFFFFFF, 0, 0)
+    if name == "MISSION_CURRENT":
+        ms = status.get("mission")
+        if ms is None:
+            return None
+        return m.MAVLink_mission_current_message(*ms)
     if name == "TIMESYNC":
         return m.MAVLink_timesync_message(0, tm.time_usec * 1000)
     if name == "AUTOPILOT_VERSION":
@@ -251,7 +339,7 @@ MSG_IDS = {
         "HEARTBEAT ATTITUDE ATTITUDE_QUATERNION HIGHRES_IMU LOCAL_POSITION_NED ODOMETRY "
         "GLOBAL_POSITION_INT ATTITUDE_TARGET POSITION_TARGET_LOCAL_NED ALTITUDE VFR_HUD "
         "SYS_STATUS EXTENDED_SYS_STATE ESTIMATOR_STATUS SYSTEM_TIME BATTERY_STATUS "
-        "HOME_POSITION TIMESYNC AUTOPILOT_VERSION"
+        "HOME_POSITION TIMESYNC AUTOPILOT_VERSION GPS_RAW_INT PING MISSION_CURRENT"
     ).split()
 }
 STREAMABLE = set(MSG_IDS.values()) - {"AUTOPILOT_VERSION"}

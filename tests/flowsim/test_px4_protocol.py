@@ -31,15 +31,19 @@ def test_heartbeat_is_a_px4_quadrotor_with_named_modes(flowsim_rt):
 
 def test_mode_changes_show_in_heartbeat_with_px4_names(flowsim_rt):
     m = connect(flowsim_rt.endpoint)
-    assert command(m, M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 3, 0) == M.MAV_RESULT_ACCEPTED
-    hb = recv_type(m, "HEARTBEAT", cond=lambda h: h.custom_mode == 196608)
-    assert hb is not None and mavutil.mode_string_v10(hb) == "POSCTL"
+    # no RC: Position needs manual control, so PX4 refuses it and says why (STATUSTEXT)
+    assert command(m, M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 3, 0) == M.MAV_RESULT_TEMPORARILY_REJECTED
+    st = recv_type(m, "STATUSTEXT", cond=lambda s: "Position" in s.text)
+    assert st is not None and st.text == "Switching to Position is currently not possible"
+    assert st.severity == M.MAV_SEVERITY_CRITICAL
     # OFFBOARD without a setpoint stream is refused, as PX4 does
     assert command(m, M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 6, 0) == M.MAV_RESULT_TEMPORARILY_REJECTED
-    # AUTO.LAND is always accepted
+    # AUTO.LAND is always accepted; base_mode carries PX4's auto-mode bits
     assert command(m, M.MAV_CMD_NAV_LAND) == M.MAV_RESULT_ACCEPTED
     hb = recv_type(m, "HEARTBEAT", cond=lambda h: h.custom_mode == 100925440)
     assert hb is not None and mavutil.mode_string_v10(hb) == "LAND"
+    auto = M.MAV_MODE_FLAG_AUTO_ENABLED | M.MAV_MODE_FLAG_GUIDED_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
+    assert hb.base_mode & auto == auto
 
 
 def test_requests_intervals_and_unsupported_commands(flowsim_rt):
@@ -186,19 +190,23 @@ def _set_real_param(m, name: str, value: float) -> None:
 OF_LOSS_T_S = 3.0
 
 
-def test_offboard_loss_fails_safe_after_com_of_loss_t(flowsim_rt):
+def test_offboard_loss_without_rc_holds_then_lands_per_the_parameters(flowsim_rt):
     m = connect(flowsim_rt.endpoint)
     _set_real_param(m, "COM_OF_LOSS_T", OF_LOSS_T_S)
+    _set_real_param(m, "COM_FAIL_ACT_T", 2.0)
+    _param_set_int(m, b"COM_POSCTL_NAVL", 1)  # Position without RC -> Land (failsafe.cpp checkModeFallback)
+    assert recv_type(m, "PARAM_VALUE", cond=lambda p: p.param_id == "COM_POSCTL_NAVL" and _raw_value(p) == struct.pack("<i", 1))
     _fly_offboard(m, 1.0, 3.0)  # 6 s of vehicle time at 2x
     hb = recv_type(m, "HEARTBEAT")
     assert hb.custom_mode == 393216 and hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
     lp = recv_type(m, "LOCAL_POSITION_NED")
     assert -lp.z > 0.6, "the offboard setpoint did not lift the vehicle"
     t_stop_ms = lp.time_boot_ms
-    # stop streaming: PX4 holds position (COM_OBL_RC_ACT 0) after COM_OF_LOSS_T
+    # stop streaming: COM_OBL_RC_ACT 0 asks for Position, which cannot run without RC; PX4
+    # holds for COM_FAIL_ACT_T, telling why, then lands
     hb = recv_type(m, "HEARTBEAT", 8.0, cond=lambda h: h.custom_mode != 393216)
     assert hb is not None, "no failsafe after the setpoints stopped"
-    assert hb.custom_mode == 196608  # POSCTL
+    assert hb.custom_mode == 50593792  # AUTO.LOITER (Hold)
     assert hb.system_status == M.MAV_STATE_CRITICAL
     lp2 = recv_type(m, "LOCAL_POSITION_NED")
     elapsed = (lp2.time_boot_ms - t_stop_ms) * 1e-3
@@ -206,6 +214,12 @@ def test_offboard_loss_fails_safe_after_com_of_loss_t(flowsim_rt):
     # a timeout that were still PX4's 1 s would show as about 1 s
     assert OF_LOSS_T_S - 1.0 < elapsed <= OF_LOSS_T_S + 1.5, f"failsafe after {elapsed:.2f} s of vehicle time"
     assert -lp2.z > 0.6, "the vehicle should hold, not fall"
+    hb = recv_type(m, "HEARTBEAT", 5.0, cond=lambda h: h.custom_mode == 100925440)  # AUTO.LAND
+    assert hb is not None, "Hold did not end in Land after COM_FAIL_ACT_T"
+    lp3 = recv_type(m, "LOCAL_POSITION_NED")
+    assert 1.0 < (lp3.time_boot_ms - lp2.time_boot_ms) * 1e-3 < 4.0
+    st = m.messages.get("STATUSTEXT")  # the last one pymavlink saw
+    assert st is not None and st.text == "Failsafe activated: switching to Land", st
 
 
 def test_setpoint_semantics_force_frame_and_acceleration_feedforward(flowsim_rt):

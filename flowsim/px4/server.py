@@ -159,6 +159,7 @@ class Px4Face:
         self._setup_signing_log = Throttled(log)
         self.missions = MissionProtocol(self)
         self._ping_seq = 0
+        self._statustext_id = 0
         self._invalid_sp_t = -math.inf  # last "setpoint invalid" STATUSTEXT (wall clock)
 
     # ----- inbound -----
@@ -189,6 +190,9 @@ class Px4Face:
             if time.monotonic() > deadline:
                 break
         self.missions.tick()
+        if n:
+            self._tell()  # a refusal's STATUSTEXT goes out with its ACK, even while lockstep holds the clock
+            self._flush_once()
         return n
 
     def _for_us(self, msg) -> bool:
@@ -217,9 +221,16 @@ class Px4Face:
 
     def statustext(self, link: UdpLink | None, severity: int, text: str) -> None:
         """STATUSTEXT to one link, or to every link (PX4's mavlink_log goes to all)."""
-        m = M.MAVLink_statustext_message(severity, text.encode()[:50])
+        raw = text.encode()[:250]
+        if len(raw) <= 50:
+            msgs = [M.MAVLink_statustext_message(severity, raw)]
+        else:  # PX4's STATUSTEXT stream: a longer text in 50-byte chunks sharing an id
+            self._statustext_id = self._statustext_id % 0xFFFF + 1
+            msgs = [M.MAVLink_statustext_message(severity, raw[i:i + 50], self._statustext_id, i // 50)
+                    for i in range(0, len(raw), 50)]
         for l in ([link] if link is not None else self.links):
-            l.send(m)
+            for m in msgs:
+                l.send(m)
 
     def handle(self, link: UdpLink, msg) -> None:
         t = msg.get_type()
@@ -532,7 +543,7 @@ class Px4Face:
             self._ack(link, msg, cmd, Result.UNSUPPORTED)
 
     def _flush_once(self) -> None:
-        if self.last_snapshot is None:
+        if self.last_snapshot is None or not self._pending_once:
             return
         tm = streams.Telemetry(self.last_snapshot, self.home_enu_m)
         for link, name in self._pending_once:

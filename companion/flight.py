@@ -17,7 +17,6 @@ flowsim's lockstep waits for.
 """
 from __future__ import annotations
 
-import collections
 import enum
 import logging
 import math
@@ -39,6 +38,7 @@ from .feedforward import MAX_FRACTION_OF_WEIGHT, RATE_LIMIT_M_S3, STALE_RAMP_S, 
 from .link import M, PX4_AUTO_LAND, YAW_ENU_NORTH_RAD, VehicleLink
 from .predictors import ZeroPredictor
 from .refit import max_abs_target_N
+from .ring import FloatRing
 from .trajectory import Ramp, Trajectory
 
 log = logging.getLogger("companion.flight")
@@ -180,7 +180,8 @@ class Flight:
         self.stale_events = 0
         self.duplicate_ticks = 0
         self._time_epoch = 0  # the link's time base this flight's ticks are on
-        self.tick_latency_s: collections.deque = collections.deque(maxlen=360_000)
+        # every tick's latency, wall clock (s), the last hour's at 100 Hz: a fixed array
+        self.tick_latency_s = FloatRing(360_000)
 
     def stop(self) -> None:
         """Ask for a landing (from a signal handler or another thread)."""

@@ -4,6 +4,7 @@
     python -m tools.fuzz --target flowsim --frames 1000000 --json
     python -m tools.fuzz --frames 200000 --rate 20000 --signing   # flowsim with a key
     python -m tools.fuzz --target companion --frames 1000000 --rate 2000 --json
+    python -m tools.fuzz --target companion --signing --frames 100000 --json   # signed end to end
     python -m tools.fuzz --target companion --case stall --json   # SIGSTOP 3 s, SIGCONT
     python -m tools.fuzz --target companion --case kill9 --json   # kill -9 the daemon mid-flight
 
@@ -36,7 +37,10 @@ never carry a HEARTBEAT: unsigned MAVLink cannot tell those from the
 autopilot's own). Reported: its exit status and whether it crashed, the
 tracebacks in its stderr, its setpoint rate beside flowsim's telemetry rate
 before, during (5 s windows) and after the fuzz, whether the flight
-completed (exit 0, "trajectory complete"), its CPU and RSS (/proc).
+completed (exit 0, "trajectory complete"), its CPU and RSS (/proc). With
+``--signing``: flowsim signs with a key, the companion is the daemon with
+``require_signing`` on, HEARTBEATs may come from inside too, and forged
+telemetry signed with another key or a far-future timestamp joins the mix.
 ``--case stall``: SIGSTOP the companion 3 s into the trajectory for
 ``--stall-s`` (3), SIGCONT: the setpoints of the first 0.5 s after and how
 old the telemetry each answered was (wall clock since the relay passed it
@@ -515,15 +519,23 @@ class CompanionFrames(Frames):
     KINDS = ("random_bytes", "truncated", "bad_crc", "random_payload", "random_payload_autopilot",
              "nan_inf_telemetry", "nan_inf_command", "time_jump", "spoofed_heartbeat")
     AP_KINDS = ("random_payload_autopilot", "nan_inf_telemetry", "time_jump")
+    #: with signing on: plausible telemetry with the autopilot's ids, signed
+    #: with another key or a far-future timestamp (a replay's or forger's)
+    SIGNED_KINDS = ("wrong_key_telemetry",)
 
-    def __init__(self, seed: int, inside_fraction: float, latest_ms):
+    def __init__(self, seed: int, inside_fraction: float, latest_ms, signing: bool = False):
         super().__init__(seed, False)
-        self.kinds = list(self.KINDS)
+        self.signing = signing
+        self.kinds = list(self.KINDS + (self.SIGNED_KINDS if signing else ()))
         self.sent = {k: 0 for k in self.kinds}
         self.inside_fraction = inside_fraction
         self.latest_ms = latest_ms  # callable: the newest vehicle time relayed
         self.ap = M.MAVLink(None, srcSystem=AP_SYS, srcComponent=AP_COMP)
-        self.ap_ids = [i for i in self.ids if i != M.MAVLINK_MSG_ID_HEARTBEAT]
+        self.ap_forger = M.MAVLink(None, srcSystem=AP_SYS, srcComponent=AP_COMP)
+        self.ap_forger.signing.secret_key = bytes(self.rng.randrange(256) for _ in range(32))
+        self.ap_forger.signing.sign_outgoing = True
+        # signed, a forged HEARTBEAT may come from inside too: the signature tells it apart
+        self.ap_ids = [i for i in self.ids if signing or i != M.MAVLINK_MSG_ID_HEARTBEAT]
 
     def _ap_random(self) -> bytes:
         rng = self.rng
@@ -582,7 +594,15 @@ class CompanionFrames(Frames):
         rng = self.rng
         kind = rng.choice(self.kinds)
         self.sent[kind] += 1
-        inside = kind != "spoofed_heartbeat" and rng.random() < self.inside_fraction
+        inside = (self.signing or kind != "spoofed_heartbeat") and rng.random() < self.inside_fraction
+        if kind == "wrong_key_telemetry":
+            fg = self.ap_forger
+            fg.signing.timestamp = rng.choice((signing_now(), 2**48 - 2))
+            t_ms = max(self.latest_ms(), 0) + 10
+            if rng.random() < 0.5:
+                return M.MAVLink_local_position_ned_message(t_ms, 0.0, 0.0, -50.0, 0.0, 0.0, 20.0).pack(fg), inside
+            return M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 0, 0,
+                                               M.MAV_STATE_STANDBY, 3).pack(fg), inside
         if kind == "random_payload_autopilot":
             return self._ap_random(), inside
         if kind == "nan_inf_telemetry":
@@ -610,9 +630,9 @@ class CompanionFrames(Frames):
 
 
 def _companion_sender(frames_n: int, rate: float, max_seconds: float, seed: int, inside_fraction: float,
-                      companion_port: int, inject_port: int, latest_ms, stop, result) -> None:
+                      companion_port: int, inject_port: int, latest_ms, stop, result, signing: bool = False) -> None:
     """The fuzz's sender, in its own process (the relay's thread keeps the GIL to itself)."""
-    fr = CompanionFrames(seed, inside_fraction, lambda: latest_ms.value)
+    fr = CompanionFrames(seed, inside_fraction, lambda: latest_ms.value, signing)
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     outside, inside = ("127.0.0.1", companion_port), ("127.0.0.1", inject_port)
     t0 = time.monotonic()
@@ -646,9 +666,14 @@ class CompanionRun:
     (``companion -v run`` or ``companion -v daemon``) as a subprocess."""
 
     def __init__(self, tmp: Path, duration_s: float, seed: int, daemon: bool = False,
-                 flowsim_args: list[str] | None = None):
+                 flowsim_args: list[str] | None = None, signing_key: bytes | None = None):
+        """``signing_key``: flowsim signs with it and the companion (the
+        daemon: ``companion run`` has no key option) requires it."""
         from harness.sitl import SitlPorts, free_udp_port
 
+        if signing_key is not None:
+            daemon = True
+            flowsim_args = [*(flowsim_args or []), "--signing-key", signing_key.hex()]
         self.tmp = tmp
         self.ports = SitlPorts()
         self.cport = free_udp_port()
@@ -665,6 +690,8 @@ class CompanionRun:
                         "--set", f"link.endpoint={endpoint}", "--set", "predictor.name=none",
                         "--set", "flight.auto_arm=true", "--set", f"trajectory.duration_s={duration_s}",
                         "--set", f"logging.log_dir={tmp / 'log'}", "--set", f"logging.state_dir={tmp / 'state'}"]
+            if signing_key is not None:
+                self.cmd += ["--set", f"link.signing_key_hex={signing_key.hex()}", "--set", "link.require_signing=true"]
         else:
             self.cmd = [sys.executable, "-m", "companion", "-v", "run", "--connect", endpoint,
                         "--predictor", "none", "--scene", "confined", "--duration", f"{duration_s:g}",
@@ -760,10 +787,11 @@ def fuzz_companion(args) -> dict:
     rate = args.rate if args.rate is not None else 2000.0
     planned = min(args.frames / rate, args.max_seconds) if rate > 0 else args.max_seconds
     duration = 3.0 + planned + 10.0 + 10.0  # before, the fuzz, after, a margin
-    run = CompanionRun(tmp, duration, args.seed)
+    key = bytes(range(1, 33)) if args.signing else None
+    run = CompanionRun(tmp, duration, args.seed, signing_key=key)
     report: dict = {"target": "companion", "case": "fuzz", "frames_requested": args.frames, "rate": rate,
                     "inside_fraction": args.inside_fraction, "seed": args.seed, "trajectory_s": duration,
-                    "dir": str(tmp)}
+                    "signing": bool(key), "companion": "daemon" if key else "run", "dir": str(tmp)}
     ctx = mp.get_context("spawn")
     stop = ctx.Event()
     result = ctx.Queue()
@@ -782,7 +810,7 @@ def fuzz_companion(args) -> dict:
         report["before"], mark = _rate_window(run.proxy, pid, mark)
         sender = ctx.Process(target=_companion_sender, daemon=True,
                              args=(args.frames, rate, args.max_seconds, args.seed, args.inside_fraction,
-                                   run.cport, run.proxy.inj_port, latest, stop, result))
+                                   run.cport, run.proxy.inj_port, latest, stop, result, bool(key)))
         sender.start()
         windows = []
         t_end = time.monotonic() + args.max_seconds + 30
@@ -1019,7 +1047,9 @@ def main(argv: list[str] | None = None) -> int:
                          "2000 for the companion)")
     ap.add_argument("--max-seconds", type=float, default=600.0, help="stop sending after this long (default 600)")
     ap.add_argument("--seed", type=int, default=1, help="seed of the frames (default 1)")
-    ap.add_argument("--signing", action="store_true", help="start flowsim with a signing key; the monitor signs")
+    ap.add_argument("--signing", action="store_true",
+                    help="start flowsim with a signing key; the monitor signs; --target companion: the daemon "
+                         "requires the key, and forged frames signed with another key join the fuzz")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     args = ap.parse_args(argv)
     if args.frames < 0 or not (args.max_seconds > 0) or (args.rate is not None and args.rate < 0) \

@@ -19,12 +19,9 @@ imports, the first refits' buffers and the allocator settle) is the slope
 of a least-squares line through the post-warm-up samples, in MB/h
 (``rss_series``, ``rss_growth_after_warmup_mb_per_h``). The soak's own
 bookkeeping (the wall clock of every tick) is one array allocated and
-touched before the flight, so it does not show as growth. The flight's
-``tick_latency_s`` (a deque of Python floats, 32 bytes a tick, bounded at
-360000 ticks: one hour) does grow for the first hour, by about 11.5 MB/h:
-it is part of the companion, so it stays in the RSS, and its estimated
-size at each sample is reported beside it, with the fit of the RSS less
-that buffer (``..._excl_latency_buffer_mb_per_h``).
+touched before the flight, as is the flight's own record of tick latencies
+(``companion.ring.FloatRing``, an hour at 100 Hz), so neither shows as
+growth.
 """
 from __future__ import annotations
 
@@ -51,9 +48,6 @@ from reservoir import PRCPredictor
 def rss_mb() -> float:
     with open("/proc/self/statm") as f:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 1e6
-
-
-LATENCY_BYTES_PER_TICK = 32  # a float object (24 B) and its slot in the deque's block (8 B)
 
 
 def growth_mb_per_h(series: list[tuple[float, float]], warm_up_s: float) -> dict:
@@ -97,7 +91,7 @@ def main(argv=None) -> int:
     # pages: their RSS is counted before the first sample, not as growth)
     ticks_wall = np.full(int(timeout_s * 110) + 1000, np.nan)
     n_ticks = [0]
-    rss = []  # (monotonic, RSS MB, the flight's latency deque's estimated MB)
+    rss = []  # (monotonic, RSS MB)
     next_sample = [0.0]
     t_vehicle = []
 
@@ -111,7 +105,7 @@ def main(argv=None) -> int:
             t_vehicle.append(sample.t_s)
         t_vehicle[1:] = [sample.t_s]
         if now >= next_sample[0]:
-            rss.append((now, rss_mb(), len(flight.tick_latency_s) * LATENCY_BYTES_PER_TICK / 1e6))
+            rss.append((now, rss_mb()))
             next_sample[0] = (next_sample[0] or now) + a.sample_s
             if next_sample[0] <= now:  # a stall longer than a period: resume the grid from now
                 next_sample[0] = now + a.sample_s
@@ -125,7 +119,7 @@ def main(argv=None) -> int:
         res = flight.run(timeout_s=timeout_s)
         cpu, wall = time.process_time() - c0, time.monotonic() - w0
         link.close()
-    rss.append((time.monotonic(), rss_mb(), len(flight.tick_latency_s) * LATENCY_BYTES_PER_TICK / 1e6))
+    rss.append((time.monotonic(), rss_mb()))
     ticks_wall = ticks_wall[:min(n_ticks[0], len(ticks_wall))]
     lat = np.array(flight.tick_latency_s) * 1e6
     tw = ticks_wall[-len(lat):]
@@ -136,8 +130,7 @@ def main(argv=None) -> int:
     solve = [e.solve_ms for e in mgr.events if e.solve_ms > 0]
     hours = (rss[-1][0] - rss[0][0]) / 3600.0
     t_rss0 = rss[0][0]
-    fit = growth_mb_per_h([(t - t_rss0, mb) for t, mb, _ in rss], a.warm_up_s)
-    fit_excl = growth_mb_per_h([(t - t_rss0, mb - buf) for t, mb, buf in rss], a.warm_up_s)
+    fit = growth_mb_per_h([(t - t_rss0, mb) for t, mb in rss], a.warm_up_s)
     out = {
         "vehicle_s": t_vehicle[-1] - t_vehicle[0],
         "ticks": res.ticks,
@@ -157,11 +150,10 @@ def main(argv=None) -> int:
         "rss_growth_mb_per_h": (rss[-1][1] - rss[0][1]) / hours if hours > 0 else None,
         "rss_sample_s": a.sample_s,
         "warm_up_s": a.warm_up_s,
-        # [seconds since the first sample, RSS MB, the flight's tick-latency deque MB (estimated)]
-        "rss_series": [[round(t - t_rss0, 1), round(mb, 3), round(buf, 3)] for t, mb, buf in rss],
+        # [seconds since the first sample, RSS MB]
+        "rss_series": [[round(t - t_rss0, 1), round(mb, 3)] for t, mb in rss],
         "rss_growth_after_warmup": fit,
         "rss_growth_after_warmup_mb_per_h": fit["mb_per_h"],
-        "rss_growth_after_warmup_excl_latency_buffer_mb_per_h": fit_excl["mb_per_h"],
         "refits": len(mgr.events),
         "refits_accepted": sum(e.outcome.name == "ACCEPTED" for e in mgr.events),
         "refit_solve_ms": {"median": float(np.median(solve)), "max": float(np.max(solve))} if solve else None,
@@ -173,7 +165,7 @@ def main(argv=None) -> int:
     else:
         for k, v in out.items():
             if k == "rss_series":
-                v = " ".join(f"{t:g}s:{mb:.1f}" for t, mb, _ in v)
+                v = " ".join(f"{t:g}s:{mb:.1f}" for t, mb in v)
             print(f"{k:24s} {v}")
     return 0
 

@@ -153,3 +153,19 @@ def test_feedforward_sign_clamp_rate_limit_nan_and_stale_ramp():
     for _ in range(10):
         ff.decay(0.01)
     assert ff.acc_up_m_s2 == 0.0
+
+
+def test_the_latency_ring_keeps_the_newest_in_order_and_does_not_grow():
+    from companion.ring import FloatRing
+
+    r = FloatRing(4)
+    nbytes = r._buf.nbytes
+    for x in range(3):
+        r.append(float(x))
+    assert list(r.values()) == [0.0, 1.0, 2.0] and len(r) == 3
+    for x in range(3, 10):
+        r.append(float(x))
+    assert list(np.asarray(r)) == [6.0, 7.0, 8.0, 9.0] and len(r) == 4
+    assert r._buf.nbytes == nbytes
+    with pytest.raises(ValueError):
+        FloatRing(0)

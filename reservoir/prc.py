@@ -79,6 +79,7 @@ from .predictor import check_series as _check_series
 
 __all__ = [
     "DeepPRC",
+    "OPERATING_POINTS",
     "LaserParams",
     "db_to_power_ratio",
     "db_to_field_ratio",
@@ -192,6 +193,37 @@ CALIBRATED_MAP: dict = {
 }
 
 
+#: Named operating points: the keywords of :class:`DeepPRC` (and the
+#: :class:`LaserParams` fields under "laser") that each sets. The caller's
+#: explicit keywords win.
+#:
+#: ``"paper"``: the reference paper's point (−5 dB injection, −30 dB
+#: feedback, a synchronous ring, modulation depth 0.5): the default.
+#:
+#: ``"memory"``: chosen with ``python -m tools.bench_memory`` sweeps of the
+#: laser emulation (memory capacity and NARMA10, 4 x 50 nodes, seed 0; the
+#: sweep and its findings are in tools/bench_memory.py's docstring). The
+#: paper's point forgets within ~4 samples because (1) the modulation depth
+#: 0.5 drives the injection-locked intensity response far into its nonlinear
+#: range (linear memory capacity 10 at depth 0.5, 19 at 0.05, 23 at 0.01,
+#: at −5/−15 dB), (2) the feedback 25 dB below the injection gives a
+#: delay-loop gain of about κ_fb/κ_inj = 0.056 per sample, so a sample's
+#: trace is gone after one or two round trips, and (3) a synchronous ring
+#: (delay = clock cycle) keeps every node its own short memory. Here the
+#: feedback is 6 dB below an equal-power injection (loop gain 0.5; stronger
+#: feedback than about 5 dB below the injection loses the injection lock
+#: and the memory with it), its phase 3π/8 makes it add to the locked
+#: field's response instead of against it, and a delay two node times
+#: longer than the clock cycle (``delay_offset_nodes=2``) turns the 50
+#: nodes into a ring that passes each sample on to its neighbours.
+OPERATING_POINTS: dict[str, dict] = {
+    "paper": {"injection_db": -5.0, "feedback_db": -30.0, "delay_offset_nodes": 0,
+              "laser": {"input_depth": 0.5, "feedback_phase": 0.0}},
+    "memory": {"injection_db": 0.0, "feedback_db": -6.0, "delay_offset_nodes": 2,
+               "laser": {"input_depth": 0.01, "feedback_phase": 3.0 * math.pi / 8.0}},
+}
+
+
 class DeepPRC:
     """Deep photonic reservoir: ``n_layers`` cascaded delay lasers, WDM input.
 
@@ -201,7 +233,12 @@ class DeepPRC:
         Cascade depth, virtual nodes per layer (delay tau = theta * n_nodes),
         input channels (one master laser each). Defaults 4, 50, 3.
     injection_db, feedback_db:
-        Injection and feedback ratios in dB (field ratio 10^(dB/20)).
+        Injection and feedback ratios in dB (field ratio 10^(dB/20)); default
+        the operating point's.
+    point:
+        Name of an operating point in :data:`OPERATING_POINTS` ("paper", the
+        default, or "memory"): the injection, feedback, delay offset and the
+        laser's modulation depth and feedback phase, unless given explicitly.
     mode:
         ``"map"`` (reduced model, fast) or ``"laser"`` (Lang–Kobayashi).
     seed:
@@ -217,7 +254,8 @@ class DeepPRC:
         Scaled inputs are clipped to [-clip, clip] (the modulator saturates).
     delay_offset_nodes:
         Delay ``tau = theta * (n_nodes + delay_offset_nodes)`` (laser mode),
-        0 by default as in the paper; 1 makes a desynchronised ring.
+        0 by default as in the paper (the operating point's); 1 makes a
+        desynchronised ring.
     """
 
     def __init__(
@@ -225,17 +263,28 @@ class DeepPRC:
         n_layers: int = 4,
         n_nodes: int = 50,
         n_inputs: int = 3,
-        injection_db: float = -5.0,
-        feedback_db: float = -30.0,
+        injection_db: float | None = None,
+        feedback_db: float | None = None,
         mode: str = "map",
         seed: int | np.random.Generator | None = 0,
         laser: LaserParams | dict | None = None,
         map_params: np.ndarray | None = None,
         clip: float = 1.0,
-        delay_offset_nodes: int = 0,
+        delay_offset_nodes: int | None = None,
+        point: str = "paper",
     ) -> None:
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+        if point not in OPERATING_POINTS:
+            raise ValueError(f"point must be one of {tuple(OPERATING_POINTS)}, got {point!r}")
+        op = OPERATING_POINTS[point]
+        injection_db = op["injection_db"] if injection_db is None else injection_db
+        feedback_db = op["feedback_db"] if feedback_db is None else feedback_db
+        delay_offset_nodes = op["delay_offset_nodes"] if delay_offset_nodes is None else delay_offset_nodes
+        if laser is None:
+            laser = dict(op["laser"])
+        elif isinstance(laser, dict):
+            laser = {**op["laser"], **laser}
         for name, v in (("n_layers", n_layers), ("n_nodes", n_nodes), ("n_inputs", n_inputs)):
             if int(v) != v or v < 1:
                 raise ValueError(f"{name} must be a positive integer, got {v!r}")
@@ -253,9 +302,8 @@ class DeepPRC:
         self.mode = mode
         self.clip = float(clip)
         self.delay_offset_nodes = int(delay_offset_nodes)
-        if laser is None:
-            laser = LaserParams()
-        elif isinstance(laser, dict):
+        self.point = point
+        if isinstance(laser, dict):
             unknown = set(laser) - {f.name for f in fields(LaserParams)}
             if unknown:
                 raise ValueError(f"unknown laser parameter(s) {sorted(unknown)}")
@@ -273,6 +321,9 @@ class DeepPRC:
         if mode == "laser":
             self._setup_laser()
         else:
+            if point != "paper" and map_params is None:
+                raise ValueError(f"the reduced map has no calibration for operating point {point!r} "
+                                 "(CALIBRATED_MAP is fitted at 'paper'); use mode='laser' or give map_params")
             self._setup_map(map_params)
         self._rest = self._compute_rest_state()
         self.reset()

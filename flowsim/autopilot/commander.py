@@ -71,6 +71,7 @@ class Failsafe(enum.Enum):
 
     NONE = "no failsafe"
     OFFBOARD_LOST = "offboard setpoints lost for longer than COM_OF_LOSS_T"
+    DATALINK_LOST = "no ground station HEARTBEAT for longer than COM_DL_LOSS_T"
 
 
 # MAV_SEVERITY values (common.xml) of the STATUSTEXTs the commander sends
@@ -174,6 +175,9 @@ class Commander:
         self._failsafe_due_t = math.inf
         self._last_reject_t = -math.inf
         self._mission_done_said = False
+        self._failsafe_kind = Failsafe.NONE
+        self._gcs_last_t = -math.inf  # vehicle time of the last ground-station HEARTBEAT
+        self._gcs_lost = False
 
     # ----- events -----
     def _log(self, t_s: float, text: str) -> None:
@@ -229,6 +233,10 @@ class Commander:
             return Result.TEMPORARILY_REJECTED
         if t_s < 1.0 and not force:
             self._say(t_s, SEV_CRITICAL, "Arming denied: Resolve system health failures first")
+            return Result.TEMPORARILY_REJECTED
+        if int(self.p["NAV_DLL_ACT"]) != 0 and not self.gcs_connected(t_s) and not force:
+            # HealthAndArmingChecks: with a data-link failsafe set, a GCS must be connected
+            self._say(t_s, SEV_CRITICAL, "Arming denied: No connection to the ground control station")
             return Result.TEMPORARILY_REJECTED
         if self.mode is Mode.AUTO_MISSION and not self.mission.valid and not force:
             self._say(t_s, SEV_CRITICAL, "Arming denied: No valid mission available")
@@ -368,11 +376,12 @@ class Commander:
         # offboard loss failsafe (failsafe.cpp checkModeFallback, framework.cpp's hold delay)
         if self.mode is Mode.OFFBOARD and t_s - self._sp_last_t > self.p["COM_OF_LOSS_T"]:
             self._offboard_lost(t_s, pos_enu_m, yaw_rad)
+        self._check_data_link(t_s, pos_enu_m, yaw_rad)
         if self._failsafe_pending is not None and t_s >= self._failsafe_due_t:
             target, self._failsafe_pending = self._failsafe_pending, None
             self._say(t_s, SEV_CRITICAL, f"Failsafe activated: switching to {MODE_NAMES[target.name]}")
             self._enter(t_s, target, pos_enu_m, yaw_rad)
-            self.failsafe = Failsafe.OFFBOARD_LOST
+            self.failsafe = self._failsafe_kind
         # takeoff complete -> Hold at the takeoff setpoint (takeoff.cpp: loiter item
         # from the current position setpoint)
         if self.mode is Mode.AUTO_TAKEOFF and self._takeoff_reached(pos_enu_m[2]):
@@ -385,23 +394,56 @@ class Commander:
         target = failsafe_target(self.p["COM_OBL_RC_ACT"], self.p["COM_POSCTL_NAVL"])
         self._log(t_s, f"failsafe: {Failsafe.OFFBOARD_LOST.value}, COM_OBL_RC_ACT "
                        f"{int(self.p['COM_OBL_RC_ACT'])} -> {target.label if target else 'disarm'}")
+        self._fail(t_s, Failsafe.OFFBOARD_LOST, "No offboard signal", target, pos_enu_m, yaw_rad)
+
+    def _fail(self, t_s: float, kind: Failsafe, cause: str, target: Mode | None, pos_enu_m, yaw_rad: float) -> None:
+        """Start a failsafe (framework.cpp): terminate/disarm at once; an action
+        past Hold in air after holding COM_FAIL_ACT_T (the user may take over
+        meanwhile with a mode change); told as STATUSTEXT."""
         if target is None:
-            self._say(t_s, SEV_CRITICAL, "Failsafe activated: No offboard signal, Disarm")
-            self._enter(t_s, Mode.AUTO_LOITER if self.mode is Mode.OFFBOARD else self.mode, pos_enu_m, yaw_rad)
+            self._say(t_s, SEV_CRITICAL, f"Failsafe activated: {cause}, Disarm")
             self.disarm(t_s, "failsafe action terminate/disarm", force=True)
-            self.failsafe = Failsafe.OFFBOARD_LOST
+            self.failsafe = kind
             return
         delay = self.p["COM_FAIL_ACT_T"]
-        # framework.cpp: in air, Hold for COM_FAIL_ACT_T before any action past Hold
+        if target is self.mode:  # already doing what the failsafe asks
+            self._say(t_s, SEV_CRITICAL, f"Failsafe activated: {cause}")
+            self.failsafe = kind
+            return
         self._enter(t_s, Mode.AUTO_LOITER, pos_enu_m, yaw_rad)
-        self.failsafe = Failsafe.OFFBOARD_LOST
+        self.failsafe = kind
+        self._failsafe_kind = kind
         if target is Mode.AUTO_LOITER:
-            self._say(t_s, SEV_CRITICAL, "Failsafe activated: No offboard signal, Hold")
+            self._say(t_s, SEV_CRITICAL, f"Failsafe activated: {cause}, Hold")
         elif delay > 0 and not self.landed:
-            self._say(t_s, SEV_CRITICAL, f"No offboard signal: {MODE_NAMES[target.name]} in {delay:g} seconds")
+            self._say(t_s, SEV_CRITICAL, f"{cause}: {MODE_NAMES[target.name]} in {delay:g} seconds")
             self._failsafe_pending, self._failsafe_due_t = target, t_s + delay
         else:
             self._failsafe_pending, self._failsafe_due_t = target, t_s
+
+    # ----- data link (Commander dataLinkCheck, failsafe.cpp NAV_DLL_ACT) -----
+    def on_gcs_heartbeat(self, t_s: float) -> None:
+        """A HEARTBEAT from a ground station (MAV_TYPE_GCS) on any link."""
+        if self._gcs_lost and self._gcs_last_t > -math.inf:
+            self._say(t_s, SEV_INFO, "Data link regained")
+        self._gcs_last_t = t_s
+        self._gcs_lost = False
+
+    def gcs_connected(self, t_s: float) -> bool:
+        return t_s - self._gcs_last_t <= self.p["COM_DL_LOSS_T"]
+
+    def _check_data_link(self, t_s: float, pos_enu_m, yaw_rad: float) -> None:
+        action = int(self.p["NAV_DLL_ACT"])
+        if self._gcs_lost or self.gcs_connected(t_s) or self._gcs_last_t == -math.inf:
+            return
+        self._gcs_lost = True
+        self._say(t_s, SEV_CRITICAL, "Connection to ground station lost")
+        if action == 0 or self.mode is Mode.AUTO_LAND:  # disabled; Land ignores the loss (failsafe.cpp)
+            return
+        # fromNavDllOrRclActParam: 1 Hold, 2 Return, 3 Land, 5 Terminate, 6 Disarm
+        target = {1: Mode.AUTO_LOITER, 2: Mode.AUTO_RTL, 3: Mode.AUTO_LAND}.get(action)
+        self._fail(t_s, Failsafe.DATALINK_LOST, "No connection to the ground control station", target,
+                   pos_enu_m, yaw_rad)
 
     def _update_rtl(self, pos_enu_m) -> None:
         home = self.home_enu_m

@@ -309,7 +309,10 @@ class Px4Face:
         elif t == "SETUP_SIGNING":
             if self._for_us(msg):
                 self._setup_signing(link, msg)
-        # HEARTBEAT, REQUEST_DATA_STREAM, RC_CHANNELS_OVERRIDE...: nothing to do
+        elif t == "HEARTBEAT":
+            if msg.type == M.MAV_TYPE_GCS:  # Commander's data link: ground-station heartbeats
+                sim.commander.on_gcs_heartbeat(sim.t_s)
+        # REQUEST_DATA_STREAM, RC_CHANNELS_OVERRIDE...: nothing to do
 
     def _setup_signing(self, link: UdpLink, msg) -> None:
         """SETUP_SIGNING as PX4 (mavlink_sign_control.cpp check_for_signing)

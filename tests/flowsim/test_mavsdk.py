@@ -82,3 +82,61 @@ def test_mavsdk_arms_takes_off_flies_offboard_and_lands(flowsim_rt):
     assert all(abs(z - 1.5) < 0.2 for z in r["z_offboard"]), r["z_offboard"]
     assert r["disarmed"] is False
     assert r["landed_end"] == LandedState.ON_GROUND
+
+
+# ----- a mission, goto_location and the GPS fix, as MAVSDK users fly PX4 SITL -----
+
+from mavsdk.asyncio.plugins.mission import MissionAsync  # noqa: E402
+from mavsdk.plugins.mission import MissionItem, MissionPlan  # noqa: E402
+from mavsdk.plugins.telemetry import FixType  # noqa: E402
+
+HOME_LAT, HOME_LON, HOME_AMSL = 47.397742, 8.545594, 488.0
+_M_PER_DEG_LAT = 111194.9  # flowsim's flat earth (6371 km), as PX4 SITL's home
+
+
+def _offset(north_m: float, east_m: float) -> tuple[float, float]:
+    import math
+
+    return (HOME_LAT + north_m / _M_PER_DEG_LAT,
+            HOME_LON + east_m / (_M_PER_DEG_LAT * math.cos(math.radians(HOME_LAT))))
+
+
+def _waypoint(north_m: float, east_m: float, alt_m: float) -> MissionItem:
+    lat, lon = _offset(north_m, east_m)
+    return MissionItem(lat, lon, alt_m, 2.0, True, float("nan"), float("nan"), MissionItem.CameraAction.NONE,
+                       float("nan"), float("nan"), 0.3, float("nan"), float("nan"), MissionItem.VehicleAction.NONE)
+
+
+async def _mission_and_goto(port: int) -> dict:
+    out = {}
+    cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    async with Mavsdk(cfg) as sdk:
+        await sdk.add_any_connection(f"udpin://0.0.0.0:{port}")
+        system = await sdk.first_autopilot(timeout_s=15)
+        tel, act, mis = TelemetryAsync(system), ActionAsync(system), MissionAsync(system)
+        out["gps"] = await _first(tel.subscribe_gps_info())
+        square = [(1.5, 0.0), (1.5, 1.5), (0.0, 1.5), (0.0, 0.0)]
+        await mis.upload_mission(MissionPlan([_waypoint(n, e, 1.5) for n, e in square]))
+        out["downloaded"] = await mis.download_mission()
+        await _wait_for(tel.subscribe_health, lambda h: h.is_armable, 20)
+        await act.arm()
+        await mis.start_mission()
+        out["progress"] = await _wait_for(mis.subscribe_mission_progress, lambda p: p.current == p.total, 30)
+        out["finished"] = await mis.is_mission_finished()
+        lat, lon = _offset(1.0, 0.5)
+        await act.goto_location(lat, lon, HOME_AMSL + 1.2, 0.0)
+        p = await _wait_for(tel.subscribe_position_velocity_ned,
+                            lambda p: abs(p.position.north_m - 1.0) < 0.15 and abs(p.position.east_m - 0.5) < 0.15
+                            and abs(-p.position.down_m - 1.2) < 0.15, 20)
+        out["goto"] = p.position
+        out["mode_goto"] = await _first(tel.subscribe_flight_mode())
+    return out
+
+
+def test_mavsdk_flies_a_mission_and_goto_location_with_a_gps_fix(flowsim_rt):
+    r = asyncio.run(asyncio.wait_for(_mission_and_goto(flowsim_rt.ports.onboard), 90))
+    assert r["gps"].fix_type == FixType.FIX_3D and r["gps"].num_satellites >= 6
+    assert len(r["downloaded"].mission_items) == 4
+    assert abs(r["downloaded"].mission_items[1].longitude_deg - _offset(1.5, 1.5)[1]) < 1e-6
+    assert r["progress"].total == 4 and r["finished"] is True
+    assert r["mode_goto"] == FlightMode.HOLD  # DO_REPOSITION: PX4 flies there in Hold

@@ -1,5 +1,8 @@
 """``companion retrain``: training sets from a dataset CSV, a MAVLink .tlog and
-a PX4 .ulg, the fit, the model file and the errors."""
+a PX4 .ulg, the fit, the model file and the errors. The logs read are in
+``tests/data`` (see its README); the other log kinds and layouts are in
+``test_retrain_logs.py``, ``test_retrain_ardupilot.py`` and
+``test_retrain_flowsim.py``."""
 from __future__ import annotations
 
 import importlib.util
@@ -19,26 +22,10 @@ from reservoir import PRCPredictor  # noqa: E402
 from flightcore.dataset import DatasetWriter, training_pairs  # noqa: E402
 from flightcore.constants import G_M_S2
 
-ULOG_NAME = "px4-sitl-takeoff-land.ulg"
-
-
-def _shared_ulog() -> Path | None:
-    """The shared data folder: $PRC_SHARED_DIR, else ../shared beside the repository."""
-    candidates = []
-    env = os.environ.get("PRC_SHARED_DIR")
-    if env:
-        candidates += [Path(env) / "data" / ULOG_NAME, Path(env) / ULOG_NAME]
-    candidates.append(Path(__file__).resolve().parents[3] / "shared" / "data" / ULOG_NAME)
-    return next((p for p in candidates if p.is_file()), None)
-
-
-ULOG = _shared_ulog()
+DATA = Path(__file__).resolve().parents[1] / "data"
+ULOG = DATA / "px4-sitl-takeoff-land.ulg"  # PX4 SITL, BSD-3 from pyulog (tests/data/README.md)
 _NO_PYULOG = importlib.util.find_spec("pyulog") is None
-needs_ulog = pytest.mark.skipif(
-    ULOG is None or _NO_PYULOG,
-    reason="pyulog is not installed (extra ulog)" if _NO_PYULOG
-    else f"{ULOG_NAME} not found in $PRC_SHARED_DIR nor in ../shared/data beside the repository",
-)
+needs_ulog = pytest.mark.skipif(_NO_PYULOG, reason="pyulog is not installed (extra ulog)")
 
 
 # ---------------------------------------------------------------- PX4 ULog
@@ -85,7 +72,7 @@ def test_ulog_retrain_json_and_model(tmp_path, capsys):
 
 
 @needs_ulog
-def test_ulog_missing_topic_is_named(monkeypatch):
+def test_ulog_without_a_hover_estimate_falls_back_to_MPC_THR_HOVER(monkeypatch):
     import pyulog
 
     real = pyulog.ULog
@@ -94,9 +81,14 @@ def test_ulog_missing_topic_is_named(monkeypatch):
         return real(path, [t for t in topics if t != "hover_thrust_estimate"], *a, **kw)
 
     monkeypatch.setattr(pyulog, "ULog", without_hte)
-    with pytest.raises(rt.RetrainError, match="lacks topic hover_thrust_estimate"):
-        rt.from_ulog(ULOG)
-    # an explicit hover thrust does without it
+    ds = rt.from_ulog(ULOG)
+    # the SITL's MPC_THR_HOVER is 0.5, its converged estimate 0.490: the same
+    # commands read as 2 % less thrust, the residual 0.2 m/s^2 higher
+    assert ds.meta["hover_thrust_norm"] == 0.5
+    assert ds.meta["hover_thrust_source"] == "parameter MPC_THR_HOVER (0.5)"
+    acc = ds["residual_N"] / ds.meta["mass_kg"]
+    assert 0.1 < np.nanmean(acc) < 0.3
+    # an explicit hover thrust does without either
     ds = rt.from_ulog(ULOG, hover_thrust=0.49)
     assert ds.meta["hover_thrust_source"] == "argument"
 
@@ -260,22 +252,28 @@ def test_tlog_and_csv_retrain_together(tmp_path, capsys):
 def test_tlog_missing_messages_are_named(tmp_path):
     path = tmp_path / "pos.tlog"
     _write_tlog(path, n=50, only_position=True)
-    with pytest.raises(rt.RetrainError, match="lacks message.*ATTITUDE_QUATERNION, ATTITUDE_TARGET"):
+    with pytest.raises(rt.RetrainError, match="has no attitude from system 1: tried ATTITUDE_QUATERNION.*ATTITUDE "):
         rt.from_tlog(path)
     empty = tmp_path / "empty.tlog"
     empty.write_bytes(b"")
-    with pytest.raises(rt.RetrainError, match="lacks message LOCAL_POSITION_NED"):
+    with pytest.raises(rt.RetrainError, match="has no altitude and climb rate: tried LOCAL_POSITION_NED.*"
+                                              "GLOBAL_POSITION_INT"):
         rt.from_tlog(empty)
 
 
 def test_unknown_extension_is_refused(tmp_path, capsys):
-    p = tmp_path / "flight.bin"
+    p = tmp_path / "flight.px4log"
     p.write_bytes(b"\0" * 16)
-    with pytest.raises(rt.RetrainError, match=r"unknown log type '\.bin'"):
+    with pytest.raises(rt.RetrainError, match=r"unknown log type '\.px4log'"):
         rt.load_training_set([p])
     assert rt.main([str(p), "--out", str(tmp_path / "m.npz")]) == 2
     err = capsys.readouterr().err
-    assert "unknown log type" in err and "flight.bin" in err
+    assert "unknown log type" in err and "flight.px4log" in err and "DataFlash .bin" in err
     assert not (tmp_path / "m.npz").exists()
     assert rt.main([str(tmp_path / "absent.ulg"), "--out", str(tmp_path / "m.npz")]) == 2
     assert "no such file" in capsys.readouterr().err
+    # .bin is ArduPilot's: sixteen zero bytes are no DataFlash log
+    b = tmp_path / "flight.bin"
+    b.write_bytes(b"\0" * 16)
+    assert rt.main([str(b), "--out", str(tmp_path / "m.npz")]) == 2
+    assert "flight.bin: not a DataFlash log" in capsys.readouterr().err

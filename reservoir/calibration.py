@@ -27,12 +27,21 @@ memory, not its phase dynamics.
 """
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
 import numpy as np
 
 from . import _kernels as K
 from .prc import DeepPRC, _map_row
 
-__all__ = ["calibrate_map", "compare_modes"]
+__all__ = ["calibrate_map", "compare_modes", "calibrate_grid", "GRID_FILE"]
+
+#: the grid calibration shipped with the package (see :func:`calibrate_grid`)
+GRID_FILE = Path(__file__).with_name("data") / "map_calibration_grid.json"
 
 
 def _drive(res: DeepPRC, U: np.ndarray) -> np.ndarray:
@@ -153,8 +162,118 @@ def calibrate_map(
     }
 
 
-if __name__ == "__main__":  # pragma: no cover - manual re-calibration
-    import json
+def _narma_scores(kw: dict, map_params, seed: int, T: int = 1500, n_train: int = 1000) -> dict:
+    """NARMA10 NRMSE of the laser and of the map at one point (the input on every channel)."""
+    from .ridge import Ridge
+    from .tasks import narma10, nrmse
 
-    res = calibrate_map()
-    print(json.dumps(res, indent=1))
+    u, y = narma10(T, seed=seed)
+    U = np.repeat(u[:, None], kw["n_inputs"], axis=1)
+    out = {}
+    for name, res in (("laser", DeepPRC(mode="laser", **kw)),
+                      ("map", DeepPRC(mode="map", map_params=map_params, **kw))):
+        res.fit_scaling(U[:n_train])
+        F = res.run(U)
+        rd = Ridge(alpha="gcv").fit(F[100:n_train], y[100:n_train])
+        out[name] = nrmse(y[n_train:], rd.predict(F[n_train:]))
+    return out
+
+
+def calibrate_grid(injections_db=(-15.0, -10.0, -5.0, 0.0, 5.0), feedbacks_db=(-40.0, -30.0, -20.0, -10.0),
+                   n_layers: int = 4, n_nodes: int = 50, n_inputs: int = 3, n_train: int = 300,
+                   n_check: int = 400, seed: int = 0, log=None) -> dict:
+    """:func:`calibrate_map` at every (injection, feedback) of a rectangular grid.
+
+    Returns the data :data:`GRID_FILE` holds: ``"grid"`` (the axes and the
+    configuration they were fitted at), ``"points"`` (per point the map
+    parameters, the teacher-forced and the free-running per-layer NRMSE of
+    the map's node states against the laser's on a held-out drive, and the
+    NARMA10 NRMSE of both) and ``"provenance"``.
+    """
+    t0 = time.time()
+    pts = []
+    for inj in injections_db:
+        for fb in feedbacks_db:
+            t1 = time.perf_counter()
+            cal = calibrate_map(n_layers=n_layers, n_nodes=n_nodes, n_inputs=n_inputs, injection_db=inj,
+                                feedback_db=fb, n_train=n_train, n_check=n_check, seed=seed)
+            kw = dict(n_layers=n_layers, n_nodes=n_nodes, n_inputs=n_inputs, injection_db=inj,
+                      feedback_db=fb, seed=seed)
+            pt = {"injection_db": float(inj), "feedback_db": float(fb), "params": cal["params"],
+                  "teacher_forced_nrmse": [round(x, 4) for x in cal["teacher_forced_nrmse"]],
+                  "held_out_nrmse": [round(x, 4) for x in cal["free_run"]["nrmse"]],
+                  "held_out_corr": [round(x, 4) for x in cal["free_run"]["corr"]],
+                  "narma10_nrmse": {k: round(v, 4) for k, v in _narma_scores(kw, np.array(cal["params"]),
+                                                                              seed).items()}}
+            pts.append(pt)
+            if log is not None:
+                log(f"{inj:+.1f} dB / {fb:+.1f} dB: held-out NRMSE {pt['held_out_nrmse']}, NARMA10 "
+                    f"{pt['narma10_nrmse']} ({time.perf_counter() - t1:.1f} s)")
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                                cwd=Path(__file__).parent, timeout=10).stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        commit = None
+    from dataclasses import asdict
+
+    from .prc import LaserParams
+
+    return {
+        "format": "prc-companion/map-calibration-grid",
+        "version": 1,
+        "grid": {"injection_db": [float(x) for x in injections_db], "feedback_db": [float(x) for x in feedbacks_db],
+                 "n_layers": n_layers, "n_nodes": n_nodes, "n_inputs": n_inputs, "clip": 1.0,
+                 "delay_offset_nodes": 0, "laser": asdict(LaserParams())},
+        "points": pts,
+        "provenance": {
+            "command": "python -m reservoir.calibration --grid",
+            "method": ("reservoir.calibration.calibrate_map at every grid point: teacher-forced least squares "
+                       f"on {n_train} uniform random samples, checked free-running on {n_check} fresh ones "
+                       f"(seeds {seed + 1}, {seed + 2}); NARMA10 1500 samples, ridge GCV, test 500"),
+            "git_commit": commit,
+            "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(t0)),
+            "runtime_s": round(time.time() - t0, 1),
+            "python": sys.version.split()[0],
+            "numpy": np.__version__,
+        },
+    }
+
+
+def _floats(text: str, name: str) -> tuple:
+    try:
+        vals = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise SystemExit(f"{name}: expected comma-separated numbers, got {text!r}") from None
+    if not vals or not all(np.isfinite(vals)) or list(vals) != sorted(set(vals)):
+        raise SystemExit(f"{name}: expected finite, strictly increasing numbers, got {text!r}")
+    return vals
+
+
+def main(argv=None) -> int:
+    """``python -m reservoir.calibration [--grid] [--out FILE]``: re-calibrate."""
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="python -m reservoir.calibration",
+                                 description="Calibrate the reduced map against the laser mode.")
+    ap.add_argument("--grid", action="store_true", help=f"calibrate over a grid and write {GRID_FILE.name}")
+    ap.add_argument("--injections-db", default="-15,-10,-5,0,5")
+    ap.add_argument("--feedbacks-db", default="-40,-30,-20,-10")
+    ap.add_argument("--out", default=str(GRID_FILE), help="output JSON (default the packaged file)")
+    a = ap.parse_args(argv)
+    if not a.grid:
+        print(json.dumps(calibrate_map(), indent=1))
+        return 0
+    inj = _floats(a.injections_db, "--injections-db")
+    fb = _floats(a.feedbacks_db, "--feedbacks-db")
+    data = calibrate_grid(inj, fb, log=lambda m: print(m, file=sys.stderr, flush=True))
+    data["provenance"]["command"] = ("python -m reservoir.calibration --grid --injections-db "
+                                     f"{a.injections_db} --feedbacks-db {a.feedbacks_db}")
+    out = Path(a.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(data, indent=1) + "\n")
+    print(f"wrote {out}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover - manual re-calibration
+    sys.exit(main())

@@ -24,6 +24,18 @@ _VEL_YAWRATE = (M.POSITION_TARGET_TYPEMASK_X_IGNORE | M.POSITION_TARGET_TYPEMASK
 _ALL_IGNORED = 0b110111111111
 
 
+def _command(m, cmd, *params):
+    """COMMAND_LONG with MAVSDK's retries (3 more after 1 s each): on a loaded
+    machine pymavlink can fall behind flowsim's 600 messages/s and the socket
+    drop an ACK; the commands used here are idempotent, as PX4 takes them."""
+    for _ in range(4):
+        try:
+            return command(m, cmd, *params, timeout_s=1.0)
+        except AssertionError:
+            continue
+    raise AssertionError(f"no COMMAND_ACK for command {cmd} after 4 tries")
+
+
 def _send(m, frame, mask, vz=0.0, yaw_rate=0.0):
     m.mav.set_position_target_local_ned_send(0, 1, 1, frame, mask, 0, 0, 0, 0, 0, vz, 0, 0, 0, 0, yaw_rate)
 
@@ -63,14 +75,14 @@ def test_arm_refusal_body_frame_yaw_rate_and_heartbeat_forwarding(flowsim_rt):
     assert hb is not None and hb.type == M.MAV_TYPE_ONBOARD_CONTROLLER, "companion HEARTBEAT not forwarded"
 
     # no mission: Mission is refused, with PX4's wording
-    assert command(m, M.MAV_CMD_DO_SET_MODE, 1, 4, 4) == M.MAV_RESULT_TEMPORARILY_REJECTED
+    assert _command(m, M.MAV_CMD_DO_SET_MODE, 1, 4, 4) == M.MAV_RESULT_TEMPORARILY_REJECTED
     st = recv_type(m, "STATUSTEXT", cond=lambda s: "Mission" in s.text)
     assert st is not None and st.text == "Switching to Mission is currently not possible"
 
     # all fields ignored: invalid for PX4, no proof of life, so OFFBOARD stays refused
     texts = _pump(m, 0.3, M.MAV_FRAME_LOCAL_NED, _ALL_IGNORED)
     assert "SET_POSITION_TARGET_LOCAL_NED invalid" in texts, texts
-    assert command(m, M.MAV_CMD_DO_SET_MODE, 1, 6, 0) == M.MAV_RESULT_TEMPORARILY_REJECTED
+    assert _command(m, M.MAV_CMD_DO_SET_MODE, 1, 6, 0) == M.MAV_RESULT_TEMPORARILY_REJECTED
 
     # body-frame velocity: climb 0.8 m/s and turn at 0.5 rad/s (NED: positive = clockwise)
     frame = M.MAV_FRAME_BODY_NED
@@ -89,23 +101,25 @@ def test_arm_refusal_body_frame_yaw_rate_and_heartbeat_forwarding(flowsim_rt):
     _pump(m, 1.0, frame, _VEL_YAWRATE, vz=-0.8)  # 2 s of vehicle time: airborne
     yaw_rate = 0.5
     yaws, times = [], []
-    end = time.monotonic() + 2.0
-    while time.monotonic() < end:
+    give_up = time.monotonic() + 15.0
+    # 4 s of vehicle time, however fast the machine runs flowsim
+    while not times or times[-1] - times[0] < 4.0:
+        assert time.monotonic() < give_up, "flowsim's clock stalled"
         _send(m, frame, _VEL_YAWRATE, vz=-0.1, yaw_rate=yaw_rate)
         att = recv_type(m, "ATTITUDE", 0.1)
         if att is not None:
             yaws.append(att.yaw)
             times.append(att.time_boot_ms * 1e-3)
-    turned = _unwrapped_yaw_change(yaws[len(yaws) // 4:])
-    span = times[-1] - times[len(times) // 4]
-    assert span > 2.0
+    k = next(i for i, t in enumerate(times) if t - times[0] >= 1.0)  # the turn has settled
+    turned = _unwrapped_yaw_change(yaws[k:])
+    span = times[-1] - times[k]
     # sustained at the commanded rate (not fought back to a fixed heading, not spun by a re-added yaw)
     assert abs(turned - yaw_rate * span) < 0.15 * yaw_rate * span, (turned, span)
     lp = recv_type(m, "LOCAL_POSITION_NED")
     assert -lp.z > 0.5, "the body-frame climb did not lift the vehicle"
     assert math.hypot(lp.x, lp.y) < 0.5, "a body-frame velocity setpoint must not move it sideways"
     # a disarm in air is refused, and PX4 says why
-    assert command(m, M.MAV_CMD_COMPONENT_ARM_DISARM, 0) == M.MAV_RESULT_TEMPORARILY_REJECTED
+    assert _command(m, M.MAV_CMD_COMPONENT_ARM_DISARM, 0) == M.MAV_RESULT_TEMPORARILY_REJECTED
     st = recv_type(m, "STATUSTEXT", cond=lambda s: s.text.startswith("Disarming denied"))
     assert st is not None and st.text == "Disarming denied: not landed" and st.severity == M.MAV_SEVERITY_CRITICAL
 
@@ -115,7 +129,7 @@ def test_arm_refused_before_the_estimator_is_ready_says_why(tmp_path):
     with FlowsimProcess("confined", lockstep=True, speed=0.0, seed=1, log_dir=None,
                         stderr_path=tmp_path / "flowsim.stderr") as fs:
         m = connect(fs.endpoint)
-        assert command(m, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_TEMPORARILY_REJECTED
+        assert _command(m, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_TEMPORARILY_REJECTED
         st = recv_type(m, "STATUSTEXT", cond=lambda s: s.text.startswith("Arming denied"))
         assert st is not None and st.severity == M.MAV_SEVERITY_CRITICAL
         # longer than a STATUSTEXT holds: PX4 sends it in chunks sharing an id

@@ -59,6 +59,18 @@ def test_requests_intervals_and_unsupported_commands(flowsim_rt):
     assert recv_type(m, "HOME_POSITION") is not None
     # an unknown command is answered, not ignored
     assert command(m, M.MAV_CMD_DO_SET_SERVO, 1, 1500) == M.MAV_RESULT_UNSUPPORTED
+    # PROTOCOL_VERSION (300; not in pymavlink's common dialect: it arrives as an unknown id)
+    assert command(m, M.MAV_CMD_REQUEST_PROTOCOL_VERSION) == M.MAV_RESULT_ACCEPTED
+    pv = recv_type(m, "UNKNOWN_300")
+    assert pv is not None and pv.get_msgbuf()[10:12] == (200).to_bytes(2, "little")
+    # speed, home and mission commands PX4 takes; a NaN speed or no mission is refused
+    assert command(m, M.MAV_CMD_DO_CHANGE_SPEED, 1, 2.0, -1) == M.MAV_RESULT_ACCEPTED
+    assert command(m, M.MAV_CMD_DO_CHANGE_SPEED, 1, math.nan, -1) == M.MAV_RESULT_DENIED
+    assert command(m, M.MAV_CMD_DO_SET_HOME, 0, 0, 0, 0, 47.397751, 8.545594, 488.5) == M.MAV_RESULT_ACCEPTED
+    assert command(m, M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION) == M.MAV_RESULT_ACCEPTED
+    home = recv_type(m, "HOME_POSITION", cond=lambda h: abs(h.x - 1.0) < 0.05)
+    assert home is not None and abs(home.z + 0.5) < 0.01 and abs(home.latitude - 473977510) <= 1
+    assert command(m, M.MAV_CMD_MISSION_START) == M.MAV_RESULT_TEMPORARILY_REJECTED
     # SET_MESSAGE_INTERVAL: LOCAL_POSITION_NED from 30 Hz to 100 Hz (vehicle time)
     def rate(name, n=40):
         first = recv_type(m, name)

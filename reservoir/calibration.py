@@ -162,7 +162,7 @@ def calibrate_map(
     }
 
 
-def _narma_scores(kw: dict, map_params, seed: int, T: int = 1500, n_train: int = 1000) -> dict:
+def _narma_scores(kw: dict, map_params, seed: int, T: int = 1200, n_train: int = 800) -> dict:
     """NARMA10 NRMSE of the laser and of the map at one point (the input on every channel)."""
     from .ridge import Ridge
     from .tasks import narma10, nrmse
@@ -180,8 +180,8 @@ def _narma_scores(kw: dict, map_params, seed: int, T: int = 1500, n_train: int =
 
 
 def calibrate_grid(injections_db=(-15.0, -10.0, -5.0, 0.0, 5.0), feedbacks_db=(-40.0, -30.0, -20.0, -10.0),
-                   n_layers: int = 4, n_nodes: int = 50, n_inputs: int = 3, n_train: int = 300,
-                   n_check: int = 400, seed: int = 0, log=None) -> dict:
+                   n_layers: int = 4, n_nodes: int = 50, n_inputs: int = 3, n_train: int = 200,
+                   n_check: int = 300, seed: int = 0, log=None) -> dict:
     """:func:`calibrate_map` at every (injection, feedback) of a rectangular grid.
 
     Returns the data :data:`GRID_FILE` holds: ``"grid"`` (the axes and the
@@ -229,7 +229,7 @@ def calibrate_grid(injections_db=(-15.0, -10.0, -5.0, 0.0, 5.0), feedbacks_db=(-
             "command": "python -m reservoir.calibration --grid",
             "method": ("reservoir.calibration.calibrate_map at every grid point: teacher-forced least squares "
                        f"on {n_train} uniform random samples, checked free-running on {n_check} fresh ones "
-                       f"(seeds {seed + 1}, {seed + 2}); NARMA10 1500 samples, ridge GCV, test 500"),
+                       f"(seeds {seed + 1}, {seed + 2}); NARMA10 1200 samples, ridge GCV, test 400"),
             "git_commit": commit,
             "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(t0)),
             "runtime_s": round(time.time() - t0, 1),

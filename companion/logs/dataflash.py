@@ -52,7 +52,22 @@ from .signals import gap_s, hold, interp, interp_quat, median_rate_hz, quat_ned_
 
 __all__ = ["from_dataflash", "read_dataflash"]
 
-WANTED = ["CTUN", "ATT", "IMU", "XKF1", "NKF1", "RFND", "EV", "ARM", "PARM", "MSG", "VER", "RCOU"]
+# the messages read and, of each, the fields used (reading only those is most of the speed)
+FIELDS = {
+    "CTUN": ("TimeUS", "ThO", "ThH", "Alt", "CRt"),
+    "ATT": ("TimeUS", "Roll", "Pitch", "Yaw"),
+    "IMU": ("TimeUS", "I", "AccX", "AccY", "AccZ"),
+    "XKF1": ("TimeUS", "C", "PD", "VD"),
+    "NKF1": ("TimeUS", "PD", "VD"),
+    "RFND": ("TimeUS", "Instance", "Dist", "Stat", "Orient"),
+    "EV": ("TimeUS", "Id"),
+    "ARM": ("TimeUS", "ArmState"),
+    "PARM": ("TimeUS", "Name", "Value"),
+    "MSG": ("TimeUS", "Message"),
+    "VER": ("FWS",),
+    "RCOU": ("TimeUS",) + tuple(f"C{i}" for i in range(1, 15)),
+}
+WANTED = list(FIELDS)
 DF_HEAD = b"\xa3\x95"
 RFND_STATUS_GOOD = 4
 ROTATION_PITCH_270 = 25  # facing down
@@ -102,8 +117,9 @@ def read_dataflash(path: Path, wanted=WANTED) -> dict[str, list[dict]]:
                     m = reader.recv_match(type=list(wanted))
                     if m is None:
                         break
-                    d = {f: getattr(m, f) for f in m.get_fieldnames()}
-                    out[m.get_type()].append(d)
+                    name = m.get_type()
+                    have = m.fmt.colhash
+                    out[name].append({f: getattr(m, f) for f in FIELDS.get(name, ()) if f in have})
             finally:
                 reader.close()
     except RetrainError:

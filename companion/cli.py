@@ -73,7 +73,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"vehicle mass in kg (default {mass_kg:g}, the Amovlab P600)")
     r.add_argument("--seed", type=int, default=0)
     rt = sub.add_parser("retrain", add_help=False,
-                        help="fit a readout from recorded logs (own CSV, MAVLink .tlog, PX4 .ulg); see 'companion retrain --help'")
+                        help="fit a readout from recorded logs (own CSV, MAVLink .tlog, PX4 .ulg, ArduPilot .bin/.log), "
+                             "airborne part only, with --report per log; see 'companion retrain --help'")
     rt.add_argument("args", nargs=argparse.REMAINDER)
 
     dm = sub.add_parser("daemon", help="run as a service: configured from TOML, sd_notify, watchdog, logs")

@@ -63,6 +63,8 @@ __all__ = [
     "log_ned_to_enu",
     "LogENU",
     "converged_hover_thrust",
+    "HOVER_VAR_CONVERGED",
+    "TRAIN_PHASES",
     "load_training_set",
     "retrain",
     "main",

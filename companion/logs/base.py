@@ -19,8 +19,10 @@ from flightcore import frames
 from flightcore.dataset import COLUMNS, TARGET_COLUMN, Dataset
 from flightcore.residual import residual_accelerometer, residual_velocity_difference
 
+from .signals import median_rate_hz, uniform_grid
+
 __all__ = ["RetrainError", "NeverAirborne", "LogReport", "LogENU", "log_ned_to_enu", "RESIDUAL_METHODS",
-           "check_method", "full_columns", "select", "residual_column", "finish", "residual_stats"]
+           "check_method", "full_columns", "select", "common_grid", "residual_column", "finish", "residual_stats"]
 
 RESIDUAL_METHODS = ("velocity", "accel")
 
@@ -143,6 +145,23 @@ def select(ds: Dataset, keep: np.ndarray) -> Dataset:
     meta["rows_dropped"] = int(len(keep) - len(idx)) + int(meta.get("rows_dropped", 0))
     meta["segments"] = int(np.count_nonzero(starts) + (idx[0] == 0)) if len(idx) else 0
     return Dataset(cols, meta)
+
+
+def common_grid(report: LogReport, what: str, rate_hz: float, t_position, t_attitude, t_thrust) -> np.ndarray:
+    """The uniform ``rate_hz`` grid over the span where position, attitude
+    and thrust all have samples; the log's duration and native rates go to
+    the report. RetrainError where they do not overlap, or span more than a
+    flight could (broken timestamps)."""
+    t0 = max(t_position[0], t_attitude[0], t_thrust[0])
+    t1 = min(t_position[-1], t_attitude[-1], t_thrust[-1])
+    if not (math.isfinite(t0) and math.isfinite(t1) and t1 > t0):
+        raise RetrainError(f"{what}: position, attitude and thrust do not overlap in time", report)
+    if (t1 - t0) * rate_hz > 5e7:
+        raise RetrainError(f"{what}: spans {t1 - t0:.3g} s: not a flight (broken timestamps)", report)
+    report.duration_s = float(t1 - t0)
+    report.notes.append(f"native rates: position {median_rate_hz(t_position):.0f} Hz, attitude "
+                        f"{median_rate_hz(t_attitude):.0f} Hz, thrust {median_rate_hz(t_thrust):.0f} Hz")
+    return uniform_grid(t0, t1, rate_hz)
 
 
 def residual_column(residual: str, vz_up, thrust_up_N, az_up, mass_kg: float, dt_s=None, t_s=None,

@@ -46,9 +46,8 @@ from flightcore.vehicle import P600_MASS_KG
 
 from . import airborne as ab
 from . import ardupilot as ap
-from .base import LogReport, RetrainError, check_method, finish, log_ned_to_enu, residual_column
-from .signals import gap_s, hold, interp, interp_quat, median_rate_hz, quat_ned_frd_from_euler, uniform_grid, \
-    unique_sorted
+from .base import LogReport, RetrainError, check_method, common_grid, finish, log_ned_to_enu, residual_column
+from .signals import gap_s, hold, interp, interp_quat, quat_ned_frd_from_euler, unique_sorted
 
 __all__ = ["from_dataflash", "read_dataflash"]
 
@@ -261,18 +260,9 @@ def from_dataflash(
         report.tried["thrust"] = tried
         raise RetrainError(f"{what} has no thrust command: tried {', '.join(tried)}; none is in the log", report)
 
-    t0 = max(t_lp[0], t_at[0], t_ts[0])
-    t1 = min(t_lp[-1], t_at[-1], t_ts[-1])
-    if not (math.isfinite(t0) and math.isfinite(t1) and t1 > t0):
-        raise RetrainError(f"{what}: position, attitude and thrust do not overlap in time", report)
-    if (t1 - t0) * rate_hz > 5e7:
-        raise RetrainError(f"{what}: spans {t1 - t0:.3g} s: not a flight (broken timestamps)", report)
+    grid = common_grid(report, what, rate_hz, t_lp, t_at, t_ts)
     dt = 1.0 / rate_hz
-    grid = uniform_grid(t0, t1, rate_hz)
     n = len(grid)
-    report.duration_s = float(t1 - t0)
-    report.notes.append(f"native rates: position {median_rate_hz(t_lp):.0f} Hz, attitude "
-                        f"{median_rate_hz(t_at):.0f} Hz, thrust {median_rate_hz(t_ts):.0f} Hz")
 
     q = interp_quat(grid, t_at, q_at, gap_s(t_at))
     thrust_norm = interp(grid, t_ts, thr, gap_s(t_ts))

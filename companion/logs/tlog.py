@@ -189,7 +189,7 @@ def from_tlog(
         raise RetrainError(f"{what} has no attitude from system {src[0]}: tried {', '.join(tried_att)}", report)
     if len(ta) < 2:
         raise RetrainError(f"{what}: fewer than 2 attitude messages", report)
-    q = _interp_q(t, ta, qa, gap(ta))
+    q = interp_quat(t, ta, qa, gap(ta))
 
     # thrust, normalised, and its hover value
     thrust_norm, thrust_src, hover_param = _thrust(mine, t, gap, ardupilot, last_param, report, what)
@@ -232,10 +232,6 @@ def from_tlog(
     if thrust_src:
         meta["thrust_source"] = thrust_src
     return finish(report, cols, meta, keep, rate)
-
-
-def _interp_q(t, ta, qa, g):
-    return interp_quat(t, ta, qa, g)
 
 
 def _param_value(vals, t):

@@ -49,8 +49,8 @@ from flightcore.residual import thrust_up_from_norm
 from flightcore.vehicle import P600_MASS_KG
 
 from . import airborne as ab
-from .base import LogReport, RetrainError, check_method, finish, log_ned_to_enu, residual_column
-from .signals import gap_s, hold, interp, interp_quat, median_rate_hz, uniform_grid, unique_sorted
+from .base import LogReport, RetrainError, check_method, common_grid, finish, log_ned_to_enu, residual_column
+from .signals import gap_s, hold, interp, interp_quat, unique_sorted
 
 __all__ = ["from_ulog", "converged_hover_thrust", "px4_version", "HOVER_VAR_CONVERGED"]
 
@@ -263,18 +263,9 @@ def from_ulog(
     t_lp, z_ned, vz_ned = unique_sorted(_time_s(lp), lp["z"], lp["vz"])
     t_at, q_at = unique_sorted(_time_s(att), np.column_stack([att[f] for f in _Q]))
     t_ts, T_b = unique_sorted(_time_s(ts), T_b)
-    t0 = max(t_lp[0], t_at[0], t_ts[0])
-    t1 = min(t_lp[-1], t_at[-1], t_ts[-1])
-    if not t1 > t0:
-        raise RetrainError(f"{what}: local position, attitude and thrust setpoint do not overlap in time", report)
-    if (t1 - t0) * rate_hz > 5e7:
-        raise RetrainError(f"{what}: spans {t1 - t0:.3g} s: not a flight (broken timestamps)", report)
+    grid = common_grid(report, what, rate_hz, t_lp, t_at, t_ts)
     dt = 1.0 / rate_hz
-    grid = uniform_grid(t0, t1, rate_hz)
     n = len(grid)
-    report.duration_s = float(t1 - t0)
-    report.notes.append(f"native rates: position {median_rate_hz(t_lp):.0f} Hz, attitude {median_rate_hz(t_at):.0f} Hz,"
-                        f" thrust {median_rate_hz(t_ts):.0f} Hz")
 
     q = interp_quat(grid, t_at, q_at, gap_s(t_at))
     Tg = np.column_stack([interp(grid, t_ts, T_b[:, i], gap_s(t_ts)) for i in range(3)])

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -22,7 +23,7 @@ from flightcore.residual import residual_accelerometer, residual_velocity_differ
 from .signals import median_rate_hz, uniform_grid
 
 __all__ = ["RetrainError", "NeverAirborne", "LogReport", "LogENU", "log_ned_to_enu", "RESIDUAL_METHODS",
-           "check_method", "full_columns", "select", "common_grid", "residual_column", "finish", "residual_stats"]
+           "check_method", "check_reader_args", "full_columns", "select", "common_grid", "residual_column", "finish", "residual_stats"]
 
 RESIDUAL_METHODS = ("velocity", "accel")
 
@@ -94,6 +95,17 @@ class LogReport:
 def check_method(residual: str) -> None:
     if residual not in RESIDUAL_METHODS:
         raise RetrainError(f"residual method must be one of {RESIDUAL_METHODS}, not {residual!r}")
+
+
+def check_reader_args(path, residual: str, rate_hz: float = 100.0) -> Path:
+    """A reader's arguments checked: the file exists, the method and the rate are valid."""
+    check_method(residual)
+    path = Path(path)
+    if not path.is_file():
+        raise RetrainError(f"{path}: no such file")
+    if not rate_hz > 0:
+        raise RetrainError("rate_hz must be > 0")
+    return path
 
 
 @dataclass(frozen=True)

@@ -46,7 +46,7 @@ from flightcore.vehicle import P600_MASS_KG
 
 from . import airborne as ab
 from . import ardupilot as ap
-from .base import LogReport, RetrainError, check_method, common_grid, finish, log_ned_to_enu, residual_column
+from .base import LogReport, RetrainError, check_reader_args, common_grid, finish, log_ned_to_enu, residual_column
 from .signals import gap_s, hold, interp, interp_quat, quat_ned_frd_from_euler, unique_sorted
 
 __all__ = ["from_dataflash", "read_dataflash"]
@@ -185,12 +185,7 @@ def from_dataflash(
     :class:`~.base.NeverAirborne` when no row is; ``ds.meta["log_report"]``
     says what was used and dropped.
     """
-    check_method(residual)
-    path = Path(path)
-    if not path.is_file():
-        raise RetrainError(f"{path}: no such file")
-    if not rate_hz > 0:
-        raise RetrainError("rate_hz must be > 0")
+    path = check_reader_args(path, residual, rate_hz)
     what = f"ardupilot log {path}"
     msgs = read_dataflash(path)
     report = LogReport(path=str(path), kind="dataflash", autopilot="ArduPilot")

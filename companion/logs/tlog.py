@@ -42,7 +42,7 @@ from flightcore.vehicle import P600_MASS_KG
 
 from . import airborne as ab
 from . import ardupilot as ap
-from .base import LogReport, RetrainError, check_method, finish, log_ned_to_enu, residual_column
+from .base import LogReport, RetrainError, check_reader_args, finish, log_ned_to_enu, residual_column
 from .signals import gap_s, hold, interp, interp_quat, median_rate_hz, quat_ned_frd_from_euler, unique_sorted
 
 __all__ = ["from_tlog", "DEFAULT_HOVER_THRUST"]
@@ -116,10 +116,7 @@ def from_tlog(
     is unknown in a tlog (the setpoints carry reference plus feedforward), so
     ``thrust_fb_up_N`` is NaN and the total thrust is the reservoir's input.
     """
-    check_method(residual)
-    path = Path(path)
-    if not path.is_file():
-        raise RetrainError(f"{path}: no such file")
+    path = check_reader_args(path, residual)
     rows = _read(path)
     what = f"mavlink log {path}"
     report = LogReport(path=str(path), kind="tlog")

@@ -49,7 +49,7 @@ from flightcore.residual import thrust_up_from_norm
 from flightcore.vehicle import P600_MASS_KG
 
 from . import airborne as ab
-from .base import LogReport, RetrainError, check_method, common_grid, finish, log_ned_to_enu, residual_column
+from .base import LogReport, RetrainError, check_reader_args, common_grid, finish, log_ned_to_enu, residual_column
 from .signals import gap_s, hold, interp, interp_quat, unique_sorted
 
 __all__ = ["from_ulog", "converged_hover_thrust", "px4_version", "HOVER_VAR_CONVERGED"]
@@ -215,12 +215,7 @@ def from_ulog(
     and with a valid vertical estimate. :class:`~.base.NeverAirborne` when no
     row is; ``ds.meta["log_report"]`` says what was used and dropped.
     """
-    check_method(residual)
-    path = Path(path)
-    if not path.is_file():
-        raise RetrainError(f"{path}: no such file")
-    if not rate_hz > 0:
-        raise RetrainError("rate_hz must be > 0")
+    path = check_reader_args(path, residual, rate_hz)
     ulog = _open(path)
     log = _Log(ulog, path)
     what = f"px4 log {path}"

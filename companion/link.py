@@ -77,6 +77,15 @@ NOT_AUTOPILOT_TYPES = frozenset({
 AUTOPILOTS = frozenset({M.MAV_AUTOPILOT_PX4, M.MAV_AUTOPILOT_GENERIC})
 
 TIME_SLACK_S = 1.0  # vehicle time may run ahead of the local clock's elapsed time by this much
+#: streams PX4's onboard link sends at tens of Hz that the companion does not
+#: read (their decoding was about a third of its receive work), turned off on
+#: its own link (interval -1) once the one it reads instead is at the control
+#: rate: name -> (message id, the stream that must have been accepted first)
+UNREAD_STREAMS = {
+    "ATTITUDE": (M.MAVLINK_MSG_ID_ATTITUDE, "ATTITUDE_QUATERNION"),  # the fallback without quaternions
+    "GLOBAL_POSITION_INT": (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, None),
+    "ODOMETRY": (M.MAVLINK_MSG_ID_ODOMETRY, None),
+}
 RESYNC_S = 0.5  # a consistent new time base, with nothing accepted for this long, is adopted
 RESYNC_FRAMES = 10  # ... after at least this many frames of it
 PEER_SILENT_S = 5.0  # the locked autopilot silent this long: a heartbeat from its ids elsewhere re-locks
@@ -196,6 +205,7 @@ class VehicleLink:
         self.last_position_wall = math.nan  # ... of the last LOCAL_POSITION_NED accepted
         self.time_epoch = 0  # incremented when a new vehicle time base is adopted (reboot)
         self.params: dict[str, float] = {}
+        self._params_wanted: set[str] = set()  # names read_param asked for
         self.on_poll = None  # called on every receive poll (the daemon's watchdog)
         self.stop_requested = None  # callable: True ends the link's waits early (SIGTERM)
         self._inbox: collections.deque = collections.deque()
@@ -283,12 +293,13 @@ class VehicleLink:
         except Exception as exc:
             self._bad(exc)
             return True
+        now = time.time()
         for m in msgs:
+            # the wall-clock stamp the tick latency is measured from; not
+            # mavutil's post_message, whose per-system tables would grow with
+            # every system id and parameter name hostile input makes up
             m._addr = addr
-            try:
-                self.conn.post_message(m)  # mavutil's bookkeeping: _timestamp, sequence
-            except Exception:
-                m._timestamp = time.time()
+            m._timestamp = now
             self._inbox.append(m)
         return True
 
@@ -502,8 +513,10 @@ class VehicleLink:
         elif t == "COMMAND_ACK":
             self.acks[msg.command] = msg.result
         elif t == "PARAM_VALUE":
-            name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
-            self.params[name.rstrip("\x00")] = msg.param_value
+            name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode(errors="replace")
+            name = name.rstrip("\x00")
+            if name in self._params_wanted:  # only what was asked for: the table cannot grow
+                self.params[name] = msg.param_value
         return True
 
     def _update_specific_force(self) -> None:
@@ -534,6 +547,7 @@ class VehicleLink:
     def read_param(self, name: str, timeout_s: float = 3.0) -> float | None:
         """PARAM_REQUEST_READ, retried; the float value or None."""
         self.params.pop(name, None)
+        self._params_wanted.add(name)
         deadline = time.monotonic() + timeout_s
         next_send = 0.0
         while time.monotonic() < deadline and not self._stopping():
@@ -554,11 +568,26 @@ class VehicleLink:
         self.acks.pop(command, None)
         self.conn.mav.command_long_send(self.target_system, self.target_component, command, confirmation, *p)
 
-    def request_interval(self, msg_id: int, rate_hz: float) -> None:
-        self.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / rate_hz)
+    def _set_interval_acked(self, name: str, msg_id: int, interval_us: float, wait_s: float) -> int:
+        """SET_MESSAGE_INTERVAL, up to three tries within ``wait_s``; the
+        MAV_RESULT (-1: no answer, or stopped)."""
+        for _ in range(3):
+            if self._stopping():
+                return -1
+            self.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us)
+            deadline = time.monotonic() + wait_s / 3
+            while M.MAV_CMD_SET_MESSAGE_INTERVAL not in self.acks and time.monotonic() < deadline \
+                    and not self._stopping():
+                self.recv(0.05)
+            if M.MAV_CMD_SET_MESSAGE_INTERVAL in self.acks:
+                break
+        return self.acks.get(M.MAV_CMD_SET_MESSAGE_INTERVAL, -1)
 
     def request_control_streams(self, rate_hz: float = 100.0, wait_s: float = 3.0) -> dict[str, int]:
-        """Ask PX4 for the state at the control rate; returns the ACK results."""
+        """Ask PX4 for the state at the control rate, and to stop the
+        high-rate streams of this link that the companion does not read
+        (:data:`UNREAD_STREAMS`, on this MAVLink instance only: PX4 keeps a
+        stream set per instance); returns the ACK results by message name."""
         wanted = {
             "LOCAL_POSITION_NED": M.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
             "ATTITUDE_TARGET": M.MAVLINK_MSG_ID_ATTITUDE_TARGET,
@@ -567,19 +596,19 @@ class VehicleLink:
         }
         results = {}
         for name, mid in wanted.items():
-            for _ in range(3):
-                if self._stopping():
-                    return results
-                self.request_interval(mid, rate_hz)
-                deadline = time.monotonic() + wait_s / 3
-                while M.MAV_CMD_SET_MESSAGE_INTERVAL not in self.acks and time.monotonic() < deadline \
-                        and not self._stopping():
-                    self.recv(0.05)
-                if M.MAV_CMD_SET_MESSAGE_INTERVAL in self.acks:
-                    break
-            results[name] = self.acks.get(M.MAV_CMD_SET_MESSAGE_INTERVAL, -1)
+            results[name] = self._set_interval_acked(name, mid, 1e6 / rate_hz, wait_s)
+            if self._stopping():
+                return results
             if results[name] != M.MAV_RESULT_ACCEPTED:
                 log.warning("PX4 did not accept %s at %g Hz (result %s)", name, rate_hz, results[name])
+        for name, (mid, needs) in UNREAD_STREAMS.items():
+            if needs is not None and results.get(needs) != M.MAV_RESULT_ACCEPTED:
+                continue  # the fallback for a stream PX4 would not give at the control rate
+            results[name] = self._set_interval_acked(name, mid, -1, wait_s)
+            if self._stopping():
+                return results
+            if results[name] != M.MAV_RESULT_ACCEPTED:
+                log.info("PX4 keeps sending %s on this link (result %s)", name, results[name])
         return results
 
     def send_setpoint(

@@ -151,8 +151,10 @@ def load_training_set(
             ds = _read_one(p, kind, mass_kg=mass_kg, hover_thrust=hover_thrust, residual=residual,
                            rate_hz=rate_hz, min_height_m=min_height_m)
             if len(ds) == 0:
-                raise RetrainError(f"{p}: no usable rows (in the air, with finite inputs)",
-                                   ds.meta.get("log_report"))
+                rep = ds.meta.get("log_report")
+                why = "; ".join(f"{k}: {v}" for k, v in rep.dropped.items()) if rep is not None else ""
+                raise RetrainError(f"{p}: no usable rows (in the air, with finite inputs)"
+                                   + (f": of {rep.samples} rows, {why}" if why else ""), rep)
         except RetrainError as exc:
             exc.reports = [s for s in sources] + ([exc.report.to_json()] if exc.report is not None else [])
             raise

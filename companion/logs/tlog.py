@@ -69,11 +69,15 @@ def _read(path: Path):
     except Exception as exc:
         raise RetrainError(f"mavlink log {path}: not a readable MAVLink telemetry log ({' '.join(str(exc).split()) or type(exc).__name__})") from None
     last_t: dict[tuple, float] = {}
+    failures = 0
     try:
         while True:
             try:
                 msg = conn.recv_match(blocking=False)
-            except Exception:  # a malformed frame: skip it
+            except Exception:  # a malformed frame: skip it (a parser stuck on one: stop)
+                failures += 1
+                if failures > 10000:
+                    break
                 continue
             if msg is None:
                 break

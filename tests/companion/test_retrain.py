@@ -261,6 +261,34 @@ def test_tlog_missing_messages_are_named(tmp_path):
         rt.from_tlog(empty)
 
 
+def test_broken_tlogs_answer_one_line_or_yield_what_they_hold(tmp_path, capfd):
+    from pymavlink.dialects.v20 import common as mav2
+
+    good = tmp_path / "good.tlog"
+    res_true, *_ = _write_tlog(good, n=300)
+    raw = good.read_bytes()
+    cut = tmp_path / "cut.tlog"
+    cut.write_bytes(raw[: len(raw) // 2])
+    ds = rt.from_tlog(cut)  # what is there is read
+    assert 100 < len(ds) < 160
+    np.testing.assert_allclose(ds["residual_N"][:-1], res_true[: len(ds) - 1], atol=5e-3)
+    nan = tmp_path / "nan.tlog"
+    with open(nan, "wb") as fh:
+        mav = mav2.MAVLink(fh, srcSystem=1, srcComponent=1)
+        for k in range(200):
+            for msg in (mav.local_position_ned_encode(10 * k, 0, 0, math.nan, 0, 0, math.nan),
+                        mav.attitude_quaternion_encode(10 * k, 1, 0, 0, 0, 0, 0, 0),
+                        mav.attitude_target_encode(10 * k, 0, [1, 0, 0, 0], 0, 0, 0, math.nan)):
+                fh.write(struct.pack(">Q", int(1.7e15 + k * 1e4)) + msg.pack(mav))
+    garbage = tmp_path / "garbage.tlog"
+    garbage.write_bytes(np.random.default_rng(0).bytes(20000))
+    for p, want in ((nan, "no usable rows (in the air, with finite inputs): of 200 rows, no fresh sample"),
+                    (garbage, "garbage.tlog")):
+        assert rt.main([str(p), "--out", str(tmp_path / "m.npz")]) == 2
+        out, err = capfd.readouterr()
+        assert out == "" and len(err.strip().splitlines()) == 1 and want in err and "Traceback" not in err, err
+
+
 def test_unknown_extension_is_refused(tmp_path, capsys):
     p = tmp_path / "flight.px4log"
     p.write_bytes(b"\0" * 16)

@@ -190,12 +190,16 @@ def retrain(
     check: bool = False,
     force: bool = False,
     max_nrmse: float = 1.0,
+    split: str = "time",
 ) -> dict:
     """Fit the readout of ``predictor``'s default reservoir and validate it.
 
     The first ``train_fraction`` of the rows (time order) train, the rest
     validate (``alpha``: the ridge penalty, default the predictor's): the reservoir runs through all rows from rest, so the
-    validation rows see the state the training rows left. The saved model
+    validation rows see the state the training rows left. With ``split="per-log"``
+    the first ``train_fraction`` of each log trains and the rest of it
+    validates, so that every log of a combined set is both fitted and
+    scored (the input scaling then comes from the training rows). The saved model
     (``out``) is the one validated, or, with ``fit_all``, one refitted on all
     rows afterwards. Returns a report: n_samples (rows), n_train and
     n_validate (fitted / scored pairs), nrmse and rmse_N on validation,
@@ -217,6 +221,8 @@ def retrain(
         raise RetrainError(f"predictor must be {' or '.join(MODEL_FILE_PREDICTORS)}, not {predictor!r}")
     if not 0 < train_fraction < 1:
         raise RetrainError("train_fraction must be in (0, 1)")
+    if split not in SPLITS:
+        raise RetrainError(f"split must be one of {SPLITS}, not {split!r}")
     if dataset is None:
         if paths is None:
             raise RetrainError("give the logs (paths) or a dataset")
@@ -236,30 +242,32 @@ def retrain(
         dataset = _select(dataset, np.ones(len(dataset), dtype=bool))
         U, y, valid = training_pairs(dataset)
     n = len(U)
-    n_tr = int(round(n * train_fraction))
     y_fit = np.where(valid, y, np.nan)
     pred = make_predictor(predictor) if alpha is None else make_predictor(predictor, alpha=alpha)
     washout = pred.washout
-    fit_rows = valid[:n_tr].copy()
-    fit_rows[:washout] = False
-    val_rows = valid[n_tr:]
-    if fit_rows.sum() < 10 or val_rows.sum() < 2:
+    fit_mask, val_mask = _split(dataset, valid, train_fraction, split, washout)
+    if fit_mask.sum() < 10 or val_mask.sum() < 2:
         wild_n = dataset.meta.get("rows_out_of_physical_range", 0)
         raise RetrainError(f"too few usable rows to fit and validate ({int(valid.sum())} pairs of {n} rows"
                            + (f"; {wild_n} rows dropped with values out of any physical range" if wild_n else "")
                            + ")")
     t0 = time.perf_counter()
-    pred.fit(U[:n_tr], y_fit[:n_tr])
+    if split == "time":  # the reservoir runs from rest through the training rows, then on
+        n_tr = int(round(n * train_fraction))
+        pred.fit(U[:n_tr], y_fit[:n_tr])
+    else:  # through all rows; the input scaling from the training rows only
+        pred.reservoir.fit_scaling(U[fit_mask])
+        pred.fit(U, np.where(fit_mask, y, np.nan), fit_scaling=False)
     fit_s = time.perf_counter() - t0
     R = pred.collect_features(U)
     yhat = pred.readout.predict(R).reshape(-1)
-    yv, pv = y[n_tr:][val_rows], yhat[n_tr:][val_rows]
-    yt, pt = y[:n_tr][fit_rows], yhat[:n_tr][fit_rows]
+    yv, pv = y[val_mask], yhat[val_mask]
+    yt, pt = y[fit_mask], yhat[fit_mask]
     # the last residual known when predicting at t_k is residual_N[k-1]
     r = dataset.columns[TARGET_COLUMN]
     last = np.full(n, np.nan)
     last[1:] = r[:-1]
-    lv = last[n_tr:][val_rows]
+    lv = last[val_mask]
     okl = np.isfinite(lv)
     report = {
         "predictor": predictor,
@@ -267,8 +275,9 @@ def retrain(
         "residual": residual,
         "n_samples": int(n),
         "n_pairs": int(valid.sum()),
-        "n_train": int(fit_rows.sum()),
-        "n_validate": int(val_rows.sum()),
+        "n_train": int(fit_mask.sum()),
+        "n_validate": int(val_mask.sum()),
+        "split": split,
         "nrmse": _nrmse(yv, pv),
         "rmse_N": float(np.sqrt(np.mean((yv - pv) ** 2))),
         "rmse_train_N": float(np.sqrt(np.mean((yt - pt) ** 2))),
@@ -282,7 +291,7 @@ def retrain(
         "saved_fit": "all" if fit_all else "train",
         "model": None,
     }
-    _per_log_validation(dataset, report, y, yhat, fit_rows, val_rows, n_tr)
+    _per_log_validation(dataset, report, y, yhat, fit_mask, val_mask)
     if fit_all:
         t0 = time.perf_counter()
         pred.fit(U, y_fit)
@@ -309,7 +318,34 @@ def retrain(
     return report
 
 
-def _per_log_validation(dataset: Dataset, report: dict, y, yhat, fit_rows, val_rows, n_tr: int) -> None:
+SPLITS = ("time", "per-log")
+
+
+def _split(dataset: Dataset, valid: np.ndarray, train_fraction: float, split: str, washout: int):
+    """(rows fitted, rows validated), full-length masks. "time": the first
+    ``train_fraction`` of all rows train, the rest validate; "per-log": of
+    each log, its first ``train_fraction`` train and the rest validate. The
+    first ``washout`` rows of the sequence (of each log, per log) are the
+    reservoir's start-up and fit nothing."""
+    n = len(valid)
+    fit = np.zeros(n, dtype=bool)
+    val = np.zeros(n, dtype=bool)
+    idx = dataset.columns.get("source_index")
+    if split == "time" or idx is None:
+        n_tr = int(round(n * train_fraction))
+        fit[:n_tr] = valid[:n_tr]
+        fit[:washout] = False
+        val[n_tr:] = valid[n_tr:]
+        return fit, val
+    for i in np.unique(idx):
+        rows = np.flatnonzero(idx == i)
+        k = int(round(len(rows) * train_fraction))
+        fit[rows[washout:k]] = True
+        val[rows[max(k, washout):]] = True
+    return fit & valid, val & valid
+
+
+def _per_log_validation(dataset: Dataset, report: dict, y, yhat, fit_mask, val_mask) -> None:
     """Each log's share of the fit: its rows' error in the validation part
     (NRMSE against that log's own spread) and in the training part."""
     from reservoir.tasks import nrmse as _nrmse
@@ -320,12 +356,8 @@ def _per_log_validation(dataset: Dataset, report: dict, y, yhat, fit_rows, val_r
     m = float(dataset.meta.get("mass_kg", math.nan))
     for i, info in enumerate(report["sources"]):
         mine = idx == i
-        v = np.zeros(len(y), dtype=bool)
-        v[n_tr:] = val_rows
-        v &= mine
-        f = np.zeros(len(y), dtype=bool)
-        f[:n_tr] = fit_rows
-        f &= mine
+        v = val_mask & mine
+        f = fit_mask & mine
         out = {"n_validate": int(v.sum()), "n_train": int(f.sum()),
                "rmse_train_N": float(np.sqrt(np.mean((y[f] - yhat[f]) ** 2))) if f.any() else math.nan}
         if v.sum() >= 2:
@@ -376,6 +408,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "stood (default 0.05 m)")
     ap.add_argument("--alpha", type=_alpha, default=None, metavar="A",
                     help="ridge penalty, a number or 'gcv' (default: the predictor's, 1e-4)")
+    ap.add_argument("--split", choices=SPLITS, default="time",
+                    help="validation rows: 'time' (default) the last third of all rows; 'per-log' the last third of "
+                         "each log, the rest of each trains (for logs of different kinds or vehicles)")
     ap.add_argument("--fit-all", action="store_true",
                     help="after validating, refit on all rows and save that (default: save the validated fit)")
     ap.add_argument("--force", action="store_true",
@@ -415,7 +450,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
             rep = retrain(args.logs, args.out, predictor=args.predictor, fit_all=args.fit_all, mass_kg=args.mass,
                           hover_thrust=args.hover_thrust, residual=args.residual, rate_hz=args.rate,
-                          min_height_m=args.min_height, alpha=args.alpha, check=True, force=args.force)
+                          min_height_m=args.min_height, alpha=args.alpha, check=True, force=args.force,
+                          split=args.split)
     except ModelRejected as exc:
         if show and getattr(exc, "fit_report", None) is not None:
             _print_reports(exc.fit_report["sources"], args.json, str(exc), exc.fit_report)

@@ -43,7 +43,8 @@ def format_log_report(r: dict) -> list[str]:
             lines.append(f"  validation: NRMSE {_num(v.get('nrmse'), '.3f')}, RMSE {_num(v.get('rmse_N'), '.3f')} N "
                          f"({_num(v.get('rmse_m_s2'), '.3f')} m/s²) on {v['n_validate']} rows")
         else:
-            lines.append(f"  validation: none of its rows is in the validation part (the last third of all rows); "
+            lines.append(f"  validation: none of its rows is in the validation part (the last third of all rows; "
+                         f"--split per-log validates every log); "
                          f"fit RMSE {_num(v.get('rmse_train_N'), '.3f')} N on {v.get('n_train', 0)} rows")
     lines += [f"  note: {n}" for n in r.get("notes") or []]
     return lines

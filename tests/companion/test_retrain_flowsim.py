@@ -97,8 +97,12 @@ def test_logs_of_four_kinds_train_one_readout_with_a_report_per_log(flowsim, tmp
                  "hover thrust: hover_thrust_estimate (converged median) = 0.4901", "validation: NRMSE"):
         assert want in text, (want, text)
     assert text.count("  residual: ") == 4 and text.count("  validation: ") == 4
-    assert rt.main(logs + ["--out", str(out), "--json", "--force"]) == 0
+    # the time split validates on the last third of all rows: the first logs only fit
+    assert "tlog, ArduPilot" in blocks[0] and "none of its rows is in the validation part" in blocks[0]
+    # --split per-log validates on the last third of each
+    assert rt.main(logs + ["--out", str(out), "--json", "--force", "--split", "per-log"]) == 0
     rep = json.loads(capsys.readouterr().out)
+    assert rep["split"] == "per-log"
     assert rep["source_kinds"] == ["csv", "dataflash", "tlog", "ulog"]
     assert rep["n_samples"] == sum(s["rows"] for s in rep["sources"])
     for s in rep["sources"]:
@@ -106,9 +110,10 @@ def test_logs_of_four_kinds_train_one_readout_with_a_report_per_log(flowsim, tmp
                   "residual_mean_m_s2", "residual_std_m_s2", "validation"):
             assert k in s, (k, s["path"])
         assert s["validation"]["n_train"] + s["validation"]["n_validate"] <= s["rows"]
-    # the validation third is the last rows: the ArduPilot log's and the ULog's
     v = {s["kind"]: s["validation"] for s in rep["sources"]}
-    assert v["dataflash"]["n_validate"] > 0 and np.isfinite(v["dataflash"]["nrmse"])
+    for kind, x in v.items():  # a third of each log's rows, less its gaps
+        rows = next(s["rows"] for s in rep["sources"] if s["kind"] == kind)
+        assert 0.25 * rows < x["n_validate"] <= rows / 3 + 1 and np.isfinite(x["nrmse"]), (kind, x, rows)
     assert sum(x["n_validate"] for x in v.values()) == rep["n_validate"]
     sitl = next(s for s in rep["sources"] if s["kind"] == "ulog")
     # a simulator without ground effect: residual about zero, spread about 0.07 m/s^2

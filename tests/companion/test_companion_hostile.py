@@ -32,6 +32,7 @@ from companion.link import VehicleLink  # noqa: E402
 from companion.predictors import make_predictor  # noqa: E402
 from harness.sitl import FlowsimProcess, SitlPorts, free_udp_port  # noqa: E402
 from companion.trajectory import band_above_home, make_trajectory  # noqa: E402
+from notifysock import NotifySocket
 from udprelay import Relay
 
 SAMPLE = Path(__file__).resolve().parents[2] / "companion" / "companion.sample.toml"
@@ -241,33 +242,15 @@ def test_watchdog_pings_only_while_the_loop_makes_progress():
 
 def test_sigterm_during_the_heartbeat_wait_exits_within_2_s(tmp_path):
     port = free_udp_port()
-    sock_path = str(tmp_path / "notify.sock")
-    ns = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-    ns.bind(sock_path)
-    ns.settimeout(0.1)
-    env = dict(os.environ, NOTIFY_SOCKET=sock_path, WATCHDOG_USEC="1000000", PYTHONUNBUFFERED="1")
-    env.pop("WATCHDOG_PID", None)
-    env.pop("PRC_COMPANION_CONFIG", None)
+    ns = NotifySocket(tmp_path, timeout_s=0.1)
     p = subprocess.Popen(
         [sys.executable, "-m", "companion", "daemon", "--config", str(SAMPLE),
          "--set", f"link.endpoint=udpin:127.0.0.1:{port}", "--set", "predictor.name=none",
          "--set", f"logging.log_dir={tmp_path / 'log'}", "--set", f"logging.state_dir={tmp_path / 'state'}"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
-    got: list[str] = []
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=ns.env())
     try:
-        deadline = time.monotonic() + 40
-        while "READY=1" not in got and time.monotonic() < deadline:
-            try:
-                got.extend(ns.recv(4096).decode().split("\n"))
-            except socket.timeout:
-                pass
-        assert "READY=1" in got, got
-        t_ready = time.monotonic()
-        while time.monotonic() < t_ready + 5.6:  # past the first "still waiting" line
-            try:
-                got.extend(ns.recv(4096).decode().split("\n"))
-            except socket.timeout:
-                pass
+        assert ns.wait_for("READY=1", 40), ns.got
+        got = ns.drain(5.6)  # past the first "still waiting" line
         assert got.count("WATCHDOG=1") >= 8  # waiting for the autopilot is progress
         t0 = time.monotonic()
         p.send_signal(signal.SIGTERM)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -13,6 +12,7 @@ import numpy as np
 
 from harness.sitl import FlowsimProcess
 from flightcore.dataset import read
+from notifysock import NotifySocket
 
 
 def test_daemon_notifies_pings_the_watchdog_and_lands_on_sigterm(tmp_path):
@@ -39,21 +39,10 @@ state_dir = "{tmp_path / 'state'}"
     )
     (tmp_path / "companion.toml.d").mkdir()
     (tmp_path / "companion.toml.d" / "10-ff.toml").write_text("[feedforward]\nenabled = false\n")
-    sock_path = str(tmp_path / "notify.sock")
-    ns = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-    ns.bind(sock_path)
-    ns.settimeout(0.2)
-    env = dict(os.environ, NOTIFY_SOCKET=sock_path, WATCHDOG_USEC="1000000", PYTHONUNBUFFERED="1")
-    env.pop("WATCHDOG_PID", None)
-    got: list[str] = []
-
-    def drain(seconds):
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            try:
-                got.extend(ns.recv(4096).decode().split("\n"))
-            except socket.timeout:
-                pass
+    ns = NotifySocket(tmp_path)
+    env = ns.env()
+    got = ns.got
+    drain = ns.drain
 
     with fs:
         # a bad configuration is refused before anything starts
@@ -63,10 +52,7 @@ state_dir = "{tmp_path / 'state'}"
         p = subprocess.Popen([sys.executable, "-m", "companion", "daemon", "--config", str(cfg)],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
         try:
-            deadline = time.monotonic() + 40
-            while "READY=1" not in got and time.monotonic() < deadline:
-                drain(0.2)
-            assert "READY=1" in got, got
+            assert ns.wait_for("READY=1", 40), got
             before = got.count("WATCHDOG=1")
             drain(8.0)  # connect, stream, OFFBOARD, arm, climb, track a little
             n_ping = got.count("WATCHDOG=1") - before

@@ -363,7 +363,7 @@ def _per_log_validation(dataset: Dataset, report: dict, y, yhat, fit_mask, val_m
         if v.sum() >= 2:
             rmse = float(np.sqrt(np.mean((y[v] - yhat[v]) ** 2)))
             out.update(nrmse=_nrmse(y[v], yhat[v]), rmse_N=rmse, rmse_m_s2=rmse / m)
-        info["validation"] = out
+        info["validation"] = {k: (None if isinstance(x, float) and not math.isfinite(x) else x) for k, x in out.items()}
 
 
 # ----------------------------------------------------------------- command line

@@ -95,9 +95,12 @@ def test_the_text_form_reads_the_same(logs, flight):
 
 def test_without_ctun_the_motor_outputs_and_MOT_THST_HOVER(tmp_path, flight):
     path = tmp_path / "rcou.bin"
-    path.write_bytes(dataflash_log(flight, thrust_from="rcou", param_hover=flight.hover).binary())
+    path.write_bytes(dataflash_log(flight, thrust_from="rcou", param_hover=flight.hover, rangefinder=True).binary())
     ds = rt.from_dataflash(path, mass_kg=flight.mass_kg, residual="accel")
     r = ds.meta["log_report"]
+    # the distance to the ground from the range finder, the ground where it read when landed
+    assert r.sources["height above ground"] == "RFND.Dist (range finder facing down, status good)"
+    assert ds["z_up_m"].min() > 0.05 and flight.takeoff_s < ds["t_s"][0]
     assert r.sources["thrust"].startswith("RCOU C[1, 2, 3, 4] (SERVOn_FUNCTION 33-40)")
     assert "MOT_THST_EXPO 0.65" in r.sources["thrust"] and r.tried["thrust"] == ["CTUN.ThO"]
     assert r.hover_thrust_source == "parameter MOT_THST_HOVER (0.4)"
@@ -167,8 +170,9 @@ def test_an_ardupilot_tlog_trains_on_vfr_hud_or_the_servo_outputs(tmp_path, flig
     e = ds["residual_N"] - truth_at(flight, t, interval_s=0.04)
     e = e[np.isfinite(e)]
     assert abs(e.mean()) < 0.05 and e.std() < 0.4
-    ardupilot_tlog(path, flight, with_vfr_hud=False)
+    ardupilot_tlog(path, flight, with_vfr_hud=False, distance_sensor=True)
     r = rt.from_tlog(path, mass_kg=flight.mass_kg).meta["log_report"]
+    assert r.sources["height above ground"] == "DISTANCE_SENSOR.current_distance (facing down)"
     assert r.sources["thrust"].startswith("SERVO_OUTPUT_RAW channels [1, 2, 3, 4] (SERVOn_FUNCTION 33-40)")
     assert r.tried["thrust"] == ["ATTITUDE_TARGET.thrust", "VFR_HUD.throttle"]
     ardupilot_tlog(path, flight, hover_param=False)

@@ -46,6 +46,7 @@ FORMATS = {
     "IMU": ("QBffffffIIfBBHH", "TimeUS,I,GyrX,GyrY,GyrZ,AccX,AccY,AccZ,EG,EA,T,GH,AH,GHz,AHz"),
     "XKF1": ("QBccCfffffffccce", "TimeUS,C,Roll,Pitch,Yaw,VN,VE,VD,dPD,PN,PE,PD,GX,GY,GZ,OH"),
     "RCOU": ("QHHHHHHHHHHHHHH", "TimeUS," + ",".join(f"C{i}" for i in range(1, 15))),
+    "RFND": ("QBCBB", "TimeUS,Instance,Dist,Stat,Orient"),
 }
 
 
@@ -104,8 +105,8 @@ class DataFlashLog:
 
 
 def dataflash_log(flight: Flight, *, param_hover: float = 0.42, thrust_from: str = "ctun",
-                  curve=(0.65, 0.15, 0.95, 1000.0, 2000.0), nan_thrust: tuple[float, float] | None = None
-                  ) -> DataFlashLog:
+                  curve=(0.65, 0.15, 0.95, 1000.0, 2000.0), nan_thrust: tuple[float, float] | None = None,
+                  rangefinder: bool = False) -> DataFlashLog:
     """The flight as ArduCopter 4.5 logs it: MSG, PARM, EV (armed, not
     landed, maybe landed, landed, disarmed), IMU at 50 Hz (two instances,
     the second biased), ATT and XKF1 (two cores, the second offset) at 50 Hz,
@@ -113,7 +114,8 @@ def dataflash_log(flight: Flight, *, param_hover: float = 0.42, thrust_from: str
     flight's hover thrust) or the motors' PWMs RCOU through the thrust curve
     ``curve`` (expo, spin min, spin max, PWM min, max), no CTUN, or
     (``"none"``) neither. The parameter MOT_THST_HOVER is ``param_hover``;
-    ``nan_thrust``: ThO is NaN over that span (s)."""
+    ``nan_thrust``: ThO is NaN over that span (s). ``rangefinder``: RFND
+    facing down, 0.1 m above the ground when landed, at 50 Hz."""
     expo, smin, smax, pmin, pmax = curve
     log = DataFlashLog()
     log.add("MSG", TimeUS=1000, Message="ArduCopter V4.5.7 (2a3dc4b7)")
@@ -145,6 +147,8 @@ def dataflash_log(flight: Flight, *, param_hover: float = 0.42, thrust_from: str
         for core, off in ((0, 0.0), (1, 0.5)):
             log.add("XKF1", TimeUS=us, C=core, Roll=r, Pitch=p, Yaw=y, VD=-flight.vz_up_m_s[k] + off,
                     PD=-flight.z_up_m[k] + off)
+        if rangefinder:
+            log.add("RFND", TimeUS=us, Instance=0, Dist=flight.z_up_m[k] + 0.1, Stat=4, Orient=25)
         tho = float(flight.throttle[k])
         if nan_thrust is not None and nan_thrust[0] <= tk <= nan_thrust[1]:
             tho = float("nan")
@@ -169,15 +173,15 @@ def motor_pwm(thrust: float, armed: bool, curve) -> float:
 
 
 def ardupilot_tlog(path, flight: Flight, *, rate_hz=25.0, with_vfr_hud=True, with_servo=True, hover_param=True,
-                   curve=(0.65, 0.15, 0.95, 1000.0, 2000.0)) -> None:
+                   curve=(0.65, 0.15, 0.95, 1000.0, 2000.0), distance_sensor=False) -> None:
     """The flight as a ground station records an ArduCopter's telemetry:
     HEARTBEAT (autopilot ArduPilot), PARAM_VALUE (MOT_THST_HOVER at the
     flight's hover thrust, the thrust curve, the motors' SERVOn_FUNCTION),
     ATTITUDE and LOCAL_POSITION_NED at ``rate_hz``, VFR_HUD at half that
     (throttle in whole percent, truncated as ArduCopter sends it),
     SERVO_OUTPUT_RAW (the motors' PWM through the thrust curve) and
-    EXTENDED_SYS_STATE at 5 Hz, each frame behind its 8-byte wall-clock
-    stamp (a .tlog)."""
+    EXTENDED_SYS_STATE at 5 Hz, optionally DISTANCE_SENSOR (facing down,
+    0.1 m when landed), each frame behind its 8-byte wall-clock stamp (a .tlog)."""
     import os
 
     os.environ.setdefault("MAVLINK20", "1")
@@ -218,3 +222,6 @@ def ardupilot_tlog(path, flight: Flight, *, rate_hz=25.0, with_vfr_hud=True, wit
                     tk)
             if k % (step * 5) == 0:  # 5 Hz
                 put(mav, mav.extended_sys_state_encode(0, int(flight.landed_state[k])), tk)
+            if distance_sensor:
+                cm = int(round((flight.z_up_m[k] + 0.1) * 100))
+                put(mav, mav.distance_sensor_encode(ms, 5, 4000, cm, 0, 0, 25, 0), tk)

@@ -38,7 +38,8 @@ P_SUB = 15  # integration steps per virtual node (theta / dt), as a float
 P_PREF = 16  # intensity that normalises the features (photons)
 P_CLIP = 17  # scaled inputs are clipped to [-clip, clip]
 P_SCHEME = 18  # 0: Heun (2 stages), 1: RK4 (4 stages, quadratic interpolation at midpoints)
-N_LASER_PARAMS = 19
+P_WDM = 19  # 0: the channels summed into one coherent field; 1: each on its own carrier (WDM)
+N_LASER_PARAMS = 20
 
 # Map kernel parameters, per layer: row l of an (n_layers, N_MAP_PARAMS) array.
 M_A1 = 0  # node-time IIR: weight of x_{i-1}(n) (the node before on the ring)
@@ -91,6 +92,29 @@ def _scaled_drive(u, lo, inv_half, masks, mu, clip, drive):
     return 0
 
 
+@njit(cache=True, nogil=True)
+def _wdm_drive(u, lo, inv_half, masks, mu, clip, wd):
+    """Per-channel master amplitudes ``wd[c, i] = (1 + mu masks[c, i] u_c) / sqrt(n_in)``
+    (the injected power split equally between the carriers; u_c scaled and
+    clipped as in :func:`_scaled_drive`); 1 on a non-finite input."""
+    n_in = u.shape[0]
+    n = wd.shape[1]
+    for c in range(n_in):
+        v = u[c]
+        if not (v - v == 0.0):
+            return 1
+    g = 1.0 / math.sqrt(n_in)
+    for c in range(n_in):
+        x = (u[c] - lo[c]) * inv_half[c] - 1.0
+        if x > clip:
+            x = clip
+        elif x < -clip:
+            x = -clip
+        for i in range(n):
+            wd[c, i] = g * (1.0 + mu * masks[c, i] * x)
+    return 0
+
+
 @njit(cache=True, nogil=True, inline="always", fastmath={"contract", "arcp"})
 def _lk_rhs(er, ei, nc, fbr, fbi, ir, ii, alpha, gn, n0, s, its, itp, jq):
     """Lang–Kobayashi right-hand side; (fbr, fbi), (ir, ii) already scaled by their rates."""
@@ -101,7 +125,7 @@ def _lk_rhs(er, ei, nc, fbr, fbi, ir, ii, alpha, gn, n0, s, its, itp, jq):
 
 
 @njit(cache=True, nogil=True, fastmath={"contract", "arcp"})
-def laser_step(u, lo, inv_half, masks, p, tre, tim, carriers, noise, drive, out):
+def laser_step(u, lo, inv_half, masks, p, tre, tim, carriers, noise, drive, wd, trig, out):
     """Integrate the cascade of Lang–Kobayashi slave lasers over one delay period.
 
     Shapes: ``tre``, ``tim`` (L, D + K + 1) field history per layer (real and
@@ -117,9 +141,24 @@ def laser_step(u, lo, inv_half, masks, p, tre, tim, carriers, noise, drive, out)
     interpolation is needed. Layer 0 is injected by the modulated masters,
     layer l > 0 by the field of layer l - 1 (unidirectional injection
     locking, no propagation delay).
+
+    Masters: with ``p[P_WDM] == 0`` one coherent field whose amplitude
+    carries the sum of the masked channels (``drive``); with 1, channel c
+    rides its own carrier detuned by Δω_c from the slave, the injected field
+    ``Σ_c (E_ref / sqrt(n_in)) (1 + μ m_c,i u_c) e^{−iΔω_c t}``: ``wd`` (n_in, n_nodes)
+    receives the amplitudes, ``trig`` (4, n_in, K + 1) holds cos and −sin of
+    Δω_c t at the grid points (rows 0, 1) and at the midpoints (rows 2, 3).
+    The detunings are whole multiples of the clock rate, so the phases
+    repeat every sample.
     """
     n_nodes = masks.shape[1]
-    if _scaled_drive(u, lo, inv_half, masks, p[P_MU], p[P_CLIP], drive):
+    wdm = p[P_WDM] != 0.0
+    wmr = 0.0
+    wmi = 0.0
+    if wdm:
+        if _wdm_drive(u, lo, inv_half, masks, p[P_MU], p[P_CLIP], wd):
+            return 1
+    elif _scaled_drive(u, lo, inv_half, masks, p[P_MU], p[P_CLIP], drive):
         return 1
     L = tre.shape[0]
     sub = int(p[P_SUB])
@@ -162,7 +201,23 @@ def laser_step(u, lo, inv_half, masks, p, tre, tim, carriers, noise, drive, out)
             bfi0 = kfr * fi0 + kfi * fr0
             bfr1 = kfr * fr1 - kfi * fi1
             bfi1 = kfr * fi1 + kfi * fr1
-            if l == 0:
+            if l == 0 and wdm:
+                i = k // sub
+                ir0 = 0.0
+                ii0 = 0.0
+                ir1 = 0.0
+                ii1 = 0.0
+                wmr = 0.0
+                wmi = 0.0
+                for c in range(wd.shape[0]):
+                    a = kinj * eref * wd[c, i]
+                    ir0 += a * trig[0, c, k]
+                    ii0 += a * trig[1, c, k]
+                    ir1 += a * trig[0, c, k + 1]
+                    ii1 += a * trig[1, c, k + 1]
+                    wmr += a * trig[2, c, k]
+                    wmi += a * trig[3, c, k]
+            elif l == 0:
                 a = kinj * eref * drive[k // sub]
                 ir0 = a
                 ii0 = 0.0
@@ -186,7 +241,10 @@ def laser_step(u, lo, inv_half, masks, p, tre, tim, carriers, noise, drive, out)
                 # k-1, k, k+1
                 bmr = 0.5 * (bfr0 + bfr1)
                 bmi = 0.5 * (bfi0 + bfi1)
-                if l == 0:
+                if l == 0 and wdm:
+                    imr = wmr
+                    imi = wmi
+                elif l == 0:
                     imr = ir0
                     imi = 0.0
                 else:
@@ -230,10 +288,10 @@ def laser_run_packed(U, blob, noise, out):
     ``noise`` is (T, L, K, 2) here (or (1, 1, 1, 2) when noise is off).
     Returns the index + 1 of the first non-finite row (0 when all are fine).
     """
-    lo, ih, masks, p, tre, tim, car, drive = _laser_views(blob)
+    lo, ih, masks, p, tre, tim, car, drive, wd, trig = _laser_views(blob)
     for t in range(U.shape[0]):
         nz = noise[t] if noise.shape[0] == U.shape[0] else noise[0]
-        if laser_step(U[t], lo, ih, masks, p, tre, tim, car, nz, drive, out[t]):
+        if laser_step(U[t], lo, ih, masks, p, tre, tim, car, nz, drive, wd, trig, out[t]):
             return t + 1
     return 0
 
@@ -452,8 +510,9 @@ def map_step_readout_packed(u, blob, out, w, b):
 
 
 # Laser blob header (floats): [n_in, L, N, width, lo, ih, masks, p, tre, tim,
-# carriers, drive], the last eight the offsets of those arrays.
-LHDR = 12
+# carriers, drive, wd, trig], the last ten the offsets of those arrays (wd and
+# trig are empty without WDM).
+LHDR = 14
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -471,14 +530,18 @@ def _laser_views(blob):
     tim = o[int(o[9]) : int(o[9]) + L * w].reshape((L, w))
     car = o[int(o[10]) : int(o[10]) + L]
     drive = o[int(o[11]) : int(o[11]) + n]
-    return lo, ih, masks, p, tre, tim, car, drive
+    nw = n_in if p[P_WDM] != 0.0 else 0
+    wd = o[int(o[12]) : int(o[12]) + nw * n].reshape((nw, n))
+    kk = n * int(p[P_SUB]) + 1 if nw else 0
+    trig = o[int(o[13]) : int(o[13]) + 4 * nw * kk].reshape((4, nw, kk))
+    return lo, ih, masks, p, tre, tim, car, drive, wd, trig
 
 
 @njit(cache=True, nogil=True)
 def laser_step_packed(u, blob, noise, out):
     """:func:`laser_step` on the arrays packed in ``blob`` (one dispatch of 4 arguments)."""
-    lo, ih, masks, p, tre, tim, car, drive = _laser_views(blob)
-    return laser_step(u, lo, ih, masks, p, tre, tim, car, noise, drive, out)
+    lo, ih, masks, p, tre, tim, car, drive, wd, trig = _laser_views(blob)
+    return laser_step(u, lo, ih, masks, p, tre, tim, car, noise, drive, wd, trig, out)
 
 
 # ------------------------------------------------------------------ GCV

@@ -35,10 +35,22 @@ Two modes
     by the masters, ``E_inj = E_ref (1 + μ Σ_c m_c,i u_c / n_inputs)`` with
     ``E_ref`` the free-running slave amplitude, ``m_c`` channel c's mask and
     ``u_c`` the input scaled to [-1, 1]; layer l+1 by the field of layer l.
-    The master channels are spaced far beyond the slave's modulation
-    bandwidth, so their beat notes average out: they are modelled as one
-    coherent injected field whose amplitude carries the sum of the masked
-    channels. Zero detuning (injection locked). Integration: Heun's method on
+    By default (``wdm_detuning_GHz=None``) the channels are one coherent
+    injected field whose amplitude carries the sum of the masked channels,
+    at zero detuning (injection locked): the masks alone tell the channels
+    apart. With ``wdm_detuning_GHz`` (e.g. :data:`WDM_DETUNING_GHZ`) each
+    channel rides its own master carrier, Lang–Kobayashi with several
+    injected fields (the injection term of Lang & Kobayashi, IEEE JQE 16:347,
+    1980, ``κ_inj E_inj(t) e^{−iΔω t}`` as in /work/shared/reference, summed
+    over the masters of the paper's Fig. 2: "each master laser operating at a
+    distinct wavelength ... combined by an optical coupler")::
+
+        κ_inj Σ_c (E_ref / √n_inputs) (1 + μ m_c,i u_c) e^{−iΔω_c t}
+
+    (the injected power split equally; at zero detuning this is the summed
+    field 10 log10(n_inputs) dB stronger). The beat notes between the
+    carriers are resolved by the integration (dt = 5 ps against a 40 ps beat
+    at 25 GHz). Integration: Heun's method on
     a grid of step ``dt`` (θ/dt integer); the delay and the cascade fall on
     grid points, so no interpolation. Optional spontaneous-emission noise
     (``noise_beta > 0``, Euler–Maruyama increment after each Heun step, drawn
@@ -80,6 +92,7 @@ from .predictor import check_series as _check_series
 __all__ = [
     "DeepPRC",
     "OPERATING_POINTS",
+    "WDM_DETUNING_GHZ",
     "LaserParams",
     "db_to_power_ratio",
     "db_to_field_ratio",
@@ -193,6 +206,16 @@ CALIBRATED_MAP: dict = {
 }
 
 
+#: Detunings of the three WDM master carriers from the slave's free-running
+#: frequency (GHz): the middle channel at the slave's frequency, the outer two
+#: 25 GHz away on either side (whole multiples of the 1 GHz clock, so the beat
+#: pattern repeats every sample). Chosen by the channels' separability with a
+#: shared input mask (laser, 1 x 20 nodes, memory capacity of each channel
+#: over delays 0..3, of 4): at the memory point summed 1.2/1.6/1.2, carriers
+#: ±25 GHz 2.9/3.7/3.9, ±50 and ±100 GHz ~0 (the slave loses the lock); at
+#: the paper's point summed 1.2/1.5/1.2, ±25 GHz 1.4/2.1/2.2.
+WDM_DETUNING_GHZ = (-25.0, 0.0, 25.0)
+
 #: Named operating points: the keywords of :class:`DeepPRC` (and the
 #: :class:`LaserParams` fields under "laser") that each sets. The caller's
 #: explicit keywords win.
@@ -256,6 +279,13 @@ class DeepPRC:
         Delay ``tau = theta * (n_nodes + delay_offset_nodes)`` (laser mode),
         0 by default as in the paper (the operating point's); 1 makes a
         desynchronised ring.
+    wdm_detuning_GHz:
+        None (default): the channels are summed into one coherent injected
+        field (the masks carry them apart). A sequence of ``n_inputs``
+        detunings (GHz, from the slave's free-running frequency, whole
+        multiples of the clock rate 1/(n_nodes theta), 1 GHz by default),
+        e.g. :data:`WDM_DETUNING_GHZ`: each channel rides its own master
+        carrier (laser mode only; see the module docstring).
     """
 
     def __init__(
@@ -272,6 +302,7 @@ class DeepPRC:
         clip: float = 1.0,
         delay_offset_nodes: int | None = None,
         point: str = "paper",
+        wdm_detuning_GHz=None,
     ) -> None:
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
@@ -303,6 +334,15 @@ class DeepPRC:
         self.clip = float(clip)
         self.delay_offset_nodes = int(delay_offset_nodes)
         self.point = point
+        if wdm_detuning_GHz is not None:
+            if mode != "laser":
+                raise ValueError("WDM carriers are emulated in laser mode only (the map sums the channels)")
+            det = np.asarray(wdm_detuning_GHz, dtype=np.float64).reshape(-1)
+            if det.shape != (self.n_inputs,) or not np.all(np.isfinite(det)):
+                raise ValueError(f"wdm_detuning_GHz needs {self.n_inputs} finite values, got {wdm_detuning_GHz!r}")
+            self.wdm_detuning_GHz = tuple(float(x) for x in det)
+        else:
+            self.wdm_detuning_GHz = None
         if isinstance(laser, dict):
             unknown = set(laser) - {f.name for f in fields(LaserParams)}
             if unknown:
@@ -359,17 +399,32 @@ class DeepPRC:
         p[K.P_PREF] = pref
         p[K.P_CLIP] = self.clip
         p[K.P_SCHEME] = {"heun": 0, "rk4": 1}[lp.scheme]
+        nw = self.n_inputs if self.wdm_detuning_GHz is not None else 0
+        p[K.P_WDM] = 1.0 if nw else 0.0
         self._sub = sub
         self._K = self.n_nodes * sub
         self._D = (self.n_nodes + self.delay_offset_nodes) * sub
         width = self._D + self._K + 1
         L, n, n_in = self.n_layers, self.n_nodes, self.n_inputs
         blob, views = _pack(K.LHDR, [(n_in,), (n_in,), (n_in, n), (K.N_LASER_PARAMS,), (L, width),
-                                     (L, width), (L,), (n,)])
+                                     (L, width), (L,), (n,), (nw, n), (4, nw, self._K + 1)])
         blob[:4] = (n_in, L, n, width)
         self._blob = blob
         # numpy views into the blob: the packed kernel sees the same memory
-        self._lo, self._inv_half, self.masks, self._p, self._tre, self._tim, self._car, self._drive = views
+        (self._lo, self._inv_half, self.masks, self._p, self._tre, self._tim, self._car, self._drive,
+         _, trig) = views
+        if nw:
+            clock_hz = 1.0 / (self.n_nodes * lp.theta)
+            det = np.asarray(self.wdm_detuning_GHz) * 1e9
+            whole = det / clock_hz
+            if np.any(np.abs(whole - np.round(whole)) > 1e-6):
+                raise ValueError(f"wdm_detuning_GHz must be whole multiples of the clock rate "
+                                 f"{clock_hz / 1e9:.6g} GHz, got {list(self.wdm_detuning_GHz)}")
+            tk = np.arange(self._K + 1) * lp.dt
+            ph = 2.0 * np.pi * det[:, None] * tk[None, :]
+            phm = ph + np.pi * det[:, None] * lp.dt
+            # e^{-i dw t}: cos and -sin at the grid points and the midpoints
+            trig[0], trig[1], trig[2], trig[3] = np.cos(ph), -np.sin(ph), np.cos(phm), -np.sin(phm)
         self._lo[:] = -1.0
         self._inv_half[:] = 1.0
         self.masks[:] = masks
@@ -622,6 +677,8 @@ class DeepPRC:
         }
         if self.mode == "laser":
             cfg["laser"] = asdict(self.laser)
+            if self.wdm_detuning_GHz is not None:  # (absent: the summed field, as before WDM existed)
+                cfg["wdm_detuning_GHz"] = list(self.wdm_detuning_GHz)
         else:
             cfg["map_params"] = self._mp.tolist()
         return cfg
@@ -654,6 +711,7 @@ class DeepPRC:
             )
             if cfg["mode"] == "laser":
                 kw["laser"] = dict(cfg["laser"])
+                kw["wdm_detuning_GHz"] = cfg.get("wdm_detuning_GHz")
             else:
                 kw["map_params"] = np.asarray(cfg["map_params"], dtype=np.float64)
             sc = cfg["input_scaling"]

@@ -216,3 +216,51 @@ def test_config_roundtrip():
     U = _inputs(10)
     r.reset()
     np.testing.assert_array_equal(r.run(U), r2.run(U))
+
+
+# ------------------------------------------------------------------ WDM
+@pytest.mark.board
+def test_wdm_at_zero_detuning_is_the_summed_field_split_in_power():
+    # n carriers of amplitude E_ref/sqrt(n), all at the slave's frequency, add up
+    # to the summed field sqrt(n) times stronger: 10 log10(3) dB more injection
+    # (one layer: the same dB also sets the coupling between layers)
+    U = np.random.default_rng(0).uniform(-1, 1, (40, 3))
+    kw = dict(mode="laser", n_layers=1, n_nodes=10, seed=1)
+    summed = DeepPRC(injection_db=-5.0, **kw).run(U)
+    wdm = DeepPRC(injection_db=-5.0 - 10 * np.log10(3), wdm_detuning_GHz=(0, 0, 0), **kw).run(U)
+    np.testing.assert_allclose(wdm, summed, rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.board
+def test_wdm_carriers_tell_channels_apart_that_a_shared_mask_mixes():
+    # one mask for all three inputs: the summed field carries only their sum,
+    # the detuned carriers let a readout recover each input (and its recent past)
+    from reservoir.prc import WDM_DETUNING_GHZ
+    from reservoir.tasks import memory_capacity
+
+    U = np.random.default_rng(3).uniform(-1, 1, (900, 3))
+    mc = {}
+    for name, det in (("summed", None), ("wdm", WDM_DETUNING_GHZ)):
+        r = DeepPRC(mode="laser", n_layers=1, n_nodes=20, point="memory", seed=0, wdm_detuning_GHz=det)
+        r.masks[:] = r.masks[0]
+        r.fit_scaling(U)
+        r.reset()
+        F = r.run(U)
+        mc[name] = [memory_capacity(F, U[:, c], range(0, 4), slice(10, 600), slice(600, 900))["mc"]
+                    for c in range(3)]
+    assert min(mc["wdm"]) > max(mc["summed"]) + 0.5, mc
+
+
+def test_wdm_is_refused_where_it_is_not_emulated_and_round_trips_its_config():
+    with pytest.raises(ValueError, match="laser mode only"):
+        DeepPRC(mode="map", wdm_detuning_GHz=(-25, 0, 25))
+    with pytest.raises(ValueError, match="whole multiples of the clock rate 1 GHz"):
+        DeepPRC(mode="laser", wdm_detuning_GHz=(-25.5, 0, 25))
+    with pytest.raises(ValueError, match="needs 3 finite values"):
+        DeepPRC(mode="laser", wdm_detuning_GHz=(0, 25))
+    r = DeepPRC(mode="laser", n_layers=1, n_nodes=10, wdm_detuning_GHz=(-20, 0, 20))
+    r2 = DeepPRC.from_config(r.config(), r.masks)
+    assert r2.config_hash() == r.config_hash() != DeepPRC(mode="laser", n_layers=1, n_nodes=10).config_hash()
+    U = np.random.default_rng(0).uniform(-1, 1, (10, 3))
+    r.reset()
+    np.testing.assert_array_equal(r.run(U), r2.run(U))

@@ -287,8 +287,9 @@ class Commander:
         if math.isfinite(speed_m_s) and speed_m_s > 0:
             self.cruise_speed_m_s = speed_m_s
         if self.landed:
-            # navigator: a reposition is flown only in air
-            self._say(t_s, SEV_WARNING, "Reposition is only possible when flying")
+            # flowsim flies a reposition only in air (its own wording: what PX4's
+            # navigator does with one on the ground is not emulated)
+            self._say(t_s, SEV_WARNING, "Reposition ignored: not flying")
             return Result.ACCEPTED
         tgt = np.array(target_enu_m, dtype=float)
         cur = np.asarray(pos_enu_m, dtype=float)
@@ -304,7 +305,7 @@ class Commander:
     def set_home(self, t_s: float, home_enu_m) -> Result:
         """DO_SET_HOME: Return and Land go here from now on."""
         self.home_enu_m = np.array(home_enu_m, dtype=float)
-        self._say(t_s, SEV_INFO, "Home position set")
+        self._log(t_s, f"home set to {np.round(self.home_enu_m, 2).tolist()} (ENU)")
         return Result.ACCEPTED
 
     def takeoff(self, t_s: float, alt_above_home_m: float, pos_enu_m, yaw_rad: float) -> Result:
@@ -350,14 +351,19 @@ class Commander:
             if not self.landed and t_s - self._contact_since >= 0.3:
                 self.landed = True
                 self.t_landed = t_s
-                self._log(t_s, "landed")
+                if self.armed:
+                    self._say(t_s, SEV_INFO, "Landing detected")  # Commander's land detector
+                else:
+                    self._log(t_s, "landed")
         else:
             self._contact_since = None
             if self.landed:
                 self.landed = False
                 if self.armed:
                     self.ever_airborne_since_arm = True
-                self._log(t_s, "took off")
+                    self._say(t_s, SEV_INFO, "Takeoff detected")
+                else:
+                    self._log(t_s, "took off")
 
     def update(self, t_s: float, contact: bool, pos_enu_m, vel_enu_m_s, yaw_rad: float) -> None:
         self._update_land_detector(t_s, contact)
@@ -385,7 +391,7 @@ class Commander:
         # takeoff complete -> Hold at the takeoff setpoint (takeoff.cpp: loiter item
         # from the current position setpoint)
         if self.mode is Mode.AUTO_TAKEOFF and self._takeoff_reached(pos_enu_m[2]):
-            self._say(t_s, SEV_INFO, "Takeoff complete")  # mode_completed -> Hold
+            self._log(t_s, "takeoff complete")  # navigator mode_completed -> Hold
             self._enter(t_s, Mode.AUTO_LOITER, [self.hold_enu_m[0], self.hold_enu_m[1], self.takeoff_alt_m], yaw_rad)
         if self.mode is Mode.AUTO_RTL:
             self._update_rtl(pos_enu_m)
@@ -527,7 +533,7 @@ class Commander:
         if new_cruise != cruise:  # a DO_CHANGE_SPEED item
             self.cruise_speed_m_s = new_cruise
         if request == "rtl":
-            self._say(t_s, SEV_INFO, "Mission: return to launch")
+            self._log(t_s, "mission: return to launch item")
             self._enter(t_s, Mode.AUTO_RTL, pos_enu_m, self.hold_yaw_rad)
             return self._rtl_setpoint(pos_enu_m)
         if request == "done":

@@ -3,6 +3,7 @@ offboard with position+velocity+acceleration, reach the altitude, land."""
 from __future__ import annotations
 
 import asyncio
+import contextlib
 
 import pytest
 
@@ -33,13 +34,20 @@ async def _wait_for(gen_factory, pred, timeout_s):
     return await asyncio.wait_for(loop(), timeout_s)
 
 
-async def _fly(port: int) -> dict:
-    out = {}
+@contextlib.asynccontextmanager
+async def _autopilot(port: int):
+    """MAVSDK as a ground station on ``port``, with the autopilot it found."""
     cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
     async with Mavsdk(cfg) as sdk:
         await sdk.add_any_connection(f"udpin://0.0.0.0:{port}")
         system = await sdk.first_autopilot(timeout_s=15)
         assert system is not None, "MAVSDK found no autopilot"
+        yield system
+
+
+async def _fly(port: int) -> dict:
+    out = {}
+    async with _autopilot(port) as system:
         tel, act, off = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
         out["mode0"] = await _first(tel.subscribe_flight_mode())
         out["armed0"] = await _first(tel.subscribe_armed())
@@ -109,10 +117,7 @@ def _waypoint(north_m: float, east_m: float, alt_m: float) -> MissionItem:
 
 async def _mission_and_goto(port: int) -> dict:
     out = {}
-    cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-    async with Mavsdk(cfg) as sdk:
-        await sdk.add_any_connection(f"udpin://0.0.0.0:{port}")
-        system = await sdk.first_autopilot(timeout_s=15)
+    async with _autopilot(port) as system:
         tel, act, mis = TelemetryAsync(system), ActionAsync(system), MissionAsync(system)
         out["gps"] = await _first(tel.subscribe_gps_info())
         square = [(1.5, 0.0), (1.5, 1.5), (0.0, 1.5), (0.0, 0.0)]

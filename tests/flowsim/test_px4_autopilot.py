@@ -43,7 +43,7 @@ def test_default_takeoff_in_the_confined_scene_completes_under_the_roof():
     _run(sim, 3.0)
     assert abs(sim.pos_enu_m[2] - get_scene("confined").z_max_m) < 0.1
     assert sim.pos_enu_m[2] < roof_z - 0.3
-    assert ("Takeoff complete" in [t for _, t in c.pop_statustexts()])
+    assert "Takeoff detected" in [t for _, t in c.pop_statustexts()]
 
 
 def test_return_climbs_to_rtl_return_alt_lands_and_keeps_its_mode():

@@ -8,7 +8,15 @@
 2. flowsim + companion in lockstep (as fast as they go together).
 3. the companion's latency from a LOCAL_POSITION_NED parsed to its setpoint
    sent (median, p99, max) and its CPU use while flowsim runs at real time
-   (100 Hz), measured as process CPU time over wall time.
+   (100 Hz), measured as process CPU time over wall time; with the PRC, the
+   readout is refit every 10 s in the background, as in flight, and the
+   latency is also given for the ticks during a refit's solve and without.
+
+``--board``: the board profile. This process (the companion) is pinned to
+one core and flowsim to another (``os.sched_setaffinity``, what ``taskset``
+does), as on a board where the companion has one core to itself; a Jetson
+class ARM core runs this kind of Python about 2-3 times slower than a
+desktop x86 core, so multiply the CPU fraction and the latencies by that.
 """
 from __future__ import annotations
 
@@ -25,7 +33,9 @@ from companion.flight import Flight, FlightConfig
 from companion.link import VehicleLink
 from companion.predictors import make_predictor
 from harness.sitl import FlowsimProcess, free_udp_port
+from companion.refit import RefitManager
 from companion.trajectory import band_above_home, make_trajectory
+from tools._ticktime import TickClock, latency_split
 
 
 def bench_flowsim_alone(seconds: float) -> dict:
@@ -48,7 +58,8 @@ def bench_flowsim_alone(seconds: float) -> dict:
             "tick_us": stats.wall_s / stats.ticks * 1e6}
 
 
-def fly(lockstep: bool, speed: float, duration: float, predictor: str) -> tuple[dict, Flight]:
+def fly(lockstep: bool, speed: float, duration: float, predictor: str, refit: bool = False,
+        flowsim_cpu: int | None = None) -> tuple[dict, Flight]:
     fs = FlowsimProcess("confined", lockstep=lockstep, speed=speed, seed=0)
     lo, hi = band_above_home("confined")
     traj = make_trajectory("multisine", lo, hi, duration)
@@ -62,42 +73,71 @@ def fly(lockstep: bool, speed: float, duration: float, predictor: str) -> tuple[
             rng = np.random.default_rng(0)
             U = np.column_stack([rng.normal(0, 1, 3000), 32 + rng.normal(0, 2, 3000), 1 + rng.normal(0, 0.5, 3000)])
             pred.fit(U, rng.normal(0, 1, 3000))
-        flight = Flight(link, traj, pred, FlightConfig(feedforward=predictor != "none"))
+        if flowsim_cpu is not None:
+            os.sched_setaffinity(fs.proc.pid, {flowsim_cpu})
+        mgr = RefitManager(pred, period_s=10.0) if refit and predictor != "none" else None
+        clock = TickClock(int(duration * 200) + 10_000)
+        flight = Flight(link, traj, pred, FlightConfig(feedforward=predictor != "none"), on_tick=clock, refit=mgr)
         w0, c0 = time.monotonic(), time.process_time()
         res = flight.run(timeout_s=600)
         wall, cpu = time.monotonic() - w0, time.process_time() - c0
         link.close()
-    lat = np.array(flight.tick_latency_s) * 1e6
+    split = latency_split(flight.tick_latency_s, clock.ticks_wall(), mgr.events if mgr else [])
     t = res.columns["t_s"]
     vehicle_s = float(np.nanmax(t) - np.nanmin(t))
-    return {
+    out = {
         "phase": res.phase.name,
         "vehicle_s": vehicle_s,
         "wall_s": wall,
         "real_time_factor": vehicle_s / wall,
         "companion_cpu_fraction": cpu / wall,
-        "latency_us_median": float(np.median(lat)),
-        "latency_us_p99": float(np.percentile(lat, 99)),
-        "latency_us_max": float(lat.max()),
+        "latency_us_median": split["all"]["median"],
+        "latency_us_p99": split["all"]["p99"],
+        "latency_us_max": split["all"]["max"],
         "ticks": res.ticks,
-    }, flight
+    }
+    if mgr is not None:
+        solve = [e.solve_ms for e in mgr.events if e.solve_ms > 0]
+        out.update(refits=len(mgr.events),
+                   refit_solve_ms_median=float(np.median(solve)) if solve else None,
+                   latency_us_during_refit=split["during_refit"], latency_us_without_refit=split["without_refit"])
+    return out, flight
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=30.0, help="vehicle seconds per measurement (default 30)")
     ap.add_argument("--predictor", default="prc", choices=["none", "prc"])
+    ap.add_argument("--board", action="store_true",
+                    help="pin the companion (this process) to one core and flowsim to another, as on the board")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
+    if not a.seconds > 0:
+        print("bench_sitl: --seconds must be > 0", file=sys.stderr)
+        return 2
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    out = {"flowsim_alone_fastest": bench_flowsim_alone(a.seconds)}
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as the systemd unit pins it
+    flowsim_cpu = None
+    out = {}
+    if a.board:
+        cpus = sorted(os.sched_getaffinity(0))
+        os.sched_setaffinity(0, {cpus[0]})
+        flowsim_cpu = cpus[1] if len(cpus) > 1 else cpus[0]
+        out["board_profile"] = {"companion_cpu": cpus[0], "flowsim_cpu": flowsim_cpu,
+                                "note": "a Jetson-class ARM core: about 2-3x the CPU and latency figures"}
+    out["flowsim_alone_fastest"] = bench_flowsim_alone(a.seconds)
     print(f"flowsim alone, fastest: {out['flowsim_alone_fastest']['real_time_factor']:.1f}x real time", file=sys.stderr)
     out["lockstep_with_companion"], _ = fly(True, 0.0, a.seconds, a.predictor)
     print(f"lockstep with companion: {out['lockstep_with_companion']['real_time_factor']:.1f}x real time", file=sys.stderr)
-    out["companion_at_100hz_real_time"], _ = fly(False, 1.0, a.seconds, a.predictor)
+    out["companion_at_100hz_real_time"], _ = fly(False, 1.0, a.seconds, a.predictor, refit=True,
+                                                 flowsim_cpu=flowsim_cpu)
     r = out["companion_at_100hz_real_time"]
     print(f"companion at 100 Hz: latency median {r['latency_us_median']:.0f} us, p99 {r['latency_us_p99']:.0f} us, "
           f"CPU {100 * r['companion_cpu_fraction']:.1f} %", file=sys.stderr)
+    if "latency_us_during_refit" in r:
+        d = r["latency_us_during_refit"]
+        print(f"  during {d['n']} ticks of refit solves: p99 {d['p99'] or float('nan'):.0f} us, "
+              f"max {d['max'] or float('nan'):.0f} us", file=sys.stderr)
     if a.json:
         print(json.dumps(out, indent=2))
     else:

@@ -43,6 +43,7 @@ from companion.refit import RefitManager
 from harness.sitl import FlowsimProcess
 from companion.trajectory import band_above_home, make_trajectory
 from reservoir import PRCPredictor
+from tools._ticktime import TickClock, latency_split
 
 
 def rss_mb() -> float:
@@ -87,20 +88,12 @@ def main(argv=None) -> int:
     lo, hi = band_above_home("confined")
     fs = FlowsimProcess("confined", lockstep=False, speed=1.0, seed=0)
     timeout_s = duration * 1.5 + 120
-    # every tick's wall clock, in one array written now (np.full touches its
-    # pages: their RSS is counted before the first sample, not as growth)
-    ticks_wall = np.full(int(timeout_s * 110) + 1000, np.nan)
-    n_ticks = [0]
     rss = []  # (monotonic, RSS MB)
     next_sample = [0.0]
     t_vehicle = []
 
     def on_tick(flight, sample, p, a_ff):
         now = time.monotonic()
-        k = n_ticks[0]
-        if k < len(ticks_wall):
-            ticks_wall[k] = now
-        n_ticks[0] = k + 1
         if not t_vehicle:
             t_vehicle.append(sample.t_s)
         t_vehicle[1:] = [sample.t_s]
@@ -113,19 +106,17 @@ def main(argv=None) -> int:
     with fs:
         link = VehicleLink(fs.endpoint)
         mgr = RefitManager(pred, period_s=10.0)
+        # every tick's wall clock, in one array written now (np.full touches its
+        # pages: their RSS is counted before the first sample, not as growth)
+        clock = TickClock(int(timeout_s * 110) + 1000, then=on_tick)
         flight = Flight(link, make_trajectory("multisine", lo, hi, duration), pred, FlightConfig(keep_rows=False),
-                        on_tick=on_tick, refit=mgr)
+                        on_tick=clock, refit=mgr)
         c0, w0 = time.process_time(), time.monotonic()
         res = flight.run(timeout_s=timeout_s)
         cpu, wall = time.process_time() - c0, time.monotonic() - w0
         link.close()
     rss.append((time.monotonic(), rss_mb()))
-    ticks_wall = ticks_wall[:min(n_ticks[0], len(ticks_wall))]
-    lat = np.array(flight.tick_latency_s) * 1e6
-    tw = ticks_wall[-len(lat):]
-    busy = np.zeros(len(lat), bool)
-    for ev in mgr.events:
-        busy |= (tw >= ev.wall_start) & (tw <= ev.wall_end)
+    ticks_wall = clock.ticks_wall()
     gaps = np.diff(ticks_wall)
     solve = [e.solve_ms for e in mgr.events if e.solve_ms > 0]
     hours = (rss[-1][0] - rss[0][0]) / 3600.0
@@ -134,14 +125,7 @@ def main(argv=None) -> int:
     out = {
         "vehicle_s": t_vehicle[-1] - t_vehicle[0],
         "ticks": res.ticks,
-        "latency_us": {
-            "all": {"median": float(np.median(lat)), "p99": float(np.percentile(lat, 99)), "max": float(lat.max())},
-            "during_refit": {"n": int(busy.sum()), "median": float(np.median(lat[busy])) if busy.any() else None,
-                             "p99": float(np.percentile(lat[busy], 99)) if busy.any() else None,
-                             "max": float(lat[busy].max()) if busy.any() else None},
-            "without_refit": {"median": float(np.median(lat[~busy])), "p99": float(np.percentile(lat[~busy], 99)),
-                              "max": float(lat[~busy].max())},
-        },
+        "latency_us": latency_split(flight.tick_latency_s, ticks_wall, mgr.events),
         "late_ticks_over_15ms": int((gaps > 0.015).sum()),
         "max_gap_ms": float(gaps.max() * 1e3),
         "cpu_fraction": cpu / wall,

@@ -9,7 +9,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-TOOLS = sorted(p.stem for p in (ROOT / "tools").glob("*.py") if p.stem != "__init__")
+# every module is a tool, except the helpers the tools share (a leading underscore)
+TOOLS = sorted(p.stem for p in (ROOT / "tools").glob("*.py") if not p.stem.startswith("_"))
 PATCH = re.compile(r"sys\.path\.(insert|append|extend)|sys\.path\s*(\+?=)")
 
 

@@ -4,7 +4,7 @@ Physics inside flowsim is world ENU (x east, y north, z up) with body FLU
 (x forward, y left, z up). MAVLink is world NED (x north, y east, z down)
 with body FRD. Every MAVLink message flowsim sends or reads goes through
 these functions, and so do the companion's MAVLink adapter
-(:mod:`companion.link`) and its log readers (:mod:`companion.retrain`),
+(:mod:`companion.link`) and its log readers (:mod:`companion.logs`),
 the two places where the companion meets NED.
 """
 from __future__ import annotations

@@ -90,7 +90,7 @@ import math
 import queue
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
@@ -189,7 +189,7 @@ class RefitOutcome(enum.Enum):
     FAILED = "failed: the solve raised"
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)  # slots: a daemon keeps every event of the flight (360 an hour)
 class RefitEvent:
     t_s: float  # vehicle time the window closed
     outcome: RefitOutcome
@@ -212,7 +212,8 @@ class RefitEvent:
     def as_dict(self) -> dict:
         """JSON-ready: the outcome by name, NaN and inf as None."""
         out = {}
-        for k, v in self.__dict__.items():
+        for f in fields(self):
+            k, v = f.name, getattr(self, f.name)
             if isinstance(v, RefitOutcome):
                 v = v.name
             elif isinstance(v, float) and not math.isfinite(v):

@@ -631,7 +631,14 @@ class CompanionFrames(Frames):
 
 def _companion_sender(frames_n: int, rate: float, max_seconds: float, seed: int, inside_fraction: float,
                       companion_port: int, inject_port: int, latest_ms, stop, result, signing: bool = False) -> None:
-    """The fuzz's sender, in its own process (the relay's thread keeps the GIL to itself)."""
+    """The fuzz's sender, in its own process (the relay's thread keeps the GIL to itself),
+    at a lower CPU priority (nice 10): on a vehicle the attacker's CPU is not the
+    board's, and on a 2-core test machine an equal-priority sender takes the
+    companion's and flowsim's cores, which is not what the fuzz measures."""
+    try:
+        os.nice(10)
+    except OSError:
+        pass
     fr = CompanionFrames(seed, inside_fraction, lambda: latest_ms.value, signing)
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     outside, inside = ("127.0.0.1", companion_port), ("127.0.0.1", inject_port)

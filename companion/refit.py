@@ -88,6 +88,7 @@ import json
 import logging
 import math
 import queue
+import sys
 import threading
 import time
 from dataclasses import dataclass, fields
@@ -239,6 +240,11 @@ class _Window:
     trigger: str = "period"
 
 
+#: the interpreter's thread switch interval (s) while a background refit can
+#: run: how long its Python glue may keep the loop's thread waiting
+SWITCH_INTERVAL_S = 0.0005
+
+
 class RefitManager:
     def __init__(self, predictor, period_s: float = 10.0, holdout_fraction: float = 0.2,
                  alpha: float | str | None = REFIT_ALPHA, state_dir: str | Path | None = None,
@@ -313,6 +319,13 @@ class RefitManager:
         self._pending = 0  # jobs queued or running (tick thread increments, worker decrements)
         self._lock = threading.Lock()
         self.warm_up_s = self._warm_up()
+        if not synchronous:
+            # The solve runs beside the 100 Hz loop. Its LAPACK and numba calls
+            # release the interpreter lock, its Python glue does not: by
+            # default a thread keeps the lock up to 5 ms while the loop waits
+            # for it (measured on one core: ticks during a refit up to 5.8 ms
+            # late; with 0.5 ms, 1.3 ms at most).
+            sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL_S))
         self._thread = threading.Thread(target=self._worker, name="refit", daemon=True)
         self._thread.start()
 

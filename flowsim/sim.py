@@ -178,15 +178,15 @@ class Simulation:
             self._yawrate_ff = 0.0
 
         rotor = self.state[dyn.IX_ROTOR].copy()
-        inp = AeroInput(
-            t_s=self.t_s,
-            pos_enu_m=pos,
-            vel_enu_m_s=vel,
-            R_body_to_enu=R,
-            rotor_pos_enu_m=self.rotor_positions_enu(),
-            rotor_thrust_N=rotor,
-        )
         if cmd.armed and not self._contact:
+            inp = AeroInput(
+                t_s=self.t_s,
+                pos_enu_m=pos,
+                vel_enu_m_s=vel,
+                R_body_to_enu=R,
+                rotor_pos_enu_m=pos + self.model.rotor_pos_body_m @ R.T,  # = rotor_positions_enu()
+                rotor_thrust_N=rotor,
+            )
             self._f_res = np.asarray(self.residual.step(inp, self.scene, CONTROL_DT_S), dtype=float)
         else:
             self._f_res = np.zeros(3)
@@ -220,6 +220,10 @@ class Simulation:
     def advance(self) -> None:
         """Integrate the physics over the tick (10 steps of 1 ms)."""
         m = self.model
+        x, y, z = self.state[dyn.IX_POS].tolist()
+        down, up, _ = self.scene.clearances(x, y, z)  # one look-up for floor_z_m() and roof_z_m()
+        floor_z = z - down if math.isfinite(down) else -math.inf
+        roof_z = z + up if math.isfinite(up) else math.inf
         contact = dyn.integrate(
             self.state,
             self.ctrl,
@@ -228,8 +232,8 @@ class Simulation:
             self._yawrate_ff,
             self.commander.armed,
             self._f_res,
-            self.floor_z_m(),
-            self.roof_z_m(),
+            floor_z,
+            roof_z,
             m.J,
             m.J_inv,
             m.mix,
@@ -243,7 +247,7 @@ class Simulation:
         self._contact = bool(contact)
         self.tick += 1
         self.t_s = self.tick * CONTROL_DT_S
-        if not np.all(np.isfinite(self.state)):
+        if not np.isfinite(self.state).all():
             raise FloatingPointError(f"vehicle state diverged at t={self.t_s:.2f} s: {self.state}")
 
     def step(self) -> Snapshot:

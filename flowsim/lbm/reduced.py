@@ -49,6 +49,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._kernels import PackedGrid, inverse_clearances
 from ..aero.base import AeroInput, ResidualModel
 from flightcore.scenes import Scene
 from flowsim.vehicle.params import P600
@@ -110,10 +111,12 @@ def wall_direction(scene: Scene, p_enu_m, eps_m: float = 1e-3) -> np.ndarray:
     minus the central-difference gradient of the scene's side clearance;
     zero where that gradient vanishes (midway between two walls)."""
     x, y, z = (float(v) for v in p_enu_m)
-    g = np.array([scene.clearances(x + eps_m, y, z)[2] - scene.clearances(x - eps_m, y, z)[2],
-                  scene.clearances(x, y + eps_m, z)[2] - scene.clearances(x, y - eps_m, z)[2]]) / (2 * eps_m)
-    n = float(np.hypot(*g)) if np.isfinite(g).all() else 0.0
-    return -g / n if n > 1e-6 else np.zeros(2)
+    # scalar arithmetic, the same operations as on the 2-vector (this runs per rotor per tick)
+    two_eps = 2 * eps_m
+    gx = (scene.clearances(x + eps_m, y, z)[2] - scene.clearances(x - eps_m, y, z)[2]) / two_eps
+    gy = (scene.clearances(x, y + eps_m, z)[2] - scene.clearances(x, y - eps_m, z)[2]) / two_eps
+    n = float(np.hypot(gx, gy)) if math.isfinite(gx) and math.isfinite(gy) else 0.0
+    return np.array([-gx / n, -gy / n]) if n > 1e-6 else np.zeros(2)
 
 
 class ReducedModelFileError(ValueError):
@@ -214,14 +217,11 @@ class ReducedLBMResidual(ResidualModel):
         self.tables = tables
         self.axes = tuple(tables[k].astype(float) for k in ("axis_r_over_h", "axis_r_over_c", "axis_r_over_w"))
         self.R = R_M
-        pts = self.axes
-
-        def interp(values):
-            return lambda q: multilinear(pts, values, q)
-
-        self._eta = interp(tables["eta_lift"].astype(float))
-        self._eta_thrust = interp(tables["eta_thrust"].astype(float))
-        self._sigma = interp(tables["sigma_xyz"].astype(float))
+        # the tables packed for the compiled multilinear (the same arithmetic as multilinear())
+        self._eta = PackedGrid(self.axes, tables["eta_lift"].astype(float))
+        self._eta_thrust = PackedGrid(self.axes, tables["eta_thrust"].astype(float))
+        self._sigma = PackedGrid(self.axes, tables["sigma_xyz"].astype(float))
+        self._ax_max = np.array([ax[-1] for ax in self.axes])
         self.dyn_x = tables["dyn_r_over_h"].astype(float)
         self.dyn_tau = tables["dyn_tau_s"].astype(float)
         self.dyn_gain = tables["dyn_gain"].astype(float)
@@ -229,8 +229,7 @@ class ReducedLBMResidual(ResidualModel):
         # lateral (optional): per-rotor pull towards the nearest side wall
         if "lat_coef" in tables:
             lat_axes = (self.axes[0], tables["lat_r_over_w"].astype(float))
-            lat_values = tables["lat_coef"].astype(float)
-            self._lat = lambda q: multilinear(lat_axes, lat_values, q)
+            self._lat = PackedGrid(lat_axes, tables["lat_coef"].astype(float))
             self._lat_max = float(lat_axes[1][-1])
         else:
             self._lat = None
@@ -287,9 +286,10 @@ class ReducedLBMResidual(ResidualModel):
     def step(self, inp: AeroInput, scene: Scene, dt_s: float) -> np.ndarray:
         T = np.maximum(np.asarray(inp.rotor_thrust_N, dtype=float), 0.0)
         T_sum = float(T.sum())
-        cl = np.array([scene.clearances(*p) for p in np.asarray(inp.rotor_pos_enu_m, dtype=float)])
-        q = self.coords(cl[:, 0], cl[:, 1], cl[:, 2])
-        eta = np.asarray(self._eta(q))
+        # Python floats into the scene's geometry: the same values as numpy scalars, faster
+        cl = np.array([scene.clearances(*p) for p in np.asarray(inp.rotor_pos_enu_m, dtype=float).tolist()])
+        q = inverse_clearances(cl, self.R, self._ax_max)  # = self.coords(cl[:, 0], cl[:, 1], cl[:, 2])
+        eta = self._eta(q)
         target = float(((eta - 1.0) * T).sum())
         if self.S_lag is None:
             self.S_lag = target

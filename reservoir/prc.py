@@ -272,7 +272,9 @@ class DeepPRC:
     map_params:
         (n_layers, N_MAP_PARAMS) array for the map mode; default the
         calibration in :data:`CALIBRATED_MAP` (its last layer repeated when
-        ``n_layers`` is larger).
+        ``n_layers`` is larger), which is fitted at the "paper" point: the
+        map refuses another injection, feedback or delay offset without
+        ``map_params`` (a ValueError naming the calibrated point).
     clip:
         Scaled inputs are clipped to [-clip, clip] (the modulator saturates).
     delay_offset_nodes:
@@ -361,14 +363,26 @@ class DeepPRC:
         if mode == "laser":
             self._setup_laser()
         else:
-            if point != "paper" and map_params is None:
-                raise ValueError(f"the reduced map has no calibration for operating point {point!r} "
-                                 "(CALIBRATED_MAP is fitted at 'paper'); use mode='laser' or give map_params")
+            if map_params is None:
+                self._check_map_calibrated(point)
             self._setup_map(map_params)
         self._rest = self._compute_rest_state()
         self.reset()
 
     # ------------------------------------------------------------ set-up
+    def _check_map_calibrated(self, point: str) -> None:
+        """The map's parameters are a fit at one operating point: refuse another
+        (it would ignore the injection, feedback and delay offset asked for)."""
+        cal = OPERATING_POINTS["paper"]
+        got = (self.injection_db, self.feedback_db, self.delay_offset_nodes)
+        want = (cal["injection_db"], cal["feedback_db"], cal["delay_offset_nodes"])
+        if point != "paper" or got != want:
+            raise ValueError(
+                f"the reduced map is calibrated at operating point 'paper' only (injection {want[0]:g} dB, "
+                f"feedback {want[1]:g} dB, delay offset {want[2]} nodes: CALIBRATED_MAP), got point {point!r}, "
+                f"injection {got[0]:g} dB, feedback {got[1]:g} dB, delay offset {got[2]}; "
+                "use mode='laser' there, or give map_params")
+
     def _setup_laser(self) -> None:
         lp = self.laser
         masks = self.masks

@@ -59,8 +59,13 @@ def test_the_memory_point_remembers_longer_than_the_papers():
     assert mc["memory"] > 2.0 * mc["paper"]
     # explicit keywords win over the point's
     assert DeepPRC(mode="laser", point="memory", feedback_db=-20.0).feedback_db == -20.0
-    with pytest.raises(ValueError, match="operating point 'memory'"):
+    with pytest.raises(ValueError, match="calibrated at operating point 'paper' only"):
         DeepPRC(mode="map", point="memory")
+    # the map used to ignore these silently: now it says where it is calibrated
+    for kw in ({"injection_db": -10.0}, {"feedback_db": -20.0}, {"delay_offset_nodes": 1}):
+        with pytest.raises(ValueError, match=r"injection -5 dB, feedback -30 dB"):
+            DeepPRC(mode="map", **kw)
+    DeepPRC(mode="map", injection_db=-5.0, feedback_db=-30.0)  # the calibrated point itself
     with pytest.raises(ValueError, match="point must be one of"):
         DeepPRC(point="nowhere")
 

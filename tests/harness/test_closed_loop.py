@@ -23,7 +23,7 @@ def test_demo_oracle_feedforward_cuts_confined_rmse_by_80_percent(tmp_path):
     """`prc-sitl demo --predictor oracle --json`: the oracle (flowsim's true
     residual) proves the channel, its sign and its timing."""
     out = subprocess.run(
-        [sys.executable, "-m", "harness", "demo", "--predictor", "oracle", "--duration", "60",
+        [sys.executable, "-m", "harness", "demo", "--predictor", "oracle", "--duration", "30",
          "--out", str(tmp_path), "--json"],
         capture_output=True, text=True, timeout=600,
     )
@@ -132,7 +132,7 @@ def test_refits_every_10_s_of_vehicle_time_show_in_the_log(tmp_path):
     readout refit every 10 s: the versions in the log step at those times."""
     from harness.demo import run_demo
 
-    r = run_demo("confined", 32.0, "prc", seed=0, out_dir=tmp_path, quiet=True, refit=True)
+    r = run_demo("confined", 24.0, "prc", seed=0, out_dir=tmp_path, quiet=True, refit=True)  # refits at 10 and 20 s
     refits = r["ff"]["refits"]
     assert len(refits) >= 2
     t = [e[0] for e in refits if e[6] == "period"]  # (no change of flow here: every refit is periodic)

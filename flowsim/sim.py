@@ -128,20 +128,21 @@ class Simulation:
 
     @property
     def R_body_to_enu(self) -> np.ndarray:
-        return quat_to_rot(self.state[dyn.IX_Q])
+        # the compiled twin of flightcore.rotations.quat_to_rot (the same formula, entry by entry)
+        return dyn.quat_to_rot(self.state[dyn.IX_Q])
 
     @property
     def yaw_enu_rad(self) -> float:
-        q = self.state[dyn.IX_Q]
-        return math.atan2(2 * (q[0] * q[3] + q[1] * q[2]), 1 - 2 * (q[2] ** 2 + q[3] ** 2))
+        w, x, y, z = self.state[dyn.IX_Q].tolist()  # Python floats: the same arithmetic, faster
+        return math.atan2(2 * (w * z + x * y), 1 - 2 * (y ** 2 + z ** 2))
 
     def floor_z_m(self) -> float:
-        x, y, z = self.pos_enu_m
+        x, y, z = self.state[dyn.IX_POS].tolist()
         down, _, _ = self.scene.clearances(x, y, z)
         return z - down if math.isfinite(down) else -math.inf
 
     def roof_z_m(self) -> float:
-        x, y, z = self.pos_enu_m
+        x, y, z = self.state[dyn.IX_POS].tolist()
         _, up, _ = self.scene.clearances(x, y, z)
         return z + up if math.isfinite(up) else math.inf
 

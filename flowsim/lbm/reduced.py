@@ -111,12 +111,17 @@ def wall_direction(scene: Scene, p_enu_m, eps_m: float = 1e-3) -> np.ndarray:
     minus the central-difference gradient of the scene's side clearance;
     zero where that gradient vanishes (midway between two walls)."""
     x, y, z = (float(v) for v in p_enu_m)
-    # scalar arithmetic, the same operations as on the 2-vector (this runs per rotor per tick)
+    return np.array(_wall_direction_xy(scene, x, y, z, eps_m))
+
+
+def _wall_direction_xy(scene: Scene, x: float, y: float, z: float, eps_m: float = 1e-3) -> tuple[float, float]:
+    """:func:`wall_direction` as two floats, on scalars: the same operations
+    as on the 2-vector, without the arrays (this runs per rotor per tick)."""
     two_eps = 2 * eps_m
     gx = (scene.clearances(x + eps_m, y, z)[2] - scene.clearances(x - eps_m, y, z)[2]) / two_eps
     gy = (scene.clearances(x, y + eps_m, z)[2] - scene.clearances(x, y - eps_m, z)[2]) / two_eps
     n = float(np.hypot(gx, gy)) if math.isfinite(gx) and math.isfinite(gy) else 0.0
-    return np.array([-gx / n, -gy / n]) if n > 1e-6 else np.zeros(2)
+    return (-gx / n, -gy / n) if n > 1e-6 else (0.0, 0.0)
 
 
 class ReducedModelFileError(ValueError):
@@ -287,7 +292,9 @@ class ReducedLBMResidual(ResidualModel):
         T = np.maximum(np.asarray(inp.rotor_thrust_N, dtype=float), 0.0)
         T_sum = float(T.sum())
         # Python floats into the scene's geometry: the same values as numpy scalars, faster
-        cl = np.array([scene.clearances(*p) for p in np.asarray(inp.rotor_pos_enu_m, dtype=float).tolist()])
+        pos = np.asarray(inp.rotor_pos_enu_m, dtype=float).tolist()
+        cl_rows = [scene.clearances(*p) for p in pos]
+        cl = np.array(cl_rows)
         q = inverse_clearances(cl, self.R, self._ax_max)  # = self.coords(cl[:, 0], cl[:, 1], cl[:, 2])
         eta = self._eta(q)
         target = float(((eta - 1.0) * T).sum())
@@ -303,15 +310,27 @@ class ReducedLBMResidual(ResidualModel):
         dyn = gain * (T_sum - self.T_lag)
         f = np.array([0.0, 0.0, static + dyn])
         lateral = np.zeros(2)
-        if self._lat is not None and np.isfinite(cl[:, 2]).any():
-            pos = np.asarray(inp.rotor_pos_enu_m, dtype=float)
-            # the lateral table's own R/w axis reaches closer to the wall than the static map's
-            with np.errstate(divide="ignore"):
-                w_inv = np.where(cl[:, 2] > 0, self.R / np.maximum(cl[:, 2], 1e-9), np.inf)
-            l = np.asarray(self._lat(np.column_stack([q[:, 0], np.clip(w_inv, 0.0, self._lat_max)])))
+        if self._lat is not None and any(math.isfinite(c[2]) for c in cl_rows):
+            # the lateral table's own R/w axis reaches closer to the wall than the static map's:
+            # R / w where w > 0, else +inf, clipped to [0, lat_max] (scalar form of the numpy one)
+            R, lat_max = self.R, self._lat_max
+            ql = np.empty((len(cl_rows), 2))
+            ql[:, 0] = q[:, 0]
+            for i, c in enumerate(cl_rows):
+                w = c[2]
+                w_inv = R / max(w, 1e-9) if w > 0 else math.inf
+                ql[i, 1] = min(max(w_inv, 0.0), lat_max)
+            l = self._lat(ql)
+            lat_x = lateral[0]
+            lat_y = lateral[1]
             for i in range(len(T)):
-                if l[i] != 0.0 and np.isfinite(cl[i, 2]):
-                    lateral += l[i] * T[i] * wall_direction(scene, pos[i])
+                if l[i] != 0.0 and math.isfinite(cl_rows[i][2]):
+                    k = l[i] * T[i]
+                    dx, dy = _wall_direction_xy(scene, *pos[i])
+                    lat_x = lat_x + k * dx
+                    lat_y = lat_y + k * dy
+            lateral[0] = lat_x
+            lateral[1] = lat_y
             f[:2] += lateral
         unst = np.zeros(3)
         if self.unsteady:

@@ -15,8 +15,7 @@ import pytest
 
 from flightcore.scenes import get_scene
 from flowsim import _kernels
-from flowsim.lbm import reduced
-from flowsim.lbm.reduced import load_default, multilinear, wall_direction
+from flowsim.lbm.reduced import DEFAULT_PATH, ReducedLBMResidual, load_default, load_tables, multilinear, wall_direction
 
 
 def _grid(rng, shape, trailing=()):
@@ -89,17 +88,57 @@ def _fly(scene: str, residual, seconds: float = 3.0) -> np.ndarray:
     return np.array(rows)
 
 
+class _PlainReduced(ReducedLBMResidual):
+    """The reduced residual on the plain numpy formulas: its tables through
+    :func:`multilinear`, its step as written before the kernels (2026-12-23)."""
+
+    def __init__(self, tables, seed=0):
+        super().__init__(tables, seed=seed)
+        for name in ("_eta", "_eta_thrust", "_sigma", "_lat"):
+            g = getattr(self, name)
+            axes = np.split(g.ax_all, g.ax_off[1:])
+            values = g.vals.reshape(g.grid_shape + g.trailing)
+            setattr(self, name, lambda q, axes=axes, values=values: multilinear(axes, values, q))
+
+    def step(self, inp, scene, dt_s):
+        T = np.maximum(np.asarray(inp.rotor_thrust_N, dtype=float), 0.0)
+        T_sum = float(T.sum())
+        cl = np.array([scene.clearances(*p) for p in np.asarray(inp.rotor_pos_enu_m, dtype=float)])
+        q = self.coords(cl[:, 0], cl[:, 1], cl[:, 2])
+        eta = np.asarray(self._eta(q))
+        target = float(((eta - 1.0) * T).sum())
+        if self.S_lag is None:
+            self.S_lag = target
+        a = 1.0 - math.exp(-dt_s / self.flight_tau) if self.flight_tau > 0 else 1.0
+        self.S_lag += a * (target - self.S_lag)
+        static = self.S_lag + self.flight_k_vz * float(inp.vel_enu_m_s[2]) / self.v_i * T_sum
+        tau, gain = self.dynamics_at(float(q[:, 0].mean()))
+        if self.T_lag is None:
+            self.T_lag = T_sum
+        self.T_lag += (1.0 - math.exp(-dt_s / tau)) * (T_sum - self.T_lag)
+        dyn = gain * (T_sum - self.T_lag)
+        f = np.array([0.0, 0.0, static + dyn])
+        lateral = np.zeros(2)
+        if self._lat is not None and np.isfinite(cl[:, 2]).any():
+            pos = np.asarray(inp.rotor_pos_enu_m, dtype=float)
+            with np.errstate(divide="ignore"):
+                w_inv = np.where(cl[:, 2] > 0, self.R / np.maximum(cl[:, 2], 1e-9), np.inf)
+            l = np.asarray(self._lat(np.column_stack([q[:, 0], np.clip(w_inv, 0.0, self._lat_max)])))
+            for i in range(len(T)):
+                if l[i] != 0.0 and np.isfinite(cl[i, 2]):
+                    lateral += l[i] * T[i] * _wall_direction_plain(scene, pos[i])
+            f[:2] += lateral
+        if self.unsteady:
+            phi = math.exp(-dt_s / self.tau_u)
+            self.ou = phi * self.ou + math.sqrt(1.0 - phi * phi) * self.rng.standard_normal(3)
+            sigma = np.asarray(self._sigma(q.mean(axis=0)[None, :])).reshape(3)
+            f += sigma * T_sum * self.ou
+        return f
+
+
 @pytest.mark.parametrize("scene", ["duct", "confined"])
-def test_flight_on_kernels_is_the_flight_on_plain_formulas(scene, monkeypatch):
+def test_flight_on_kernels_is_the_flight_on_plain_formulas(scene):
     fast = _fly(scene, load_default(seed=0))
-    plain = load_default(seed=0)
-    for name in ("_eta", "_eta_thrust", "_sigma", "_lat"):
-        g = getattr(plain, name)
-        axes = np.split(g.ax_all, g.ax_off[1:])
-        values = g.vals.reshape(g.grid_shape + g.trailing)
-        setattr(plain, name, lambda q, axes=axes, values=values: multilinear(axes, values, q))
-    monkeypatch.setattr(reduced, "inverse_clearances", lambda cl, R, ax_max: plain.coords(cl[:, 0], cl[:, 1], cl[:, 2]))
-    monkeypatch.setattr(reduced, "wall_direction", _wall_direction_plain)
-    slow = _fly(scene, plain)
+    slow = _fly(scene, _PlainReduced(load_tables(DEFAULT_PATH), seed=0))
     assert np.abs(fast[:, 17:20]).max() > 0.1  # the residual really acted
     np.testing.assert_array_equal(fast, slow)

@@ -46,6 +46,13 @@ class PackedGrid:
         out = multilinear_packed(self.ax_all, self.ax_off, self.ax_len, self.stride, self.vals, q)
         return out.reshape((len(q),) + self.trailing)
 
+    def at(self, q: np.ndarray) -> np.ndarray:
+        """:meth:`__call__` without the argument checks, for the per-tick
+        path: ``q`` must be a C-contiguous (n, d) float64 array; returns
+        (n, n_trailing_flat), or (n,) when the values have no trailing shape."""
+        out = multilinear_packed(self.ax_all, self.ax_off, self.ax_len, self.stride, self.vals, q)
+        return out[:, 0] if not self.trailing else out
+
 
 @nb.njit(cache=True)
 def multilinear_packed(ax_all, ax_off, ax_len, stride, vals, q):

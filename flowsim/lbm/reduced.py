@@ -296,7 +296,7 @@ class ReducedLBMResidual(ResidualModel):
         cl_rows = [scene.clearances(*p) for p in pos]
         cl = np.array(cl_rows)
         q = inverse_clearances(cl, self.R, self._ax_max)  # = self.coords(cl[:, 0], cl[:, 1], cl[:, 2])
-        eta = self._eta(q)
+        eta = self._eta.at(q)
         target = float(((eta - 1.0) * T).sum())
         if self.S_lag is None:
             self.S_lag = target
@@ -320,7 +320,7 @@ class ReducedLBMResidual(ResidualModel):
                 w = c[2]
                 w_inv = R / max(w, 1e-9) if w > 0 else math.inf
                 ql[i, 1] = min(max(w_inv, 0.0), lat_max)
-            l = self._lat(ql)
+            l = self._lat.at(ql)
             lat_x = lateral[0]
             lat_y = lateral[1]
             for i in range(len(T)):
@@ -336,7 +336,7 @@ class ReducedLBMResidual(ResidualModel):
         if self.unsteady:
             phi = math.exp(-dt_s / self.tau_u)
             self.ou = phi * self.ou + math.sqrt(1.0 - phi * phi) * self.rng.standard_normal(3)
-            sigma = np.asarray(self._sigma(q.mean(axis=0)[None, :])).reshape(3)
+            sigma = self._sigma.at(q.mean(axis=0)[None, :]).reshape(3)
             unst = sigma * T_sum * self.ou
             f += unst
         self.last = {"static_N": static, "static_target_N": target, "dynamic_N": dyn, "unsteady_N": unst, "eta": eta,

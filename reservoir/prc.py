@@ -239,6 +239,15 @@ WDM_DETUNING_GHZ = (-25.0, 0.0, 25.0)
 #: field's response instead of against it, and a delay two node times
 #: longer than the clock cycle (``delay_offset_nodes=2``) turns the 50
 #: nodes into a ring that passes each sample on to its neighbours.
+#:
+#: On the UAV residual the memory point does worse, so "paper" stays the
+#: default (validation seeds 21 and 22, ``python -m harness demo --predictor
+#: prc-laser --seed S`` in the confined scene: altitude RMSE cut by 73.5 /
+#: 74.3 % at "paper", 63.6 / 65.1 % at "memory"; the map 75.3 / 74.8 %): the
+#: residual wants the inputs' nonlinear, nearly instantaneous effect, which
+#: the 0.01 modulation depth all but linearises (offline prediction NRMSE
+#: 0.244 / 0.220 at "paper", 0.260 / 0.239 at "memory", 0.244 / 0.220 at
+#: "memory" with depth 0.1).
 OPERATING_POINTS: dict[str, dict] = {
     "paper": {"injection_db": -5.0, "feedback_db": -30.0, "delay_offset_nodes": 0,
               "laser": {"input_depth": 0.5, "feedback_phase": 0.0}},

@@ -91,6 +91,27 @@ def hostile_flight(tmp_path_factory):
 
     fs = FlowsimProcess("confined", lockstep=False, speed=2.0, seed=7, ports=ports, stderr_path=tmp / "fs.err")
     lo, hi = band_above_home("confined")
+    # a third client, a GCS on flowsim's other link: what HEARTBEATs reach it
+    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs.bind(("127.0.0.1", ports.gcs))
+    gcs.settimeout(0.1)
+    gcs_heartbeats: list[tuple[int, int, int]] = []
+    gcs_stop = threading.Event()
+
+    def gcs_listen():
+        parser = M.MAVLink(None)
+        parser.robust_parsing = True
+        while not gcs_stop.is_set():
+            try:
+                data = gcs.recv(65535)
+            except (socket.timeout, OSError):
+                continue
+            for m in parser.parse_buffer(data) or []:
+                if m.get_type() == "HEARTBEAT":
+                    gcs_heartbeats.append((m.get_srcSystem(), m.get_srcComponent(), m.type))
+
+    gcs_thread = threading.Thread(target=gcs_listen, daemon=True)
+    gcs_thread.start()
     try:
         with fs:
             link = VehicleLink(f"udpin:127.0.0.1:{cport}")
@@ -102,12 +123,16 @@ def hostile_flight(tmp_path_factory):
     finally:
         proxy.stop.set()
         proxy.join(2)
+        gcs_stop.set()
+        gcs_thread.join(2)
+        gcs.close()
     try:
         back = spoofer.recv(65535)
     except BlockingIOError:
         back = b""
     spoofer.close()
-    return SimpleNamespace(res=res, link=link, rec=rec, proxy=proxy, spoofer_got=back, fs=fs)
+    return SimpleNamespace(res=res, link=link, rec=rec, proxy=proxy, spoofer_got=back, fs=fs,
+                           gcs_heartbeats=gcs_heartbeats)
 
 
 def test_spoofed_frames_from_another_address_change_nothing(hostile_flight):
@@ -155,6 +180,11 @@ def test_the_companion_sends_its_own_heartbeat_at_1_hz(hostile_flight):
     assert span > 3 and abs(len(walls) - 1 - span) <= 2  # 1 Hz
     gaps = np.diff(walls)
     assert gaps.max() < 1.6  # (the 0.3 s stall included)
+    # and flowsim forwards it to its GCS link, as PX4's mavlink module does
+    # (MAV_HB_FORW_EN): a ground station sees the companion beside the autopilot
+    gcs = hostile_flight.gcs_heartbeats
+    assert any(t == M.MAV_TYPE_ONBOARD_CONTROLLER and c == M.MAV_COMP_ID_ONBOARD_COMPUTER for _, c, t in gcs), gcs[:5]
+    assert any(t == M.MAV_TYPE_QUADROTOR for _, _, t in gcs)
 
 
 def test_each_command_is_sent_once_and_its_ack_awaited(hostile_flight):

@@ -303,7 +303,8 @@ class ReducedLBMResidual(ResidualModel):
         a = 1.0 - math.exp(-dt_s / self.flight_tau) if self.flight_tau > 0 else 1.0
         self.S_lag += a * (target - self.S_lag)
         static = self.S_lag + self.flight_k_vz * float(inp.vel_enu_m_s[2]) / self.v_i * T_sum
-        tau, gain = self.dynamics_at(float(q[:, 0].mean()))
+        # np.add.reduce(...) / n is what ndarray.mean computes, without its Python wrapper
+        tau, gain = self.dynamics_at(float(np.add.reduce(q[:, 0]) / len(q)))
         if self.T_lag is None:
             self.T_lag = T_sum
         self.T_lag += (1.0 - math.exp(-dt_s / tau)) * (T_sum - self.T_lag)
@@ -336,7 +337,7 @@ class ReducedLBMResidual(ResidualModel):
         if self.unsteady:
             phi = math.exp(-dt_s / self.tau_u)
             self.ou = phi * self.ou + math.sqrt(1.0 - phi * phi) * self.rng.standard_normal(3)
-            sigma = self._sigma.at(q.mean(axis=0)[None, :]).reshape(3)
+            sigma = self._sigma.at((np.add.reduce(q, axis=0) / len(q))[None, :]).reshape(3)
             unst = sigma * T_sum * self.ou
             f += unst
         self.last = {"static_N": static, "static_target_N": target, "dynamic_N": dyn, "unsteady_N": unst, "eta": eta,

@@ -114,14 +114,17 @@ class ProximityResidual(ResidualModel):
         static = 0.0
         h_min = math.inf
         confinement = 0.0
+        # Python floats, not numpy scalars: the same arithmetic, a fraction of the cost
+        rotor_pos = np.asarray(inp.rotor_pos_enu_m, dtype=float).tolist()
+        T_i = T.tolist()
         for i in range(4):
-            x, y, z = inp.rotor_pos_enu_m[i]
+            x, y, z = rotor_pos[i]
             down, up, side = scene.clearances(x, y, z)
             eta = ground_ratio(down, R, self.K_b)
             if math.isfinite(up):
                 eta *= ceiling_ratio(up, R, self.k_ceiling)
             eta *= wall_ratio(side, R, self.a_wall)
-            static += (eta - 1.0) * T[i]
+            static += (eta - 1.0) * T_i[i]
             h_min = min(h_min, down)
             # walls and roof keep the wake in: more of it comes back
             c = 0.0

@@ -4,7 +4,9 @@
     python -m tools.bench_sitl [--json] [--seconds 30]
 
 1. flowsim alone, fastest mode: Simulation + PX4 face (every stream encoded
-   and sent on both links) stepped as fast as possible, no client.
+   and sent on both links) stepped as fast as possible, no client (so the
+   vehicle stays landed and disarmed); and flowsim's physics, autopilot and
+   reduced residual alone, flying an OFFBOARD setpoint, no MAVLink.
 2. flowsim + companion in lockstep (as fast as they go together).
 3. the companion's latency from a LOCAL_POSITION_NED parsed to its setpoint
    sent (median, p99, max) and its CPU use while flowsim runs at real time
@@ -54,8 +56,47 @@ def bench_flowsim_alone(seconds: float) -> dict:
     runner.run(1.0)  # warm up (numba cache, first encodes)
     stats = runner.run(seconds)
     runner.close()
+    # no client arms it: this is a landed, disarmed vehicle (no residual is stepped)
     return {"vehicle_s": seconds, "wall_s": stats.wall_s, "real_time_factor": stats.real_time_factor,
-            "tick_us": stats.wall_s / stats.ticks * 1e6}
+            "tick_us": stats.wall_s / stats.ticks * 1e6, "vehicle_armed": bool(sim.commander.armed)}
+
+
+def bench_flowsim_physics_flying(seconds: float) -> dict:
+    """flowsim's physics, autopilot and residual alone (no MAVLink, no
+    sockets): a Simulation with the reduced LBM residual (what the flowsim
+    program flies), armed in OFFBOARD at t = 1.2 s and flying a fixed
+    multisine setpoint, control + advance as fast as they go."""
+    import math
+
+    from flowsim.autopilot.commander import Mode
+    from flowsim.autopilot.position_control import Setpoint
+    from flowsim.lbm.reduced import load_default
+    from flowsim.sim import CONTROL_DT_S, Simulation
+
+    def run(vehicle_s: float) -> tuple[float, int, bool]:
+        sim = Simulation("confined", residual=load_default(seed=0), seed=0)
+        c = sim.commander
+        start = sim.pos_enu_m.copy()
+        n = int(round(vehicle_s / CONTROL_DT_S))
+        t0 = time.perf_counter()
+        for k in range(n):
+            t = sim.t_s
+            if k >= 120:
+                sp = Setpoint(pos_enu_m=start + np.array([0.2 * math.sin(0.3 * t), 0.1 * math.sin(0.5 * t),
+                                                          0.6 + 0.3 * math.sin(0.7 * t)]),
+                              vel_enu_m_s=np.full(3, np.nan), yaw_rad=math.pi / 2)
+                c.on_setpoint(t, sp)
+                if k == 120:
+                    c.set_mode(t, Mode.OFFBOARD, sim.pos_enu_m, sim.yaw_enu_rad)
+                    c.arm(t, sim.pos_enu_m, sim.yaw_enu_rad)
+            sim.control()
+            sim.advance()
+        return time.perf_counter() - t0, n, bool(c.armed and not c.landed)
+
+    run(2.0)  # warm up (numba cache)
+    wall, n, flying = run(seconds + 1.2)
+    return {"vehicle_s": n * CONTROL_DT_S, "wall_s": wall, "real_time_factor": n * CONTROL_DT_S / wall,
+            "tick_us": wall / n * 1e6, "flying": flying, "residual": "reduced-lbm"}
 
 
 def fly(lockstep: bool, speed: float, duration: float, predictor: str, refit: bool = False,
@@ -127,6 +168,10 @@ def main(argv=None) -> int:
                                 "note": "a Jetson-class ARM core: about 2-3x the CPU and latency figures"}
     out["flowsim_alone_fastest"] = bench_flowsim_alone(a.seconds)
     print(f"flowsim alone, fastest: {out['flowsim_alone_fastest']['real_time_factor']:.1f}x real time", file=sys.stderr)
+    out["flowsim_physics_flying"] = bench_flowsim_physics_flying(a.seconds)
+    r = out["flowsim_physics_flying"]
+    print(f"flowsim physics + autopilot + residual, flying, no MAVLink: {r['real_time_factor']:.1f}x real time, "
+          f"{r['tick_us']:.0f} us per tick", file=sys.stderr)
     out["lockstep_with_companion"], _ = fly(True, 0.0, a.seconds, a.predictor)
     print(f"lockstep with companion: {out['lockstep_with_companion']['real_time_factor']:.1f}x real time", file=sys.stderr)
     out["companion_at_100hz_real_time"], _ = fly(False, 1.0, a.seconds, a.predictor, refit=True,

@@ -156,7 +156,8 @@ class Simulation:
         cmd = self.commander
         pos = self.pos_enu_m.copy()
         vel = self.vel_enu_m_s.copy()
-        cmd.update(self.t_s, self._contact, pos, vel, self.yaw_enu_rad)
+        yaw_now = self.yaw_enu_rad  # the state does not change within control(): one evaluation
+        cmd.update(self.t_s, self._contact, pos, vel, yaw_now)
         sp = cmd.active_setpoint(pos, self.t_s)
         self._setpoint = sp
         R = self.R_body_to_enu
@@ -165,7 +166,7 @@ class Simulation:
             self.pos_ctl.update_hover_thrust(
                 self._acc_enu[2], self._thrust_norm * R[2, 2], vel, CONTROL_DT_S
             )
-            out = self.pos_ctl.update(sp, pos, vel, CONTROL_DT_S, landed=cmd.landed, yaw_rad=self.yaw_enu_rad)
+            out = self.pos_ctl.update(sp, pos, vel, CONTROL_DT_S, landed=cmd.landed, yaw_rad=yaw_now)
             self._thrust_norm = out.thrust_norm
             self._q_sp = out.q_sp_wxyz
             self._yawrate_ff = out.yawrate_ff_rad_s
@@ -174,8 +175,7 @@ class Simulation:
             if not cmd.armed:
                 self.pos_ctl.reset_hover_thrust()
             self._thrust_norm = IDLE_THRUST if cmd.armed else 0.0
-            yaw = self.yaw_enu_rad
-            self._q_sp = np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
+            self._q_sp = np.array([math.cos(yaw_now / 2), 0.0, 0.0, math.sin(yaw_now / 2)])
             self._yawrate_ff = 0.0
 
         rotor = self.state[dyn.IX_ROTOR].copy()

@@ -36,12 +36,12 @@ from pathlib import Path
 import numpy as np
 
 from . import _kernels as K
-from .prc import DeepPRC, _map_row
+from .prc import MAP_GRID_FILE, DeepPRC, _map_row
 
 __all__ = ["calibrate_map", "compare_modes", "calibrate_grid", "GRID_FILE"]
 
 #: the grid calibration shipped with the package (see :func:`calibrate_grid`)
-GRID_FILE = Path(__file__).with_name("data") / "map_calibration_grid.json"
+GRID_FILE = MAP_GRID_FILE
 
 
 def _drive(res: DeepPRC, U: np.ndarray) -> np.ndarray:

@@ -83,6 +83,8 @@ import hashlib
 import json
 import math
 from dataclasses import asdict, dataclass, fields
+from functools import lru_cache
+from pathlib import Path
 
 import numpy as np
 
@@ -101,6 +103,15 @@ __all__ = [
 ]
 
 MODES = ("laser", "map")
+CALIBRATIONS = ("paper", "grid")
+#: the map calibrated over an injection x feedback grid
+#: (``python -m reservoir.calibration --grid``; provenance and fidelity inside)
+MAP_GRID_FILE = Path(__file__).with_name("data") / "map_calibration_grid.json"
+#: a grid point whose map strays further from the laser than this (held-out
+#: NRMSE of any layer's node states) is outside the calibrated range: the map
+#: refuses to fly between it and its neighbours (the paper's point, the one
+#: CALIBRATED_MAP is fitted at, reaches 0.53 in layer 4)
+GRID_MAX_NRMSE = 0.6
 Q_E = 1.602176634e-19  # elementary charge (C)
 
 
@@ -297,6 +308,13 @@ class DeepPRC:
         multiples of the clock rate 1/(n_nodes theta), 1 GHz by default),
         e.g. :data:`WDM_DETUNING_GHZ`: each channel rides its own master
         carrier (laser mode only; see the module docstring).
+    calibration:
+        Map mode: ``"paper"`` (default, :data:`CALIBRATED_MAP`, fitted at the
+        paper's point only) or ``"grid"`` (:data:`MAP_GRID_FILE`: the map
+        fitted at every point of an injection x feedback grid and
+        interpolated bilinearly between them; refused outside the grid,
+        with the range in the error). ``calibration_fidelity`` then holds
+        the nearest grid point's measured closeness to the laser.
     """
 
     def __init__(
@@ -314,6 +332,7 @@ class DeepPRC:
         delay_offset_nodes: int | None = None,
         point: str = "paper",
         wdm_detuning_GHz=None,
+        calibration: str = "paper",
     ) -> None:
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
@@ -345,6 +364,12 @@ class DeepPRC:
         self.clip = float(clip)
         self.delay_offset_nodes = int(delay_offset_nodes)
         self.point = point
+        if calibration not in CALIBRATIONS:
+            raise ValueError(f"calibration must be one of {CALIBRATIONS}, got {calibration!r}")
+        if calibration != "paper" and mode != "map":
+            raise ValueError("calibration= chooses the reduced map's parameters: mode='map' only")
+        self.calibration = calibration
+        self.calibration_fidelity = None
         if wdm_detuning_GHz is not None:
             if mode != "laser":
                 raise ValueError("WDM carriers are emulated in laser mode only (the map sums the channels)")
@@ -372,7 +397,9 @@ class DeepPRC:
         if mode == "laser":
             self._setup_laser()
         else:
-            if map_params is None:
+            if map_params is None and calibration == "grid":
+                map_params, self.calibration_fidelity = self._grid_params()
+            elif map_params is None:
                 self._check_map_calibrated(point)
             self._setup_map(map_params)
         self._rest = self._compute_rest_state()
@@ -391,6 +418,55 @@ class DeepPRC:
                 f"feedback {want[1]:g} dB, delay offset {want[2]} nodes: CALIBRATED_MAP), got point {point!r}, "
                 f"injection {got[0]:g} dB, feedback {got[1]:g} dB, delay offset {got[2]}; "
                 "use mode='laser' there, or give map_params")
+
+    def _grid_params(self) -> tuple[np.ndarray, dict]:
+        """Map parameters at this reservoir's injection and feedback, bilinear
+        between the four surrounding points of the grid calibration."""
+        g = _map_grid()
+        grid = g["grid"]
+        inj_ax = np.asarray(grid["injection_db"])
+        fb_ax = np.asarray(grid["feedback_db"])
+        where = (f"the grid calibration covers injection {inj_ax[0]:g}..{inj_ax[-1]:g} dB, feedback "
+                 f"{fb_ax[0]:g}..{fb_ax[-1]:g} dB, {grid['n_nodes']} nodes, up to {grid['n_layers']} layers, "
+                 f"{grid['n_inputs']} inputs, delay offset {grid['delay_offset_nodes']}, the default laser")
+        ok = (inj_ax[0] <= self.injection_db <= inj_ax[-1] and fb_ax[0] <= self.feedback_db <= fb_ax[-1]
+              and self.n_nodes == grid["n_nodes"] and self.n_layers <= grid["n_layers"]
+              and self.n_inputs == grid["n_inputs"] and self.delay_offset_nodes == grid["delay_offset_nodes"]
+              and asdict(self.laser) == grid["laser"] and self.clip == grid["clip"])
+        if not ok:
+            raise ValueError(f"{where}; got injection {self.injection_db:g} dB, feedback {self.feedback_db:g} dB, "
+                             f"{self.n_nodes} nodes, {self.n_layers} layers, {self.n_inputs} inputs, delay offset "
+                             f"{self.delay_offset_nodes}{'' if asdict(self.laser) == grid['laser'] else ', other laser parameters'}")
+        pts = {(p["injection_db"], p["feedback_db"]): p for p in g["points"]}
+
+        def bracket(ax, v):
+            j = int(np.clip(np.searchsorted(ax, v, side="right") - 1, 0, len(ax) - 2)) if len(ax) > 1 else 0
+            if len(ax) == 1:
+                return 0, 0, 0.0
+            return j, j + 1, (v - ax[j]) / (ax[j + 1] - ax[j])
+
+        i0, i1, wi = bracket(inj_ax, self.injection_db)
+        f0, f1, wf = bracket(fb_ax, self.feedback_db)
+        mp = np.zeros((self.n_layers, K.N_MAP_PARAMS))
+        for ii, a in ((i0, 1.0 - wi), (i1, wi)):
+            for ff, b in ((f0, 1.0 - wf), (f1, wf)):
+                if a * b:
+                    pt = pts[(inj_ax[ii], fb_ax[ff])]
+                    worst = max(pt["held_out_nrmse"][: self.n_layers])
+                    if not worst <= GRID_MAX_NRMSE:  # (NaN fails too)
+                        raise ValueError(
+                            f"the reduced map does not follow the laser near injection {self.injection_db:g} dB, "
+                            f"feedback {self.feedback_db:g} dB: at the grid point {pt['injection_db']:g} / "
+                            f"{pt['feedback_db']:g} dB its node states stray from the laser's by NRMSE {worst:.3g} "
+                            f"(> {GRID_MAX_NRMSE}); use mode='laser' there")
+                    mp += a * b * np.asarray(pt["params"])[: self.n_layers]
+        for l in range(self.n_layers):
+            if np.max(np.abs(np.roots([1.0, -mp[l, K.M_A1], -mp[l, K.M_A2]]))) >= 1.0:
+                raise ValueError(f"the interpolated map is unstable at layer {l + 1} here ({where})")
+        near = pts[(inj_ax[i0 if wi < 0.5 else i1], fb_ax[f0 if wf < 0.5 else f1])]
+        fid = {k: near[k] for k in ("injection_db", "feedback_db", "held_out_nrmse", "held_out_corr",
+                                    "narma10_nrmse")}
+        return mp, fid
 
     def _setup_laser(self) -> None:
         lp = self.laser
@@ -698,6 +774,8 @@ class DeepPRC:
             "seed": self.seed_repr if not isinstance(self.seed_repr, np.integer) else int(self.seed_repr),
             "input_scaling": self.input_scaling,
         }
+        if self.calibration != "paper":
+            cfg["calibration"] = self.calibration  # (absent: CALIBRATED_MAP, as before the grid existed)
         if self.mode == "laser":
             cfg["laser"] = asdict(self.laser)
             if self.wdm_detuning_GHz is not None:  # (absent: the summed field, as before WDM existed)
@@ -737,6 +815,7 @@ class DeepPRC:
                 kw["wdm_detuning_GHz"] = cfg.get("wdm_detuning_GHz")
             else:
                 kw["map_params"] = np.asarray(cfg["map_params"], dtype=np.float64)
+                kw["calibration"] = cfg.get("calibration", "paper")
             sc = cfg["input_scaling"]
         except (KeyError, TypeError) as exc:
             raise ValueError(f"reservoir configuration is incomplete: {exc!r}") from None
@@ -763,6 +842,19 @@ class DeepPRC:
             f"DeepPRC(mode={self.mode!r}, n_layers={self.n_layers}, n_nodes={self.n_nodes}, "
             f"n_inputs={self.n_inputs}, injection_db={self.injection_db}, feedback_db={self.feedback_db})"
         )
+
+
+@lru_cache(maxsize=1)
+def _map_grid() -> dict:
+    """The grid calibration shipped in :data:`MAP_GRID_FILE` (read once)."""
+    try:
+        g = json.loads(MAP_GRID_FILE.read_text())
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"{MAP_GRID_FILE}: no readable grid calibration ({exc}); make it with "
+                         "python -m reservoir.calibration --grid") from None
+    if g.get("format") != "prc-companion/map-calibration-grid" or g.get("version") != 1:
+        raise ValueError(f"{MAP_GRID_FILE}: not a version-1 map grid calibration")
+    return g
 
 
 def _pack(header: int, shapes: list) -> tuple[np.ndarray, list]:

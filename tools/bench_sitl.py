@@ -68,30 +68,23 @@ def bench_flowsim_physics_flying(seconds: float) -> dict:
     multisine setpoint, control + advance as fast as they go."""
     import math
 
-    from flowsim.autopilot.commander import Mode
     from flowsim.autopilot.position_control import Setpoint
+    from flowsim.headless import fly_offboard
     from flowsim.lbm.reduced import load_default
     from flowsim.sim import CONTROL_DT_S, Simulation
 
     def run(vehicle_s: float) -> tuple[float, int, bool]:
         sim = Simulation("confined", residual=load_default(seed=0), seed=0)
-        c = sim.commander
         start = sim.pos_enu_m.copy()
-        n = int(round(vehicle_s / CONTROL_DT_S))
+
+        def setpoint(t):
+            return Setpoint(pos_enu_m=start + np.array([0.2 * math.sin(0.3 * t), 0.1 * math.sin(0.5 * t),
+                                                        0.6 + 0.3 * math.sin(0.7 * t)]),
+                            vel_enu_m_s=np.full(3, np.nan), yaw_rad=math.pi / 2)
+
         t0 = time.perf_counter()
-        for k in range(n):
-            t = sim.t_s
-            if k >= 120:
-                sp = Setpoint(pos_enu_m=start + np.array([0.2 * math.sin(0.3 * t), 0.1 * math.sin(0.5 * t),
-                                                          0.6 + 0.3 * math.sin(0.7 * t)]),
-                              vel_enu_m_s=np.full(3, np.nan), yaw_rad=math.pi / 2)
-                c.on_setpoint(t, sp)
-                if k == 120:
-                    c.set_mode(t, Mode.OFFBOARD, sim.pos_enu_m, sim.yaw_enu_rad)
-                    c.arm(t, sim.pos_enu_m, sim.yaw_enu_rad)
-            sim.control()
-            sim.advance()
-        return time.perf_counter() - t0, n, bool(c.armed and not c.landed)
+        n = fly_offboard(sim, setpoint, vehicle_s, arm_at_s=1.2)
+        return time.perf_counter() - t0, n, bool(sim.commander.armed and not sim.commander.landed)
 
     run(2.0)  # warm up (numba cache)
     wall, n, flying = run(seconds + 1.2)

@@ -63,27 +63,23 @@ def test_wall_direction_is_the_vector_formula(scene):
 
 
 def _fly(scene: str, residual, seconds: float = 3.0) -> np.ndarray:
-    from flowsim.autopilot.commander import Mode
+    from flowsim.headless import fly_offboard
     from flowsim.autopilot.position_control import Setpoint
     from flowsim.sim import Simulation
 
     sim = Simulation(scene, residual=residual, seed=0)
-    c = sim.commander
     start = sim.pos_enu_m.copy()
     rows = []
-    for k in range(int(round(seconds / 0.01))):
-        t = sim.t_s
-        if k >= 100:
-            sp = Setpoint(pos_enu_m=start + np.array([0.3 * math.sin(0.9 * t), 0.15 * math.sin(1.3 * t),
-                                                      0.5 + 0.3 * math.sin(2.0 * t)]),
-                          vel_enu_m_s=np.full(3, np.nan), yaw_rad=math.pi / 2)
-            c.on_setpoint(t, sp)
-            if k == 100:
-                assert c.set_mode(t, Mode.OFFBOARD, sim.pos_enu_m, sim.yaw_enu_rad) == 0
-                assert c.arm(t, sim.pos_enu_m, sim.yaw_enu_rad) == 0
-        s = sim.control()
+
+    def setpoint(t):
+        return Setpoint(pos_enu_m=start + np.array([0.3 * math.sin(0.9 * t), 0.15 * math.sin(1.3 * t),
+                                                    0.5 + 0.3 * math.sin(2.0 * t)]),
+                        vel_enu_m_s=np.full(3, np.nan), yaw_rad=math.pi / 2)
+
+    def record(sim, s):
         rows.append(np.concatenate([sim.state, s.residual_true_enu_N, s.pos_enu_m, [s.thrust_norm]]))
-        sim.advance()
+
+    fly_offboard(sim, setpoint, seconds, arm_at_s=1.0, on_tick=record)
     assert sim.commander.armed and not sim.commander.landed
     return np.array(rows)
 

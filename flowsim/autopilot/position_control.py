@@ -195,13 +195,18 @@ def attitude_from_body_z(body_z: np.ndarray, yaw_rad: float) -> np.ndarray:
     """PX4 ControlMath::bodyzToAttitude in ENU/FLU: quaternion whose body z
     is ``body_z`` and whose heading is ``yaw_rad`` (from world x, CCW)."""
     z = body_z / np.linalg.norm(body_z)
-    y_c = np.array([-math.sin(yaw_rad), math.cos(yaw_rad), 0.0])
-    x = np.cross(y_c, z)
+    # the two cross products written out, with np.cross's terms in its order
+    # (the same numbers; np.cross on 3-vectors costs more than the control law)
+    z0, z1, z2 = z.tolist()
+    y0, y1 = -math.sin(yaw_rad), math.cos(yaw_rad)
+    x = np.array([y1 * z2 - 0.0 * z1, 0.0 * z0 - y0 * z2, y0 * z1 - y1 * z0])  # y_c x z, y_c = (y0, y1, 0)
     n = np.linalg.norm(x)
     if n < 1e-6:
         x = np.array([math.cos(yaw_rad), math.sin(yaw_rad), 0.0])
     else:
         x /= n
-    y = np.cross(z, x)
-    R = np.column_stack([x, y, z])
+    x0, x1, x2 = x.tolist()
+    y = np.array([z1 * x2 - z2 * x1, z2 * x0 - z0 * x2, z0 * x1 - z1 * x0])  # z x x
+    R = np.empty((3, 3))
+    R[:, 0], R[:, 1], R[:, 2] = x, y, z
     return rot_to_quat(R)

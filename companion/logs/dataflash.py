@@ -22,6 +22,16 @@ the first candidate the log has:
   LAND_COMPLETE / LAND_COMPLETE_MAYBE / NOT_LANDED (ArduCopter's land
   detector), ``ARM`` messages, and the range finder ``RFND`` (facing down,
   status good) for the distance to the ground.
+- whether the estimate is valid: the EKF's solution status, ``XKF4.SS``
+  (EKF3), else ``NKF4.SS`` (EKF2), the one of the EKF the altitude came
+  from first; of several cores the primary's (the messages whose core ``C``
+  is the primary index ``PI`` they carry). ``SS`` is ArduPilot's
+  ``nav_filter_status`` word (``libraries/AP_NavEKF/AP_Nav_Common.h``,
+  logged by ``AP_NavEKF3_Logging.cpp`` ``Log_Write_XKF4``); the rows where
+  the latest status lacks ``vert_vel`` (bit 2) or ``vert_pos`` (bit 5), or
+  is older than three of its own steps, are dropped (:func:`.airborne.status_rules`).
+  A log without either message is read as before, with a note that the
+  estimate's validity was not checked.
 
 Times are the messages' ``TimeUS`` (µs since boot). Everything is
 interpolated onto a uniform grid (``rate_hz``) over the span where position,
@@ -58,6 +68,9 @@ FIELDS = {
     "IMU": ("TimeUS", "I", "AccX", "AccY", "AccZ"),
     "XKF1": ("TimeUS", "C", "PD", "VD"),
     "NKF1": ("TimeUS", "PD", "VD"),
+    # the EKF's solution status (nav_filter_status) and the primary core's index
+    "XKF4": ("TimeUS", "C", "SS", "PI"),
+    "NKF4": ("TimeUS", "C", "SS", "PI"),
     "RFND": ("TimeUS", "Instance", "Dist", "Stat", "Orient"),
     "EV": ("TimeUS", "Id"),
     "ARM": ("TimeUS", "ArmState"),
@@ -68,6 +81,8 @@ FIELDS = {
 }
 WANTED = list(FIELDS)
 DF_HEAD = b"\xa3\x95"
+# fields read leniently (a value that does not parse is NaN, not a refusal of the log)
+LENIENT = {"XKF4", "NKF4"}
 RFND_STATUS_GOOD = 4
 ROTATION_PITCH_270 = 25  # facing down
 
@@ -118,7 +133,10 @@ def read_dataflash(path: Path, wanted=WANTED) -> dict[str, list[dict]]:
                         break
                     name = m.get_type()
                     have = m.fmt.colhash
-                    out[name].append({f: getattr(m, f) for f in FIELDS.get(name, ()) if f in have})
+                    if name in LENIENT:
+                        out[name].append({f: _lenient(m, f) for f in FIELDS[name] if f in have})
+                    else:
+                        out[name].append({f: getattr(m, f) for f in FIELDS.get(name, ()) if f in have})
             finally:
                 reader.close()
     except RetrainError:
@@ -131,6 +149,14 @@ def read_dataflash(path: Path, wanted=WANTED) -> dict[str, list[dict]]:
     skipped = sum(1 for ln in sink.getvalue().splitlines() if ln.startswith("bad header"))
     out["_skipped_bytes"] = skipped  # type: ignore[assignment]
     return out
+
+
+def _lenient(m, field: str):
+    """A field's value, NaN where it does not parse (a text log's ``nan`` in an integer field)."""
+    try:
+        return getattr(m, field)
+    except (TypeError, ValueError, OverflowError):
+        return math.nan
 
 
 def _col(msgs: list[dict], *fields, scale=1.0) -> np.ndarray:
@@ -209,7 +235,7 @@ def from_dataflash(
 
     # altitude and climb rate (NED)
     tried = ["XKF1 (PD, VD)", "NKF1 (PD, VD)", "CTUN (Alt, CRt)"]
-    pos = None
+    pos, pos_ekf = None, None
     for i, name in enumerate(("XKF1", "NKF1")):
         ms = [m for m in msgs[name] if "PD" in m and "VD" in m]
         if len(ms) > 1:
@@ -218,6 +244,7 @@ def from_dataflash(
                 report.notes.append(f"{name}: EKF {note} used")
             pos = (_t(ms), _col(ms, "PD")[:, 0], _col(ms, "VD")[:, 0])
             report.use("altitude and climb rate", f"{name}.PD, VD", tried[:i])
+            pos_ekf = name
             break
     if pos is None:
         ms = [m for m in msgs["CTUN"] if "Alt" in m and "CRt" in m]
@@ -278,6 +305,7 @@ def from_dataflash(
     z_up, vz_up = enu.z_up_m, enu.vz_up_m_s
 
     keep = _airborne(msgs, grid, z_up, min_height_m, report, what, rate_hz)
+    keep = _estimate_valid(msgs, grid, keep, pos_ekf, report)
 
     hover_source = "argument"
     hover = hover_thrust
@@ -368,3 +396,40 @@ def _airborne(msgs, grid, z_up, min_height_m: float, report: LogReport, what: st
     if not keep.any():
         ab.refuse_never_airborne(report, what, n, rate_hz)
     return keep
+
+
+def _estimate_valid(msgs, grid, keep, pos_ekf: str | None, report: LogReport) -> np.ndarray:
+    """``keep`` less the airborne rows whose EKF solution status lacks the
+    vertical bits or is stale (:func:`.airborne.status_rules`); a note when
+    the log has no status."""
+    order = ("NKF4", "XKF4") if pos_ekf == "NKF1" else ("XKF4", "NKF4")
+    tried = [f"{k}.SS" for k in order]
+    name = next((k for k in order if any("SS" in m for m in msgs[k])), None)
+    if name is None:
+        report.tried["estimate validity"] = tried
+        report.notes.append(f"the estimate's validity was not checked: the log has no EKF solution status "
+                            f"({', '.join(tried)})")
+        return keep
+    ms = [m for m in msgs[name] if "SS" in m]
+    cores = sorted({c for c in (ab.flag_word(m.get("C")) for m in ms) if math.isfinite(c)})
+    what = f"{name}.SS (EKF{'3' if name == 'XKF4' else '2'} solution status: vert_vel, vert_pos)"
+    if len(cores) > 1:
+        prim = [m for m in ms if "PI" in m and ab.flag_word(m.get("C")) == ab.flag_word(m.get("PI"))]
+        if prim:
+            used = sorted({int(ab.flag_word(m["C"])) for m in prim})
+            ms = prim
+            what += f", the primary core's (C = PI; core {', '.join(map(str, used))} of {len(cores)})"
+            alt = sorted({c for c in (ab.flag_word(m.get("C")) for m in msgs.get(pos_ekf or "", []))
+                          if math.isfinite(c)})
+            if alt and used != [int(alt[0])]:
+                report.notes.append(f"{name}: the primary core's status (core {', '.join(map(str, used))}) "
+                                    f"checks the altitude of core {int(alt[0])}")
+        else:  # no primary index to go by: the lowest core, as for the altitude
+            ms = [m for m in ms if ab.flag_word(m.get("C")) == cores[0]]
+            what += f", core {int(cores[0])} of {len(cores)} (no message names its primary core)"
+    t = np.array([ab.number(m.get("TimeUS")) for m in ms], dtype=np.float64) * 1e-6
+    words = np.array([ab.flag_word(m.get("SS")) for m in ms], dtype=np.float64)
+    stale, invalid, bound = ab.status_rules(grid, t, words)
+    bound_txt = "no bound: one message" if not math.isfinite(bound) else f"{bound:.3g} s"
+    report.use("estimate validity", f"{what}; stale after {bound_txt}", tried[:order.index(name)])
+    return ab.apply_rules(len(grid), [(ab.ESTIMATE_STALE, stale), (ab.ESTIMATE_INVALID, invalid)], report, keep)

@@ -17,8 +17,10 @@ import numpy as np
 import pytest
 
 from companion import retrain as rt
+from companion.logs import airborne as ab
 from companion.logs import ardupilot as ap
-from tests.data.ardupilot_logs import ardupilot_tlog, dataflash_log, motor_pwm
+from companion.logs.report import format_log_report
+from tests.data.ardupilot_logs import SS_GOOD, SS_VERT_POS, SS_VERT_VEL, ardupilot_tlog, dataflash_log, motor_pwm
 from tests.data.synthetic_flight import synthetic_flight, truth_at
 
 
@@ -73,6 +75,9 @@ def test_a_dataflash_log_gives_the_flight_it_logged(logs, flight, method):
     assert list(r.dropped) == ["disarmed", "landed (the autopilot's land detector)",
                                "maybe landed (the land detector's transient)",
                                "near the ground (take-off and landing: within min_height_m of where it stood)"]
+    # no XKF4 / NKF4 in this log: read as before, the check named as not made
+    assert r.tried["estimate validity"] == ["XKF4.SS", "NKF4.SS"] and "estimate validity" not in r.sources
+    assert any(n.startswith("the estimate's validity was not checked") for n in r.notes)
     t = ds["t_s"]
     assert flight.takeoff_s < t[0] and t[-1] < flight.maybe_landed_s and ds["z_up_m"].min() > 0.05
     e = _errors(ds, flight, method)
@@ -180,3 +185,94 @@ def test_an_ardupilot_tlog_trains_on_vfr_hud_or_the_servo_outputs(tmp_path, flig
     out, err = capsys.readouterr()
     assert "has no hover thrust: tried PARAM_VALUE MOT_THST_HOVER" in err
     assert json.loads(out)["sources"][0]["tried"]["hover thrust"] == ["PARAM_VALUE MOT_THST_HOVER"]
+
+
+def test_the_status_rules_read_the_vertical_bits_and_the_age():
+    k = np.arange(150)
+    grid = k * 0.01 + 0.005  # no row at a status's time
+    t = np.arange(10) * 0.1 + 0.05  # 10 Hz, from 0.05 s to 0.95 s
+    w = np.full(len(t), float(SS_GOOD))
+    w[2] = SS_GOOD & ~SS_VERT_VEL  # 0.25 s
+    w[4] = SS_GOOD & ~SS_VERT_POS  # 0.45 s
+    w[6] = np.nan  # unreadable: not valid
+    w[7] = SS_VERT_VEL | SS_VERT_POS  # the two bits are enough
+    stale, invalid, bound = ab.status_rules(grid, np.delete(t, 8), np.delete(w, 8))  # none at 0.85 s
+    assert bound == pytest.approx(0.3)  # three of its 0.1 s steps
+    np.testing.assert_array_equal(stale, (k < 5) | (k >= 125))  # before the first; 0.3 s after the last
+    np.testing.assert_array_equal(invalid, ((k >= 25) & (k < 35)) | ((k >= 45) & (k < 55)) | ((k >= 65) & (k < 75)))
+    assert ab.flag_word("1.5") != ab.flag_word("1.5") and ab.flag_word(-4) != ab.flag_word(-4)
+    assert ab.flag_word(2.0 ** 32) != ab.flag_word(2.0 ** 32) and ab.flag_word("36") == 36
+    # one message: held to the end, no bound; none: every row stale
+    stale, invalid, bound = ab.status_rules(grid, [0.5], [SS_GOOD])
+    assert bound == np.inf and stale.sum() == 50 and not invalid.any()  # 0.005 ... 0.495 s
+    stale, invalid, _ = ab.status_rules(grid, [np.nan], [SS_GOOD])
+    assert stale.all() and not invalid.any()
+
+
+def _status_times(flight, span):
+    """The XKF4 times (s, as logged) and whether each is in ``span``."""
+    tk = flight.t_s[::8]
+    t = np.round(tk * 1e6) * 1e-6
+    return t, (span[0] <= tk) & (tk <= span[1])
+
+
+def test_the_ekf_status_drops_the_stretch_without_a_vertical_estimate(tmp_path, flight):
+    base = tmp_path / "status.bin"
+    base.write_bytes(dataflash_log(flight, ekf_status="XKF4").binary())
+    ds0 = rt.from_dataflash(base, mass_kg=flight.mass_kg, residual="accel")
+    r0 = ds0.meta["log_report"]
+    assert r0.sources["estimate validity"] == ("XKF4.SS (EKF3 solution status: vert_vel, vert_pos), the primary "
+                                               "core's (C = PI; core 0 of 2); stale after 0.06 s")
+    assert not any(k.startswith("estimate") for k in r0.dropped) and len(ds0) == 1029
+    # the primary core loses its vertical velocity for 6-7 s, its status stops for 9-10 s; the
+    # other core's loss (3-4 s) is not the primary's
+    lost = tmp_path / "lost.bin"
+    lost.write_bytes(dataflash_log(flight, ekf_status="XKF4", status_gap=(9.0, 10.0), status_lost={
+        (0, 6.0, 7.0): SS_VERT_VEL, (1, 3.0, 4.0): SS_VERT_POS | SS_VERT_VEL}).binary())
+    ds = rt.from_dataflash(lost, mass_kg=flight.mass_kg, residual="accel")
+    r = ds.meta["log_report"]
+    t_st, bad = _status_times(flight, (6.0, 7.0))
+    t0 = ds0["t_s"]
+    held = np.searchsorted(t_st, t0 + 1e-9, side="right") - 1
+    want = bad[held] & ~((t0 > 9.0) & (t0 < 10.1))
+    assert r.dropped[ab.ESTIMATE_INVALID] == want.sum() == 100
+    np.testing.assert_array_equal(np.setdiff1d(t0[(t0 > 5) & (t0 < 8)], ds["t_s"]), t0[want])
+    # stale: from 0.06 s after the last status before 9 s until the next after 10 s
+    gone = np.setdiff1d(t0, ds["t_s"])
+    stale = gone[(gone > 8.9) & (gone < 10.1)]
+    assert r.dropped[ab.ESTIMATE_STALE] == len(stale) and 9.04 <= stale[0] <= 9.05 and 9.99 < stale[-1] < 10.02
+    assert len(ds) == len(ds0) - 100 - len(stale)
+    assert np.abs(_errors(ds, flight, "accel")).max() < 0.01
+    # the report's lines (--report) and object (--json) name the rules and count them
+    out = "\n".join(format_log_report(r.to_json()))
+    assert "estimate not valid: EKF solution status lacks vertical velocity/position: 100" in out
+    assert f"estimate stale: no EKF solution status within three of its own steps (at least 50 ms): {len(stale)}" in out
+    assert "estimate validity: XKF4.SS (EKF3 solution status" in out
+    assert json.loads(json.dumps(r.to_json()))["dropped"][ab.ESTIMATE_INVALID] == 100
+
+
+def test_ekf2s_status_of_its_primary_core_and_a_corrupt_status(tmp_path, flight, capfd):
+    # EKF2's NKF4, core 1 the primary: its loss of vertical position drops rows
+    p = tmp_path / "ekf2.bin"
+    p.write_bytes(dataflash_log(flight, ekf_status="NKF4", primary=1,
+                                status_lost={(1, 6.0, 7.0): SS_VERT_POS}).binary())
+    r = rt.from_dataflash(p, mass_kg=flight.mass_kg, residual="accel").meta["log_report"]
+    assert r.sources["estimate validity"].startswith("NKF4.SS (EKF2 solution status: vert_vel, vert_pos), the "
+                                                     "primary core's (C = PI; core 1 of 2)")
+    assert r.tried["estimate validity"] == ["XKF4.SS"] and r.dropped[ab.ESTIMATE_INVALID] == 100
+    assert "NKF4: the primary core's status (core 1) checks the altitude of core 0" in r.notes
+    # a text log whose SS reads "nan" or text for 6-7 s: not valid there, no refusal, no traceback
+    lines = []
+    for ln in dataflash_log(flight, ekf_status="XKF4").text().splitlines():
+        f = ln.split(", ")
+        if f[0] not in ("FMT", "MSG", "PARM") and int(f[1]) > 8_500_000:
+            continue  # the first 8.5 s are enough (and quicker to read)
+        if f[0] == "XKF4" and 6.0 <= int(f[1]) * 1e-6 <= 7.0:
+            f[13] = "nan" if int(f[1]) % 40000 else "x!"
+        lines.append(", ".join(f))
+    p = tmp_path / "nan.log"
+    p.write_text("\n".join(lines) + "\n")
+    r = rt.from_dataflash(p, mass_kg=flight.mass_kg, residual="accel").meta["log_report"]
+    assert r.dropped[ab.ESTIMATE_INVALID] == 100
+    assert "Traceback" not in capfd.readouterr().err
+

@@ -47,7 +47,14 @@ FORMATS = {
     "XKF1": ("QBccCfffffffccce", "TimeUS,C,Roll,Pitch,Yaw,VN,VE,VD,dPD,PN,PE,PD,GX,GY,GZ,OH"),
     "RCOU": ("QHHHHHHHHHHHHHH", "TimeUS," + ",".join(f"C{i}" for i in range(1, 15))),
     "RFND": ("QBCBB", "TimeUS,Instance,Dist,Stat,Orient"),
+    # the EKF's variances and status (AP_NavEKF3/LogStructure.h, AP_NavEKF2/LogStructure.h)
+    "XKF4": ("QBHHHHHfffHBIHb", "TimeUS,C,SV,SP,SH,SM,SVT,errRP,OFN,OFE,FS,TS,SS,GPS,PI"),
+    "NKF4": ("QBcccccfffHBIHb", "TimeUS,C,SV,SP,SH,SM,SVT,errRP,OFN,OFE,FS,TS,SS,GPS,PI"),
 }
+# nav_filter_status (AP_NavEKF/AP_Nav_Common.h): attitude, horiz_vel, vert_vel (bit 2),
+# horiz_pos_rel, horiz_pos_abs, vert_pos (bit 5), using_gps (bit 13), gps_quality_good (bit 15)
+SS_GOOD = 0b1010_0000_0011_1111
+SS_VERT_VEL, SS_VERT_POS = 1 << 2, 1 << 5
 
 
 def _payload(fmt: str, values: list) -> bytes:
@@ -106,7 +113,9 @@ class DataFlashLog:
 
 def dataflash_log(flight: Flight, *, param_hover: float = 0.42, thrust_from: str = "ctun",
                   curve=(0.65, 0.15, 0.95, 1000.0, 2000.0), nan_thrust: tuple[float, float] | None = None,
-                  rangefinder: bool = False) -> DataFlashLog:
+                  rangefinder: bool = False, ekf_status: str | None = None,
+                  status_lost: dict | None = None, status_gap: tuple[float, float] | None = None,
+                  primary: int = 0) -> DataFlashLog:
     """The flight as ArduCopter 4.5 logs it: MSG, PARM, EV (armed, not
     landed, maybe landed, landed, disarmed), IMU at 50 Hz (two instances,
     the second biased), ATT and XKF1 (two cores, the second offset) at 50 Hz,
@@ -115,7 +124,12 @@ def dataflash_log(flight: Flight, *, param_hover: float = 0.42, thrust_from: str
     ``curve`` (expo, spin min, spin max, PWM min, max), no CTUN, or
     (``"none"``) neither. The parameter MOT_THST_HOVER is ``param_hover``;
     ``nan_thrust``: ThO is NaN over that span (s). ``rangefinder``: RFND
-    facing down, 0.1 m above the ground when landed, at 50 Hz."""
+    facing down, 0.1 m above the ground when landed, at 50 Hz.
+
+    ``ekf_status``: the EKF's status ``"XKF4"`` (EKF3) or ``"NKF4"`` (EKF2)
+    with XKF1, both cores, ``SS`` = ``SS_GOOD`` and ``PI`` = ``primary``;
+    ``status_lost``: {(core, t0, t1): bits cleared from SS over that span (s)};
+    ``status_gap``: no status message over that span (s)."""
     expo, smin, smax, pmin, pmax = curve
     log = DataFlashLog()
     log.add("MSG", TimeUS=1000, Message="ArduCopter V4.5.7 (2a3dc4b7)")
@@ -147,6 +161,13 @@ def dataflash_log(flight: Flight, *, param_hover: float = 0.42, thrust_from: str
         for core, off in ((0, 0.0), (1, 0.5)):
             log.add("XKF1", TimeUS=us, C=core, Roll=r, Pitch=p, Yaw=y, VD=-flight.vz_up_m_s[k] + off,
                     PD=-flight.z_up_m[k] + off)
+        if ekf_status and not (status_gap and status_gap[0] <= tk <= status_gap[1]):
+            for core in (0, 1):
+                ss = SS_GOOD
+                for (c, a, b), bits in (status_lost or {}).items():
+                    if c == core and a <= tk <= b:
+                        ss &= ~bits
+                log.add(ekf_status, TimeUS=us, C=core, SS=ss, PI=primary)
         if rangefinder:
             log.add("RFND", TimeUS=us, Instance=0, Dist=flight.z_up_m[k] + 0.1, Stat=4, Orient=25)
         tho = float(flight.throttle[k])
@@ -173,7 +194,8 @@ def motor_pwm(thrust: float, armed: bool, curve) -> float:
 
 
 def ardupilot_tlog(path, flight: Flight, *, rate_hz=25.0, with_vfr_hud=True, with_servo=True, hover_param=True,
-                   curve=(0.65, 0.15, 0.95, 1000.0, 2000.0), distance_sensor=False) -> None:
+                   curve=(0.65, 0.15, 0.95, 1000.0, 2000.0), distance_sensor=False, ekf_status=False,
+                   status_lost: tuple[float, float] | None = None) -> None:
     """The flight as a ground station records an ArduCopter's telemetry:
     HEARTBEAT (autopilot ArduPilot), PARAM_VALUE (MOT_THST_HOVER at the
     flight's hover thrust, the thrust curve, the motors' SERVOn_FUNCTION),
@@ -181,11 +203,13 @@ def ardupilot_tlog(path, flight: Flight, *, rate_hz=25.0, with_vfr_hud=True, wit
     (throttle in whole percent, truncated as ArduCopter sends it),
     SERVO_OUTPUT_RAW (the motors' PWM through the thrust curve) and
     EXTENDED_SYS_STATE at 5 Hz, optionally DISTANCE_SENSOR (facing down,
-    0.1 m when landed), each frame behind its 8-byte wall-clock stamp (a .tlog)."""
+    0.1 m when landed), each frame behind its 8-byte wall-clock stamp (a .tlog).
+    ``ekf_status``: EKF_STATUS_REPORT at 5 Hz (flags ``SS_GOOD``, less
+    EKF_VELOCITY_VERT over the span ``status_lost``, s)."""
     import os
 
     os.environ.setdefault("MAVLINK20", "1")
-    from pymavlink.dialects.v20 import common as mav2
+    from pymavlink.dialects.v20 import ardupilotmega as mav2  # common and EKF_STATUS_REPORT
 
     expo, smin, smax, pmin, pmax = curve
     params = {"MOT_THST_EXPO": expo, "MOT_SPIN_MIN": smin, "MOT_SPIN_MAX": smax, "MOT_PWM_MIN": pmin,
@@ -222,6 +246,10 @@ def ardupilot_tlog(path, flight: Flight, *, rate_hz=25.0, with_vfr_hud=True, wit
                     tk)
             if k % (step * 5) == 0:  # 5 Hz
                 put(mav, mav.extended_sys_state_encode(0, int(flight.landed_state[k])), tk)
+            if ekf_status and k % (step * 5) == 0:  # no vehicle time in it
+                lost = status_lost is not None and status_lost[0] <= tk <= status_lost[1]
+                put(mav, mav.ekf_status_report_encode(SS_GOOD & ~SS_VERT_VEL if lost else SS_GOOD,
+                                                      0.1, 0.1, 0.1, 0.1, 0.0), tk)
             if distance_sensor:
                 cm = int(round((flight.z_up_m[k] + 0.1) * 100))
                 put(mav, mav.distance_sensor_encode(ms, 5, 4000, cm, 0, 0, 25, 0), tk)

@@ -21,9 +21,18 @@ times. Each signal comes from the first candidate the log has:
   ``RAW_IMU`` (mG);
 - where the vehicle is: ``HEARTBEAT`` (armed flag), ``EXTENDED_SYS_STATE``
   (landed state), ``DISTANCE_SENSOR`` facing down.
+- whether the estimate is valid: ``ESTIMATOR_STATUS.flags`` (PX4's, and
+  ArduPilot's where it sends it), else ArduPilot's ``EKF_STATUS_REPORT.flags``
+  (the ``ardupilotmega`` dialect, which includes ``common``): the rows
+  where the latest status lacks ``VELOCITY_VERT`` (4) or ``POS_VERT_ABS``
+  (32) (MAVLink's ``ESTIMATOR_STATUS_FLAGS`` / ``EKF_STATUS_FLAGS``), or is
+  older than three of its own steps, are dropped
+  (:func:`.airborne.status_rules`); without either message the report
+  notes that the estimate's validity was not checked.
 
-``EXTENDED_SYS_STATE``, ``VFR_HUD``, ``HEARTBEAT`` and ``PARAM_VALUE`` carry
-no vehicle time: each is placed at the vehicle time of the last timed
+``EXTENDED_SYS_STATE``, ``VFR_HUD``, ``HEARTBEAT``, ``PARAM_VALUE`` and
+``EKF_STATUS_REPORT`` carry no vehicle time (nor, dependably, does
+``ESTIMATOR_STATUS``: its ``time_usec`` may be boot or UNIX time): each is placed at the vehicle time of the last timed
 message its sender sent before it (the order of the stream), which holds at
 any clock speed (a lockstep SITL, a replay), unlike the wall-clock stamps.
 """
@@ -50,7 +59,11 @@ __all__ = ["from_tlog", "DEFAULT_HOVER_THRUST"]
 DEFAULT_HOVER_THRUST = 0.5
 WANTED = ["LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "ATTITUDE_QUATERNION", "ATTITUDE", "ATTITUDE_TARGET",
           "VFR_HUD", "SERVO_OUTPUT_RAW", "HIGHRES_IMU", "SCALED_IMU", "RAW_IMU", "PARAM_VALUE",
-          "EXTENDED_SYS_STATE", "HEARTBEAT", "DISTANCE_SENSOR", "STATUSTEXT"]
+          "EXTENDED_SYS_STATE", "HEARTBEAT", "DISTANCE_SENSOR", "STATUSTEXT", "ESTIMATOR_STATUS",
+          "EKF_STATUS_REPORT"]
+# the estimator's status, in order of preference: (message, source text)
+STATUS = (("ESTIMATOR_STATUS", "ESTIMATOR_STATUS.flags (VELOCITY_VERT, POS_VERT_ABS)"),
+          ("EKF_STATUS_REPORT", "EKF_STATUS_REPORT.flags (EKF_VELOCITY_VERT, EKF_POS_VERT_ABS)"))
 MG_TO_M_S2 = G_M_S2 / 1000.0  # SCALED_IMU / RAW_IMU (ArduPilot): milli-g
 MAV_LANDED_STATE_ON_GROUND = 1
 MAV_MODE_FLAG_SAFETY_ARMED = 128
@@ -65,7 +78,8 @@ def _read(path: Path):
 
     rows: dict[str, list] = {k: [] for k in WANTED}
     try:
-        conn = mavutil.mavlink_connection(str(path), dialect="common", robust_parsing=True)
+        # ardupilotmega: common and ArduPilot's own messages (EKF_STATUS_REPORT)
+        conn = mavutil.mavlink_connection(str(path), dialect="ardupilotmega", robust_parsing=True)
     except Exception as exc:
         raise RetrainError(f"mavlink log {path}: not a readable MAVLink telemetry log ({' '.join(str(exc).split()) or type(exc).__name__})") from None
     last_t: dict[tuple, float] = {}
@@ -352,4 +366,26 @@ def _airborne(mine, t, z_up, min_height_m: float, report: LogReport, what: str, 
                               (ab.NO_HEIGHT, no_height)], report)
     if not keep.any():
         ab.refuse_never_airborne(report, what, n, rate)
-    return keep
+    return _estimate_valid(mine, t, keep, report)
+
+
+def _estimate_valid(mine, t, keep, report: LogReport) -> np.ndarray:
+    """``keep`` less the rows whose estimator status lacks the vertical
+    bits or is stale (:func:`.airborne.status_rules`; the bound at least the
+    interpolation's 50 ms); a note when the log has no status."""
+    tried = [f"{name}.flags" for name, _ in STATUS]
+    for i, (name, source) in enumerate(STATUS):
+        ms = [m for m in mine(name) if math.isfinite(m._vt)]
+        if ms:
+            break
+    else:
+        report.tried["estimate validity"] = tried
+        report.notes.append(f"the estimate's validity was not checked: the log has no estimator status "
+                            f"({', '.join(tried)})")
+        return keep
+    tv = np.array([m._vt for m in ms], dtype=np.float64)
+    words = np.array([ab.flag_word(getattr(m, "flags", None)) for m in ms], dtype=np.float64)
+    stale, invalid, bound = ab.status_rules(t, tv, words)
+    bound_txt = "no bound: one message" if not math.isfinite(bound) else f"{bound:.3g} s"
+    report.use("estimate validity", f"{source}; stale after {bound_txt}", tried[:i])
+    return ab.apply_rules(len(t), [(ab.ESTIMATE_STALE, stale), (ab.ESTIMATE_INVALID, invalid)], report, keep)

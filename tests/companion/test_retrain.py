@@ -18,6 +18,7 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")
 
 from companion import retrain as rt  # noqa: E402
+from companion.logs import airborne as ab  # noqa: E402
 from reservoir import PRCPredictor  # noqa: E402
 from flightcore.dataset import DatasetWriter, training_pairs  # noqa: E402
 from flightcore.constants import G_M_S2
@@ -145,8 +146,11 @@ def _quat_roll(phi):
     return np.array([math.cos(phi / 2), math.sin(phi / 2), 0.0, 0.0])
 
 
-def _write_tlog(path, n=600, hover=0.45, m=3.3, with_param=True, only_position=False, ground_ticks=0):
-    """A tlog at 100 Hz: level-ish flight with a known residual force."""
+def _write_tlog(path, n=600, hover=0.45, m=3.3, with_param=True, only_position=False, ground_ticks=0,
+                estimator_status=None):
+    """A tlog at 100 Hz: level-ish flight with a known residual force.
+    ``estimator_status``: a function of the tick giving ESTIMATOR_STATUS.flags
+    (sent at 10 Hz; None: not sent)."""
     from pymavlink.dialects.v20 import common as mav2
 
     fh = open(path, "wb")
@@ -178,6 +182,9 @@ def _write_tlog(path, n=600, hover=0.45, m=3.3, with_param=True, only_position=F
         if ground_ticks and k % 10 == 0:  # EXTENDED_SYS_STATE at 10 Hz, no vehicle time
             state = mav2.MAV_LANDED_STATE_ON_GROUND if k < ground_ticks else mav2.MAV_LANDED_STATE_IN_AIR
             put(mav, mav.extended_sys_state_encode(0, state), wall)
+        flags = estimator_status(k) if estimator_status is not None and k % 10 == 0 else None
+        if flags is not None:  # None: none sent at this tick
+            put(mav, mav.estimator_status_encode(ms * 1000, flags, 0, 0, 0, 0, 0, 0, 0, 0), wall)
         if only_position:
             continue
         q = _quat_roll(phi[k])
@@ -198,6 +205,9 @@ def test_tlog_reconstructs_the_residual(tmp_path, method):
     path = tmp_path / "flight.tlog"
     res_true, z_up, vz_up, f_up = _write_tlog(path)
     ds = rt.from_tlog(path, residual=method)
+    r = ds.meta["log_report"]  # no estimator status: noted, nothing refused
+    assert r.tried["estimate validity"] == ["ESTIMATOR_STATUS.flags", "EKF_STATUS_REPORT.flags"]
+    assert "the estimate's validity was not checked" in " ".join(r.notes)
     assert ds.meta["hover_thrust_norm"] == pytest.approx(0.45)
     assert ds.meta["hover_thrust_source"] == "PARAM_VALUE MPC_THR_HOVER"
     assert len(ds) == len(res_true)
@@ -208,6 +218,30 @@ def test_tlog_reconstructs_the_residual(tmp_path, method):
     ok = np.isfinite(r)
     assert ok.sum() >= len(r) - 1
     np.testing.assert_allclose(r[ok], res_true[ok], atol=5e-3)
+
+
+def test_tlog_drops_the_rows_whose_estimator_status_lacks_the_vertical_estimate(tmp_path):
+    good = 1 | 2 | 4 | 8 | 16 | 32  # ESTIMATOR_STATUS_FLAGS: attitude ... POS_VERT_ABS
+
+    def flags(k):  # ticks 200-299: no valid vertical velocity; 400-459: no status sent
+        if 400 <= k < 460:
+            return None
+        return good & ~4 if 200 <= k < 300 else (good & ~32 if 500 <= k < 520 else good)
+
+    path = tmp_path / "status.tlog"
+    res_true, *_ = _write_tlog(path, estimator_status=flags)
+    ds = rt.from_tlog(path)
+    r = ds.meta["log_report"]
+    assert r.sources["estimate validity"].startswith("ESTIMATOR_STATUS.flags (VELOCITY_VERT, POS_VERT_ABS); "
+                                                     "stale after 0.3 s")
+    # exactly the rows the invalid status covers: 200-299 (velocity) and 500-519 (position)
+    assert r.dropped[ab.ESTIMATE_INVALID] == 120
+    ticks = np.round(ds["t_s"] * 100).astype(int)
+    assert not np.any((ticks >= 200) & (ticks < 300)) and not np.any((ticks >= 500) & (ticks < 520))
+    # the last status at tick 390, stale 0.3 s (three of its 0.1 s steps) later, until tick 460
+    assert r.dropped[ab.ESTIMATE_STALE] in (39, 40) and 419 <= ticks[(ticks > 390) & (ticks < 460)].max() <= 420
+    assert len(ds) == 600 - sum(r.dropped.values())
+    np.testing.assert_allclose(ds["residual_N"][ticks < 199], res_true[ticks[ticks < 199]], atol=5e-3)
 
 
 def test_tlog_drops_rows_on_the_ground(tmp_path):

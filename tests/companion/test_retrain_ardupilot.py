@@ -276,3 +276,22 @@ def test_ekf2s_status_of_its_primary_core_and_a_corrupt_status(tmp_path, flight,
     assert r.dropped[ab.ESTIMATE_INVALID] == 100
     assert "Traceback" not in capfd.readouterr().err
 
+
+def test_an_ardupilot_tlogs_ekf_status_report(tmp_path, flight):
+    path = tmp_path / "ekf.tlog"
+    ardupilot_tlog(path, flight, ekf_status=True)
+    ds0 = rt.from_tlog(path, mass_kg=flight.mass_kg)
+    r0 = ds0.meta["log_report"]
+    assert r0.sources["estimate validity"] == ("EKF_STATUS_REPORT.flags (EKF_VELOCITY_VERT, EKF_POS_VERT_ABS); "
+                                               "stale after 0.6 s")
+    assert r0.tried["estimate validity"] == ["ESTIMATOR_STATUS.flags"]
+    assert not any(k.startswith("estimate") for k in r0.dropped)
+    ardupilot_tlog(path, flight, ekf_status=True, status_lost=(6.0, 7.0))
+    ds = rt.from_tlog(path, mass_kg=flight.mass_kg)
+    # at 5 Hz, each placed at the vehicle time of the position message sent before it
+    tk = flight.t_s[::80]  # every 5th of the 25 Hz position messages
+    t_st, bad = np.round(tk * 1000) * 1e-3, (6.0 <= tk) & (tk <= 7.0)
+    t0 = ds0["t_s"]
+    want = bad[np.searchsorted(t_st, t0 + 1e-9, side="right") - 1]
+    assert ds.meta["log_report"].dropped[ab.ESTIMATE_INVALID] == want.sum() == 25
+    np.testing.assert_array_equal(np.setdiff1d(t0, ds["t_s"]), t0[want])

@@ -44,7 +44,10 @@ def test_the_tlog_gives_the_companions_own_residual_and_flowsims_truth(flowsim):
         "thrust": "ATTITUDE_TARGET.thrust", "hover thrust": "PARAM_VALUE MPC_THR_HOVER",
         "specific force": "HIGHRES_IMU.xacc, yacc, zacc", "armed": "HEARTBEAT.base_mode (safety armed)",
         "landed": "EXTENDED_SYS_STATE.landed_state",
-        "height above ground": "altitude above where it stood (LOCAL_POSITION_NED, landed rows)"}
+        "height above ground": "altitude above where it stood (LOCAL_POSITION_NED, landed rows)",
+        # PX4's ESTIMATOR_STATUS at 1 Hz: valid throughout, nothing dropped for it
+        "estimate validity": "ESTIMATOR_STATUS.flags (VELOCITY_VERT, POS_VERT_ABS); stale after 3 s"}
+    assert not any(k.startswith("estimate") for k in r.dropped)
     assert r.duration_s == pytest.approx(28.0, abs=0.5) and 20.0 < r.airborne_s < 23.0
     assert set(r.dropped) >= {"disarmed", "landed (the autopilot's land detector)"}
     # the companion's CSV has the residual it reconstructed in flight, and flowsim's truth

@@ -314,6 +314,11 @@ def from_ulog(
     if "z_valid" in lp and "v_z_valid" in lp:
         t_v, zv, vzv = unique_sorted(_time_s(lp), lp["z_valid"], lp["v_z_valid"])
         stale = (hold(grid, t_v, zv, before=1) == 0) | (hold(grid, t_v, vzv, before=1) == 0)
+        report.use("estimate validity", "vehicle_local_position.z_valid, v_z_valid")
+    else:
+        report.tried["estimate validity"] = ["vehicle_local_position.z_valid, v_z_valid"]
+        report.notes.append("the estimate's validity was not checked: vehicle_local_position has no "
+                            "z_valid, v_z_valid")
     ground_rules = [
         (ab.DISARMED, armed != ARMING_STATE_ARMED if armed is not None else None),
         (ab.LANDED, landed if ld is not None else None),

@@ -60,7 +60,10 @@ def uniform_grid(t0: float, t1: float, rate_hz: float) -> np.ndarray:
 
 def gap_s(t: np.ndarray) -> float:
     """How far a grid time may be from a sample and still be interpolated:
-    three of the signal's own steps, at least 50 ms."""
+    three of the signal's own steps, at least 50 ms (50 ms where it has
+    no step: one sample, which :func:`interp` leaves NaN anyway)."""
+    if len(t) < 2:
+        return 0.05
     return max(0.05, 3.0 * float(np.median(np.diff(t))))
 
 

@@ -10,7 +10,12 @@ The training set comes from any mix of logs, one reader per kind
 
 Each log is turned into the dataset's columns (world ENU, z up, SI; the logs
 are NED/FRD by definition, converted in one place, :func:`log_ned_to_enu`),
-only its airborne rows kept (:mod:`companion.logs.airborne`), and the
+only its airborne rows kept (:mod:`companion.logs.airborne`: armed, off the
+ground and, where the log carries the estimator's own status, with a valid
+and fresh vertical estimate: a ULog's ``z_valid`` / ``v_z_valid``, a DataFlash
+log's ``XKF4`` / ``NKF4`` ``SS``, a tlog's ``ESTIMATOR_STATUS`` /
+``EKF_STATUS_REPORT`` flags; without one the report notes it was not
+checked), and the
 residual target is reconstructed by the same formulas the companion uses in
 flight (:mod:`flightcore.residual`): the velocity difference
 ``m((vz[k+1] - vz[k])/Ts + g) - f_u[k]`` or the accelerometer variant

@@ -16,10 +16,22 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 
+#: ports this process has handed out: the kernel may give a port it just
+#: freed again at once, and two of a flight's ports were once the same (the
+#: GCS link bound the companion's port, and the flight never connected)
+_HANDED_OUT: set[int] = set()
+
+
 def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    """A loopback UDP port free now and not handed out before by this process."""
+    for _ in range(1000):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        if port not in _HANDED_OUT:
+            _HANDED_OUT.add(port)
+            return port
+    raise RuntimeError("no free loopback UDP port that this process has not used already")
 
 
 @dataclass

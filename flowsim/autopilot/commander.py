@@ -8,7 +8,7 @@ produces the setpoint the position controller follows in each mode; all
 times are vehicle time.
 
 Mirrors PX4 src/modules/commander: Commander.cpp (arming, mode changes and
-their refusal, "Switching to ... is currently not possible"; AUTO.LAND always
+their refusal, "Switching to ... is currently not available"; AUTO.LAND always
 accepted), failsafe/failsafe.cpp (fromOffboardLossActParam, checkModeFallback:
 COM_OBL_RC_ACT, COM_POSCTL_NAVL, a mode that cannot run -> Return) and
 failsafe/framework.cpp (Hold for COM_FAIL_ACT_T before the action). flowsim
@@ -16,8 +16,14 @@ has no RC: modes that need manual control (Manual, Altitude, Position,
 Stabilized, Acro) are refused, and the RC-loss check never fires because
 there was no RC at arming (failsafe.cpp ``_rc_lost_at_arming``).
 
-What a user is told goes out as STATUSTEXT (:attr:`Commander.statustexts`,
-PX4's mavlink_log_critical/info wording).
+What a user is told goes out as STATUSTEXT (:attr:`Commander.statustexts`):
+the legacy ``mavlink_log_*`` string PX4 publishes beside each ``events::send``
+(that string, not the event's ``{1}`` template, is what a MAVLink GCS gets as
+STATUSTEXT), with its severity (mavlink_log.h: critical 2, warning 4, info 6)
+and its trailing tab: PX4 ends the strings that also go out as events with
+``\t`` and the STATUSTEXT stream (mavlink streams/STATUSTEXT.hpp) copies the
+text as it is. Each text names the PX4 file and function it mirrors; the few
+PX4 has no counterpart for start with "flowsim: ".
 """
 from __future__ import annotations
 
@@ -79,7 +85,7 @@ SEV_CRITICAL = 2
 SEV_WARNING = 4
 SEV_INFO = 6
 
-# PX4's names of the modes, as its "Switching to ... is currently not possible" uses them
+# PX4's names of the modes (ModeUtil mode_util::nav_state_names), as printRejectMode uses them
 MODE_NAMES = {
     "MANUAL": "Manual", "ALTCTL": "Altitude", "POSCTL": "Position", "AUTO_READY": "Ready",
     "AUTO_TAKEOFF": "Takeoff", "AUTO_LOITER": "Hold", "AUTO_MISSION": "Mission", "AUTO_RTL": "Return",
@@ -184,8 +190,9 @@ class Commander:
         self.events.append(Event(t_s, text))
 
     def _say(self, t_s: float, severity: int, text: str) -> None:
-        """An event a user is told: logged, and sent as STATUSTEXT."""
-        self._log(t_s, text)
+        """An event a user is told: logged (without PX4's trailing tab), and
+        sent as STATUSTEXT exactly as given."""
+        self._log(t_s, text.rstrip("\t"))
         self.statustexts.append((severity, text))
 
     def pop_events(self) -> list[Event]:
@@ -197,10 +204,20 @@ class Commander:
         return st
 
     def _reject_mode(self, t_s: float, mode: Mode) -> Result:
-        """Commander::printRejectMode: one line a second at most."""
+        """Commander::printRejectMode: one line a second at most, the mode
+        named as mode_util::nav_state_names names it (ModeUtil/conversions.hpp).
+        "... is currently not possible" is only the event's wording; the
+        mavlink_log_critical string says "not available".
+
+        Differences from PX4 that are not about wording: PX4 accepts any mode
+        change while disarmed (UserModeIntention::change: "Always allow mode
+        change while disarmed"; the arming checks refuse later), and for
+        DO_SET_MODE it prints this line only when the command comes from
+        Mission Planner (source component 190); flowsim refuses and tells
+        every client."""
         if t_s - self._last_reject_t >= 1.0:
             self._last_reject_t = t_s
-            self._say(t_s, SEV_CRITICAL, f"Switching to {MODE_NAMES[mode.name]} is currently not possible")
+            self._say(t_s, SEV_CRITICAL, f"Switching to {MODE_NAMES[mode.name]} is currently not available\t")
         return Result.TEMPORARILY_REJECTED
 
     @property
@@ -227,19 +244,31 @@ class Commander:
     def arm(self, t_s: float, pos_enu_m, yaw_rad: float, force: bool = False) -> Result:
         if self.armed:
             return Result.ACCEPTED
-        # Commander::arm / HealthAndArmingChecks: refusals are told as PX4 tells them
+        # Commander::arm: a failed health and arming check is told with one
+        # line, whatever failed ("Arming denied: Resolve system health failures
+        # first"); the reason itself goes out as an event (which flowsim does
+        # not send), and as a "Preflight Fail: ..." STATUSTEXT only for the
+        # checks that have a legacy mavlink_log line
+        resolve_first = "Arming denied: Resolve system health failures first\t"
         if not self.landed and not force:
-            self._say(t_s, SEV_CRITICAL, "Arming denied: vehicle not landed")
+            # PX4 has no such refusal (Commander::arm does not look at the land
+            # detector); flowsim's own, for a vehicle disarmed in the air
+            self._say(t_s, SEV_CRITICAL, "flowsim: Arming denied: vehicle not landed")
             return Result.TEMPORARILY_REJECTED
         if t_s < 1.0 and not force:
-            self._say(t_s, SEV_CRITICAL, "Arming denied: Resolve system health failures first")
+            # the estimator is not ready yet (PX4 says why in its health events)
+            self._say(t_s, SEV_CRITICAL, resolve_first)
             return Result.TEMPORARILY_REJECTED
         if int(self.p["NAV_DLL_ACT"]) != 0 and not self.gcs_connected(t_s) and not force:
-            # HealthAndArmingChecks: with a data-link failsafe set, a GCS must be connected
-            self._say(t_s, SEV_CRITICAL, "Arming denied: No connection to the ground control station")
+            # checks/rcAndDataLinkCheck.cpp: with a data-link failsafe set, a GCS must be
+            # connected; its legacy line is a mavlink_log_warning, and PX4 SITL shows it
+            # after Commander's refusal
+            self._say(t_s, SEV_CRITICAL, resolve_first)
+            self._say(t_s, SEV_WARNING, "Preflight Fail: No connection to the ground control station\t")
             return Result.TEMPORARILY_REJECTED
         if self.mode is Mode.AUTO_MISSION and not self.mission.valid and not force:
-            self._say(t_s, SEV_CRITICAL, "Arming denied: No valid mission available")
+            # checks/modeCheck.cpp "No mission available": an event only, no legacy line
+            self._say(t_s, SEV_CRITICAL, resolve_first)
             return Result.TEMPORARILY_REJECTED
         self.armed = True
         self.t_armed = t_s
@@ -247,16 +276,22 @@ class Commander:
         self.hold_enu_m = np.array(pos_enu_m, dtype=float)
         self.hold_yaw_rad = yaw_rad
         self._log(t_s, f"armed in {self.mode.label}")
+        # Commander::arm, arm_disarm_reason_str: every arm here is a MAVLink command
+        self._say(t_s, SEV_INFO, "Armed by external command\t")
         return Result.ACCEPTED
 
-    def disarm(self, t_s: float, reason: str, force: bool = False) -> Result:
+    def disarm(self, t_s: float, reason: str, force: bool = False, by: str = "external command") -> Result:
+        """``by``: PX4's arm_disarm_reason_str for "Disarmed by ..." ("external
+        command", "landing", "auto preflight disarming", "failsafe",
+        "lockdown"); ``reason`` is flowsim's log line."""
         if not self.armed:
             return Result.ACCEPTED
         if not self.landed and not force:
-            self._say(t_s, SEV_CRITICAL, "Disarming denied: not landed")
+            self._say(t_s, SEV_CRITICAL, "Disarming denied: not landed\t")  # Commander::disarm
             return Result.TEMPORARILY_REJECTED
         self.armed = False
         self._log(t_s, f"disarmed: {reason}")
+        self._say(t_s, SEV_INFO, f"Disarmed by {by}\t")  # Commander::disarm
         self._failsafe_pending = None
         return Result.ACCEPTED
 
@@ -287,9 +322,11 @@ class Commander:
         if math.isfinite(speed_m_s) and speed_m_s > 0:
             self.cruise_speed_m_s = speed_m_s
         if self.landed:
-            # flowsim flies a reposition only in air (its own wording: what PX4's
-            # navigator does with one on the ground is not emulated)
-            self._say(t_s, SEV_WARNING, "Reposition ignored: not flying")
+            # flowsim flies a reposition only in air. PX4 has no such message:
+            # navigator_main.cpp takes a DO_REPOSITION whenever armed (disarmed it
+            # is dropped silently); what it does with one on the ground is not
+            # emulated, so flowsim says so in its own words
+            self._say(t_s, SEV_WARNING, "flowsim: Reposition ignored: not flying")
             return Result.ACCEPTED
         tgt = np.array(target_enu_m, dtype=float)
         cur = np.asarray(pos_enu_m, dtype=float)
@@ -352,7 +389,7 @@ class Commander:
                 self.landed = True
                 self.t_landed = t_s
                 if self.armed:
-                    self._say(t_s, SEV_INFO, "Landing detected")  # Commander's land detector
+                    self._say(t_s, SEV_INFO, "Landing detected\t")  # Commander::landDetectorUpdate
                 else:
                     self._log(t_s, "landed")
         else:
@@ -361,7 +398,7 @@ class Commander:
                 self.landed = False
                 if self.armed:
                     self.ever_airborne_since_arm = True
-                    self._say(t_s, SEV_INFO, "Takeoff detected")
+                    self._say(t_s, SEV_INFO, "Takeoff detected\t")  # Commander::landDetectorUpdate
                 else:
                     self._log(t_s, "took off")
 
@@ -374,10 +411,12 @@ class Commander:
         if self.landed and not self._wants_to_climb():
             if not self.ever_airborne_since_arm:
                 limit, since, name = self.p["COM_DISARM_PRFLT"], self.t_armed, "COM_DISARM_PRFLT"
+                by = "auto preflight disarming"
             else:
                 limit, since, name = self.p["COM_DISARM_LAND"], self.t_landed, "COM_DISARM_LAND"
+                by = "landing"
             if limit > 0 and t_s - since > limit:
-                self.disarm(t_s, f"landed for {name}={limit:g} s")
+                self.disarm(t_s, f"landed for {name}={limit:g} s", by=by)
                 return
         # offboard loss failsafe (failsafe.cpp checkModeFallback, framework.cpp's hold delay)
         if self.mode is Mode.OFFBOARD and t_s - self._sp_last_t > self.p["COM_OF_LOSS_T"]:
@@ -385,7 +424,9 @@ class Commander:
         self._check_data_link(t_s, pos_enu_m, yaw_rad)
         if self._failsafe_pending is not None and t_s >= self._failsafe_due_t:
             target, self._failsafe_pending = self._failsafe_pending, None
-            self._say(t_s, SEV_CRITICAL, f"Failsafe activated: switching to {MODE_NAMES[target.name]}")
+            # framework.cpp FailsafeBase::notifyUser, no delay: the STATUSTEXT is just
+            # "Failsafe activated" ("{cause}: switching to {action}" is the event's)
+            self._say(t_s, SEV_CRITICAL, "Failsafe activated\t")
             self._enter(t_s, target, pos_enu_m, yaw_rad)
             self.failsafe = self._failsafe_kind
         # takeoff complete -> Hold at the takeoff setpoint (takeoff.cpp: loiter item
@@ -405,24 +446,32 @@ class Commander:
     def _fail(self, t_s: float, kind: Failsafe, cause: str, target: Mode | None, pos_enu_m, yaw_rad: float) -> None:
         """Start a failsafe (framework.cpp): terminate/disarm at once; an action
         past Hold in air after holding COM_FAIL_ACT_T (the user may take over
-        meanwhile with a mode change); told as STATUSTEXT."""
+        meanwhile with a mode change); told as STATUSTEXT with
+        FailsafeBase::notifyUser's legacy strings, which name neither the
+        cause nor the action (those are in the events, e.g. "{cause}:
+        switching to {action} in {n} seconds"): ``cause`` is only logged."""
+        self._log(t_s, f"failsafe: {cause}")
         if target is None:
-            self._say(t_s, SEV_CRITICAL, f"Failsafe activated: {cause}, Disarm")
-            self.disarm(t_s, "failsafe action terminate/disarm", force=True)
+            self._say(t_s, SEV_CRITICAL, "Failsafe activated\t")
+            # Commander::handleModeIntentionAndFailsafe: Action::Disarm -> disarm(failsafe)
+            self.disarm(t_s, "failsafe action terminate/disarm", force=True, by="failsafe")
             self.failsafe = kind
             return
         delay = self.p["COM_FAIL_ACT_T"]
-        if target is self.mode:  # already doing what the failsafe asks
-            self._say(t_s, SEV_CRITICAL, f"Failsafe activated: {cause}")
+        if target is self.mode:
+            # already doing what the failsafe asks: framework.cpp getSelectedAction turns it
+            # into Action::Warn, and notifyUser sends no STATUSTEXT for a warning
             self.failsafe = kind
             return
         self._enter(t_s, Mode.AUTO_LOITER, pos_enu_m, yaw_rad)
         self.failsafe = kind
         self._failsafe_kind = kind
         if target is Mode.AUTO_LOITER:
-            self._say(t_s, SEV_CRITICAL, f"Failsafe activated: {cause}, Hold")
+            self._say(t_s, SEV_CRITICAL, "Failsafe activated\t")
         elif delay > 0 and not self.landed:
-            self._say(t_s, SEV_CRITICAL, f"{cause}: {MODE_NAMES[target.name]} in {delay:g} seconds")
+            # notifyUser, Hold with a delayed action: delay_s = (_current_delay + 500 ms) / 1 s
+            delay_s = int(delay + 0.5)
+            self._say(t_s, SEV_CRITICAL, f"Failsafe activated: entering Hold for {delay_s} seconds\t")
             self._failsafe_pending, self._failsafe_due_t = target, t_s + delay
         else:
             self._failsafe_pending, self._failsafe_due_t = target, t_s
@@ -431,7 +480,7 @@ class Commander:
     def on_gcs_heartbeat(self, t_s: float) -> None:
         """A HEARTBEAT from a ground station (MAV_TYPE_GCS) on any link."""
         if self._gcs_lost and self._gcs_last_t > -math.inf:
-            self._say(t_s, SEV_INFO, "Data link regained")
+            self._say(t_s, SEV_INFO, "GCS connection regained\t")  # Commander::dataLinkCheck
         self._gcs_last_t = t_s
         self._gcs_lost = False
 
@@ -443,7 +492,8 @@ class Commander:
         if self._gcs_lost or self.gcs_connected(t_s) or self._gcs_last_t == -math.inf:
             return
         self._gcs_lost = True
-        self._say(t_s, SEV_CRITICAL, "Connection to ground station lost")
+        # Commander::dataLinkCheck: a mavlink_log_info (the event says "... ground control station lost")
+        self._say(t_s, SEV_INFO, "Connection to ground station lost\t")
         if action == 0 or self.mode is Mode.AUTO_LAND:  # disabled; Land ignores the loss (failsafe.cpp)
             return
         # fromNavDllOrRclActParam: 1 Hold, 2 Return, 3 Land, 5 Terminate, 6 Disarm
@@ -539,7 +589,9 @@ class Commander:
         if request == "done":
             if not self._mission_done_said:
                 self._mission_done_said = True
-                self._say(t_s, SEV_INFO, "Mission finished, landed" if self.landed else "Mission finished, loitering")
+                # navigator mission_base.cpp MissionBase::advance_mission
+                self._say(t_s, SEV_INFO, "Mission finished, landed\t" if self.landed
+                          else "Mission finished, loitering\t")
             if np.all(np.isfinite(sp.pos_enu_m)):
                 self.hold_enu_m = sp.pos_enu_m.copy()
         else:

@@ -43,7 +43,7 @@ def test_default_takeoff_in_the_confined_scene_completes_under_the_roof():
     _run(sim, 3.0)
     assert abs(sim.pos_enu_m[2] - get_scene("confined").z_max_m) < 0.1
     assert sim.pos_enu_m[2] < roof_z - 0.3
-    assert "Takeoff detected" in [t for _, t in c.pop_statustexts()]
+    assert (6, "Takeoff detected\t") in c.pop_statustexts()  # PX4 keeps the tab of its event-backed texts
 
 
 def test_return_climbs_to_rtl_return_alt_lands_and_keeps_its_mode():
@@ -66,7 +66,9 @@ def test_lost_ground_station_holds_then_lands_per_nav_dll_act():
     c = sim.commander
     _run(sim, 1.1)
     assert c.arm(sim.t_s, sim.pos_enu_m, sim.yaw_enu_rad) == Result.TEMPORARILY_REJECTED  # no GCS yet
-    assert (2, "Arming denied: No connection to the ground control station") in c.pop_statustexts()
+    texts = c.pop_statustexts()
+    assert texts == [(2, "Arming denied: Resolve system health failures first\t"),
+                     (4, "Preflight Fail: No connection to the ground control station\t")], texts
     c.on_gcs_heartbeat(sim.t_s)
     t_last_gcs = sim.t_s
     assert c.arm(sim.t_s, sim.pos_enu_m, sim.yaw_enu_rad) == Result.ACCEPTED
@@ -76,4 +78,5 @@ def test_lost_ground_station_holds_then_lands_per_nav_dll_act():
     _run(sim, 2.0, until=lambda: c.mode is Mode.AUTO_LAND)
     assert c.mode is Mode.AUTO_LAND and 6.0 <= sim.t_s - t_last_gcs <= 6.1
     texts = [t for _, t in c.pop_statustexts()]
-    assert "Connection to ground station lost" in texts and "Failsafe activated: switching to Land" in texts
+    assert texts[:3] == ["Armed by external command\t", "Takeoff detected\t", "Connection to ground station lost\t"]
+    assert texts[3:] == ["Failsafe activated: entering Hold for 1 seconds\t", "Failsafe activated\t"], texts

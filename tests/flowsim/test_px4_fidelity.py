@@ -77,7 +77,7 @@ def test_arm_refusal_body_frame_yaw_rate_and_heartbeat_forwarding(flowsim_rt):
     # no mission: Mission is refused, with PX4's wording
     assert _command(m, M.MAV_CMD_DO_SET_MODE, 1, 4, 4) == M.MAV_RESULT_TEMPORARILY_REJECTED
     st = recv_type(m, "STATUSTEXT", cond=lambda s: "Mission" in s.text)
-    assert st is not None and st.text == "Switching to Mission is currently not possible"
+    assert st is not None and st.text == "Switching to Mission is currently not available\t"
 
     # all fields ignored: invalid for PX4, no proof of life, so OFFBOARD stays refused
     texts = _pump(m, 0.3, M.MAV_FRAME_LOCAL_NED, _ALL_IGNORED)
@@ -121,7 +121,7 @@ def test_arm_refusal_body_frame_yaw_rate_and_heartbeat_forwarding(flowsim_rt):
     # a disarm in air is refused, and PX4 says why
     assert _command(m, M.MAV_CMD_COMPONENT_ARM_DISARM, 0) == M.MAV_RESULT_TEMPORARILY_REJECTED
     st = recv_type(m, "STATUSTEXT", cond=lambda s: s.text.startswith("Disarming denied"))
-    assert st is not None and st.text == "Disarming denied: not landed" and st.severity == M.MAV_SEVERITY_CRITICAL
+    assert st is not None and st.text == "Disarming denied: not landed\t" and st.severity == M.MAV_SEVERITY_CRITICAL
 
 
 def test_arm_refused_before_the_estimator_is_ready_says_why(tmp_path):
@@ -135,4 +135,4 @@ def test_arm_refused_before_the_estimator_is_ready_says_why(tmp_path):
         # longer than a STATUSTEXT holds: PX4 sends it in chunks sharing an id
         rest = recv_type(m, "STATUSTEXT", cond=lambda s: s.id == st.id and s.chunk_seq == 1)
         assert st.id != 0 and rest is not None
-        assert st.text + rest.text == "Arming denied: Resolve system health failures first"
+        assert st.text + rest.text == "Arming denied: Resolve system health failures first\t"

@@ -34,7 +34,7 @@ def test_mode_changes_show_in_heartbeat_with_px4_names(flowsim_rt):
     # no RC: Position needs manual control, so PX4 refuses it and says why (STATUSTEXT)
     assert command(m, M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 3, 0) == M.MAV_RESULT_TEMPORARILY_REJECTED
     st = recv_type(m, "STATUSTEXT", cond=lambda s: "Position" in s.text)
-    assert st is not None and st.text == "Switching to Position is currently not possible"
+    assert st is not None and st.text == "Switching to Position is currently not available\t"
     assert st.severity == M.MAV_SEVERITY_CRITICAL
     # OFFBOARD without a setpoint stream is refused, as PX4 does
     assert command(m, M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 6, 0) == M.MAV_RESULT_TEMPORARILY_REJECTED
@@ -244,7 +244,7 @@ def test_offboard_loss_without_rc_holds_then_lands_per_the_parameters(flowsim_rt
     lp3 = recv_type(m, "LOCAL_POSITION_NED")
     assert 1.0 < (lp3.time_boot_ms - lp2.time_boot_ms) * 1e-3 < 4.0
     st = m.messages.get("STATUSTEXT")  # the last one pymavlink saw
-    assert st is not None and st.text == "Failsafe activated: switching to Land", st
+    assert st is not None and st.text == "Failsafe activated\t", st
 
 
 def test_setpoint_semantics_force_frame_and_acceleration_feedforward(flowsim_rt):

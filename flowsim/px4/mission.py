@@ -155,7 +155,8 @@ class MissionProtocol:
             self._ack(link, msg, M.MAV_MISSION_ACCEPTED, mt)
         elif t == "MISSION_SET_CURRENT":
             if not self.mission.set_current(int(msg.seq)):
-                self.face.statustext(link, 4, "MISSION_SET_CURRENT: sequence out of range")
+                # mavlink_mission.cpp handle_mission_set_current: send_statustext_critical
+                self.face.statustext(link, M.MAV_SEVERITY_CRITICAL, "WPM: WP CURR CMD: Not in list\t")
         elif t == "MISSION_ACK":
             pass  # the end of a download
         else:
@@ -178,7 +179,11 @@ class MissionProtocol:
         x_deg = msg.x / 1e7 if is_int else float(msg.x)
         y_deg = msg.y / 1e7 if is_int else float(msg.y)
         if msg.command not in nav.SUPPORTED_ITEMS:
-            self.face.statustext(link, 2, f"Mission rejected: item {msg.seq}: unsupported cmd: {msg.command}")
+            # mavlink_mission.cpp handle_mission_item_both: an item parse_mavlink_mission_item
+            # refuses gets one line that names neither the item nor the reason; flowsim's
+            # reason goes to its log (PX4 accepts more commands than flowsim can fly)
+            log.warning("mission item %d refused: command %d is not one flowsim flies", msg.seq, msg.command)
+            self.face.statustext(link, M.MAV_SEVERITY_CRITICAL, "IGN MISSION_ITEM: Invalid item\t")
             self._ack(link, msg, M.MAV_MISSION_UNSUPPORTED)
             self.state = "idle"
             return
@@ -187,7 +192,11 @@ class MissionProtocol:
         tgt, result = item_target_enu(msg.frame, msg.command, x_deg, y_deg, float(msg.z),
                                       self.face.home_enu_m, c.home_enu_m)
         if tgt is None:
-            self.face.statustext(link, 2, f"Mission rejected: item {msg.seq}: invalid coordinates or frame")
+            # as above (PX4 refuses an unsupported frame here; a bad latitude/longitude only in
+            # its feasibility check after the upload)
+            log.warning("mission item %d refused: invalid coordinates or frame %d (MISSION_ACK %d)",
+                        msg.seq, msg.frame, result)
+            self.face.statustext(link, M.MAV_SEVERITY_CRITICAL, "IGN MISSION_ITEM: Invalid item\t")
             self._ack(link, msg, result)
             self.state = "idle"
             return

@@ -28,7 +28,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 from pymavlink.generator.mavcrc import x25crc
 
-from ..autopilot.commander import SEV_CRITICAL, Mode, Result
+from ..autopilot.commander import SEV_CRITICAL, SEV_INFO, Mode, Result
 from ..autopilot.params import INT32, PARAMS
 from ..autopilot.position_control import Setpoint
 from ..sim import Simulation, Snapshot
@@ -98,6 +98,8 @@ def parse_setpoint(msg, sim: Simulation, home_enu_m: np.ndarray) -> tuple[Setpoi
     """
     frame = msg.coordinate_frame
     if frame not in (M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_NED):
+        # mavlink_receiver.cpp handle_message_set_position_target_local_ned (this and the
+        # two below: mavlink_log_critical, no trailing tab)
         return None, f"SET_POSITION_TARGET_LOCAL_NED coordinate frame {frame} unsupported"
     mask = msg.type_mask
 
@@ -109,7 +111,9 @@ def parse_setpoint(msg, sim: Simulation, home_enu_m: np.ndarray) -> tuple[Setpoi
     a_ned = vec((msg.afx, msg.afy, msg.afz), _ACC_BITS)
     for name, arr in (("position", p_ned), ("velocity", v_ned), ("acceleration", a_ned)):
         if np.any(np.isinf(arr)):
-            return None, f"infinite {name}"
+            # PX4 has no such message (mavlink_receiver.cpp takes an infinite value as
+            # not set: PX4_ISFINITE); flowsim drops the setpoint and says so
+            return None, f"flowsim: SET_POSITION_TARGET_LOCAL_NED infinite {name}"
     if frame == M.MAV_FRAME_BODY_NED:
         p_ned = np.full(3, np.nan)
         if any(mask & b for b in _VEL_BITS):
@@ -245,7 +249,8 @@ class Px4Face:
                 if self.stats.setpoints_dropped <= 5:
                     log.warning("setpoint dropped: %s", why)
                 now = time.monotonic()
-                if now - self._invalid_sp_t > 2.0:  # mavlink_log_critical, at most one per 2 s here
+                # mavlink_log_critical; PX4 sends one per message, flowsim one per 2 s
+                if now - self._invalid_sp_t > 2.0:
                     self._invalid_sp_t = now
                     self.statustext(link, SEV_CRITICAL, why)
                 return
@@ -431,9 +436,15 @@ class Px4Face:
             rel = alt_amsl - streams.HOME_ALT_AMSL_M if math.isfinite(alt_amsl) else math.nan
             self._ack(link, msg, cmd, c.takeoff(t, rel, pos, yaw))
         elif cmd == M.MAV_CMD_NAV_LAND:
-            self._ack(link, msg, cmd, c.set_mode(t, Mode.AUTO_LAND, pos, yaw))
+            res = c.set_mode(t, Mode.AUTO_LAND, pos, yaw)
+            if res == Result.ACCEPTED:  # Commander::handle_command, VEHICLE_CMD_NAV_LAND
+                self.statustext(None, SEV_INFO, "Landing at current position\t")
+            self._ack(link, msg, cmd, res)
         elif cmd == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
-            self._ack(link, msg, cmd, c.set_mode(t, Mode.AUTO_RTL, pos, yaw))
+            res = c.set_mode(t, Mode.AUTO_RTL, pos, yaw)
+            if res == Result.ACCEPTED:  # Commander::handle_command, VEHICLE_CMD_NAV_RETURN_TO_LAUNCH
+                self.statustext(None, SEV_INFO, "Returning to launch\t")
+            self._ack(link, msg, cmd, res)
         elif cmd == M.MAV_CMD_NAV_LOITER_UNLIM:
             self._ack(link, msg, cmd, c.set_mode(t, Mode.AUTO_LOITER, pos, yaw))
         elif cmd == M.MAV_CMD_MISSION_START:
@@ -441,6 +452,12 @@ class Px4Face:
             first = 0 if not math.isfinite(p[0]) else whole(p[0], 0, 0xFFFF)
             if first is None or (first and not c.mission.set_current(first)):
                 deny(f"MISSION_START first item {p[0]!r} is not in the mission")
+                return
+            if not c.mission.valid:
+                # Commander::handle_command, VEHICLE_CMD_MISSION_START with auto_mission_missing
+                # (PX4 answers DENIED there; flowsim keeps TEMPORARILY_REJECTED)
+                self.statustext(None, SEV_CRITICAL, "Mission start denied! No valid mission\t")
+                self._ack(link, msg, cmd, Result.TEMPORARILY_REJECTED)
                 return
             self._ack(link, msg, cmd, c.set_mode(t, Mode.AUTO_MISSION, pos, yaw))
         elif cmd == M.MAV_CMD_DO_SET_MISSION_CURRENT:
@@ -495,7 +512,8 @@ class Px4Face:
                 deny(f"FLIGHTTERMINATION param1 {p[0]!r} is neither 0 nor 1")
                 return
             if terminate:
-                c.disarm(t, "flight termination", force=True)
+                # PX4 enters Termination and the lockdown disarms it later ("Disarmed by lockdown")
+                c.disarm(t, "flight termination", force=True, by="lockdown")
             self._ack(link, msg, cmd, Result.ACCEPTED)
         elif cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
             msg_id = whole(p[0], 0, 0xFFFFFF)

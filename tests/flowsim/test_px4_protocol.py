@@ -71,6 +71,8 @@ def test_requests_intervals_and_unsupported_commands(flowsim_rt):
     home = recv_type(m, "HOME_POSITION", cond=lambda h: abs(h.x - 1.0) < 0.05)
     assert home is not None and abs(home.z + 0.5) < 0.01 and abs(home.latitude - 473977510) <= 1
     assert command(m, M.MAV_CMD_MISSION_START) == M.MAV_RESULT_TEMPORARILY_REJECTED
+    st = m.messages.get("STATUSTEXT")  # sent just before the COMMAND_ACK (Commander.cpp)
+    assert st is not None and st.text == "Mission start denied! No valid mission\t"
     # hostile mission uploads end in PX4's MISSION_ACK errors, and the mission stays empty
     def upload(count, *item):
         m.mav.mission_count_send(1, 1, count, 0)
@@ -80,6 +82,8 @@ def test_requests_intervals_and_unsupported_commands(flowsim_rt):
         return recv_type(m, "MISSION_ACK").type
     assert upload(65535) == M.MAV_MISSION_NO_SPACE
     assert upload(1, M.MAV_CMD_NAV_LOITER_TO_ALT, 0, 1, 0, 0, 0, 0, 473977420, 85455940, 2.0) == M.MAV_MISSION_UNSUPPORTED
+    st = m.messages.get("STATUSTEXT")  # sent just before the MISSION_ACK (mavlink_mission.cpp)
+    assert st is not None and st.text == "IGN MISSION_ITEM: Invalid item\t" and st.severity == M.MAV_SEVERITY_CRITICAL
     assert upload(1, M.MAV_CMD_NAV_WAYPOINT, 0, 1, 0, 0, 0, 0, 950000000, 85455940, 2.0) == M.MAV_MISSION_INVALID_PARAM5_X
     assert upload(1, M.MAV_CMD_NAV_WAYPOINT, 0, 1, 0, 0, 0, 0, 473977420, 85455940, math.nan) == M.MAV_MISSION_INVALID_PARAM7
     m.mav.mission_request_list_send(1, 1, 0)

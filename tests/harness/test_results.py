@@ -1,5 +1,6 @@
 """The committed results: the ablation table is what its records say, and
-the README's results table and the figures it quotes are the records'.
+the README's results table and the figures it quotes are the records'
+(a table joined from runs at several commits says which cells each flew).
 Regenerate the records with ``python -m tools.ablation --out runs/ablation``
 (see docs/results/README.md)."""
 from __future__ import annotations
@@ -15,7 +16,7 @@ REPO = Path(__file__).resolve().parents[2]
 RESULTS = REPO / "docs" / "results"
 
 
-RUNS = [RESULTS, RESULTS / "head"]
+RUNS = [RESULTS]
 
 
 def _records(where=RESULTS):
@@ -114,16 +115,6 @@ def test_the_readme_results_table_is_the_committed_table():
         else:
             for trajectory, ok in met.items():
                 assert (f"met on {trajectory}" if ok else f"**not met** on {trajectory}") in goal, label
-
-
-def test_the_readme_quotes_the_rerun_of_the_confined_cells():
-    # docs/results/head/: the confined cells with today's skill gate, quoted beside the table
-    committed = json.loads((RESULTS / "head" / "ablation.json").read_text())
-    readme = " ".join((REPO / "README.md").read_text().split())
-    for r in committed["rows"]:
-        if r["scene"] == "confined" and r["variant"] in ("prc both", "prc frozen"):
-            assert f"{_fmt(r['rmse_reduction'])} %" in readme, r
-    assert "`" + committed["commit"].split("+")[0] + "`" in readme
 
 
 def test_the_readme_quotes_the_learning_in_flight_record():

@@ -22,7 +22,6 @@ from .aero.base import AeroInput, ResidualModel
 from .autopilot.commander import Commander
 from .autopilot.params import ParamStore
 from .autopilot.position_control import ControlOutput, PositionController, Setpoint
-from flightcore.rotations import quat_to_rot
 from flightcore.scenes import Scene, get_scene
 from .vehicle import dynamics as dyn
 from flowsim.vehicle.params import G_M_S2, P600

@@ -35,7 +35,6 @@ from pathlib import Path
 
 import numpy as np
 
-from . import _kernels as K
 from .prc import MAP_GRID_FILE, DeepPRC, _map_row
 
 __all__ = ["calibrate_map", "compare_modes", "calibrate_grid", "GRID_FILE"]

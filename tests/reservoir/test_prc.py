@@ -1,5 +1,4 @@
 """DeepPRC: determinism, fading memory, couplings, validation, modes."""
-import math
 
 import numpy as np
 import pytest

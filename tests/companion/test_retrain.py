@@ -5,7 +5,6 @@ a PX4 .ulg, the fit, the model file and the errors. The logs read are in
 ``test_retrain_flowsim.py``."""
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 import os
@@ -17,6 +16,7 @@ import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
 
+from extramarks import needs_extra  # noqa: E402
 from companion import retrain as rt  # noqa: E402
 from companion.logs import airborne as ab  # noqa: E402
 from reservoir import PRCPredictor  # noqa: E402
@@ -25,8 +25,7 @@ from flightcore.constants import G_M_S2
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 ULOG = DATA / "px4-sitl-takeoff-land.ulg"  # PX4 SITL, BSD-3 from pyulog (tests/data/README.md)
-_NO_PYULOG = importlib.util.find_spec("pyulog") is None
-needs_ulog = pytest.mark.skipif(_NO_PYULOG, reason="pyulog is not installed (extra ulog)")
+needs_ulog = needs_extra("pyulog")
 
 
 # ---------------------------------------------------------------- PX4 ULog

@@ -5,7 +5,6 @@ set (that flight's CSV, the SITL ULog, an ArduPilot tlog and DataFlash log),
 with the report per log that ``--report`` and ``--json`` give."""
 from __future__ import annotations
 
-import importlib.util
 import json
 import lzma
 import shutil
@@ -14,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from extramarks import needs_extra
 from companion import retrain as rt
 from flightcore.dataset import read as read_dataset
 from tests.data.ardupilot_logs import ardupilot_tlog, dataflash_log
@@ -80,7 +80,7 @@ def test_the_csv_keeps_the_phases_the_companion_trains_on(flowsim):
     assert abs(np.mean(ds["residual_N"][ok] - truth[ok])) / 3.3 < 0.05
 
 
-@pytest.mark.skipif(importlib.util.find_spec("pyulog") is None, reason="pyulog is not installed (extra ulog)")
+@needs_extra("pyulog")
 def test_logs_of_four_kinds_train_one_readout_with_a_report_per_log(flowsim, tmp_path, capsys):
     _, csv = flowsim
     ulg = DATA / "px4-sitl-takeoff-land.ulg"

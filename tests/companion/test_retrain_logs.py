@@ -6,13 +6,13 @@ reconstructs is checked against the truth), parameters changed in flight, a
 VTOL's second instance, a missing thrust, and broken files."""
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from extramarks import needs_extra
 from companion import retrain as rt
 from flightcore.constants import G_M_S2
 from tests.data.px4_logs import px4_ulog
@@ -21,8 +21,7 @@ from tests.data.synthetic_flight import synthetic_flight, truth_at
 DATA = Path(__file__).resolve().parents[1] / "data"
 BENCH = DATA / "px4-fmuv4pro-bench.ulg"
 SITL = DATA / "px4-sitl-takeoff-land.ulg"
-pytestmark = pytest.mark.skipif(importlib.util.find_spec("pyulog") is None,
-                                reason="pyulog is not installed (extra ulog)")
+pytestmark = needs_extra("pyulog")
 
 
 @pytest.fixture(scope="module")

@@ -32,13 +32,12 @@ ACK_TIMEOUT_S = 1.0
 #: (PX4's heartbeat is 1 Hz: two periods and some) before asking again
 SETTLE_S = 2.5
 
-_RESULT_NAMES = {v.name.replace("MAV_RESULT_", ""): k for k, v in M.enums["MAV_RESULT"].items()}
-_RESULT_OF = {k: v for v, k in _RESULT_NAMES.items()}
+_RESULT_NAME = {k: v.name.replace("MAV_RESULT_", "") for k, v in M.enums["MAV_RESULT"].items()}
 
 
 def result_name(result: int) -> str:
     """``MAV_RESULT`` value by name (``ACCEPTED``, ``DENIED``, ...)."""
-    return _RESULT_OF.get(result, str(result))
+    return _RESULT_NAME.get(result, str(result))
 
 
 class CommandRequest:

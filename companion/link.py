@@ -568,7 +568,7 @@ class VehicleLink:
         self.acks.pop(command, None)
         self.conn.mav.command_long_send(self.target_system, self.target_component, command, confirmation, *p)
 
-    def _set_interval_acked(self, name: str, msg_id: int, interval_us: float, wait_s: float) -> int:
+    def _set_interval_acked(self, msg_id: int, interval_us: float, wait_s: float) -> int:
         """SET_MESSAGE_INTERVAL, up to three tries within ``wait_s``; the
         MAV_RESULT (-1: no answer, or stopped)."""
         for _ in range(3):
@@ -596,7 +596,7 @@ class VehicleLink:
         }
         results = {}
         for name, mid in wanted.items():
-            results[name] = self._set_interval_acked(name, mid, 1e6 / rate_hz, wait_s)
+            results[name] = self._set_interval_acked(mid, 1e6 / rate_hz, wait_s)
             if self._stopping():
                 return results
             if results[name] != M.MAV_RESULT_ACCEPTED:
@@ -604,7 +604,7 @@ class VehicleLink:
         for name, (mid, needs) in UNREAD_STREAMS.items():
             if needs is not None and results.get(needs) != M.MAV_RESULT_ACCEPTED:
                 continue  # the fallback for a stream PX4 would not give at the control rate
-            results[name] = self._set_interval_acked(name, mid, -1, wait_s)
+            results[name] = self._set_interval_acked(mid, -1, wait_s)
             if self._stopping():
                 return results
             if results[name] != M.MAV_RESULT_ACCEPTED:

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import math
 import os
 import signal
 import sys
@@ -163,78 +162,6 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-def scene_started_at_y(scene, y_m: float):
-    """``scene`` with its take-off point moved to ENU y = ``y_m``; refuses a
-    point where a rotor would touch a wall of the scene's duct."""
-    import dataclasses
-    import math
-
-    from flowsim.vehicle.params import P600
-
-    if not math.isfinite(y_m):
-        raise ValueError(f"must be finite, got {y_m}")
-    x0, _, z0 = scene.start_enu_m
-    moved = dataclasses.replace(scene, start_enu_m=(x0, float(y_m), z0))
-    z_check = scene.z_min_m  # the lowest height trajectories use
-    for hub in P600["rotor_pos_body_m"]:
-        side = moved.clearances(x0 + hub[0], y_m + hub[1], z_check + hub[2])[2]
-        if not side > P600["rotor_radius_m"]:
-            raise ValueError(f"a rotor at y = {y_m + hub[1]:.2f} m would be within one rotor radius of the "
-                             f"{scene.name} scene's wall")
-    return moved
-
-
-# Parameters that PX4 gives in metres above home and whose defaults (a
-# 2.5 m take-off, a 60 m return) would fly into the roof of a low scene.
-_ROOF_FITTED = ("MIS_TAKEOFF_ALT", "RTL_RETURN_ALT", "RTL_DESCEND_ALT")
-
-
-def scene_fitted_params(scene, given: set[str]) -> dict[str, float]:
-    """Heights a user of PX4 would set for a scene with a roof, as an airframe
-    file for a low room would: MIS_TAKEOFF_ALT, RTL_RETURN_ALT and
-    RTL_DESCEND_ALT capped so the vehicle stays within the scene's flight band
-    (its ``z_max_m``, measured from where it stands). Parameters the user gave
-    with --param are left alone; a scene without a roof changes nothing."""
-    from flowsim.vehicle.params import P600
-
-    from .autopilot.params import PARAMS
-
-    _, up, _ = scene.clearances(*scene.start_enu_m)
-    if not math.isfinite(up):
-        return {}
-    home_z = scene.floor_z_m + P600["landed_com_height_m"] if scene.floor_z_m is not None else scene.start_enu_m[2]
-    cap = round(scene.z_max_m - home_z, 2)
-    return {n: cap for n in _ROOF_FITTED if n not in given and PARAMS[n].default > cap}
-
-
-def make_residual(name: str, seed: int, reduced_model: Path | None = None):
-    if name == "none":
-        from .aero.base import NoResidual
-
-        return NoResidual()
-    if name == "analytic":
-        from .aero.analytic import ProximityResidual
-
-        return ProximityResidual(seed=seed)
-    if name == "reduced":
-        from .lbm.reduced import DEFAULT_PATH, ReducedLBMResidual, ReducedModelFileError
-
-        try:
-            return ReducedLBMResidual.from_file(reduced_model or DEFAULT_PATH, seed=seed)
-        except ReducedModelFileError as exc:
-            print(f"flowsim: {exc}", file=sys.stderr)
-            raise SystemExit(2) from None
-    if name == "lbm":
-        try:
-            from .lbm.coupling import LBMResidual
-        except ImportError as exc:
-            raise SystemExit(
-                f"flowsim: --residual lbm is not available: the live LBM coupling is not built yet ({exc})"
-            ) from None
-        return LBMResidual(seed=seed)
-    raise SystemExit(f"flowsim: unknown residual model {name!r}")
-
-
 def _reduced_meta(model) -> dict:
     """Which reduced model a log was flown against: its file and how it was derived."""
     prov = model.provenance
@@ -272,11 +199,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.residual == "lbm" and not args.lockstep:
         log.warning("--residual lbm runs far slower than real time: consider --lockstep")
 
-    from .autopilot.params import ParamStore
+    from .build import BuildError, build_simulation, scene_fitted_params, scene_started_at_y
     from .px4.link import Signing, UdpLink
     from .px4.server import Px4Face
     from .runner import Clock, FlowsimLog, Runner, TruthPublisher
-    from .sim import SensorNoise, Simulation
 
     scene = get_scene(args.scene)
     if args.start_y is not None:
@@ -289,19 +215,16 @@ def main(argv: list[str] | None = None) -> int:
         print(f"flowsim: --host {args.host} is not on this host but the links bind loopback ({args.bind}); "
               "add --bind 0.0.0.0 (or this host's address) to open flowsim to it", file=sys.stderr)
         return 2
-    params = ParamStore(dict(args.param))
-    params.set("MAV_SYS_ID", args.sysid)
     for name, value in scene_fitted_params(scene, {n for n, _ in args.param}).items():
-        params.set(name, value)
         log.info("%s = %g m: fitted under the %s scene's roof (set it with --param to override)",
                  name, value, scene.name)
-    sim = Simulation(
-        scene,
-        residual=make_residual(args.residual, args.seed, args.reduced_model),
-        params=params,
-        seed=args.seed,
-        sensor_noise=SensorNoise().scaled(args.sensor_noise),
-    )
+    try:
+        sim = build_simulation(scene, seed=args.seed, residual=args.residual, reduced_model=args.reduced_model,
+                               sensor_noise=args.sensor_noise, params=dict(args.param), sysid=args.sysid)
+    except BuildError as exc:
+        print(f"flowsim: {exc}", file=sys.stderr)
+        return 2
+    params = sim.params
     signing = Signing(args.signing_key, allow_setup=args.allow_setup_signing)
     try:
         links = [

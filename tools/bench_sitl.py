@@ -12,7 +12,9 @@
    sent (median, p99, max) and its CPU use while flowsim runs at real time
    (100 Hz), measured as process CPU time over wall time; with the PRC, the
    readout is refit every 10 s in the background, as in flight, and the
-   latency is also given for the ticks during a refit's solve and without.
+   latency is also given for the ticks during a refit's solve and without;
+4. flowsim's batched headless mode (:mod:`flowsim.batch`, for sweeps):
+   vehicle-seconds flown per wall-second over worker processes.
 
 ``--board``: the board profile. This process (the companion) is pinned to
 one core and flowsim to another (``os.sched_setaffinity``, what ``taskset``
@@ -92,6 +94,29 @@ def bench_flowsim_physics_flying(seconds: float) -> dict:
             "tick_us": wall / n * 1e6, "flying": flying, "residual": "reduced-lbm"}
 
 
+def bench_batch(seconds: float, workers: int) -> dict:
+    """flowsim's batched headless mode (:mod:`flowsim.batch`): ``2 x workers``
+    trials of ``seconds`` each (the multisine setpoint above, in the confined
+    and duct scenes, seeds 0...), over ``workers`` processes, each flying
+    several; throughput in vehicle-seconds per wall-second, beside one trial
+    alone in this process."""
+    from flowsim.batch import Trial, fly_trial, run_batch
+
+    n = int(round((seconds + 1.2) / 0.01))
+    t = np.arange(n) * 0.01
+    sp = np.column_stack([0.2 * np.sin(0.3 * t), 0.1 * np.sin(0.5 * t), 0.6 + 0.3 * np.sin(0.7 * t)])
+    trials = [Trial(sp, scene=("confined", "duct")[k % 2], seed=k) for k in range(2 * workers)]
+    fly_trial(Trial(sp[:200]))  # warm up (numba cache)
+    one = fly_trial(trials[0])
+    w0 = time.perf_counter()
+    results = run_batch(trials, workers=workers)
+    wall = time.perf_counter() - w0
+    vehicle_s = sum(r.vehicle_s for r in results)
+    return {"workers": workers, "trials": len(trials), "vehicle_s": vehicle_s, "wall_s": wall,
+            "vehicle_s_per_wall_s": vehicle_s / wall, "one_trial_alone_real_time_factor": one.vehicle_s / one.wall_s,
+            "all_flying": all(r.flying for r in results), "residual": "reduced-lbm"}
+
+
 def fly(lockstep: bool, speed: float, duration: float, predictor: str, refit: bool = False,
         flowsim_cpu: int | None = None) -> tuple[dict, Flight]:
     fs = FlowsimProcess("confined", lockstep=lockstep, speed=speed, seed=0)
@@ -144,8 +169,13 @@ def main(argv=None) -> int:
     ap.add_argument("--predictor", default="prc", choices=["none", "prc"])
     ap.add_argument("--board", action="store_true",
                     help="pin the companion (this process) to one core and flowsim to another, as on the board")
+    ap.add_argument("--workers", type=int, default=None,
+                    help="processes for the batched mode (default: the CPUs this process may use)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
+    if a.workers is not None and a.workers < 1:
+        print("bench_sitl: --workers must be >= 1", file=sys.stderr)
+        return 2
     if not a.seconds > 0:
         print("bench_sitl: --seconds must be > 0", file=sys.stderr)
         return 2
@@ -165,6 +195,11 @@ def main(argv=None) -> int:
     r = out["flowsim_physics_flying"]
     print(f"flowsim physics + autopilot + residual, flying, no MAVLink: {r['real_time_factor']:.1f}x real time, "
           f"{r['tick_us']:.0f} us per tick", file=sys.stderr)
+    workers = a.workers or len(os.sched_getaffinity(0))
+    out["batch"] = bench_batch(a.seconds, workers)
+    r = out["batch"]
+    print(f"batched headless, {r['trials']} trials over {r['workers']} processes: {r['vehicle_s_per_wall_s']:.1f} "
+          f"vehicle-s per wall-s ({r['one_trial_alone_real_time_factor']:.1f}x for one trial alone)", file=sys.stderr)
     out["lockstep_with_companion"], _ = fly(True, 0.0, a.seconds, a.predictor)
     print(f"lockstep with companion: {out['lockstep_with_companion']['real_time_factor']:.1f}x real time", file=sys.stderr)
     out["companion_at_100hz_real_time"], _ = fly(False, 1.0, a.seconds, a.predictor, refit=True,

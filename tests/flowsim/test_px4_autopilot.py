@@ -10,7 +10,7 @@ import math
 from flightcore.scenes import get_scene
 from flowsim.autopilot.commander import Mode, Result
 from flowsim.autopilot.params import ParamStore
-from flowsim.cli import scene_fitted_params
+from flowsim.build import scene_fitted_params
 from flowsim.sim import Simulation
 
 

@@ -195,6 +195,10 @@ class VehicleLink:
         self.target_component = 1
         self.locked = False  # an autopilot heartbeat has been heard and locked onto
         self.peer: tuple | None = None  # its UDP source address (None: not UDP, or not locked)
+        # udpin, once locked: the socket connect()ed to the autopilot's address,
+        # so that the kernel drops every other sender's datagram unread (a flood
+        # from elsewhere costs this process nothing); undone while it is silent
+        self.peer_filtered_in_kernel = False
         self.state = VehicleState()
         # the attitude and the accelerometer as MAVLink has them (NED/FRD): here only
         self._q_ned_frd = np.array([1.0, 0.0, 0.0, 0.0])
@@ -254,8 +258,42 @@ class VehicleLink:
         return bool(stop.is_set() if hasattr(stop, "is_set") else stop())
 
     # ----- receive -----
+    def _filter_in_kernel(self, addr) -> None:
+        """connect() the udpin socket to ``addr``: the kernel then queues only
+        that address's datagrams (the check in :meth:`_read` stays, for a
+        socket that cannot be connected)."""
+        if not (self._udp and self.conn.udp_server) or addr is None:
+            return
+        try:
+            self.conn.port.connect(addr)
+        except OSError as exc:
+            self._warn("connect", "cannot restrict the UDP socket to the autopilot at %s:%d (%s); other "
+                       "senders are dropped after they are read", addr[0], addr[1], exc)
+            return
+        self.peer_filtered_in_kernel = True
+
+    def _unfilter(self) -> None:
+        """Undo :meth:`_filter_in_kernel` (connect to AF_UNSPEC, POSIX's way
+        to dissolve a UDP association), so that an autopilot that comes back
+        from another address can be heard and re-locked."""
+        sock = self.conn.port
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            unspec = (ctypes.c_ubyte * 16)()  # sockaddr with sa_family = AF_UNSPEC (0), either layout
+            if libc.connect(sock.fileno(), unspec, ctypes.sizeof(unspec)) != 0:
+                raise OSError(ctypes.get_errno(), os.strerror(ctypes.get_errno()))
+        except (OSError, AttributeError) as exc:
+            self._warn("disconnect", "cannot reopen the UDP socket to other senders (%s): an autopilot that "
+                       "comes back from another address will not be heard", exc)
+            return
+        self.peer_filtered_in_kernel = False
+
     def _read(self, timeout_s: float) -> bool:
         """Read what arrives within ``timeout_s`` into the inbox; False if nothing did."""
+        if self.peer_filtered_in_kernel and self._peer_silent():
+            self._unfilter()
         if not self._udp:
             try:
                 msg = self.conn.recv_match(blocking=timeout_s > 0, timeout=timeout_s)
@@ -382,6 +420,7 @@ class VehicleLink:
         self.target_system, self.target_component = src, comp
         self.peer = addr if self._udp else None
         self.locked = True
+        self._filter_in_kernel(self.peer)
         self._next_heartbeat = 0.0  # introduce ourselves at once
 
     def _newest_position(self, msg):

@@ -144,8 +144,9 @@ def test_spoofed_frames_from_another_address_change_nothing(hostile_flight):
     assert max(h.rec["tracking_t"]) >= DURATION_S - 0.1
     # the state never took the spoofed position (50 m up)
     assert max(h.rec["z"]) < 5.0
-    # counted, and nothing was sent back to the spoofer's address
-    assert h.link.stats.rx_foreign >= h.rec["spoofed"]
+    # the kernel kept them out (the socket is connected to the autopilot's
+    # address), and nothing was sent back to the spoofer's address
+    assert h.link.peer_filtered_in_kernel
     assert h.spoofer_got == b""
     assert h.link.peer is not None and h.link.peer[1] != 0
 
@@ -238,6 +239,41 @@ def test_lock_pin_and_reboot_without_a_flowsim():
     finally:
         link.close()
         s.close()
+
+
+def test_only_the_autopilots_address_is_read_until_it_falls_silent(monkeypatch):
+    import companion.link as cl
+
+    monkeypatch.setattr(cl, "PEER_SILENT_S", 0.3)
+    port = free_udp_port()
+    link = VehicleLink(f"udpin:127.0.0.1:{port}")
+    ap = M.MAVLink(None, srcSystem=1, srcComponent=1)
+    a = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        _feed(port, [_hb(ap)], a)
+        assert link.wait_heartbeat(2.0) and link.peer == ("127.0.0.1", a.getsockname()[1])
+        assert link.peer_filtered_in_kernel
+        # the autopilot's own ids from another address, while it talks: never read
+        for k in range(20):
+            _feed(port, [_hb(ap), _lpn(ap, 1000 + 10 * k, z_ned=-50.0)], b)
+            _feed(port, [_lpn(ap, 1000 + 10 * k)], a)
+            m = link.recv(0.05)
+            assert m is None or m.z > -10.0
+        assert link.peer[1] == a.getsockname()[1] and link.stats.relocks == 0
+        # silent past PEER_SILENT_S: the socket listens to everyone again, and the
+        # autopilot's heartbeat from its new address re-locks onto it
+        time.sleep(0.4)
+        t_end = time.monotonic() + 2.0
+        while time.monotonic() < t_end and link.stats.relocks == 0:
+            _feed(port, [_hb(ap)], b)
+            link.recv(0.05)
+        assert link.stats.relocks == 1 and link.peer == ("127.0.0.1", b.getsockname()[1])
+        assert link.peer_filtered_in_kernel
+    finally:
+        link.close()
+        a.close()
+        b.close()
 
 
 def test_wait_heartbeat_returns_at_once_when_stopped():

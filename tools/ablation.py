@@ -16,7 +16,12 @@ flown without feedforward and with each of:
 - ``prc offset``: the frozen readout plus the offset tracker;
 - ``prc both``: refit and offset tracker (the companion's default);
 - ``mlp``, ``tcn``: the paper's baselines (200 epochs), one flight per
-  training seed; ``ground-effect``: Sanchez-Cuevas' model, nothing to fit.
+  training seed; ``ground-effect``: Sanchez-Cuevas' model, nothing to fit;
+- ``oracle``: flowsim's true residual of the tick just flown, fed forward
+  (evaluation only: no vehicle has it). Not a bound on what a predictor can
+  do (the feedforward acts one tick later, through the motors' lag, so a
+  predictor of the next ticks can beat it), but what knowing the residual
+  exactly, now, is worth through this feedforward path.
 
 Every flight's record is appended to ``DIR/ablation.jsonl`` as it lands (a
 rerun skips what is there: an interrupted run goes on where it stopped;
@@ -53,6 +58,8 @@ PRC_VARIANTS = {  # label: (refit in flight, offset tracker)
     "prc both": (True, True),
 }
 BASELINES = ("mlp", "tcn", "ground-effect")
+ORACLE = "oracle"
+ALL_VARIANTS = list(PRC_VARIANTS) + list(BASELINES) + [ORACLE]
 SCENE_ORDER = ("ground", "confined", "duct", "ceiling", "open", "low-culvert")
 TRAIN_SEED_BASE, RANDOM_TEST_SEED_BASE = 100, 50
 DEFAULT_CELLS = ["ground:multisine", "confined:multisine", "confined:random", "duct:multisine"]
@@ -166,6 +173,11 @@ def run(args, log) -> dict:
                     flight(f"{tag}|{label}", {**info, "variant": label.split()[0], "rmse_no_ff_m": base["rmse_m"]},
                            predictor=p, ff=True, predictor_name=label.split()[0],
                            label=f"{scene}-{traj}-{seed}-{label.replace(' ', '-')}", **common)
+                if ORACLE in args.variants:
+                    log(f"[{scene}] {traj} seed {seed}: {ORACLE} (evaluation only)")
+                    flight(f"{tag}|{ORACLE}", {**info, "variant": ORACLE, "rmse_no_ff_m": base["rmse_m"]},
+                           predictor=None, ff=True, predictor_name=ORACLE,
+                           label=f"{scene}-{traj}-{seed}-{ORACLE}", **common)
     return summarise(records, args)
 
 
@@ -239,9 +251,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=Path("runs/ablation"), help="where flights and records go")
     ap.add_argument("--cells", type=_csv(str), default=DEFAULT_CELLS,
                     help=f"SCENE:TRAJECTORY pairs to fly (default {','.join(DEFAULT_CELLS)})")
-    ap.add_argument("--variants", type=_csv(str), default=list(PRC_VARIANTS) + list(BASELINES),
-                    help="which feedforwards to fly (default all: " + ", ".join(list(PRC_VARIANTS) + list(BASELINES))
-                         + ")")
+    ap.add_argument("--variants", type=_csv(str), default=ALL_VARIANTS,
+                    help="which feedforwards to fly (default all: " + ", ".join(ALL_VARIANTS) + ")")
     ap.add_argument("--table-only", action="store_true",
                     help="fly nothing: write the table from the records in --out (several runs' "
                          "ablation.jsonl may be joined there)")
@@ -264,7 +275,7 @@ def main(argv=None) -> int:
         cells.append((sc, traj))
     args.cells = cells
     args.scenes = list(dict.fromkeys(sc for sc, _ in cells))
-    unknown = set(args.variants) - set(PRC_VARIANTS) - set(BASELINES)
+    unknown = set(args.variants) - set(ALL_VARIANTS)
     if unknown:
         ap.error(f"--variants: unknown {sorted(unknown)}")
     if not args.duration > 0 or args.epochs < 1:

@@ -128,7 +128,7 @@ def fly(lockstep: bool, speed: float, duration: float, predictor: str, refit: bo
         if pred is None:
             from reservoir import PRCPredictor
 
-            pred = PRCPredictor()
+            pred = PRCPredictor(mode="laser") if predictor == "prc-laser" else PRCPredictor()
             rng = np.random.default_rng(0)
             U = np.column_stack([rng.normal(0, 1, 3000), 32 + rng.normal(0, 2, 3000), 1 + rng.normal(0, 0.5, 3000)])
             pred.fit(U, rng.normal(0, 1, 3000))
@@ -166,7 +166,8 @@ def fly(lockstep: bool, speed: float, duration: float, predictor: str, refit: bo
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=30.0, help="vehicle seconds per measurement (default 30)")
-    ap.add_argument("--predictor", default="prc", choices=["none", "prc"])
+    ap.add_argument("--predictor", default="prc", choices=["none", "prc", "prc-laser"],
+                    help="the companion's predictor (default prc: the map; prc-laser: the laser emulation)")
     ap.add_argument("--board", action="store_true",
                     help="pin the companion (this process) to one core and flowsim to another, as on the board")
     ap.add_argument("--workers", type=int, default=None,

@@ -199,6 +199,7 @@ class VehicleLink:
         # so that the kernel drops every other sender's datagram unread (a flood
         # from elsewhere costs this process nothing); undone while it is silent
         self.peer_filtered_in_kernel = False
+        self._can_filter = self._udp and self.conn.udp_server
         self.state = VehicleState()
         # the attitude and the accelerometer as MAVLink has them (NED/FRD): here only
         self._q_ned_frd = np.array([1.0, 0.0, 0.0, 0.0])
@@ -262,13 +263,14 @@ class VehicleLink:
         """connect() the udpin socket to ``addr``: the kernel then queues only
         that address's datagrams (the check in :meth:`_read` stays, for a
         socket that cannot be connected)."""
-        if not (self._udp and self.conn.udp_server) or addr is None:
+        if not self._can_filter or addr is None:
             return
         try:
             self.conn.port.connect(addr)
         except OSError as exc:
-            self._warn("connect", "cannot restrict the UDP socket to the autopilot at %s:%d (%s); other "
-                       "senders are dropped after they are read", addr[0], addr[1], exc)
+            self._can_filter = False  # not tried again
+            log.warning("cannot restrict the UDP socket to the autopilot at %s:%d (%s); other senders are "
+                        "dropped after they are read", addr[0], addr[1], exc)
             return
         self.peer_filtered_in_kernel = True
 
@@ -403,6 +405,8 @@ class VehicleLink:
             return False
         self.stats.rx_messages += 1
         self.last_rx_wall = time.monotonic()
+        if self._can_filter and not self.peer_filtered_in_kernel and self.peer is not None:
+            self._filter_in_kernel(self.peer)  # heard again after a silence: only it, again
         return True
 
     def _is_autopilot(self, msg) -> bool:
@@ -420,6 +424,7 @@ class VehicleLink:
         self.target_system, self.target_component = src, comp
         self.peer = addr if self._udp else None
         self.locked = True
+        self.last_rx_wall = time.monotonic()  # heard now: not "silent" before its first message is absorbed
         self._filter_in_kernel(self.peer)
         self._next_heartbeat = 0.0  # introduce ourselves at once
 

@@ -261,8 +261,14 @@ def test_only_the_autopilots_address_is_read_until_it_falls_silent(monkeypatch):
             m = link.recv(0.05)
             assert m is None or m.z > -10.0
         assert link.peer[1] == a.getsockname()[1] and link.stats.relocks == 0
-        # silent past PEER_SILENT_S: the socket listens to everyone again, and the
-        # autopilot's heartbeat from its new address re-locks onto it
+        # silent past PEER_SILENT_S: the socket listens to everyone again; the
+        # autopilot heard again from its address: only it again, no re-lock
+        time.sleep(0.4)
+        link.recv(0.05)
+        assert not link.peer_filtered_in_kernel
+        _feed(port, [_lpn(ap, 2000)], a)
+        assert link.recv(0.5) is not None and link.peer_filtered_in_kernel and link.stats.relocks == 0
+        # silent again, and its heartbeat from a new address re-locks onto that one
         time.sleep(0.4)
         t_end = time.monotonic() + 2.0
         while time.monotonic() < t_end and link.stats.relocks == 0:

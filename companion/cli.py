@@ -3,6 +3,7 @@
     companion run --connect udpin:127.0.0.1:14540 --predictor none --scene-band 0.3:2.2
     companion daemon --config /etc/prc-companion/companion.toml
     companion retrain LOG... --out MODEL.npz [--json]
+    companion identify-lag LOG... [--json]
 """
 from __future__ import annotations
 
@@ -76,6 +77,10 @@ def build_parser() -> argparse.ArgumentParser:
                         help="fit a readout from recorded logs (own CSV, MAVLink .tlog, PX4 .ulg, ArduPilot .bin/.log), "
                              "airborne part only, with --report per log; see 'companion retrain --help'")
     rt.add_argument("args", nargs=argparse.REMAINDER)
+    il = sub.add_parser("identify-lag", add_help=False,
+                        help="the motors' time constant ([vehicle] motor_tau_s) from recorded logs, as retrain "
+                             "reads them; see 'companion identify-lag --help'")
+    il.add_argument("args", nargs=argparse.REMAINDER)
 
     dm = sub.add_parser("daemon", help="run as a service: configured from TOML, sd_notify, watchdog, logs")
     dm.add_argument("--config", default=None,
@@ -177,6 +182,11 @@ def main(argv: list[str] | None = None) -> int:
 
         setup_logging(argv[:first].count("-v"))
         return retrain_main(argv[first + 1:])
+    if first is not None and argv[first] == "identify-lag":
+        from .identify_cli import main as identify_main
+
+        setup_logging(argv[:first].count("-v"))
+        return identify_main(argv[first + 1:])
     args = build_parser().parse_args(argv)
     setup_logging(args.verbose)
     if args.cmd == "run":

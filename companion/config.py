@@ -340,7 +340,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
                             unit="fraction of full thrust", min=0, max=1, max_open=True,
                             valid="0 (read from PX4) or > 0 and < 1", feeds="flight.hover_thrust_norm",
                             convert=ZERO_IS_NONE),
-        "motor_tau_s": Key(float, FROM_RUNTIME, "Motor time constant for the residual target: > 0 subtracts the thrust the motors deliver (first-order lag behind the command) instead of the command, which removes -tau dT/dt from the target; 0 = the paper's target, the commanded thrust (the default: the lag of a vehicle's motors is not known before it flies; companion.identify finds it from a flight's thrust and accelerometer, as `prc-sitl demo` does).",
+        "motor_tau_s": Key(float, FROM_RUNTIME, "Motor time constant for the residual target: > 0 subtracts the thrust the motors deliver (first-order lag behind the command) instead of the command, which removes -tau dT/dt from the target; 0 = the paper's target, the commanded thrust (the default: the lag of a vehicle's motors is not known before it flies; `companion identify-lag LOG` finds it from a flight's thrust and accelerometer, best a random-trajectory flight without feedforward, as `prc-sitl demo` does).",
                            unit="s", min=0, max=1.0, check=check_off_or_tick, valid="0 (off) or 0.01..1",
                            feeds="flight.motor_tau_s"),
     },

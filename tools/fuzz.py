@@ -114,7 +114,12 @@ def cpu_percent(a: dict, b: dict) -> float:
 
 # ----- the monitor -----
 class Monitor(threading.Thread):
-    """Counts heartbeats on both links and follows the vehicle clock (SYSTEM_TIME,
+    """Counts flowsim's own heartbeats on both links and follows the vehicle
+    clock. flowsim forwards what the fuzz sends it to its other link (PX4's
+    forwarding), fuzzed HEARTBEATs and SYSTEM_TIMEs included, so only frames
+    from the autopilot's ids count, and a SYSTEM_TIME whose vehicle time does
+    not follow on from the last one kept (backwards, or further ahead than the
+    wall clock allows) is left out: forged ones with its ids are. The clock: SYSTEM_TIME,
     asked for four times a second on the onboard link: its time_boot_ms against
     its time_unix_usec), in windows the main thread opens."""
 
@@ -128,8 +133,19 @@ class Monitor(threading.Thread):
             self.conns[name] = c
         self.lock = threading.Lock()
         self.stop = False
+        self._last_clock = None  # (flowsim's wall clock s, time_boot_ms) of the last SYSTEM_TIME kept
         self._reset()
         self.armed = False
+
+    def _follows(self, m) -> bool:
+        """Whether a SYSTEM_TIME continues the clock kept so far: vehicle time
+        not backwards and not further ahead than its wall clock went (plus 1 s)."""
+        if self._last_clock is None:
+            return True
+        wall0, boot0 = self._last_clock
+        d_boot_s = (m.time_boot_ms - boot0) * 1e-3
+        d_wall_s = m.time_unix_usec * 1e-6 - wall0
+        return 0 <= d_boot_s <= max(d_wall_s, 0.0) * 2 + 1.0 and -1.0 <= d_wall_s <= 2 * d_boot_s + 1.0
 
     def _reset(self) -> None:
         self.t0 = time.monotonic()
@@ -167,15 +183,17 @@ class Monitor(threading.Thread):
                 while m is not None:
                     got = True
                     t = m.get_type()
+                    own = (m.get_srcSystem(), m.get_srcComponent()) == (AP_SYS, AP_COMP)
                     with self.lock:
-                        if t == "HEARTBEAT":
+                        if t == "HEARTBEAT" and own:
                             self.hb[name] += 1
                             if name == "onboard":
                                 self.armed = bool(m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
-                        elif name == "onboard" and t == "SYSTEM_TIME":
+                        elif name == "onboard" and t == "SYSTEM_TIME" and own and self._follows(m):
                             # the vehicle clock against flowsim's own wall clock when it sent it:
                             # unbiased by how late this (busy) monitor reads its socket
                             self.boot_ms.append((m.time_unix_usec * 1e-6, m.time_boot_ms))
+                            self._last_clock = (m.time_unix_usec * 1e-6, m.time_boot_ms)
                     try:
                         m = c.recv_match(blocking=False)
                     except Exception:

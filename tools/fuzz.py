@@ -119,8 +119,8 @@ class Monitor(threading.Thread):
     forwarding), fuzzed HEARTBEATs and SYSTEM_TIMEs included, so only frames
     from the autopilot's ids count, and a SYSTEM_TIME whose vehicle time does
     not follow on from the last one kept (backwards, or further ahead than the
-    wall clock allows) is left out: forged ones with its ids are. The clock: SYSTEM_TIME,
-    asked for four times a second on the onboard link: its time_boot_ms against
+    wall clock allows: a forged one with its ids) is left out. The clock:
+    SYSTEM_TIME, asked for four times a second on the onboard link: its time_boot_ms against
     its time_unix_usec), in windows the main thread opens."""
 
     def __init__(self, fs: FlowsimProcess, key: bytes | None):
@@ -139,7 +139,8 @@ class Monitor(threading.Thread):
 
     def _follows(self, m) -> bool:
         """Whether a SYSTEM_TIME continues the clock kept so far: vehicle time
-        not backwards and not further ahead than its wall clock went (plus 1 s)."""
+        not backwards, and vehicle and wall time advanced alike (within a factor
+        2 and 1 s)."""
         if self._last_clock is None:
             return True
         wall0, boot0 = self._last_clock

@@ -66,15 +66,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     from flightcore.dataset import DatasetError
     from flightcore.extras import MissingExtraError
 
-    from .retrain import RetrainError, load_training_set
+    from .retrain import RetrainError, load_training_set, log_flag_error
 
     args = build_parser().parse_args(argv)
-    for name, v, ok in (("--mass", args.mass, 0 < args.mass <= 1000), ("--rate", args.rate, 1 <= args.rate <= 10000),
-                        ("--min-height", args.min_height, 0 <= args.min_height <= 100),
-                        ("--hover-thrust", args.hover_thrust, args.hover_thrust is None or 0 < args.hover_thrust < 1)):
-        if not ok:  # (NaN fails too)
-            print(f"companion identify-lag: error: {name} {v}: out of range", file=sys.stderr)
-            return 2
+    bad = log_flag_error(args)
+    if bad:
+        print(f"companion identify-lag: error: {bad}", file=sys.stderr)
+        return 2
     try:
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
             ds = load_training_set(args.logs, mass_kg=args.mass, hover_thrust=args.hover_thrust,

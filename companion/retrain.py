@@ -442,14 +442,24 @@ def _print_reports(reports: list[dict], as_json: bool, error: str | None = None,
         print("\n".join(format_log_report(r)))
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+def log_flag_error(args) -> str | None:
+    """The first of the log-reading flags (--mass, --rate, --min-height,
+    --hover-thrust) out of its range, as "NAME VALUE: out of range" (NaN is
+    out of every range); None when all are in."""
     for name, v, ok in (("--mass", args.mass, 0 < args.mass <= 1000), ("--rate", args.rate, 1 <= args.rate <= 10000),
                         ("--min-height", args.min_height, 0 <= args.min_height <= 100),
                         ("--hover-thrust", args.hover_thrust, args.hover_thrust is None or 0 < args.hover_thrust < 1)):
-        if not ok:  # (NaN fails too)
-            print(f"companion retrain: error: {name} {v}: out of range", file=sys.stderr)
-            return 2
+        if not ok:
+            return f"{name} {v}: out of range"
+    return None
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    bad = log_flag_error(args)
+    if bad:
+        print(f"companion retrain: error: {bad}", file=sys.stderr)
+        return 2
     show = args.report or args.json
     try:
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):

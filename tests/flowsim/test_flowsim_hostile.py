@@ -212,7 +212,17 @@ def test_setup_signing_is_ignored_unless_allowed(tmp_path):
         m = connect(fs.endpoint)
         m.mav.setup_signing_send(1, 1, list(KEY), int((time.time() - 1420070400) * 1e5))
         time.sleep(0.3)
-        assert command(m, M.MAV_CMD_COMPONENT_ARM_DISARM, 0) == M.MAV_RESULT_ACCEPTED  # unsigned still obeyed
+        # unsigned still obeyed. Sent as the command protocol has a client send it: again,
+        # with confirmation + 1, when no COMMAND_ACK came (pymavlink's client here has been
+        # seen to miss the first one; a raw socket always gets it)
+        results = []
+        for confirmation in range(3):
+            m.mav.command_long_send(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, confirmation, 0, 0, 0, 0, 0, 0, 0)
+            ack = recv_type(m, "COMMAND_ACK", 1.5, cond=lambda a: a.command == M.MAV_CMD_COMPONENT_ARM_DISARM)
+            if ack is not None:
+                results.append(ack.result)
+                break
+        assert results == [M.MAV_RESULT_ACCEPTED]
     assert "SETUP_SIGNING ignored" in _stderr(fs)
 
     with _flowsim(tmp_path, "--allow-setup-signing") as fs:

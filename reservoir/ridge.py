@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from . import _kernels as K
+from . import _lapack as LA
 
 __all__ = ["Ridge", "ReadoutMismatchError", "ReadoutFileError", "fit_after_washout"]
 
@@ -250,12 +251,13 @@ class Ridge:
             raise ValueError(f"alpha must be a number > 0, got {alpha!r}")
         if prior.coef_ is None or prior.coef_.shape[0] != self.n_features:
             raise ValueError("the prior readout must be fitted, with as many features as these statistics")
-        from scipy.linalg import cho_factor, cho_solve
-
         C, cxy, _, mx, my = self._centred()
         C.flat[:: C.shape[0] + 1] += alpha
-        W = cho_solve(cho_factor(C, lower=False, check_finite=False), cxy + alpha * prior.coef_,
-                      check_finite=False)
+        # scipy's cho_solve(cho_factor(C, lower=False), ...), without the interpreter lock
+        W = np.asfortranarray(cxy + alpha * prior.coef_)
+        info = LA.cho_solve_upper(C.T, W)  # C symmetric: C.T is C, Fortran-ordered
+        if info > 0:
+            raise np.linalg.LinAlgError(f"{info}-th leading minor not positive definite")
         if self.fit_intercept:
             b = (self._yshift + my) - (self._shift + mx) @ W
         else:
@@ -338,10 +340,9 @@ class Ridge:
 
         With a numeric alpha and an intercept this is one O(n²) pass that
         forms the centred system's upper triangle and one LAPACK ``dposv``
-        (Cholesky factor and solve).
+        (Cholesky factor and solve), called without the interpreter lock
+        (:mod:`reservoir._lapack`).
         """
-        from scipy.linalg import lapack
-
         if self._sxx is None or self.n_seen < 2:
             raise ValueError(f"ridge needs at least 2 accumulated samples, has {self.n_seen:g}")
         self._flush()
@@ -363,7 +364,8 @@ class Ridge:
             my = self._sy / n
         # A is C-ordered with its upper triangle set: A.T is Fortran-ordered
         # with that triangle as its lower one, so LAPACK works in place.
-        _, W, info = lapack.dposv(A.T, B, lower=1, overwrite_a=1, overwrite_b=0)
+        W = np.array(B, order="F")
+        info = LA.dposv_lower(A.T, W)
         if info != 0:
             # not positive definite (alpha 0 on collinear features): least squares
             C2, cxy2, _, _, _ = self._centred()
@@ -409,15 +411,16 @@ class Ridge:
         One tridiagonal reduction of C (LAPACK ``dsytrd``, a third of an
         eigendecomposition's cost) and then, per penalty, O(n) solves with
         the tridiagonal matrix (:func:`reservoir._kernels.gcv_rss_tridiag`):
-        the same scores as the eigen-basis formulas, to rounding.
+        the same scores as the eigen-basis formulas, to rounding. Neither
+        holds the interpreter lock.
         """
-        from scipy.linalg import lapack
-
         m = C.shape[0]
         n = self.n_seen
         grid = self.alphas if self.alphas is not None else _gcv_grid(max(np.trace(C) / m, 1e-300))
         grid = np.ascontiguousarray(grid, dtype=np.float64)
-        a, d, e, tau, info = lapack.dsytrd(C, lower=1)
+        a = C.copy().T  # C symmetric: its copy, Fortran-ordered, which dsytrd overwrites
+        d, e, tau = np.empty(m), np.empty(max(m - 1, 0)), np.empty(max(m - 1, 0))
+        info = LA.dsytrd_lower(a, d, e, tau)
         if info != 0:  # pragma: no cover - LAPACK argument error
             raise RuntimeError(f"dsytrd failed (info {info})")
         rss = np.empty((len(grid), cxy.shape[1]))

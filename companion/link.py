@@ -55,10 +55,12 @@ from flightcore.constants import G_M_S2
 os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink import mavutil  # noqa: E402
+from pymavlink.dialects.v20 import common as M  # noqa: E402
 
 log = logging.getLogger("companion.link")
-
-M = mavutil.mavlink
+# M: the dialect every connection here is made with (dialect="common", MAVLink 2),
+# named explicitly: mavutil.mavlink is whatever dialect the first importer of
+# mavutil left (a program that imported it before this module: MAVLink 1's)
 
 # PX4 custom mode (main << 16 | sub << 24)
 PX4_OFFBOARD = 6 << 16

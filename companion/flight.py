@@ -367,6 +367,8 @@ class Flight:
         self._record_row(k)
         if self.on_tick is not None:
             self.on_tick(self, k.sample, k.pred_N, k.ff_acc_up_m_s2)
+        if self.refit is not None:
+            self.refit.loop_idle()  # a background refit may run until the next telemetry
 
     def _begin_tick(self) -> "_Tick":
         """Count the tick, note its wall time (the stale-link watch) and the

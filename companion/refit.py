@@ -87,6 +87,7 @@ import enum
 import json
 import logging
 import math
+import os
 import queue
 import sys
 import threading
@@ -244,6 +245,41 @@ class _Window:
 #: run: how long its Python glue may keep the loop's thread waiting
 SWITCH_INTERVAL_S = 0.0005
 
+#: how much lower than the 100 Hz loop the refit thread is scheduled (Linux
+#: nice levels, per thread): on a core shared with the loop, the solve
+#: (which runs without the interpreter lock) gives way as soon as a tick's
+#: telemetry wakes the loop. Measured on one core, a thread waking every
+#: 0.2 ms beside back-to-back 200-feature reductions: at the same priority
+#: woken up to 2.2 ms late, at +5 or +10 at most 0.35 ms.
+REFIT_NICE_INCREMENT = 10
+
+#: a background refit works in the gaps between ticks: each of its steps
+#: starts within this long (s) after a tick has sent its setpoint (the
+#: flight calls :meth:`RefitManager.loop_idle`), else waits for the next
+#: tick to end, so the Python glue that holds the interpreter lock does not
+#: run while a tick needs it. A tick takes about 0.4-0.8 ms of a 10 ms period.
+IDLE_SLICE_S = 0.005
+#: ... and waits no longer than this for a tick: a loop that stopped ticking
+#: (on the ground, the flight over) does not hold a refit back
+LOOP_WAIT_MAX_S = 0.05
+
+
+def lower_this_threads_priority(increment: int = REFIT_NICE_INCREMENT) -> int | None:
+    """Lower the calling thread's scheduling priority by ``increment`` nice
+    levels (Linux only: there a thread has its own nice value); returns the
+    new nice value, or None where that cannot be done. Lowering never needs
+    a privilege."""
+    if not sys.platform.startswith("linux") or increment <= 0:
+        return None
+    try:
+        tid = threading.get_native_id()
+        nice = min(os.getpriority(os.PRIO_PROCESS, tid) + int(increment), 19)
+        os.setpriority(os.PRIO_PROCESS, tid, nice)
+        return nice
+    except (OSError, AttributeError) as exc:
+        log.debug("refit thread keeps the loop's priority (%s)", exc)
+        return None
+
 
 class RefitManager:
     def __init__(self, predictor, period_s: float = 10.0, holdout_fraction: float = 0.2,
@@ -326,6 +362,12 @@ class RefitManager:
             # for it (measured on one core: ticks during a refit up to 5.8 ms
             # late; with 0.5 ms, 1.3 ms at most).
             sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL_S))
+        self.thread_nice: int | None = None  # the refit thread's nice value, once it has lowered it
+        # the loop's idle gaps (loop_idle), which a background refit works in
+        self._idle_cv = threading.Condition()
+        self._idle_since = math.nan  # monotonic time the last tick ended; NaN during a tick
+        self._loop_driven = False
+        self._waited_s = 0.0  # time the current job spent waiting for gaps
         self._thread = threading.Thread(target=self._worker, name="refit", daemon=True)
         self._thread.start()
 
@@ -351,6 +393,8 @@ class RefitManager:
         acc.solve()
         acc.predict(X[n_rows:])
         acc.predict_one(X[n_rows])
+        if self._recent is not None:
+            acc.solved_toward(acc, self.prior_alpha)
         acc.partial_fit(X[n_rows:], y[n_rows:])
         if self.pred.guard_N > 0:
             acc.solved_at(self.pred.guard_alpha)
@@ -500,8 +544,36 @@ class RefitManager:
             self._pending += 1
         self._q.put(job)
 
+    def loop_idle(self) -> None:
+        """The control loop has sent this tick's setpoint: until the next
+        telemetry a background refit may run (call it at the end of every
+        tick; without it a refit runs whenever it can)."""
+        with self._idle_cv:
+            self._loop_driven = True
+            self._idle_since = time.monotonic()
+            self._idle_cv.notify_all()
+
     # ----- the worker's side -----
+    def _between_ticks(self) -> None:
+        """In the worker: return when the loop is between ticks with time to
+        spare (:data:`IDLE_SLICE_S`), or when it has not ticked for
+        :data:`LOOP_WAIT_MAX_S`; at once in a synchronous manager or one no
+        loop reports to."""
+        if self.synchronous or not self._loop_driven or threading.current_thread() is not self._thread:
+            return
+        t0 = time.monotonic()
+        deadline = t0 + LOOP_WAIT_MAX_S
+        with self._idle_cv:
+            while True:
+                now = time.monotonic()
+                since = self._idle_since
+                if (since == since and now - since < IDLE_SLICE_S) or now >= deadline:
+                    break
+                self._idle_cv.wait(deadline - now)
+        self._waited_s += time.monotonic() - t0
+
     def _worker(self) -> None:
+        self.thread_nice = lower_this_threads_priority()
         while True:
             job = self._q.get()
             if job is None:
@@ -516,6 +588,7 @@ class RefitManager:
         kind, t_s, w, Xh, yh = job
         if kind == "absorb":
             for stats, tau_s in self._memories():
+                self._between_ticks()
                 stats.decay(math.exp(-(t_s - w.t0) / tau_s))
                 stats.merge(w.acc)
                 if len(yh):
@@ -542,27 +615,34 @@ class RefitManager:
             self._run(("absorb", t_s, w, Xh, yh))
             self._record(t_s, RefitOutcome.TOO_FEW, n_train, n_hold, math.nan, math.nan, 0.0, 0.0, w.trigger)
             return
+        self._between_ticks()
+        self._waited_s = 0.0
         t0 = time.perf_counter()
         try:
             acc.decay(w.forget)
             acc.merge(w.acc)
+            self._between_ticks()
             acc.solve()
             cand = acc
             if self._recent is not None:
                 rec = self._recent
+                self._between_ticks()
                 rec.decay(math.exp(-(t_s - w.t0) / self.recent_s))
                 rec.merge(w.acc)
                 if old is not None:  # (a cold start has no flying readout to stay near)
+                    self._between_ticks()
                     cand = rec.solved_toward(old, self.prior_alpha)
         except Exception as exc:  # a singular window must not end the flight
             log.warning("refit failed: %s", exc)
             self._record(t_s, RefitOutcome.FAILED, n_train, n_hold, math.nan, math.nan, 0.0, 0.0, w.trigger)
             return
-        solve_ms = (time.perf_counter() - t0) * 1e3
+        solve_ms = (time.perf_counter() - t0 - self._waited_s) * 1e3  # the work, not the waits for gaps
+        self._between_ticks()
         e_new = yh - acc.predict(Xh).reshape(-1)
         rmse_new = float(np.sqrt(np.mean(e_new**2)))
         self._candidate = "history"
         if cand is not acc:  # the better of the two on the held-out rows
+            self._between_ticks()
             e_rec = yh - cand.predict(Xh).reshape(-1)
             rmse_rec = float(np.sqrt(np.mean(e_rec**2)))
             if rmse_rec < rmse_new:
@@ -577,6 +657,7 @@ class RefitManager:
         # cannot remove) accepted more refits and did slightly worse (0.506
         # vs 0.496 N after the change)
         skill_floor = self._skill_floor = float(np.sqrt(np.mean((yh - w.y[:n_train].mean()) ** 2)))
+        self._between_ticks()
         if rmse_new <= rmse_old and (old is not None or rmse_new < skill_floor):
             self.pred.set_readout(cand)  # copies the weights: the statistics keep accumulating
             self.version += 1
@@ -586,14 +667,16 @@ class RefitManager:
             outcome = RefitOutcome.NO_SKILL
         else:
             outcome = RefitOutcome.REJECTED
-        refit_ms = (time.perf_counter() - t0) * 1e3
+        refit_ms = (time.perf_counter() - t0) * 1e3  # to flying, waits included
         guard = None
         if outcome is RefitOutcome.ACCEPTED and self.pred.guard_N > 0:
+            self._between_ticks()
             # the guard from the same statistics, after the swap (off the path
             # to the new readout flying; until then the previous guard holds)
             guard = acc.solved_at(self.pred.guard_alpha)
             self.pred.set_guard(guard)
         if outcome is RefitOutcome.ACCEPTED and self.state_dir is not None:
+            self._between_ticks()
             try:
                 self.state_dir.mkdir(parents=True, exist_ok=True)
                 self.pred.readout.save(self.state_dir / "readout.npz")
@@ -602,6 +685,7 @@ class RefitManager:
             except OSError as exc:
                 log.warning("could not persist the readout: %s", exc)
         for stats, _ in self._memories():
+            self._between_ticks()
             stats.partial_fit(Xh, yh)  # the held-out rows count from the next refit on
         self._record(t_s, outcome, n_train, n_hold, rmse_new, rmse_old, solve_ms, refit_ms, w.trigger)
 

@@ -303,3 +303,52 @@ def test_after_a_change_of_flow_the_recent_candidate_is_flown_within_one_window(
     m0, pred0 = fly(0.0)
     err_history = np.sqrt(np.mean((pred0.readout.predict(Xt).ravel() - Xt @ w_new) ** 2))
     assert err_recent < 0.5 * err_history, (err_recent, err_history)
+
+
+def test_a_background_refit_works_only_between_ticks(monkeypatch):
+    # the loop reports the end of each tick; a refit whose window closed
+    # during a tick does nothing until the loop is idle again, then finishes
+    # while the loop keeps ticking
+    import companion.refit as refit_mod
+
+    monkeypatch.setattr(refit_mod, "LOOP_WAIT_MAX_S", 5.0)
+    U, y = _series(1100, 0, gain=3.0)
+    pred = PRCPredictor(seed=0).fit(U, np.roll(y, -1))
+    mgr = RefitManager(pred, period_s=10.0, change_ratio=0)
+    mgr.loop_idle()
+    _feed(mgr, pred, U[:1005], y[:1005])  # the last tick closes the window and is still running
+    time.sleep(0.3)
+    assert not mgr.events, "the refit ran while a tick was running"
+    deadline = time.monotonic() + 20
+    while not mgr.events and time.monotonic() < deadline:
+        mgr.loop_idle()  # a 100 Hz loop's tick ends
+        time.sleep(0.01)
+    assert mgr.events and mgr.events[0].outcome is not RefitOutcome.FAILED
+    mgr.close()
+
+
+def test_a_loop_that_stops_ticking_does_not_hold_a_refit_back():
+    U, y = _series(1100, 0, gain=3.0)
+    pred = PRCPredictor(seed=0).fit(U, np.roll(y, -1))
+    mgr = RefitManager(pred, period_s=10.0, change_ratio=0)
+    mgr.loop_idle()
+    _feed(mgr, pred, U[:1005], y[:1005])  # then no tick ends again (landed, the flight over)
+    _wait(mgr, 1)
+    mgr.close()
+
+
+@pytest.mark.skipif(not __import__("sys").platform.startswith("linux"), reason="per-thread nice levels are Linux's")
+def test_the_refit_thread_gives_way_to_the_loop():
+    import os
+
+    from companion.refit import REFIT_NICE_INCREMENT
+
+    pred = PRCPredictor(seed=0)
+    mgr = RefitManager(pred, period_s=10.0)
+    deadline = time.monotonic() + 5
+    while mgr.thread_nice is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    loop_nice = os.getpriority(os.PRIO_PROCESS, 0)  # this thread's (Linux: per thread)
+    assert mgr.thread_nice == min(loop_nice + REFIT_NICE_INCREMENT, 19)
+    assert loop_nice < mgr.thread_nice or loop_nice == 19  # lowered, and the loop's own left as it was
+    mgr.close()

@@ -36,6 +36,7 @@ from .commands import CommandRequest
 from .estimator import LateralResidualEstimator, ResidualEstimator, Sample
 from .feedforward import MAX_FRACTION_OF_WEIGHT, RATE_LIMIT_M_S3, STALE_RAMP_S, Feedforward, SkillGate
 from .link import M, PX4_AUTO_LAND, YAW_ENU_NORTH_RAD, VehicleLink
+from .modelcheck import target_lag_mismatch
 from .predictors import ZeroPredictor
 from .refit import max_abs_target_N
 from .ring import FloatRing
@@ -235,6 +236,9 @@ class Flight:
         self.est = ResidualEstimator(cfg.mass_kg, self.hover_thrust_norm, cfg.residual_method,
                                      motor_tau_s=cfg.motor_tau_s)
         self.lat_est = LateralResidualEstimator(cfg.mass_kg, self.hover_thrust_norm, motor_tau_s=cfg.motor_tau_s)
+        mismatch = target_lag_mismatch(self.pred, cfg.motor_tau_s)
+        if mismatch:
+            log.warning("%s", mismatch)
         self.ff = Feedforward(cfg.mass_kg, cfg.ff_max_fraction, cfg.ff_rate_limit_m_s3, cfg.stale_s)
         # not for a predictor that says so (Predictor.gate_feedforward): "none"
         # (nothing to gate), the oracle (the truth itself: the target it would be

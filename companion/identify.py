@@ -63,7 +63,7 @@ def identify_motor_tau(thrust_up_N, az_up_m_s2, mass_kg: float, dt_s: float = 0.
     a = np.asarray(az_up_m_s2, dtype=float)
     ok = np.isfinite(f) & np.isfinite(a)
     # the longest run of finite rows (the lag filter must not run across a hole)
-    best, start, run = (0, 0), None, 0
+    best, start = (0, 0), None
     for i, good in enumerate(np.append(ok, False)):
         if good and start is None:
             start = i

@@ -61,6 +61,23 @@ def load_model(name: str, path, mass_kg: float = P600_MASS_KG):
     return pred
 
 
+def target_lag_mismatch(pred, motor_tau_s: float, tol_s: float = 5e-4) -> str | None:
+    """What is wrong, in one sentence, when ``pred``'s readout was fitted
+    (``companion retrain --motor-tau``, which records it) to a residual
+    target with another motor lag than the companion computes in flight
+    (``[vehicle] motor_tau_s``): the in-flight refits would then fit the
+    flight's target on top of a readout fitted to another. None when they
+    agree or the model does not say."""
+    readout = getattr(pred, "readout", None)
+    meta = getattr(readout, "meta", None) or {}
+    tau = meta.get("target_motor_tau_s")
+    if not isinstance(tau, (int, float)) or not math.isfinite(tau) or abs(tau - motor_tau_s) <= tol_s:
+        return None
+    return (f"the model was fitted to the residual with a motor lag of {tau * 1e3:.1f} ms, the companion computes "
+            f"it with {motor_tau_s * 1e3:.1f} ms ([vehicle] motor_tau_s): set motor_tau_s = {tau:.4f} or retrain "
+            f"with --motor-tau {motor_tau_s:.4f}")
+
+
 def _check_inputs(pred) -> np.ndarray:
     """Inputs (CHECK_STEPS, n_inputs) inside the model's input scaling: the
     middle of the range, then slow sines over the middle half of it."""

@@ -133,8 +133,15 @@ def load_training_set(
     residual: str = "velocity",
     rate_hz: float = 100.0,
     min_height_m: float = 0.05,
+    motor_tau_s: float | None = None,
 ) -> Dataset:
     """One dataset from any mix of .csv, .tlog, .ulg and .bin/.log files, in the given order.
+
+    ``motor_tau_s``: the target of every file made again with the thrust the
+    motors deliver, lagging the command by this time constant (s), as the
+    companion computes it in flight with ``[vehicle] motor_tau_s``; None:
+    each file's as it is (a companion's dataset: as it was flown; a PX4 or
+    ArduPilot log: the commanded thrust, the paper's target).
 
     The result's ``meta["sources"]`` lists each file with its report (kind,
     version, rows, sources of each signal, rows dropped and why, hover
@@ -163,6 +170,12 @@ def load_training_set(
         except RetrainError as exc:
             exc.reports = [s for s in sources] + ([exc.report.to_json()] if exc.report is not None else [])
             raise
+        if motor_tau_s is not None:
+            from .identify import residual_with_lag
+
+            ds.columns[TARGET_COLUMN] = residual_with_lag(ds.columns, motor_tau_s,
+                                                          float(ds.meta.get("mass_kg", mass_kg)), residual)
+            ds.meta["motor_tau_s"] = float(motor_tau_s)
         ds.columns[TARGET_COLUMN][0] = np.nan  # the previous file's last row has no target here
         ds.columns["source_index"] = np.full(len(ds), float(i))
         report = ds.meta.pop("log_report")
@@ -170,6 +183,8 @@ def load_training_set(
         for k in ("mass_kg", "hover_thrust_norm", "hover_thrust_source", "residual_method", "rows_dropped", "segments"):
             if k in ds.meta:
                 info[k] = ds.meta[k]
+        # the target's motor lag: a companion's dataset says what it flew with, other logs the command's (0)
+        info["motor_tau_s"] = float(ds.meta.get("motor_tau_s", 0.0) or 0.0)
         info.update(_residual_stats(ds))
         parts.append(ds)
         sources.append(info)
@@ -196,6 +211,7 @@ def retrain(
     force: bool = False,
     max_nrmse: float = 1.0,
     split: str = "time",
+    motor_tau_s: float | None = None,
 ) -> dict:
     """Fit the readout of ``predictor``'s default reservoir and validate it.
 
@@ -232,7 +248,7 @@ def retrain(
         if paths is None:
             raise RetrainError("give the logs (paths) or a dataset")
         dataset = load_training_set(paths, mass_kg=mass_kg, hover_thrust=hover_thrust, residual=residual,
-                                    rate_hz=rate_hz, min_height_m=min_height_m)
+                                    rate_hz=rate_hz, min_height_m=min_height_m, motor_tau_s=motor_tau_s)
     cols = dataset.columns
     with np.errstate(invalid="ignore"):
         wild = np.zeros(len(dataset), dtype=bool)
@@ -264,6 +280,7 @@ def retrain(
         pred.reservoir.fit_scaling(U[fit_mask])
         pred.fit(U, np.where(fit_mask, y, np.nan), fit_scaling=False)
     fit_s = time.perf_counter() - t0
+    taus = sorted({s.get("motor_tau_s", 0.0) for s in dataset.meta.get("sources", [])})
     R = pred.collect_features(U)
     yhat = pred.readout.predict(R).reshape(-1)
     yv, pv = y[val_mask], yhat[val_mask]
@@ -278,6 +295,7 @@ def retrain(
         "predictor": predictor,
         "alpha": pred.alpha,
         "residual": residual,
+        "motor_tau_s": taus[0] if len(taus) == 1 else None,
         "n_samples": int(n),
         "n_pairs": int(valid.sum()),
         "n_train": int(fit_mask.sum()),
@@ -319,6 +337,8 @@ def retrain(
             rejected.fit_report = report
             raise rejected
     if out is not None:
+        if len(taus) == 1:  # which target the model predicts: the daemon compares it with its own
+            pred.readout.meta["target_motor_tau_s"] = taus[0]
         report["model"] = str(pred.save(out))
     return report
 
@@ -411,6 +431,12 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--min-height", type=float, default=0.05, metavar="M",
                     help="a row of a .ulg, .bin or .tlog counts as in the air this far above where the vehicle "
                          "stood (default 0.05 m)")
+    ap.add_argument("--motor-tau", type=float, default=None, metavar="S",
+                    help="the motors' time constant: every log's target made with the thrust the motors deliver, "
+                         "lagging the command by S seconds, as the companion computes it in flight with "
+                         "[vehicle] motor_tau_s = S (`companion identify-lag` finds it); the model records it. "
+                         "Default: each log's target as it is (a companion dataset: as flown; other logs: the "
+                         "commanded thrust, the paper's target)")
     ap.add_argument("--alpha", type=_alpha, default=None, metavar="A",
                     help="ridge penalty, a number or 'gcv' (default: the predictor's, 1e-4)")
     ap.add_argument("--split", choices=SPLITS, default="time",
@@ -448,7 +474,9 @@ def log_flag_error(args) -> str | None:
     out of every range); None when all are in."""
     for name, v, ok in (("--mass", args.mass, 0 < args.mass <= 1000), ("--rate", args.rate, 1 <= args.rate <= 10000),
                         ("--min-height", args.min_height, 0 <= args.min_height <= 100),
-                        ("--hover-thrust", args.hover_thrust, args.hover_thrust is None or 0 < args.hover_thrust < 1)):
+                        ("--hover-thrust", args.hover_thrust, args.hover_thrust is None or 0 < args.hover_thrust < 1),
+                        ("--motor-tau", getattr(args, "motor_tau", None),
+                         getattr(args, "motor_tau", None) is None or 0 <= args.motor_tau <= 1)):
         if not ok:
             return f"{name} {v}: out of range"
     return None
@@ -466,7 +494,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             rep = retrain(args.logs, args.out, predictor=args.predictor, fit_all=args.fit_all, mass_kg=args.mass,
                           hover_thrust=args.hover_thrust, residual=args.residual, rate_hz=args.rate,
                           min_height_m=args.min_height, alpha=args.alpha, check=True, force=args.force,
-                          split=args.split)
+                          split=args.split, motor_tau_s=args.motor_tau)
     except ModelRejected as exc:
         if show and getattr(exc, "fit_report", None) is not None:
             _print_reports(exc.fit_report["sources"], args.json, str(exc), exc.fit_report)
@@ -496,7 +524,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"{rep['predictor']}: {rep['n_train']} rows fitted in {rep['fit_s']:.2f} s, "
               f"{rep['n_validate']} validated: NRMSE {rep['nrmse']:.3f} (RMSE {rep['rmse_N']:.3f} N; "
               f"last known residual: NRMSE {rep['nrmse_last_known']:.3f})")
-        print(f"model written to {rep['model']} ({rep['saved_fit']} rows)")
+        tau = rep.get("motor_tau_s")
+        lag = f", target with the motors' lag of {tau * 1e3:.1f} ms" if tau else ""
+        print(f"model written to {rep['model']} ({rep['saved_fit']} rows{lag})")
     if rep.get("validation"):
         print(f"companion retrain: warning: written with --force although it fails its validation "
               f"({'; '.join(rep['validation'])}); do not fly this readout", file=sys.stderr)

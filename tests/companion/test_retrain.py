@@ -280,6 +280,51 @@ def test_tlog_and_csv_retrain_together(tmp_path, capsys):
     assert PRCPredictor.load(out).readout is not None
 
 
+def test_motor_tau_retargets_each_log_and_the_model_says_so(tmp_path, capsys):
+    # --motor-tau S: the target subtracts the thrust the motors deliver
+    # (first-order lag S behind the command), as the companion does in flight
+    # with [vehicle] motor_tau_s = S; the model records S, and a companion
+    # flying it with another lag is told so
+    from companion.modelcheck import target_lag_mismatch
+
+    tlog = tmp_path / "a.tlog"
+    _write_tlog(tlog, n=900)
+    base = rt.load_training_set([tlog])
+    same = rt.load_training_set([tlog], motor_tau_s=0.0)
+    lag = rt.load_training_set([tlog], motor_tau_s=0.03)
+    y0, y1, y3 = base["residual_N"], same["residual_N"], lag["residual_N"]
+    ok = np.isfinite(y0) & np.isfinite(y1)
+    assert ok.sum() > 800
+    np.testing.assert_allclose(y1[ok], y0[ok], atol=1e-9)  # at 0 s: the log's own target
+    # the thrust delivered over each tick, a first-order response to the held command
+    cmd, t = base["thrust_up_N"], base["t_s"]
+    delivered = np.full(len(cmd), np.nan)
+    now = cmd[0]
+    for k in range(len(cmd) - 1):
+        e = math.exp(-(t[k + 1] - t[k]) / 0.03)
+        delivered[k] = cmd[k] + (now - cmd[k]) * (0.03 / (t[k + 1] - t[k])) * (1 - e)
+        now = cmd[k] + (now - cmd[k]) * e
+    ok = np.isfinite(y0) & np.isfinite(y3) & np.isfinite(delivered)
+    assert ok.sum() > 800 and np.abs(y3 - y0)[ok].max() > 0.05  # about tau dT/dt: the target moves
+    np.testing.assert_allclose((y3 - y0)[ok], (cmd - delivered)[ok], atol=1e-6)
+
+    out = tmp_path / "m.npz"
+    assert rt.main([str(tlog), "--out", str(out), "--json", "--motor-tau", "0.03"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["motor_tau_s"] == 0.03 and rep["sources"][0]["motor_tau_s"] == 0.03
+    pred = PRCPredictor.load(out)
+    assert pred.readout.meta["target_motor_tau_s"] == 0.03
+    assert target_lag_mismatch(pred, 0.03) is None
+    assert "30.0 ms" in target_lag_mismatch(pred, 0.0) and "motor_tau_s = 0.0300" in target_lag_mismatch(pred, 0.0)
+    assert rt.main([str(tlog), "--out", str(out), "--json"]) == 0  # a PX4 log as it is: the command's target
+    assert json.loads(capsys.readouterr().out)["motor_tau_s"] == 0.0
+    assert PRCPredictor.load(out).readout.meta["target_motor_tau_s"] == 0.0
+    for bad in ("-0.01", "nan", "5"):
+        assert rt.main([str(tlog), "--out", str(out), "--motor-tau", bad]) == 2
+        err = capsys.readouterr().err
+        assert err.strip() == f"companion retrain: error: --motor-tau {float(bad)}: out of range"
+
+
 # ---------------------------------------------------------------- errors
 
 def test_tlog_missing_messages_are_named(tmp_path):

@@ -63,58 +63,45 @@ def bench_flowsim_alone(seconds: float) -> dict:
             "tick_us": stats.wall_s / stats.ticks * 1e6, "vehicle_armed": bool(sim.commander.armed)}
 
 
+def _setpoints_from_home_enu_m(seconds: float) -> np.ndarray:
+    """The benchmarks' fixed multisine position setpoint, m from home (ENU),
+    one row per 10 ms tick: ``seconds`` of flight after the arming at 1.2 s."""
+    n = int(round((seconds + 1.2) / 0.01))
+    t = np.arange(n) * 0.01
+    return np.column_stack([0.2 * np.sin(0.3 * t), 0.1 * np.sin(0.5 * t), 0.6 + 0.3 * np.sin(0.7 * t)])
+
+
 def bench_flowsim_physics_flying(seconds: float) -> dict:
     """flowsim's physics, autopilot and residual alone (no MAVLink, no
-    sockets): a Simulation with the reduced LBM residual (what the flowsim
-    program flies), armed in OFFBOARD at t = 1.2 s and flying a fixed
-    multisine setpoint, control + advance as fast as they go."""
-    import math
+    sockets): one :mod:`flowsim.batch` trial in this process, the vehicle the
+    flowsim program flies (reduced LBM residual, confined scene), armed in
+    OFFBOARD at t = 1.2 s and flying the multisine setpoint, as fast as it goes."""
+    from flowsim.batch import Trial, fly_trial
 
-    from flowsim.autopilot.position_control import Setpoint
-    from flowsim.headless import fly_offboard
-    from flowsim.lbm.reduced import load_default
-    from flowsim.sim import CONTROL_DT_S, Simulation
-
-    def run(vehicle_s: float) -> tuple[float, int, bool]:
-        sim = Simulation("confined", residual=load_default(seed=0), seed=0)
-        start = sim.pos_enu_m.copy()
-
-        def setpoint(t):
-            return Setpoint(pos_enu_m=start + np.array([0.2 * math.sin(0.3 * t), 0.1 * math.sin(0.5 * t),
-                                                        0.6 + 0.3 * math.sin(0.7 * t)]),
-                            vel_enu_m_s=np.full(3, np.nan), yaw_rad=math.pi / 2)
-
-        t0 = time.perf_counter()
-        n = fly_offboard(sim, setpoint, vehicle_s, arm_at_s=1.2)
-        return time.perf_counter() - t0, n, bool(sim.commander.armed and not sim.commander.landed)
-
-    run(2.0)  # warm up (numba cache)
-    wall, n, flying = run(seconds + 1.2)
-    return {"vehicle_s": n * CONTROL_DT_S, "wall_s": wall, "real_time_factor": n * CONTROL_DT_S / wall,
-            "tick_us": wall / n * 1e6, "flying": flying, "residual": "reduced-lbm"}
+    sp = _setpoints_from_home_enu_m(seconds)
+    fly_trial(Trial(sp[:200]))  # warm up (numba cache)
+    r = fly_trial(Trial(sp, scene="confined", seed=0))
+    return {"vehicle_s": r.vehicle_s, "wall_s": r.wall_s, "real_time_factor": r.vehicle_s / r.wall_s,
+            "tick_us": r.wall_s / r.ticks * 1e6, "flying": r.flying, "residual": "reduced-lbm"}
 
 
 def bench_batch(seconds: float, workers: int) -> dict:
     """flowsim's batched headless mode (:mod:`flowsim.batch`): ``2 x workers``
-    trials of ``seconds`` each (the multisine setpoint above, in the confined
-    and duct scenes, seeds 0...), over ``workers`` processes, each flying
-    several; throughput in vehicle-seconds per wall-second, beside one trial
-    alone in this process."""
-    from flowsim.batch import Trial, fly_trial, run_batch
+    trials of ``seconds`` each (the multisine setpoint, in the confined and
+    duct scenes, seeds 0...), over ``workers`` processes, each flying
+    several; throughput in vehicle-seconds per wall-second (one trial alone
+    in one process: ``flowsim_physics_flying``)."""
+    from flowsim.batch import Trial, run_batch
 
-    n = int(round((seconds + 1.2) / 0.01))
-    t = np.arange(n) * 0.01
-    sp = np.column_stack([0.2 * np.sin(0.3 * t), 0.1 * np.sin(0.5 * t), 0.6 + 0.3 * np.sin(0.7 * t)])
+    sp = _setpoints_from_home_enu_m(seconds)
     trials = [Trial(sp, scene=("confined", "duct")[k % 2], seed=k) for k in range(2 * workers)]
-    fly_trial(Trial(sp[:200]))  # warm up (numba cache)
-    one = fly_trial(trials[0])
     w0 = time.perf_counter()
     results = run_batch(trials, workers=workers)
     wall = time.perf_counter() - w0
     vehicle_s = sum(r.vehicle_s for r in results)
     return {"workers": workers, "trials": len(trials), "vehicle_s": vehicle_s, "wall_s": wall,
-            "vehicle_s_per_wall_s": vehicle_s / wall, "one_trial_alone_real_time_factor": one.vehicle_s / one.wall_s,
-            "all_flying": all(r.flying for r in results), "residual": "reduced-lbm"}
+            "vehicle_s_per_wall_s": vehicle_s / wall, "all_flying": all(r.flying for r in results),
+            "residual": "reduced-lbm"}
 
 
 def fly(lockstep: bool, speed: float, duration: float, predictor: str, refit: bool = False,
@@ -200,7 +187,7 @@ def main(argv=None) -> int:
     out["batch"] = bench_batch(a.seconds, workers)
     r = out["batch"]
     print(f"batched headless, {r['trials']} trials over {r['workers']} processes: {r['vehicle_s_per_wall_s']:.1f} "
-          f"vehicle-s per wall-s ({r['one_trial_alone_real_time_factor']:.1f}x for one trial alone)", file=sys.stderr)
+          f"vehicle-s per wall-s", file=sys.stderr)
     out["lockstep_with_companion"], _ = fly(True, 0.0, a.seconds, a.predictor)
     print(f"lockstep with companion: {out['lockstep_with_companion']['real_time_factor']:.1f}x real time", file=sys.stderr)
     out["companion_at_100hz_real_time"], _ = fly(False, 1.0, a.seconds, a.predictor, refit=True,

@@ -57,6 +57,8 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as M  # noqa: E402
 
+from .mavfast import SetpointSender, decode_datagram  # noqa: E402
+
 log = logging.getLogger("companion.link")
 # M: the dialect every connection here is made with (dialect="common", MAVLink 2),
 # named explicitly: mavutil.mavlink is whatever dialect the first importer of
@@ -178,6 +180,7 @@ class VehicleLink:
             self._tlog = open(tlog_path, "wb")
             self.conn.mav.set_send_callback(self._log)
         self.conn.mav.robust_parsing = True
+        self._setpoint_tx = SetpointSender(self.conn.mav)
         if signing_key is not None:
             # MAVLink 2 signing: sign what we send; refuse unsigned input unless allowed
             self.conn.setup_signing(signing_key, sign_outgoing=True,
@@ -229,8 +232,11 @@ class VehicleLink:
             self._tlog.flush()
 
     def _log(self, msg) -> None:
+        self._log_frame(msg.get_msgbuf())
+
+    def _log_frame(self, buf) -> None:
         if self._tlog is not None and not self._tlog_paused:
-            self._tlog.write(struct.pack(">Q", int(time.time() * 1e6)) + msg.get_msgbuf())
+            self._tlog.write(struct.pack(">Q", int(time.time() * 1e6)) + buf)
 
     def _flush_tlog(self) -> None:
         f = self._tlog
@@ -330,11 +336,15 @@ class VehicleLink:
             self._warn("foreign-addr", "ignoring MAVLink from %s:%d, not the autopilot at %s:%d (%d so far)",
                        addr[0], addr[1], self.peer[0], self.peer[1], self.stats.rx_foreign)
             return True
-        try:
-            msgs = self.conn.mav.parse_buffer(data) or []
-        except Exception as exc:
-            self._bad(exc)
-            return True
+        # the loop's own telemetry, unsigned and well formed, without pymavlink's
+        # byte-stream parser (the same messages); anything else through it
+        msgs = decode_datagram(self.conn.mav, data)
+        if msgs is None:
+            try:
+                msgs = self.conn.mav.parse_buffer(data) or []
+            except Exception as exc:
+                self._bad(exc)
+                return True
         now = time.time()
         for m in msgs:
             # the wall-clock stamp the tick latency is measured from; not
@@ -674,22 +684,20 @@ class VehicleLink:
         the vehicle time of the telemetry this answers (flowsim's lockstep
         matches on it; PX4 ignores it).
         """
-        p = np.asarray(pos_enu_m, dtype=float)
-        v = np.asarray(vel_enu_m_s, dtype=float)
-        a = np.asarray(acc_enu_m_s2, dtype=float)
-        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v)) and np.all(np.isfinite(a)) and math.isfinite(yaw_enu_rad)):
+        # Python floats, not arrays: this runs every tick
+        p = tuple(float(c) for c in pos_enu_m)
+        v = tuple(float(c) for c in vel_enu_m_s)
+        a = tuple(float(c) for c in acc_enu_m_s2)
+        yaw = float(yaw_enu_rad)
+        if not (all(map(math.isfinite, p + v + a)) and math.isfinite(yaw) and len(p) == len(v) == len(a) == 3):
             raise ValueError(f"refusing to send a non-finite setpoint: p={p} v={v} a={a} yaw={yaw_enu_rad}")
-        p_ned, v_ned, a_ned = frames.enu_to_ned(p), frames.enu_to_ned(v), frames.enu_to_ned(a)
-        self.conn.mav.set_position_target_local_ned_send(
-            int(round(t_s * 1000)) & 0xFFFFFFFF,
-            self.target_system,
-            self.target_component,
-            M.MAV_FRAME_LOCAL_NED,
-            TYPEMASK_PVA_YAW,
-            *p_ned, *v_ned, *a_ned,
-            frames.yaw_enu_to_ned(yaw_enu_rad),
-            0.0,
-        )
+        fields = (int(round(t_s * 1000)) & 0xFFFFFFFF, self.target_system, self.target_component,
+                  M.MAV_FRAME_LOCAL_NED, TYPEMASK_PVA_YAW, *frames.enu_to_ned_floats(*p),
+                  *frames.enu_to_ned_floats(*v), *frames.enu_to_ned_floats(*a), frames.yaw_enu_to_ned(yaw), 0.0)
+        if self._setpoint_tx.usable():
+            self._log_frame(self._setpoint_tx.send(*fields))  # as pymavlink packs it, without its overhead
+        else:  # a signing link
+            self.conn.mav.set_position_target_local_ned_send(*fields)
         self.stats.tx_setpoints += 1
 
     def set_mode_offboard(self, confirmation: int = 0) -> None:

@@ -29,6 +29,12 @@ def enu_to_ned(v_enu) -> np.ndarray:
 ned_to_enu = enu_to_ned  # the same swap and sign flip
 
 
+def enu_to_ned_floats(x: float, y: float, z: float) -> tuple[float, float, float]:
+    """:func:`enu_to_ned` of one vector given and returned as Python floats
+    (the same values, without arrays: the 100 Hz loop's setpoint)."""
+    return float(y), float(x), -float(z)
+
+
 def flu_to_frd(v_flu) -> np.ndarray:
     v = np.asarray(v_flu, dtype=float)
     return np.array([v[0], -v[1], -v[2]])

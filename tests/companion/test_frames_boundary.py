@@ -57,14 +57,21 @@ def test_attitude_and_accelerometer_arrive_in_enu(link):
 
 def test_a_setpoint_goes_out_in_ned_from_enu_and_an_enu_heading(link):
     sent = []
-    link.conn.mav.set_position_target_local_ned_send = lambda *a: sent.append(a)
+    link.conn.write = sent.append  # the frames as they would go to the autopilot
+    link.target_system, link.target_component = 1, 1
     link.send_setpoint(1.234, [1.0, 2.0, 3.0], [0.1, 0.2, 0.3], [0.0, 0.0, -0.5], yaw_enu_rad=math.pi / 2 - 0.3)
-    (ms, _, _, frame, _, x, y, z, vx, vy, vz, ax, ay, az, yaw, yaw_rate), = sent
-    assert ms == 1234 and frame == M.MAV_FRAME_LOCAL_NED
-    assert (x, y, z, vx, vy, vz, ax, ay, az) == pytest.approx((2.0, 1.0, -3.0, 0.2, 0.1, -0.3, 0.0, 0.0, 0.5))
-    assert yaw == pytest.approx(0.3) and yaw_rate == 0.0
+    (msg,) = M.MAVLink(None).parse_buffer(b"".join(sent))
+    assert msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
+    assert msg.time_boot_ms == 1234 and msg.coordinate_frame == M.MAV_FRAME_LOCAL_NED
+    assert (msg.target_system, msg.target_component) == (1, 1)
+    assert (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz, msg.afx, msg.afy, msg.afz) == \
+        pytest.approx((2.0, 1.0, -3.0, 0.2, 0.1, -0.3, 0.0, 0.0, 0.5))
+    assert msg.yaw == pytest.approx(0.3) and msg.yaw_rate == 0.0
     with pytest.raises(ValueError, match="non-finite"):
         link.send_setpoint(0.0, [0, 0, 0], [0, 0, 0], [0, 0, 0], yaw_enu_rad=math.nan)
+    with pytest.raises(ValueError, match="non-finite"):
+        link.send_setpoint(0.0, [0, 0, math.inf], [0, 0, 0], [0, 0, 0], yaw_enu_rad=0.0)
+    assert len(sent) == 1
 
 
 def test_a_logs_ned_quantities_become_enu_in_one_function():

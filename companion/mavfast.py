@@ -1,0 +1,166 @@
+"""The 100 Hz loop's MAVLink frames without pymavlink's general machinery, byte for byte pymavlink's.
+
+Each control tick the companion reads about five telemetry frames and sends
+one setpoint. Through pymavlink's byte-stream parser (a state machine that
+slices and copies its buffer several times per frame) and its generic
+encoder each costs 9-13 µs of Python on an x86 core, two to three times that
+on a board's. Here, for exactly those frames:
+
+- :func:`decode_datagram`: a UDP datagram made only of complete, unsigned
+  MAVLink 2 frames of the messages the loop reads (:data:`HOT_TYPES`), each
+  with a valid checksum, becomes pymavlink's own message objects, with the
+  fields and private attributes pymavlink's decoder gives them. Anything
+  else gives None and goes through pymavlink as before: a signed, unknown,
+  malformed, truncated or corrupted frame; a link with a signing key; a
+  parser holding a partial frame; a parser with a callback.
+- :class:`SetpointSender`: SET_POSITION_TARGET_LOCAL_NED packed as pymavlink
+  packs it (MAVLink 2, trailing zeros of the payload cut, the link's
+  sequence number and counters advanced), for a link that does not sign;
+  pymavlink's send callback is not called (the frame is returned, for the
+  caller's log).
+
+``tests/companion/test_mavfast.py`` checks both against pymavlink.
+"""
+from __future__ import annotations
+
+import struct
+
+from pymavlink.dialects.v20 import common as M
+
+#: the messages the loop reads at its rate (companion.link asks for them)
+HOT_TYPES = (
+    M.MAVLink_local_position_ned_message,
+    M.MAVLink_attitude_quaternion_message,
+    M.MAVLink_attitude_target_message,
+    M.MAVLink_highres_imu_message,
+)
+_V2 = M.PROTOCOL_MARKER_V2
+_HEADER = struct.Struct("<BBBBBBBHB")
+_CRC = struct.Struct("<H")
+
+
+_mcrf4xx = getattr(M, "mcrf4xx", None)  # fastcrc's, where pymavlink found it
+
+
+def _checksum(body, crc_extra: bytes) -> int:
+    """MAVLink's CRC-16/MCRF4XX of ``body`` (the frame from its length byte
+    to the payload's end) and the message's CRC extra (one byte), as
+    pymavlink computes it (with fastcrc where it has it)."""
+    if _mcrf4xx is not None:
+        return _mcrf4xx(crc_extra, _mcrf4xx(body, 0xFFFF))
+    c = M.x25crc(body)
+    c.accumulate(crc_extra)
+    return c.crc
+
+
+class _Layout:
+    """How pymavlink's decoder turns one message type's unpacked payload into
+    constructor arguments (``orders``, ``lengths``; arrays gathered)."""
+
+    def __init__(self, cls):
+        self.cls = cls
+        self.size = cls.unpacker.size
+        self.unpack = cls.unpacker.unpack
+        self.crc_extra = bytes((cls.crc_extra,))
+        orders, lengths = cls.orders, cls.lengths
+        self.flat = sum(lengths) == len(lengths)
+        self.orders = tuple(orders)
+        self.identity = self.flat and self.orders == tuple(range(len(orders)))  # the unpacked tuple as it is
+        self.slices = tuple((sum(lengths[:o]), lengths[o]) for o in orders)
+
+    def args(self, t: tuple) -> list:
+        if self.flat:
+            return [t[o] for o in self.orders]
+        out = []
+        for tip, n in self.slices:
+            field = t[tip]
+            out.append(field if n == 1 or isinstance(field, bytes) else list(t[tip:tip + n]))
+        return out
+
+
+_LAYOUTS = {cls.id: _Layout(cls) for cls in HOT_TYPES}
+
+
+def decode_datagram(mav, data: bytes) -> list | None:
+    """The messages of ``data`` as ``mav.parse_buffer(data)`` would give
+    them, when every frame in it is an unsigned MAVLink 2 frame of a
+    :data:`HOT_TYPES` message with a valid checksum and ``mav`` (a
+    pymavlink ``MAVLink``) has no signing key, no partial frame buffered and
+    no callback; None otherwise (then let pymavlink parse it)."""
+    if mav.signing.secret_key is not None or mav.callback is not None or mav.buf_len() != 0:
+        return None
+    n = len(data)
+    i = 0
+    out = []
+    while i < n:
+        if n - i < 12 or data[i] != _V2 or data[i + 2] != 0:  # (incompat_flags 0: unsigned)
+            return None
+        mlen = data[i + 1]
+        end = i + 12 + mlen
+        lay = _LAYOUTS.get(data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16))
+        if end > n or lay is None:
+            return None
+        crc = data[end - 2] | (data[end - 1] << 8)
+        if _checksum(data[i + 1:end - 2], lay.crc_extra) != crc:
+            return None
+        payload = data[i + 10:end - 2]
+        if len(payload) < lay.size:
+            payload = payload + bytes(lay.size - len(payload))  # MAVLink 2 cuts trailing zeros
+        t = lay.unpack(payload[:lay.size])
+        m = lay.cls(*(t if lay.identity else lay.args(t)))
+        msgbuf = bytearray(data[i:end])
+        m._signed = False
+        m._msgbuf = msgbuf
+        m._payload = msgbuf[6:-2]  # (pymavlink's own slice)
+        m._crc = crc
+        m._header = M.MAVLink_header(lay.cls.id, 0, data[i + 3], mlen, data[i + 4], data[i + 5], data[i + 6])
+        out.append(m)
+        i = end
+    mav.total_bytes_received += n
+    mav.total_packets_received += len(out)
+    return out
+
+
+class SetpointSender:
+    """SET_POSITION_TARGET_LOCAL_NED on ``mav`` (a pymavlink ``MAVLink``,
+    whose ``file`` the frame is written to), packed as ``mav.send`` packs it.
+    :meth:`usable` says whether this link can take it (it does not sign);
+    otherwise send through pymavlink."""
+
+    _cls = M.MAVLink_set_position_target_local_ned_message
+
+    def __init__(self, mav):
+        self.mav = mav
+        self._pack = self._cls.unpacker.pack
+        self._extra = bytes((self._cls.crc_extra,))
+        self._id_lo = self._cls.id & 0xFFFF
+        self._id_hi = self._cls.id >> 16
+
+    def usable(self) -> bool:
+        mav = self.mav
+        return not mav.signing.sign_outgoing and float(M.WIRE_PROTOCOL_VERSION) == 2.0
+
+    def encode(self, time_boot_ms: int, target_system: int, target_component: int, coordinate_frame: int,
+               type_mask: int, x, y, z, vx, vy, vz, afx, afy, afz, yaw, yaw_rate) -> bytes:
+        """The frame, with the link's current sequence number (not advanced)."""
+        payload = self._pack(time_boot_ms, x, y, z, vx, vy, vz, afx, afy, afz, yaw, yaw_rate, type_mask,
+                             target_system, target_component, coordinate_frame)
+        plen = len(payload)
+        while plen > 1 and payload[plen - 1] == 0:
+            plen -= 1
+        mav = self.mav
+        body = _HEADER.pack(_V2, plen, 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, self._id_lo,
+                            self._id_hi) + payload[:plen]
+        return body + _CRC.pack(_checksum(body[1:], self._extra))
+
+    def send(self, *fields) -> bytes:
+        """Encode (the arguments of :meth:`encode`), write, and advance the
+        link's sequence number and counters, as ``mav.send`` does; returns
+        the frame sent."""
+        buf = self.encode(*fields)
+        mav = self.mav
+        mav.file.write(buf)
+        mav.seq = (mav.seq + 1) % 256
+        mav.total_packets_sent += 1
+        mav.total_bytes_sent += len(buf)
+        return buf

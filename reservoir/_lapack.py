@@ -7,9 +7,9 @@ call keeps the interpreter lock for its whole length: ``dsytrd`` on a
 the lock meanwhile waits. Here the same routines, of the same library (the
 function pointers ``scipy.linalg.cython_lapack`` exports, which numba's own
 ``np.linalg`` calls too), are called from numba kernels compiled with
-``nogil=True``, with the arguments f2py would pass (``dsytrd``'s ``lwork``
-is f2py's default ``max(n, 1)``), so the results are the same to the bit
-(``tests/reservoir/test_lapack_nogil.py``).
+``nogil=True``, with the arguments f2py would pass, so the results are the
+same to the bit (``tests/reservoir/test_lapack_nogil.py``; ``dsytrd`` with
+the workspace LAPACK asks for, or f2py's default).
 
 Each kernel works in place on Fortran-ordered arrays; a symmetric matrix in
 C order is its own Fortran-ordered transpose, so ``A.T`` of a C-contiguous
@@ -47,14 +47,26 @@ _UPPER = ord("U")
 
 
 @nb.njit(cache=True, nogil=True)
-def dsytrd_lower(a_f, d, e, tau) -> int:
-    """``scipy.linalg.lapack.dsytrd(a, lower=1)`` in place: ``a_f`` (n, n),
-    Fortran-ordered, becomes the reduction's ``c``; ``d`` (n), ``e`` and
-    ``tau`` (n - 1) are written. Returns LAPACK's ``info``."""
+def dsytrd_lower(a_f, d, e, tau, blocked=True) -> int:
+    """``scipy.linalg.lapack.dsytrd(a, lower=1, lwork=...)`` in place: ``a_f``
+    (n, n), Fortran-ordered, becomes the reduction's ``c``; ``d`` (n), ``e``
+    and ``tau`` (n - 1) are written. ``blocked``: with the workspace LAPACK
+    asks for (its blocked algorithm, on BLAS-3: 5x faster at n = 200 here),
+    else with f2py's default ``lwork = max(n, 1)`` (unblocked). Returns
+    LAPACK's ``info``."""
     n = a_f.shape[0]
     uplo = np.array([_LOWER], dtype=np.uint8)
-    ints = np.array([n, max(n, 1), max(n, 1), 0], dtype=np.int32)  # n, lda, lwork, info
-    work = np.empty(max(n, 1))
+    ints = np.array([n, max(n, 1), -1, 0], dtype=np.int32)  # n, lda, lwork, info
+    query = np.empty(1)
+    lwork = max(n, 1)
+    if blocked:  # workspace query (lwork = -1)
+        _dsytrd(uplo.ctypes, ints[0:1].ctypes, a_f.ctypes, ints[1:2].ctypes, d.ctypes, e.ctypes, tau.ctypes,
+                query.ctypes, ints[2:3].ctypes, ints[3:4].ctypes)
+        if ints[3] != 0:
+            return ints[3]
+        lwork = max(int(query[0]), lwork)
+    ints[2] = lwork
+    work = np.empty(lwork)
     _dsytrd(uplo.ctypes, ints[0:1].ctypes, a_f.ctypes, ints[1:2].ctypes, d.ctypes, e.ctypes, tau.ctypes,
             work.ctypes, ints[2:3].ctypes, ints[3:4].ctypes)
     return ints[3]

@@ -23,12 +23,15 @@ def _gram(n, seed):
 @pytest.mark.parametrize("n", [1, 2, 7, 64, 200])
 def test_each_kernel_is_scipys_routine_to_the_bit(n):
     C, B = _gram(n, n)
-    a, d, e, tau, info = lapack.dsytrd(C, lower=1)
-    mine = C.copy().T
-    d2, e2, t2 = np.empty(n), np.empty(max(n - 1, 0)), np.empty(max(n - 1, 0))
-    assert LA.dsytrd_lower(mine, d2, e2, t2) == info == 0
-    for want, got in ((a, mine), (d, d2), (e, e2), (tau, t2)):
-        np.testing.assert_array_equal(got, want)
+    lwork, info = lapack.dsytrd_lwork(n, lower=1)  # the workspace LAPACK asks for: its blocked algorithm
+    assert info == 0
+    for blocked, kw in ((True, {"lwork": max(int(lwork), n)}), (False, {})):  # (f2py's default: unblocked)
+        a, d, e, tau, info = lapack.dsytrd(C, lower=1, **kw)
+        mine = C.copy().T
+        d2, e2, t2 = np.empty(n), np.empty(max(n - 1, 0)), np.empty(max(n - 1, 0))
+        assert LA.dsytrd_lower(mine, d2, e2, t2, blocked) == info == 0
+        for want, got in ((a, mine), (d, d2), (e, e2), (tau, t2)):
+            np.testing.assert_array_equal(got, want)
 
     M = C + 0.1 * np.eye(n)
     _, W, info = lapack.dposv(M.copy().T, B, lower=1, overwrite_a=1, overwrite_b=0)

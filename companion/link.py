@@ -689,7 +689,9 @@ class VehicleLink:
         v = tuple(float(c) for c in vel_enu_m_s)
         a = tuple(float(c) for c in acc_enu_m_s2)
         yaw = float(yaw_enu_rad)
-        if not (all(map(math.isfinite, p + v + a)) and math.isfinite(yaw) and len(p) == len(v) == len(a) == 3):
+        if not len(p) == len(v) == len(a) == 3:
+            raise ValueError(f"a setpoint's position, velocity and acceleration have 3 components: p={p} v={v} a={a}")
+        if not (all(map(math.isfinite, p + v + a)) and math.isfinite(yaw)):
             raise ValueError(f"refusing to send a non-finite setpoint: p={p} v={v} a={a} yaw={yaw_enu_rad}")
         fields = (int(round(t_s * 1000)) & 0xFFFFFFFF, self.target_system, self.target_component,
                   M.MAV_FRAME_LOCAL_NED, TYPEMASK_PVA_YAW, *frames.enu_to_ned_floats(*p),

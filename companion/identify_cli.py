@@ -29,18 +29,12 @@ MIN_ROWS = 1000  # 10 s at 100 Hz
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from .retrain import DEFAULT_MASS_KG
+    from .retrain import add_log_reading_args
 
     ap = argparse.ArgumentParser(prog="companion identify-lag", description=__doc__.splitlines()[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
     ap.add_argument("logs", nargs="+", type=Path, metavar="LOG", help="flight logs (.csv, .tlog, .ulg, .bin, .log)")
-    ap.add_argument("--mass", type=float, default=DEFAULT_MASS_KG, metavar="KG",
-                    help=f"vehicle mass (default {DEFAULT_MASS_KG:g} kg, the P600; a CSV's own wins)")
-    ap.add_argument("--hover-thrust", type=float, default=None, metavar="NORM",
-                    help="hover thrust (0-1) where the log does not give it")
-    ap.add_argument("--rate", type=float, default=100.0, metavar="HZ", help="rate the logs are resampled to (default 100)")
-    ap.add_argument("--min-height", type=float, default=0.05, metavar="M",
-                    help="rows below this height above the take-off point are left out (default 0.05)")
+    add_log_reading_args(ap)
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     return ap
 

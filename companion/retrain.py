@@ -405,6 +405,23 @@ def _alpha(text: str) -> float | str:
     return v
 
 
+def add_log_reading_args(ap: argparse.ArgumentParser) -> None:
+    """The flags of how logs are read (--mass, --hover-thrust, --rate,
+    --min-height), shared by retrain and identify-lag; :func:`log_flag_error`
+    checks them."""
+    ap.add_argument("--mass", type=float, default=DEFAULT_MASS_KG, metavar="KG",
+                    help=f"vehicle mass for .tlog/.ulg/.bin (default {DEFAULT_MASS_KG} kg)")
+    ap.add_argument("--hover-thrust", type=float, default=None, metavar="NORM",
+                    help="normalised hover thrust; default: the log's (.ulg: the converged hover_thrust_estimate, "
+                         "else MPC_THR_HOVER; .bin: CTUN.ThH, else MOT_THST_HOVER; .tlog: MPC_THR_HOVER or "
+                         f"MOT_THST_HOVER, else {DEFAULT_HOVER_THRUST} for PX4)")
+    ap.add_argument("--rate", type=float, default=100.0, metavar="HZ",
+                    help="grid a .ulg or .bin is resampled onto (default 100)")
+    ap.add_argument("--min-height", type=float, default=0.05, metavar="M",
+                    help="a row of a .ulg, .bin or .tlog counts as in the air this far above where the vehicle "
+                         "stood (default 0.05 m)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="companion retrain",
@@ -420,17 +437,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="reservoir (default prc: the map; prc-laser: the laser model, slower)")
     ap.add_argument("--residual", choices=RESIDUAL_METHODS, default="velocity",
                     help="target reconstructed from logs: velocity difference (default) or accelerometer")
-    ap.add_argument("--mass", type=float, default=DEFAULT_MASS_KG, metavar="KG",
-                    help=f"vehicle mass for .tlog/.ulg/.bin (default {DEFAULT_MASS_KG} kg)")
-    ap.add_argument("--hover-thrust", type=float, default=None, metavar="NORM",
-                    help="normalised hover thrust; default: the log's (.ulg: the converged hover_thrust_estimate, "
-                         "else MPC_THR_HOVER; .bin: CTUN.ThH, else MOT_THST_HOVER; .tlog: MPC_THR_HOVER or "
-                         f"MOT_THST_HOVER, else {DEFAULT_HOVER_THRUST} for PX4)")
-    ap.add_argument("--rate", type=float, default=100.0, metavar="HZ",
-                    help="grid a .ulg or .bin is resampled onto (default 100)")
-    ap.add_argument("--min-height", type=float, default=0.05, metavar="M",
-                    help="a row of a .ulg, .bin or .tlog counts as in the air this far above where the vehicle "
-                         "stood (default 0.05 m)")
+    add_log_reading_args(ap)
     ap.add_argument("--motor-tau", type=float, default=None, metavar="S",
                     help="the motors' time constant: every log's target made with the thrust the motors deliver, "
                          "lagging the command by S seconds, as the companion computes it in flight with "
@@ -471,12 +478,13 @@ def _print_reports(reports: list[dict], as_json: bool, error: str | None = None,
 def log_flag_error(args) -> str | None:
     """The first of the log-reading flags (--mass, --rate, --min-height,
     --hover-thrust) out of its range, as "NAME VALUE: out of range" (NaN is
-    out of every range); None when all are in."""
+    out of every range); None when all are in. Also --motor-tau, where the
+    command has it (retrain)."""
+    tau = getattr(args, "motor_tau", None)
     for name, v, ok in (("--mass", args.mass, 0 < args.mass <= 1000), ("--rate", args.rate, 1 <= args.rate <= 10000),
                         ("--min-height", args.min_height, 0 <= args.min_height <= 100),
                         ("--hover-thrust", args.hover_thrust, args.hover_thrust is None or 0 < args.hover_thrust < 1),
-                        ("--motor-tau", getattr(args, "motor_tau", None),
-                         getattr(args, "motor_tau", None) is None or 0 <= args.motor_tau <= 1)):
+                        ("--motor-tau", tau, tau is None or 0 <= tau <= 1)):
         if not ok:
             return f"{name} {v}: out of range"
     return None

@@ -47,7 +47,8 @@ class Duct:
         if abs(dy) >= r:
             return (0.0, 0.0, 0.0)
         chord = math.sqrt(r * r - dy * dy)
-        side = r - math.hypot(dy, dz)
+        # sqrt of the sum, not math.hypot: the compiled twin (flowsim._kernels) can do the same arithmetic
+        side = r - math.sqrt(dy * dy + dz * dz)
         return (chord + dz, chord - dz, side)
 
 

@@ -146,8 +146,7 @@ class Simulation:
         return z + up if math.isfinite(up) else math.inf
 
     def rotor_positions_enu(self) -> np.ndarray:
-        R = self.R_body_to_enu
-        return self.pos_enu_m + self.model.rotor_pos_body_m @ R.T
+        return dyn.body_to_enu_points(self.pos_enu_m, self.R_body_to_enu, self.model.rotor_pos_body_m)
 
     # ----- the tick -----
     def control(self) -> Snapshot:
@@ -184,25 +183,27 @@ class Simulation:
                 pos_enu_m=pos,
                 vel_enu_m_s=vel,
                 R_body_to_enu=R,
-                rotor_pos_enu_m=pos + self.model.rotor_pos_body_m @ R.T,  # = rotor_positions_enu()
+                rotor_pos_enu_m=dyn.body_to_enu_points(pos, R, self.model.rotor_pos_body_m),  # = rotor_positions_enu()
                 rotor_thrust_N=rotor,
             )
             self._f_res = np.asarray(self.residual.step(inp, self.scene, CONTROL_DT_S), dtype=float)
         else:
             self._f_res = np.zeros(3)
-        drag = -self.model.drag * float(np.linalg.norm(vel)) * vel
+        vx, vy, vz = vel.tolist()
+        drag = -self.model.drag * math.sqrt(vx * vx + vy * vy + vz * vz) * vel
         self._truth = self._f_res + drag
 
         n = self.noise
-        rng = self.rng
-        f_spec_flu = R.T @ (self._acc_enu + np.array([0.0, 0.0, G_M_S2]))
+        # one draw for the four sensors: Generator.normal(0, s) is 0 + s * standard_normal, in this order
+        z = self.rng.standard_normal(12)
+        f_spec_flu = dyn.specific_force_flu(R, self._acc_enu, G_M_S2)
         return Snapshot(
             t_s=self.t_s,
-            pos_enu_m=pos + rng.normal(0.0, n.pos_m, 3),
-            vel_enu_m_s=vel + rng.normal(0.0, n.vel_m_s, 3),
+            pos_enu_m=pos + n.pos_m * z[0:3],
+            vel_enu_m_s=vel + n.vel_m_s * z[3:6],
             q_enu_flu=self.state[dyn.IX_Q].copy(),
-            omega_flu_rad_s=self.state[dyn.IX_OMEGA] + rng.normal(0.0, n.gyro_rad_s, 3),
-            specific_force_flu_m_s2=f_spec_flu + rng.normal(0.0, n.acc_m_s2, 3),
+            omega_flu_rad_s=self.state[dyn.IX_OMEGA] + n.gyro_rad_s * z[6:9],
+            specific_force_flu_m_s2=f_spec_flu + n.acc_m_s2 * z[9:12],
             thrust_norm=self._thrust_norm,
             q_sp_enu_flu=self._q_sp.copy(),
             setpoint=sp,

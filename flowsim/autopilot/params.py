@@ -170,6 +170,7 @@ class ParamStore:
     def __init__(self, overrides: dict | None = None):
         self._values = {k: float(v.default) for k, v in PARAMS.items()}
         self._names = list(PARAMS)
+        self.version = 0  # counts the values set: readers that cache derived values compare it
         for k, v in (overrides or {}).items():
             self.set(k, v)
 
@@ -194,6 +195,7 @@ class ParamStore:
         if spec.type == INT32:
             v = float(int(round(v)))
         self._values[name] = v
+        self.version += 1
         return v
 
     @staticmethod

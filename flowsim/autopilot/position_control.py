@@ -19,9 +19,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import numba as nb
 import numpy as np
 
-from flightcore.rotations import rot_to_quat
 from flowsim.vehicle.params import G_M_S2
 
 
@@ -93,7 +93,7 @@ class PositionController:
     """One PX4-like position/velocity/acceleration loop, run at 100 Hz."""
 
     def __init__(self, params):
-        self.p = params  # ParamStore-like mapping, read every step (live tuning)
+        self.p = params  # ParamStore-like mapping, read every step (live tuning; cached while its version holds)
         self.vel_int = np.zeros(3)
         self.prev_vel = np.zeros(3)
         self.hover_thrust = float(params["MPC_THR_HOVER"])
@@ -104,6 +104,9 @@ class PositionController:
             params["MPC_HTE_HT_ERR_I"],
         )
         self._acc_sp = np.zeros(3)
+        self._law_out = np.zeros(LAW_OUT_LEN)
+        self._law_par = np.zeros(len(LAW_PARAMS))
+        self._law_version: object = object()  # never a ParamStore's version: the first tick builds the vector
 
     def reset_integrators(self) -> None:
         self.vel_int[:] = 0.0
@@ -129,84 +132,176 @@ class PositionController:
             self.vel_int[2] += a_new - a
             self.hover_thrust = new
 
+    def _law_params(self) -> np.ndarray:
+        """The MPC_* gains and limits the compiled law reads (:data:`LAW_PARAMS`),
+        rebuilt only when a parameter was set since the last tick."""
+        p = self.p
+        version = getattr(p, "version", None)
+        if version is None or version != self._law_version:
+            self._law_par = np.array([p[k] for k in LAW_PARAMS[:-1]] + [math.radians(p["MPC_TILTMAX_AIR"])])
+            self._law_version = version
+        return self._law_par
+
     def update(self, sp: Setpoint, pos: np.ndarray, vel: np.ndarray, dt_s: float, landed: bool,
                yaw_rad: float = math.nan) -> ControlOutput:
         """One step; ``yaw_rad`` is the current heading, the yaw setpoint
         when the setpoint leaves yaw unset."""
-        p = self.p
-        pos_gain = np.array([p["MPC_XY_P"], p["MPC_XY_P"], p["MPC_Z_P"]])
-        vp = np.array([p["MPC_XY_VEL_P_ACC"], p["MPC_XY_VEL_P_ACC"], p["MPC_Z_VEL_P_ACC"]])
-        vi = np.array([p["MPC_XY_VEL_I_ACC"], p["MPC_XY_VEL_I_ACC"], p["MPC_Z_VEL_I_ACC"]])
-        vd = np.array([p["MPC_XY_VEL_D_ACC"], p["MPC_XY_VEL_D_ACC"], p["MPC_Z_VEL_D_ACC"]])
-
-        # 1. position -> velocity (NaN position: pure velocity control)
-        vel_ff = np.where(np.isfinite(sp.vel_enu_m_s), sp.vel_enu_m_s, 0.0)
-        pos_err = np.where(np.isfinite(sp.pos_enu_m), sp.pos_enu_m - pos, 0.0)
-        vel_sp = vel_ff + pos_gain * pos_err
-        has_vel = np.isfinite(sp.pos_enu_m) | np.isfinite(sp.vel_enu_m_s)
-        xy = math.hypot(vel_sp[0], vel_sp[1])
-        vmax_xy = p["MPC_XY_VEL_MAX"]
-        if xy > vmax_xy:
-            vel_sp[:2] *= vmax_xy / xy
-        vel_sp[2] = min(max(vel_sp[2], -p["MPC_Z_VEL_MAX_DN"]), p["MPC_Z_VEL_MAX_UP"])
-
-        # 2. velocity -> acceleration, with the acceleration feedforward
-        acc_ff = np.where(np.isfinite(sp.acc_enu_m_s2), sp.acc_enu_m_s2, 0.0)
-        vel_dot = (vel - self.prev_vel) / dt_s
-        self.prev_vel = vel.copy()
-        vel_err = np.where(has_vel, vel_sp - vel, 0.0)
-        acc_sp = acc_ff + vp * vel_err + self.vel_int - vd * vel_dot * has_vel
-        self._acc_sp = acc_sp
-
-        # 3. acceleration -> thrust vector (PX4 _accelerationControl, ENU)
-        body_z = np.array([acc_sp[0], acc_sp[1], G_M_S2])
-        body_z /= np.linalg.norm(body_z)
-        tilt_max = math.radians(p["MPC_TILTMAX_AIR"])
-        cos_tilt = body_z[2]
-        if math.acos(min(cos_tilt, 1.0)) > tilt_max:
-            h = math.hypot(body_z[0], body_z[1])
-            body_z[:2] *= math.sin(tilt_max) / h
-            body_z[2] = math.cos(tilt_max)
-            cos_tilt = body_z[2]
-        ht = self.hover_thrust
-        thrust = ht * (1.0 + acc_sp[2] / G_M_S2) / cos_tilt
-        thr_min, thr_max = p["MPC_THR_MIN"], p["MPC_THR_MAX"]
-        thrust_c = min(max(thrust, thr_min), thr_max)
-
-        # anti-windup in z (PX4: stop integrating into the saturated side)
-        if (thrust_c <= thr_min and vel_err[2] <= 0.0) or (thrust_c >= thr_max and vel_err[2] >= 0.0):
-            vel_err[2] = 0.0
-        if landed:
-            self.vel_int[:] = 0.0
-        else:
-            self.vel_int += vel_err * vi * dt_s
-            # PX4 limits the vertical integrator so it alone cannot exceed g
-            self.vel_int[2] = min(max(self.vel_int[2], -G_M_S2), G_M_S2)
-
-        # PositionControl.cpp: a NaN yaw setpoint is the current yaw (no yaw
-        # correction), so a yaw-rate feed-forward alone turns the vehicle
-        yaw = sp.yaw_rad if math.isfinite(sp.yaw_rad) else (yaw_rad if math.isfinite(yaw_rad) else 0.0)
-        q_sp = attitude_from_body_z(body_z, yaw)
-        yawrate = sp.yawrate_rad_s if math.isfinite(sp.yawrate_rad_s) else 0.0
-        return ControlOutput(thrust_c, q_sp, yawrate, acc_sp, vel_sp)
+        out = self._law_out
+        control_law(np.asarray(sp.pos_enu_m, dtype=float), np.asarray(sp.vel_enu_m_s, dtype=float),
+                    np.asarray(sp.acc_enu_m_s2, dtype=float), float(sp.yaw_rad), float(sp.yawrate_rad_s),
+                    np.asarray(pos, dtype=float), np.asarray(vel, dtype=float), float(dt_s), bool(landed),
+                    float(yaw_rad), self.hover_thrust, self._law_params(), self.vel_int, self.prev_vel, out)
+        self._acc_sp = out[LAW_ACC:LAW_ACC + 3].copy()
+        return ControlOutput(float(out[LAW_THRUST]), out[LAW_Q:LAW_Q + 4].copy(), float(out[LAW_YAWRATE]),
+                             self._acc_sp.copy(), out[LAW_VEL:LAW_VEL + 3].copy())
 
 
-def attitude_from_body_z(body_z: np.ndarray, yaw_rad: float) -> np.ndarray:
-    """PX4 ControlMath::bodyzToAttitude in ENU/FLU: quaternion whose body z
-    is ``body_z`` and whose heading is ``yaw_rad`` (from world x, CCW)."""
-    z = body_z / np.linalg.norm(body_z)
-    # the two cross products written out, with np.cross's terms in its order
-    # (the same numbers; np.cross on 3-vectors costs more than the control law)
-    z0, z1, z2 = z.tolist()
-    y0, y1 = -math.sin(yaw_rad), math.cos(yaw_rad)
-    x = np.array([y1 * z2 - 0.0 * z1, 0.0 * z0 - y0 * z2, y0 * z1 - y1 * z0])  # y_c x z, y_c = (y0, y1, 0)
-    n = np.linalg.norm(x)
-    if n < 1e-6:
-        x = np.array([math.cos(yaw_rad), math.sin(yaw_rad), 0.0])
+# The parameters control_law() reads, in the order of its `par` vector (the
+# last one in radians: MPC_TILTMAX_AIR converted once).
+LAW_PARAMS = ("MPC_XY_P", "MPC_Z_P", "MPC_XY_VEL_P_ACC", "MPC_Z_VEL_P_ACC", "MPC_XY_VEL_I_ACC", "MPC_Z_VEL_I_ACC",
+              "MPC_XY_VEL_D_ACC", "MPC_Z_VEL_D_ACC", "MPC_XY_VEL_MAX", "MPC_Z_VEL_MAX_DN", "MPC_Z_VEL_MAX_UP",
+              "MPC_THR_MIN", "MPC_THR_MAX", "MPC_TILTMAX_AIR")
+# the slots of control_law()'s `out` vector
+LAW_THRUST, LAW_Q, LAW_YAWRATE, LAW_ACC, LAW_VEL, LAW_OUT_LEN = 0, 1, 5, 6, 9, 12
+
+
+@nb.njit(cache=True)
+def _norm3(a0, a1, a2):
+    # the Euclidean norm as a sum of squares, left to right: the same
+    # arithmetic in Python floats (the tests' reference) and here
+    return math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+
+
+@nb.njit(cache=True)
+def _clamp(x, lo, hi):
+    # min(max(x, lo), hi) with Python's min/max: the bound only where it is strictly past
+    if lo > x:
+        x = lo
+    if hi < x:
+        x = hi
+    return x
+
+
+@nb.njit(cache=True)
+def control_law(sp_pos, sp_vel, sp_acc, sp_yaw, sp_yawrate, pos, vel, dt_s, landed, yaw_now, hover_thrust, par,
+                vel_int, prev_vel, out):
+    """One step of PX4's position, velocity and acceleration control
+    (PositionControl.cpp, ENU) as :class:`PositionController` runs it.
+
+    ``par``: :data:`LAW_PARAMS`; ``vel_int`` (the velocity integrator) and
+    ``prev_vel`` (the last tick's velocity, for the derivative) are updated
+    in place; ``out`` (:data:`LAW_OUT_LEN`) receives the collective thrust,
+    the attitude setpoint (w, x, y, z; body FLU to ENU), the yaw-rate
+    feedforward, the acceleration and the velocity setpoints."""
+    g = G_M_S2
+    pos_gain = (par[0], par[0], par[1])
+    vp = (par[2], par[2], par[3])
+    vi = (par[4], par[4], par[5])
+    vd = (par[6], par[6], par[7])
+    vmax_xy, vmax_dn, vmax_up = par[8], par[9], par[10]
+    thr_min, thr_max, tilt_max = par[11], par[12], par[13]
+
+    # 1. position -> velocity (NaN position: pure velocity control)
+    vel_sp = np.empty(3)
+    has_vel = np.empty(3)  # 1.0 where the axis has a position or velocity setpoint
+    for i in range(3):
+        fin_p = np.isfinite(sp_pos[i])
+        fin_v = np.isfinite(sp_vel[i])
+        vel_ff = sp_vel[i] if fin_v else 0.0
+        pos_err = sp_pos[i] - pos[i] if fin_p else 0.0
+        vel_sp[i] = vel_ff + pos_gain[i] * pos_err
+        has_vel[i] = 1.0 if (fin_p or fin_v) else 0.0
+    xy = math.sqrt(vel_sp[0] * vel_sp[0] + vel_sp[1] * vel_sp[1])
+    if xy > vmax_xy:
+        k = vmax_xy / xy
+        vel_sp[0] = vel_sp[0] * k
+        vel_sp[1] = vel_sp[1] * k
+    vel_sp[2] = _clamp(vel_sp[2], -vmax_dn, vmax_up)
+
+    # 2. velocity -> acceleration, with the acceleration feedforward
+    vel_err = np.empty(3)
+    acc_sp = np.empty(3)
+    for i in range(3):
+        acc_ff = sp_acc[i] if np.isfinite(sp_acc[i]) else 0.0
+        vel_dot = (vel[i] - prev_vel[i]) / dt_s
+        prev_vel[i] = vel[i]
+        vel_err[i] = vel_sp[i] - vel[i] if has_vel[i] != 0.0 else 0.0
+        acc_sp[i] = acc_ff + vp[i] * vel_err[i] + vel_int[i] - vd[i] * vel_dot * has_vel[i]
+
+    # 3. acceleration -> thrust vector (PX4 _accelerationControl, ENU)
+    n = _norm3(acc_sp[0], acc_sp[1], g)
+    bz0, bz1, bz2 = acc_sp[0] / n, acc_sp[1] / n, g / n
+    cos_tilt = bz2
+    if math.acos(cos_tilt if cos_tilt < 1.0 else 1.0) > tilt_max:
+        h = math.sqrt(bz0 * bz0 + bz1 * bz1)
+        k = math.sin(tilt_max) / h
+        bz0, bz1 = bz0 * k, bz1 * k
+        bz2 = math.cos(tilt_max)
+        cos_tilt = bz2
+    thrust = hover_thrust * (1.0 + acc_sp[2] / g) / cos_tilt
+    thrust_c = _clamp(thrust, thr_min, thr_max)
+
+    # anti-windup in z (PX4: stop integrating into the saturated side)
+    if (thrust_c <= thr_min and vel_err[2] <= 0.0) or (thrust_c >= thr_max and vel_err[2] >= 0.0):
+        vel_err[2] = 0.0
+    if landed:
+        for i in range(3):
+            vel_int[i] = 0.0
     else:
-        x /= n
-    x0, x1, x2 = x.tolist()
-    y = np.array([z1 * x2 - z2 * x1, z2 * x0 - z0 * x2, z0 * x1 - z1 * x0])  # z x x
-    R = np.empty((3, 3))
-    R[:, 0], R[:, 1], R[:, 2] = x, y, z
-    return rot_to_quat(R)
+        for i in range(3):
+            vel_int[i] = vel_int[i] + vel_err[i] * vi[i] * dt_s
+        # PX4 limits the vertical integrator so it alone cannot exceed g
+        vel_int[2] = _clamp(vel_int[2], -g, g)
+
+    # PositionControl.cpp: a NaN yaw setpoint is the current yaw (no yaw
+    # correction), so a yaw-rate feed-forward alone turns the vehicle
+    yaw = sp_yaw if np.isfinite(sp_yaw) else (yaw_now if np.isfinite(yaw_now) else 0.0)
+    attitude_from_body_z(bz0, bz1, bz2, yaw, out[LAW_Q:LAW_Q + 4])
+    out[LAW_THRUST] = thrust_c
+    out[LAW_YAWRATE] = sp_yawrate if np.isfinite(sp_yawrate) else 0.0
+    for i in range(3):
+        out[LAW_ACC + i] = acc_sp[i]
+        out[LAW_VEL + i] = vel_sp[i]
+
+
+@nb.njit(cache=True)
+def attitude_from_body_z(bz0, bz1, bz2, yaw_rad, q_out):
+    """PX4 ControlMath::bodyzToAttitude in ENU/FLU: the quaternion (w, x, y,
+    z; into ``q_out``) whose body z is ``(bz0, bz1, bz2)`` and whose heading
+    is ``yaw_rad`` (from world x, CCW)."""
+    n = _norm3(bz0, bz1, bz2)
+    z0, z1, z2 = bz0 / n, bz1 / n, bz2 / n
+    y0, y1 = -math.sin(yaw_rad), math.cos(yaw_rad)
+    # x = y_c x z with y_c = (y0, y1, 0), the terms in np.cross's order
+    x0, x1, x2 = y1 * z2 - 0.0 * z1, 0.0 * z0 - y0 * z2, y0 * z1 - y1 * z0
+    n = _norm3(x0, x1, x2)
+    if n < 1e-6:
+        x0, x1, x2 = math.cos(yaw_rad), math.sin(yaw_rad), 0.0
+    else:
+        x0, x1, x2 = x0 / n, x1 / n, x2 / n
+    # y = z x x
+    yy0, yy1, yy2 = z1 * x2 - z2 * x1, z2 * x0 - z0 * x2, z0 * x1 - z1 * x0
+    # rotation matrix columns (x, y, z) to the quaternion, w >= 0 (flightcore.rotations.rot_to_quat)
+    r00, r01, r02 = x0, yy0, z0
+    r10, r11, r12 = x1, yy1, z1
+    r20, r21, r22 = x2, yy2, z2
+    tr = r00 + r11 + r22
+    if tr > 0:
+        s = math.sqrt(tr + 1.0) * 2
+        w, qx, qy, qz = 0.25 * s, (r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s
+    elif r00 > r11 and r00 > r22:
+        s = math.sqrt(1.0 + r00 - r11 - r22) * 2
+        w, qx, qy, qz = (r21 - r12) / s, 0.25 * s, (r01 + r10) / s, (r02 + r20) / s
+    elif r11 > r22:
+        s = math.sqrt(1.0 + r11 - r00 - r22) * 2
+        w, qx, qy, qz = (r02 - r20) / s, (r01 + r10) / s, 0.25 * s, (r12 + r21) / s
+    else:
+        s = math.sqrt(1.0 + r22 - r00 - r11) * 2
+        w, qx, qy, qz = (r10 - r01) / s, (r02 + r20) / s, (r12 + r21) / s, 0.25 * s
+    if w < 0:
+        w, qx, qy, qz = -w, -qx, -qy, -qz
+    n = math.sqrt(w * w + qx * qx + qy * qy + qz * qz)
+    q_out[0] = w / n
+    q_out[1] = qx / n
+    q_out[2] = qy / n
+    q_out[3] = qz / n

@@ -49,7 +49,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .._kernels import PackedGrid, inverse_clearances
+from .._kernels import (OUT_DYN, OUT_F, OUT_LAT, OUT_LEN, OUT_STATIC, OUT_TARGET, OUT_UNST, PAR_FLIGHT_K_VZ,
+                        PAR_FLIGHT_TAU, PAR_LAT_MAX, PAR_LEN, PAR_R, PAR_TAU_U, PAR_V_I, PackedGrid, pack_scene,
+                        reduced_residual_step, wall_direction_xy)
 from ..aero.base import AeroInput, ResidualModel
 from flightcore.scenes import Scene
 from flowsim.vehicle.params import P600
@@ -111,17 +113,7 @@ def wall_direction(scene: Scene, p_enu_m, eps_m: float = 1e-3) -> np.ndarray:
     minus the central-difference gradient of the scene's side clearance;
     zero where that gradient vanishes (midway between two walls)."""
     x, y, z = (float(v) for v in p_enu_m)
-    return np.array(_wall_direction_xy(scene, x, y, z, eps_m))
-
-
-def _wall_direction_xy(scene: Scene, x: float, y: float, z: float, eps_m: float = 1e-3) -> tuple[float, float]:
-    """:func:`wall_direction` as two floats, on scalars: the same operations
-    as on the 2-vector, without the arrays (this runs per rotor per tick)."""
-    two_eps = 2 * eps_m
-    gx = (scene.clearances(x + eps_m, y, z)[2] - scene.clearances(x - eps_m, y, z)[2]) / two_eps
-    gy = (scene.clearances(x, y + eps_m, z)[2] - scene.clearances(x, y - eps_m, z)[2]) / two_eps
-    n = float(np.hypot(gx, gy)) if math.isfinite(gx) and math.isfinite(gy) else 0.0
-    return (-gx / n, -gy / n) if n > 1e-6 else (0.0, 0.0)
+    return np.array(wall_direction_xy(pack_scene(scene), x, y, z, eps_m))
 
 
 class ReducedModelFileError(ValueError):
@@ -245,6 +237,17 @@ class ReducedLBMResidual(ResidualModel):
 
         self.v_i = induced_velocity_hover_m_s()
         self.unsteady = unsteady
+        # what the compiled step reads (flowsim._kernels.reduced_residual_step)
+        self._par = np.zeros(PAR_LEN)
+        self._par[PAR_R], self._par[PAR_FLIGHT_TAU], self._par[PAR_FLIGHT_K_VZ] = self.R, self.flight_tau, self.flight_k_vz
+        self._par[PAR_V_I], self._par[PAR_TAU_U] = self.v_i, self.tau_u
+        self._par[PAR_LAT_MAX] = self._lat_max if self._lat is not None else 0.0
+        self._lat_packed = self._lat.packed if self._lat is not None else self._eta.packed  # unread without a table
+        self._geometry_of: Scene | None = None
+        self._geometry = np.zeros(0)
+        self._out = np.zeros(OUT_LEN)
+        self._eta_out = np.zeros(0)
+        self._no_draw = np.zeros(3)
         self.provenance = tables.get("provenance", {})
         self.path: Path | None = None  # the file it was read from (from_file)
         self.reset(seed)
@@ -283,66 +286,27 @@ class ReducedLBMResidual(ResidualModel):
     # ---- interface ----------------------------------------------------------
     def reset(self, seed: int | None = None) -> None:
         self.rng = np.random.default_rng(seed)
-        self.T_lag: float | None = None
-        self.S_lag: float | None = None
+        self._lag = np.full(2, np.nan)  # the static map's and the thrust's first-order lags; NaN: not started
         self.ou = np.zeros(3)
         self.last: dict = {}
 
     def step(self, inp: AeroInput, scene: Scene, dt_s: float) -> np.ndarray:
-        T = np.maximum(np.asarray(inp.rotor_thrust_N, dtype=float), 0.0)
-        T_sum = float(T.sum())
-        # Python floats into the scene's geometry: the same values as numpy scalars, faster
-        pos = np.asarray(inp.rotor_pos_enu_m, dtype=float).tolist()
-        cl_rows = [scene.clearances(*p) for p in pos]
-        cl = np.array(cl_rows)
-        q = inverse_clearances(cl, self.R, self._ax_max)  # = self.coords(cl[:, 0], cl[:, 1], cl[:, 2])
-        eta = self._eta.at(q)
-        target = float(((eta - 1.0) * T).sum())
-        if self.S_lag is None:
-            self.S_lag = target
-        a = 1.0 - math.exp(-dt_s / self.flight_tau) if self.flight_tau > 0 else 1.0
-        self.S_lag += a * (target - self.S_lag)
-        static = self.S_lag + self.flight_k_vz * float(inp.vel_enu_m_s[2]) / self.v_i * T_sum
-        # np.add.reduce(...) / n is what ndarray.mean computes, without its Python wrapper
-        tau, gain = self.dynamics_at(float(np.add.reduce(q[:, 0]) / len(q)))
-        if self.T_lag is None:
-            self.T_lag = T_sum
-        self.T_lag += (1.0 - math.exp(-dt_s / tau)) * (T_sum - self.T_lag)
-        dyn = gain * (T_sum - self.T_lag)
-        f = np.array([0.0, 0.0, static + dyn])
-        lateral = np.zeros(2)
-        if self._lat is not None and any(math.isfinite(c[2]) for c in cl_rows):
-            # the lateral table's own R/w axis reaches closer to the wall than the static map's:
-            # R / w where w > 0, else +inf, clipped to [0, lat_max] (scalar form of the numpy one)
-            R, lat_max = self.R, self._lat_max
-            ql = np.empty((len(cl_rows), 2))
-            ql[:, 0] = q[:, 0]
-            for i, c in enumerate(cl_rows):
-                w = c[2]
-                w_inv = R / max(w, 1e-9) if w > 0 else math.inf
-                ql[i, 1] = min(max(w_inv, 0.0), lat_max)
-            l = self._lat.at(ql)
-            lat_x = lateral[0]
-            lat_y = lateral[1]
-            for i in range(len(T)):
-                if l[i] != 0.0 and math.isfinite(cl_rows[i][2]):
-                    k = l[i] * T[i]
-                    dx, dy = _wall_direction_xy(scene, *pos[i])
-                    lat_x = lat_x + k * dx
-                    lat_y = lat_y + k * dy
-            lateral[0] = lat_x
-            lateral[1] = lat_y
-            f[:2] += lateral
-        unst = np.zeros(3)
-        if self.unsteady:
-            phi = math.exp(-dt_s / self.tau_u)
-            self.ou = phi * self.ou + math.sqrt(1.0 - phi * phi) * self.rng.standard_normal(3)
-            sigma = self._sigma.at((np.add.reduce(q, axis=0) / len(q))[None, :]).reshape(3)
-            unst = sigma * T_sum * self.ou
-            f += unst
-        self.last = {"static_N": static, "static_target_N": target, "dynamic_N": dyn, "unsteady_N": unst, "eta": eta,
-                     "lateral_N": lateral}
-        return f
+        if scene is not self._geometry_of:  # packed once per scene (a flight may switch scenes)
+            self._geometry = pack_scene(scene)
+            self._geometry_of = scene
+        T = np.asarray(inp.rotor_thrust_N, dtype=float)
+        if len(self._eta_out) != len(T):
+            self._eta_out = np.empty(len(T))
+        normals = self.rng.standard_normal(3) if self.unsteady else self._no_draw
+        out = self._out
+        reduced_residual_step(T, np.ascontiguousarray(inp.rotor_pos_enu_m, dtype=float), float(inp.vel_enu_m_s[2]),
+                              self._geometry, dt_s, self._par, self._ax_max, self._eta.packed, self._sigma.packed,
+                              self._lat_packed, self._lat is not None, self.dyn_x, self.dyn_tau, self.dyn_gain,
+                              self.unsteady, normals, self._lag, self.ou, out, self._eta_out)
+        self.last = {"static_N": float(out[OUT_STATIC]), "static_target_N": float(out[OUT_TARGET]),
+                     "dynamic_N": float(out[OUT_DYN]), "unsteady_N": out[OUT_UNST:OUT_UNST + 3].copy(),
+                     "eta": self._eta_out.copy(), "lateral_N": out[OUT_LAT:OUT_LAT + 2].copy()}
+        return out[OUT_F:OUT_F + 3].copy()
 
 
 def load_default(seed: int | None = 0) -> ReducedLBMResidual:

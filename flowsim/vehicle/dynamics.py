@@ -127,6 +127,31 @@ def quat_to_rot(q):
 
 
 @nb.njit(cache=True)
+def body_to_enu_points(pos_enu_m, R_body_to_enu, points_body_m):
+    """``pos + points @ R.T``: body-frame points (n, 3) in world ENU, each
+    entry summed left to right."""
+    n = points_body_m.shape[0]
+    out = np.empty((n, 3))
+    for i in range(n):
+        for j in range(3):
+            s = 0.0
+            for k in range(3):
+                s += points_body_m[i, k] * R_body_to_enu[j, k]
+            out[i, j] = pos_enu_m[j] + s
+    return out
+
+
+@nb.njit(cache=True)
+def specific_force_flu(R_body_to_enu, acc_enu_m_s2, g_m_s2):
+    """What an accelerometer reads in body FLU: ``R.T @ (a + g e_z)``."""
+    out = np.empty(3)
+    a0, a1, a2 = acc_enu_m_s2[0], acc_enu_m_s2[1], acc_enu_m_s2[2] + g_m_s2
+    for j in range(3):
+        out[j] = R_body_to_enu[0, j] * a0 + R_body_to_enu[1, j] * a1 + R_body_to_enu[2, j] * a2
+    return out
+
+
+@nb.njit(cache=True)
 def _mix_prioritised(mix_inv, thrust_N, torque, tmax):
     """Rotor thrust commands for a wrench, keeping roll/pitch before yaw.
 

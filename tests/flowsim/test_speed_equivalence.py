@@ -1,10 +1,12 @@
 """flowsim's compiled hot path computes what the plain formulas compute, bit for bit.
 
 The kernels of :mod:`flowsim._kernels` stand in for the numpy formulas of
-:mod:`flowsim.lbm.reduced` at 100 Hz; here each is checked against its
-formula on seeded inputs (edge cases included), then a short seeded flight
-with the reduced residual is flown once on the kernels and once on the
-plain formulas and must come out identical.
+:mod:`flowsim.lbm.reduced` (and the scenes' geometry) at 100 Hz, and
+:func:`flowsim.autopilot.position_control.control_law` for the numpy
+position controller; here each is checked against its formula on seeded
+inputs (edge cases included), then a short seeded flight with the reduced
+residual is flown once on the kernels and once on the plain formulas and
+must come out identical.
 """
 from __future__ import annotations
 
@@ -13,7 +15,7 @@ import math
 import numpy as np
 import pytest
 
-from flightcore.scenes import get_scene
+from flightcore.scenes import SCENES, Duct, Scene, get_scene
 from flowsim import _kernels
 from flowsim.lbm.reduced import DEFAULT_PATH, ReducedLBMResidual, load_default, load_tables, multilinear, wall_direction
 
@@ -96,6 +98,10 @@ class _PlainReduced(ReducedLBMResidual):
             values = g.vals.reshape(g.grid_shape + g.trailing)
             setattr(self, name, lambda q, axes=axes, values=values: multilinear(axes, values, q))
 
+    def reset(self, seed=None):
+        super().reset(seed)
+        self.S_lag = self.T_lag = None
+
     def step(self, inp, scene, dt_s):
         T = np.maximum(np.asarray(inp.rotor_thrust_N, dtype=float), 0.0)
         T_sum = float(T.sum())
@@ -132,9 +138,168 @@ class _PlainReduced(ReducedLBMResidual):
         return f
 
 
-@pytest.mark.parametrize("scene", ["duct", "confined"])
+@pytest.mark.parametrize("scene", ["duct", "confined", "low-culvert"])
 def test_flight_on_kernels_is_the_flight_on_plain_formulas(scene):
     fast = _fly(scene, load_default(seed=0))
     slow = _fly(scene, _PlainReduced(load_tables(DEFAULT_PATH), seed=0))
     assert np.abs(fast[:, 17:20]).max() > 0.1  # the residual really acted
     np.testing.assert_array_equal(fast, slow)
+
+
+_EXTRA_SCENES = [
+    Scene("free", "", ground_z_m=None),
+    Scene("ceiling-only", "", ground_z_m=None, ceiling_z_m=2.0),
+    Scene("pipe-off-axis", "", ground_z_m=-0.5, ceiling_z_m=3.1, duct=Duct("round", y_c_m=0.4, z_c_m=1.1,
+                                                                           half_width_m=0.9)),
+]
+
+
+@pytest.mark.parametrize("scene", sorted(SCENES) + _EXTRA_SCENES, ids=lambda s: s if isinstance(s, str) else s.name)
+def test_packed_scene_clearances_are_the_scene_s(scene):
+    sc = get_scene(scene) if isinstance(scene, str) else scene
+    geom = _kernels.pack_scene(sc)
+    rng = np.random.default_rng(6)
+    pts = np.array(sc.start_enu_m) + rng.uniform(-2.0, 3.5, size=(2000, 3))  # inside, in and behind the walls
+    for x, y, z in pts.tolist():
+        assert _kernels.scene_clearances(geom, x, y, z) == sc.clearances(x, y, z)
+
+
+def test_interp1_is_numpy_interp():
+    rng = np.random.default_rng(7)
+    xp = np.concatenate([[0.0], np.cumsum(rng.uniform(0.05, 1.0, 6))])
+    fp = rng.normal(size=len(xp))
+    xs = np.concatenate([rng.uniform(-1.0, xp[-1] + 1.0, 500), xp, [math.nan, -math.inf, math.inf]])
+    got = np.array([_kernels.interp1(x, xp, fp) for x in xs])
+    np.testing.assert_array_equal(got, np.interp(xs, xp, fp))
+
+
+def _law_plain(p, state, sp, pos, vel, dt_s, landed, yaw_rad):
+    """PositionController.update as written in numpy before the compiled law
+    (2026-12-24), its norms as sums of squares (the compiled law's; numpy's
+    own go through BLAS); ``state``: [vel_int, prev_vel, hover_thrust]."""
+    vel_int, prev_vel, ht = state
+    pos_gain = np.array([p["MPC_XY_P"], p["MPC_XY_P"], p["MPC_Z_P"]])
+    vp = np.array([p["MPC_XY_VEL_P_ACC"], p["MPC_XY_VEL_P_ACC"], p["MPC_Z_VEL_P_ACC"]])
+    vi = np.array([p["MPC_XY_VEL_I_ACC"], p["MPC_XY_VEL_I_ACC"], p["MPC_Z_VEL_I_ACC"]])
+    vd = np.array([p["MPC_XY_VEL_D_ACC"], p["MPC_XY_VEL_D_ACC"], p["MPC_Z_VEL_D_ACC"]])
+    vel_ff = np.where(np.isfinite(sp.vel_enu_m_s), sp.vel_enu_m_s, 0.0)
+    pos_err = np.where(np.isfinite(sp.pos_enu_m), sp.pos_enu_m - pos, 0.0)
+    vel_sp = vel_ff + pos_gain * pos_err
+    has_vel = np.isfinite(sp.pos_enu_m) | np.isfinite(sp.vel_enu_m_s)
+    xy = math.sqrt(vel_sp[0] * vel_sp[0] + vel_sp[1] * vel_sp[1])
+    if xy > p["MPC_XY_VEL_MAX"]:
+        vel_sp[:2] *= p["MPC_XY_VEL_MAX"] / xy
+    vel_sp[2] = min(max(vel_sp[2], -p["MPC_Z_VEL_MAX_DN"]), p["MPC_Z_VEL_MAX_UP"])
+    acc_ff = np.where(np.isfinite(sp.acc_enu_m_s2), sp.acc_enu_m_s2, 0.0)
+    vel_dot = (vel - prev_vel) / dt_s
+    prev_vel[:] = vel
+    vel_err = np.where(has_vel, vel_sp - vel, 0.0)
+    acc_sp = acc_ff + vp * vel_err + vel_int - vd * vel_dot * has_vel
+    g = 9.80665
+    bz = np.array([acc_sp[0], acc_sp[1], g])
+    bz = bz / math.sqrt(bz[0] * bz[0] + bz[1] * bz[1] + bz[2] * bz[2])
+    tilt_max = math.radians(p["MPC_TILTMAX_AIR"])
+    cos_tilt = bz[2]
+    if math.acos(min(cos_tilt, 1.0)) > tilt_max:
+        h = math.sqrt(bz[0] * bz[0] + bz[1] * bz[1])
+        bz[:2] *= math.sin(tilt_max) / h
+        bz[2] = math.cos(tilt_max)
+        cos_tilt = bz[2]
+    thrust = ht * (1.0 + acc_sp[2] / g) / cos_tilt
+    thrust_c = min(max(thrust, p["MPC_THR_MIN"]), p["MPC_THR_MAX"])
+    if (thrust_c <= p["MPC_THR_MIN"] and vel_err[2] <= 0.0) or (thrust_c >= p["MPC_THR_MAX"] and vel_err[2] >= 0.0):
+        vel_err[2] = 0.0
+    if landed:
+        vel_int[:] = 0.0
+    else:
+        vel_int += vel_err * vi * dt_s
+        vel_int[2] = min(max(vel_int[2], -g), g)
+    yaw = sp.yaw_rad if math.isfinite(sp.yaw_rad) else (yaw_rad if math.isfinite(yaw_rad) else 0.0)
+    # ControlMath::bodyzToAttitude, then the matrix to the quaternion
+    z = bz / math.sqrt(bz[0] * bz[0] + bz[1] * bz[1] + bz[2] * bz[2])
+    y_c = np.array([-math.sin(yaw), math.cos(yaw), 0.0])
+    x = np.array([y_c[1] * z[2] - y_c[2] * z[1], y_c[2] * z[0] - y_c[0] * z[2], y_c[0] * z[1] - y_c[1] * z[0]])
+    n = math.sqrt(x[0] * x[0] + x[1] * x[1] + x[2] * x[2])
+    x = np.array([math.cos(yaw), math.sin(yaw), 0.0]) if n < 1e-6 else x / n
+    y = np.array([z[1] * x[2] - z[2] * x[1], z[2] * x[0] - z[0] * x[2], z[0] * x[1] - z[1] * x[0]])
+    R = np.column_stack([x, y, z])
+    q = np.array(rot_to_quat_unnormalised(R))
+    if q[0] < 0:
+        q = -q
+    q = q / math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    yawrate = sp.yawrate_rad_s if math.isfinite(sp.yawrate_rad_s) else 0.0
+    return thrust_c, q, yawrate, acc_sp, vel_sp
+
+
+def rot_to_quat_unnormalised(R):
+    # flightcore.rotations.rot_to_quat before its sign flip and normalisation
+    tr = R[0, 0] + R[1, 1] + R[2, 2]
+    if tr > 0:
+        s = math.sqrt(tr + 1.0) * 2
+        return [0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s]
+    if R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
+        s = math.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2]) * 2
+        return [(R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s]
+    if R[1, 1] > R[2, 2]:
+        s = math.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2]) * 2
+        return [(R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s]
+    s = math.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1]) * 2
+    return [(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s]
+
+
+def test_compiled_position_control_is_the_numpy_law():
+    from flowsim.autopilot.params import ParamStore
+    from flowsim.autopilot.position_control import PositionController, Setpoint
+
+    rng = np.random.default_rng(8)
+    params = ParamStore()
+    ctl = PositionController(params)
+    state = [np.zeros(3), np.zeros(3), ctl.hover_thrust]
+    for k in range(3000):
+        # setpoints near and far (velocity and tilt limits), axes left unset, feedforwards, the yaw unset
+        scale = 10.0 ** rng.uniform(-2, 1.5)
+        pos_sp = rng.normal(size=3) * scale
+        vel_sp = rng.normal(size=3) * scale
+        acc_sp = rng.normal(size=3) * scale
+        for v in (pos_sp, vel_sp, acc_sp):
+            v[rng.random(3) < 0.25] = math.nan
+        sp = Setpoint(pos_enu_m=pos_sp, vel_enu_m_s=vel_sp, acc_enu_m_s2=acc_sp,
+                      yaw_rad=rng.uniform(-4, 4) if rng.random() < 0.7 else math.nan,
+                      yawrate_rad_s=rng.normal() if rng.random() < 0.3 else math.nan)
+        pos, vel = rng.normal(size=3), rng.normal(size=3) * 2
+        landed = bool(rng.random() < 0.05)
+        yaw_now = rng.uniform(-4, 4)
+        if k == 1500:
+            params.set("MPC_THR_MAX", 0.6)  # a parameter set in flight reaches the compiled law
+            params.set("MPC_TILTMAX_AIR", 20.0)
+        out = ctl.update(sp, pos, vel, 0.01, landed=landed, yaw_rad=yaw_now)
+        ref = _law_plain(params, state, sp, pos, vel, 0.01, landed, yaw_now)
+        assert out.thrust_norm == ref[0]
+        np.testing.assert_array_equal(out.q_sp_wxyz, ref[1])
+        assert out.yawrate_ff_rad_s == ref[2]
+        np.testing.assert_array_equal(out.acc_sp_enu_m_s2, ref[3])
+        np.testing.assert_array_equal(out.vel_sp_enu_m_s, ref[4])
+        np.testing.assert_array_equal(ctl.vel_int, state[0])
+    assert ctl.update(Setpoint(pos_enu_m=np.array([0, 0, 50.0])), np.zeros(3), np.zeros(3), 0.01,
+                      landed=False).thrust_norm == 0.6
+
+
+def test_compiled_ned_attitude_is_flightcore_frames():
+    from flightcore import frames
+
+    rng = np.random.default_rng(9)
+    for k in range(3000):
+        q = rng.normal(size=4)
+        if k % 3 == 0:  # level, as on the ground: the matrix has zeros, whose signs reach roll and pitch
+            q = np.array([math.cos(k), 0.0, 0.0, math.sin(k)])
+        q /= np.linalg.norm(q)
+        qs = rng.normal(size=4)
+        qs /= np.linalg.norm(qs)
+        R = frames.rot_enu_flu_to_ned_frd(frames.quat_to_rot(q))
+        want = [R, frames.rot_to_quat(R), np.array(frames.euler_ned_frd(R)), frames.quat_enu_flu_to_ned_frd(qs)]
+        got = [np.empty((3, 3)), np.empty(4), np.empty(3), np.empty(4)]
+        _kernels.ned_frd_attitude(q, qs, *got)
+        for g, w in zip(got, want):
+            # the quaternions' norms are sums of squares here, BLAS's dot in numpy: allow their last bit
+            np.testing.assert_allclose(g, w, rtol=2.3e-16, atol=0)
+            assert (np.signbit(g) == np.signbit(w)).all()

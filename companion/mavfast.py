@@ -23,9 +23,9 @@ on a board's. Here, for exactly those frames:
 """
 from __future__ import annotations
 
-import struct
-
 from pymavlink.dialects.v20 import common as M
+
+from flightcore.mavpack import V2_MARKER, FramePacker, advance, can_pack, checksum
 
 #: the messages the loop reads at its rate (companion.link asks for them)
 HOT_TYPES = (
@@ -34,23 +34,7 @@ HOT_TYPES = (
     M.MAVLink_attitude_target_message,
     M.MAVLink_highres_imu_message,
 )
-_V2 = M.PROTOCOL_MARKER_V2
-_HEADER = struct.Struct("<BBBBBBBHB")
-_CRC = struct.Struct("<H")
-
-
-_mcrf4xx = getattr(M, "mcrf4xx", None)  # fastcrc's, where pymavlink found it
-
-
-def _checksum(body, crc_extra: bytes) -> int:
-    """MAVLink's CRC-16/MCRF4XX of ``body`` (the frame from its length byte
-    to the payload's end) and the message's CRC extra (one byte), as
-    pymavlink computes it (with fastcrc where it has it)."""
-    if _mcrf4xx is not None:
-        return _mcrf4xx(crc_extra, _mcrf4xx(body, 0xFFFF))
-    c = M.x25crc(body)
-    c.accumulate(crc_extra)
-    return c.crc
+_V2 = V2_MARKER  # (the first byte of a MAVLink 2 frame)
 
 
 class _Layout:
@@ -101,7 +85,7 @@ def decode_datagram(mav, data: bytes) -> list | None:
         if end > n or lay is None:
             return None
         crc = data[end - 2] | (data[end - 1] << 8)
-        if _checksum(data[i + 1:end - 2], lay.crc_extra) != crc:
+        if checksum(data[i + 1:end - 2], lay.crc_extra) != crc:
             return None
         payload = data[i + 10:end - 2]
         if len(payload) < lay.size:
@@ -123,44 +107,29 @@ def decode_datagram(mav, data: bytes) -> list | None:
 
 class SetpointSender:
     """SET_POSITION_TARGET_LOCAL_NED on ``mav`` (a pymavlink ``MAVLink``,
-    whose ``file`` the frame is written to), packed as ``mav.send`` packs it.
-    :meth:`usable` says whether this link can take it (it does not sign);
-    otherwise send through pymavlink."""
-
-    _cls = M.MAVLink_set_position_target_local_ned_message
+    whose ``file`` the frame is written to), packed as ``mav.send`` packs it
+    (:class:`flightcore.mavpack.FramePacker`). :meth:`usable` says whether
+    this link can take it (it does not sign); otherwise send through pymavlink."""
 
     def __init__(self, mav):
         self.mav = mav
-        self._pack = self._cls.unpacker.pack
-        self._extra = bytes((self._cls.crc_extra,))
-        self._id_lo = self._cls.id & 0xFFFF
-        self._id_hi = self._cls.id >> 16
+        self._packer = FramePacker(M.MAVLink_set_position_target_local_ned_message)
 
     def usable(self) -> bool:
-        mav = self.mav
-        return not mav.signing.sign_outgoing and float(M.WIRE_PROTOCOL_VERSION) == 2.0
+        return can_pack(self.mav)
 
-    def encode(self, time_boot_ms: int, target_system: int, target_component: int, coordinate_frame: int,
-               type_mask: int, x, y, z, vx, vy, vz, afx, afy, afz, yaw, yaw_rate) -> bytes:
-        """The frame, with the link's current sequence number (not advanced)."""
-        payload = self._pack(time_boot_ms, x, y, z, vx, vy, vz, afx, afy, afz, yaw, yaw_rate, type_mask,
-                             target_system, target_component, coordinate_frame)
-        plen = len(payload)
-        while plen > 1 and payload[plen - 1] == 0:
-            plen -= 1
-        mav = self.mav
-        body = _HEADER.pack(_V2, plen, 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, self._id_lo,
-                            self._id_hi) + payload[:plen]
-        return body + _CRC.pack(_checksum(body[1:], self._extra))
+    def encode(self, *fields) -> bytes:
+        """The frame of the message's fields (its constructor's order:
+        time_boot_ms, target_system, target_component, coordinate_frame,
+        type_mask, x, y, z, vx, vy, vz, afx, afy, afz, yaw, yaw_rate), with
+        the link's current sequence number (not advanced)."""
+        return self._packer.frame(self.mav, fields)
 
     def send(self, *fields) -> bytes:
         """Encode (the arguments of :meth:`encode`), write, and advance the
         link's sequence number and counters, as ``mav.send`` does; returns
         the frame sent."""
-        buf = self.encode(*fields)
-        mav = self.mav
-        mav.file.write(buf)
-        mav.seq = (mav.seq + 1) % 256
-        mav.total_packets_sent += 1
-        mav.total_bytes_sent += len(buf)
+        buf = self._packer.frame(self.mav, fields)
+        self.mav.file.write(buf)
+        advance(self.mav, buf)
         return buf

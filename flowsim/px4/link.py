@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from flightcore import mavsign
+from flightcore import mavpack, mavsign
 from flightcore.mavsign import parse_signing_key, signing_timestamp_now  # noqa: F401 (flowsim.cli imports them here)
 
 log = logging.getLogger("flowsim.link")
@@ -37,6 +37,7 @@ MAX_DATAGRAM_BYTES = 2048
 # Datagrams read per link per poll: the loop polls every few milliseconds,
 # so this is far above any real client's rate (about 1e5 datagrams/s).
 MAX_DATAGRAMS_PER_POLL = 256
+_PACKERS: dict = {}  # message class -> its mavpack.FramePacker, made on first use
 
 # Messages PX4 accepts unsigned while signing is on, on every link: PX4-Autopilot
 # src/modules/mavlink/mavlink_sign_control.cpp, `unsigned_messages` (HEARTBEAT for
@@ -202,8 +203,29 @@ class UdpLink:
         return self.sock.fileno()
 
     def send(self, msg) -> None:
+        """Pack (pymavlink) and send one message, advancing the link's
+        sequence number as PX4 does for every message it sends."""
         if self.remote is not None:
-            self.send_raw(msg.pack(self.mav))
+            buf = msg.pack(self.mav)
+            mavpack.advance(self.mav, buf)
+            self.send_raw(buf)
+
+    def send_fields(self, cls, fields: tuple) -> None:
+        """:meth:`send` of ``cls(*fields)``, packed by
+        :class:`flightcore.mavpack.FramePacker` (the same bytes, a third of
+        the time) where the link does not sign."""
+        if self.remote is None:
+            return
+        mav = self.mav
+        if mavpack.can_pack(mav):
+            packer = _PACKERS.get(cls)
+            if packer is None:
+                packer = _PACKERS[cls] = mavpack.FramePacker(cls)
+            buf = packer.frame(mav, fields)
+        else:
+            buf = cls(*fields).pack(mav)
+        mavpack.advance(mav, buf)
+        self.send_raw(buf)
 
     def send_raw(self, buf: bytes) -> None:
         """A frame already packed with this link's sequence numbers."""

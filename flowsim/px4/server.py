@@ -26,13 +26,12 @@ from dataclasses import dataclass
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
-from pymavlink.generator.mavcrc import x25crc
 
 from ..autopilot.commander import SEV_CRITICAL, SEV_INFO, Mode, Result
 from ..autopilot.params import INT32, PARAMS
 from ..autopilot.position_control import Setpoint
 from ..sim import Simulation, Snapshot
-from flightcore import frames
+from flightcore import frames, mavpack
 
 from . import streams
 from .link import Throttled, UdpLink
@@ -357,14 +356,13 @@ class Px4Face:
         # PX4 sends an INT32 as its four bytes in the float field. Written as
         # bytes, not through a float: small integers are denormal floats, which
         # a process with FTZ/DAZ on (any -ffast-math library loaded, e.g. the
-        # LBM's kernels) would flush to zero.
-        buf = bytearray(msg.pack(link.mav))
-        hdr = 10 if buf[0] == 0xFD else 6
-        buf[hdr:hdr + 4] = struct.pack("<i", int(p[name]))
-        crc = x25crc(bytes(buf[1:-2]))
-        crc.accumulate(bytes([M.MAVLink_param_value_message.crc_extra]))
-        buf[-2:] = struct.pack("<H", crc.crc)
-        link.send_raw(bytes(buf))
+        # LBM's kernels) would flush to zero. The payload goes through
+        # pymavlink's framing, so a signing link signs it as it is sent.
+        payload = struct.pack("<i", int(p[name])) + msg.unpacker.pack(
+            0.0, msg.param_count, msg.param_index, msg.param_id.encode(), msg.param_type)[4:]
+        buf = msg._pack(link.mav, msg.crc_extra, payload)
+        mavpack.advance(link.mav, buf)
+        link.send_raw(buf)
 
     def _ack(self, link: UdpLink, msg, command: int, result: int) -> None:
         link.send(M.MAVLink_command_ack_message(command, int(result), 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
@@ -568,9 +566,9 @@ class Px4Face:
             return
         tm = streams.Telemetry(self.last_snapshot, self.home_enu_m)
         for link, name in self._pending_once:
-            m = streams.build(name, tm, link.mav, self._status(link))
-            if m is not None:
-                link.send(m)
+            f = streams.fields(name, tm, self._status(link))
+            if f is not None:
+                link.send_fields(*f)
         self._pending_once.clear()
 
     def _status(self, link: UdpLink) -> dict:
@@ -613,9 +611,9 @@ class Px4Face:
             status = self._status(link)
             due = self.schedules[id(link)].due(snap.t_s)
             for name in due:
-                m = streams.build(name, tm, link.mav, status)
-                if m is not None:
-                    link.send(m)
+                f = streams.fields(name, tm, status)
+                if f is not None:
+                    link.send_fields(*f)
             if "PING" in due:
                 self._ping_seq += 1
         self._flush_once()
@@ -632,9 +630,9 @@ class Px4Face:
             names.sort(key=lambda n: (n != "HEARTBEAT", n == "LOCAL_POSITION_NED"))
             status = self._status(link)
             for name in names:
-                m = streams.build(name, tm, link.mav, status)
-                if m is not None:
-                    link.send(m)
+                f = streams.fields(name, tm, status)
+                if f is not None:
+                    link.send_fields(*f)
 
     def close(self) -> None:
         for l in self.links:

@@ -16,6 +16,7 @@ import time
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from .._kernels import ned_frd_attitude
 from ..sim import Snapshot
 from flightcore import frames
 
@@ -165,13 +166,16 @@ class Telemetry:
         self.time_usec = int(round(s.t_s * 1e6))
         self.pos_ned = frames.enu_to_ned(s.pos_enu_m - home_enu_m)
         self.vel_ned = frames.enu_to_ned(s.vel_enu_m_s)
-        R = frames.rot_enu_flu_to_ned_frd(frames.quat_to_rot(s.q_enu_flu))
-        self.R_ned_frd = R
-        self.q_ned_frd = frames.rot_to_quat(R)
-        self.roll, self.pitch, self.yaw = frames.euler_ned_frd(R)
+        # frames.rot_enu_flu_to_ned_frd, rot_to_quat, euler_ned_frd and quat_enu_flu_to_ned_frd, compiled
+        self.R_ned_frd = np.empty((3, 3))
+        self.q_ned_frd = np.empty(4)
+        euler = np.empty(3)
+        self.q_sp_ned_frd = np.empty(4)
+        ned_frd_attitude(np.asarray(s.q_enu_flu, dtype=float), np.asarray(s.q_sp_enu_flu, dtype=float),
+                         self.R_ned_frd, self.q_ned_frd, euler, self.q_sp_ned_frd)
+        self.roll, self.pitch, self.yaw = euler.tolist()
         self.rates_frd = frames.flu_to_frd(s.omega_flu_rad_s)
         self.acc_frd = frames.flu_to_frd(s.specific_force_flu_m_s2)
-        self.q_sp_ned_frd = frames.quat_enu_flu_to_ned_frd(s.q_sp_enu_flu)
         self.lat, self.lon, self.alt_amsl = ned_to_geodetic(self.pos_ned)
         self.home_enu_m = home_enu_m
 
@@ -180,8 +184,9 @@ def _f(x) -> float:
     return float(x)
 
 
-def build(name: str, tm: Telemetry, mav: mavlink.MAVLink, status: dict):
-    """One message of the named type from the telemetry, or None."""
+def fields(name: str, tm: Telemetry, status: dict) -> tuple | None:
+    """One message of the named type from the telemetry, as its pymavlink
+    class and the class's constructor arguments (what the links pack), or None."""
     s = tm.s
     m = mavlink
     if name == "HEARTBEAT":
@@ -192,43 +197,43 @@ def build(name: str, tm: Telemetry, mav: mavlink.MAVLink, status: dict):
             sys_status = m.MAV_STATE_CRITICAL
         else:
             sys_status = m.MAV_STATE_ACTIVE if s.armed else m.MAV_STATE_STANDBY
-        return m.MAVLink_heartbeat_message(
+        return m.MAVLink_heartbeat_message, (
             m.MAV_TYPE_QUADROTOR, m.MAV_AUTOPILOT_PX4, base, s.mode_custom, sys_status, 3
         )
     if name == "ATTITUDE":
-        return m.MAVLink_attitude_message(tm.time_boot_ms, tm.roll, tm.pitch, tm.yaw, *map(_f, tm.rates_frd))
+        return m.MAVLink_attitude_message, (tm.time_boot_ms, tm.roll, tm.pitch, tm.yaw, *map(_f, tm.rates_frd))
     if name == "ATTITUDE_QUATERNION":
         q = tm.q_ned_frd
-        return m.MAVLink_attitude_quaternion_message(
+        return m.MAVLink_attitude_quaternion_message, (
             tm.time_boot_ms, *map(_f, q), *map(_f, tm.rates_frd), [1.0, 0.0, 0.0, 0.0]
         )
     if name == "HIGHRES_IMU":
         a = tm.acc_frd
         g = tm.rates_frd
         pressure = 101325.0 * (1 - 2.25577e-5 * tm.alt_amsl) ** 5.25588 / 100.0
-        return m.MAVLink_highres_imu_message(
+        return m.MAVLink_highres_imu_message, (
             tm.time_usec, *map(_f, a), *map(_f, g), 0.21, 0.0, 0.42,
             pressure, 0.0, tm.alt_amsl, 25.0, 0b111111111111, 0,
         )
     if name == "LOCAL_POSITION_NED":
-        return m.MAVLink_local_position_ned_message(tm.time_boot_ms, *map(_f, tm.pos_ned), *map(_f, tm.vel_ned))
+        return m.MAVLink_local_position_ned_message, (tm.time_boot_ms, *map(_f, tm.pos_ned), *map(_f, tm.vel_ned))
     if name == "ODOMETRY":
         v_body = tm.R_ned_frd.T @ tm.vel_ned
         nan21 = [math.nan] + [0.0] * 20
-        return m.MAVLink_odometry_message(
+        return m.MAVLink_odometry_message, (
             tm.time_usec, m.MAV_FRAME_LOCAL_NED, m.MAV_FRAME_BODY_FRD,
             *map(_f, tm.pos_ned), list(map(_f, tm.q_ned_frd)), *map(_f, v_body), *map(_f, tm.rates_frd),
             nan21, nan21, 0, m.MAV_ESTIMATOR_TYPE_NAIVE, 100,
         )
     if name == "GLOBAL_POSITION_INT":
         hdg = int(round(math.degrees(tm.yaw) % 360 * 100))
-        return m.MAVLink_global_position_int_message(
+        return m.MAVLink_global_position_int_message, (
             tm.time_boot_ms, tm.lat, tm.lon, int(round(tm.alt_amsl * 1000)),
             int(round(-tm.pos_ned[2] * 1000)),
             *[int(round(v * 100)) for v in tm.vel_ned], hdg,
         )
     if name == "ATTITUDE_TARGET":
-        return m.MAVLink_attitude_target_message(
+        return m.MAVLink_attitude_target_message, (
             tm.time_boot_ms, 0, list(map(_f, tm.q_sp_ned_frd)), 0.0, 0.0, 0.0, _f(s.thrust_norm)
         )
     if name == "POSITION_TARGET_LOCAL_NED":
@@ -245,22 +250,22 @@ def build(name: str, tm: Telemetry, mav: mavlink.MAVLink, status: dict):
             if not math.isfinite(a[i]):
                 mask |= bit << 6
         yaw = frames.yaw_enu_to_ned(sp.yaw_rad) if math.isfinite(sp.yaw_rad) else math.nan
-        return m.MAVLink_position_target_local_ned_message(
+        return m.MAVLink_position_target_local_ned_message, (
             tm.time_boot_ms, m.MAV_FRAME_LOCAL_NED, mask, *map(_f, p), *map(_f, v), *map(_f, a), yaw, 0.0
         )
     if name == "ALTITUDE":
         rel = -tm.pos_ned[2]
-        return m.MAVLink_altitude_message(
+        return m.MAVLink_altitude_message, (
             tm.time_usec, tm.alt_amsl, tm.alt_amsl, _f(rel), _f(rel), math.nan, _f(s.pos_enu_m[2] - s.floor_z_m)
         )
     if name == "VFR_HUD":
         gs = math.hypot(tm.vel_ned[0], tm.vel_ned[1])
         hdg = int(round(math.degrees(tm.yaw) % 360))
-        return m.MAVLink_vfr_hud_message(
+        return m.MAVLink_vfr_hud_message, (
             _f(gs), _f(gs), hdg, int(round(100 * s.thrust_norm)), tm.alt_amsl, _f(-tm.vel_ned[2])
         )
     if name == "SYS_STATUS":
-        return m.MAVLink_sys_status_message(
+        return m.MAVLink_sys_status_message, (
             _SENSORS, _SENSORS, _SENSORS, status.get("load_permille", 100), 24000, 1500, 95,
             status.get("drop_rate", 0), status.get("rx_bad", 0) % 65536, 0, 0, 0, 0,
         )
@@ -273,47 +278,47 @@ def build(name: str, tm: Telemetry, mav: mavlink.MAVLink, status: dict):
             landed = m.MAV_LANDED_STATE_TAKEOFF
         else:
             landed = m.MAV_LANDED_STATE_IN_AIR
-        return m.MAVLink_extended_sys_state_message(m.MAV_VTOL_STATE_MC, landed)
+        return m.MAVLink_extended_sys_state_message, (m.MAV_VTOL_STATE_MC, landed)
     if name == "ESTIMATOR_STATUS":
         flags = (
             m.ESTIMATOR_ATTITUDE | m.ESTIMATOR_VELOCITY_HORIZ | m.ESTIMATOR_VELOCITY_VERT
             | m.ESTIMATOR_POS_HORIZ_REL | m.ESTIMATOR_POS_HORIZ_ABS | m.ESTIMATOR_POS_VERT_ABS
             | m.ESTIMATOR_PRED_POS_HORIZ_REL | m.ESTIMATOR_PRED_POS_HORIZ_ABS
         )
-        return m.MAVLink_estimator_status_message(tm.time_usec, flags, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.5, 0.5)
+        return m.MAVLink_estimator_status_message, (tm.time_usec, flags, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.5, 0.5)
     if name == "SYSTEM_TIME":
-        return m.MAVLink_system_time_message(int(time.time() * 1e6), tm.time_boot_ms)
+        return m.MAVLink_system_time_message, (int(time.time() * 1e6), tm.time_boot_ms)
     if name == "BATTERY_STATUS":
         cells = [4000] * 6 + [65535] * 4
-        return m.MAVLink_battery_status_message(
+        return m.MAVLink_battery_status_message, (
             0, m.MAV_BATTERY_FUNCTION_ALL, m.MAV_BATTERY_TYPE_LIPO, 2500, cells, 1500, -1, -1, 95
         )
     if name == "HOME_POSITION":
         # the commander's home (DO_SET_HOME moves it) in the local frame and as WGS84
         home_ned = frames.enu_to_ned(np.asarray(status.get("home_enu_m", tm.home_enu_m)) - tm.home_enu_m)
         lat, lon, alt = ned_to_geodetic(home_ned)
-        return m.MAVLink_home_position_message(
+        return m.MAVLink_home_position_message, (
             lat, lon, int(round(alt * 1000)), *map(_f, home_ned), [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, tm.time_usec,
         )
     if name == "GPS_RAW_INT":
         # PX4 SITL's simulated receiver: a 3D fix, 10 satellites, about 0.3 m accuracy
         gs = math.hypot(tm.vel_ned[0], tm.vel_ned[1])
         cog = int(round(math.degrees(math.atan2(tm.vel_ned[1], tm.vel_ned[0])) % 360 * 100)) if gs > 0.1 else 65535
-        return m.MAVLink_gps_raw_int_message(
+        return m.MAVLink_gps_raw_int_message, (
             tm.time_usec, m.GPS_FIX_TYPE_3D_FIX, tm.lat, tm.lon, int(round(tm.alt_amsl * 1000)), 70, 100,
             int(round(gs * 100)), cog, 10, int(round(tm.alt_amsl * 1000)), 300, 400, 100, 0, 0,
         )
     if name == "PING":
         # PX4 MavlinkStreamPing: a ping request to every system; answers only measure the link
         seq = status.get("ping_seq", 0)
-        return m.MAVLink_ping_message(tm.time_usec, seq & 0xFFFFFFFF, 0, 0)
+        return m.MAVLink_ping_message, (tm.time_usec, seq & 0xFFFFFFFF, 0, 0)
     if name == "MISSION_CURRENT":
         ms = status.get("mission")
         if ms is None:
             return None
-        return m.MAVLink_mission_current_message(*ms)
+        return m.MAVLink_mission_current_message, tuple(ms)
     if name == "TIMESYNC":
-        return m.MAVLink_timesync_message(0, tm.time_usec * 1000)
+        return m.MAVLink_timesync_message, (0, tm.time_usec * 1000)
     if name == "AUTOPILOT_VERSION":
         caps = (
             m.MAV_PROTOCOL_CAPABILITY_MISSION_INT
@@ -325,11 +330,18 @@ def build(name: str, tm: Telemetry, mav: mavlink.MAVLink, status: dict):
             | m.MAV_PROTOCOL_CAPABILITY_MAVLINK2
         )
         # flight_sw_version 1.15.0 release (0xFF type), as PX4 encodes it
-        return m.MAVLink_autopilot_version_message(
+        return m.MAVLink_autopilot_version_message, (
             caps, (1 << 24) | (15 << 16) | (0 << 8) | 0xFF, 0, 0, 0,
             [0] * 8, [0] * 8, [0] * 8, 0x26AC, 0x0600, 0x600600, [0] * 18,
         )
     return None
+
+
+def build(name: str, tm: Telemetry, mav: mavlink.MAVLink, status: dict):
+    """One message of the named type from the telemetry (a pymavlink
+    message object), or None."""
+    f = fields(name, tm, status)
+    return None if f is None else f[0](*f[1])
 
 
 # MAVLink message id -> name for the messages `build` knows

@@ -56,10 +56,10 @@ def _same(a, b):
 
 @pytest.mark.parametrize("with_fastcrc", [True, False])
 def test_hot_frames_decode_as_pymavlink_decodes_them(with_fastcrc, monkeypatch):
-    import companion.mavfast as mavfast
+    import flightcore.mavpack as mavpack
 
     if not with_fastcrc:  # pymavlink's pure-Python CRC, where fastcrc is not installed
-        monkeypatch.setattr(mavfast, "_mcrf4xx", None)
+        monkeypatch.setattr(mavpack, "_mcrf4xx", None)
     rng = np.random.default_rng(0)
     for trial in range(400):
         tx = M.MAVLink(_Sink(), srcSystem=int(rng.integers(1, 256)), srcComponent=int(rng.integers(0, 256)))
@@ -103,10 +103,10 @@ def test_anything_else_is_left_to_pymavlink():
 
 @pytest.mark.parametrize("with_fastcrc", [True, False])
 def test_the_setpoint_is_packed_and_sent_as_pymavlink_sends_it(with_fastcrc, monkeypatch):
-    import companion.mavfast as mavfast
+    import flightcore.mavpack as mavpack
 
     if not with_fastcrc:
-        monkeypatch.setattr(mavfast, "_mcrf4xx", None)
+        monkeypatch.setattr(mavpack, "_mcrf4xx", None)
     rng = np.random.default_rng(1)
     a, b = _Sink(), _Sink()
     ref = M.MAVLink(a, srcSystem=1, srcComponent=191)

@@ -29,6 +29,20 @@ def test_heartbeat_is_a_px4_quadrotor_with_named_modes(flowsim_rt):
     assert recv_type(g, "HEARTBEAT").autopilot == M.MAV_AUTOPILOT_PX4
 
 
+def test_every_frame_sent_advances_the_link_s_sequence_number(flowsim_rt):
+    # PX4's MAVLink library numbers every frame it sends on a channel (mod 256); a
+    # client's loss statistics (MAVSDK's, QGroundControl's, pymavlink's) count the gaps
+    m = connect(flowsim_rt.endpoint)
+    seqs = []
+    deadline = time.monotonic() + 10.0
+    while len(seqs) < 400 and time.monotonic() < deadline:
+        msg = m.recv_match(blocking=True, timeout=0.2)
+        if msg is not None and msg.get_srcSystem() == 1 and msg.get_srcComponent() == 1:
+            seqs.append(msg.get_seq())
+    assert len(seqs) == 400
+    assert all((b - a) % 256 == 1 for a, b in zip(seqs, seqs[1:])), seqs[:40]
+
+
 def test_mode_changes_show_in_heartbeat_with_px4_names(flowsim_rt):
     m = connect(flowsim_rt.endpoint)
     # no RC: Position needs manual control, so PX4 refuses it and says why (STATUSTEXT)

@@ -1,0 +1,108 @@
+"""Unsigned MAVLink 2 frames packed without pymavlink's generic encoder, byte for byte pymavlink's.
+
+pymavlink packs a frame by building a message object, a header object and
+three intermediate byte strings, and runs its CRC in Python (or fastcrc)
+twice; that is 5-8 µs a frame on an x86 core, two to three times that on a
+board's. Both ends of the project's 100 Hz link send several frames per
+tick: flowsim its telemetry streams, the companion its setpoint.
+:class:`FramePacker` packs one message type from its constructor's
+arguments into what ``cls(*fields).pack(mav)`` gives for a link that does
+not sign (MAVLink 2, the payload's trailing zeros cut, the link's sequence
+number and system and component ids in the header); a link that signs goes
+through pymavlink (:func:`can_pack`). The tests check it against pymavlink
+on every message type the project sends this way.
+"""
+from __future__ import annotations
+
+import inspect
+import operator
+import struct
+
+from pymavlink.dialects.v20 import common as M
+
+V2_MARKER = M.PROTOCOL_MARKER_V2
+HEADER = struct.Struct("<BBBBBBBHB")  # marker, length, incompat, compat, seq, sysid, compid, msgid (24 bits)
+CRC = struct.Struct("<H")
+
+_mcrf4xx = getattr(M, "mcrf4xx", None)  # fastcrc's, where pymavlink found it
+
+
+def checksum(body, crc_extra: bytes) -> int:
+    """MAVLink's CRC-16/MCRF4XX of ``body`` (the frame from its length byte
+    to the payload's end) and the message's CRC extra (one byte), as
+    pymavlink computes it (with fastcrc where it has it)."""
+    if _mcrf4xx is not None:
+        return _mcrf4xx(crc_extra, _mcrf4xx(body, 0xFFFF))
+    c = M.x25crc(body)
+    c.accumulate(crc_extra)
+    return c.crc
+
+
+def can_pack(mav) -> bool:
+    """Whether :class:`FramePacker` frames are what ``mav`` (a pymavlink
+    ``MAVLink``) would send: MAVLink 2, not signing."""
+    return not mav.signing.sign_outgoing and float(M.WIRE_PROTOCOL_VERSION) == 2.0
+
+
+class FramePacker:
+    """One message type's unsigned MAVLink 2 frames.
+
+    ``cls``: a pymavlink message class without character-array fields
+    (``ValueError`` otherwise). :meth:`frame` takes the fields in the
+    order of ``cls``'s constructor, arrays as sequences.
+    """
+
+    def __init__(self, cls):
+        if any(t == "char" for t in cls.fieldtypes):
+            raise ValueError(f"{cls.msgname} has character fields; pack it with pymavlink")
+        self.cls = cls
+        self._pack = cls.unpacker.pack
+        self._extra = bytes((cls.crc_extra,))
+        self._id_lo = cls.id & 0xFFFF
+        self._id_hi = cls.id >> 16
+        # wire order: pymavlink's ordered fields (largest type first), each
+        # with its constructor position and its array length (0: a scalar)
+        wire = [(cls.fieldnames.index(name), n) for name, n in zip(cls.ordered_fieldnames, cls.array_lengths)]
+        self._wire = tuple(wire)
+        self._flat = all(n == 0 for _, n in wire)
+        self._scalars = operator.itemgetter(*(i for i, _ in wire)) if self._flat and len(wire) > 1 else None
+        # the constructor's defaults (MAVLink 2 extension fields), for fields left off the end
+        params = list(inspect.signature(cls.__init__).parameters.values())[1:]
+        self._n = len(cls.fieldnames)
+        self._defaults = tuple(p.default for p in params[:self._n])
+
+    def payload(self, fields) -> bytes:
+        """The full payload (nothing cut) of the message with these fields."""
+        if len(fields) < self._n:
+            tail = self._defaults[len(fields):]
+            if any(d is inspect.Parameter.empty for d in tail):
+                raise TypeError(f"{self.cls.msgname} needs {self._n} fields, got {len(fields)}")
+            fields = tuple(fields) + tail
+        if self._scalars is not None:
+            return self._pack(*self._scalars(fields))
+        vals = []
+        for i, n in self._wire:
+            if n:
+                vals.extend(fields[i][:n])
+            else:
+                vals.append(fields[i])
+        return self._pack(*vals)
+
+    def frame(self, mav, fields) -> bytes:
+        """The frame ``self.cls(*fields).pack(mav)`` gives, with ``mav``'s
+        current sequence number (not advanced: :func:`advance` does that)."""
+        payload = self.payload(fields)
+        plen = len(payload)
+        while plen > 1 and payload[plen - 1] == 0:
+            plen -= 1
+        body = HEADER.pack(V2_MARKER, plen, 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, self._id_lo,
+                           self._id_hi) + payload[:plen]
+        return body + CRC.pack(checksum(body[1:], self._extra))
+
+
+def advance(mav, frame: bytes) -> None:
+    """Count a frame sent on ``mav`` as ``MAVLink.send`` does: the sequence
+    number (mod 256) and the packet and byte counters."""
+    mav.seq = (mav.seq + 1) % 256
+    mav.total_packets_sent += 1
+    mav.total_bytes_sent += len(frame)

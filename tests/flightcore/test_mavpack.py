@@ -1,0 +1,84 @@
+"""flightcore.mavpack packs what pymavlink packs, byte for byte."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import common as M
+
+import flightcore.mavpack as mavpack
+from flightcore.mavpack import FramePacker, advance, can_pack
+
+pytestmark = pytest.mark.board
+
+
+def _random_fields(cls, rng):
+    """Constructor arguments of ``cls`` with random values of each field's type
+    (about one in four zero, so that payloads end in zeros to cut)."""
+    out = []
+    for name, typ in zip(cls.fieldnames, cls.fieldtypes):
+        n = cls.array_lengths[cls.ordered_fieldnames.index(name)]
+
+        def one():
+            if rng.random() < 0.25:
+                return 0.0 if typ in ("float", "double") else 0
+            if typ == "float":
+                return float(np.float32(rng.normal(0, 100)))
+            if typ == "double":
+                return float(rng.normal(0, 1e6))
+            bits = int(typ.strip("uint_t").strip("_")) if typ != "int8_t" else 8
+            lo, hi = (0, 2 ** bits) if typ.startswith("u") else (-2 ** (bits - 1), 2 ** (bits - 1))
+            return int(lo + int(rng.random() * (hi - lo)))  # (numpy's integers stop at int64)
+
+        out.append([one() for _ in range(n)] if n else one())
+    return tuple(out)
+
+
+# every message type flowsim streams (flowsim.px4.streams.fields), and the companion's setpoint
+TYPES = [M.MAVLink_heartbeat_message, M.MAVLink_attitude_message, M.MAVLink_attitude_quaternion_message,
+         M.MAVLink_highres_imu_message, M.MAVLink_local_position_ned_message, M.MAVLink_odometry_message,
+         M.MAVLink_global_position_int_message, M.MAVLink_attitude_target_message,
+         M.MAVLink_position_target_local_ned_message, M.MAVLink_altitude_message, M.MAVLink_vfr_hud_message,
+         M.MAVLink_sys_status_message, M.MAVLink_extended_sys_state_message, M.MAVLink_estimator_status_message,
+         M.MAVLink_system_time_message, M.MAVLink_battery_status_message, M.MAVLink_home_position_message,
+         M.MAVLink_gps_raw_int_message, M.MAVLink_ping_message, M.MAVLink_mission_current_message,
+         M.MAVLink_timesync_message, M.MAVLink_autopilot_version_message,
+         M.MAVLink_set_position_target_local_ned_message]
+
+
+@pytest.mark.parametrize("with_fastcrc", [True, False])
+@pytest.mark.parametrize("cls", TYPES, ids=lambda c: c.msgname)
+def test_frames_are_pymavlink_s(cls, with_fastcrc, monkeypatch):
+    if not with_fastcrc:
+        monkeypatch.setattr(mavpack, "_mcrf4xx", None)
+    rng = np.random.default_rng(cls.id)
+    ref = M.MAVLink(None, srcSystem=1, srcComponent=1)
+    mine = M.MAVLink(None, srcSystem=1, srcComponent=1)
+    packer = FramePacker(cls)
+    for k in range(120):
+        fields = _random_fields(cls, rng)
+        want = cls(*fields).pack(ref)
+        ref.seq = (ref.seq + 1) % 256
+        got = packer.frame(mine, fields)
+        advance(mine, got)
+        assert got == want, (k, fields)
+        assert mine.parse_buffer(got)[0].get_msgId() == cls.id
+    assert mine.seq == 120 % 256 and mine.total_packets_sent == 120
+
+
+def test_fields_left_off_the_end_take_the_constructor_s_defaults():
+    # BATTERY_STATUS's MAVLink 2 extensions (time_remaining, charge_state, voltages_ext, ...)
+    base = (0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO, 2500, [4000] * 10, 1500, -1, -1, 95)
+    mav = M.MAVLink(None, srcSystem=1, srcComponent=1)
+    packer = FramePacker(M.MAVLink_battery_status_message)
+    assert packer.frame(mav, base) == M.MAVLink_battery_status_message(*base).pack(mav)
+    with pytest.raises(TypeError, match="needs"):
+        packer.frame(mav, base[:3])
+
+
+def test_refuses_character_fields_and_signing_links():
+    with pytest.raises(ValueError, match="character"):
+        FramePacker(M.MAVLink_statustext_message)
+    mav = M.MAVLink(None)
+    assert can_pack(mav)
+    mav.signing.sign_outgoing = True
+    assert not can_pack(mav)

@@ -4,8 +4,8 @@
     python -m tools.bench_sitl [--json] [--seconds 30]
 
 1. flowsim alone, fastest mode: Simulation + PX4 face (every stream encoded
-   and sent on both links) stepped as fast as possible, no client (so the
-   vehicle stays landed and disarmed); and flowsim's physics, autopilot and
+   and sent on both links, to ports that are bound but not read) stepped as
+   fast as possible, no client (so the vehicle stays landed and disarmed); and flowsim's physics, autopilot and
    reduced residual alone, flying an OFFBOARD setpoint, no MAVLink.
 2. flowsim + companion in lockstep (as fast as they go together).
 3. the companion's latency from a LOCAL_POSITION_NED parsed to its setpoint
@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import socket
 import sys
 import time
 
@@ -36,7 +37,7 @@ import numpy as np
 from companion.flight import Flight, FlightConfig
 from companion.link import VehicleLink
 from companion.predictors import make_predictor
-from harness.sitl import FlowsimProcess, free_udp_port
+from harness.sitl import FlowsimProcess
 from companion.refit import RefitManager
 from companion.trajectory import band_above_home, make_trajectory
 from tools._ticktime import TickClock, latency_split
@@ -50,14 +51,21 @@ def bench_flowsim_alone(seconds: float) -> dict:
     from flowsim.sim import Simulation
 
     sim = Simulation("confined", params=ParamStore(), seed=0)
+    # each link sends to a bound port that nobody reads, as to a client that listens (the
+    # kernel drops what overflows its buffer); a port nobody binds costs an ICMP error a datagram
+    sinks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2)]
+    for s in sinks:
+        s.bind(("127.0.0.1", 0))
     links = [
-        UdpLink("onboard", ("127.0.0.1", 0), ("127.0.0.1", free_udp_port()), "onboard"),
-        UdpLink("gcs", ("127.0.0.1", 0), ("127.0.0.1", free_udp_port()), "normal"),
+        UdpLink("onboard", ("127.0.0.1", 0), sinks[0].getsockname(), "onboard"),
+        UdpLink("gcs", ("127.0.0.1", 0), sinks[1].getsockname(), "normal"),
     ]
     runner = Runner(sim, Px4Face(sim, links), Clock(speed=0.0))
     runner.run(1.0)  # warm up (numba cache, first encodes)
     stats = runner.run(seconds)
     runner.close()
+    for s in sinks:
+        s.close()
     # no client arms it: this is a landed, disarmed vehicle (no residual is stepped)
     return {"vehicle_s": seconds, "wall_s": stats.wall_s, "real_time_factor": stats.real_time_factor,
             "tick_us": stats.wall_s / stats.ticks * 1e6, "vehicle_armed": bool(sim.commander.armed)}

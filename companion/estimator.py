@@ -52,7 +52,8 @@ class Sample:
         return (self.vz_up_m_s, self.thrust_fb_up_N, self.z_up_m)
 
     def finite(self) -> bool:
-        return all(math.isfinite(x) for x in (self.t_s, self.z_up_m, self.vz_up_m_s, self.thrust_up_N))
+        isfinite = math.isfinite
+        return isfinite(self.t_s) and isfinite(self.z_up_m) and isfinite(self.vz_up_m_s) and isfinite(self.thrust_up_N)
 
 
 def _check_vehicle(mass_kg: float, hover_thrust_norm: float, motor_tau_s: float) -> None:
@@ -146,7 +147,8 @@ class LateralResidualEstimator:
         horizontal thrust, :meth:`thrust_xy_N`); returns the (x, y) residual
         over [t_k, t_k+1] (N), NaN if unknown."""
         fx, fy = thrust_xy_N
-        ok = all(math.isfinite(v) for v in (t_s, vx_enu_m_s, vy_enu_m_s, thrust_norm, fx, fy))
+        fin = math.isfinite
+        ok = fin(t_s) and fin(vx_enu_m_s) and fin(vy_enu_m_s) and fin(thrust_norm) and fin(fx) and fin(fy)
         prev = self._prev
         self._prev = (t_s, vx_enu_m_s, vy_enu_m_s, thrust_norm, fx, fy) if ok else None
         if prev is None or not ok:

@@ -91,14 +91,21 @@ class Multisine(Trajectory):
         self.A = A * scale
         self.w = w
         self.offset_m = z_min_m - float(z.min()) * scale
+        self._terms = tuple(zip(w.tolist(), self.phi.tolist(), self.A.tolist(), (self.A * w).tolist(),
+                                (self.A * w * w).tolist()))
 
     def at(self, t_s: float) -> Reference:
-        arg = self.w * t_s + self.phi
-        return Reference(
-            float(self.offset_m + np.sin(arg) @ self.A),
-            float(np.cos(arg) @ (self.A * self.w)),
-            float(-np.sin(arg) @ (self.A * self.w * self.w)),
-        )
+        # Python floats, term by term (the 100 Hz loop's reference; numpy on
+        # five-element arrays costs ten times more): the sums of
+        # offset + A sin(w t + phi), its derivative and its second derivative
+        z = dz = ddz = 0.0
+        for w, phi, a, aw, aww in self._terms:
+            arg = w * t_s + phi
+            s = math.sin(arg)
+            z += s * a
+            dz += math.cos(arg) * aw
+            ddz -= s * aww
+        return Reference(self.offset_m + z, dz, ddz)
 
 
 class RandomWalk(Trajectory):

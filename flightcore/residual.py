@@ -20,12 +20,19 @@ def thrust_up_from_norm(thrust_norm, hover_thrust_norm: float, mass_kg: float, r
     projected on world z by ``r33`` (the (3,3) entry of body->world, i.e. the
     cosine of the tilt). ``hover_thrust_norm`` is the vehicle's calibrated
     free-air hover thrust (PX4's MPC_THR_HOVER), not the in-flight estimate.
+    Python floats in, a Python float out (the same arithmetic, the 100 Hz
+    loop's case, without numpy's scalar overhead).
     """
+    if type(thrust_norm) is float and type(r33) is float:
+        return thrust_norm / hover_thrust_norm * mass_kg * G_M_S2 * r33
     return np.asarray(thrust_norm) / hover_thrust_norm * mass_kg * G_M_S2 * np.asarray(r33)
 
 
 def residual_velocity_difference(vz_up_k, vz_up_k1, thrust_up_N_k, mass_kg: float, dt_s) -> np.ndarray:
-    """The paper's target: ``m((vz[k+1] - vz[k])/Ts + g) - f_u[k]`` (N, up)."""
+    """The paper's target: ``m((vz[k+1] - vz[k])/Ts + g) - f_u[k]`` (N, up);
+    Python floats in, a Python float out."""
+    if type(vz_up_k) is float and type(vz_up_k1) is float and type(thrust_up_N_k) is float:
+        return mass_kg * ((vz_up_k1 - vz_up_k) / dt_s + G_M_S2) - thrust_up_N_k
     return mass_kg * ((np.asarray(vz_up_k1) - np.asarray(vz_up_k)) / dt_s + G_M_S2) - np.asarray(thrust_up_N_k)
 
 

@@ -103,32 +103,36 @@ def parse_setpoint(msg, sim: Simulation, home_enu_m: np.ndarray) -> tuple[Setpoi
     mask = msg.type_mask
 
     def vec(values, bits):
-        return np.array([v if not (mask & b) else math.nan for v, b in zip(values, bits)], dtype=float)
+        # Python floats, not arrays: this runs on every setpoint (100 Hz)
+        return [float(v) if not (mask & b) else math.nan for v, b in zip(values, bits)]
+
+    def any_finite(vals):
+        return any(math.isfinite(x) for x in vals)
 
     p_ned = vec((msg.x, msg.y, msg.z), _POS_BITS)
     v_ned = vec((msg.vx, msg.vy, msg.vz), _VEL_BITS)
     a_ned = vec((msg.afx, msg.afy, msg.afz), _ACC_BITS)
-    for name, arr in (("position", p_ned), ("velocity", v_ned), ("acceleration", a_ned)):
-        if np.any(np.isinf(arr)):
+    for name, vals in (("position", p_ned), ("velocity", v_ned), ("acceleration", a_ned)):
+        if any(math.isinf(x) for x in vals):
             # PX4 has no such message (mavlink_receiver.cpp takes an infinite value as
             # not set: PX4_ISFINITE); flowsim drops the setpoint and says so
             return None, f"flowsim: SET_POSITION_TARGET_LOCAL_NED infinite {name}"
     if frame == M.MAV_FRAME_BODY_NED:
-        p_ned = np.full(3, np.nan)
+        p_ned = [math.nan] * 3
         if any(mask & b for b in _VEL_BITS):
-            v_ned = np.full(3, np.nan)
+            v_ned = [math.nan] * 3
         else:
             psi = frames.yaw_enu_to_ned(sim.yaw_enu_rad)
             c, s_ = math.cos(psi), math.sin(psi)
-            v_ned = np.array([c * v_ned[0] - s_ * v_ned[1], s_ * v_ned[0] + c * v_ned[1], v_ned[2]])
+            v_ned = [c * v_ned[0] - s_ * v_ned[1], s_ * v_ned[0] + c * v_ned[1], v_ned[2]]
         if any(mask & b for b in _ACC_BITS):
-            a_ned = np.full(3, np.nan)
+            a_ned = [math.nan] * 3
         else:
             R_ned_frd = frames.rot_enu_flu_to_ned_frd(sim.R_body_to_enu)
-            a_ned = R_ned_frd @ a_ned
-    if np.any(np.isfinite(a_ned)) and mask & _FORCE_BIT:
+            a_ned = (R_ned_frd @ np.array(a_ned)).tolist()
+    if any_finite(a_ned) and mask & _FORCE_BIT:
         return None, "SET_POSITION_TARGET_LOCAL_NED force not supported"
-    if not (np.any(np.isfinite(p_ned)) or np.any(np.isfinite(v_ned)) or np.any(np.isfinite(a_ned))):
+    if not (any_finite(p_ned) or any_finite(v_ned) or any_finite(a_ned)):
         return None, "SET_POSITION_TARGET_LOCAL_NED invalid"
     yaw_ned = msg.yaw if not (mask & _YAW_BIT) and math.isfinite(msg.yaw) else math.nan
     yawrate_ned = msg.yaw_rate if not (mask & _YAWRATE_BIT) and math.isfinite(msg.yaw_rate) else math.nan

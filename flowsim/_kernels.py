@@ -1,8 +1,12 @@
 """Compiled (numba) kernels for flowsim's per-tick hot path.
 
+The reduced residual's tables (:class:`PackedGrid`) and its whole step
+(:func:`reduced_residual_step`), the scenes' geometry
+(:func:`pack_scene`, :func:`scene_clearances`, :func:`wall_direction_xy`)
+and the NED attitude the MAVLink streams send (:func:`ned_frd_attitude`).
 Each kernel does the same floating-point operations, in the same order, as
-the plain numpy formula it stands in for (named in its docstring), so that
-a flight is bit for bit the same with or without it; the tests in
+the plain formula it stands in for (named in its docstring), so that a
+flight is bit for bit the same with or without it; the tests in
 ``tests/flowsim/test_speed_equivalence.py`` check that on seeded inputs.
 No fast-math: reordering is not allowed here.
 """

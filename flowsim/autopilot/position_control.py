@@ -13,6 +13,10 @@ The structure follows PX4's mc_pos_control:
 
 An axis whose setpoint is NaN is "not set", as in PX4: position NaN ->
 velocity control, velocity NaN too -> acceleration only.
+
+Steps 1-3 are :func:`control_law`, compiled (numba; checked against the
+numpy form in ``tests/flowsim/test_speed_equivalence.py``); the estimator
+and the parameters stay in Python.
 """
 from __future__ import annotations
 

@@ -31,7 +31,13 @@ def test_companion_waits_for_the_pilot_then_flies(tmp_path):
         th = threading.Thread(target=lambda: result.setdefault("r", flight.run(timeout_s=120)), daemon=True)
         th.start()
         gcs = connect(fs.gcs_endpoint)
-        time.sleep(4.0)  # the companion streams and waits; nothing must happen
+        # the companion streams and waits; nothing must happen. The ground station reads its
+        # link meanwhile, as a real one does: one that sleeps lets its socket's buffer fill
+        # with the GCS streams' 300 frames a second, and the kernel then drops the
+        # COMMAND_ACK that answers its command
+        end = time.monotonic() + 4.0
+        while time.monotonic() < end:
+            gcs.recv_match(blocking=True, timeout=0.1)
         hb = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=3)
         assert not hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED and hb.custom_mode != 393216
         assert phases and phases[-1][1] is Phase.SWITCHING

@@ -5,7 +5,10 @@ configure_streams): "onboard" on the API link (14540), "normal" on the GCS
 link (14550), with the 50 Hz that PX4 SITL's px4-rc.mavlinksim sets for the
 GCS link's attitude, position and target streams. SET_MESSAGE_INTERVAL
 changes a rate per link.
-Each builder converts ENU/FLU to NED/FRD through :mod:`flightcore.frames`.
+:func:`fields` gives each message as its pymavlink class and constructor
+arguments, converted from ENU/FLU to NED/FRD through :mod:`flightcore.frames`
+(the attitude through its compiled twin, ``flowsim._kernels.ned_frd_attitude``);
+the links pack them (:meth:`flowsim.px4.link.UdpLink.send_fields`).
 """
 from __future__ import annotations
 
@@ -337,14 +340,7 @@ def fields(name: str, tm: Telemetry, status: dict) -> tuple | None:
     return None
 
 
-def build(name: str, tm: Telemetry, mav: mavlink.MAVLink, status: dict):
-    """One message of the named type from the telemetry (a pymavlink
-    message object), or None."""
-    f = fields(name, tm, status)
-    return None if f is None else f[0](*f[1])
-
-
-# MAVLink message id -> name for the messages `build` knows
+# MAVLink message id -> name for the messages `fields` knows
 MSG_IDS = {
     getattr(mavlink, f"MAVLINK_MSG_ID_{n}"): n
     for n in (

@@ -17,6 +17,8 @@ import math
 import numba as nb
 import numpy as np
 
+from .vehicle.dynamics import quat_to_rot
+
 
 class PackedGrid:
     """A regular grid's axes and values laid out for :func:`multilinear_packed`.
@@ -379,17 +381,7 @@ def _ned_frd_from_enu_flu(q, R):
     """``R`` (3, 3) <- T_NED_ENU @ quat_to_rot(q) @ T_FRD_FLU, the products
     written out with the 0 and +-1 entries of the two maps multiplied in and
     summed onto +0.0, as numpy's matmul forms them (signed zeros included)."""
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    E = np.empty((3, 3))  # flightcore.rotations.quat_to_rot
-    E[0, 0] = 1 - 2 * (y * y + z * z)
-    E[0, 1] = 2 * (x * y - w * z)
-    E[0, 2] = 2 * (x * z + w * y)
-    E[1, 0] = 2 * (x * y + w * z)
-    E[1, 1] = 1 - 2 * (x * x + z * z)
-    E[1, 2] = 2 * (y * z - w * x)
-    E[2, 0] = 2 * (x * z - w * y)
-    E[2, 1] = 2 * (y * z + w * x)
-    E[2, 2] = 1 - 2 * (x * x + y * y)
+    E = quat_to_rot(q)  # flightcore.rotations.quat_to_rot's formulas
     A = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])  # flightcore.frames.T_NED_ENU
     B = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])  # T_FRD_FLU
     AE = np.empty((3, 3))
@@ -402,8 +394,9 @@ def _ned_frd_from_enu_flu(q, R):
 
 
 @nb.njit(cache=True)
-def _rot_to_quat(R, q_out):
-    """flightcore.rotations.rot_to_quat, its norm a sum of squares."""
+def rot_to_quat_into(R, q_out):
+    """flightcore.rotations.rot_to_quat of ``R`` into ``q_out`` (w, x, y, z;
+    w >= 0), its norm a sum of squares."""
     tr = R[0, 0] + R[1, 1] + R[2, 2]
     if tr > 0:
         s = math.sqrt(tr + 1.0) * 2
@@ -436,7 +429,7 @@ def ned_frd_attitude(q_enu_flu, q_sp_enu_flu, R_ned_frd, q_ned_frd, euler_ned_fr
     (sums of squares; numpy's go through BLAS): equal to the last bit or one
     unit in it."""
     _ned_frd_from_enu_flu(q_enu_flu, R_ned_frd)
-    _rot_to_quat(R_ned_frd, q_ned_frd)
+    rot_to_quat_into(R_ned_frd, q_ned_frd)
     r20 = R_ned_frd[2, 0]
     r20 = r20 if r20 < 1.0 else 1.0  # Python's max(-1.0, min(1.0, r20))
     r20 = r20 if r20 > -1.0 else -1.0
@@ -445,4 +438,4 @@ def ned_frd_attitude(q_enu_flu, q_sp_enu_flu, R_ned_frd, q_ned_frd, euler_ned_fr
     euler_ned_frd[2] = math.atan2(R_ned_frd[1, 0], R_ned_frd[0, 0])
     Rs = np.empty((3, 3))
     _ned_frd_from_enu_flu(q_sp_enu_flu, Rs)
-    _rot_to_quat(Rs, q_sp_ned_frd)
+    rot_to_quat_into(Rs, q_sp_ned_frd)

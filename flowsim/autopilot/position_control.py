@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 import numba as nb
 import numpy as np
 
+from flowsim._kernels import rot_to_quat_into
 from flowsim.vehicle.params import G_M_S2
 
 
@@ -285,27 +286,9 @@ def attitude_from_body_z(bz0, bz1, bz2, yaw_rad, q_out):
         x0, x1, x2 = x0 / n, x1 / n, x2 / n
     # y = z x x
     yy0, yy1, yy2 = z1 * x2 - z2 * x1, z2 * x0 - z0 * x2, z0 * x1 - z1 * x0
-    # rotation matrix columns (x, y, z) to the quaternion, w >= 0 (flightcore.rotations.rot_to_quat)
-    r00, r01, r02 = x0, yy0, z0
-    r10, r11, r12 = x1, yy1, z1
-    r20, r21, r22 = x2, yy2, z2
-    tr = r00 + r11 + r22
-    if tr > 0:
-        s = math.sqrt(tr + 1.0) * 2
-        w, qx, qy, qz = 0.25 * s, (r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s
-    elif r00 > r11 and r00 > r22:
-        s = math.sqrt(1.0 + r00 - r11 - r22) * 2
-        w, qx, qy, qz = (r21 - r12) / s, 0.25 * s, (r01 + r10) / s, (r02 + r20) / s
-    elif r11 > r22:
-        s = math.sqrt(1.0 + r11 - r00 - r22) * 2
-        w, qx, qy, qz = (r02 - r20) / s, (r01 + r10) / s, 0.25 * s, (r12 + r21) / s
-    else:
-        s = math.sqrt(1.0 + r22 - r00 - r11) * 2
-        w, qx, qy, qz = (r10 - r01) / s, (r02 + r20) / s, (r12 + r21) / s, 0.25 * s
-    if w < 0:
-        w, qx, qy, qz = -w, -qx, -qy, -qz
-    n = math.sqrt(w * w + qx * qx + qy * qy + qz * qz)
-    q_out[0] = w / n
-    q_out[1] = qx / n
-    q_out[2] = qy / n
-    q_out[3] = qz / n
+    # the matrix with columns (x, y, z), to the quaternion (w >= 0)
+    R = np.empty((3, 3))
+    R[0, 0], R[0, 1], R[0, 2] = x0, yy0, z0
+    R[1, 0], R[1, 1], R[1, 2] = x1, yy1, z1
+    R[2, 0], R[2, 1], R[2, 2] = x2, yy2, z2
+    rot_to_quat_into(R, q_out)

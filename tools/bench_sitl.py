@@ -62,13 +62,43 @@ def bench_flowsim_alone(seconds: float) -> dict:
     ]
     runner = Runner(sim, Px4Face(sim, links), Clock(speed=0.0))
     runner.run(1.0)  # warm up (numba cache, first encodes)
+    tx0 = sum(link.stats.tx_messages for link in links)
+    ticks0 = runner.stats.ticks  # the runner's stats count every run's ticks; its wall time is the last run's
     stats = runner.run(seconds)
+    ticks = stats.ticks - ticks0
+    datagrams = sum(link.stats.tx_messages for link in links) - tx0
     runner.close()
+    sendto_us = _sendto_us(sinks[0].getsockname())
     for s in sinks:
         s.close()
     # no client arms it: this is a landed, disarmed vehicle (no residual is stepped)
-    return {"vehicle_s": seconds, "wall_s": stats.wall_s, "real_time_factor": stats.real_time_factor,
-            "tick_us": stats.wall_s / stats.ticks * 1e6, "vehicle_armed": bool(sim.commander.armed)}
+    per_tick = datagrams / ticks
+    return {"vehicle_s": ticks * 0.01, "wall_s": stats.wall_s, "real_time_factor": ticks * 0.01 / stats.wall_s,
+            "tick_us": stats.wall_s / ticks * 1e6, "vehicle_armed": bool(sim.commander.armed),
+            # PX4 sends one message a datagram: the sendto calls alone bound the real-time factor
+            "datagrams_per_tick": per_tick, "sendto_us": sendto_us,
+            "real_time_factor_bound_by_sendto": 0.01 / (per_tick * sendto_us * 1e-6)}
+
+
+def _sendto_us(addr, n: int = 2000, repeats: int = 5) -> float:
+    """One 60-byte datagram's ``sendto`` to a bound port on loopback, µs
+    (median of ``repeats`` batches of ``n``): the floor of every frame sent."""
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    tx.setblocking(False)
+    buf = bytes(60)
+    per = []
+    try:
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            for _ in range(n):
+                try:
+                    tx.sendto(buf, addr)
+                except OSError:  # a full buffer (EAGAIN): counted like a sent one, as the links count it
+                    pass
+            per.append((time.perf_counter() - t0) / n * 1e6)
+    finally:
+        tx.close()
+    return float(np.median(per))
 
 
 def _setpoints_from_home_enu_m(seconds: float) -> np.ndarray:
@@ -186,7 +216,10 @@ def main(argv=None) -> int:
         out["board_profile"] = {"companion_cpu": cpus[0], "flowsim_cpu": flowsim_cpu,
                                 "note": "a Jetson-class ARM core: about 2-3x the CPU and latency figures"}
     out["flowsim_alone_fastest"] = bench_flowsim_alone(a.seconds)
-    print(f"flowsim alone, fastest: {out['flowsim_alone_fastest']['real_time_factor']:.1f}x real time", file=sys.stderr)
+    r = out["flowsim_alone_fastest"]
+    print(f"flowsim alone, fastest: {r['real_time_factor']:.1f}x real time ({r['datagrams_per_tick']:.1f} datagrams "
+          f"a tick at {r['sendto_us']:.1f} us of sendto each: at most {r['real_time_factor_bound_by_sendto']:.0f}x)",
+          file=sys.stderr)
     out["flowsim_physics_flying"] = bench_flowsim_physics_flying(a.seconds)
     r = out["flowsim_physics_flying"]
     print(f"flowsim physics + autopilot + residual, flying, no MAVLink: {r['real_time_factor']:.1f}x real time, "

@@ -5,8 +5,10 @@
 
 1. flowsim alone, fastest mode: Simulation + PX4 face (every stream encoded
    and sent on both links, to ports that are bound but not read) stepped as
-   fast as possible, no client (so the vehicle stays landed and disarmed); and flowsim's physics, autopilot and
-   reduced residual alone, flying an OFFBOARD setpoint, no MAVLink.
+   fast as possible, no client (so the vehicle stays landed and disarmed),
+   with the datagrams it sends a tick and one ``sendto``'s cost; and
+   flowsim's physics, autopilot and reduced residual alone, flying an
+   OFFBOARD setpoint, no MAVLink.
 2. flowsim + companion in lockstep (as fast as they go together).
 3. the companion's latency from a LOCAL_POSITION_NED parsed to its setpoint
    sent (median, p99, max) and its CPU use while flowsim runs at real time
@@ -48,7 +50,7 @@ def bench_flowsim_alone(seconds: float) -> dict:
     from flowsim.px4.link import UdpLink
     from flowsim.px4.server import Px4Face
     from flowsim.runner import Clock, Runner
-    from flowsim.sim import Simulation
+    from flowsim.sim import CONTROL_DT_S, Simulation
 
     sim = Simulation("confined", params=ParamStore(), seed=0)
     # each link sends to a bound port that nobody reads, as to a client that listens (the
@@ -73,11 +75,12 @@ def bench_flowsim_alone(seconds: float) -> dict:
         s.close()
     # no client arms it: this is a landed, disarmed vehicle (no residual is stepped)
     per_tick = datagrams / ticks
-    return {"vehicle_s": ticks * 0.01, "wall_s": stats.wall_s, "real_time_factor": ticks * 0.01 / stats.wall_s,
+    return {"vehicle_s": ticks * CONTROL_DT_S, "wall_s": stats.wall_s,
+            "real_time_factor": ticks * CONTROL_DT_S / stats.wall_s,
             "tick_us": stats.wall_s / ticks * 1e6, "vehicle_armed": bool(sim.commander.armed),
             # PX4 sends one message a datagram: the sendto calls alone bound the real-time factor
             "datagrams_per_tick": per_tick, "sendto_us": sendto_us,
-            "real_time_factor_bound_by_sendto": 0.01 / (per_tick * sendto_us * 1e-6)}
+            "real_time_factor_bound_by_sendto": CONTROL_DT_S / (per_tick * sendto_us * 1e-6)}
 
 
 def _sendto_us(addr, n: int = 2000, repeats: int = 5) -> float:
@@ -93,7 +96,7 @@ def _sendto_us(addr, n: int = 2000, repeats: int = 5) -> float:
             for _ in range(n):
                 try:
                     tx.sendto(buf, addr)
-                except OSError:  # a full buffer (EAGAIN): counted like a sent one, as the links count it
+                except OSError:  # a full buffer (EAGAIN): the call costs the same
                     pass
             per.append((time.perf_counter() - t0) / n * 1e6)
     finally:

@@ -25,7 +25,7 @@ def _random_fields(cls, rng):
                 return float(np.float32(rng.normal(0, 100)))
             if typ == "double":
                 return float(rng.normal(0, 1e6))
-            bits = int(typ.strip("uint_t").strip("_")) if typ != "int8_t" else 8
+            bits = int(typ.strip("uint_"))  # "uint16_t" -> 16, "int8_t" -> 8
             lo, hi = (0, 2 ** bits) if typ.startswith("u") else (-2 ** (bits - 1), 2 ** (bits - 1))
             return int(lo + int(rng.random() * (hi - lo)))  # (numpy's integers stop at int64)
 

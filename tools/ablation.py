@@ -21,7 +21,14 @@ flown without feedforward and with each of:
   (evaluation only: no vehicle has it). Not a bound on what a predictor can
   do (the feedforward acts one tick later, through the motors' lag, so a
   predictor of the next ticks can beat it), but what knowing the residual
-  exactly, now, is worth through this feedforward path.
+  exactly, now, is worth through this feedforward path;
+- ``no residual``: the test flight without feedforward in a flowsim that
+  applies no residual at all (``--residual none``), the same trajectory,
+  sensor noise and seed: the residual cancelled exactly at every instant,
+  which no feedforward through the motors can do. Its reduction is the
+  most any residual feedforward can give; what is left is the vehicle's
+  own tracking error (the motors' lag on the trajectory's acceleration,
+  the estimator's noise).
 
 Every flight's record is appended to ``DIR/ablation.jsonl`` as it lands (a
 rerun skips what is there: an interrupted run goes on where it stopped;
@@ -59,7 +66,8 @@ PRC_VARIANTS = {  # label: (refit in flight, offset tracker)
 }
 BASELINES = ("mlp", "tcn", "ground-effect")
 ORACLE = "oracle"
-ALL_VARIANTS = list(PRC_VARIANTS) + list(BASELINES) + [ORACLE]
+NO_RESIDUAL = "no residual"
+ALL_VARIANTS = list(PRC_VARIANTS) + list(BASELINES) + [ORACLE, NO_RESIDUAL]
 SCENE_ORDER = ("ground", "confined", "duct", "ceiling", "open", "low-culvert")
 TRAIN_SEED_BASE, RANDOM_TEST_SEED_BASE = 100, 50
 DEFAULT_CELLS = ["ground:multisine", "confined:multisine", "confined:random", "duct:multisine"]
@@ -178,6 +186,11 @@ def run(args, log) -> dict:
                     flight(f"{tag}|{ORACLE}", {**info, "variant": ORACLE, "rmse_no_ff_m": base["rmse_m"]},
                            predictor=None, ff=True, predictor_name=ORACLE,
                            label=f"{scene}-{traj}-{seed}-{ORACLE}", **common)
+                if NO_RESIDUAL in args.variants:
+                    log(f"[{scene}] {traj} seed {seed}: {NO_RESIDUAL} in flowsim (the bound)")
+                    flight(f"{tag}|{NO_RESIDUAL}", {**info, "variant": NO_RESIDUAL, "rmse_no_ff_m": base["rmse_m"]},
+                           predictor=make_predictor("none"), ff=False, flowsim_args=["--residual", "none"],
+                           label=f"{scene}-{traj}-{seed}-no-residual", **common)
     return summarise(records, args)
 
 

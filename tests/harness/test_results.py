@@ -76,6 +76,7 @@ README_ROWS = {  # the README's row labels: the ablation's variants
     "TCN": "tcn",
     "ground effect (Sanchez-Cuevas)": "ground-effect",
     "oracle: flowsim's true residual, one tick old (evaluation only)": "oracle",
+    "bound: the same flight with no residual in flowsim": "no residual",
 }
 BASELINES = ("mlp", "tcn", "ground-effect")
 GOALS = {"prc both": 0.75, "prc refit": 0.75, "prc frozen": 0.50}  # issue 28, confined cells (median)

@@ -12,7 +12,10 @@
 2. flowsim + companion in lockstep (as fast as they go together).
 3. the companion's latency from a LOCAL_POSITION_NED parsed to its setpoint
    sent (median, p99, max) and its CPU use while flowsim runs at real time
-   (100 Hz), measured as process CPU time over wall time; with the PRC, the
+   (100 Hz), measured as process CPU time over wall time, over the whole
+   flight (``companion_cpu_fraction``: the start's one-off work included)
+   and on the trajectory only (``companion_cpu_fraction_tracking``: steady
+   flight, what the board carries for hours); with the PRC, the
    readout is refit every 10 s in the background, as in flight, and the
    latency is also given for the ticks during a refit's solve and without;
 4. flowsim's batched headless mode (:mod:`flowsim.batch`, for sweeps):
@@ -36,7 +39,7 @@ import time
 import numpy as np
 
 
-from companion.flight import Flight, FlightConfig
+from companion.flight import Flight, FlightConfig, Phase
 from companion.link import VehicleLink
 from companion.predictors import make_predictor
 from harness.sitl import FlowsimProcess
@@ -145,6 +148,29 @@ def bench_batch(seconds: float, workers: int) -> dict:
             "residual": "reduced-lbm"}
 
 
+class _SteadyCpu:
+    """``on_tick`` that notes this process's CPU time (every thread: the
+    refit's too) and the wall clock at the first and the last tick on the
+    trajectory: the companion's share of a core in steady flight, without
+    the start's one-off work (connecting, the parameters, loading the
+    compiled kernels, the climb)."""
+
+    def __init__(self):
+        self.first = self.last = None
+
+    def __call__(self, flight, sample, pred, a_ff) -> None:
+        if flight.phase is Phase.TRACKING:
+            now = (time.process_time(), time.monotonic())
+            if self.first is None:
+                self.first = now
+            self.last = now
+
+    def fraction(self) -> float | None:
+        if self.first is None or self.last[1] - self.first[1] <= 0:
+            return None
+        return (self.last[0] - self.first[0]) / (self.last[1] - self.first[1])
+
+
 def fly(lockstep: bool, speed: float, duration: float, predictor: str, refit: bool = False,
         flowsim_cpu: int | None = None) -> tuple[dict, Flight]:
     fs = FlowsimProcess("confined", lockstep=lockstep, speed=speed, seed=0)
@@ -163,7 +189,8 @@ def fly(lockstep: bool, speed: float, duration: float, predictor: str, refit: bo
         if flowsim_cpu is not None:
             os.sched_setaffinity(fs.proc.pid, {flowsim_cpu})
         mgr = RefitManager(pred, period_s=10.0) if refit and predictor != "none" else None
-        clock = TickClock(int(duration * 200) + 10_000)
+        steady = _SteadyCpu()
+        clock = TickClock(int(duration * 200) + 10_000, then=steady)
         flight = Flight(link, traj, pred, FlightConfig(feedforward=predictor != "none"), on_tick=clock, refit=mgr)
         w0, c0 = time.monotonic(), time.process_time()
         res = flight.run(timeout_s=600)
@@ -178,6 +205,7 @@ def fly(lockstep: bool, speed: float, duration: float, predictor: str, refit: bo
         "wall_s": wall,
         "real_time_factor": vehicle_s / wall,
         "companion_cpu_fraction": cpu / wall,
+        "companion_cpu_fraction_tracking": steady.fraction(),
         "latency_us_median": split["all"]["median"],
         "latency_us_p99": split["all"]["p99"],
         "latency_us_max": split["all"]["max"],
@@ -238,7 +266,8 @@ def main(argv=None) -> int:
                                                  flowsim_cpu=flowsim_cpu)
     r = out["companion_at_100hz_real_time"]
     print(f"companion at 100 Hz: latency median {r['latency_us_median']:.0f} us, p99 {r['latency_us_p99']:.0f} us, "
-          f"CPU {100 * r['companion_cpu_fraction']:.1f} %", file=sys.stderr)
+          f"CPU {100 * r['companion_cpu_fraction']:.1f} % ({100 * (r['companion_cpu_fraction_tracking'] or float('nan')):.1f} % "
+          f"on the trajectory)", file=sys.stderr)
     if "latency_us_during_refit" in r:
         d = r["latency_us_during_refit"]
         print(f"  during {d['n']} ticks of refit solves: p99 {d['p99'] or float('nan'):.0f} us, "

@@ -24,8 +24,9 @@ flown without feedforward and with each of:
   exactly, now, is worth through this feedforward path;
 - ``no residual``: the test flight without feedforward in a flowsim that
   applies no residual at all (``--residual none``), the same trajectory,
-  sensor noise and seed: the residual cancelled exactly at every instant,
-  which no feedforward through the motors can do. Its reduction is the
+  sensor noise and seed (the airframe's drag stays: 0.01 N rms on these
+  flights): the residual cancelled exactly at every instant, which no
+  feedforward through the motors can do. Its reduction is the
   most any residual feedforward can give; what is left is the vehicle's
   own tracking error (the motors' lag on the trajectory's acceleration,
   the estimator's noise).

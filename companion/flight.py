@@ -284,14 +284,14 @@ class Flight:
                 # flying: wake at least every control period, so the stale-link
                 # ramp (below) runs on time when the telemetry stops
                 flying = self.phase in (Phase.SETTLING, Phase.TRACKING)
-                msg = link.recv(1.0 / cfg.control_rate_hz if flying else 0.05)
-                if msg is not None and link.time_epoch != self._time_epoch:
+                msg = link.recv(1.0 / cfg.control_rate_hz if flying else 0.05, position_only=True)
+                if link.time_epoch != self._time_epoch:
                     # the autopilot's clock restarted (a reboot): a new time base
                     self._time_epoch = link.time_epoch
                     self._t_prev = math.nan
                     if self.phase in (Phase.STREAMING, Phase.SWITCHING, Phase.ARMING):
                         self._enter(Phase.CONNECTING, link.state.t_s, "the autopilot's clock restarted")
-                if msg is not None and msg.get_type() == "LOCAL_POSITION_NED":
+                if msg is not None:  # a LOCAL_POSITION_NED (everything else went into link.state)
                     if math.isfinite(self._t_prev) and link.state.t_s <= self._t_prev:
                         self.duplicate_ticks += 1  # repeated or out-of-order telemetry
                         continue

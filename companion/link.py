@@ -368,12 +368,15 @@ class VehicleLink:
             self._read(timeout_s)
         return self._inbox.popleft() if self._inbox else None
 
-    def recv(self, timeout_s: float = 0.1):
+    def recv(self, timeout_s: float = 0.1, position_only: bool = False):
         """Next valid message from our autopilot, or None on timeout.
 
         When a backlog has built up (the companion stalled), it is read at
         once and only the newest LOCAL_POSITION_NED is returned, with every
-        state message before it folded into :attr:`state`.
+        state message before it folded into :attr:`state`. With
+        ``position_only`` (the control loop, which ticks on positions alone)
+        every other message is folded into :attr:`state` and the wait goes
+        on: the next LOCAL_POSITION_NED, or None at the timeout.
         """
         deadline = time.monotonic() + timeout_s
         while True:
@@ -384,8 +387,9 @@ class VehicleLink:
             msg = self._next(max(deadline - time.monotonic(), 0.0))
             if msg is not None and self._accept(msg):
                 if msg.get_type() == "LOCAL_POSITION_NED":
-                    msg = self._newest_position(msg)
-                return msg
+                    return self._newest_position(msg)
+                if not position_only:
+                    return msg
             if time.monotonic() >= deadline:
                 return None
 
@@ -510,7 +514,11 @@ class VehicleLink:
 
     @staticmethod
     def _finite(*values) -> bool:
-        return all(math.isfinite(v) for v in values)
+        isfinite = math.isfinite
+        for v in values:  # (a loop: all() over a generator costs the 100 Hz path a microsecond a message)
+            if not isfinite(v):
+                return False
+        return True
 
     def _absorb(self, msg) -> bool:
         """Fold a message into :attr:`state`; False if it was rejected."""

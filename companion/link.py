@@ -81,14 +81,19 @@ NOT_AUTOPILOT_TYPES = frozenset({
 AUTOPILOTS = frozenset({M.MAV_AUTOPILOT_PX4, M.MAV_AUTOPILOT_GENERIC})
 
 TIME_SLACK_S = 1.0  # vehicle time may run ahead of the local clock's elapsed time by this much
-#: streams PX4's onboard link sends at tens of Hz that the companion does not
-#: read (their decoding was about a third of its receive work), turned off on
-#: its own link (interval -1) once the one it reads instead is at the control
-#: rate: name -> (message id, the stream that must have been accepted first)
+#: streams PX4's onboard link sends at 10 Hz or more that the companion does
+#: not read (their decoding was about a third of its receive work; the 10 Hz
+#: ones, through pymavlink's parser, 30 more messages a second), turned off
+#: on its own link (interval -1) once the one it reads instead is at the
+#: control rate: name -> (message id, the stream that must have been accepted
+#: first). TIMESYNC stays: it is a time-sync protocol, not telemetry.
 UNREAD_STREAMS = {
     "ATTITUDE": (M.MAVLINK_MSG_ID_ATTITUDE, "ATTITUDE_QUATERNION"),  # the fallback without quaternions
     "GLOBAL_POSITION_INT": (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, None),
     "ODOMETRY": (M.MAVLINK_MSG_ID_ODOMETRY, None),
+    "POSITION_TARGET_LOCAL_NED": (M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED, None),
+    "ALTITUDE": (M.MAVLINK_MSG_ID_ALTITUDE, None),
+    "VFR_HUD": (M.MAVLINK_MSG_ID_VFR_HUD, None),
 }
 RESYNC_S = 0.5  # a consistent new time base, with nothing accepted for this long, is adopted
 RESYNC_FRAMES = 10  # ... after at least this many frames of it

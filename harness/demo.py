@@ -260,6 +260,7 @@ def run_demo(scene: str = "confined", duration_s: float = 60.0, predictor: str =
         res["motor_lag"] = lag.as_dict()
     res["refits"] = ff["refit_events"]
     res["cold_start"] = cold_start
+    res.update(feedforward_timing(ff["columns"], ff["tracking_start_t_s"]))
     if cold_start:
         t_track = ff["tracking_start_t_s"]
         acc = [e["t_s"] - t_track for e in ff["refit_events"] if e["outcome"] == "ACCEPTED"]
@@ -272,6 +273,20 @@ def run_demo(scene: str = "confined", duration_s: float = 60.0, predictor: str =
         r.pop("columns", None)
         r.pop("refit_events", None)
     return res
+
+
+def feedforward_timing(columns: dict, tracking_start_t_s: float) -> dict:
+    """When the flight's feedforward was on along the trajectory: the time
+    after the trajectory's start of the first tick it went out (the skill
+    gate open; a readout accepted is not yet one flying: the gate wants
+    ``warm_up_s`` of its predictions scored first), and the fraction of the
+    trajectory's ticks it was on. None where the flight never fed forward."""
+    t = np.asarray(columns.get("t_s", ()), dtype=float)
+    tracking = np.asarray(columns.get("tracking", np.zeros(len(t))), dtype=float) == 1
+    gate = np.asarray(columns.get("ff_gate_open", np.zeros(len(t))), dtype=float) == 1
+    on = tracking & gate
+    return {"first_feedforward_after_tracking_s": float(t[on][0] - tracking_start_t_s) if on.any() else None,
+            "feedforward_on_fraction": float(on.sum() / tracking.sum()) if tracking.any() else None}
 
 
 def format_table(r: dict) -> str:

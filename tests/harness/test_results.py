@@ -124,9 +124,15 @@ def test_the_readme_quotes_the_learning_in_flight_record():
     readme = " ".join((REPO / "README.md").read_text().split())
     cold = " / ".join(f"{100 * rec[f'cold-{s}']['rmse_reduction']:.1f}" for s in range(3))
     assert f"{cold} % lower altitude RMSE" in readme, cold
+    for key, words in (("first_accepted_refit_after_tracking_s", "accepts its first readout"),
+                       ("first_feedforward_after_tracking_s", "feeds it forward from")):
+        quoted = " / ".join(f"{rec[f'cold-{s}'][key]:.1f}" for s in range(3))
+        assert f"{words} {quoted} s" in readme, quoted
     for to in ("confined", "duct"):
         rec_s = " / ".join(f"{rec[f'g2{to}-{s}']['scene_change']['recovery_s']:.1f}" for s in range(3))
-        assert f"{rec_s} s ({to})" in readme, rec_s
+        assert f"{rec_s} s ({to}" in readme, rec_s
+    no_ff = " / ".join(f"{rec[f'g2confined-{s}']['scene_change']['no_ff_recovery_s']:.1f}" for s in range(3))
+    assert f"without feedforward {no_ff} s" in readme, no_ff
     firsts = [rec[f"g2{to}-{s}"]["scene_change"]["first_accepted_refit_after_change_s"]
               for to in ("confined", "duct") for s in range(3)]
     assert f"{min(firsts):.1f}-{max(firsts):.1f} s after the change" in readme, firsts

@@ -127,12 +127,32 @@ def test_the_demo_trains_and_tests_on_different_flights_and_takes_a_scene_change
     after = [e for e in r["refits"] if e["t_s"] >= sc["change_t_s"]]
     assert any(e["outcome"] == "ACCEPTED" for e in after), after
     assert r["rmse_ff_m"] < r["rmse_no_ff_m"]
+    # when the feedforward went out is what the flight's dataset says
+    ff_rows = read(r["ff"]["dataset"])
+    on = (np.asarray(ff_rows["tracking"]) == 1) & (np.asarray(ff_rows["ff_gate_open"]) == 1)
+    assert r["feedforward_on_fraction"] == pytest.approx(on.sum() / (np.asarray(ff_rows["tracking"]) == 1).sum())
+    assert r["first_feedforward_after_tracking_s"] == pytest.approx(
+        np.asarray(ff_rows["t_s"])[on][0] - r["ff"]["tracking_start_t_s"])
     # the training flight's trajectory is not the test's
     train, test = read(r["train"]["dataset"]), read(r["ff"]["dataset"])
     trk_a, trk_b = np.asarray(train["tracking"]) == 1, np.asarray(test["tracking"]) == 1
     za, zb = np.asarray(train["z_ref_up_m"])[trk_a], np.asarray(test["z_ref_up_m"])[trk_b]
     k = min(len(za), len(zb))
     assert np.max(np.abs(za[:k] - zb[:k])) > 0.2
+
+
+def test_the_demo_says_when_the_feedforward_went_out_along_the_trajectory():
+    from harness.demo import feedforward_timing
+
+    t = np.arange(0.0, 10.0, 0.01)
+    cols = {"t_s": t, "tracking": (t >= 2.0).astype(float), "ff_gate_open": ((t >= 1.0) & (t < 7.0)).astype(float)}
+    r = feedforward_timing(cols, 2.0)
+    assert r["first_feedforward_after_tracking_s"] == pytest.approx(0.0)  # open before the trajectory: from its start
+    assert r["feedforward_on_fraction"] == pytest.approx(5.0 / 8.0)
+    cols["ff_gate_open"] = (t >= 6.5).astype(float)
+    assert feedforward_timing(cols, 2.0)["first_feedforward_after_tracking_s"] == pytest.approx(4.5)
+    cols["ff_gate_open"] = np.zeros_like(t)
+    assert feedforward_timing(cols, 2.0) == {"first_feedforward_after_tracking_s": None, "feedforward_on_fraction": 0.0}
 
 
 def test_a_readout_worse_than_the_mean_stops_feeding_forward(tmp_path):

@@ -23,7 +23,6 @@ flight.
 from __future__ import annotations
 
 import argparse
-import csv
 import sys
 from pathlib import Path
 
@@ -31,12 +30,18 @@ import numpy as np
 
 from companion.identify import identify_from_dataset, residual_with_lag
 from flightcore.dataset import read as read_dataset
+from flightcore.vehicle import P600_MASS_KG
+from harness.metrics import merge_truth_columns
 
 TAU_GRID_S = np.round(np.arange(0.0, 0.0501, 0.0025), 4)
 
 
+def _mass_kg(ds) -> float:
+    return float(ds.meta.get("mass_kg", P600_MASS_KG))
+
+
 def _target_variance(ds, rows, tau_s: float) -> float:
-    y = residual_with_lag(ds.columns, tau_s, float(ds.meta.get("mass_kg", 3.3)), "velocity")[rows]
+    y = residual_with_lag(ds.columns, tau_s, _mass_kg(ds), "velocity")[rows]
     return float(np.var(y[np.isfinite(y)]))
 
 
@@ -49,15 +54,12 @@ def criteria(paths: list[Path], truth: Path | None) -> None:
         line = (f"{p.name}: accelerometer criterion {1e3 * acc.tau_s:.1f} ms, "
                 f"velocity-difference target's least variance {1e3 * TAU_GRID_S[int(np.argmin(var))]:.1f} ms")
         if truth is not None:
-            with open(truth) as f:
-                r = list(csv.DictReader(f))
-            t_true = np.array([float(x["t_s"]) for x in r])
-            res_true = np.array([float(x["residual_true_N"]) for x in r])
-            idx = np.clip(np.searchsorted(t_true, np.asarray(ds["t_s"]) - 1e-6), 0, len(t_true) - 1)
+            cols = {"t_s": np.asarray(ds["t_s"], dtype=float)}
+            merge_truth_columns(cols, read_dataset(truth).columns, ("residual_true_N",))  # as a flight merges it
             parts = []
             for tau in (0.015, 0.0225, 0.03):
-                y = residual_with_lag(ds.columns, tau, float(ds.meta.get("mass_kg", 3.3)), "velocity")
-                d = (y - res_true[idx])[rows]
+                y = residual_with_lag(ds.columns, tau, _mass_kg(ds), "velocity")
+                d = (y - cols["residual_true_N"])[rows]
                 parts.append(f"{1e3 * tau:.1f} ms {np.var(d[np.isfinite(d)]):.3f}")
             line += "; variance of target - true residual (N^2): " + ", ".join(parts)
         print(line)
@@ -76,7 +78,7 @@ def fly(taus: list[float], seeds: list[int], out: Path) -> None:
     base = {s: fly_once(scene="confined", duration_s=60, predictor=make_predictor("none"), ff=False, out_dir=out,
                         label=f"none-{s}", seed=s, trajectory="multisine", band=band)["rmse_m"] for s in seeds}
     for tau in taus:
-        ds.columns["residual_N"] = residual_with_lag(ds.columns, tau, 3.3, "velocity")
+        ds.columns["residual_N"] = residual_with_lag(ds.columns, tau, _mass_kg(ds), "velocity")
         prc = PRCPredictor()
         prc.fit_dataset(ds, horizon=1)
         model = out / f"prc-{tau}.npz"

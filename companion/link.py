@@ -121,7 +121,7 @@ class VehicleState:
     # body up (FLU z, where the rotors push) in world ENU, from ATTITUDE_QUATERNION
     thrust_axis_enu: tuple[float, float, float] = LEVEL_THRUST_AXIS_ENU
     # the accelerometer's specific force in world ENU (HIGHRES_IMU by the latest ATTITUDE_QUATERNION)
-    specific_force_enu_m_s2: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    specific_force_enu_m_s2: tuple[float, float, float] = (math.nan, math.nan, math.nan)
     thrust_norm: float = math.nan  # ATTITUDE_TARGET.thrust
     armed: bool = False
     custom_mode: int = 0
@@ -212,8 +212,9 @@ class VehicleLink:
         self._can_filter = self._udp and self.conn.udp_server
         self.state = VehicleState()
         # the attitude and the accelerometer as MAVLink has them (NED/FRD): here only
-        self._q_ned_frd = np.array([1.0, 0.0, 0.0, 0.0])
-        self._specific_force_frd_m_s2 = np.full(3, np.nan)
+        # (plain float tuples: the 100 Hz path reads them)
+        self._q_ned_frd = (1.0, 0.0, 0.0, 0.0)
+        self._specific_force_frd_m_s2 = (math.nan, math.nan, math.nan)
         self.stats = LinkStats()
         self.acks: dict[int, int] = {}
         self.last_rx_wall = math.nan  # monotonic time of the last message from the autopilot
@@ -320,21 +321,28 @@ class VehicleLink:
             self._inbox.append(msg)
             return True
         sock = self.conn.port
-        if timeout_s > 0:
+        # the socket does not block: a tick's telemetry comes as a burst of
+        # datagrams, and after its first every read finds the next one there
+        # (one system call, not a select and a read); select only when none is
+        try:
+            data, addr = sock.recvfrom(65535)
+        except (BlockingIOError, InterruptedError):
+            if timeout_s <= 0:
+                return False
             try:
                 ready, _, _ = select.select([sock], [], [], timeout_s)
             except (OSError, ValueError):
                 return False
             if not ready:
                 return False
-        try:
-            data, addr = sock.recvfrom(65535)
-        except (BlockingIOError, InterruptedError):
-            return False
+            try:
+                data, addr = sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                return False
+            except OSError as exc:
+                return self._recv_failed(exc)
         except OSError as exc:
-            if exc.errno not in (errno.ECONNREFUSED, errno.EAGAIN):
-                self._warn("udp", "UDP receive failed on %s: %s", self.endpoint, exc)
-            return False
+            return self._recv_failed(exc)
         if self.peer is not None and addr != self.peer and not self._peer_silent():
             # not our autopilot's address: dropped before parsing
             self.stats.rx_foreign += 1
@@ -359,6 +367,11 @@ class VehicleLink:
             m._timestamp = now
             self._inbox.append(m)
         return True
+
+    def _recv_failed(self, exc: OSError) -> bool:
+        if exc.errno not in (errno.ECONNREFUSED, errno.EAGAIN):
+            self._warn("udp", "UDP receive failed on %s: %s", self.endpoint, exc)
+        return False
 
     def _peer_silent(self) -> bool:
         return not time.monotonic() - self.last_rx_wall < PEER_SILENT_S
@@ -550,7 +563,7 @@ class VehicleLink:
             if not self._finite(*q):
                 self.stats.rx_nan += 1
                 return False
-            self._q_ned_frd = np.array(q)
+            self._q_ned_frd = q
             s.r33_enu_flu = frames.r33_enu_flu(q)
             s.thrust_axis_enu = frames.thrust_axis_enu(q)
             s.yaw_enu_rad = frames.yaw_ned_to_enu(frames.yaw_ned_from_quat_ned_frd(q))
@@ -574,7 +587,7 @@ class VehicleLink:
             if not self._finite(*a):
                 self.stats.rx_nan += 1
                 return False
-            self._specific_force_frd_m_s2 = np.array(a)
+            self._specific_force_frd_m_s2 = a
             self._update_specific_force()
             s.t_imu_s = msg.time_usec * 1e-6
         elif t == "EXTENDED_SYS_STATE":
@@ -590,7 +603,7 @@ class VehicleLink:
 
     def _update_specific_force(self) -> None:
         """The accelerometer's specific force in the world, by the latest attitude."""
-        self.state.specific_force_enu_m_s2 = frames.frd_to_enu(self._q_ned_frd, self._specific_force_frd_m_s2)
+        self.state.specific_force_enu_m_s2 = frames.frd_to_enu_one(self._q_ned_frd, self._specific_force_frd_m_s2)
 
     # ----- waits -----
     def wait_heartbeat(self, timeout_s: float = 10.0, stop=None, retry_s: float = 5.0) -> bool:

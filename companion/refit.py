@@ -314,6 +314,7 @@ class RefitManager:
         self.outliers = 0
         self.forget_s = float(forget_s)
         self._acc = predictor.new_readout(alpha)  # the history every refit solves from
+        self._block = int(getattr(self._acc, "BATCH", 1))  # rows a window adds to its statistics at once
         # recent_s > 0: a second candidate each refit, fitted on the recent rows
         # alone (forgetting over recent_s) and held near the flying readout
         if not (recent_s >= 0 and prior_alpha > 0):
@@ -422,10 +423,19 @@ class RefitManager:
             self._accumulate(w)
         return w
 
-    def _accumulate(self, w: _Window) -> None:
-        while w.n - w.n_acc > w.lag:
-            w.acc.partial_fit(w.X[w.n_acc], w.y[w.n_acc])
-            w.n_acc += 1
+    def _accumulate(self, w: _Window, final: bool = False) -> None:
+        """The window's rows older than its held-out tail into its statistics:
+        a block of the readout's batch at once (one call every 32 ticks, not
+        one per tick: the same sums, added in the same groups), and when the
+        window closes (``final``) all of them."""
+        while True:
+            m = w.n - w.n_acc - w.lag
+            if m <= 0 or (m < self._block and not final):
+                return
+            if not final:
+                m = self._block
+            w.acc.partial_fit(w.X[w.n_acc:w.n_acc + m], w.y[w.n_acc:w.n_acc + m])
+            w.n_acc += m
 
     @property
     def offset_N(self) -> float:
@@ -499,6 +509,7 @@ class RefitManager:
         self.changes.append(t_s)
         self._adapt_until = t_s + self.period_s
         w = self._win
+        self._accumulate(w, final=True)
         # the rows the detector just saw stay (they are the new flow); the rest
         # of the window joins the history as it is (no solve)
         keep = min(w.n - w.n_acc, int(round(1.0 / self.dt)))
@@ -509,6 +520,7 @@ class RefitManager:
 
     def _close_window(self, t_s: float) -> None:
         w = self._win
+        self._accumulate(w, final=True)  # all but the held-out tail
         if t_s < self._adapt_until - 1e-9:
             nxt = (min(self.adapt_period_s, self._adapt_until - t_s), "adapt")
         elif self.pred.readout is None:

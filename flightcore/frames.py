@@ -83,19 +83,25 @@ def _wxyz(q_ned_frd):
     return q[..., 0], q[..., 1], q[..., 2], q[..., 3]
 
 
+def frd_to_enu_one(q_ned_frd: tuple, v_frd: tuple) -> tuple[float, float, float]:
+    """One body-FRD vector (3 floats) in world ENU by one NED/FRD quaternion
+    (4 floats), in plain floats: what the companion's link runs on every
+    attitude and IMU message (numpy on 0-d values costs it ~50 times as much)."""
+    w, x, y, z = q_ned_frd
+    a, b, c = v_frd
+    north = (1 - 2 * (y * y + z * z)) * a + 2 * (x * y - w * z) * b + 2 * (x * z + w * y) * c
+    east = 2 * (x * y + w * z) * a + (1 - 2 * (x * x + z * z)) * b + 2 * (y * z - w * x) * c
+    down = 2 * (x * z - w * y) * a + 2 * (y * z + w * x) * b + (1 - 2 * (x * x + y * y)) * c
+    return (east, north, -down)
+
+
 def frd_to_enu(q_ned_frd, v_frd) -> np.ndarray:
     """Body-FRD vector(s) ``v_frd`` (..., 3) in world ENU, by the NED/FRD
     attitude quaternion(s): ``T_ENU_NED @ R_ned<-frd @ v`` (e.g. the
-    accelerometer's specific force in the world). One quaternion and one
-    vector (the companion's link, on every attitude and IMU message) take a
-    path in plain floats, about 50 times faster than numpy on 0-d values."""
+    accelerometer's specific force in the world)."""
     if np.shape(q_ned_frd) == (4,) and np.shape(v_frd) == (3,):
-        w, x, y, z = np.asarray(q_ned_frd, dtype=float).tolist()
-        a, b, c = np.asarray(v_frd, dtype=float).tolist()
-        north = (1 - 2 * (y * y + z * z)) * a + 2 * (x * y - w * z) * b + 2 * (x * z + w * y) * c
-        east = 2 * (x * y + w * z) * a + (1 - 2 * (x * x + z * z)) * b + 2 * (y * z - w * x) * c
-        down = 2 * (x * z - w * y) * a + 2 * (y * z + w * x) * b + (1 - 2 * (x * x + y * y)) * c
-        return np.array((east, north, -down))
+        return np.array(frd_to_enu_one(np.asarray(q_ned_frd, dtype=float).tolist(),
+                                       np.asarray(v_frd, dtype=float).tolist()))
     w, x, y, z = _wxyz(q_ned_frd)
     v = np.asarray(v_frd, dtype=float)
     a, b, c = v[..., 0], v[..., 1], v[..., 2]

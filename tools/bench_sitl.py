@@ -150,23 +150,28 @@ def bench_batch(seconds: float, workers: int) -> dict:
 
 class _SteadyCpu:
     """``on_tick`` that notes this process's CPU time (every thread: the
-    refit's too) and the wall clock at the first and the last tick on the
-    trajectory: the companion's share of a core in steady flight, without
-    the start's one-off work (connecting, the parameters, loading the
-    compiled kernels, the climb)."""
+    refit's too) and the wall clock at the first tick on the trajectory and
+    at the first tick after it: the companion's share of a core in steady
+    flight, without the start's one-off work (connecting, the parameters,
+    loading the compiled kernels, the climb). It reads the clocks only at
+    those two ticks, so that it does not add to what it measures."""
 
     def __init__(self):
         self.first = self.last = None
+        self._tracking = False
 
     def __call__(self, flight, sample, pred, a_ff) -> None:
-        if flight.phase is Phase.TRACKING:
+        tracking = flight.phase is Phase.TRACKING
+        if tracking is not self._tracking:
+            self._tracking = tracking
             now = (time.process_time(), time.monotonic())
-            if self.first is None:
+            if tracking and self.first is None:
                 self.first = now
-            self.last = now
+            elif not tracking and self.first is not None and self.last is None:
+                self.last = now
 
     def fraction(self) -> float | None:
-        if self.first is None or self.last[1] - self.first[1] <= 0:
+        if self.first is None or self.last is None or self.last[1] - self.first[1] <= 0:
             return None
         return (self.last[0] - self.first[0]) / (self.last[1] - self.first[1])
 

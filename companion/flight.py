@@ -384,7 +384,7 @@ class Flight:
         dt = t - self._t_prev if math.isfinite(self._t_prev) else 1.0 / self.cfg.control_rate_hz
         self._t_prev = t
         # until the sequence says otherwise: hold the altitude the vehicle is at
-        return _Tick(t_s=t, dt_s=dt, z_ref_up_m=self.link.state.pos_enu_m[2])
+        return _Tick(t_s=t, dt_s=dt, z_ref_up_m=float(self.link.state.pos_enu_m[2]))
 
     def _read_telemetry(self, k: "_Tick") -> None:
         """The thrust command and the accelerometer's world-up acceleration of
@@ -400,8 +400,10 @@ class Flight:
         tick, across the flow (beyond the paper)."""
         st = self.link.state
         # the thrust of this tick was computed from the setpoint sent last tick
-        k.sample = self.est.sample(k.t_s, st.pos_enu_m[2], st.vel_enu_m_s[2], k.az_up_m_s2, k.thrust_norm,
-                                   st.r33_enu_flu, self.ff.acc_up_m_s2)
+        # (Python floats, not numpy's scalars: the estimator's arithmetic is then
+        # plain float arithmetic, the same numbers at a quarter of the cost)
+        k.sample = self.est.sample(k.t_s, float(st.pos_enu_m[2]), float(st.vel_enu_m_s[2]), k.az_up_m_s2,
+                                   k.thrust_norm, st.r33_enu_flu, self.ff.acc_up_m_s2)
         k.residual_prev_N = self.est.update(k.sample)
         k.thrust_xy_N = self.lat_est.thrust_xy_N(k.thrust_norm, st.thrust_axis_enu) \
             if abs(st.t_att_s - k.t_s) <= 0.05 else (math.nan, math.nan)
@@ -500,7 +502,7 @@ class Flight:
                 k.z_ref_up_m, k.vz_ref_up_m_s, k.az_ref_up_m_s2 = r.z_up_m, r.vz_up_m_s, r.az_up_m_s2
                 k.tracking = True
         if self.phase is Phase.LANDING:
-            k.z_ref_up_m = st.pos_enu_m[2]
+            k.z_ref_up_m = float(st.pos_enu_m[2])
             if not st.armed and self._tries > 0:
                 self._enter(Phase.DONE, t)
             elif st.custom_mode != PX4_AUTO_LAND:

@@ -711,13 +711,14 @@ class VehicleLink:
         matches on it; PX4 ignores it).
         """
         # Python floats, not arrays: this runs every tick
-        p = tuple(float(c) for c in pos_enu_m)
-        v = tuple(float(c) for c in vel_enu_m_s)
-        a = tuple(float(c) for c in acc_enu_m_s2)
+        try:
+            (px, py, pz), (vx, vy, vz), (ax, ay, az) = pos_enu_m, vel_enu_m_s, acc_enu_m_s2
+        except (TypeError, ValueError):
+            raise ValueError(f"a setpoint's position, velocity and acceleration have 3 components: "
+                             f"p={pos_enu_m} v={vel_enu_m_s} a={acc_enu_m_s2}") from None
+        p, v, a = (float(px), float(py), float(pz)), (float(vx), float(vy), float(vz)), (float(ax), float(ay), float(az))
         yaw = float(yaw_enu_rad)
-        if not len(p) == len(v) == len(a) == 3:
-            raise ValueError(f"a setpoint's position, velocity and acceleration have 3 components: p={p} v={v} a={a}")
-        if not (all(map(math.isfinite, p + v + a)) and math.isfinite(yaw)):
+        if not (self._finite(*p, *v, *a) and math.isfinite(yaw)):
             raise ValueError(f"refusing to send a non-finite setpoint: p={p} v={v} a={a} yaw={yaw_enu_rad}")
         fields = (int(round(t_s * 1000)) & 0xFFFFFFFF, self.target_system, self.target_component,
                   M.MAV_FRAME_LOCAL_NED, TYPEMASK_PVA_YAW, *frames.enu_to_ned_floats(*p),

@@ -546,26 +546,13 @@ def laser_step_packed(u, blob, noise, out):
 
 # ------------------------------------------------------------------ GCV
 @njit(cache=True, nogil=True)
-def gcv_rss_tridiag(a, tau, d, e, B, cyy, grid, rss, trinv):
-    """Residual sums of squares and hat-matrix traces of the ridge fits at every penalty of ``grid``.
-
-    ``a``, ``tau``, ``d``, ``e``: LAPACK ``dsytrd`` (lower) of the centred
-    Gram matrix C = Q T Q^T (reflectors below the subdiagonal of ``a``, T with
-    diagonal ``d`` and subdiagonal ``e``); ``B`` (n, k) the centred X^T y,
-    ``cyy`` (k,) the centred y^T y. For each alpha, with q = Q^T B and
-    v = (T + alpha I)^{-1} q (one O(n) LDL^T solve), the residual is
-    ``cyy - 2 v.q + v.T v``: the eigen-basis formula
-    ``cyy - sum (lam + 2 alpha) z^2 / (lam + alpha)^2`` without the
-    eigenvectors. ``rss`` (len(grid), k) receives them, ``trinv`` (len(grid),)
-    the trace of (T + alpha I)^{-1} (so the fit's degrees of freedom are
-    ``n - alpha trinv``), from the twisted factorisation: with the pivots
-    p_i of the top-down and r_i of the bottom-up LDL^T, the i-th diagonal
-    element of the inverse is 1 / (p_i + r_i - T_ii - alpha).
-    """
-    n, k = B.shape
-    q = B.copy()
-    # q = H(n-2) ... H(0) B, H(i) = I - tau_i v v^T, v = [0..0, 1, a[i+2:, i]]
-    for i in range(n - 1):
+def _apply_reflectors(a, tau, q, transpose):
+    """``q`` (n, k) in place: ``Q^T q`` (``transpose``) or ``Q q``, with Q
+    from LAPACK ``dsytrd`` (lower): H(0) H(1) ... H(n-2), H(i) = I - tau_i
+    v v^T, v = [0..0, 1, a[i+2:, i]]."""
+    n, k = q.shape
+    for step in range(n - 1):
+        i = step if transpose else n - 2 - step
         t = tau[i]
         if t == 0.0:
             continue
@@ -577,32 +564,83 @@ def gcv_rss_tridiag(a, tau, d, e, B, cyy, grid, rss, trinv):
             q[i + 1, c] -= s
             for j in range(i + 2, n):
                 q[j, c] -= s * a[j, i]
+
+
+@njit(cache=True, nogil=True)
+def _ldl_tridiag(d, e, al, dd, inv, ll):
+    """LDL^T of T + alpha I (T: diagonal d, subdiagonal e): pivots dd, their
+    reciprocals inv, multipliers ll (ll[i] below the diagonal of row i)."""
+    n = d.shape[0]
+    dd[0] = d[0] + al
+    inv[0] = 1.0 / dd[0]
+    for i in range(1, n):
+        ll[i] = e[i - 1] * inv[i - 1]
+        dd[i] = d[i] + al - ll[i] * e[i - 1]
+        inv[i] = 1.0 / dd[i]
+
+
+@njit(cache=True, nogil=True)
+def _solve_ldl(q, c, inv, ll, v):
+    """v = (T + alpha I)^{-1} q[:, c] from :func:`_ldl_tridiag`'s factors."""
+    n = v.shape[0]
+    v[0] = q[0, c]
+    for i in range(1, n):
+        v[i] = q[i, c] - ll[i] * v[i - 1]
+    for i in range(n):
+        v[i] *= inv[i]
+    for i in range(n - 2, -1, -1):
+        v[i] -= ll[i + 1] * v[i + 1]
+
+
+@njit(cache=True, nogil=True)
+def gcv_solve_tridiag(a, tau, d, e, B, cyy, grid, n_seen, dof_offset, scores, W):
+    """Generalised cross-validation over the penalties of ``grid``, and the
+    weights at the best one, from one tridiagonal reduction.
+
+    ``a``, ``tau``, ``d``, ``e``: LAPACK ``dsytrd`` (lower) of the centred
+    Gram matrix C = Q T Q^T (reflectors below the subdiagonal of ``a``, T with
+    diagonal ``d`` and subdiagonal ``e``); ``B`` (n, k) the centred X^T y,
+    ``cyy`` (k,) the centred y^T y; ``n_seen`` the (weighted) sample count,
+    ``dof_offset`` 1 for a fitted intercept, else 0. For each alpha, with
+    q = Q^T B and v = (T + alpha I)^{-1} q (one O(n) LDL^T solve), the
+    residual is ``cyy - 2 v.q + v.T v`` (the eigen-basis formula
+    ``cyy - sum (lam + 2 alpha) z^2 / (lam + alpha)^2`` without the
+    eigenvectors), the degrees of freedom ``n - alpha tr (T + alpha I)^{-1}
+    + dof_offset`` (the trace from the twisted factorisation: with the
+    pivots p_i of the top-down and r_i of the bottom-up LDL^T, the i-th
+    diagonal element of the inverse is 1 / (p_i + r_i - T_ii - alpha)), the
+    score ``RSS n_seen / (n_seen - dof)^2`` (the residuals summed over the
+    k targets, each floored at 0; inf where dof >= n_seen) into ``scores``.
+    ``W`` (n, k) receives ``Q v`` at the least score (the first grid point
+    when none is finite), the ridge weights there without another
+    factorisation. Returns that grid index.
+    """
+    n, k = B.shape
+    q = B.copy()
+    _apply_reflectors(a, tau, q, True)
     dd = np.empty(n)
+    inv = np.empty(n)
     ll = np.empty(n)
     rr = np.empty(n)
     v = np.empty(n)
+    best = np.inf
+    best_g = 0
     for g in range(grid.shape[0]):
         al = grid[g]
-        # LDL^T of T + alpha I
-        dd[0] = d[0] + al
-        for i in range(1, n):
-            ll[i] = e[i - 1] / dd[i - 1]
-            dd[i] = d[i] + al - ll[i] * e[i - 1]
+        _ldl_tridiag(d, e, al, dd, inv, ll)
         rr[n - 1] = d[n - 1] + al
         for i in range(n - 2, -1, -1):
             rr[i] = d[i] + al - e[i] * e[i] / rr[i + 1]
         tr = 0.0
         for i in range(n):
             tr += 1.0 / (dd[i] + rr[i] - d[i] - al)
-        trinv[g] = tr
+        dof = n - al * tr + dof_offset
+        if not dof < n_seen:
+            scores[g] = np.inf
+            continue
+        rss = 0.0
         for c in range(k):
-            v[0] = q[0, c]
-            for i in range(1, n):
-                v[i] = q[i, c] - ll[i] * v[i - 1]
-            for i in range(n):
-                v[i] /= dd[i]
-            for i in range(n - 2, -1, -1):
-                v[i] -= ll[i + 1] * v[i + 1]
+            _solve_ldl(q, c, inv, ll, v)
             vq = 0.0
             vtv = 0.0
             for i in range(n):
@@ -613,5 +651,18 @@ def gcv_rss_tridiag(a, tau, d, e, B, cyy, grid, rss, trinv):
                     tv += e[i] * v[i + 1]
                 vq += v[i] * q[i, c]
                 vtv += v[i] * tv
-            rss[g, c] = cyy[c] - 2.0 * vq + vtv
-    return 0
+            r = cyy[c] - 2.0 * vq + vtv
+            if r > 0.0:
+                rss += r
+        score = rss * n_seen / (n_seen - dof) ** 2
+        scores[g] = score
+        if score < best:
+            best = score
+            best_g = g
+    _ldl_tridiag(d, e, grid[best_g], dd, inv, ll)
+    for c in range(k):
+        _solve_ldl(q, c, inv, ll, v)
+        for i in range(n):
+            W[i, c] = v[i]
+    _apply_reflectors(a, tau, W, False)
+    return best_g

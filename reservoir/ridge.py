@@ -6,7 +6,8 @@ into weights with one Cholesky solve of the (n_features x n_features)
 centred system, the intercept recovered from the means (it is not
 penalised). That is what the companion's 10 s refit calls. ``alpha="gcv"``
 chooses the penalty by generalised cross-validation from the same
-statistics (one eigendecomposition).
+statistics and solves there (one tridiagonal reduction, no eigenvectors
+and no second factorisation).
 
 Files are ``.npz`` written with ``allow_pickle=False``; they carry the
 metadata (feature count, reservoir configuration and its hash, input
@@ -347,10 +348,29 @@ class Ridge:
             raise ValueError(f"ridge needs at least 2 accumulated samples, has {self.n_seen:g}")
         self._flush()
         n = self.n_seen
-        if self.alpha == "gcv" or not self.fit_intercept:
+        W = None
+        if self.alpha == "gcv" and self.fit_intercept:
+            # the centred system's upper triangle in one compiled pass (a C-ordered
+            # array's upper triangle is its Fortran-ordered transpose's lower one,
+            # all the reduction reads), then the penalty and the weights there
+            m, k = self._sxy.shape
+            A, B = np.empty((m, m)), np.empty((m, k))
+            K.centred_upper(self._sxx, self._sx, self._sxy, self._sy, n, 0.0, A, B)
+            mx = self._sx / n
+            my = self._sy / n
+            alpha, W = self._gcv_reduce(A.T, B, self._syy - n * my**2, weights=True)
+            if W is None:  # not finite (a singular system at a zero penalty): solved below
+                C, B, _, _, _ = self._centred()
+                C.flat[:: m + 1] += alpha
+                A = C
+        elif self.alpha == "gcv" or not self.fit_intercept:
             C, cxy, cyy, mx, my = self._centred()
-            alpha = self._gcv(C, cxy, cyy) if self.alpha == "gcv" else float(self.alpha)
-            C.flat[:: C.shape[0] + 1] += alpha
+            if self.alpha == "gcv":  # the penalty and, from the same reduction, the weights
+                alpha, W = self._gcv(C, cxy, cyy, weights=True)
+            else:
+                alpha = float(self.alpha)
+            if W is None:
+                C.flat[:: C.shape[0] + 1] += alpha
             A, B = C, cxy
         else:
             alpha = float(self.alpha)
@@ -364,8 +384,10 @@ class Ridge:
             my = self._sy / n
         # A is C-ordered with its upper triangle set: A.T is Fortran-ordered
         # with that triangle as its lower one, so LAPACK works in place.
-        W = np.array(B, order="F")
-        info = LA.dposv_lower(A.T, W)
+        info = 0
+        if W is None:
+            W = np.array(B, order="F")
+            info = LA.dposv_lower(A.T, W)
         if info != 0:
             # not positive definite (alpha 0 on collinear features): least squares
             C2, cxy2, _, _, _ = self._centred()
@@ -405,38 +427,38 @@ class Ridge:
         r._set_weights(self.coef_.copy(), self.intercept_.copy(), self.alpha_)
         return r
 
-    def _gcv(self, C, cxy, cyy) -> float:
-        """The grid penalty of least GCV score ``RSS n / (n - dof)^2``.
+    def _gcv(self, C, cxy, cyy, weights: bool = False):
+        """The grid penalty of least GCV score ``RSS n / (n - dof)^2`` and,
+        with ``weights``, the ridge weights there (else None).
 
         One tridiagonal reduction of C (LAPACK ``dsytrd``, a third of an
         eigendecomposition's cost) and then, per penalty, O(n) solves with
-        the tridiagonal matrix (:func:`reservoir._kernels.gcv_rss_tridiag`):
+        the tridiagonal matrix, the scores and the weights at the best
+        penalty in one compiled pass (:func:`reservoir._kernels.gcv_solve_tridiag`):
         the same scores as the eigen-basis formulas, to rounding. Neither
         holds the interpreter lock.
         """
-        m = C.shape[0]
+        return self._gcv_reduce(C.copy().T, cxy, cyy, weights)  # C symmetric: its copy, Fortran-ordered
+
+    def _gcv_reduce(self, a, cxy, cyy, weights: bool):
+        """:meth:`_gcv` on ``a``, a Fortran-ordered (m, m) array whose lower
+        triangle holds the centred Gram matrix (``dsytrd`` overwrites it)."""
+        m = a.shape[0]
         n = self.n_seen
-        grid = self.alphas if self.alphas is not None else _gcv_grid(max(np.trace(C) / m, 1e-300))
+        grid = self.alphas if self.alphas is not None else _gcv_grid(max(np.trace(a) / m, 1e-300))
         grid = np.ascontiguousarray(grid, dtype=np.float64)
-        a = C.copy().T  # C symmetric: its copy, Fortran-ordered, which dsytrd overwrites
         d, e, tau = np.empty(m), np.empty(max(m - 1, 0)), np.empty(max(m - 1, 0))
         info = LA.dsytrd_lower(a, d, e, tau)
         if info != 0:  # pragma: no cover - LAPACK argument error
             raise RuntimeError(f"dsytrd failed (info {info})")
-        rss = np.empty((len(grid), cxy.shape[1]))
-        trinv = np.empty(len(grid))
-        K.gcv_rss_tridiag(a, tau, d, e, np.ascontiguousarray(cxy), np.asarray(cyy, dtype=np.float64),
-                          grid, rss, trinv)
-        dof = m - grid * trinv + (1.0 if self.fit_intercept else 0.0)
-        best, best_a = np.inf, float(grid[0])
-        for i, al in enumerate(grid):
-            if dof[i] >= n:
-                continue
-            score = float(np.sum(np.maximum(rss[i], 0.0))) * n / (n - dof[i]) ** 2
-            if score < best:
-                best, best_a = score, float(al)
-        self.gcv_score_ = best
-        return best_a
+        scores = np.empty(len(grid))
+        W = np.empty((m, cxy.shape[1]))
+        g = K.gcv_solve_tridiag(a, tau, d, e, np.ascontiguousarray(cxy), np.asarray(cyy, dtype=np.float64),
+                                grid, float(n), 1.0 if self.fit_intercept else 0.0, scores, W)
+        self.gcv_score_ = float(scores[g])
+        if not weights:
+            return float(grid[g])
+        return float(grid[g]), (W if np.isfinite(W).all() else None)
 
     # ------------------------------------------------------------ fitting
     def fit(self, X, y) -> "Ridge":

@@ -117,6 +117,11 @@ def test_gcv_scores_match_the_eigen_basis_formula(fit_intercept):
     assert r.alpha_ == pytest.approx(grid[int(np.argmin(scores))], rel=1e-12)
     assert r.gcv_score_ == pytest.approx(min(scores), rel=1e-9)
     assert grid[0] < r.alpha_ < grid[-1]
+    # the weights it flies come from the same reduction (no second
+    # factorisation): the ridge solution at the chosen penalty
+    ref = Ridge(alpha=r.alpha_, fit_intercept=fit_intercept).fit(X, y)
+    np.testing.assert_allclose(r.coef_, ref.coef_, rtol=1e-9, atol=1e-12 * np.abs(ref.coef_).max())
+    np.testing.assert_allclose(r.intercept_, ref.intercept_, rtol=1e-9, atol=1e-12)
 
 
 def test_gcv_picks_a_sensible_alpha():

@@ -238,7 +238,8 @@ class VehicleLink:
             self._tlog.flush()
 
     def _log(self, msg) -> None:
-        self._log_frame(msg.get_msgbuf())
+        if self._tlog is not None:  # (the frame's bytes only when there is a log to write them to)
+            self._log_frame(msg.get_msgbuf())
 
     def _log_frame(self, buf) -> None:
         if self._tlog is not None and not self._tlog_paused:

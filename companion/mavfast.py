@@ -27,12 +27,18 @@ from pymavlink.dialects.v20 import common as M
 
 from flightcore.mavpack import V2_MARKER, FramePacker, advance, can_pack, checksum
 
-#: the messages the loop reads at its rate (companion.link asks for them)
+#: the messages the loop reads at its rate (companion.link asks for them), and
+#: the numeric ones PX4 streams to a companion at 5-10 Hz besides (a third of a
+#: message a tick that went through pymavlink's parser)
 HOT_TYPES = (
     M.MAVLink_local_position_ned_message,
     M.MAVLink_attitude_quaternion_message,
     M.MAVLink_attitude_target_message,
     M.MAVLink_highres_imu_message,
+    M.MAVLink_timesync_message,
+    M.MAVLink_sys_status_message,
+    M.MAVLink_extended_sys_state_message,
+    M.MAVLink_gps_raw_int_message,
 )
 _V2 = V2_MARKER  # (the first byte of a MAVLink 2 frame)
 

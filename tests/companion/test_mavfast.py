@@ -30,6 +30,9 @@ def _random_message(cls, rng):
             return 0
         if ftype in ("float", "double"):
             return float(np.float32(rng.normal(0, 100)))
+        if ftype.startswith("int"):  # signed: both signs
+            bits = {"int8_t": 7, "int16_t": 15, "int32_t": 31, "int64_t": 62}[ftype]
+            return int(rng.integers(-(2 ** bits), 2 ** bits))
         bits = {"uint8_t": 8, "uint16_t": 16, "uint32_t": 32, "uint64_t": 63}[ftype]
         return int(rng.integers(0, 2 ** bits))
 

@@ -6,8 +6,10 @@ Reads the logs as ``companion retrain`` does (the companion's CSV, MAVLink
 .tlog, PX4 .ulg, ArduPilot .bin/.log; airborne part only) and identifies,
 per log, the first-order lag between the commanded thrust and what the
 accelerometer shows (:func:`companion.identify.identify_motor_tau`). The
-value goes into ``[vehicle] motor_tau_s``, the residual target of the
-daemon's in-flight learning. A flight whose thrust hardly moves (hover, a
+value goes into ``companion retrain --motor-tau`` and ``[vehicle]
+motor_tau_s``, the residual target a retrained model and its in-flight
+refits fit (flown in cold starts, without a model, it did no better than
+the paper's ``0``: CHANGELOG, 2026-12-24). A flight whose thrust hardly moves (hover, a
 slow multisine) cannot tell the lags apart and is reported as not
 identified: fly ``companion run --trajectory random --no-feedforward`` for
 it. Exit status 0 when at least one log identified the lag, 3 when none

@@ -181,6 +181,15 @@ class Telemetry:
         self.acc_frd = frames.flu_to_frd(s.specific_force_flu_m_s2)
         self.lat, self.lon, self.alt_amsl = ned_to_geodetic(self.pos_ned)
         self.home_enu_m = home_enu_m
+        # the same vectors as lists of Python floats, made once: what the
+        # 100 Hz messages' fields are (``map(float, array)`` per message cost
+        # more than the packing)
+        self.pos_ned_l = self.pos_ned.tolist()
+        self.vel_ned_l = self.vel_ned.tolist()
+        self.rates_frd_l = np.asarray(self.rates_frd, dtype=float).tolist()
+        self.acc_frd_l = np.asarray(self.acc_frd, dtype=float).tolist()
+        self.q_ned_frd_l = self.q_ned_frd.tolist()
+        self.q_sp_ned_frd_l = self.q_sp_ned_frd.tolist()
 
 
 def _f(x) -> float:
@@ -204,22 +213,19 @@ def fields(name: str, tm: Telemetry, status: dict) -> tuple | None:
             m.MAV_TYPE_QUADROTOR, m.MAV_AUTOPILOT_PX4, base, s.mode_custom, sys_status, 3
         )
     if name == "ATTITUDE":
-        return m.MAVLink_attitude_message, (tm.time_boot_ms, tm.roll, tm.pitch, tm.yaw, *map(_f, tm.rates_frd))
+        return m.MAVLink_attitude_message, (tm.time_boot_ms, tm.roll, tm.pitch, tm.yaw, *tm.rates_frd_l)
     if name == "ATTITUDE_QUATERNION":
-        q = tm.q_ned_frd
         return m.MAVLink_attitude_quaternion_message, (
-            tm.time_boot_ms, *map(_f, q), *map(_f, tm.rates_frd), [1.0, 0.0, 0.0, 0.0]
+            tm.time_boot_ms, *tm.q_ned_frd_l, *tm.rates_frd_l, [1.0, 0.0, 0.0, 0.0]
         )
     if name == "HIGHRES_IMU":
-        a = tm.acc_frd
-        g = tm.rates_frd
         pressure = 101325.0 * (1 - 2.25577e-5 * tm.alt_amsl) ** 5.25588 / 100.0
         return m.MAVLink_highres_imu_message, (
-            tm.time_usec, *map(_f, a), *map(_f, g), 0.21, 0.0, 0.42,
+            tm.time_usec, *tm.acc_frd_l, *tm.rates_frd_l, 0.21, 0.0, 0.42,
             pressure, 0.0, tm.alt_amsl, 25.0, 0b111111111111, 0,
         )
     if name == "LOCAL_POSITION_NED":
-        return m.MAVLink_local_position_ned_message, (tm.time_boot_ms, *map(_f, tm.pos_ned), *map(_f, tm.vel_ned))
+        return m.MAVLink_local_position_ned_message, (tm.time_boot_ms, *tm.pos_ned_l, *tm.vel_ned_l)
     if name == "ODOMETRY":
         v_body = tm.R_ned_frd.T @ tm.vel_ned
         nan21 = [math.nan] + [0.0] * 20
@@ -237,7 +243,7 @@ def fields(name: str, tm: Telemetry, status: dict) -> tuple | None:
         )
     if name == "ATTITUDE_TARGET":
         return m.MAVLink_attitude_target_message, (
-            tm.time_boot_ms, 0, list(map(_f, tm.q_sp_ned_frd)), 0.0, 0.0, 0.0, _f(s.thrust_norm)
+            tm.time_boot_ms, 0, list(tm.q_sp_ned_frd_l), 0.0, 0.0, 0.0, _f(s.thrust_norm)
         )
     if name == "POSITION_TARGET_LOCAL_NED":
         sp = s.setpoint

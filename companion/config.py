@@ -361,6 +361,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
                                       unit="fraction of m g", min=0, max=1, feeds="flight.ff_max_fraction"),
         "rate_limit_m_s3": Key(float, FROM_RUNTIME, "Rate limit (jerk) of the feedforward acceleration.",
                                unit="m/s^3", min=0, min_open=True, feeds="flight.ff_rate_limit_m_s3"),
+        "gain_tau_s": Key(float, FROM_RUNTIME, "Time constant of the skill gate's gain: the prediction flown is scaled by the least-squares gain of the last targets on their predictions, clipped to [0, 1], so a readout that has been over-predicting sends less; 0 = off (gain 1).",
+                          unit="s (vehicle time)", min=0, max=600.0, check=check_off_or_tick,
+                          valid="0 (off) or 0.01..600", feeds="flight.ff_gain_tau_s"),
     },
     "refit": {
         "enabled": Key(bool, True, "Refit the predictor's readout in flight in a background thread."),

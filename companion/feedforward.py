@@ -20,6 +20,10 @@ RATE_LIMIT_M_S3 = 100.0
 #: most one 10 ms control period later), within the 100 ms the hostile-input
 #: goal sets (issue 33); 4 missed 100 Hz ticks before the ramp starts
 STALE_RAMP_S = 0.045
+#: time constant of the skill gate's gain (s): chosen on validation flights,
+#: 0.05-0.2 s within half a point of each other, 0.5 s and longer worse
+#: (SkillGate); the longer end, for a real accelerometer's noise
+GAIN_TAU_S = 0.2
 
 
 class Feedforward:
@@ -88,16 +92,31 @@ class SkillGate:
     60 s), a readout with a held-out NRMSE of 0.23 against the true residual
     had the gate open on every tick after the warm-up; one predicting the
     mirror image of the residual, on none.
+
+    While open, the prediction flown is scaled by :attr:`gain`, the least
+    squares gain of the recent targets on their predictions (through zero,
+    exponential averages over ``gain_tau_s``), clipped to [0, 1]: where the
+    readout has been over-predicting for the last few tenths of a second
+    (a flow it extrapolates into) less of it goes out, never more than it
+    predicts. ``gain_tau_s = 0``: the gain is 1. On validation flights
+    (confined multisine, seeds 10-13, 60 s), a cold start's altitude RMSE
+    fell by -8.7 / 64.9 / 51.1 / 48.7 % with the gain at 0.2 s against
+    -16.0 / 55.4 / 41.7 / 46.2 % without; a trained readout's by 66.8 /
+    67.1 / 67.2 % against 64.2 / 63.4 / 62.6 % (seeds 10-12); the ground
+    and duct scenes gained 11-25 and 6-25 points. A constant 0.8 instead
+    lost 9-16 points trained: the gain helps because it follows the
+    flight, not by shrinking (CHANGELOG, 2026-12-24, late).
     """
 
     def __init__(self, tau_s: float = 10.0, mean_tau_s: float = 60.0, warm_up_s: float | None = None,
-                 dt_s: float = 0.01):
+                 dt_s: float = 0.01, gain_tau_s: float = GAIN_TAU_S):
         warm_up_s = tau_s if warm_up_s is None else warm_up_s
-        if not (tau_s > 0 and mean_tau_s > 0 and warm_up_s >= 0 and dt_s > 0):
-            raise ValueError(f"skill gate: tau_s, mean_tau_s and dt_s must be > 0 and warm_up_s >= 0; "
-                             f"got {tau_s}, {mean_tau_s}, {warm_up_s}, {dt_s}")
+        if not (tau_s > 0 and mean_tau_s > 0 and warm_up_s >= 0 and dt_s > 0 and gain_tau_s >= 0):
+            raise ValueError(f"skill gate: tau_s, mean_tau_s and dt_s must be > 0, warm_up_s and gain_tau_s "
+                             f">= 0; got {tau_s}, {mean_tau_s}, {warm_up_s}, {dt_s}, {gain_tau_s}")
         self.k = dt_s / tau_s
         self.k_mean = dt_s / mean_tau_s
+        self.k_gain = dt_s / gain_tau_s if gain_tau_s > 0 else 0.0
         self.n_warm = int(round(warm_up_s / dt_s))
         self.reset()
 
@@ -108,6 +127,9 @@ class SkillGate:
         self.dev2 = 0.0  # mean squared deviation of the target from its running mean (N^2)
         self.open = False
         self.closed_ticks = 0  # scored ticks on which the gate was shut
+        self.tp = 0.0  # mean of target x prediction (N^2), over gain_tau_s
+        self.pp = 0.0  # mean squared prediction (N^2), over gain_tau_s
+        self.gain = 1.0 if self.k_gain == 0.0 else 0.0
 
     def update(self, target_N: float, prediction_N: float) -> bool:
         """Score ``prediction_N`` against ``target_N``, the residual it
@@ -121,6 +143,11 @@ class SkillGate:
         self.mean_N += max(self.k_mean, 1.0 / self.n) * (target_N - self.mean_N)
         self.err2 += k * ((target_N - prediction_N) ** 2 - self.err2)
         self.dev2 += k * ((target_N - self.mean_N) ** 2 - self.dev2)
+        if self.k_gain:
+            kg = max(self.k_gain, 1.0 / self.n)
+            self.tp += kg * (target_N * prediction_N - self.tp)
+            self.pp += kg * (prediction_N * prediction_N - self.pp)
+            self.gain = min(max(self.tp / self.pp, 0.0), 1.0) if self.pp > 0.0 else 0.0
         self.open = self.n >= self.n_warm and self.err2 < self.dev2
         if not self.open:
             self.closed_ticks += 1

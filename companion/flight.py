@@ -34,7 +34,7 @@ from reservoir.predictor import OnlineLearner, Predictor
 
 from .commands import CommandRequest
 from .estimator import LateralResidualEstimator, ResidualEstimator, Sample
-from .feedforward import MAX_FRACTION_OF_WEIGHT, RATE_LIMIT_M_S3, STALE_RAMP_S, Feedforward, SkillGate
+from .feedforward import GAIN_TAU_S, MAX_FRACTION_OF_WEIGHT, RATE_LIMIT_M_S3, STALE_RAMP_S, Feedforward, SkillGate
 from .link import M, PX4_AUTO_LAND, YAW_ENU_NORTH_RAD, VehicleLink
 from .modelcheck import target_lag_mismatch
 from .predictors import ZeroPredictor
@@ -44,7 +44,7 @@ from .trajectory import Ramp, Trajectory
 
 log = logging.getLogger("companion.flight")
 
-DATASET_COLUMNS = tuple(COLUMNS) + ("tracking", "t_traj_s", "phase", "ff_gate_open")
+DATASET_COLUMNS = tuple(COLUMNS) + ("tracking", "t_traj_s", "phase", "ff_gate_open", "ff_gain")
 #: the heading held when the telemetry has none: north, as PX4 boots
 YAW_ENU_UNKNOWN = YAW_ENU_NORTH_RAD
 
@@ -100,6 +100,7 @@ class FlightConfig:
     keep_rows: bool = True  # also keep every row in memory (the result's columns); off for a daemon
     auto_arm: bool = True  # switch PX4 to OFFBOARD and arm it; False: wait for the pilot to
     skill_gate: bool = True  # no feedforward while the prediction does worse than the target's mean (SkillGate)
+    ff_gain_tau_s: float = GAIN_TAU_S  # the gate's gain on the prediction flown (SkillGate.gain); 0: none
 
 
 @dataclass
@@ -120,6 +121,7 @@ class _Tick:
     thrust_xy_N: tuple[float, float] = (math.nan, math.nan)  # this tick's horizontal thrust, ENU
     lateral_prev_N: tuple[float, float] = (math.nan, math.nan)  # the previous tick's x, y residual targets
     pred_N: float = math.nan  # predicted residual (N)
+    ff_gain: float = 1.0  # the skill gate's gain on it (SkillGate.gain)
     ff_acc_up_m_s2: float = 0.0  # feedforward sent (m/s^2, up)
 
 
@@ -244,7 +246,7 @@ class Flight:
         # (nothing to gate), the oracle (the truth itself: the target it would be
         # scored on carries the hover-thrust scaling's offset)
         gate = cfg.skill_gate and self.pred.gate_feedforward
-        self.gate = SkillGate(dt_s=1.0 / cfg.control_rate_hz) if gate else None
+        self.gate = SkillGate(dt_s=1.0 / cfg.control_rate_hz, gain_tau_s=cfg.ff_gain_tau_s) if gate else None
         self._p_hist = [math.nan, math.nan]  # predictions of ticks k-1 and k-2, for the gate
         self._max_target_N = max_abs_target_N(cfg.mass_kg)
         meta = {
@@ -554,7 +556,8 @@ class Flight:
                 self.gate.update(k.residual_prev_N, self._p_hist[1])
             self._p_hist[1], self._p_hist[0] = self._p_hist[0], k.pred_N
             ff_on = ff_on and self.gate.open
-        k.ff_acc_up_m_s2 = self.ff.update(k.pred_N, k.dt_s, enabled=ff_on)
+            k.ff_gain = self.gate.gain
+        k.ff_acc_up_m_s2 = self.ff.update(k.pred_N * k.ff_gain, k.dt_s, enabled=ff_on)
 
     def _send_tick_setpoint(self, k: "_Tick") -> None:
         """This tick's setpoint (none once landed and disarmed): the held
@@ -599,6 +602,7 @@ class Flight:
             "t_traj_s": k.t_traj_s,
             "phase": PHASE_CODES[self.phase],
             "ff_gate_open": float(self.gate.open) if self.gate is not None else 1.0,
+            "ff_gain": k.ff_gain,
         }
 
     def _check_storage(self) -> None:

@@ -43,6 +43,30 @@ def test_the_skill_gate_stops_a_readout_worse_than_the_mean_and_keeps_a_good_one
     assert g.n == 0
 
 
+def test_the_gate_sends_less_of_a_readout_that_over_predicts_and_all_of_a_good_one():
+    rng = np.random.default_rng(2)
+    y = _residual(3000, rng)
+    clean = y - 0.3 * rng.normal(size=len(y))
+    for name, pred, lo, hi in (("good", clean, 0.9, 1.0), ("twice", 2.0 * clean, 0.45, 0.55),
+                               ("mirror", -clean, 0.0, 0.0), ("half", 0.5 * clean, 1.0, 1.0)):
+        g = SkillGate()
+        gains = np.array([(g.update(yy, pp), g.gain)[1] for yy, pp in zip(y, pred)])[100:]
+        # never more than predicted: a readout that under-predicts keeps gain 1, not 2
+        assert lo <= np.median(gains) <= hi and gains.max() <= 1.0 and gains.min() >= 0.0, (name, np.median(gains))
+    g = SkillGate()
+    for yy in y[:50]:
+        g.update(yy, 3.0 * yy)
+    assert g.gain < 0.4  # a few tenths of a second of over-prediction are enough
+    g.update(math.nan, 1.0), g.update(1.0, math.inf)
+    assert math.isfinite(g.gain)
+    off = SkillGate(gain_tau_s=0.0)
+    for yy in y[:50]:
+        off.update(yy, 3.0 * yy)
+    assert off.gain == 1.0
+    with pytest.raises(ValueError):
+        SkillGate(gain_tau_s=-1.0)
+
+
 def test_the_motor_lag_is_identified_from_thrust_and_accelerometer_alone():
     rng = np.random.default_rng(1)
     n, tau, m = 6000, 0.03, 3.3

@@ -138,3 +138,16 @@ def test_retarget_motor_lag_reproduces_the_papers_target_at_zero_and_reads_back(
     assert dataset.read(out3).meta["residual_target"]["motor_tau_s"] == 0.03
     with pytest.raises(SystemExit):
         mod.main([str(f), str(f)])  # never overwrite the recording
+
+
+def test_map_narx_fits_a_surrogate_that_follows_the_lasers_first_layer(capsys):
+    mod = _load("map_narx")
+    assert mod.main(["--points=-10:-30", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    (pt,) = out["points"]
+    assert (pt["injection_db"], pt["feedback_db"]) == (-10.0, -30.0)
+    free = pt["free_running_nrmse"]
+    assert len(free) == 4 and all(np.isfinite(free))
+    assert free[0] < 0.1  # the first layer, free-running against the laser on fresh input
+    with pytest.raises(SystemExit):
+        mod.main(["--points=-10"])

@@ -216,6 +216,7 @@ class VehicleLink:
         self._q_ned_frd = (1.0, 0.0, 0.0, 0.0)
         self._specific_force_frd_m_s2 = (math.nan, math.nan, math.nan)
         self.stats = LinkStats()
+        self._flown_any_position = False  # a backlog before the first is the start, not a stall
         self.acks: dict[int, int] = {}
         self.last_rx_wall = math.nan  # monotonic time of the last message from the autopilot
         self.last_position_wall = math.nan  # ... of the last LOCAL_POSITION_NED accepted
@@ -478,9 +479,15 @@ class VehicleLink:
                 skipped += 1
         if skipped:
             self.stats.rx_skipped += skipped
-            self._warn("backlog", "telemetry backlog (the companion fell behind): skipped %d queued positions, "
-                       "flying the newest (t=%.2f s); %d skipped so far",
-                       skipped, msg.time_boot_ms * 1e-3, self.stats.rx_skipped)
+            if not self._flown_any_position:
+                # PX4 streams from its start: what queued while the companion started up is no stall
+                log.info("%d positions queued before the first one read: flying the newest (t=%.2f s)",
+                         skipped, msg.time_boot_ms * 1e-3)
+            else:
+                self._warn("backlog", "telemetry backlog (the companion fell behind): skipped %d queued "
+                           "positions, flying the newest (t=%.2f s); %d skipped so far",
+                           skipped, msg.time_boot_ms * 1e-3, self.stats.rx_skipped)
+        self._flown_any_position = True
         return msg
 
     def _send_heartbeat(self) -> None:

@@ -8,6 +8,7 @@ subprocesses for the CLI and the daemon.
 """
 from __future__ import annotations
 
+import logging
 import math
 import os
 import signal
@@ -207,7 +208,7 @@ def _feed(port, frames, sock=None):
     return s
 
 
-def test_lock_pin_and_reboot_without_a_flowsim():
+def test_lock_pin_and_reboot_without_a_flowsim(caplog):
     port = free_udp_port()
     link = VehicleLink(f"udpin:127.0.0.1:{port}", target_system=3)
     ap3 = M.MAVLink(None, srcSystem=3, srcComponent=1)
@@ -221,12 +222,19 @@ def test_lock_pin_and_reboot_without_a_flowsim():
             link.wait_heartbeat(0.4)
         _feed(port, [_hb(ap3)], s)
         assert link.wait_heartbeat(2.0) and link.target_system == 3 and link.peer[1] == s.getsockname()[1]
-        # a backlog: only the newest position is returned
-        _feed(port, [_lpn(ap3, 100_000 + 10 * k) for k in range(50)], s)
-        time.sleep(0.1)
-        m = link.recv(0.5)
-        assert m.get_type() == "LOCAL_POSITION_NED" and m.time_boot_ms == 100_490
-        assert link.stats.rx_skipped == 49
+        # a backlog: only the newest position is returned; queued before the first one
+        # read (the companion starting up) it is said at INFO, later it is a stall's WARNING
+        for n, level in ((50, logging.INFO), (20, logging.WARNING)):
+            t0 = 100_000 if n == 50 else 101_000
+            _feed(port, [_lpn(ap3, t0 + 10 * k) for k in range(n)], s)
+            time.sleep(0.1)
+            caplog.clear()
+            with caplog.at_level(logging.INFO, logger="companion.link"):
+                m = link.recv(0.5)
+            assert m.get_type() == "LOCAL_POSITION_NED" and m.time_boot_ms == t0 + 10 * (n - 1)
+            said = [r for r in caplog.records if "queued" in r.getMessage()]
+            assert len(said) == 1 and said[0].levelno == level, [r.getMessage() for r in said]
+        assert link.stats.rx_skipped == 49 + 19
         # a reboot: the clock restarts at 0 with a new heartbeat: adopted after a while, with a log line
         t_end = time.monotonic() + 1.5
         k = 0

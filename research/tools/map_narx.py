@@ -41,17 +41,22 @@ Found at the commit that added this file (4 x 50 nodes, 3 inputs, seed 0):
 So the first two layers can follow the laser within the issue's 0.10
 almost everywhere (teacher-forced 0.01-0.10), with the same information the
 map has; the deep layers cannot, even teacher-forced (layer 4 0.08-0.54,
-1.0 where layer 3 ran away):
-a layer is injected by the field of the one above, and its response
-depends on that field's phase, which the intensities do not carry (the
-alpha factor turns the upstream carrier's excursions into phase). Layer
-intensities also spread with depth (std 0.11 / 0.19 / 0.43 / 0.73 about a
-mean of 1.1 at the paper's point): the deep layers are spiky. Ten lags
+1.0 where layer 3 ran away). Part of it is phase: a layer is injected by
+the field of the one above, and its response depends on that field's phase
+relative to its own, which intensities do not carry. Given the laser's own
+fields (teacher-forced, the real and imaginary parts of the upstream field
+at nodes i, i-1, i-2 times the conjugate of this layer's at node i-1) the
+error of layers 2-4 at the paper's point falls 0.022 -> 0.011, 0.058 ->
+0.028, 0.115 -> 0.098 (0.087 with their products with the drive and their
+squares): half of it for layers 2-3, little for layer 4. Layer intensities
+also spread with depth (std 0.11 / 0.19 / 0.43 / 0.73 about a mean of 1.1
+at the paper's point): the deep layers are spiky. Ten lags
 instead of six changed the paper's point by under 0.02. NARMA10 does not
 tell the surrogates apart there (laser 0.805, this surrogate 0.806, the
 map that flies 0.814: none of the three has the memory for it at this
-point). Not adopted: a map whose deep layers follow the laser needs a state
-for the upstream field's phase, not more terms.
+point). Not adopted: a map whose deep layers follow the laser needs state
+(the fields' relative phase, and for layer 4 more than that), not more
+terms of the intensities.
 """
 from __future__ import annotations
 
@@ -71,7 +76,7 @@ N_FEAT = N_BASE + N_SEL * (N_SEL + 1) // 2 + 3
 N_LAYERS, N_NODES, N_INPUTS = 4, 50, 3
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=False)  # a cache would be keyed to how the file was loaded (a script, a module, a test)
 def _node_features(f, d_now, d_prev, x_now, x_prev, x_prev2, i, n):
     """The regressors of node i (this sample's nodes before i already known)."""
     f[0] = 1.0
@@ -99,7 +104,7 @@ def _node_features(f, d_now, d_prev, x_now, x_prev, x_prev2, i, n):
     f[p], f[p + 1], f[p + 2] = sel[0] ** 3, sel[1] ** 3, sel[2] ** 3
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=False)  # a cache would be keyed to how the file was loaded (a script, a module, a test)
 def _teacher_features(x, d):
     t, n = x.shape
     out = np.zeros((t, n, N_FEAT))
@@ -109,7 +114,7 @@ def _teacher_features(x, d):
     return out
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=False)  # a cache would be keyed to how the file was loaded (a script, a module, a test)
 def _free_run_layer(d, w, lo, hi, x0):
     t, n = d.shape
     x = np.empty((t, n))

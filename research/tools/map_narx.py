@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """How close a richer reduced map could follow the laser: a NARX surrogate per layer (issue 29).
 
-    python -m research.tools.map_narx [--points=-5:-30,-10:-30] [--json]
+    python -m research.tools.map_narx [--points=-5:-30,-10:-30] [--phase-check] [--json]
 
 The map that flies (:data:`reservoir.prc.CALIBRATED_MAP`) has ten fitted
 numbers per layer and follows the laser's node intensities within a
@@ -44,8 +44,9 @@ map has; the deep layers cannot, even teacher-forced (layer 4 0.08-0.54,
 1.0 where layer 3 ran away). Part of it is phase: a layer is injected by
 the field of the one above, and its response depends on that field's phase
 relative to its own, which intensities do not carry. Given the laser's own
-fields (teacher-forced, the real and imaginary parts of the upstream field
-at nodes i, i-1, i-2 times the conjugate of this layer's at node i-1) the
+fields (``--phase-check``: teacher-forced, the real and imaginary parts of
+the upstream field at nodes i, i-1, i-2 times the conjugate of this
+layer's at node i-1) the
 error of layers 2-4 at the paper's point falls 0.022 -> 0.011, 0.058 ->
 0.028, 0.115 -> 0.098 (0.087 with their products with the drive and their
 squares): half of it for layers 2-3, little for layer 4. Layer intensities
@@ -182,6 +183,49 @@ def free_running_nrmse(las: DeepPRC, W, lo, hi, n_check: int = 600, seed: int = 
     return out
 
 
+def phase_check(injection_db: float, feedback_db: float, n_train: int = 1500, seed: int = 0,
+                alpha: float = 1e-8) -> dict:
+    """Teacher-forced NRMSE of layers 2-4 without and with the fields' relative phase.
+
+    The laser is stepped sample by sample and each node's complex field read
+    at the end of its slot (the emulation's delay line, a private view); the
+    phase terms are the real and imaginary parts of the upstream field at
+    nodes i, i-1, i-2 times the conjugate of this layer's at node i-1 (both
+    known before node i), and in the third column also their products with
+    the drive and their squares.
+    """
+    las = DeepPRC(mode="laser", n_layers=N_LAYERS, n_nodes=N_NODES, n_inputs=N_INPUTS,
+                  injection_db=injection_db, feedback_db=feedback_db, seed=seed)
+    U = np.random.default_rng(seed + 1).uniform(-1.0, 1.0, size=(n_train, N_INPUTS))
+    las.reset()
+    at = (np.arange(N_NODES) + 1) * las._sub  # each node's slot end in the slid delay line
+    X = np.empty((n_train, N_LAYERS, N_NODES))
+    E = np.empty((n_train, N_LAYERS, N_NODES), complex)
+    for n in range(n_train):
+        X[n] = las.step(U[n]).reshape(N_LAYERS, N_NODES)
+        E[n] = las._tre[:, at] + 1j * las._tim[:, at]
+
+    def lag(A, k):
+        flat = A.reshape(-1)
+        out = np.empty_like(flat)
+        out[k:], out[:k] = flat[:-k], flat[0]
+        return out.reshape(A.shape)
+
+    rows = {"without": [], "with_phase": [], "with_phase_products": []}
+    for layer in range(1, N_LAYERS):
+        d = np.ascontiguousarray(np.sqrt(np.maximum(X[:, layer - 1], 0.0)))
+        F = _teacher_features(np.ascontiguousarray(X[:, layer]), d)[10:].reshape(-1, N_FEAT)
+        y = X[10:, layer].ravel()
+        own = np.conj(lag(E[:, layer], 1))
+        cross = [E[:, layer - 1] * own, lag(E[:, layer - 1], 1) * own, lag(E[:, layer - 1], 2) * own]
+        ex = np.stack([part[10:].ravel() for c in cross for part in (c.real, c.imag)], 1)
+        for key, G in (("without", F), ("with_phase", np.hstack([F, ex])),
+                       ("with_phase_products", np.hstack([F, ex, ex * F[:, 1:2], ex ** 2]))):
+            w = _ridge(G, y, alpha)
+            rows[key].append(round(float(np.sqrt(np.mean((G @ w - y) ** 2)) / y.std()), 3))
+    return rows
+
+
 def _points(text: str) -> list:
     try:
         pts = [tuple(float(v) for v in p.split(":")) for p in text.split(",")]
@@ -197,8 +241,20 @@ def main(argv=None) -> int:
     ap.add_argument("--points", default="-5:-30,-10:-30,-10:-20,-15:-40,0:-40,0:-20,5:-40,5:-10",
                     help="injection:feedback operating points, dB (default the study's eight)")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--phase-check", action="store_true",
+                    help="instead: layers 2-4 teacher-forced without and with the fields' relative phase")
     a = ap.parse_args(argv)
     rows = []
+    if a.phase_check:
+        for inj, fb in _points(a.points):
+            r = {"injection_db": inj, "feedback_db": fb, **phase_check(inj, fb)}
+            rows.append(r)
+            if not a.json:
+                print(f"{inj:+.0f} / {fb:+.0f} dB, layers 2-4 teacher-forced: without {r['without']}, with the "
+                      f"phase {r['with_phase']}, and its products {r['with_phase_products']}", flush=True)
+        if a.json:
+            print(json.dumps({"phase_check": rows}))
+        return 0
     for inj, fb in _points(a.points):
         las, W, lo, hi, tf = fit(inj, fb)
         row = {"injection_db": inj, "feedback_db": fb, "teacher_forced_nrmse": [round(v, 3) for v in tf],

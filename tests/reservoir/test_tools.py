@@ -151,3 +151,7 @@ def test_map_narx_fits_a_surrogate_that_follows_the_lasers_first_layer(capsys):
     assert free[0] < 0.1  # the first layer, free-running against the laser on fresh input
     with pytest.raises(SystemExit):
         mod.main(["--points=-10"])
+    assert mod.main(["--points=-5:-30", "--phase-check", "--json"]) == 0
+    (ph,) = json.loads(capsys.readouterr().out)["phase_check"]
+    # more information cannot fit worse: the fields' phase is more than the intensities carry
+    assert all(w <= wo + 1e-9 for w, wo in zip(ph["with_phase"], ph["without"])) and len(ph["without"]) == 3

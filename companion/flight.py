@@ -165,6 +165,9 @@ class Flight:
         self.est: ResidualEstimator | None = None
         self.writer: DatasetWriter | None = None
         self.dataset_files: list[Path] = []
+        self._closed_row: dict | None = None  # closed this tick, written after its setpoint
+        self._dataset_failed = False  # a write failed: no more recording this flight
+        self._sent_wall = math.nan  # wall time this tick's setpoint went out
         self._part = 0
         self._t_phase = math.nan
         self._tries = 0
@@ -297,15 +300,16 @@ class Flight:
                     if math.isfinite(self._t_prev) and link.state.t_s <= self._t_prev:
                         self.duplicate_ticks += 1  # repeated or out-of-order telemetry
                         continue
+                    self._sent_wall = math.nan
                     self._tick()
-                    # telemetry in (parsed) -> setpoint out, wall clock
-                    self.tick_latency_s.append(time.time() - getattr(msg, "_timestamp", time.time()))
+                    # telemetry in (parsed) -> setpoint out, wall clock (the tick's end if none went out)
+                    sent = self._sent_wall if math.isfinite(self._sent_wall) else time.time()
+                    self.tick_latency_s.append(sent - getattr(msg, "_timestamp", sent))
                 else:
                     self._check_stale()
         finally:
             self._flush_pending()
-            if self.writer is not None:
-                self.writer.close()
+            self._close_writer(wait=True)
             if self.refit is not None:
                 self.refit.close()
         cols = {k: np.array([r.get(k, math.nan) for r in self._rows], dtype=float) for k in DATASET_COLUMNS}
@@ -370,6 +374,7 @@ class Flight:
         self._predict(k)
         self._feed_forward(k)
         self._send_tick_setpoint(k)
+        self._write_closed_row()
         self._record_row(k)
         if self.on_tick is not None:
             self.on_tick(self, k.sample, k.pred_N, k.ff_acc_up_m_s2)
@@ -414,17 +419,51 @@ class Flight:
 
     def _close_previous_row(self, k: "_Tick") -> None:
         """The previous tick's row, now that its residual targets are known:
-        kept and written; once a second, the dataset's storage checked."""
+        kept, and written once this tick's setpoint is out (:meth:`_write_closed_row`)."""
         if self._pending is not None:
             self._pending["residual_N"] = k.residual_prev_N
             self._pending["residual_x_N"], self._pending["residual_y_N"] = k.lateral_prev_N
             if self.cfg.keep_rows:
                 self._rows.append(self._pending)
-            if self.writer is not None:
-                self.writer.write(self._pending)
+            self._closed_row = self._pending
             self._pending = None
+
+    def _write_closed_row(self) -> None:
+        """After the setpoint went out: the row closed this tick to the dataset
+        and, once a second, the dataset's storage checked. Nothing here can
+        hold the next tick long: the fsyncs are the writer's thread's."""
+        if self._closed_row is not None:
+            self._write(self._closed_row)
+            self._closed_row = None
         if self.ticks % 100 == 0 and self.dataset_path is not None:
             self._check_storage()
+
+    def _write(self, row: dict) -> None:
+        if self.writer is not None:
+            try:
+                self.writer.write(row)
+            except OSError as exc:
+                self._recording_failed(exc)
+
+    def _recording_failed(self, exc: OSError) -> None:
+        """A write, flush or fsync of the dataset failed (disk full, storage
+        gone): one line, the recording stops for the rest of the flight, the
+        flight goes on. What was written before stays readable."""
+        path = self.writer.path if self.writer is not None else self.dataset_path
+        log.warning("cannot write the dataset %s (%s): recording stopped, the flight goes on", path,
+                    exc.strerror or exc)
+        self._close_writer(wait=False)
+        self._dataset_failed = True
+
+    def _close_writer(self, wait: bool) -> None:
+        w, self.writer = self.writer, None
+        if w is not None:
+            try:
+                w.close(wait=wait)
+            except OSError as exc:
+                if not self._dataset_failed:
+                    log.warning("closing the dataset %s: %s (rows may be missing at its end)", w.path,
+                                exc.strerror or exc)
 
     def _advance_sequence(self, k: "_Tick") -> None:
         """The offboard sequence up to the vehicle being the companion's:
@@ -569,6 +608,7 @@ class Flight:
             x_m, y_m = self._hold_xy_enu_m
             self.link.send_setpoint(k.t_s, [x_m, y_m, k.z_ref_up_m], [0.0, 0.0, k.vz_ref_up_m_s],
                                     [0.0, 0.0, k.az_ref_up_m_s2 + k.ff_acc_up_m_s2], self._yaw_enu_rad)
+            self._sent_wall = time.time()
 
     def _record_row(self, k: "_Tick") -> None:
         """This tick's dataset row, pending until the next tick closes its
@@ -611,31 +651,40 @@ class Flight:
         cfg = self.cfg
         free_mb = free_space_mb(self.dataset_path.parent)
         low = cfg.min_free_mb > 0 and free_mb < cfg.min_free_mb
+        if self._dataset_failed:
+            return
         if low and self.writer is not None:
             log.warning("only %.0f MB free (floor %.0f MB): recording paused, flight goes on", free_mb, cfg.min_free_mb)
-            self.writer.close()
-            self.writer = None
+            self._close_writer(wait=False)
             self.link.pause_tlog(True)
         elif not low and self.writer is None:
             self._open_writer()
             self.link.pause_tlog(False)
         elif self.writer is not None and cfg.dataset_rotate_mb > 0:
             if self.writer.path.stat().st_size > cfg.dataset_rotate_mb * 1e6:
-                self.writer.close()
+                self._close_writer(wait=False)
                 self._open_writer()
 
     def _open_writer(self) -> None:
         """The next dataset file: the configured path, then ``stem.1.csv``, ..."""
         p = self.dataset_path if self._part == 0 else self.dataset_path.with_suffix(f".{self._part}.csv")
         self._part += 1
-        self.writer = DatasetWriter(p, meta=self._meta, columns=DATASET_COLUMNS)
+        try:
+            self.writer = DatasetWriter(p, meta=self._meta, columns=DATASET_COLUMNS, fsync_in_thread=True)
+        except OSError as exc:
+            if self._part == 1:
+                raise  # at the start: the caller says it and does not fly
+            self._recording_failed(exc)
+            return
         self.dataset_files.append(p)
 
     def _flush_pending(self) -> None:
         """The last row, whose residual target never became known."""
+        if self._closed_row is not None:
+            self._write(self._closed_row)
+            self._closed_row = None
         if self._pending is not None:
             if self.cfg.keep_rows:
                 self._rows.append(self._pending)
-            if self.writer is not None:
-                self.writer.write(self._pending)
+            self._write(self._pending)
             self._pending = None

@@ -236,7 +236,10 @@ class VehicleLink:
         """Stop (or resume) writing the .tlog, e.g. below the disk-space floor."""
         self._tlog_paused = paused
         if paused and self._tlog is not None:
-            self._tlog.flush()
+            try:
+                self._tlog.flush()
+            except OSError as exc:
+                self._tlog_failed(exc)
 
     def _log(self, msg) -> None:
         if self._tlog is not None:  # (the frame's bytes only when there is a log to write them to)
@@ -244,13 +247,30 @@ class VehicleLink:
 
     def _log_frame(self, buf) -> None:
         if self._tlog is not None and not self._tlog_paused:
-            self._tlog.write(struct.pack(">Q", int(time.time() * 1e6)) + buf)
+            try:
+                self._tlog.write(struct.pack(">Q", int(time.time() * 1e6)) + buf)
+            except OSError as exc:
+                self._tlog_failed(exc)
 
     def _flush_tlog(self) -> None:
         f = self._tlog
         if f is not None and time.monotonic() - self._tlog_flushed >= 1.0:
-            f.flush()  # kill -9 loses at most about a second
             self._tlog_flushed = time.monotonic()
+            try:
+                f.flush()  # kill -9 loses at most about a second
+            except OSError as exc:
+                self._tlog_failed(exc)
+
+    def _tlog_failed(self, exc: OSError) -> None:
+        """The .tlog cannot be written (disk full, storage gone): one line, no
+        more .tlog this run, the link goes on."""
+        f, self._tlog = self._tlog, None
+        log.warning("cannot write the .tlog %s (%s): telemetry log stopped, the flight goes on",
+                    getattr(f, "name", "?"), exc.strerror or exc)
+        try:
+            f.close()
+        except OSError:
+            pass
 
     def _warn(self, key: str, fmt: str, *args) -> None:
         """A warning at most once per LOG_EVERY_S per kind (hostile input must not flood the log)."""
@@ -750,7 +770,10 @@ class VehicleLink:
 
     def close(self) -> None:
         if self._tlog is not None:
-            self._tlog.close()
+            try:
+                self._tlog.close()
+            except OSError as exc:
+                log.warning("closing the .tlog: %s (frames may be missing at its end)", exc.strerror or exc)
             self._tlog = None
         try:
             self.conn.close()

@@ -34,6 +34,7 @@ import io
 import json
 import math
 import os
+import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Mapping, Sequence
@@ -246,6 +247,12 @@ class DatasetWriter:
     become empty fields, read back as NaN). The file is flushed to the OS
     after every ``flush_rows`` rows and fsync'ed every ``fsync_rows`` rows, so
     ``kill -9`` leaves a readable file at most a second behind.
+
+    ``fsync_in_thread``: the fsyncs (and the last one, at :meth:`close`) run
+    in a thread of their own, so that a slow storage (an SD card's or
+    eMMC's fsync takes 10-100 ms) never holds the caller, a control loop;
+    an fsync that failed raises its ``OSError`` from the next :meth:`write`
+    or :meth:`close`. ``os.fsync`` releases the interpreter lock.
     """
 
     def __init__(
@@ -255,6 +262,7 @@ class DatasetWriter:
         columns: Sequence[str] = tuple(COLUMNS),
         flush_rows: int = 10,
         fsync_rows: int = 100,
+        fsync_in_thread: bool = False,
     ) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -265,8 +273,44 @@ class DatasetWriter:
         self._n = 0
         self._flush_rows = flush_rows
         self._fsync_rows = fsync_rows
+        self._fsync_error: OSError | None = None
+        self._fsync_thread: threading.Thread | None = None
+        if fsync_in_thread:
+            self._fsync_wanted = threading.Event()
+            self._closing = False
+            self._fsync_thread = threading.Thread(target=self._fsync_loop, args=(self._fh,),
+                                                  name=f"fsync {self.path.name}", daemon=True)
+            self._fsync_thread.start()
         if meta is not None:
             write_meta(self.path, meta)
+
+    def _fsync_loop(self, fh) -> None:
+        while True:
+            self._fsync_wanted.wait()
+            self._fsync_wanted.clear()
+            closing = self._closing
+            try:
+                os.fsync(fh.fileno())
+            except (OSError, ValueError) as exc:  # ValueError: closed under us
+                self._fsync_error = exc if isinstance(exc, OSError) else OSError(str(exc))
+            if closing:
+                try:
+                    fh.close()  # (closes the descriptor even when its last flush fails)
+                except OSError as exc:
+                    self._fsync_error = self._fsync_error or exc
+                return
+
+    def _raise_fsync_error(self) -> None:
+        if self._fsync_error is not None:
+            exc, self._fsync_error = self._fsync_error, None
+            raise exc
+
+    def _fsync(self) -> None:
+        if self._fsync_thread is None:
+            os.fsync(self._fh.fileno())
+        else:
+            self._raise_fsync_error()
+            self._fsync_wanted.set()
 
     def write(self, row: Mapping[str, float]) -> None:
         fields = []
@@ -281,17 +325,36 @@ class DatasetWriter:
         if self._n % self._flush_rows == 0:
             self._fh.flush()
         if self._n % self._fsync_rows == 0:
-            os.fsync(self._fh.fileno())
+            self._fsync()
 
     @property
     def rows_written(self) -> int:
         return self._n
 
-    def close(self) -> None:
-        if not self._fh.closed:
-            self._fh.flush()
-            os.fsync(self._fh.fileno())
-            self._fh.close()
+    def close(self, wait: bool = True) -> None:
+        """Flush, fsync and close. With ``fsync_in_thread`` the last fsync
+        and the close are the thread's: ``wait=False`` returns at once (a
+        control loop rotating its file), ``wait=True`` waits for them."""
+        t = self._fsync_thread
+        if t is None:
+            if not self._fh.closed:
+                try:
+                    self._fh.flush()
+                    os.fsync(self._fh.fileno())
+                finally:
+                    self._fh.close()
+            return
+        if not self._closing:
+            self._closing = True
+            try:
+                self._fh.flush()
+            except OSError:
+                self._fsync_wanted.set()  # the thread still closes the file
+                raise
+            self._fsync_wanted.set()
+        if wait:
+            t.join()
+            self._raise_fsync_error()
 
     def __enter__(self) -> "DatasetWriter":
         return self

@@ -57,6 +57,24 @@ def test_dataset_round_trip_and_torn_last_line(tmp_path):
     assert d.inputs.shape == (5, 3) and np.allclose(d.inputs[:, 1], 32.0)
 
 
+def test_a_writer_that_fsyncs_in_its_thread_writes_the_same_file(tmp_path):
+    rows = [{"t_s": k * 0.01, "z_up_m": 1.0 + k / 7, "residual_N": math.nan if k % 3 else 0.5} for k in range(250)]
+    paths = []
+    for threaded, wait in ((False, True), (True, True), (True, False)):
+        p = tmp_path / f"d-{threaded}-{wait}.csv"
+        w = DatasetWriter(p, fsync_rows=20, fsync_in_thread=threaded)
+        for r in rows:
+            w.write(r)
+        w.close(wait=wait)
+        if threaded:
+            w._fsync_thread.join(timeout=10)
+            assert not w._fsync_thread.is_alive() and w._fh.closed  # the thread closed it
+        paths.append(p)
+    first = paths[0].read_bytes()
+    assert all(p.read_bytes() == first for p in paths[1:])
+    assert len(read(paths[1])) == 250
+
+
 def test_ground_effect_ratios_at_one_rotor_radius():
     """Sanchez-Cuevas et al. 2017 for the P600 at z/R = 1, the values its
     docstring gives; Cheeseman-Bennett's 16/15 at z = R."""

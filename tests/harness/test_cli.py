@@ -139,3 +139,30 @@ def test_help_says_loopback_by_default_and_how_to_force_a_model(capsys):
     assert cli.main(["run", "--connect", "udpin:999.1.1.1:14540"]) == 2
     err = capsys.readouterr().err.strip()
     assert "not an IPv4 address" in err and "\n" not in err
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="RLIMIT_FSIZE as Linux has it")
+def test_a_disk_that_fills_in_flight_stops_the_recording_not_the_flight(tmp_path):
+    """The companion may write no file past 60 kB (RLIMIT_FSIZE: every write
+    beyond it fails with EFBIG, as a full disk's with ENOSPC): the dataset
+    fills 1.5 s into the flight. It says so in one line, flies on and lands;
+    what was written stays readable."""
+    import resource
+
+    from harness.sitl import FlowsimProcess
+    from flightcore.dataset import read
+
+    def limit():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (60_000, 60_000))
+
+    with FlowsimProcess("ground", lockstep=True, speed=0.0, seed=3, stderr_path=tmp_path / "fs.err") as fs:
+        r = subprocess.run([sys.executable, "-m", "companion", "run", "--connect", fs.endpoint, "--duration", "3",
+                            "--scene-band", "0.3:1.0", "--dataset", str(tmp_path / "run.csv")],
+                           capture_output=True, text=True, timeout=180, preexec_fn=limit)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "Traceback" not in r.stderr
+    assert "landed and disarmed" in r.stderr
+    said = [ln for ln in r.stderr.splitlines() if "cannot write the dataset" in ln]
+    assert len(said) == 1 and "recording stopped, the flight goes on" in said[0], r.stderr[-2000:]
+    d = read(tmp_path / "run.csv")  # the rows before the limit, whole
+    assert 50 <= len(d["t_s"]) and (tmp_path / "run.csv").stat().st_size <= 60_000

@@ -436,7 +436,11 @@ class Flight:
             self._write(self._closed_row)
             self._closed_row = None
         if self.ticks % 100 == 0 and self.dataset_path is not None:
-            self._check_storage()
+            try:
+                self._check_storage()
+            except OSError as exc:  # the storage itself gone (statvfs, stat)
+                if not self._dataset_failed:
+                    self._recording_failed(exc)
 
     def _write(self, row: dict) -> None:
         if self.writer is not None:

@@ -21,7 +21,7 @@ RATE_LIMIT_M_S3 = 100.0
 #: goal sets (issue 33); 4 missed 100 Hz ticks before the ramp starts
 STALE_RAMP_S = 0.045
 #: time constant of the skill gate's gain (s): chosen on validation flights,
-#: 0.05-0.2 s within half a point of each other, 0.5 s and longer worse
+#: 0.05-0.2 s within about a point of each other, 0.5 s and longer worse
 #: (SkillGate); the longer end, for a real accelerometer's noise
 GAIN_TAU_S = 0.2
 

@@ -456,8 +456,8 @@ class Flight:
         path = self.writer.path if self.writer is not None else self.dataset_path
         log.warning("cannot write the dataset %s (%s): recording stopped, the flight goes on", path,
                     exc.strerror or exc)
+        self._dataset_failed = True  # (before the close, whose flush fails the same way: one line)
         self._close_writer(wait=False)
-        self._dataset_failed = True
 
     def _close_writer(self, wait: bool) -> None:
         w, self.writer = self.writer, None
@@ -653,10 +653,10 @@ class Flight:
         """Once a second: rotate the dataset past its size limit; pause the
         recording (dataset and tlog) below the free-space floor, resume above."""
         cfg = self.cfg
-        free_mb = free_space_mb(self.dataset_path.parent)
-        low = cfg.min_free_mb > 0 and free_mb < cfg.min_free_mb
         if self._dataset_failed:
             return
+        free_mb = free_space_mb(self.dataset_path.parent)
+        low = cfg.min_free_mb > 0 and free_mb < cfg.min_free_mb
         if low and self.writer is not None:
             log.warning("only %.0f MB free (floor %.0f MB): recording paused, flight goes on", free_mb, cfg.min_free_mb)
             self._close_writer(wait=False)

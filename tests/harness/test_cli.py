@@ -164,5 +164,6 @@ def test_a_disk_that_fills_in_flight_stops_the_recording_not_the_flight(tmp_path
     assert "landed and disarmed" in r.stderr
     said = [ln for ln in r.stderr.splitlines() if "cannot write the dataset" in ln]
     assert len(said) == 1 and "recording stopped, the flight goes on" in said[0], r.stderr[-2000:]
+    assert "closing the dataset" not in r.stderr  # one line, not one per thing that then fails
     d = read(tmp_path / "run.csv")  # the rows before the limit, whole
     assert 50 <= len(d["t_s"]) and (tmp_path / "run.csv").stat().st_size <= 60_000

@@ -291,8 +291,8 @@ class DatasetWriter:
             closing = self._closing
             try:
                 os.fsync(fh.fileno())
-            except (OSError, ValueError) as exc:  # ValueError: closed under us
-                self._fsync_error = exc if isinstance(exc, OSError) else OSError(str(exc))
+            except OSError as exc:
+                self._fsync_error = exc
             if closing:
                 try:
                     fh.close()  # (closes the descriptor even when its last flush fails)

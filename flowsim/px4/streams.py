@@ -231,7 +231,7 @@ def fields(name: str, tm: Telemetry, status: dict) -> tuple | None:
         nan21 = [math.nan] + [0.0] * 20
         return m.MAVLink_odometry_message, (
             tm.time_usec, m.MAV_FRAME_LOCAL_NED, m.MAV_FRAME_BODY_FRD,
-            *map(_f, tm.pos_ned), list(map(_f, tm.q_ned_frd)), *map(_f, v_body), *map(_f, tm.rates_frd),
+            *tm.pos_ned_l, tm.q_ned_frd_l, *v_body.tolist(), *tm.rates_frd_l,
             nan21, nan21, 0, m.MAV_ESTIMATOR_TYPE_NAIVE, 100,
         )
     if name == "GLOBAL_POSITION_INT":

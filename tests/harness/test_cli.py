@@ -141,7 +141,7 @@ def test_help_says_loopback_by_default_and_how_to_force_a_model(capsys):
     assert "not an IPv4 address" in err and "\n" not in err
 
 
-@pytest.mark.skipif(sys.platform != "linux", reason="RLIMIT_FSIZE as Linux has it")
+@pytest.mark.skipif(sys.platform == "win32", reason="needs POSIX RLIMIT_FSIZE (Windows has no file-size limit)")
 def test_a_disk_that_fills_in_flight_stops_the_recording_not_the_flight(tmp_path):
     """The companion may write no file past 60 kB (RLIMIT_FSIZE: every write
     beyond it fails with EFBIG, as a full disk's with ENOSPC): the dataset

@@ -34,7 +34,8 @@ from reservoir.predictor import OnlineLearner, Predictor
 
 from .commands import CommandRequest
 from .estimator import LateralResidualEstimator, ResidualEstimator, Sample
-from .feedforward import GAIN_TAU_S, MAX_FRACTION_OF_WEIGHT, RATE_LIMIT_M_S3, STALE_RAMP_S, Feedforward, SkillGate
+from .feedforward import (GAIN_TAU_S, GATE_FADE_IN_S, GATE_OPEN_SKILL, GATE_WARM_UP_S, MAX_FRACTION_OF_WEIGHT,
+                          RATE_LIMIT_M_S3, STALE_RAMP_S, Feedforward, SkillGate)
 from .link import M, PX4_AUTO_LAND, YAW_ENU_NORTH_RAD, VehicleLink
 from .modelcheck import target_lag_mismatch
 from .predictors import ZeroPredictor
@@ -101,6 +102,9 @@ class FlightConfig:
     auto_arm: bool = True  # switch PX4 to OFFBOARD and arm it; False: wait for the pilot to
     skill_gate: bool = True  # no feedforward while the prediction does worse than the target's mean (SkillGate)
     ff_gain_tau_s: float = GAIN_TAU_S  # the gate's gain on the prediction flown (SkillGate.gain); 0: none
+    ff_gate_warm_up_s: float = GATE_WARM_UP_S  # predictions scored before the gate may first open
+    ff_gate_open_skill: float = GATE_OPEN_SKILL  # a shut gate opens above this skill, and shuts below 0
+    ff_gate_fade_in_s: float = GATE_FADE_IN_S  # the feedforward fades in over this once the gate opens
 
 
 @dataclass
@@ -249,7 +253,9 @@ class Flight:
         # (nothing to gate), the oracle (the truth itself: the target it would be
         # scored on carries the hover-thrust scaling's offset)
         gate = cfg.skill_gate and self.pred.gate_feedforward
-        self.gate = SkillGate(dt_s=1.0 / cfg.control_rate_hz, gain_tau_s=cfg.ff_gain_tau_s) if gate else None
+        self.gate = SkillGate(warm_up_s=cfg.ff_gate_warm_up_s, dt_s=1.0 / cfg.control_rate_hz,
+                              gain_tau_s=cfg.ff_gain_tau_s, open_skill=cfg.ff_gate_open_skill,
+                              fade_in_s=cfg.ff_gate_fade_in_s) if gate else None
         self._p_hist = [math.nan, math.nan]  # predictions of ticks k-1 and k-2, for the gate
         self._max_target_N = max_abs_target_N(cfg.mass_kg)
         meta = {
@@ -599,7 +605,7 @@ class Flight:
                 self.gate.update(k.residual_prev_N, self._p_hist[1])
             self._p_hist[1], self._p_hist[0] = self._p_hist[0], k.pred_N
             ff_on = ff_on and self.gate.open
-            k.ff_gain = self.gate.gain
+            k.ff_gain = self.gate.scale
         k.ff_acc_up_m_s2 = self.ff.update(k.pred_N * k.ff_gain, k.dt_s, enabled=ff_on)
 
     def _send_tick_setpoint(self, k: "_Tick") -> None:

@@ -30,6 +30,8 @@ GATE_WARM_UP_S = 10.0
 GATE_OPEN_SKILL = 0.0
 #: once the skill gate opens, the feedforward fades in over this long (s); 0: at once
 GATE_FADE_IN_S = 0.0
+#: once the skill gate shuts, the feedforward fades out with this time constant (s); 0: at the rate limit
+GATE_FADE_OUT_S = 0.0
 
 
 class Feedforward:
@@ -66,6 +68,15 @@ class Feedforward:
                 target = math.copysign(self.max_acc_m_s2, target)
         step = self.rate_limit_m_s3 * max(dt_s, 0.0)
         self.acc_up_m_s2 += min(max(target - self.acc_up_m_s2, -step), step)
+        return self.acc_up_m_s2
+
+    def fade(self, dt_s: float, tau_s: float) -> float:
+        """Towards zero exponentially, time constant ``tau_s`` (the skill gate
+        shutting: PX4's integrator, settled against the feedforward, follows
+        it down instead of taking a step); ``tau_s = 0``: at the rate limit."""
+        if tau_s <= 0:
+            return self.update(0.0, dt_s, enabled=False)
+        self.acc_up_m_s2 -= self.acc_up_m_s2 * min(max(dt_s, 0.0) / tau_s, 1.0)
         return self.acc_up_m_s2
 
     def decay(self, dt_s: float) -> float:

@@ -34,7 +34,7 @@ from reservoir.predictor import OnlineLearner, Predictor
 
 from .commands import CommandRequest
 from .estimator import LateralResidualEstimator, ResidualEstimator, Sample
-from .feedforward import (GAIN_TAU_S, GATE_FADE_IN_S, GATE_OPEN_SKILL, GATE_WARM_UP_S, MAX_FRACTION_OF_WEIGHT,
+from .feedforward import (GAIN_TAU_S, GATE_FADE_IN_S, GATE_FADE_OUT_S, GATE_OPEN_SKILL, GATE_WARM_UP_S, MAX_FRACTION_OF_WEIGHT,
                           RATE_LIMIT_M_S3, STALE_RAMP_S, Feedforward, SkillGate)
 from .link import M, PX4_AUTO_LAND, YAW_ENU_NORTH_RAD, VehicleLink
 from .modelcheck import target_lag_mismatch
@@ -105,6 +105,7 @@ class FlightConfig:
     ff_gate_warm_up_s: float = GATE_WARM_UP_S  # predictions scored before the gate may first open
     ff_gate_open_skill: float = GATE_OPEN_SKILL  # a shut gate opens above this skill, and shuts below 0
     ff_gate_fade_in_s: float = GATE_FADE_IN_S  # the feedforward fades in over this once the gate opens
+    ff_gate_fade_out_s: float = GATE_FADE_OUT_S  # and out with this time constant once it shuts
 
 
 @dataclass
@@ -604,8 +605,10 @@ class Flight:
             if airborne and abs(k.residual_prev_N) <= self._max_target_N:
                 self.gate.update(k.residual_prev_N, self._p_hist[1])
             self._p_hist[1], self._p_hist[0] = self._p_hist[0], k.pred_N
-            ff_on = ff_on and self.gate.open
             k.ff_gain = self.gate.scale
+            if ff_on and not self.gate.open:  # shut by the gate alone: faded out, not stepped
+                k.ff_acc_up_m_s2 = self.ff.fade(k.dt_s, self.cfg.ff_gate_fade_out_s)
+                return
         k.ff_acc_up_m_s2 = self.ff.update(k.pred_N * k.ff_gain, k.dt_s, enabled=ff_on)
 
     def _send_tick_setpoint(self, k: "_Tick") -> None:

@@ -67,6 +67,39 @@ def test_the_gate_sends_less_of_a_readout_that_over_predicts_and_all_of_a_good_o
         SkillGate(gain_tau_s=-1.0)
 
 
+def test_a_shut_gate_opens_only_above_its_open_skill_stays_open_down_to_zero_and_fades_in():
+    t = np.arange(8000) * 0.01
+    y = 1.0 + np.sin(2 * np.pi * 0.5 * t)  # a target whose mean is 1
+
+    def run(gate, a_of_tick):  # a prediction with skill 1 - (1 - a)^2 against that mean
+        return np.array([gate.update(yy, 1.0 + a_of_tick(i) * (yy - 1.0)) for i, yy in enumerate(y)])
+
+    weak = lambda i: 1 - math.sqrt(0.9)  # noqa: E731 - skill 0.1
+    assert run(SkillGate(warm_up_s=5.0), weak)[1000:].all()
+    assert not run(SkillGate(warm_up_s=5.0, open_skill=0.2), weak).any()
+    # open on a good readout, then weak: it stays open above zero skill, and shuts below it
+    g = SkillGate(warm_up_s=5.0, open_skill=0.2)
+    opened = run(g, lambda i: 0.8 if i < 1500 else (weak(i) if i < 6000 else -0.3))
+    assert opened[600:6000].all() and not opened[7000:].any()
+
+    g = SkillGate(warm_up_s=1.0, gain_tau_s=0.0, fade_in_s=1.0)
+    scales = []
+    for yy in y[:300]:
+        g.update(yy, yy)
+        scales.append(g.scale)
+    first = scales.index(next(s for s in scales if s > 0))
+    assert scales[first] == pytest.approx(0.01) and scales[first + 49] == pytest.approx(0.5)
+    assert scales[first + 99] == 1.0 and scales[-1] == 1.0  # in over 1 s, then all of it
+    g.update(1.0, 50.0)
+    for yy in y[300:400]:
+        g.update(yy, -yy)
+    assert not g.open and g.scale == 0.0  # shut at once, not faded out
+    with pytest.raises(ValueError):
+        SkillGate(open_skill=1.0)
+    with pytest.raises(ValueError):
+        SkillGate(fade_in_s=-1.0)
+
+
 def test_the_motor_lag_is_identified_from_thrust_and_accelerometer_alone():
     rng = np.random.default_rng(1)
     n, tau, m = 6000, 0.03, 3.3

@@ -364,6 +364,11 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "gain_tau_s": Key(float, FROM_RUNTIME, "Time constant of the skill gate's gain: the prediction flown is scaled by the least-squares gain of the last targets on their predictions, clipped to [0, 1], so a readout that has been over-predicting sends less; 0 = off (gain 1).",
                           unit="s (vehicle time)", min=0, max=600.0, check=check_off_or_tick,
                           valid="0 (off) or 0.01..600", feeds="flight.ff_gain_tau_s"),
+        "gate_warm_up_s": Key(float, FROM_RUNTIME, "Seconds of predictions the skill gate scores on this flight before it first lets the feedforward through (a readout earns it on the flight it is in).",
+                              unit="s (vehicle time)", min=0, max=600.0, feeds="flight.ff_gate_warm_up_s"),
+        "gate_fade_out_s": Key(float, FROM_RUNTIME, "When the skill gate shuts, the feedforward fades out with this time constant instead of stepping to zero (PX4's integrator, settled against it, follows it down); 0 = at the rate limit.",
+                               unit="s (vehicle time)", min=0, max=60.0, check=check_off_or_tick,
+                               valid="0 (at once) or 0.01..60", feeds="flight.ff_gate_fade_out_s"),
     },
     "refit": {
         "enabled": Key(bool, True, "Refit the predictor's readout in flight in a background thread."),

@@ -24,14 +24,12 @@ STALE_RAMP_S = 0.045
 #: 0.05-0.2 s within about a point of each other, 0.5 s and longer worse
 #: (SkillGate); the longer end, for a real accelerometer's noise
 GAIN_TAU_S = 0.2
-#: predictions the skill gate scores before it may first open (s)
-GATE_WARM_UP_S = 10.0
-#: a shut skill gate opens once the skill (1 - error / deviation) exceeds this
-GATE_OPEN_SKILL = 0.0
-#: once the skill gate opens, the feedforward fades in over this long (s); 0: at once
-GATE_FADE_IN_S = 0.0
-#: once the skill gate shuts, the feedforward fades out with this time constant (s); 0: at the rate limit
-GATE_FADE_OUT_S = 0.0
+#: predictions the skill gate scores before it may first open (s): chosen on
+#: validation flights with the fade-out below (SkillGate; CHANGELOG 2026-12-24, night)
+GATE_WARM_UP_S = 5.0
+#: once the skill gate shuts, the feedforward fades out with this time constant
+#: (s; 0: at the rate limit): chosen with the warm-up on validation flights
+GATE_FADE_OUT_S = 1.0
 
 
 class Feedforward:
@@ -99,8 +97,9 @@ class SkillGate:
     predicting nothing new would, and :attr:`open` is False: the flight
     sends no feedforward (the prediction is still scored, so the gate opens
     again when the readout, refitted or not, recovers). It opens only once
-    it has scored ``warm_up_s`` of predictions (default ``tau_s``): a readout
-    earns the feedforward on the flight it is in. (Open from the start, it
+    it has scored ``warm_up_s`` of predictions (:data:`GATE_WARM_UP_S`;
+    None: ``tau_s``): a readout earns the feedforward on the flight it is
+    in. (Open from the start, it
     let a cold start's first readout, validated on 0.6 s, fly 10 s of
     feedforward that made the altitude error worse than none: -18.7 % over
     that flight, seed 2.)
@@ -123,23 +122,29 @@ class SkillGate:
     and duct scenes gained 11-25 and 6-25 points. A constant 0.8 instead
     lost 9-16 points trained: the gain helps because it follows the
     flight, not by shrinking (CHANGELOG, 2026-12-24, late).
+
+    The warm-up was 10 s. With the gain guarding the feedforward 5 s is
+    enough, once the flight fades the feedforward out when the gate shuts
+    (:meth:`Feedforward.fade`, :data:`GATE_FADE_OUT_S`) instead of stepping
+    it to zero against PX4's settled integrator: on validation flights
+    (seeds 10-13 cold, 10-12 trained, 60 s) a confined cold start's seed 10
+    went from -8.7 % to 60.8 %, and no flight lost more than 0.4 points. 5 s
+    without the fade-out lost 21 points on one duct flight (the gate shut at
+    6.9 s, and the step cost more than the readout had won). A hysteresis
+    (open above a skill of 0.1-0.3) and a fade-in (0.5-2 s) both lost
+    (CHANGELOG, 2026-12-24, night).
     """
 
     def __init__(self, tau_s: float = 10.0, mean_tau_s: float = 60.0, warm_up_s: float | None = GATE_WARM_UP_S,
-                 dt_s: float = 0.01, gain_tau_s: float = GAIN_TAU_S, open_skill: float = GATE_OPEN_SKILL,
-                 fade_in_s: float = GATE_FADE_IN_S):
+                 dt_s: float = 0.01, gain_tau_s: float = GAIN_TAU_S):
         warm_up_s = tau_s if warm_up_s is None else warm_up_s
-        if not (tau_s > 0 and mean_tau_s > 0 and warm_up_s >= 0 and dt_s > 0 and gain_tau_s >= 0
-                and 0.0 <= open_skill < 1.0 and fade_in_s >= 0):
-            raise ValueError(f"skill gate: tau_s, mean_tau_s and dt_s must be > 0, warm_up_s, gain_tau_s and "
-                             f"fade_in_s >= 0, open_skill in [0, 1); got {tau_s}, {mean_tau_s}, {warm_up_s}, "
-                             f"{dt_s}, {gain_tau_s}, {open_skill}, {fade_in_s}")
+        if not (tau_s > 0 and mean_tau_s > 0 and warm_up_s >= 0 and dt_s > 0 and gain_tau_s >= 0):
+            raise ValueError(f"skill gate: tau_s, mean_tau_s and dt_s must be > 0, warm_up_s and gain_tau_s "
+                             f">= 0; got {tau_s}, {mean_tau_s}, {warm_up_s}, {dt_s}, {gain_tau_s}")
         self.k = dt_s / tau_s
         self.k_mean = dt_s / mean_tau_s
         self.k_gain = dt_s / gain_tau_s if gain_tau_s > 0 else 0.0
         self.n_warm = int(round(warm_up_s / dt_s))
-        self.open_ratio = 1.0 - open_skill  # a shut gate opens once err2 < open_ratio * dev2
-        self.fade_step = dt_s / fade_in_s if fade_in_s > 0 else 1.0
         self.reset()
 
     def reset(self) -> None:
@@ -152,7 +157,6 @@ class SkillGate:
         self.tp = 0.0  # mean of target x prediction (N^2), over gain_tau_s
         self.pp = 0.0  # mean squared prediction (N^2), over gain_tau_s
         self.gain = 1.0 if self.k_gain == 0.0 else 0.0
-        self.level = 0.0  # the fade-in since the gate last opened, 0..1
 
     def update(self, target_N: float, prediction_N: float) -> bool:
         """Score ``prediction_N`` against ``target_N``, the residual it
@@ -171,20 +175,10 @@ class SkillGate:
             self.tp += kg * (target_N * prediction_N - self.tp)
             self.pp += kg * (prediction_N * prediction_N - self.pp)
             self.gain = min(max(self.tp / self.pp, 0.0), 1.0) if self.pp > 0.0 else 0.0
-        ratio = 1.0 if self.open else self.open_ratio
-        self.open = self.n >= self.n_warm and self.err2 < ratio * self.dev2
-        if self.open:
-            self.level = min(self.level + self.fade_step, 1.0)
-        else:
-            self.level = 0.0
+        self.open = self.n >= self.n_warm and self.err2 < self.dev2
+        if not self.open:
             self.closed_ticks += 1
         return self.open
-
-    @property
-    def scale(self) -> float:
-        """What the prediction flown is multiplied by while open: the gain
-        times the fade-in since the gate opened."""
-        return self.gain * self.level
 
     @property
     def skill(self) -> float:

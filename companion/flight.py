@@ -34,8 +34,8 @@ from reservoir.predictor import OnlineLearner, Predictor
 
 from .commands import CommandRequest
 from .estimator import LateralResidualEstimator, ResidualEstimator, Sample
-from .feedforward import (GAIN_TAU_S, GATE_FADE_IN_S, GATE_FADE_OUT_S, GATE_OPEN_SKILL, GATE_WARM_UP_S, MAX_FRACTION_OF_WEIGHT,
-                          RATE_LIMIT_M_S3, STALE_RAMP_S, Feedforward, SkillGate)
+from .feedforward import (GAIN_TAU_S, GATE_FADE_OUT_S, GATE_WARM_UP_S, MAX_FRACTION_OF_WEIGHT, RATE_LIMIT_M_S3,
+                          STALE_RAMP_S, Feedforward, SkillGate)
 from .link import M, PX4_AUTO_LAND, YAW_ENU_NORTH_RAD, VehicleLink
 from .modelcheck import target_lag_mismatch
 from .predictors import ZeroPredictor
@@ -103,9 +103,7 @@ class FlightConfig:
     skill_gate: bool = True  # no feedforward while the prediction does worse than the target's mean (SkillGate)
     ff_gain_tau_s: float = GAIN_TAU_S  # the gate's gain on the prediction flown (SkillGate.gain); 0: none
     ff_gate_warm_up_s: float = GATE_WARM_UP_S  # predictions scored before the gate may first open
-    ff_gate_open_skill: float = GATE_OPEN_SKILL  # a shut gate opens above this skill, and shuts below 0
-    ff_gate_fade_in_s: float = GATE_FADE_IN_S  # the feedforward fades in over this once the gate opens
-    ff_gate_fade_out_s: float = GATE_FADE_OUT_S  # and out with this time constant once it shuts
+    ff_gate_fade_out_s: float = GATE_FADE_OUT_S  # once the gate shuts, the feedforward fades out (time constant)
 
 
 @dataclass
@@ -255,8 +253,7 @@ class Flight:
         # scored on carries the hover-thrust scaling's offset)
         gate = cfg.skill_gate and self.pred.gate_feedforward
         self.gate = SkillGate(warm_up_s=cfg.ff_gate_warm_up_s, dt_s=1.0 / cfg.control_rate_hz,
-                              gain_tau_s=cfg.ff_gain_tau_s, open_skill=cfg.ff_gate_open_skill,
-                              fade_in_s=cfg.ff_gate_fade_in_s) if gate else None
+                              gain_tau_s=cfg.ff_gain_tau_s) if gate else None
         self._p_hist = [math.nan, math.nan]  # predictions of ticks k-1 and k-2, for the gate
         self._max_target_N = max_abs_target_N(cfg.mass_kg)
         meta = {
@@ -605,7 +602,7 @@ class Flight:
             if airborne and abs(k.residual_prev_N) <= self._max_target_N:
                 self.gate.update(k.residual_prev_N, self._p_hist[1])
             self._p_hist[1], self._p_hist[0] = self._p_hist[0], k.pred_N
-            k.ff_gain = self.gate.scale
+            k.ff_gain = self.gate.gain
             if ff_on and not self.gate.open:  # shut by the gate alone: faded out, not stepped
                 k.ff_acc_up_m_s2 = self.ff.fade(k.dt_s, self.cfg.ff_gate_fade_out_s)
                 return

@@ -14,7 +14,7 @@ import time
 import numpy as np
 import pytest
 
-from companion.feedforward import SkillGate
+from companion.feedforward import Feedforward, SkillGate
 from companion.identify import identify_motor_tau
 from harness.sitl import FlowsimProcess
 from flightcore.dataset import read
@@ -35,7 +35,7 @@ def test_the_skill_gate_stops_a_readout_worse_than_the_mean_and_keeps_a_good_one
                                   ("offset", clean + 1.5, False)):
         g = SkillGate()
         opened = [g.update(yy, pp) for yy, pp in zip(y, pred)]
-        after = np.array(opened[1500:])  # past the 10 s warm-up
+        after = np.array(opened[1500:])  # past the warm-up (5 s) and the error averages (10 s)
         assert after.all() if want_open else not after.any(), (name, after.mean(), g.skill)
     g = SkillGate()
     assert not g.open and math.isnan(g.skill)  # a readout earns the feedforward on this flight first
@@ -67,37 +67,20 @@ def test_the_gate_sends_less_of_a_readout_that_over_predicts_and_all_of_a_good_o
         SkillGate(gain_tau_s=-1.0)
 
 
-def test_a_shut_gate_opens_only_above_its_open_skill_stays_open_down_to_zero_and_fades_in():
-    t = np.arange(8000) * 0.01
-    y = 1.0 + np.sin(2 * np.pi * 0.5 * t)  # a target whose mean is 1
-
-    def run(gate, a_of_tick):  # a prediction with skill 1 - (1 - a)^2 against that mean
-        return np.array([gate.update(yy, 1.0 + a_of_tick(i) * (yy - 1.0)) for i, yy in enumerate(y)])
-
-    weak = lambda i: 1 - math.sqrt(0.9)  # noqa: E731 - skill 0.1
-    assert run(SkillGate(warm_up_s=5.0), weak)[1000:].all()
-    assert not run(SkillGate(warm_up_s=5.0, open_skill=0.2), weak).any()
-    # open on a good readout, then weak: it stays open above zero skill, and shuts below it
-    g = SkillGate(warm_up_s=5.0, open_skill=0.2)
-    opened = run(g, lambda i: 0.8 if i < 1500 else (weak(i) if i < 6000 else -0.3))
-    assert opened[600:6000].all() and not opened[7000:].any()
-
-    g = SkillGate(warm_up_s=1.0, gain_tau_s=0.0, fade_in_s=1.0)
-    scales = []
-    for yy in y[:300]:
-        g.update(yy, yy)
-        scales.append(g.scale)
-    first = scales.index(next(s for s in scales if s > 0))
-    assert scales[first] == pytest.approx(0.01) and scales[first + 49] == pytest.approx(0.5)
-    assert scales[first + 99] == 1.0 and scales[-1] == 1.0  # in over 1 s, then all of it
-    g.update(1.0, 50.0)
-    for yy in y[300:400]:
-        g.update(yy, -yy)
-    assert not g.open and g.scale == 0.0  # shut at once, not faded out
-    with pytest.raises(ValueError):
-        SkillGate(open_skill=1.0)
-    with pytest.raises(ValueError):
-        SkillGate(fade_in_s=-1.0)
+def test_the_gate_opens_after_its_warm_up_and_a_shut_gate_fades_the_feedforward_out():
+    t = np.arange(2000) * 0.01
+    y = 1.0 + np.sin(2 * np.pi * 0.5 * t)
+    g = SkillGate()
+    opened = np.array([g.update(yy, yy) for yy in y])
+    assert not opened[:499].any() and opened[500:].all()
+    ff = Feedforward(mass_kg=3.0)
+    for _ in range(10):
+        ff.update(-0.75, 0.01)  # 0.25 m/s^2 up
+    assert ff.acc_up_m_s2 == pytest.approx(0.25)
+    out = [ff.fade(0.01, 1.0) for _ in range(100)]
+    assert out[-1] == pytest.approx(0.25 * 0.99 ** 100) and all(np.diff(out) < 0)  # e^-1 after 1 s, no step
+    ff.update(-0.75, 1.0)
+    assert ff.fade(0.01, 0.0) == 0.0  # 0: at the rate limit (100 m/s^3: 0.25 m/s^2 within a tick)
 
 
 def test_the_motor_lag_is_identified_from_thrust_and_accelerometer_alone():

@@ -71,7 +71,9 @@ class Feedforward:
     def fade(self, dt_s: float, tau_s: float) -> float:
         """Towards zero exponentially, time constant ``tau_s`` (the skill gate
         shutting: PX4's integrator, settled against the feedforward, follows
-        it down instead of taking a step); ``tau_s = 0``: at the rate limit."""
+        it down instead of taking a step); ``tau_s = 0``: at the rate limit.
+        It only shrinks what flies (within the clamp already): a wrong
+        feedforward is at e^-1 of itself after ``tau_s``."""
         if tau_s <= 0:
             return self.update(0.0, dt_s, enabled=False)
         self.acc_up_m_s2 -= self.acc_up_m_s2 * min(max(dt_s, 0.0) / tau_s, 1.0)

@@ -99,9 +99,9 @@ class SkillGate:
     predicting nothing new would, and :attr:`open` is False: the flight
     sends no feedforward (the prediction is still scored, so the gate opens
     again when the readout, refitted or not, recovers). It opens only once
-    it has scored ``warm_up_s`` of predictions (:data:`GATE_WARM_UP_S`;
-    None: ``tau_s``): a readout earns the feedforward on the flight it is
-    in. (Open from the start, it
+    it has scored ``warm_up_s`` of predictions (:data:`GATE_WARM_UP_S`): a
+    readout earns the feedforward on the flight it is in. (Open from the
+    start, it
     let a cold start's first readout, validated on 0.6 s, fly 10 s of
     feedforward that made the altitude error worse than none: -18.7 % over
     that flight, seed 2.)
@@ -137,9 +137,8 @@ class SkillGate:
     (CHANGELOG, 2026-12-24, night).
     """
 
-    def __init__(self, tau_s: float = 10.0, mean_tau_s: float = 60.0, warm_up_s: float | None = GATE_WARM_UP_S,
+    def __init__(self, tau_s: float = 10.0, mean_tau_s: float = 60.0, warm_up_s: float = GATE_WARM_UP_S,
                  dt_s: float = 0.01, gain_tau_s: float = GAIN_TAU_S):
-        warm_up_s = tau_s if warm_up_s is None else warm_up_s
         if not (tau_s > 0 and mean_tau_s > 0 and warm_up_s >= 0 and dt_s > 0 and gain_tau_s >= 0):
             raise ValueError(f"skill gate: tau_s, mean_tau_s and dt_s must be > 0, warm_up_s and gain_tau_s "
                              f">= 0; got {tau_s}, {mean_tau_s}, {warm_up_s}, {dt_s}, {gain_tau_s}")

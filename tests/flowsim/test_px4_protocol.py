@@ -240,11 +240,13 @@ def test_offboard_loss_without_rc_holds_then_lands_per_the_parameters(flowsim_rt
     _param_set_int(m, b"COM_POSCTL_NAVL", 1)  # Position without RC -> Land (failsafe.cpp checkModeFallback)
     assert recv_type(m, "PARAM_VALUE", cond=lambda p: p.param_id == "COM_POSCTL_NAVL" and _raw_value(p) == struct.pack("<i", 1))
     _fly_offboard(m, 1.0, 3.0)  # 6 s of vehicle time at 2x
+    # the stop, in vehicle time: the last position drained alongside the last setpoint
+    # (waiting for the next heartbeat first would put it up to a period late)
+    t_stop_ms = m.messages["LOCAL_POSITION_NED"].time_boot_ms
     hb = recv_type(m, "HEARTBEAT")
     assert hb.custom_mode == 393216 and hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
     lp = recv_type(m, "LOCAL_POSITION_NED")
     assert -lp.z > 0.6, "the offboard setpoint did not lift the vehicle"
-    t_stop_ms = lp.time_boot_ms
     # stop streaming: COM_OBL_RC_ACT 0 asks for Position, which cannot run without RC; PX4
     # holds for COM_FAIL_ACT_T, telling why, then lands
     hb = recv_type(m, "HEARTBEAT", 8.0, cond=lambda h: h.custom_mode != 393216)
@@ -253,9 +255,9 @@ def test_offboard_loss_without_rc_holds_then_lands_per_the_parameters(flowsim_rt
     assert hb.system_status == M.MAV_STATE_CRITICAL
     lp2 = recv_type(m, "LOCAL_POSITION_NED")
     elapsed = (lp2.time_boot_ms - t_stop_ms) * 1e-3
-    # measured between heartbeats (1 Hz): the stop is known to one period, and
-    # a timeout that were still PX4's 1 s would show as about 1 s
-    assert OF_LOSS_T_S - 1.0 < elapsed <= OF_LOSS_T_S + 1.5, f"failsafe after {elapsed:.2f} s of vehicle time"
+    # the failsafe is seen at the next heartbeat (1 Hz), so up to a period late; a
+    # timeout that were still PX4's 1 s would show as 1-2 s
+    assert OF_LOSS_T_S - 0.5 < elapsed <= OF_LOSS_T_S + 1.5, f"failsafe after {elapsed:.2f} s of vehicle time"
     assert -lp2.z > 0.6, "the vehicle should hold, not fall"
     hb = recv_type(m, "HEARTBEAT", 5.0, cond=lambda h: h.custom_mode == 100925440)  # AUTO.LAND
     assert hb is not None, "Hold did not end in Land after COM_FAIL_ACT_T"

@@ -369,6 +369,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "gate_fade_out_s": Key(float, FROM_RUNTIME, "When the skill gate shuts, the feedforward fades out with this time constant instead of stepping to zero (PX4's integrator, settled against it, follows it down); 0 = at the rate limit.",
                                unit="s (vehicle time)", min=0, max=60.0, check=check_off_or_tick,
                                valid="0 (at once) or 0.01..60", feeds="flight.ff_gate_fade_out_s"),
+        "highpass_tau_s": Key(float, FROM_RUNTIME, "Time constant of the prediction's slow mean, which is not flown: the feedforward carries what changes and leaves a steady force to PX4's integrators (the first minute flies the mean, before PX4 has absorbed it); 0 = fly the whole prediction.",
+                              unit="s (vehicle time)", min=0, max=3600.0, check=check_off_or_tick,
+                              valid="0 (off) or 0.01..3600", feeds="flight.ff_highpass_tau_s"),
     },
     "refit": {
         "enabled": Key(bool, True, "Refit the predictor's readout in flight in a background thread."),

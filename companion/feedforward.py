@@ -30,6 +30,10 @@ GATE_WARM_UP_S = 5.0
 #: once the skill gate shuts, the feedforward fades out with this time constant
 #: (s; 0: at the rate limit): chosen with the warm-up on validation flights
 GATE_FADE_OUT_S = 1.0
+#: time constant (s) of the prediction's slow mean that the flight takes out
+#: of what it flies (:attr:`SkillGate.pred_mean_N`; 0: fly the whole
+#: prediction): chosen on validation flights (CHANGELOG 2026-12-24, evening)
+HIGHPASS_TAU_S = 60.0
 
 
 class Feedforward:
@@ -93,8 +97,9 @@ class SkillGate:
 
     Each tick, once the residual a prediction was made for is known (two
     ticks later), the gate folds the squared prediction error and the
-    target's squared deviation from its mean on this flight (an exponential
-    average over ``mean_tau_s``) into exponential averages over ``tau_s``. While the error's average exceeds the
+    target's squared deviation from its mean on this flight (both about
+    their running means, exponential averages over ``mean_tau_s``) into
+    exponential averages over ``tau_s``. While the error's average exceeds the
     deviation's, the prediction is doing worse on the flight it is in than
     predicting nothing new would, and :attr:`open` is False: the flight
     sends no feedforward (the prediction is still scored, so the gate opens
@@ -135,16 +140,34 @@ class SkillGate:
     6.9 s, and the step cost more than the readout had won). A hysteresis
     (open above a skill of 0.1-0.3) and a fade-in (0.5-2 s) both lost
     (CHANGELOG, 2026-12-24, night).
+
+    The error is scored about its own running mean: a constant bias is what
+    PX4's integrators absorb, and scored with it the gate of a quiet flight
+    (a residual at the accelerometer's noise, nothing to predict between two
+    dips) stayed shut on the bias alone, 38.7 s into a cold start. The gate
+    also keeps :attr:`pred_mean_N`, the prediction's slow mean (from zero,
+    an exponential average over ``highpass_tau_s``), which the flight takes
+    out of what it flies: the first minute flies the mean, as when the
+    vehicle climbs into a flow that PX4 has not yet absorbed, and after that
+    the feedforward carries what changes. On validation flights (24: cold,
+    trained and refit-only, seeds 10-13) the two together raised 20 and
+    lowered 3 (mean +2.1 points; the worst, -9.1, a refit-only flight);
+    removing the mean from the first tick (its plain average) lost 14
+    points on one flight where the start needed it; centring alone was
+    within noise (7 up, 6 down) (CHANGELOG, 2026-12-24, evening).
     """
 
     def __init__(self, tau_s: float = 10.0, mean_tau_s: float = 60.0, warm_up_s: float = GATE_WARM_UP_S,
-                 dt_s: float = 0.01, gain_tau_s: float = GAIN_TAU_S):
-        if not (tau_s > 0 and mean_tau_s > 0 and warm_up_s >= 0 and dt_s > 0 and gain_tau_s >= 0):
-            raise ValueError(f"skill gate: tau_s, mean_tau_s and dt_s must be > 0, warm_up_s and gain_tau_s "
-                             f">= 0; got {tau_s}, {mean_tau_s}, {warm_up_s}, {dt_s}, {gain_tau_s}")
+                 dt_s: float = 0.01, gain_tau_s: float = GAIN_TAU_S, highpass_tau_s: float = HIGHPASS_TAU_S):
+        if not (tau_s > 0 and mean_tau_s > 0 and warm_up_s >= 0 and dt_s > 0 and gain_tau_s >= 0
+                and highpass_tau_s >= 0):
+            raise ValueError(f"skill gate: tau_s, mean_tau_s and dt_s must be > 0, warm_up_s, gain_tau_s and "
+                             f"highpass_tau_s >= 0; got {tau_s}, {mean_tau_s}, {warm_up_s}, {dt_s}, {gain_tau_s}, "
+                             f"{highpass_tau_s}")
         self.k = dt_s / tau_s
         self.k_mean = dt_s / mean_tau_s
         self.k_gain = dt_s / gain_tau_s if gain_tau_s > 0 else 0.0
+        self.k_highpass = min(dt_s / highpass_tau_s, 1.0) if highpass_tau_s > 0 else 0.0
         self.n_warm = int(round(warm_up_s / dt_s))
         self.reset()
 
@@ -158,6 +181,8 @@ class SkillGate:
         self.tp = 0.0  # mean of target x prediction (N^2), over gain_tau_s
         self.pp = 0.0  # mean squared prediction (N^2), over gain_tau_s
         self.gain = 1.0 if self.k_gain == 0.0 else 0.0
+        self.err_mean_N = 0.0  # running mean of the prediction error (N), over mean_tau_s
+        self.pred_mean_N = 0.0  # the prediction's slow mean (N), from zero, over highpass_tau_s
 
     def update(self, target_N: float, prediction_N: float) -> bool:
         """Score ``prediction_N`` against ``target_N``, the residual it
@@ -168,8 +193,12 @@ class SkillGate:
         if self.n == 1:
             self.mean_N = target_N
         k = max(self.k, 1.0 / self.n)  # plain means until the time constants' samples are in
-        self.mean_N += max(self.k_mean, 1.0 / self.n) * (target_N - self.mean_N)
-        self.err2 += k * ((target_N - prediction_N) ** 2 - self.err2)
+        k_mean = max(self.k_mean, 1.0 / self.n)
+        self.mean_N += k_mean * (target_N - self.mean_N)
+        err_N = target_N - prediction_N
+        self.err_mean_N += k_mean * (err_N - self.err_mean_N)
+        self.err2 += k * ((err_N - self.err_mean_N) ** 2 - self.err2)
+        self.pred_mean_N += self.k_highpass * (prediction_N - self.pred_mean_N)
         self.dev2 += k * ((target_N - self.mean_N) ** 2 - self.dev2)
         if self.k_gain:
             kg = max(self.k_gain, 1.0 / self.n)

@@ -34,8 +34,8 @@ from reservoir.predictor import OnlineLearner, Predictor
 
 from .commands import CommandRequest
 from .estimator import LateralResidualEstimator, ResidualEstimator, Sample
-from .feedforward import (GAIN_TAU_S, GATE_FADE_OUT_S, GATE_WARM_UP_S, MAX_FRACTION_OF_WEIGHT, RATE_LIMIT_M_S3,
-                          STALE_RAMP_S, Feedforward, SkillGate)
+from .feedforward import (GAIN_TAU_S, GATE_FADE_OUT_S, GATE_WARM_UP_S, HIGHPASS_TAU_S, MAX_FRACTION_OF_WEIGHT,
+                          RATE_LIMIT_M_S3, STALE_RAMP_S, Feedforward, SkillGate)
 from .link import M, PX4_AUTO_LAND, YAW_ENU_NORTH_RAD, VehicleLink
 from .modelcheck import target_lag_mismatch
 from .predictors import ZeroPredictor
@@ -104,6 +104,7 @@ class FlightConfig:
     ff_gain_tau_s: float = GAIN_TAU_S  # the gate's gain on the prediction flown (SkillGate.gain); 0: none
     ff_gate_warm_up_s: float = GATE_WARM_UP_S  # predictions scored before the gate may first open
     ff_gate_fade_out_s: float = GATE_FADE_OUT_S  # once the gate shuts, the feedforward fades out (time constant)
+    ff_highpass_tau_s: float = HIGHPASS_TAU_S  # the prediction's slow mean, not flown (SkillGate.pred_mean_N); 0: off
 
 
 @dataclass
@@ -253,7 +254,7 @@ class Flight:
         # scored on carries the hover-thrust scaling's offset)
         gate = cfg.skill_gate and self.pred.gate_feedforward
         self.gate = SkillGate(warm_up_s=cfg.ff_gate_warm_up_s, dt_s=1.0 / cfg.control_rate_hz,
-                              gain_tau_s=cfg.ff_gain_tau_s) if gate else None
+                              gain_tau_s=cfg.ff_gain_tau_s, highpass_tau_s=cfg.ff_highpass_tau_s) if gate else None
         self._p_hist = [math.nan, math.nan]  # predictions of ticks k-1 and k-2, for the gate
         self._max_target_N = max_abs_target_N(cfg.mass_kg)
         meta = {
@@ -606,7 +607,9 @@ class Flight:
             if ff_on and not self.gate.open:  # shut by the gate alone: faded out, not stepped
                 k.ff_acc_up_m_s2 = self.ff.fade(k.dt_s, self.cfg.ff_gate_fade_out_s)
                 return
-        k.ff_acc_up_m_s2 = self.ff.update(k.pred_N * k.ff_gain, k.dt_s, enabled=ff_on)
+        # less the prediction's slow mean (SkillGate.pred_mean_N): what PX4's integrators absorb
+        pred_N = k.pred_N - self.gate.pred_mean_N if self.gate is not None else k.pred_N
+        k.ff_acc_up_m_s2 = self.ff.update(pred_N * k.ff_gain, k.dt_s, enabled=ff_on)
 
     def _send_tick_setpoint(self, k: "_Tick") -> None:
         """This tick's setpoint (none once landed and disarmed): the held

@@ -31,8 +31,10 @@ def test_the_skill_gate_stops_a_readout_worse_than_the_mean_and_keeps_a_good_one
     rng = np.random.default_rng(0)
     y = _residual(6000, rng)
     clean = y - 0.3 * rng.normal(size=len(y))  # what a good readout predicts: the flow, not the noise
+    # a constant bias is scored out (PX4's integrators absorb it; the flight takes the
+    # prediction's slow mean out of what it flies); a wrong shape is not
     for name, pred, want_open in (("good", clean, True), ("mirror", 2.0 - clean, False),
-                                  ("offset", clean + 1.5, False)):
+                                  ("offset", clean + 1.5, True), ("noise", 1.0 + 0.6 * rng.normal(size=len(y)), False)):
         g = SkillGate()
         opened = [g.update(yy, pp) for yy, pp in zip(y, pred)]
         after = np.array(opened[1500:])  # past the warm-up (5 s) and the error averages (10 s)
@@ -65,6 +67,23 @@ def test_the_gate_sends_less_of_a_readout_that_over_predicts_and_all_of_a_good_o
     assert off.gain == 1.0
     with pytest.raises(ValueError):
         SkillGate(gain_tau_s=-1.0)
+
+
+def test_the_gate_keeps_the_slow_mean_of_the_prediction_that_the_flight_does_not_fly():
+    g = SkillGate()
+    for _ in range(6000):  # 60 s of a constant 2 N prediction
+        g.update(1.0, 2.0)
+    # from zero, with a 60 s time constant: the first minute flies most of the mean
+    assert g.pred_mean_N == pytest.approx(2.0 * (1.0 - math.exp(-1.0)), rel=1e-3)
+    for _ in range(54000):  # 10 time constants in all
+        g.update(1.0, 2.0)
+    assert g.pred_mean_N == pytest.approx(2.0, rel=1e-3)  # then a steady prediction flies nothing
+    off = SkillGate(highpass_tau_s=0.0)
+    for _ in range(600):
+        off.update(1.0, 2.0)
+    assert off.pred_mean_N == 0.0
+    with pytest.raises(ValueError):
+        SkillGate(highpass_tau_s=-1.0)
 
 
 def test_the_gate_opens_after_its_warm_up_and_a_shut_gate_fades_the_feedforward_out():

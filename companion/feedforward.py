@@ -142,10 +142,10 @@ class SkillGate:
     (CHANGELOG, 2026-12-24, night).
 
     The error is scored about its own running mean: a constant bias is what
-    PX4's integrators absorb, and scored with it the gate of a quiet flight
-    (a residual at the accelerometer's noise, nothing to predict between two
-    dips) stayed shut on the bias alone, 38.7 s into a cold start. The gate
-    also keeps :attr:`pred_mean_N`, the prediction's slow mean (from zero,
+    PX4's integrators absorb, and what the feedforward can add or spoil is
+    the variation (a readout that predicts noise where the residual is the
+    sensors' noise still shuts the gate: its variance is the error). The
+    gate also keeps :attr:`pred_mean_N`, the prediction's slow mean (from zero,
     an exponential average over ``highpass_tau_s``), which the flight takes
     out of what it flies: the first minute flies the mean, as when the
     vehicle climbs into a flow that PX4 has not yet absorbed, and after that

@@ -310,6 +310,12 @@ def check_off_or_tick(value: float) -> str | None:
     return None
 
 
+def off_or_tick_key(doc: str, max_s: float, feeds: str, off: str = "off", unit: str = "s (vehicle time)") -> Key:
+    """A time (s) that is 0 (``off``) or between one control tick and ``max_s``."""
+    return Key(float, FROM_RUNTIME, doc, unit=unit, min=0, max=max_s, check=check_off_or_tick,
+               valid=f"0 ({off}) or {CONTROL_TICK_S:g}..{max_s:g}", feeds=feeds)
+
+
 # The schema: section -> key -> Key. The sample, the dataclasses and the
 # validation are all generated from this one table.
 SCHEMA: dict[str, dict[str, Key]] = {
@@ -340,9 +346,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
                             unit="fraction of full thrust", min=0, max=1, max_open=True,
                             valid="0 (read from PX4) or > 0 and < 1", feeds="flight.hover_thrust_norm",
                             convert=ZERO_IS_NONE),
-        "motor_tau_s": Key(float, FROM_RUNTIME, "Motor time constant for the residual target: > 0 subtracts the thrust the motors deliver (first-order lag behind the command) instead of the command, which removes -tau dT/dt from the target; 0 = the paper's target, the commanded thrust (the default: the lag of a vehicle's motors is not known before it flies; `companion identify-lag LOG` finds it from a flight's thrust and accelerometer, best a random-trajectory flight without feedforward, as `prc-sitl demo` does).",
-                           unit="s", min=0, max=1.0, check=check_off_or_tick, valid="0 (off) or 0.01..1",
-                           feeds="flight.motor_tau_s"),
+        "motor_tau_s": off_or_tick_key("Motor time constant for the residual target: > 0 subtracts the thrust the motors deliver (first-order lag behind the command) instead of the command, which removes -tau dT/dt from the target; 0 = the paper's target, the commanded thrust (the default: the lag of a vehicle's motors is not known before it flies; `companion identify-lag LOG` finds it from a flight's thrust and accelerometer, best a random-trajectory flight without feedforward, as `prc-sitl demo` does).", 1.0, "flight.motor_tau_s", unit="s"),
     },
     "predictor": {
         "name": Key(str, "prc", "Residual predictor that feeds the feedforward.",
@@ -361,17 +365,11 @@ SCHEMA: dict[str, dict[str, Key]] = {
                                       unit="fraction of m g", min=0, max=1, feeds="flight.ff_max_fraction"),
         "rate_limit_m_s3": Key(float, FROM_RUNTIME, "Rate limit (jerk) of the feedforward acceleration.",
                                unit="m/s^3", min=0, min_open=True, feeds="flight.ff_rate_limit_m_s3"),
-        "gain_tau_s": Key(float, FROM_RUNTIME, "Time constant of the skill gate's gain: the prediction flown is scaled by the least-squares gain of the last targets on their predictions, clipped to [0, 1], so a readout that has been over-predicting sends less; 0 = off (gain 1).",
-                          unit="s (vehicle time)", min=0, max=600.0, check=check_off_or_tick,
-                          valid="0 (off) or 0.01..600", feeds="flight.ff_gain_tau_s"),
+        "gain_tau_s": off_or_tick_key("Time constant of the skill gate's gain: the prediction flown is scaled by the least-squares gain of the last targets on their predictions, clipped to [0, 1], so a readout that has been over-predicting sends less; 0 = off (gain 1).", 600.0, "flight.ff_gain_tau_s"),
         "gate_warm_up_s": Key(float, FROM_RUNTIME, "Seconds of predictions the skill gate scores on this flight before it first lets the feedforward through (a readout earns it on the flight it is in).",
                               unit="s (vehicle time)", min=0, max=600.0, feeds="flight.ff_gate_warm_up_s"),
-        "gate_fade_out_s": Key(float, FROM_RUNTIME, "When the skill gate shuts, the feedforward fades out with this time constant instead of stepping to zero (PX4's integrator, settled against it, follows it down); 0 = at the rate limit.",
-                               unit="s (vehicle time)", min=0, max=60.0, check=check_off_or_tick,
-                               valid="0 (at once) or 0.01..60", feeds="flight.ff_gate_fade_out_s"),
-        "highpass_tau_s": Key(float, FROM_RUNTIME, "Time constant of the prediction's slow mean, which is not flown: the feedforward carries what changes and leaves a steady force to PX4's integrators (the first minute flies the mean, before PX4 has absorbed it); 0 = fly the whole prediction.",
-                              unit="s (vehicle time)", min=0, max=3600.0, check=check_off_or_tick,
-                              valid="0 (off) or 0.01..3600", feeds="flight.ff_highpass_tau_s"),
+        "gate_fade_out_s": off_or_tick_key("When the skill gate shuts, the feedforward fades out with this time constant instead of stepping to zero (PX4's integrator, settled against it, follows it down); 0 = at the rate limit.", 60.0, "flight.ff_gate_fade_out_s", off="at once"),
+        "highpass_tau_s": off_or_tick_key("Time constant of the prediction's slow mean, which is not flown: the feedforward carries what changes and leaves a steady force to PX4's integrators (the first minute flies the mean, before PX4 has absorbed it); 0 = fly the whole prediction.", 3600.0, "flight.ff_highpass_tau_s"),
     },
     "refit": {
         "enabled": Key(bool, True, "Refit the predictor's readout in flight in a background thread."),
@@ -389,12 +387,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
                              min=0, max=1, min_open=True, feeds="refit.change_forget"),
         "adapt_period_s": Key(float, FROM_RUNTIME, "Refit period for one refit period after a detected change (at most period_s).",
                               unit="s (vehicle time)", min=0.5, max=86400.0, feeds="refit.adapt_period_s"),
-        "offset_tau_s": Key(float, FROM_RUNTIME, "Time constant of the offset tracker: the prediction's recent mean error, added to the next prediction, so that a changed flow's offset is gone within seconds, not at the next refit; 0 = off.",
-                            unit="s (vehicle time)", min=0, max=86400.0, check=check_off_or_tick,
-                            valid="0 (off) or 0.01..86400", feeds="refit.offset_tau_s"),
-        "recent_s": Key(float, FROM_RUNTIME, "Memory of the second candidate each refit weighs: the recent rows alone (forgotten over this time constant), fitted near the flying readout's weights; the candidate with the lower held-out error is the one judged, so that after a change of flow the new flow's readout wins within one window; 0 = off (the history alone).",
-                        unit="s (vehicle time)", min=0, max=86400.0, check=check_off_or_tick,
-                        valid="0 (off) or 0.01..86400", feeds="refit.recent_s"),
+        "offset_tau_s": off_or_tick_key("Time constant of the offset tracker: the prediction's recent mean error, added to the next prediction, so that a changed flow's offset is gone within seconds, not at the next refit; 0 = off.", 86400.0, "refit.offset_tau_s"),
+        "recent_s": off_or_tick_key("Memory of the second candidate each refit weighs: the recent rows alone (forgotten over this time constant), fitted near the flying readout's weights; the candidate with the lower held-out error is the one judged, so that after a change of flow the new flow's readout wins within one window; 0 = off (the history alone).", 86400.0, "refit.recent_s"),
         "prior_alpha": Key(float, FROM_RUNTIME, "How strongly the recent candidate is held to the flying readout's weights (the penalty on their difference, in the reservoir's feature units).",
                            min=0, min_open=True, feeds="refit.prior_alpha"),
     },

@@ -227,6 +227,19 @@ class UdpLink:
         mavpack.advance(mav, buf)
         self.send_raw(buf)
 
+    def send_packed(self, buf, ends: list[int], n: int) -> None:
+        """``n`` frames packed with this link's next ``n`` sequence numbers,
+        frame j at ``buf[ends[j]:ends[j + 1]]`` (``buf`` a memoryview), one
+        datagram each, counted as :meth:`send` counts them."""
+        if self.remote is None:
+            return
+        mav = self.mav
+        mav.seq = (mav.seq + n) % 256
+        mav.total_packets_sent += n
+        mav.total_bytes_sent += ends[n] - ends[0]
+        for j in range(n):
+            self.send_raw(buf[ends[j]:ends[j + 1]])
+
     def send_raw(self, buf: bytes) -> None:
         """A frame already packed with this link's sequence numbers."""
         if self.remote is None:

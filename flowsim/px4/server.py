@@ -34,6 +34,7 @@ from ..sim import Simulation, Snapshot
 from flightcore import frames, mavpack
 
 from . import streams
+from ._frames import encode_frames
 from .link import Throttled, UdpLink
 from .mission import MissionProtocol
 
@@ -168,6 +169,16 @@ class Px4Face:
         self._ping_seq = 0
         self._statustext_id = 0
         self._invalid_sp_t = -math.inf  # last "setpoint invalid" STATUSTEXT (wall clock)
+        # the compiled publish path (flowsim.px4._frames): the last snapshot's
+        # telemetry vector and room for a tick's frames on one link
+        self._tv = streams.FRAMES.vector()
+        self._tv_valid = False
+        n = len(streams.STREAMABLE)
+        self._codes = np.zeros(n, dtype=np.int64)
+        self._seqs = np.zeros(n, dtype=np.int64)
+        self._ends = np.zeros(n + 1, dtype=np.int64)
+        self._out = streams.FRAMES.out_buffer(n)
+        self._out_mv = memoryview(self._out)
 
     # ----- inbound -----
     def poll(self, budget_s: float = POLL_BUDGET_S) -> int:
@@ -565,10 +576,17 @@ class Px4Face:
             self.stats.commands_unsupported += 1
             self._ack(link, msg, cmd, Result.UNSUPPORTED)
 
+    def _telemetry(self) -> streams.Telemetry:
+        """The last snapshot's telemetry, for the Python path of :func:`streams.fields`."""
+        if not self._tv_valid:
+            streams.telemetry_vector(self.last_snapshot, self.home_enu_m, self._tv)
+            self._tv_valid = True
+        return streams.Telemetry(self.last_snapshot, self.home_enu_m, self._tv)
+
     def _flush_once(self) -> None:
         if self.last_snapshot is None or not self._pending_once:
             return
-        tm = streams.Telemetry(self.last_snapshot, self.home_enu_m)
+        tm = self._telemetry()
         for link, name in self._pending_once:
             f = streams.fields(name, tm, self._status(link))
             if f is not None:
@@ -607,17 +625,46 @@ class Px4Face:
 
     # ----- outbound -----
     def publish(self, snap: Snapshot) -> None:
-        """Send every stream that is due at the snapshot's vehicle time."""
+        """Send every stream that is due at the snapshot's vehicle time.
+
+        The snapshot's telemetry vector is computed once; on a link that does
+        not sign, the messages made of it alone (``streams.SNAPSHOT_MESSAGES``)
+        are packed by one compiled call with the sequence numbers they are
+        sent with, and the rest (heartbeat, status, mission, ...) through
+        :func:`streams.fields`, in the schedule's order."""
         self.last_snapshot = snap
         self._tell()
-        tm = streams.Telemetry(snap, self.home_enu_m)
+        tv = streams.telemetry_vector(snap, self.home_enu_m, self._tv)
+        self._tv_valid = True
+        code = streams.FRAMES.code
+        tm = None
         for link in self.links:
-            status = self._status(link)
             due = self.schedules[id(link)].due(snap.t_s)
-            for name in due:
+            if not due:
+                continue
+            fast = link.remote is not None and mavpack.can_pack(link.mav)
+            n_py = len(due)
+            if fast:  # streams.SEND_ORDER: the compiled ones come last
+                while n_py and due[n_py - 1] in code:
+                    n_py -= 1
+            status = None
+            for name in due[:n_py]:
+                if tm is None:
+                    tm = streams.Telemetry(snap, self.home_enu_m, tv)
+                if status is None:
+                    status = self._status(link)
                 f = streams.fields(name, tm, status)
                 if f is not None:
                     link.send_fields(*f)
+            k = len(due) - n_py
+            if k:
+                codes, seqs, seq0 = self._codes, self._seqs, link.mav.seq
+                for i in range(k):
+                    codes[i] = code[due[n_py + i]]
+                    seqs[i] = seq0 + i
+                encode_frames(tv, codes, seqs, k, link.mav.srcSystem, link.mav.srcComponent,
+                              *streams.FRAMES.packed, self._out, self._ends)
+                link.send_packed(self._out_mv, self._ends.tolist(), k)
             if "PING" in due:
                 self._ping_seq += 1
         self._flush_once()
@@ -627,7 +674,7 @@ class Px4Face:
         ``everything`` every active stream once, from the last snapshot."""
         if self.last_snapshot is None:
             return
-        tm = streams.Telemetry(self.last_snapshot, self.home_enu_m)
+        tm = self._telemetry()
         for link in self.links:
             sched = self.schedules[id(link)]
             names = sorted(n for n, iv in sched.interval_s.items() if iv > 0) if everything else ["HEARTBEAT"]

@@ -6,9 +6,13 @@ link (14550), with the 50 Hz that PX4 SITL's px4-rc.mavlinksim sets for the
 GCS link's attitude, position and target streams. SET_MESSAGE_INTERVAL
 changes a rate per link.
 :func:`fields` gives each message as its pymavlink class and constructor
-arguments, converted from ENU/FLU to NED/FRD through :mod:`flightcore.frames`
-(the attitude through its compiled twin, ``flowsim._kernels.ned_frd_attitude``);
-the links pack them (:meth:`flowsim.px4.link.UdpLink.send_fields`).
+arguments; the links pack them (:meth:`flowsim.px4.link.UdpLink.send_fields`).
+The messages made of the vehicle's state alone (:data:`SNAPSHOT_MESSAGES`)
+take their fields from the telemetry vector of :mod:`flowsim.px4.telemetry`
+(NED/FRD, converted from the snapshot's ENU/FLU as :mod:`flightcore.frames`
+converts), and :class:`flowsim.px4.server.Px4Face` packs those with the
+compiled :mod:`flowsim.px4._frames` where a link does not sign: the same
+numbers, the same bytes.
 """
 from __future__ import annotations
 
@@ -19,8 +23,10 @@ import time
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from .._kernels import ned_frd_attitude
 from ..sim import Snapshot
+from . import telemetry as T
+from ._frames import FrameTable
+from .telemetry import EARTH_RADIUS_M, HOME_ALT_AMSL_M, HOME_LAT_DEG, HOME_LON_DEG  # noqa: F401 (streams.HOME_*)
 from flightcore import frames
 
 # message name -> rate in Hz (0: not streamed by default)
@@ -69,12 +75,6 @@ RATES_HZ = {
         "HOME_POSITION": 0.5,
     },
 }
-
-# PX4 SITL's default home (Zurich), as in its iris world.
-HOME_LAT_DEG = 47.397742
-HOME_LON_DEG = 8.545594
-HOME_ALT_AMSL_M = 488.0
-EARTH_RADIUS_M = 6371000.0
 
 _SENSORS = (
     mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
@@ -154,51 +154,103 @@ _BASE_MODE_BY_MAIN = {
 
 def ned_to_geodetic(pos_ned_m) -> tuple[int, int, float]:
     """Flat-earth local NED -> (lat 1e7 deg, lon 1e7 deg, alt AMSL m)."""
-    n, e, d = pos_ned_m
-    lat = HOME_LAT_DEG + math.degrees(n / EARTH_RADIUS_M)
-    lon = HOME_LON_DEG + math.degrees(e / (EARTH_RADIUS_M * math.cos(math.radians(HOME_LAT_DEG))))
-    return int(round(lat * 1e7)), int(round(lon * 1e7)), HOME_ALT_AMSL_M - d
+    lat, lon, alt = T.geodetic_from_ned(float(pos_ned_m[0]), float(pos_ned_m[1]), float(pos_ned_m[2]))
+    return int(round(lat * 1e7)), int(round(lon * 1e7)), alt
+
+
+# The messages made of the vehicle's state alone: message name -> (pymavlink
+# class, constructor arguments), each a telemetry slot (flowsim.px4.telemetry.SLOTS),
+# a constant, or for an array a list of those; fields left off take the
+# constructor's defaults (MAVLink 2 extensions).
+_NAN21 = [math.nan] + [0.0] * 20  # ODOMETRY's covariances: unknown
+SNAPSHOT_MESSAGES = {
+    "ATTITUDE": (mavlink.MAVLink_attitude_message, ("t_ms", "roll", "pitch", "yaw", "p", "q", "r")),
+    "ATTITUDE_QUATERNION": (mavlink.MAVLink_attitude_quaternion_message, (
+        "t_ms", "qw", "qx", "qy", "qz", "p", "q", "r", [1.0, 0.0, 0.0, 0.0])),
+    "HIGHRES_IMU": (mavlink.MAVLink_highres_imu_message, (
+        "t_us", "ax", "ay", "az", "p", "q", "r", 0.21, 0.0, 0.42,
+        "pressure_hpa", 0.0, "alt_amsl", 25.0, 0b111111111111, 0)),
+    "LOCAL_POSITION_NED": (mavlink.MAVLink_local_position_ned_message, ("t_ms", "pn", "pe", "pd", "vn", "ve", "vd")),
+    "ODOMETRY": (mavlink.MAVLink_odometry_message, (
+        "t_us", mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD, "pn", "pe", "pd",
+        ["qw", "qx", "qy", "qz"], "vbx", "vby", "vbz", "p", "q", "r", _NAN21, _NAN21,
+        0, mavlink.MAV_ESTIMATOR_TYPE_NAIVE, 100)),
+    "GLOBAL_POSITION_INT": (mavlink.MAVLink_global_position_int_message, (
+        "t_ms", "lat_e7", "lon_e7", "alt_amsl_mm", "rel_alt_mm", "vn_cm", "ve_cm", "vd_cm", "hdg_cdeg")),
+    "ATTITUDE_TARGET": (mavlink.MAVLink_attitude_target_message, (
+        "t_ms", 0, ["qsw", "qsx", "qsy", "qsz"], 0.0, 0.0, 0.0, "thrust")),
+    "POSITION_TARGET_LOCAL_NED": (mavlink.MAVLink_position_target_local_ned_message, (
+        "t_ms", mavlink.MAV_FRAME_LOCAL_NED, "sp_mask", "sp_pn", "sp_pe", "sp_pd", "sp_vn", "sp_ve", "sp_vd",
+        "sp_an", "sp_ae", "sp_ad", "sp_yaw", 0.0)),
+    "ALTITUDE": (mavlink.MAVLink_altitude_message, (
+        "t_us", "alt_amsl", "alt_amsl", "rel_alt", "rel_alt", math.nan, "bottom_clearance")),
+    "VFR_HUD": (mavlink.MAVLink_vfr_hud_message, ("gs", "gs", "hdg_deg", "throttle_pct", "alt_amsl", "climb")),
+    # PX4 SITL's simulated receiver: a 3D fix, 10 satellites, about 0.3 m accuracy
+    "GPS_RAW_INT": (mavlink.MAVLink_gps_raw_int_message, (
+        "t_us", mavlink.GPS_FIX_TYPE_3D_FIX, "lat_e7", "lon_e7", "alt_amsl_mm", 70, 100, "gs_cm", "cog_cdeg", 10,
+        "alt_amsl_mm", 300, 400, 100, 0, 0)),
+    "TIMESYNC": (mavlink.MAVLink_timesync_message, (0, "t_ns")),
+}
+FRAMES = FrameTable(SNAPSHOT_MESSAGES, T.SLOT, T.N_SLOTS)
+
+
+def telemetry_vector(s: Snapshot, home_enu_m: np.ndarray, tv: np.ndarray | None = None) -> np.ndarray:
+    """The snapshot's telemetry vector (:mod:`flowsim.px4.telemetry`), with
+    :data:`FRAMES`' constants after it; into ``tv`` if given."""
+    if tv is None:
+        tv = FRAMES.vector()
+    sp = s.setpoint
+    T.telemetry_into(tv, float(s.t_s), s.pos_enu_m, s.vel_enu_m_s, s.q_enu_flu, s.q_sp_enu_flu, s.omega_flu_rad_s,
+                     s.specific_force_flu_m_s2, float(s.thrust_norm), float(s.floor_z_m), home_enu_m,
+                     sp.pos_enu_m, sp.vel_enu_m_s, sp.acc_enu_m_s2, float(sp.yaw_rad))
+    return tv
+
+
+def _resolver(args):
+    """``args`` of :data:`SNAPSHOT_MESSAGES` -> a function of the vector's
+    values (a list, integer slots as ints) giving the constructor's arguments."""
+    def one(a):
+        if isinstance(a, str):
+            return T.SLOT[a]
+        return None
+    idx = [[one(e) for e in a] if isinstance(a, list) else one(a) for a in args]
+
+    def resolve(v):
+        out = []
+        for a, i in zip(args, idx):
+            if isinstance(i, list):
+                out.append([e if k is None else v[k] for e, k in zip(a, i)])
+            else:
+                out.append(a if i is None else v[i])
+        return tuple(out)
+    return resolve
+
+
+_RESOLVE = {name: _resolver(args) for name, (_, args) in SNAPSHOT_MESSAGES.items()}
+_INT_IDX = sorted(T.SLOT[n] for n in T.INT_SLOTS)
 
 
 class Telemetry:
-    """NED views of one snapshot, computed once and shared by all links."""
+    """One snapshot's telemetry vector as Python numbers, shared by all links
+    (the Python path of :func:`fields`)."""
 
-    def __init__(self, s: Snapshot, home_enu_m: np.ndarray):
+    def __init__(self, s: Snapshot, home_enu_m: np.ndarray, tv: np.ndarray | None = None):
         self.s = s
-        self.time_boot_ms = int(round(s.t_s * 1000.0))
-        self.time_usec = int(round(s.t_s * 1e6))
-        self.pos_ned = frames.enu_to_ned(s.pos_enu_m - home_enu_m)
-        self.vel_ned = frames.enu_to_ned(s.vel_enu_m_s)
-        # frames.rot_enu_flu_to_ned_frd, rot_to_quat, euler_ned_frd and quat_enu_flu_to_ned_frd, compiled
-        self.R_ned_frd = np.empty((3, 3))
-        self.q_ned_frd = np.empty(4)
-        euler = np.empty(3)
-        self.q_sp_ned_frd = np.empty(4)
-        ned_frd_attitude(np.asarray(s.q_enu_flu, dtype=float), np.asarray(s.q_sp_enu_flu, dtype=float),
-                         self.R_ned_frd, self.q_ned_frd, euler, self.q_sp_ned_frd)
-        self.roll, self.pitch, self.yaw = euler.tolist()
-        self.rates_frd = frames.flu_to_frd(s.omega_flu_rad_s)
-        self.acc_frd = frames.flu_to_frd(s.specific_force_flu_m_s2)
-        self.lat, self.lon, self.alt_amsl = ned_to_geodetic(self.pos_ned)
         self.home_enu_m = home_enu_m
-        # the same vectors as lists of Python floats, made once: what the
-        # 100 Hz messages' fields are (``map(float, array)`` per message cost
-        # more than the packing)
-        self.pos_ned_l = self.pos_ned.tolist()
-        self.vel_ned_l = self.vel_ned.tolist()
-        self.rates_frd_l = np.asarray(self.rates_frd, dtype=float).tolist()
-        self.acc_frd_l = np.asarray(self.acc_frd, dtype=float).tolist()
-        self.q_ned_frd_l = self.q_ned_frd.tolist()
-        self.q_sp_ned_frd_l = self.q_sp_ned_frd.tolist()
-
-
-def _f(x) -> float:
-    return float(x)
+        v = (telemetry_vector(s, home_enu_m) if tv is None else tv)[:T.N_SLOTS].tolist()
+        for i in _INT_IDX:
+            v[i] = int(v[i])
+        self.values = v
+        self.time_boot_ms = v[T.SLOT["t_ms"]]
+        self.time_usec = v[T.SLOT["t_us"]]
 
 
 def fields(name: str, tm: Telemetry, status: dict) -> tuple | None:
     """One message of the named type from the telemetry, as its pymavlink
     class and the class's constructor arguments (what the links pack), or None."""
+    resolve = _RESOLVE.get(name)
+    if resolve is not None:
+        return SNAPSHOT_MESSAGES[name][0], resolve(tm.values)
     s = tm.s
     m = mavlink
     if name == "HEARTBEAT":
@@ -211,67 +263,6 @@ def fields(name: str, tm: Telemetry, status: dict) -> tuple | None:
             sys_status = m.MAV_STATE_ACTIVE if s.armed else m.MAV_STATE_STANDBY
         return m.MAVLink_heartbeat_message, (
             m.MAV_TYPE_QUADROTOR, m.MAV_AUTOPILOT_PX4, base, s.mode_custom, sys_status, 3
-        )
-    if name == "ATTITUDE":
-        return m.MAVLink_attitude_message, (tm.time_boot_ms, tm.roll, tm.pitch, tm.yaw, *tm.rates_frd_l)
-    if name == "ATTITUDE_QUATERNION":
-        return m.MAVLink_attitude_quaternion_message, (
-            tm.time_boot_ms, *tm.q_ned_frd_l, *tm.rates_frd_l, [1.0, 0.0, 0.0, 0.0]
-        )
-    if name == "HIGHRES_IMU":
-        pressure = 101325.0 * (1 - 2.25577e-5 * tm.alt_amsl) ** 5.25588 / 100.0
-        return m.MAVLink_highres_imu_message, (
-            tm.time_usec, *tm.acc_frd_l, *tm.rates_frd_l, 0.21, 0.0, 0.42,
-            pressure, 0.0, tm.alt_amsl, 25.0, 0b111111111111, 0,
-        )
-    if name == "LOCAL_POSITION_NED":
-        return m.MAVLink_local_position_ned_message, (tm.time_boot_ms, *tm.pos_ned_l, *tm.vel_ned_l)
-    if name == "ODOMETRY":
-        v_body = tm.R_ned_frd.T @ tm.vel_ned
-        nan21 = [math.nan] + [0.0] * 20
-        return m.MAVLink_odometry_message, (
-            tm.time_usec, m.MAV_FRAME_LOCAL_NED, m.MAV_FRAME_BODY_FRD,
-            *tm.pos_ned_l, tm.q_ned_frd_l, *v_body.tolist(), *tm.rates_frd_l,
-            nan21, nan21, 0, m.MAV_ESTIMATOR_TYPE_NAIVE, 100,
-        )
-    if name == "GLOBAL_POSITION_INT":
-        hdg = int(round(math.degrees(tm.yaw) % 360 * 100))
-        return m.MAVLink_global_position_int_message, (
-            tm.time_boot_ms, tm.lat, tm.lon, int(round(tm.alt_amsl * 1000)),
-            int(round(-tm.pos_ned[2] * 1000)),
-            *[int(round(v * 100)) for v in tm.vel_ned], hdg,
-        )
-    if name == "ATTITUDE_TARGET":
-        return m.MAVLink_attitude_target_message, (
-            tm.time_boot_ms, 0, list(tm.q_sp_ned_frd_l), 0.0, 0.0, 0.0, _f(s.thrust_norm)
-        )
-    if name == "POSITION_TARGET_LOCAL_NED":
-        sp = s.setpoint
-        p = frames.enu_to_ned(sp.pos_enu_m - tm.home_enu_m)
-        v = frames.enu_to_ned(sp.vel_enu_m_s)
-        a = frames.enu_to_ned(sp.acc_enu_m_s2)
-        mask = 0
-        for i, bit in enumerate((1, 2, 4)):
-            if not math.isfinite(p[i]):
-                mask |= bit
-            if not math.isfinite(v[i]):
-                mask |= bit << 3
-            if not math.isfinite(a[i]):
-                mask |= bit << 6
-        yaw = frames.yaw_enu_to_ned(sp.yaw_rad) if math.isfinite(sp.yaw_rad) else math.nan
-        return m.MAVLink_position_target_local_ned_message, (
-            tm.time_boot_ms, m.MAV_FRAME_LOCAL_NED, mask, *map(_f, p), *map(_f, v), *map(_f, a), yaw, 0.0
-        )
-    if name == "ALTITUDE":
-        rel = -tm.pos_ned[2]
-        return m.MAVLink_altitude_message, (
-            tm.time_usec, tm.alt_amsl, tm.alt_amsl, _f(rel), _f(rel), math.nan, _f(s.pos_enu_m[2] - s.floor_z_m)
-        )
-    if name == "VFR_HUD":
-        gs = math.hypot(tm.vel_ned[0], tm.vel_ned[1])
-        hdg = int(round(math.degrees(tm.yaw) % 360))
-        return m.MAVLink_vfr_hud_message, (
-            _f(gs), _f(gs), hdg, int(round(100 * s.thrust_norm)), tm.alt_amsl, _f(-tm.vel_ned[2])
         )
     if name == "SYS_STATUS":
         return m.MAVLink_sys_status_message, (
@@ -307,15 +298,7 @@ def fields(name: str, tm: Telemetry, status: dict) -> tuple | None:
         home_ned = frames.enu_to_ned(np.asarray(status.get("home_enu_m", tm.home_enu_m)) - tm.home_enu_m)
         lat, lon, alt = ned_to_geodetic(home_ned)
         return m.MAVLink_home_position_message, (
-            lat, lon, int(round(alt * 1000)), *map(_f, home_ned), [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, tm.time_usec,
-        )
-    if name == "GPS_RAW_INT":
-        # PX4 SITL's simulated receiver: a 3D fix, 10 satellites, about 0.3 m accuracy
-        gs = math.hypot(tm.vel_ned[0], tm.vel_ned[1])
-        cog = int(round(math.degrees(math.atan2(tm.vel_ned[1], tm.vel_ned[0])) % 360 * 100)) if gs > 0.1 else 65535
-        return m.MAVLink_gps_raw_int_message, (
-            tm.time_usec, m.GPS_FIX_TYPE_3D_FIX, tm.lat, tm.lon, int(round(tm.alt_amsl * 1000)), 70, 100,
-            int(round(gs * 100)), cog, 10, int(round(tm.alt_amsl * 1000)), 300, 400, 100, 0, 0,
+            lat, lon, int(round(alt * 1000)), *map(float, home_ned), [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, tm.time_usec,
         )
     if name == "PING":
         # PX4 MavlinkStreamPing: a ping request to every system; answers only measure the link
@@ -326,8 +309,6 @@ def fields(name: str, tm: Telemetry, status: dict) -> tuple | None:
         if ms is None:
             return None
         return m.MAVLink_mission_current_message, tuple(ms)
-    if name == "TIMESYNC":
-        return m.MAVLink_timesync_message, (0, tm.time_usec * 1000)
     if name == "AUTOPILOT_VERSION":
         caps = (
             m.MAV_PROTOCOL_CAPABILITY_MISSION_INT
@@ -366,6 +347,15 @@ MIN_INTERVAL_S = 0.01
 MAX_INTERVAL_S = 3600.0
 
 
+# The order a tick's messages go out in: the heartbeat first, as PX4 sends it
+# at the start of a cycle; then what is built in Python, then the messages of
+# the telemetry vector (packed in one compiled call); the position last, so a
+# client that ticks on LOCAL_POSITION_NED has already read the attitude, IMU
+# and thrust setpoint of the same tick.
+SEND_ORDER = tuple(sorted(STREAMABLE, key=lambda n: (n != "HEARTBEAT", n in SNAPSHOT_MESSAGES,
+                                                       n == "LOCAL_POSITION_NED", n)))
+
+
 class StreamSchedule:
     """Per-link stream rates and due times, in vehicle time."""
 
@@ -377,6 +367,7 @@ class StreamSchedule:
             self.default_s[n] = 1.0 / hz if hz > 0 else 0.0
         self.interval_s = dict(self.default_s)
         self.next_t: dict[str, float] = {n: 0.0 for n in STREAMABLE}
+        self._order = SEND_ORDER
 
     def set_interval(self, name: str, interval_us: float) -> None:
         """MAVLink semantics: < 0 disable, 0 default, else microseconds, read
@@ -395,18 +386,18 @@ class StreamSchedule:
         self.next_t[name] = 0.0
 
     def due(self, t_s: float) -> list[str]:
+        """The streams due at ``t_s``, in :data:`SEND_ORDER`, their next due
+        times advanced."""
         out = []
         eps = 1e-9
-        for n, iv in self.interval_s.items():
+        interval, next_t = self.interval_s, self.next_t
+        for n in self._order:
+            iv = interval[n]
             if iv <= 0.0:
                 continue
-            if t_s + eps >= self.next_t[n]:
+            if t_s + eps >= next_t[n]:
                 out.append(n)
-                nt = self.next_t[n] + iv
+                nt = next_t[n] + iv
                 # never fall behind by more than one interval
-                self.next_t[n] = nt if nt > t_s else t_s + iv
-        # heartbeat first, as PX4 sends it at the start of a cycle; the
-        # position last, so a client that ticks on LOCAL_POSITION_NED has
-        # already read the attitude, IMU and thrust setpoint of the same tick
-        out.sort(key=lambda n: (n != "HEARTBEAT", n == "LOCAL_POSITION_NED"))
+                next_t[n] = nt if nt > t_s else t_s + iv
         return out

@@ -167,8 +167,15 @@ class VehicleLink:
         signing_key: bytes | None = None,
         allow_unsigned: bool = False,
         tlog_path: str | None = None,
+        spin_s: float = 0.0,
     ):
         self.endpoint = endpoint
+        # UDP: poll this long for the next datagram before sleeping in select.
+        # For lockstep simulation only, where the answer comes within tens of
+        # microseconds and a sleep's wake-up costs more than the tick's work;
+        # a companion at 100 Hz (the daemon) leaves it at 0: spinning would
+        # take a core.
+        self.spin_s = float(spin_s)
         try:
             self.conn = mavutil.mavlink_connection(
                 endpoint, source_system=source_system, source_component=source_component,
@@ -351,6 +358,10 @@ class VehicleLink:
         except (BlockingIOError, InterruptedError):
             if timeout_s <= 0:
                 return False
+            if self.spin_s > 0:
+                got = self._spin(sock, min(self.spin_s, timeout_s))
+                if got is not None:
+                    return self._take(*got)
             try:
                 ready, _, _ = select.select([sock], [], [], timeout_s)
             except (OSError, ValueError):
@@ -365,6 +376,23 @@ class VehicleLink:
                 return self._recv_failed(exc)
         except OSError as exc:
             return self._recv_failed(exc)
+        return self._take(data, addr)
+
+    @staticmethod
+    def _spin(sock, for_s: float):
+        """(data, addr) of the first datagram within ``for_s``, read by polling; None if none came."""
+        t_end = time.monotonic() + for_s
+        while time.monotonic() < t_end:
+            try:
+                return sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                continue
+            except OSError:
+                return None
+        return None
+
+    def _take(self, data: bytes, addr) -> bool:
+        """One datagram read: dropped if not our autopilot's, else parsed into the inbox."""
         if self.peer is not None and addr != self.peer and not self._peer_silent():
             # not our autopilot's address: dropped before parsing
             self.stats.rx_foreign += 1

@@ -47,6 +47,9 @@ from .sim import CONTROL_DT_S, Simulation, Snapshot
 log = logging.getLogger("flowsim")
 
 TRUTH_NAME = b"RES_ENU"
+# Lockstep: how long to poll for the companion's answer before sleeping in
+# select (a wake-up from select costs more than a tick's work on a VM's vCPU)
+LOCKSTEP_SPIN_S = 0.002
 
 
 @dataclass
@@ -217,6 +220,8 @@ class Runner:
             elif now - last_pub >= 1.0:
                 self.face.republish()
                 last_pub = now
+            if timeout_s is not None and now - start < LOCKSTEP_SPIN_S:
+                continue  # the answer comes within tens of microseconds: a sleep's wake-up costs more
             self._wait(0.05 if timeout_s is None else min(start + timeout_s - now, 0.05))
         return False
 

@@ -27,6 +27,10 @@ from .metrics import merge_truth_columns, tracking_metrics
 from .sitl import FlowsimProcess, SitlPorts
 from companion.trajectory import Trajectory
 
+# the companion polls this long for flowsim's next telemetry before sleeping
+# (VehicleLink.spin_s): in lockstep the answer comes within tens of microseconds
+LOCKSTEP_SPIN_S = 0.002
+
 
 @dataclass
 class LockstepFlight:
@@ -100,7 +104,7 @@ def fly_lockstep(
     info.update(meta or {})
     t0 = time.monotonic()
     with fs:
-        link = VehicleLink(fs.endpoint)
+        link = VehicleLink(fs.endpoint, spin_s=LOCKSTEP_SPIN_S)
         try:
             cfg = FlightConfig(**{**(flight_kw or {}), "feedforward": feedforward, "stale_s": math.inf})
             flight = Flight(link, trajectory, predictor, cfg,

@@ -42,6 +42,7 @@ import numpy as np
 from companion.flight import Flight, FlightConfig, Phase
 from companion.link import VehicleLink
 from companion.predictors import make_predictor
+from harness.lockstep import LOCKSTEP_SPIN_S
 from harness.sitl import FlowsimProcess
 from companion.refit import RefitManager
 from companion.trajectory import band_above_home, make_trajectory
@@ -182,7 +183,7 @@ def fly(lockstep: bool, speed: float, duration: float, predictor: str, refit: bo
     lo, hi = band_above_home("confined")
     traj = make_trajectory("multisine", lo, hi, duration)
     with fs:
-        link = VehicleLink(fs.endpoint)
+        link = VehicleLink(fs.endpoint, spin_s=LOCKSTEP_SPIN_S if lockstep else 0.0)
         pred = make_predictor("none") if predictor == "none" else None
         if pred is None:
             from reservoir import PRCPredictor

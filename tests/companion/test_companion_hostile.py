@@ -486,3 +486,33 @@ def test_retrain_refuses_bad_logs_and_a_model_that_fails_validation(models, tmp_
     assert "fails its validation" in capsys.readouterr().err and not out.exists()
     assert cli.main(["retrain", str(noise), "--out", str(out), "--force"]) == 0
     assert "written with --force" in capsys.readouterr().err and out.exists()
+
+
+def test_a_spinning_link_reads_the_same_and_still_refuses_other_senders():
+    # lockstep's poll before select (VehicleLink.spin_s) is a faster wait, not another reader
+    port = free_udp_port()
+    link = VehicleLink(f"udpin:127.0.0.1:{port}", spin_s=0.2)
+    ap = M.MAVLink(None, srcSystem=1, srcComponent=1)
+    a = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        _feed(port, [_hb(ap)], a)
+        assert link.wait_heartbeat(2.0)
+        # a position that comes while the link polls, 50 ms into its 200 ms spin
+        threading.Timer(0.05, _feed, (port, [_lpn(ap, 500, z_ned=-2.0)], a)).start()
+        m = link.recv(1.0, position_only=True)
+        assert m is not None and m.time_boot_ms == 500 and m.z == -2.0
+        # nothing comes: the spin gives way to the wait, which ends at its timeout
+        t0 = time.monotonic()
+        assert link.recv(0.3, position_only=True) is None
+        assert 0.29 < time.monotonic() - t0 < 1.0
+        # another sender during the spin: not read, as without it
+        threading.Timer(0.05, _feed, (port, [_lpn(ap, 600, z_ned=-50.0)], b)).start()
+        assert link.recv(0.3, position_only=True) is None
+        _feed(port, [_lpn(ap, 700, z_ned=-3.0)], a)
+        m = link.recv(1.0, position_only=True)
+        assert m is not None and m.time_boot_ms == 700 and m.z == -3.0
+    finally:
+        link.close()
+        a.close()
+        b.close()

@@ -60,6 +60,7 @@ from pymavlink.dialects.v20 import common as M  # noqa: E402
 from .mavfast import SetpointSender, decode_datagram  # noqa: E402
 
 log = logging.getLogger("companion.link")
+_yield_cpu = getattr(os, "sched_yield", lambda: time.sleep(0))
 # M: the dialect every connection here is made with (dialect="common", MAVLink 2),
 # named explicitly: mavutil.mavlink is whatever dialect the first importer of
 # mavutil left (a program that imported it before this module: MAVLink 1's)
@@ -386,7 +387,7 @@ class VehicleLink:
             try:
                 return sock.recvfrom(65535)
             except (BlockingIOError, InterruptedError):
-                continue
+                _yield_cpu()  # whoever else is runnable on this core (the simulator, on a shared one) goes first
             except OSError:
                 return None
         return None

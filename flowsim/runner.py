@@ -50,6 +50,7 @@ TRUTH_NAME = b"RES_ENU"
 # Lockstep: how long to poll for the companion's answer before sleeping in
 # select (a wake-up from select costs more than a tick's work on a VM's vCPU)
 LOCKSTEP_SPIN_S = 0.002
+_yield_cpu = getattr(os, "sched_yield", lambda: time.sleep(0))
 
 
 @dataclass
@@ -221,7 +222,10 @@ class Runner:
                 self.face.republish()
                 last_pub = now
             if timeout_s is not None and now - start < LOCKSTEP_SPIN_S:
-                continue  # the answer comes within tens of microseconds: a sleep's wake-up costs more
+                # the answer comes within tens of microseconds: a sleep's wake-up costs
+                # more; whoever else is runnable on this core (the companion) goes first
+                _yield_cpu()
+                continue
             self._wait(0.05 if timeout_s is None else min(start + timeout_s - now, 0.05))
         return False
 

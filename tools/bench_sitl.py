@@ -266,7 +266,7 @@ def main(argv=None) -> int:
     r = out["batch"]
     print(f"batched headless, {r['trials']} trials over {r['workers']} processes: {r['vehicle_s_per_wall_s']:.1f} "
           f"vehicle-s per wall-s", file=sys.stderr)
-    out["lockstep_with_companion"], _ = fly(True, 0.0, a.seconds, a.predictor)
+    out["lockstep_with_companion"], _ = fly(True, 0.0, a.seconds, a.predictor, flowsim_cpu=flowsim_cpu)
     print(f"lockstep with companion: {out['lockstep_with_companion']['real_time_factor']:.1f}x real time", file=sys.stderr)
     out["companion_at_100hz_real_time"], _ = fly(False, 1.0, a.seconds, a.predictor, refit=True,
                                                  flowsim_cpu=flowsim_cpu)

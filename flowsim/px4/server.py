@@ -631,7 +631,8 @@ class Px4Face:
         not sign, the messages made of it alone (``streams.SNAPSHOT_MESSAGES``)
         are packed by one compiled call with the sequence numbers they are
         sent with, and the rest (heartbeat, status, mission, ...) through
-        :func:`streams.fields`, in the schedule's order."""
+        :func:`streams.fields`; in :data:`streams.SEND_ORDER` (the heartbeat
+        and the Python-built ones first, the position last)."""
         self.last_snapshot = snap
         self._tell()
         tv = streams.telemetry_vector(snap, self.home_enu_m, self._tv)

@@ -63,7 +63,20 @@ SLOTS = (
 SLOT = {name: i for i, (name, _) in enumerate(SLOTS)}
 INT_SLOTS = frozenset(name for name, unit in SLOTS if unit == "int")
 N_SLOTS = len(SLOTS)
-globals().update({f"_{name.upper()}": i for name, i in SLOT.items()})  # _T_MS, _PN, ... for the kernel
+# the kernel's indices into the vector (numba takes module-level integers as constants)
+_T_MS, _T_US, _T_NS, _PN = SLOT["t_ms"], SLOT["t_us"], SLOT["t_ns"], SLOT["pn"]
+_PE, _PD, _VN, _VE = SLOT["pe"], SLOT["pd"], SLOT["vn"], SLOT["ve"]
+_VD, _ROLL, _PITCH, _YAW = SLOT["vd"], SLOT["roll"], SLOT["pitch"], SLOT["yaw"]
+_QW, _QX, _QY, _QZ = SLOT["qw"], SLOT["qx"], SLOT["qy"], SLOT["qz"]
+_QSW, _QSX, _QSY, _QSZ = SLOT["qsw"], SLOT["qsx"], SLOT["qsy"], SLOT["qsz"]
+_P, _Q, _R, _AX = SLOT["p"], SLOT["q"], SLOT["r"], SLOT["ax"]
+_AY, _AZ, _VBX, _LAT_E7 = SLOT["ay"], SLOT["az"], SLOT["vbx"], SLOT["lat_e7"]
+_LON_E7, _ALT_AMSL, _ALT_AMSL_MM, _REL_ALT = SLOT["lon_e7"], SLOT["alt_amsl"], SLOT["alt_amsl_mm"], SLOT["rel_alt"]
+_REL_ALT_MM, _VN_CM, _VE_CM, _VD_CM = SLOT["rel_alt_mm"], SLOT["vn_cm"], SLOT["ve_cm"], SLOT["vd_cm"]
+_HDG_CDEG, _HDG_DEG, _PRESSURE_HPA, _CLIMB = SLOT["hdg_cdeg"], SLOT["hdg_deg"], SLOT["pressure_hpa"], SLOT["climb"]
+_BOTTOM_CLEARANCE, _THRUST, _THROTTLE_PCT, _GS = SLOT["bottom_clearance"], SLOT["thrust"], SLOT["throttle_pct"], SLOT["gs"]
+_GS_CM, _COG_CDEG, _SP_PN, _SP_VN = SLOT["gs_cm"], SLOT["cog_cdeg"], SLOT["sp_pn"], SLOT["sp_vn"]
+_SP_AN, _SP_YAW, _SP_MASK = SLOT["sp_an"], SLOT["sp_yaw"], SLOT["sp_mask"]
 
 
 @nb.njit(cache=True)

@@ -44,6 +44,20 @@ def can_pack(mav) -> bool:
     return not mav.signing.sign_outgoing and float(M.WIRE_PROTOCOL_VERSION) == 2.0
 
 
+def wire_order(cls) -> tuple[tuple[int, int], ...]:
+    """``cls``'s payload fields in wire order (pymavlink's ordered fields,
+    largest type first), each as (its constructor position, its array
+    length; 0: a scalar)."""
+    return tuple((cls.fieldnames.index(name), n) for name, n in zip(cls.ordered_fieldnames, cls.array_lengths))
+
+
+def constructor_defaults(cls) -> tuple:
+    """The defaults of ``cls``'s constructor arguments in their order (the
+    MAVLink 2 extension fields'), ``inspect.Parameter.empty`` where there is none."""
+    params = list(inspect.signature(cls.__init__).parameters.values())[1:]
+    return tuple(p.default for p in params[:len(cls.fieldnames)])
+
+
 class FramePacker:
     """One message type's unsigned MAVLink 2 frames.
 
@@ -60,16 +74,12 @@ class FramePacker:
         self._extra = bytes((cls.crc_extra,))
         self._id_lo = cls.id & 0xFFFF
         self._id_hi = cls.id >> 16
-        # wire order: pymavlink's ordered fields (largest type first), each
-        # with its constructor position and its array length (0: a scalar)
-        wire = [(cls.fieldnames.index(name), n) for name, n in zip(cls.ordered_fieldnames, cls.array_lengths)]
-        self._wire = tuple(wire)
+        wire = wire_order(cls)
+        self._wire = wire
         self._flat = all(n == 0 for _, n in wire)
         self._scalars = operator.itemgetter(*(i for i, _ in wire)) if self._flat and len(wire) > 1 else None
-        # the constructor's defaults (MAVLink 2 extension fields), for fields left off the end
-        params = list(inspect.signature(cls.__init__).parameters.values())[1:]
         self._n = len(cls.fieldnames)
-        self._defaults = tuple(p.default for p in params[:self._n])
+        self._defaults = constructor_defaults(cls)  # for fields left off the end
 
     def payload(self, fields) -> bytes:
         """The full payload (nothing cut) of the message with these fields."""

@@ -25,6 +25,8 @@ import sys
 import numba as nb
 import numpy as np
 
+from flightcore import mavpack
+
 # struct format character -> (kernel type code, size in bytes)
 _WIRE = {"B": (0, 1), "b": (1, 1), "H": (2, 2), "h": (3, 2), "I": (4, 4), "i": (5, 4),
          "Q": (6, 8), "q": (7, 8), "f": (8, 4), "d": (9, 8)}
@@ -73,19 +75,17 @@ class FrameTable:
 
         for name in self.names:
             cls, args = spec[name]
-            params = list(inspect.signature(cls.__init__).parameters.values())[1:len(cls.fieldnames) + 1]
-            args = list(args)
-            for p in params[len(args):]:
-                if p.default is inspect.Parameter.empty:
-                    raise ValueError(f"{name}: {len(cls.fieldnames)} fields needed, {len(spec[name][1])} given")
-                args.append(p.default)
+            tail = mavpack.constructor_defaults(cls)[len(args):]
+            if any(d is inspect.Parameter.empty for d in tail):
+                raise ValueError(f"{name}: {len(cls.fieldnames)} fields needed, {len(args)} given")
+            args = list(args) + list(tail)
             types = _wire_types(cls)
             off.append(len(src))
             i = 0
-            for field, n in zip(cls.ordered_fieldnames, cls.array_lengths):
-                v = args[cls.fieldnames.index(field)]
+            for pos, n in mavpack.wire_order(cls):
+                v = args[pos]
                 for e in (list(v)[:n] if n else [v]):
-                    src.append(source(e, f"{name}.{field}"))
+                    src.append(source(e, f"{name}.{cls.fieldnames[pos]}"))
                     typ.append(_WIRE[types[i]][0])
                     i += 1
             if i != len(types):

@@ -169,10 +169,9 @@ class Px4Face:
         self._ping_seq = 0
         self._statustext_id = 0
         self._invalid_sp_t = -math.inf  # last "setpoint invalid" STATUSTEXT (wall clock)
-        # the compiled publish path (flowsim.px4._frames): the last snapshot's
-        # telemetry vector and room for a tick's frames on one link
+        # the compiled publish path (flowsim.px4._frames): the last published
+        # snapshot's telemetry vector and room for a tick's frames on one link
         self._tv = streams.FRAMES.vector()
-        self._tv_valid = False
         n = len(streams.STREAMABLE)
         self._codes = np.zeros(n, dtype=np.int64)
         self._seqs = np.zeros(n, dtype=np.int64)
@@ -577,10 +576,8 @@ class Px4Face:
             self._ack(link, msg, cmd, Result.UNSUPPORTED)
 
     def _telemetry(self) -> streams.Telemetry:
-        """The last snapshot's telemetry, for the Python path of :func:`streams.fields`."""
-        if not self._tv_valid:
-            streams.telemetry_vector(self.last_snapshot, self.home_enu_m, self._tv)
-            self._tv_valid = True
+        """The last published snapshot's telemetry (its vector, computed by
+        :meth:`publish`), for the Python path of :func:`streams.fields`."""
         return streams.Telemetry(self.last_snapshot, self.home_enu_m, self._tv)
 
     def _flush_once(self) -> None:
@@ -636,7 +633,6 @@ class Px4Face:
         self.last_snapshot = snap
         self._tell()
         tv = streams.telemetry_vector(snap, self.home_enu_m, self._tv)
-        self._tv_valid = True
         code = streams.FRAMES.code
         tm = None
         for link in self.links:
@@ -678,8 +674,7 @@ class Px4Face:
         tm = self._telemetry()
         for link in self.links:
             sched = self.schedules[id(link)]
-            names = sorted(n for n, iv in sched.interval_s.items() if iv > 0) if everything else ["HEARTBEAT"]
-            names.sort(key=lambda n: (n != "HEARTBEAT", n == "LOCAL_POSITION_NED"))
+            names = [n for n in streams.SEND_ORDER if sched.interval_s[n] > 0] if everything else ["HEARTBEAT"]
             status = self._status(link)
             for name in names:
                 f = streams.fields(name, tm, status)

@@ -57,7 +57,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as M  # noqa: E402
 
-from .mavfast import SetpointSender, decode_datagram  # noqa: E402
+from .mavfast import STATE_FIELDS, SetpointSender, StateFrames, decode_datagram  # noqa: E402
 
 log = logging.getLogger("companion.link")
 _yield_cpu = getattr(os, "sched_yield", lambda: time.sleep(0))
@@ -101,6 +101,7 @@ RESYNC_FRAMES = 10  # ... after at least this many frames of it
 PEER_SILENT_S = 5.0  # the locked autopilot silent this long: a heartbeat from its ids elsewhere re-locks
 HEARTBEAT_PERIOD_S = 1.0  # the companion's own HEARTBEAT
 DRAIN_MAX = 2000  # datagrams read at most per backlog drain (a flood cannot hold the loop)
+FOLD_MAX = 64  # state datagrams folded at most per read before the loop gets control back
 LOG_EVERY_S = 5.0  # rate limit of the warnings about hostile or stale input
 
 
@@ -234,6 +235,19 @@ class VehicleLink:
         self.on_poll = None  # called on every receive poll (the daemon's watchdog)
         self.stop_requested = None  # callable: True ends the link's waits early (SIGTERM)
         self._inbox: collections.deque = collections.deque()
+        # the control loop's wait (recv with position_only): a datagram that is
+        # one state frame of our autopilot is folded into the state as it is
+        # read, without a message object (mavfast.StateFrames); not on a link
+        # that signs, whose every frame pymavlink checks
+        self._state_frames = StateFrames()
+        self._fold_by_id = {
+            M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: self._fold_attitude_quaternion,
+            M.MAVLINK_MSG_ID_ATTITUDE_TARGET: self._fold_attitude_target,
+            M.MAVLINK_MSG_ID_HIGHRES_IMU: self._fold_highres_imu,
+        }
+        assert set(self._fold_by_id) == {cls.id for cls in STATE_FIELDS}
+        self._can_fold = self._udp and signing_key is None
+        self._folding = False
         self._t_pos = math.nan  # vehicle time of the last accepted LOCAL_POSITION_NED (s)
         self._wall_pos = math.nan
         self._resync: list | None = None  # [first t, last t, frames, wall of first, heartbeat seen]
@@ -354,30 +368,62 @@ class VehicleLink:
         # the socket does not block: a tick's telemetry comes as a burst of
         # datagrams, and after its first every read finds the next one there
         # (one system call, not a select and a read); select only when none is
-        try:
-            data, addr = sock.recvfrom(65535)
-        except (BlockingIOError, InterruptedError):
-            if timeout_s <= 0:
-                return False
-            if self.spin_s > 0:
-                got = self._spin(sock, min(self.spin_s, timeout_s))
-                if got is not None:
-                    return self._take(*got)
-            try:
-                ready, _, _ = select.select([sock], [], [], timeout_s)
-            except (OSError, ValueError):
-                return False
-            if not ready:
-                return False
+        folded = 0
+        waited = False
+        while True:
             try:
                 data, addr = sock.recvfrom(65535)
             except (BlockingIOError, InterruptedError):
-                return False
+                if folded or waited or timeout_s <= 0:
+                    return folded > 0
+                waited = True
+                if self.spin_s > 0:
+                    got = self._spin(sock, min(self.spin_s, timeout_s))
+                    if got is not None:
+                        data, addr = got
+                        if folded < FOLD_MAX and self._fold(data, addr):
+                            folded += 1
+                            continue
+                        return self._take(data, addr)
+                try:
+                    ready, _, _ = select.select([sock], [], [], timeout_s)
+                except (OSError, ValueError):
+                    return False
+                if not ready:
+                    return False
+                continue
             except OSError as exc:
-                return self._recv_failed(exc)
-        except OSError as exc:
-            return self._recv_failed(exc)
-        return self._take(data, addr)
+                return self._recv_failed(exc) or folded > 0
+            if folded < FOLD_MAX and self._fold(data, addr):
+                folded += 1
+                continue
+            return self._take(data, addr)
+
+    def _fold(self, data: bytes, addr) -> bool:
+        """While the control loop waits, a datagram from the locked autopilot's
+        address that is exactly one of its attitude, thrust or accelerometer
+        frames (:class:`~companion.mavfast.StateFrames`), with nothing queued
+        before it: folded into :attr:`state` here, with the checks and counts
+        of :meth:`_accept`; True if it was (the datagram is then consumed,
+        rejected or not), False to take it the general way."""
+        if not (self._folding and addr == self.peer and not self._inbox):
+            return False
+        mav = self.conn.mav
+        if mav.buf_len() != 0 or mav.callback is not None:
+            return False
+        got = self._state_frames.decode(data)
+        if got is None:
+            return False
+        msgid, src, comp, values = got
+        if src != self.target_system or comp != self.target_component:
+            return False  # (counted and warned about the general way)
+        mav.total_bytes_received += len(data)
+        mav.total_packets_received += 1
+        if self._tlog is not None:
+            self._log_frame(data)  # (the datagram is the frame)
+        if self._fold_by_id[msgid](*values):
+            self._accepted()
+        return True
 
     @staticmethod
     def _spin(sock, for_s: float):
@@ -453,7 +499,11 @@ class VehicleLink:
                 self.on_poll()
             self._flush_tlog()
             self._send_heartbeat()
-            msg = self._next(max(deadline - time.monotonic(), 0.0))
+            self._folding = position_only and self._can_fold and self.locked
+            try:
+                msg = self._next(max(deadline - time.monotonic(), 0.0))
+            finally:
+                self._folding = False
             if msg is not None and self._accept(msg):
                 if msg.get_type() == "LOCAL_POSITION_NED":
                     return self._newest_position(msg)
@@ -488,11 +538,15 @@ class VehicleLink:
             return False
         if not self._absorb(msg):
             return False
+        self._accepted()
+        return True
+
+    def _accepted(self) -> None:
+        """A message of the autopilot's, valid, absorbed: counted, and its link trusted again."""
         self.stats.rx_messages += 1
         self.last_rx_wall = time.monotonic()
         if self._can_filter and not self.peer_filtered_in_kernel and self.peer is not None:
             self._filter_in_kernel(self.peer)  # heard again after a silence: only it, again
-        return True
 
     def _is_autopilot(self, msg) -> bool:
         return (msg.type not in NOT_AUTOPILOT_TYPES and msg.autopilot in AUTOPILOTS
@@ -519,6 +573,9 @@ class VehicleLink:
         for _ in range(DRAIN_MAX):
             if not self._read(0.0):
                 break
+        if not self._inbox:
+            self._flown_any_position = True
+            return msg
         last = max((i for i, m in enumerate(self._inbox) if m.get_type() == "LOCAL_POSITION_NED"), default=-1)
         skipped = 0
         for _ in range(last + 1):
@@ -616,16 +673,7 @@ class VehicleLink:
             s.vel_enu_m_s = frames.ned_to_enu((msg.vx, msg.vy, msg.vz))
             self.last_position_wall = time.monotonic()
         elif t == "ATTITUDE_QUATERNION":
-            q = (msg.q1, msg.q2, msg.q3, msg.q4)
-            if not self._finite(*q):
-                self.stats.rx_nan += 1
-                return False
-            self._q_ned_frd = q
-            s.r33_enu_flu = frames.r33_enu_flu(q)
-            s.thrust_axis_enu = frames.thrust_axis_enu(q)
-            s.yaw_enu_rad = frames.yaw_ned_to_enu(frames.yaw_ned_from_quat_ned_frd(q))
-            self._update_specific_force()
-            s.t_att_s = msg.time_boot_ms * 1e-3
+            return self._fold_attitude_quaternion(msg.time_boot_ms, msg.q1, msg.q2, msg.q3, msg.q4)
         elif t == "ATTITUDE":
             if not self._finite(msg.roll, msg.pitch, msg.yaw):
                 self.stats.rx_nan += 1
@@ -634,19 +682,9 @@ class VehicleLink:
                 s.r33_enu_flu = math.cos(msg.roll) * math.cos(msg.pitch)
                 s.yaw_enu_rad = frames.yaw_ned_to_enu(msg.yaw)
         elif t == "ATTITUDE_TARGET":
-            if not self._finite(msg.thrust) or not 0.0 <= msg.thrust <= 1.0:
-                self.stats.rx_nan += 1
-                return False
-            s.thrust_norm = msg.thrust
-            s.t_thrust_s = msg.time_boot_ms * 1e-3
+            return self._fold_attitude_target(msg.time_boot_ms, msg.thrust)
         elif t == "HIGHRES_IMU":
-            a = (msg.xacc, msg.yacc, msg.zacc)
-            if not self._finite(*a):
-                self.stats.rx_nan += 1
-                return False
-            self._specific_force_frd_m_s2 = a
-            self._update_specific_force()
-            s.t_imu_s = msg.time_usec * 1e-6
+            return self._fold_highres_imu(msg.time_usec, msg.xacc, msg.yacc, msg.zacc)
         elif t == "EXTENDED_SYS_STATE":
             s.landed_state = msg.landed_state
         elif t == "COMMAND_ACK":
@@ -656,6 +694,39 @@ class VehicleLink:
             name = name.rstrip("\x00")
             if name in self._params_wanted:  # only what was asked for: the table cannot grow
                 self.params[name] = msg.param_value
+        return True
+
+    # the state messages, from a message object (_absorb) or straight from the
+    # frame (_fold): the fields of mavfast.STATE_FIELDS; False if rejected
+    def _fold_attitude_quaternion(self, time_boot_ms: int, q1: float, q2: float, q3: float, q4: float) -> bool:
+        q = (q1, q2, q3, q4)
+        if not self._finite(q1, q2, q3, q4):
+            self.stats.rx_nan += 1
+            return False
+        s = self.state
+        self._q_ned_frd = q
+        s.r33_enu_flu = frames.r33_enu_flu(q)
+        s.thrust_axis_enu = frames.thrust_axis_enu(q)
+        s.yaw_enu_rad = frames.yaw_ned_to_enu(frames.yaw_ned_from_quat_ned_frd(q))
+        self._update_specific_force()
+        s.t_att_s = time_boot_ms * 1e-3
+        return True
+
+    def _fold_attitude_target(self, time_boot_ms: int, thrust: float) -> bool:
+        if not (math.isfinite(thrust) and 0.0 <= thrust <= 1.0):
+            self.stats.rx_nan += 1
+            return False
+        self.state.thrust_norm = thrust
+        self.state.t_thrust_s = time_boot_ms * 1e-3
+        return True
+
+    def _fold_highres_imu(self, time_usec: int, xacc: float, yacc: float, zacc: float) -> bool:
+        if not self._finite(xacc, yacc, zacc):
+            self.stats.rx_nan += 1
+            return False
+        self._specific_force_frd_m_s2 = (xacc, yacc, zacc)
+        self._update_specific_force()
+        self.state.t_imu_s = time_usec * 1e-6
         return True
 
     def _update_specific_force(self) -> None:

@@ -18,10 +18,17 @@ on a board's. Here, for exactly those frames:
   sequence number and counters advanced), for a link that does not sign;
   pymavlink's send callback is not called (the frame is returned, for the
   caller's log).
+- :class:`StateFrames`: for the three state messages the loop only folds
+  into its vehicle state (attitude, thrust, accelerometer: three of a
+  tick's four or five datagrams), the fields it reads from a datagram that
+  is exactly one such frame, unsigned, with a valid checksum, and no
+  message object at all; None for anything else.
 
 ``tests/companion/test_mavfast.py`` checks both against pymavlink.
 """
 from __future__ import annotations
+
+import operator
 
 from pymavlink.dialects.v20 import common as M
 
@@ -139,3 +146,55 @@ class SetpointSender:
         self.mav.file.write(buf)
         advance(self.mav, buf)
         return buf
+
+
+#: the messages the loop folds into its vehicle state and never returns, and
+#: the fields it reads from each (its link's ``_fold_*`` methods take them in
+#: this order)
+STATE_FIELDS = {
+    M.MAVLink_attitude_quaternion_message: ("time_boot_ms", "q1", "q2", "q3", "q4"),
+    M.MAVLink_attitude_target_message: ("time_boot_ms", "thrust"),
+    M.MAVLink_highres_imu_message: ("time_usec", "xacc", "yacc", "zacc"),
+}
+
+
+def _unpacked_index(cls, name: str) -> int:
+    """Where field ``name`` is in ``cls.unpacker.unpack``'s tuple (wire order, arrays flattened)."""
+    i = 0
+    for field_name, n in zip(cls.ordered_fieldnames, cls.array_lengths):
+        if field_name == name:
+            return i
+        i += max(n, 1)
+    raise KeyError(f"{cls.msgname} has no field {name!r}")
+
+
+class StateFrames:
+    """:meth:`decode` one datagram of a :data:`STATE_FIELDS` message."""
+
+    def __init__(self):
+        self._types = {}
+        for cls, names in STATE_FIELDS.items():
+            idx = [_unpacked_index(cls, n) for n in names]
+            self._types[cls.id] = (cls.unpacker.size, cls.unpacker.unpack, bytes((cls.crc_extra,)),
+                                   operator.itemgetter(*idx))
+
+    def decode(self, data: bytes):
+        """(message id, system id, component id, the fields of
+        :data:`STATE_FIELDS` as pymavlink decodes them) when ``data`` is
+        exactly one unsigned MAVLink 2 frame of one of those messages with a
+        valid checksum; None otherwise (a signed, truncated, corrupted or
+        other frame; more than one frame)."""
+        n = len(data)
+        if n < 12 or data[0] != _V2 or data[2] != 0 or n != 12 + data[1]:
+            return None
+        msgid = data[7] | (data[8] << 8) | (data[9] << 16)
+        t = self._types.get(msgid)
+        if t is None:
+            return None
+        size, unpack, crc_extra, pick = t
+        if checksum(data[1:n - 2], crc_extra) != data[n - 2] | (data[n - 1] << 8):
+            return None
+        payload = data[10:n - 2]
+        if len(payload) < size:
+            payload = payload + bytes(size - len(payload))  # MAVLink 2 cuts trailing zeros
+        return msgid, data[5], data[6], pick(unpack(payload[:size]))

@@ -516,3 +516,62 @@ def test_a_spinning_link_reads_the_same_and_still_refuses_other_senders():
         link.close()
         a.close()
         b.close()
+
+
+def test_the_loops_wait_folds_state_frames_as_the_general_path_absorbs_them(tmp_path):
+    # the control loop folds attitude, thrust and accelerometer datagrams into
+    # the state as it reads them (no message object); the same datagrams read
+    # the general way leave the same state, counts and .tlog
+    ap = M.MAVLink(None, srcSystem=1, srcComponent=1)
+    other = M.MAVLink(None, srcSystem=1, srcComponent=7)  # the autopilot's address, another component
+    q = (0.9659258, 0.0, 0.258819, 0.0)  # 30 degrees of pitch
+    burst = [
+        M.MAVLink_attitude_quaternion_message(480, *q, 0.0, 0.0, 0.0).pack(ap),
+        M.MAVLink_attitude_target_message(480, 0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.61).pack(ap),
+        M.MAVLink_highres_imu_message(480_000, 0.5, -0.25, -9.5, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0).pack(ap),
+        M.MAVLink_attitude_target_message(490, 0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, math.nan).pack(ap),
+        M.MAVLink_attitude_target_message(490, 0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 1.5).pack(ap),
+        M.MAVLink_highres_imu_message(490_000, math.inf, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0).pack(ap),
+        M.MAVLink_attitude_target_message(490, 0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.99).pack(other),
+        _lpn(ap, 500, z_ned=-2.0),
+    ]
+    seen = {}
+    for name, position_only in (("folded", True), ("general", False)):
+        port = free_udp_port()
+        tlog = tmp_path / f"{name}.tlog"
+        link = VehicleLink(f"udpin:127.0.0.1:{port}", tlog_path=str(tlog))
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            _feed(port, [_hb(ap)], sock)
+            assert link.wait_heartbeat(2.0)
+            _feed(port, burst, sock)
+            deadline = time.monotonic() + 2.0
+            while time.monotonic() < deadline:
+                m = link.recv(0.2, position_only=position_only)
+                if m is not None and m.get_type() == "LOCAL_POSITION_NED":
+                    break
+            assert m is not None and m.time_boot_ms == 500
+            st, s = link.state, link.stats
+            seen[name] = (st.thrust_norm, st.t_thrust_s, st.r33_enu_flu, st.yaw_enu_rad, st.thrust_axis_enu,
+                          st.specific_force_enu_m_s2, st.t_imu_s, st.t_att_s,
+                          s.rx_messages, s.rx_nan, s.rx_foreign, link.conn.mav.total_packets_received)
+        finally:
+            link.close()
+            sock.close()
+        seen[name + " tlog"] = [f for f in _tlog_frames(tlog.read_bytes()) if f[6] != link.conn.mav.srcComponent]
+    assert seen["folded"] == seen["general"]
+    thrust, t_thrust, r33 = seen["folded"][:3]
+    assert thrust == pytest.approx(0.61) and t_thrust == pytest.approx(0.48)  # NaN, 1.5, another component: refused
+    assert r33 == pytest.approx(math.cos(math.radians(30)), abs=1e-6)
+    assert seen["folded"][9] == 3 and seen["folded"][10] >= 1  # two NaN/inf and one out of range; one foreign
+    assert seen["folded tlog"] == seen["general tlog"] == [bytes(f) for f in [_hb(ap)] + burst]  # all, in order
+
+
+def _tlog_frames(data: bytes) -> list[bytes]:
+    """The frames of a .tlog (each after its 8-byte time stamp; unsigned MAVLink 2)."""
+    out, i = [], 0
+    while i < len(data):
+        n = 12 + data[i + 9]
+        out.append(data[i + 8:i + 8 + n])
+        i += 8 + n
+    return out

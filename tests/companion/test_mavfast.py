@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as M
 
-from companion.mavfast import HOT_TYPES, SetpointSender, decode_datagram
+from companion.mavfast import HOT_TYPES, STATE_FIELDS, SetpointSender, StateFrames, decode_datagram
 
 pytestmark = pytest.mark.board
 
@@ -102,6 +102,41 @@ def test_anything_else_is_left_to_pymavlink():
     partial.parse_buffer(good[:7])
     assert decode_datagram(partial, good) is None  # pymavlink holds part of a frame: it must see what follows
     assert decode_datagram(M.MAVLink(None), good)[0].x == 1.0
+
+
+@pytest.mark.parametrize("with_fastcrc", [True, False])
+def test_state_frames_give_the_fields_pymavlink_decodes(with_fastcrc, monkeypatch):
+    import flightcore.mavpack as mavpack
+
+    if not with_fastcrc:
+        monkeypatch.setattr(mavpack, "_mcrf4xx", None)
+    rng = np.random.default_rng(2)
+    classes = list(STATE_FIELDS)
+    reader = StateFrames()
+    for trial in range(300):
+        tx = M.MAVLink(_Sink(), srcSystem=int(rng.integers(1, 256)), srcComponent=int(rng.integers(0, 256)))
+        tx.seq = int(rng.integers(0, 256))
+        cls = classes[trial % len(classes)]
+        data = bytes(_random_message(cls, rng).pack(tx))
+        (want,) = M.MAVLink(None).parse_buffer(data)
+        msgid, src, comp, values = reader.decode(data)
+        assert (msgid, src, comp) == (cls.id, tx.srcSystem, tx.srcComponent)
+        assert values == tuple(getattr(want, name) for name in STATE_FIELDS[cls])
+
+
+def test_state_frames_refuse_anything_but_one_clean_state_frame():
+    tx = M.MAVLink(_Sink(), srcSystem=1, srcComponent=1)
+    good = bytes(M.MAVLink_attitude_target_message(1000, 0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.5).pack(tx))
+    position = bytes(M.MAVLink_local_position_ned_message(1234, 1.0, 2.0, 3.0, 0.1, 0.2, 0.3).pack(tx))
+    signer = M.MAVLink(_Sink(), srcSystem=1, srcComponent=1)
+    signer.signing.secret_key = bytes(32)
+    signer.signing.sign_outgoing = True
+    signed = bytes(M.MAVLink_attitude_target_message(1000, 0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.5).pack(signer))
+    reader = StateFrames()
+    assert reader.decode(good)[3] == (1000, 0.5)
+    for data in (position, good + good, good[:-1], good + b"\x00", good[:-1] + bytes([good[-1] ^ 1]),
+                 good[:11] + bytes([good[11] ^ 1]) + good[12:], signed, bytes([0xFE]) + good[1:], b"", good[:5]):
+        assert reader.decode(data) is None, data
 
 
 @pytest.mark.parametrize("with_fastcrc", [True, False])

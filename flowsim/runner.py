@@ -3,7 +3,13 @@
 Clock modes
 -----------
 - real time: one 10 ms control tick per 10 ms of wall clock;
-- ``speed`` X: X times real time (``speed=0``: as fast as the CPU allows);
+- ``speed`` X: X times real time (``speed=0``: as fast as the CPU allows).
+  Paced (real time or ``speed`` X), flowsim sleeps until each tick and then
+  reads its links: what came in meanwhile is handled at the tick, where a
+  setpoint takes effect anyway (PX4's controllers take the latest offboard
+  setpoint at their next cycle), and no datagram wakes it between ticks
+  (each wake-up is paid by the sender's ``sendto``: the companion's, on a
+  shared host);
 - lockstep: the clock holds at t = 0 (telemetry repeated at 10 Hz of wall
   clock) until the first setpoint comes; then each control tick waits for
   the SET_POSITION_TARGET_LOCAL_NED that answers the last tick, recognised
@@ -50,6 +56,7 @@ TRUTH_NAME = b"RES_ENU"
 # Lockstep: how long to poll for the companion's answer before sleeping in
 # select (a wake-up from select costs more than a tick's work on a VM's vCPU)
 LOCKSTEP_SPIN_S = 0.002
+PACED_SLEEP_MAX_S = 0.05  # paced: at most this long asleep before the stop flag is checked again
 _yield_cpu = getattr(os, "sched_yield", lambda: time.sleep(0))
 
 
@@ -262,11 +269,11 @@ class Runner:
                     if clock.speed > 0:
                         target = pace_t0 + (sim.tick - pace_tick0) * CONTROL_DT_S / clock.speed
                         while not self._stop:
-                            face.poll()
                             now = time.monotonic()
                             if now >= target:
                                 break
-                            self._wait(target - now)
+                            time.sleep(min(target - now, PACED_SLEEP_MAX_S))
+                        face.poll()
                         if time.monotonic() - target > 0.5:
                             self.stats.late_ticks += 1
                             pace_t0, pace_tick0 = time.monotonic(), sim.tick  # don't try to catch up

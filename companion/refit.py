@@ -368,6 +368,7 @@ class RefitManager:
         self._idle_cv = threading.Condition()
         self._idle_since = math.nan  # monotonic time the last tick ended; NaN during a tick
         self._loop_driven = False
+        self._idle_waiting = 0  # workers in _between_ticks (written under _idle_cv)
         self._waited_s = 0.0  # time the current job spent waiting for gaps
         self._thread = threading.Thread(target=self._worker, name="refit", daemon=True)
         self._thread.start()
@@ -560,10 +561,13 @@ class RefitManager:
         """The control loop has sent this tick's setpoint: until the next
         telemetry a background refit may run (call it at the end of every
         tick; without it a refit runs whenever it can)."""
-        with self._idle_cv:
-            self._loop_driven = True
-            self._idle_since = time.monotonic()
-            self._idle_cv.notify_all()
+        self._loop_driven = True
+        self._idle_since = time.monotonic()
+        # the lock and the notification only when the worker waits for this
+        # (it counts itself in before it reads _idle_since: it cannot miss this write)
+        if self._idle_waiting:
+            with self._idle_cv:
+                self._idle_cv.notify_all()
 
     # ----- the worker's side -----
     def _between_ticks(self) -> None:
@@ -576,12 +580,16 @@ class RefitManager:
         t0 = time.monotonic()
         deadline = t0 + LOOP_WAIT_MAX_S
         with self._idle_cv:
-            while True:
-                now = time.monotonic()
-                since = self._idle_since
-                if (since == since and now - since < IDLE_SLICE_S) or now >= deadline:
-                    break
-                self._idle_cv.wait(deadline - now)
+            self._idle_waiting += 1
+            try:
+                while True:
+                    now = time.monotonic()
+                    since = self._idle_since
+                    if (since == since and now - since < IDLE_SLICE_S) or now >= deadline:
+                        break
+                    self._idle_cv.wait(deadline - now)
+            finally:
+                self._idle_waiting -= 1
         self._waited_s += time.monotonic() - t0
 
     def _worker(self) -> None:

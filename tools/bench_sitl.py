@@ -21,6 +21,11 @@
 4. flowsim's batched headless mode (:mod:`flowsim.batch`, for sweeps):
    vehicle-seconds flown per wall-second over worker processes.
 
+``--companion-only``: section 3 alone; ``--repeat N`` flies it N times and
+adds each run and the medians (``companion_at_100hz_real_time_runs``,
+``..._median``): this machine's speed varies from run to run, so compare
+two versions by alternating such runs.
+
 ``--board``: the board profile. This process (the companion) is pinned to
 one core and flowsim to another (``os.sched_setaffinity``, what ``taskset``
 does), as on a board where the companion has one core to itself; a Jetson
@@ -31,6 +36,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import socket
 import sys
@@ -234,8 +240,15 @@ def main(argv=None) -> int:
                     help="pin the companion (this process) to one core and flowsim to another, as on the board")
     ap.add_argument("--workers", type=int, default=None,
                     help="processes for the batched mode (default: the CPUs this process may use)")
+    ap.add_argument("--companion-only", action="store_true",
+                    help="only the companion at 100 Hz against real-time flowsim (section 3)")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="fly the companion at 100 Hz this many times and give the medians (default 1)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
+    if a.repeat < 1:
+        print("bench_sitl: --repeat must be >= 1", file=sys.stderr)
+        return 2
     if a.workers is not None and a.workers < 1:
         print("bench_sitl: --workers must be >= 1", file=sys.stderr)
         return 2
@@ -252,36 +265,50 @@ def main(argv=None) -> int:
         flowsim_cpu = cpus[1] if len(cpus) > 1 else cpus[0]
         out["board_profile"] = {"companion_cpu": cpus[0], "flowsim_cpu": flowsim_cpu,
                                 "note": "a Jetson-class ARM core: about 2-3x the CPU and latency figures"}
-    out["flowsim_alone_fastest"] = bench_flowsim_alone(a.seconds)
-    r = out["flowsim_alone_fastest"]
-    print(f"flowsim alone, fastest: {r['real_time_factor']:.1f}x real time ({r['datagrams_per_tick']:.1f} datagrams "
-          f"a tick at {r['sendto_us']:.1f} us of sendto each: at most {r['real_time_factor_bound_by_sendto']:.0f}x)",
-          file=sys.stderr)
-    out["flowsim_physics_flying"] = bench_flowsim_physics_flying(a.seconds)
-    r = out["flowsim_physics_flying"]
-    print(f"flowsim physics + autopilot + residual, flying, no MAVLink: {r['real_time_factor']:.1f}x real time, "
-          f"{r['tick_us']:.0f} us per tick", file=sys.stderr)
-    workers = a.workers or len(os.sched_getaffinity(0))
-    out["batch"] = bench_batch(a.seconds, workers)
-    r = out["batch"]
-    print(f"batched headless, {r['trials']} trials over {r['workers']} processes: {r['vehicle_s_per_wall_s']:.1f} "
-          f"vehicle-s per wall-s", file=sys.stderr)
-    out["lockstep_with_companion"], _ = fly(True, 0.0, a.seconds, a.predictor, flowsim_cpu=flowsim_cpu)
-    print(f"lockstep with companion: {out['lockstep_with_companion']['real_time_factor']:.1f}x real time", file=sys.stderr)
-    out["companion_at_100hz_real_time"], _ = fly(False, 1.0, a.seconds, a.predictor, refit=True,
-                                                 flowsim_cpu=flowsim_cpu)
-    r = out["companion_at_100hz_real_time"]
-    print(f"companion at 100 Hz: latency median {r['latency_us_median']:.0f} us, p99 {r['latency_us_p99']:.0f} us, "
-          f"CPU {100 * r['companion_cpu_fraction']:.1f} % ({100 * (r['companion_cpu_fraction_tracking'] or float('nan')):.1f} % "
-          f"on the trajectory)", file=sys.stderr)
-    if "latency_us_during_refit" in r:
-        d = r["latency_us_during_refit"]
-        print(f"  during {d['n']} ticks of refit solves: p99 {d['p99'] or float('nan'):.0f} us, "
-              f"max {d['max'] or float('nan'):.0f} us", file=sys.stderr)
+    if not a.companion_only:
+        out["flowsim_alone_fastest"] = bench_flowsim_alone(a.seconds)
+        r = out["flowsim_alone_fastest"]
+        print(f"flowsim alone, fastest: {r['real_time_factor']:.1f}x real time ({r['datagrams_per_tick']:.1f} datagrams "
+              f"a tick at {r['sendto_us']:.1f} us of sendto each: at most {r['real_time_factor_bound_by_sendto']:.0f}x)",
+              file=sys.stderr)
+        out["flowsim_physics_flying"] = bench_flowsim_physics_flying(a.seconds)
+        r = out["flowsim_physics_flying"]
+        print(f"flowsim physics + autopilot + residual, flying, no MAVLink: {r['real_time_factor']:.1f}x real time, "
+              f"{r['tick_us']:.0f} us per tick", file=sys.stderr)
+        workers = a.workers or len(os.sched_getaffinity(0))
+        out["batch"] = bench_batch(a.seconds, workers)
+        r = out["batch"]
+        print(f"batched headless, {r['trials']} trials over {r['workers']} processes: {r['vehicle_s_per_wall_s']:.1f} "
+              f"vehicle-s per wall-s", file=sys.stderr)
+        out["lockstep_with_companion"], _ = fly(True, 0.0, a.seconds, a.predictor, flowsim_cpu=flowsim_cpu)
+        print(f"lockstep with companion: {out['lockstep_with_companion']['real_time_factor']:.1f}x real time", file=sys.stderr)
+    runs = []
+    for _ in range(a.repeat):
+        r, _ = fly(False, 1.0, a.seconds, a.predictor, refit=True, flowsim_cpu=flowsim_cpu)
+        runs.append(r)
+        print(f"companion at 100 Hz: latency median {r['latency_us_median']:.0f} us, p99 {r['latency_us_p99']:.0f} us, "
+              f"CPU {100 * r['companion_cpu_fraction']:.1f} % "
+              f"({100 * (r['companion_cpu_fraction_tracking'] or float('nan')):.1f} % on the trajectory)", file=sys.stderr)
+        if "latency_us_during_refit" in r:
+            d = r["latency_us_during_refit"]
+            print(f"  during {d['n']} ticks of refit solves: p99 {d['p99'] or float('nan'):.0f} us, "
+                  f"max {d['max'] or float('nan'):.0f} us", file=sys.stderr)
+    out["companion_at_100hz_real_time"] = runs[0]
+    if a.repeat > 1:
+        out["companion_at_100hz_real_time_runs"] = runs
+        keys = ("companion_cpu_fraction", "companion_cpu_fraction_tracking", "latency_us_median", "latency_us_p99")
+        out["companion_at_100hz_real_time_median"] = med = {
+            k: float(np.median([r[k] for r in runs if r[k] is not None] or [math.nan])) for k in keys}
+        print(f"companion at 100 Hz, median of {a.repeat} runs: CPU {100 * med['companion_cpu_fraction']:.2f} % "
+              f"({100 * med['companion_cpu_fraction_tracking']:.2f} % on the trajectory), "
+              f"p99 {med['latency_us_p99']:.0f} us", file=sys.stderr)
     if a.json:
         print(json.dumps(out, indent=2))
     else:
         for k, v in out.items():
+            if isinstance(v, list):
+                print(f"{k}: {len(v)} runs (each in --json)")
+                continue
             print(k)
             for kk, vv in v.items():
                 print(f"  {kk:28s} {vv:.4g}" if isinstance(vv, float) else f"  {kk:28s} {vv}")

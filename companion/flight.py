@@ -627,12 +627,15 @@ class Flight:
         """This tick's dataset row, pending until the next tick closes its
         residual targets (:meth:`_close_previous_row`)."""
         st, sample = self.link.state, k.sample
+        # (Python floats throughout: the dataset's writer formats those fastest)
+        x_m, y_m, _ = st.pos_enu_m.tolist()
+        vx_m_s, vy_m_s, _ = st.vel_enu_m_s.tolist()
         self._pending = {
             "t_s": k.t_s,
-            "x_enu_m": st.pos_enu_m[0],
-            "y_enu_m": st.pos_enu_m[1],
-            "vx_enu_m_s": st.vel_enu_m_s[0],
-            "vy_enu_m_s": st.vel_enu_m_s[1],
+            "x_enu_m": x_m,
+            "y_enu_m": y_m,
+            "vx_enu_m_s": vx_m_s,
+            "vy_enu_m_s": vy_m_s,
             "thrust_x_N": k.thrust_xy_N[0],
             "thrust_y_N": k.thrust_xy_N[1],
             "residual_x_N": math.nan,
@@ -643,9 +646,9 @@ class Flight:
             "thrust_norm": sample.thrust_norm,
             "thrust_up_N": sample.thrust_up_N,
             "thrust_fb_up_N": sample.thrust_fb_up_N,
-            "z_ref_up_m": k.z_ref_up_m,
-            "vz_ref_up_m_s": k.vz_ref_up_m_s,
-            "az_ref_up_m_s2": k.az_ref_up_m_s2,
+            "z_ref_up_m": float(k.z_ref_up_m),  # (a trajectory's may be numpy's)
+            "vz_ref_up_m_s": float(k.vz_ref_up_m_s),
+            "az_ref_up_m_s2": float(k.az_ref_up_m_s2),
             "residual_N": math.nan,
             "residual_true_N": math.nan,
             "prediction_N": k.pred_N,

@@ -240,6 +240,16 @@ def read(path: str | os.PathLike) -> Dataset:
     return Dataset({h: data[:, i].copy() for i, h in enumerate(header)}, meta)
 
 
+_PLAIN_TYPES = frozenset((float, int, bool))
+
+
+def _field(v) -> str:
+    """One value as :meth:`DatasetWriter.write` writes it."""
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return ""
+    return repr(float(v)) if not isinstance(v, int) else str(v)
+
+
 class DatasetWriter:
     """Append rows to a dataset CSV so that a crash loses at most ``flush_s``.
 
@@ -313,14 +323,18 @@ class DatasetWriter:
             self._fsync_wanted.set()
 
     def write(self, row: Mapping[str, float]) -> None:
-        fields = []
-        for c in self.columns:
-            v = row.get(c)
-            if v is None or (isinstance(v, float) and math.isnan(v)):
-                fields.append("")
-            else:
-                fields.append(repr(float(v)) if not isinstance(v, int) else str(v))
-        self._fh.write(",".join(fields) + "\n")
+        """One row: each column's value, empty when missing or NaN; an
+        integer as it is, anything else as ``repr(float(v))``."""
+        vals = list(map(row.get, self.columns))
+        if _PLAIN_TYPES.issuperset(map(type, vals)):
+            # Python floats, ints and bools only (a control loop's row, at
+            # 100 Hz): their repr is the field, in one pass in C
+            line = ",".join(map(repr, vals))
+            if "nan" in line:  # (only a NaN's repr has it) -> an empty field; two passes: NaNs side by side
+                line = ("," + line + ",").replace(",nan,", ",,").replace(",nan,", ",,")[1:-1]
+        else:
+            line = ",".join(map(_field, vals))
+        self._fh.write(line + "\n")
         self._n += 1
         if self._n % self._flush_rows == 0:
             self._fh.flush()

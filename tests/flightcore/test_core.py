@@ -75,6 +75,37 @@ def test_a_writer_that_fsyncs_in_its_thread_writes_the_same_file(tmp_path):
     assert len(read(paths[1])) == 250
 
 
+def test_every_value_type_is_written_as_the_format_says(tmp_path):
+    # empty for None, a missing column or NaN; an int (or bool) as str(); any other number as
+    # repr(float()): the all-Python-floats fast path and the general one write the same fields
+    def spec(v):
+        if v is None or (isinstance(v, float) and math.isnan(v)):
+            return ""
+        return repr(float(v)) if not isinstance(v, int) else str(v)
+
+    rng = np.random.default_rng(3)
+    pool = [0.1, -0.0, 1e-300, 1e300, math.inf, -math.inf, math.nan, 3, -7, True, False, None,
+            np.float64(2.5), np.float64("nan"), np.float32(0.3), np.int64(7), np.bool_(True)]
+    cols = [f"c{i}" for i in range(6)]
+    rows, want = [], []
+    for k in range(400):
+        plain = k % 2 == 0  # every other row of Python floats, ints and NaNs only
+        choice = pool[:10] if plain else pool
+        row = {c: choice[int(rng.integers(len(choice)))] for c in cols}
+        if not plain and k % 3 == 0:
+            del row["c2"]
+        if plain:
+            row["c1"] = float(rng.normal())
+        rows.append(row)
+        want.append(",".join(spec(row.get(c)) for c in cols))
+    w = DatasetWriter(tmp_path / "d.csv", columns=cols)
+    for row in rows:
+        w.write(row)
+    w.close()
+    assert (tmp_path / "d.csv").read_text().splitlines() == [",".join(cols)] + want
+    assert any(",,," in line for line in want)  # NaNs side by side were in it
+
+
 def test_ground_effect_ratios_at_one_rotor_radius():
     """Sanchez-Cuevas et al. 2017 for the P600 at z/R = 1, the values its
     docstring gives; Cheeseman-Bennett's 16/15 at z = R."""

@@ -21,7 +21,8 @@
 4. flowsim's batched headless mode (:mod:`flowsim.batch`, for sweeps):
    vehicle-seconds flown per wall-second over worker processes.
 
-``--companion-only``: section 3 alone; ``--repeat N`` flies it N times and
+``--record``: the companion at 100 Hz records its dataset and .tlog, as the
+daemon does (it does by default). ``--companion-only``: section 3 alone; ``--repeat N`` flies it N times and
 adds each run and the medians (``companion_at_100hz_real_time_runs``,
 ``..._median``): this machine's speed varies from run to run, so compare
 two versions by alternating such runs.
@@ -40,7 +41,9 @@ import math
 import os
 import socket
 import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -184,12 +187,13 @@ class _SteadyCpu:
 
 
 def fly(lockstep: bool, speed: float, duration: float, predictor: str, refit: bool = False,
-        flowsim_cpu: int | None = None) -> tuple[dict, Flight]:
+        flowsim_cpu: int | None = None, record_dir: Path | None = None) -> tuple[dict, Flight]:
     fs = FlowsimProcess("confined", lockstep=lockstep, speed=speed, seed=0)
     lo, hi = band_above_home("confined")
     traj = make_trajectory("multisine", lo, hi, duration)
     with fs:
-        link = VehicleLink(fs.endpoint, spin_s=LOCKSTEP_SPIN_S if lockstep else 0.0)
+        tlog = str(record_dir / "bench.tlog") if record_dir is not None else None
+        link = VehicleLink(fs.endpoint, spin_s=LOCKSTEP_SPIN_S if lockstep else 0.0, tlog_path=tlog)
         pred = make_predictor("none") if predictor == "none" else None
         if pred is None:
             from reservoir import PRCPredictor
@@ -203,7 +207,8 @@ def fly(lockstep: bool, speed: float, duration: float, predictor: str, refit: bo
         mgr = RefitManager(pred, period_s=10.0) if refit and predictor != "none" else None
         steady = _SteadyCpu()
         clock = TickClock(int(duration * 200) + 10_000, then=steady)
-        flight = Flight(link, traj, pred, FlightConfig(feedforward=predictor != "none"), on_tick=clock, refit=mgr)
+        flight = Flight(link, traj, pred, FlightConfig(feedforward=predictor != "none"), on_tick=clock, refit=mgr,
+                        dataset_path=record_dir / "bench.csv" if record_dir is not None else None)
         w0, c0 = time.monotonic(), time.process_time()
         res = flight.run(timeout_s=600)
         wall, cpu = time.monotonic() - w0, time.process_time() - c0
@@ -222,6 +227,7 @@ def fly(lockstep: bool, speed: float, duration: float, predictor: str, refit: bo
         "latency_us_p99": split["all"]["p99"],
         "latency_us_max": split["all"]["max"],
         "ticks": res.ticks,
+        "recording": record_dir is not None,
     }
     if mgr is not None:
         solve = [e.solve_ms for e in mgr.events if e.solve_ms > 0]
@@ -244,6 +250,9 @@ def main(argv=None) -> int:
                     help="only the companion at 100 Hz against real-time flowsim (section 3)")
     ap.add_argument("--repeat", type=int, default=1,
                     help="fly the companion at 100 Hz this many times and give the medians (default 1)")
+    ap.add_argument("--record", action="store_true",
+                    help="the companion at 100 Hz records its dataset and .tlog, as the daemon does "
+                         "(into a temporary directory, removed after)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
     if a.repeat < 1:
@@ -284,7 +293,9 @@ def main(argv=None) -> int:
         print(f"lockstep with companion: {out['lockstep_with_companion']['real_time_factor']:.1f}x real time", file=sys.stderr)
     runs = []
     for _ in range(a.repeat):
-        r, _ = fly(False, 1.0, a.seconds, a.predictor, refit=True, flowsim_cpu=flowsim_cpu)
+        with tempfile.TemporaryDirectory(prefix="bench_sitl-") as tmp:
+            r, _ = fly(False, 1.0, a.seconds, a.predictor, refit=True, flowsim_cpu=flowsim_cpu,
+                       record_dir=Path(tmp) if a.record else None)
         runs.append(r)
         print(f"companion at 100 Hz: latency median {r['latency_us_median']:.0f} us, p99 {r['latency_us_p99']:.0f} us, "
               f"CPU {100 * r['companion_cpu_fraction']:.1f} % "

@@ -32,7 +32,7 @@ import operator
 
 from pymavlink.dialects.v20 import common as M
 
-from flightcore.mavpack import V2_MARKER, FramePacker, advance, can_pack, checksum
+from flightcore.mavpack import V2_MARKER, FrameLayouts, FramePacker, advance, can_pack, checksum, decode_frames
 
 #: the messages the loop reads at its rate (companion.link asks for them), and
 #: the numeric ones PX4 streams to a companion at 5-10 Hz besides (a third of a
@@ -50,32 +50,7 @@ HOT_TYPES = (
 _V2 = V2_MARKER  # (the first byte of a MAVLink 2 frame)
 
 
-class _Layout:
-    """How pymavlink's decoder turns one message type's unpacked payload into
-    constructor arguments (``orders``, ``lengths``; arrays gathered)."""
-
-    def __init__(self, cls):
-        self.cls = cls
-        self.size = cls.unpacker.size
-        self.unpack = cls.unpacker.unpack
-        self.crc_extra = bytes((cls.crc_extra,))
-        orders, lengths = cls.orders, cls.lengths
-        self.flat = sum(lengths) == len(lengths)
-        self.orders = tuple(orders)
-        self.identity = self.flat and self.orders == tuple(range(len(orders)))  # the unpacked tuple as it is
-        self.slices = tuple((sum(lengths[:o]), lengths[o]) for o in orders)
-
-    def args(self, t: tuple) -> list:
-        if self.flat:
-            return [t[o] for o in self.orders]
-        out = []
-        for tip, n in self.slices:
-            field = t[tip]
-            out.append(field if n == 1 or isinstance(field, bytes) else list(t[tip:tip + n]))
-        return out
-
-
-_LAYOUTS = {cls.id: _Layout(cls) for cls in HOT_TYPES}
+_LAYOUTS = FrameLayouts(HOT_TYPES)
 
 
 def decode_datagram(mav, data: bytes) -> list | None:
@@ -84,38 +59,7 @@ def decode_datagram(mav, data: bytes) -> list | None:
     :data:`HOT_TYPES` message with a valid checksum and ``mav`` (a
     pymavlink ``MAVLink``) has no signing key, no partial frame buffered and
     no callback; None otherwise (then let pymavlink parse it)."""
-    if mav.signing.secret_key is not None or mav.callback is not None or mav.buf_len() != 0:
-        return None
-    n = len(data)
-    i = 0
-    out = []
-    while i < n:
-        if n - i < 12 or data[i] != _V2 or data[i + 2] != 0:  # (incompat_flags 0: unsigned)
-            return None
-        mlen = data[i + 1]
-        end = i + 12 + mlen
-        lay = _LAYOUTS.get(data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16))
-        if end > n or lay is None:
-            return None
-        crc = data[end - 2] | (data[end - 1] << 8)
-        if checksum(data[i + 1:end - 2], lay.crc_extra) != crc:
-            return None
-        payload = data[i + 10:end - 2]
-        if len(payload) < lay.size:
-            payload = payload + bytes(lay.size - len(payload))  # MAVLink 2 cuts trailing zeros
-        t = lay.unpack(payload[:lay.size])
-        m = lay.cls(*(t if lay.identity else lay.args(t)))
-        msgbuf = bytearray(data[i:end])
-        m._signed = False
-        m._msgbuf = msgbuf
-        m._payload = msgbuf[6:-2]  # (pymavlink's own slice)
-        m._crc = crc
-        m._header = M.MAVLink_header(lay.cls.id, 0, data[i + 3], mlen, data[i + 4], data[i + 5], data[i + 6])
-        out.append(m)
-        i = end
-    mav.total_bytes_received += n
-    mav.total_packets_received += len(out)
-    return out
+    return decode_frames(mav, data, _LAYOUTS)
 
 
 class SetpointSender:

@@ -116,3 +116,82 @@ def advance(mav, frame: bytes) -> None:
     mav.seq = (mav.seq + 1) % 256
     mav.total_packets_sent += 1
     mav.total_bytes_sent += len(frame)
+
+
+class _Layout:
+    """How pymavlink's decoder turns one message type's unpacked payload into
+    constructor arguments (``orders``, ``lengths``; arrays gathered)."""
+
+    def __init__(self, cls):
+        self.cls = cls
+        self.size = cls.unpacker.size
+        self.unpack = cls.unpacker.unpack
+        self.crc_extra = bytes((cls.crc_extra,))
+        orders, lengths = cls.orders, cls.lengths
+        self.flat = sum(lengths) == len(lengths)
+        self.orders = tuple(orders)
+        self.identity = self.flat and self.orders == tuple(range(len(orders)))  # the unpacked tuple as it is
+        self.slices = tuple((sum(lengths[:o]), lengths[o]) for o in orders)
+
+    def args(self, t: tuple) -> list:
+        if self.flat:
+            return [t[o] for o in self.orders]
+        out = []
+        for tip, n in self.slices:
+            field = t[tip]
+            out.append(field if n == 1 or isinstance(field, bytes) else list(t[tip:tip + n]))
+        return out
+
+
+class FrameLayouts(dict):
+    """The message types :func:`decode_frames` decodes (message id -> layout):
+    pymavlink classes without character-array fields (``ValueError`` otherwise)."""
+
+    def __init__(self, classes):
+        super().__init__()
+        for cls in classes:
+            if any(t == "char" for t in cls.fieldtypes):
+                raise ValueError(f"{cls.msgname} has character fields; let pymavlink decode it")
+            self[cls.id] = _Layout(cls)
+
+
+def decode_frames(mav, data: bytes, layouts: FrameLayouts) -> list | None:
+    """The messages of ``data`` (one UDP datagram) as ``mav.parse_buffer(data)``
+    would give them, pymavlink's own message objects with the fields and
+    private attributes its decoder gives them, when every frame in it is an
+    unsigned MAVLink 2 frame of a ``layouts`` message with a valid checksum
+    and ``mav`` (a pymavlink ``MAVLink``) has no signing key, no partial
+    frame buffered and no callback; None otherwise (then let pymavlink parse
+    it: a signed, unknown, malformed, truncated or corrupted frame)."""
+    if mav.signing.secret_key is not None or mav.callback is not None or mav.buf_len() != 0:
+        return None
+    n = len(data)
+    i = 0
+    out = []
+    while i < n:
+        if n - i < 12 or data[i] != V2_MARKER or data[i + 2] != 0:  # (incompat_flags 0: unsigned)
+            return None
+        mlen = data[i + 1]
+        end = i + 12 + mlen
+        lay = layouts.get(data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16))
+        if end > n or lay is None:
+            return None
+        crc = data[end - 2] | (data[end - 1] << 8)
+        if checksum(data[i + 1:end - 2], lay.crc_extra) != crc:
+            return None
+        payload = data[i + 10:end - 2]
+        if len(payload) < lay.size:
+            payload = payload + bytes(lay.size - len(payload))  # MAVLink 2 cuts trailing zeros
+        t = lay.unpack(payload[:lay.size])
+        m = lay.cls(*(t if lay.identity else lay.args(t)))
+        msgbuf = bytearray(data[i:end])
+        m._signed = False
+        m._msgbuf = msgbuf
+        m._payload = msgbuf[6:-2]  # (pymavlink's own slice)
+        m._crc = crc
+        m._header = M.MAVLink_header(lay.cls.id, 0, data[i + 3], mlen, data[i + 4], data[i + 5], data[i + 6])
+        out.append(m)
+        i = end
+    mav.total_bytes_received += n
+    mav.total_packets_received += len(out)
+    return out

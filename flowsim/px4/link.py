@@ -29,6 +29,10 @@ from pymavlink.dialects.v20 import common as mavlink
 from flightcore import mavpack, mavsign
 from flightcore.mavsign import parse_signing_key, signing_timestamp_now  # noqa: F401 (flowsim.cli imports them here)
 
+#: what a client sends every tick or second, decoded without pymavlink's
+#: parser when unsigned and well formed (flightcore.mavpack.decode_frames)
+FAST_TYPES = mavpack.FrameLayouts((mavlink.MAVLink_set_position_target_local_ned_message,
+                                   mavlink.MAVLink_heartbeat_message))
 log = logging.getLogger("flowsim.link")
 
 # A MAVLink 2 frame is at most 280 bytes; one datagram may carry a few.
@@ -280,12 +284,16 @@ class UdpLink:
                 self.more_waiting = False
                 break
             self.stats.rx_datagrams += 1
-            try:
-                msgs = self.mav.parse_buffer(data) or []
-            except Exception as exc:  # pymavlink raises on some malformed frames
-                self._bad(f"{type(exc).__name__}: {exc}")
-                self._reset_parser()
-                continue
+            # a companion's setpoint stream and heartbeat, unsigned and well formed,
+            # without pymavlink's byte-stream parser (the same messages); the rest through it
+            msgs = mavpack.decode_frames(self.mav, data, FAST_TYPES)
+            if msgs is None:
+                try:
+                    msgs = self.mav.parse_buffer(data) or []
+                except Exception as exc:  # pymavlink raises on some malformed frames
+                    self._bad(f"{type(exc).__name__}: {exc}")
+                    self._reset_parser()
+                    continue
             trusted = None
             for m in msgs:
                 if m.get_type() == "BAD_DATA":

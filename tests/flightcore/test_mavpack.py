@@ -6,7 +6,7 @@ import pytest
 from pymavlink.dialects.v20 import common as M
 
 import flightcore.mavpack as mavpack
-from flightcore.mavpack import FramePacker, advance, can_pack
+from flightcore.mavpack import FrameLayouts, FramePacker, advance, can_pack, decode_frames
 
 pytestmark = pytest.mark.board
 
@@ -82,3 +82,27 @@ def test_refuses_character_fields_and_signing_links():
     assert can_pack(mav)
     mav.signing.sign_outgoing = True
     assert not can_pack(mav)
+
+
+@pytest.mark.parametrize("cls", TYPES, ids=lambda c: c.msgname)
+def test_decoded_frames_are_pymavlink_s(cls):
+    # decode_frames gives the messages parse_buffer gives (fields, frame bytes, header, counters)
+    rng = np.random.default_rng(cls.id + 1)
+    layouts = FrameLayouts([cls])
+    tx = M.MAVLink(None, srcSystem=3, srcComponent=1)
+    for k in range(40):
+        tx.seq = k * 7 % 256
+        data = b"".join(cls(*_random_fields(cls, rng)).pack(tx) for _ in range(1 + k % 3))
+        ref, mine = M.MAVLink(None), M.MAVLink(None)
+        want, got = ref.parse_buffer(data), decode_frames(mine, data, layouts)
+        assert got is not None and len(got) == len(want)
+        for a, b in zip(got, want):
+            assert type(a) is type(b) and repr(a.to_dict()) == repr(b.to_dict())
+            assert (a._msgbuf, a._payload, a._crc, a._signed) == (b._msgbuf, b._payload, b._crc, b._signed)
+            assert vars(a._header) == vars(b._header)
+        assert (mine.total_packets_received, mine.total_bytes_received) == \
+            (ref.total_packets_received, ref.total_bytes_received)
+    assert decode_frames(M.MAVLink(None), data[:-1], layouts) is None  # truncated: pymavlink's to say
+    assert decode_frames(M.MAVLink(None), data, FrameLayouts([])) is None  # not a type it was given
+    with pytest.raises(ValueError, match="character"):
+        FrameLayouts([M.MAVLink_statustext_message])

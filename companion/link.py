@@ -377,21 +377,16 @@ class VehicleLink:
                 if folded or waited or timeout_s <= 0:
                     return folded > 0
                 waited = True
-                if self.spin_s > 0:
-                    got = self._spin(sock, min(self.spin_s, timeout_s))
-                    if got is not None:
-                        data, addr = got
-                        if folded < FOLD_MAX and self._fold(data, addr):
-                            folded += 1
-                            continue
-                        return self._take(data, addr)
-                try:
-                    ready, _, _ = select.select([sock], [], [], timeout_s)
-                except (OSError, ValueError):
-                    return False
-                if not ready:
-                    return False
-                continue
+                got = self._spin(sock, min(self.spin_s, timeout_s)) if self.spin_s > 0 else None
+                if got is None:
+                    try:
+                        ready, _, _ = select.select([sock], [], [], timeout_s)
+                    except (OSError, ValueError):
+                        return False
+                    if not ready:
+                        return False
+                    continue
+                data, addr = got  # (read while spinning: handled below, as a read)
             except OSError as exc:
                 return self._recv_failed(exc) or folded > 0
             if folded < FOLD_MAX and self._fold(data, addr):

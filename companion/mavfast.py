@@ -32,7 +32,7 @@ import operator
 
 from pymavlink.dialects.v20 import common as M
 
-from flightcore.mavpack import V2_MARKER, FrameLayouts, FramePacker, advance, can_pack, checksum, decode_frames
+from flightcore.mavpack import FrameLayouts, FramePacker, advance, can_pack, decode_frames, unpack_frame
 
 #: the messages the loop reads at its rate (companion.link asks for them), and
 #: the numeric ones PX4 streams to a companion at 5-10 Hz besides (a third of a
@@ -47,8 +47,6 @@ HOT_TYPES = (
     M.MAVLink_extended_sys_state_message,
     M.MAVLink_gps_raw_int_message,
 )
-_V2 = V2_MARKER  # (the first byte of a MAVLink 2 frame)
-
 
 _LAYOUTS = FrameLayouts(HOT_TYPES)
 
@@ -116,29 +114,21 @@ class StateFrames:
     """:meth:`decode` one datagram of a :data:`STATE_FIELDS` message."""
 
     def __init__(self):
-        self._types = {}
-        for cls, names in STATE_FIELDS.items():
-            idx = [_unpacked_index(cls, n) for n in names]
-            self._types[cls.id] = (cls.unpacker.size, cls.unpacker.unpack, bytes((cls.crc_extra,)),
-                                   operator.itemgetter(*idx))
+        self._layouts = FrameLayouts(STATE_FIELDS)
+        self._pick = {cls.id: operator.itemgetter(*(_unpacked_index(cls, n) for n in names))
+                      for cls, names in STATE_FIELDS.items()}
 
     def decode(self, data: bytes):
         """(message id, system id, component id, the fields of
         :data:`STATE_FIELDS` as pymavlink decodes them) when ``data`` is
         exactly one unsigned MAVLink 2 frame of one of those messages with a
-        valid checksum; None otherwise (a signed, truncated, corrupted or
-        other frame; more than one frame)."""
-        n = len(data)
-        if n < 12 or data[0] != _V2 or data[2] != 0 or n != 12 + data[1]:
+        valid checksum (:func:`flightcore.mavpack.unpack_frame`); None
+        otherwise (a signed, truncated, corrupted or other frame; more than
+        one frame)."""
+        if len(data) < 12 or len(data) != 12 + data[1]:
             return None
-        msgid = data[7] | (data[8] << 8) | (data[9] << 16)
-        t = self._types.get(msgid)
-        if t is None:
+        got = unpack_frame(data, 0, self._layouts)
+        if got is None:
             return None
-        size, unpack, crc_extra, pick = t
-        if checksum(data[1:n - 2], crc_extra) != data[n - 2] | (data[n - 1] << 8):
-            return None
-        payload = data[10:n - 2]
-        if len(payload) < size:
-            payload = payload + bytes(size - len(payload))  # MAVLink 2 cuts trailing zeros
-        return msgid, data[5], data[6], pick(unpack(payload[:size]))
+        lay, t, _ = got
+        return lay.cls.id, data[5], data[6], self._pick[lay.cls.id](t)

@@ -155,41 +155,51 @@ class FrameLayouts(dict):
             self[cls.id] = _Layout(cls)
 
 
+def unpack_frame(data: bytes, i: int, layouts: FrameLayouts):
+    """(its layout, its payload unpacked, the index past it) for the frame at
+    ``data[i:]`` when it is an unsigned MAVLink 2 frame of a ``layouts``
+    message, whole, with a valid checksum; None otherwise."""
+    n = len(data)
+    if n - i < 12 or data[i] != V2_MARKER or data[i + 2] != 0:  # (incompat_flags 0: unsigned)
+        return None
+    end = i + 12 + data[i + 1]
+    lay = layouts.get(data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16))
+    if end > n or lay is None:
+        return None
+    if checksum(data[i + 1:end - 2], lay.crc_extra) != data[end - 2] | (data[end - 1] << 8):
+        return None
+    payload = data[i + 10:end - 2]
+    if len(payload) < lay.size:
+        payload = payload + bytes(lay.size - len(payload))  # MAVLink 2 cuts trailing zeros
+    return lay, lay.unpack(payload[:lay.size]), end
+
+
 def decode_frames(mav, data: bytes, layouts: FrameLayouts) -> list | None:
     """The messages of ``data`` (one UDP datagram) as ``mav.parse_buffer(data)``
     would give them, pymavlink's own message objects with the fields and
     private attributes its decoder gives them, when every frame in it is an
     unsigned MAVLink 2 frame of a ``layouts`` message with a valid checksum
-    and ``mav`` (a pymavlink ``MAVLink``) has no signing key, no partial
-    frame buffered and no callback; None otherwise (then let pymavlink parse
-    it: a signed, unknown, malformed, truncated or corrupted frame)."""
+    (:func:`unpack_frame`) and ``mav`` (a pymavlink ``MAVLink``) has no
+    signing key, no partial frame buffered and no callback; None otherwise
+    (then let pymavlink parse it: a signed, unknown, malformed, truncated or
+    corrupted frame)."""
     if mav.signing.secret_key is not None or mav.callback is not None or mav.buf_len() != 0:
         return None
     n = len(data)
     i = 0
     out = []
     while i < n:
-        if n - i < 12 or data[i] != V2_MARKER or data[i + 2] != 0:  # (incompat_flags 0: unsigned)
+        got = unpack_frame(data, i, layouts)
+        if got is None:
             return None
-        mlen = data[i + 1]
-        end = i + 12 + mlen
-        lay = layouts.get(data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16))
-        if end > n or lay is None:
-            return None
-        crc = data[end - 2] | (data[end - 1] << 8)
-        if checksum(data[i + 1:end - 2], lay.crc_extra) != crc:
-            return None
-        payload = data[i + 10:end - 2]
-        if len(payload) < lay.size:
-            payload = payload + bytes(lay.size - len(payload))  # MAVLink 2 cuts trailing zeros
-        t = lay.unpack(payload[:lay.size])
+        lay, t, end = got
         m = lay.cls(*(t if lay.identity else lay.args(t)))
         msgbuf = bytearray(data[i:end])
         m._signed = False
         m._msgbuf = msgbuf
         m._payload = msgbuf[6:-2]  # (pymavlink's own slice)
-        m._crc = crc
-        m._header = M.MAVLink_header(lay.cls.id, 0, data[i + 3], mlen, data[i + 4], data[i + 5], data[i + 6])
+        m._crc = data[end - 2] | (data[end - 1] << 8)
+        m._header = M.MAVLink_header(lay.cls.id, 0, data[i + 3], data[i + 1], data[i + 4], data[i + 5], data[i + 6])
         out.append(m)
         i = end
     mav.total_bytes_received += n

@@ -26,20 +26,24 @@ P_S = 3  # gain compression s (1)
 P_INV_TAU_S = 4  # 1/carrier lifetime (1/s)
 P_INV_TAU_P = 5  # 1/photon lifetime (1/s)
 P_J_Q = 6  # pump rate J/q (1/s)
-P_KFB = 7  # feedback rate kappa_fb = field ratio / tau_in (1/s)
-P_KINJ = 8  # injection rate kappa_inj = field ratio / tau_in (1/s)
-P_EREF = 9  # field amplitude of the free-running slave, sqrt(photons)
-P_MU = 10  # modulation depth of the master lasers (1)
-P_DT = 11  # integration step (s)
-P_COS_FB = 12  # cos of the feedback phase
-P_SIN_FB = 13  # sin of the feedback phase
-P_NOISE = 14  # spontaneous-emission coefficient beta_sp (1); 0: no noise
-P_SUB = 15  # integration steps per virtual node (theta / dt), as a float
-P_PREF = 16  # intensity that normalises the features (photons)
-P_CLIP = 17  # scaled inputs are clipped to [-clip, clip]
-P_SCHEME = 18  # 0: Heun (2 stages), 1: RK4 (4 stages, quadratic interpolation at midpoints)
-P_WDM = 19  # 0: the channels summed into one coherent field; 1: each on its own carrier (WDM)
-N_LASER_PARAMS = 20
+P_EREF = 7  # field amplitude of the free-running slave, sqrt(photons)
+P_MU = 8  # modulation depth of the master lasers (1)
+P_DT = 9  # integration step (s)
+P_NOISE = 10  # spontaneous-emission coefficient beta_sp (1); 0: no noise
+P_SUB = 11  # integration steps per virtual node (theta / dt), as a float
+P_PREF = 12  # intensity that normalises the features (photons)
+P_CLIP = 13  # scaled inputs are clipped to [-clip, clip]
+P_SCHEME = 14  # 0: Heun (2 stages), 1: RK4 (4 stages, quadratic interpolation at midpoints)
+P_WDM = 15  # 0: the channels summed into one coherent field; 1: each on its own carrier (WDM)
+N_LASER_PARAMS = 16
+
+# Per-layer laser parameters: row l of an (n_layers, N_LAYER_PARAMS) array.
+Y_KFR = 0  # feedback rate times cos(phase): kappa_fb cos(phi) (1/s), kappa_fb = field ratio / tau_in
+Y_KFI = 1  # kappa_fb sin(phi) (1/s)
+Y_KINJ = 2  # injection rate kappa_inj = field ratio / tau_in (1/s): the masters' into layer 0,
+#            layer l - 1's into layer l
+Y_DELAY = 3  # the layer's delay in integration steps, as a float (at most the history's D)
+N_LAYER_PARAMS = 4
 
 # Map kernel parameters, per layer: row l of an (n_layers, N_MAP_PARAMS) array.
 M_A1 = 0  # node-time IIR: weight of x_{i-1}(n) (the node before on the ring)
@@ -125,12 +129,14 @@ def _lk_rhs(er, ei, nc, fbr, fbi, ir, ii, alpha, gn, n0, s, its, itp, jq):
 
 
 @njit(cache=True, nogil=True, fastmath={"contract", "arcp"})
-def laser_step(u, lo, inv_half, masks, p, tre, tim, carriers, noise, drive, wd, trig, out):
+def laser_step(u, lo, inv_half, masks, p, lay, tre, tim, carriers, noise, drive, wd, trig, out):
     """Integrate the cascade of Lang–Kobayashi slave lasers over one delay period.
 
-    Shapes: ``tre``, ``tim`` (L, D + K + 1) field history per layer (real and
-    imaginary parts, sqrt(photons)): columns 0..D are the last D+1 grid points
-    (the delay line), columns D+1..D+K receive this period; ``carriers`` (L,)
+    Shapes: ``lay`` (L, N_LAYER_PARAMS) each layer's feedback, injection and
+    delay (``Y_*``); ``tre``, ``tim`` (L, D + K + 1) field history per layer
+    (real and imaginary parts, sqrt(photons)): columns 0..D are the last D+1
+    grid points (the delay lines; layer l reads ``lay[l, Y_DELAY]`` <= D
+    steps back), columns D+1..D+K receive this period; ``carriers`` (L,)
     carrier numbers; ``noise`` (L, K, 2) standard normals (unused when
     ``p[P_NOISE] == 0``); ``drive`` (n_nodes,) scratch; ``out`` (L * n_nodes,)
     receives the node intensities |E|^2 / P_ref sampled at the end of each
@@ -171,9 +177,6 @@ def laser_step(u, lo, inv_half, masks, p, tre, tim, carriers, noise, drive, wd, 
     its = p[P_INV_TAU_S]
     itp = p[P_INV_TAU_P]
     jq = p[P_J_Q]
-    kfr = p[P_KFB] * p[P_COS_FB]
-    kfi = p[P_KFB] * p[P_SIN_FB]
-    kinj = p[P_KINJ]
     eref = p[P_EREF]
     dt = p[P_DT]
     hdt = 0.5 * dt
@@ -189,14 +192,18 @@ def laser_step(u, lo, inv_half, masks, p, tre, tim, carriers, noise, drive, wd, 
             if k < 0 or k >= K:
                 continue
             j = D + k
+            kfr = lay[l, Y_KFR]
+            kfi = lay[l, Y_KFI]
+            kinj = lay[l, Y_KINJ]
+            dl = int(lay[l, Y_DELAY])
             nc = carriers[l]
             er = tre[l, j]
             ei = tim[l, j]
             # delayed feedback at t_k and t_k+1 (complex multiply by e^{i phi})
-            fr0 = tre[l, j - D]
-            fi0 = tim[l, j - D]
-            fr1 = tre[l, j + 1 - D]
-            fi1 = tim[l, j + 1 - D]
+            fr0 = tre[l, j - dl]
+            fi0 = tim[l, j - dl]
+            fr1 = tre[l, j + 1 - dl]
+            fi1 = tim[l, j + 1 - dl]
             bfr0 = kfr * fr0 - kfi * fi0
             bfi0 = kfr * fi0 + kfi * fr0
             bfr1 = kfr * fr1 - kfi * fi1
@@ -288,10 +295,10 @@ def laser_run_packed(U, blob, noise, out):
     ``noise`` is (T, L, K, 2) here (or (1, 1, 1, 2) when noise is off).
     Returns the index + 1 of the first non-finite row (0 when all are fine).
     """
-    lo, ih, masks, p, tre, tim, car, drive, wd, trig = _laser_views(blob)
+    lo, ih, masks, p, lay, tre, tim, car, drive, wd, trig = _laser_views(blob)
     for t in range(U.shape[0]):
         nz = noise[t] if noise.shape[0] == U.shape[0] else noise[0]
-        if laser_step(U[t], lo, ih, masks, p, tre, tim, car, nz, drive, wd, trig, out[t]):
+        if laser_step(U[t], lo, ih, masks, p, lay, tre, tim, car, nz, drive, wd, trig, out[t]):
             return t + 1
     return 0
 
@@ -509,10 +516,10 @@ def map_step_readout_packed(u, blob, out, w, b):
     return acc
 
 
-# Laser blob header (floats): [n_in, L, N, width, lo, ih, masks, p, tre, tim,
-# carriers, drive, wd, trig], the last ten the offsets of those arrays (wd and
-# trig are empty without WDM).
-LHDR = 14
+# Laser blob header (floats): [n_in, L, N, width, lo, ih, masks, p, lay, tre,
+# tim, carriers, drive, wd, trig], the last eleven the offsets of those arrays
+# (wd and trig are empty without WDM).
+LHDR = 15
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -526,22 +533,23 @@ def _laser_views(blob):
     ih = o[int(o[5]) : int(o[5]) + n_in]
     masks = o[int(o[6]) : int(o[6]) + n_in * n].reshape((n_in, n))
     p = o[int(o[7]) : int(o[7]) + N_LASER_PARAMS]
-    tre = o[int(o[8]) : int(o[8]) + L * w].reshape((L, w))
-    tim = o[int(o[9]) : int(o[9]) + L * w].reshape((L, w))
-    car = o[int(o[10]) : int(o[10]) + L]
-    drive = o[int(o[11]) : int(o[11]) + n]
+    lay = o[int(o[8]) : int(o[8]) + L * N_LAYER_PARAMS].reshape((L, N_LAYER_PARAMS))
+    tre = o[int(o[9]) : int(o[9]) + L * w].reshape((L, w))
+    tim = o[int(o[10]) : int(o[10]) + L * w].reshape((L, w))
+    car = o[int(o[11]) : int(o[11]) + L]
+    drive = o[int(o[12]) : int(o[12]) + n]
     nw = n_in if p[P_WDM] != 0.0 else 0
-    wd = o[int(o[12]) : int(o[12]) + nw * n].reshape((nw, n))
+    wd = o[int(o[13]) : int(o[13]) + nw * n].reshape((nw, n))
     kk = n * int(p[P_SUB]) + 1 if nw else 0
-    trig = o[int(o[13]) : int(o[13]) + 4 * nw * kk].reshape((4, nw, kk))
-    return lo, ih, masks, p, tre, tim, car, drive, wd, trig
+    trig = o[int(o[14]) : int(o[14]) + 4 * nw * kk].reshape((4, nw, kk))
+    return lo, ih, masks, p, lay, tre, tim, car, drive, wd, trig
 
 
 @njit(cache=True, nogil=True)
 def laser_step_packed(u, blob, noise, out):
     """:func:`laser_step` on the arrays packed in ``blob`` (one dispatch of 4 arguments)."""
-    lo, ih, masks, p, tre, tim, car, drive, wd, trig = _laser_views(blob)
-    return laser_step(u, lo, ih, masks, p, tre, tim, car, noise, drive, wd, trig, out)
+    lo, ih, masks, p, lay, tre, tim, car, drive, wd, trig = _laser_views(blob)
+    return laser_step(u, lo, ih, masks, p, lay, tre, tim, car, noise, drive, wd, trig, out)
 
 
 # ------------------------------------------------------------------ GCV

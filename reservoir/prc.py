@@ -93,6 +93,7 @@ from .predictor import check_series as _check_series
 
 __all__ = [
     "DeepPRC",
+    "LAYER_KEYS",
     "OPERATING_POINTS",
     "WDM_DETUNING_GHZ",
     "LaserParams",
@@ -259,6 +260,9 @@ WDM_DETUNING_GHZ = (-25.0, 0.0, 25.0)
 #: the 0.01 modulation depth all but linearises (offline prediction NRMSE
 #: 0.244 / 0.220 at "paper", 0.260 / 0.239 at "memory", 0.244 / 0.220 at
 #: "memory" with depth 0.1).
+#: What :class:`DeepPRC`'s ``layers`` may set per layer.
+LAYER_KEYS = ("injection_db", "feedback_db", "feedback_phase", "delay_offset_nodes")
+
 OPERATING_POINTS: dict[str, dict] = {
     "paper": {"injection_db": -5.0, "feedback_db": -30.0, "delay_offset_nodes": 0,
               "laser": {"input_depth": 0.5, "feedback_phase": 0.0}},
@@ -308,6 +312,14 @@ class DeepPRC:
         multiples of the clock rate 1/(n_nodes theta), 1 GHz by default),
         e.g. :data:`WDM_DETUNING_GHZ`: each channel rides its own master
         carrier (laser mode only; see the module docstring).
+    layers:
+        Laser mode: None (default: every layer at the reservoir-wide
+        injection, feedback, feedback phase and delay offset) or one dict per
+        layer overriding any of ``injection_db`` (layer 0: the masters'
+        injection; layer l: layer l - 1's into layer l), ``feedback_db``,
+        ``feedback_phase`` (rad) and ``delay_offset_nodes`` for that layer's
+        own laser and feedback loop (the paper's Fig. 2 gives each layer its
+        own delay, tau_1..tau_4). See :meth:`layer_points`.
     calibration:
         Map mode: ``"paper"`` (default, :data:`CALIBRATED_MAP`, fitted at the
         paper's point only) or ``"grid"`` (:data:`MAP_GRID_FILE`: the map
@@ -333,6 +345,7 @@ class DeepPRC:
         point: str = "paper",
         wdm_detuning_GHz=None,
         calibration: str = "paper",
+        layers=None,
     ) -> None:
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
@@ -385,6 +398,7 @@ class DeepPRC:
                 raise ValueError(f"unknown laser parameter(s) {sorted(unknown)}")
             laser = LaserParams(**laser)
         self.laser = laser
+        self.layers = None if layers is None else self._check_layers(layers)
         self.seed_repr = seed if isinstance(seed, (int, np.integer)) or seed is None else "generator"
         rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
         # one mask per WDM channel, uniform in [-1, 1]
@@ -406,6 +420,48 @@ class DeepPRC:
         self.reset()
 
     # ------------------------------------------------------------ set-up
+    def _check_layers(self, layers) -> tuple:
+        if self.mode != "laser":
+            raise ValueError("layers= sets each laser's own injection and feedback: mode='laser' only "
+                             "(the map is calibrated for one operating point)")
+        try:
+            layers = list(layers)
+        except TypeError:
+            raise ValueError(f"layers must be a sequence of {self.n_layers} dicts, got {layers!r}") from None
+        if len(layers) != self.n_layers:
+            raise ValueError(f"layers needs one dict per layer ({self.n_layers}), got {len(layers)}")
+        out = []
+        for i, d in enumerate(layers):
+            if not isinstance(d, dict):
+                raise ValueError(f"layers[{i}] must be a dict, got {d!r}")
+            unknown = set(d) - set(LAYER_KEYS)
+            if unknown:
+                raise ValueError(f"layers[{i}]: unknown key(s) {sorted(unknown)}; known: {', '.join(LAYER_KEYS)}")
+            row = {**self._uniform_layer(), **d}
+            for k in ("injection_db", "feedback_db", "feedback_phase"):
+                v = row[k]
+                if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                    raise ValueError(f"layers[{i}].{k} must be a finite number, got {v!r}")
+                row[k] = float(v)
+            off = row["delay_offset_nodes"]
+            if isinstance(off, bool) or not isinstance(off, (int, np.integer)) or off < 0:
+                raise ValueError(f"layers[{i}].delay_offset_nodes must be a non-negative integer, got {off!r}")
+            row["delay_offset_nodes"] = int(off)
+            out.append(row)
+        return tuple(out)
+
+    def _uniform_layer(self) -> dict:
+        return {"injection_db": self.injection_db, "feedback_db": self.feedback_db,
+                "feedback_phase": float(self.laser.feedback_phase), "delay_offset_nodes": self.delay_offset_nodes}
+
+    def layer_points(self) -> list[dict]:
+        """Each layer's ``injection_db``, ``feedback_db``, ``feedback_phase``
+        and ``delay_offset_nodes`` (laser mode): ``layers`` where given, else
+        the reservoir-wide values for every layer."""
+        if self.layers is not None:
+            return [dict(row) for row in self.layers]
+        return [self._uniform_layer() for _ in range(self.n_layers)]
+
     def _check_map_calibrated(self, point: str) -> None:
         """The map's parameters are a fit at one operating point: refuse another
         (it would ignore the injection, feedback and delay offset asked for)."""
@@ -486,13 +542,9 @@ class DeepPRC:
         p[K.P_INV_TAU_S] = 1.0 / lp.tau_s
         p[K.P_INV_TAU_P] = 1.0 / lp.tau_p
         p[K.P_J_Q] = lp.pump * lp.n_th / lp.tau_s
-        p[K.P_KFB] = db_to_field_ratio(self.feedback_db) / lp.tau_in
-        p[K.P_KINJ] = db_to_field_ratio(self.injection_db) / lp.tau_in
         p[K.P_EREF] = math.sqrt(pref)
         p[K.P_MU] = lp.input_depth
         p[K.P_DT] = lp.dt
-        p[K.P_COS_FB] = math.cos(lp.feedback_phase)
-        p[K.P_SIN_FB] = math.sin(lp.feedback_phase)
         p[K.P_NOISE] = lp.noise_beta
         p[K.P_SUB] = sub
         p[K.P_PREF] = pref
@@ -502,16 +554,25 @@ class DeepPRC:
         p[K.P_WDM] = 1.0 if nw else 0.0
         self._sub = sub
         self._K = self.n_nodes * sub
-        self._D = (self.n_nodes + self.delay_offset_nodes) * sub
+        lay = np.zeros((self.n_layers, K.N_LAYER_PARAMS))
+        for l, row in enumerate(self.layer_points()):
+            kfb = db_to_field_ratio(row["feedback_db"]) / lp.tau_in
+            lay[l, K.Y_KFR] = kfb * math.cos(row["feedback_phase"])
+            lay[l, K.Y_KFI] = kfb * math.sin(row["feedback_phase"])
+            lay[l, K.Y_KINJ] = db_to_field_ratio(row["injection_db"]) / lp.tau_in
+            lay[l, K.Y_DELAY] = (self.n_nodes + row["delay_offset_nodes"]) * sub
+        # the history holds the longest layer's delay line
+        self._D = int(lay[:, K.Y_DELAY].max())
         width = self._D + self._K + 1
         L, n, n_in = self.n_layers, self.n_nodes, self.n_inputs
-        blob, views = _pack(K.LHDR, [(n_in,), (n_in,), (n_in, n), (K.N_LASER_PARAMS,), (L, width),
-                                     (L, width), (L,), (n,), (nw, n), (4, nw, self._K + 1)])
+        blob, views = _pack(K.LHDR, [(n_in,), (n_in,), (n_in, n), (K.N_LASER_PARAMS,), (L, K.N_LAYER_PARAMS),
+                                     (L, width), (L, width), (L,), (n,), (nw, n), (4, nw, self._K + 1)])
         blob[:4] = (n_in, L, n, width)
         self._blob = blob
         # numpy views into the blob: the packed kernel sees the same memory
-        (self._lo, self._inv_half, self.masks, self._p, self._tre, self._tim, self._car, self._drive,
-         _, trig) = views
+        (self._lo, self._inv_half, self.masks, self._p, self._lay, self._tre, self._tim, self._car,
+         self._drive, _, trig) = views
+        self._lay[:] = lay
         if nw:
             clock_hz = 1.0 / (self.n_nodes * lp.theta)
             det = np.asarray(self.wdm_detuning_GHz) * 1e9
@@ -576,6 +637,13 @@ class DeepPRC:
             if self.mode == "map":
                 self._x[:] = 1.0
                 self._aux[:] = 1.0
+            else:
+                # from the free-running state each time, so that a reservoir
+                # rebuilt from its config rests where the original did (a
+                # layer outside the injection lock does not settle)
+                self._tre[:] = math.sqrt(self._p[K.P_PREF])
+                self._tim[:] = 0.0
+                self._car[:] = self.laser.free_running()[1]
             zero = np.zeros((60 if self.mode == "laser" else 100, self.n_inputs))
             self._run_raw(zero, noise=False)
             return self._snapshot(with_rng=False)
@@ -597,7 +665,8 @@ class DeepPRC:
 
     @property
     def delay_s(self) -> float:
-        """Emulated optical delay per layer, one control sample (s)."""
+        """Emulated optical delay, one control sample (s); with ``layers``, the
+        reservoir-wide one (:meth:`layer_points` has each layer's offset)."""
         return self.laser.theta * (self.n_nodes + self.delay_offset_nodes)
 
     # ------------------------------------------------------------ scaling
@@ -780,6 +849,8 @@ class DeepPRC:
             cfg["laser"] = asdict(self.laser)
             if self.wdm_detuning_GHz is not None:  # (absent: the summed field, as before WDM existed)
                 cfg["wdm_detuning_GHz"] = list(self.wdm_detuning_GHz)
+            if self.layers is not None:  # (absent: every layer alike, as before per-layer points existed)
+                cfg["layers"] = [dict(row) for row in self.layers]
         else:
             cfg["map_params"] = self._mp.tolist()
         return cfg
@@ -813,6 +884,7 @@ class DeepPRC:
             if cfg["mode"] == "laser":
                 kw["laser"] = dict(cfg["laser"])
                 kw["wdm_detuning_GHz"] = cfg.get("wdm_detuning_GHz")
+                kw["layers"] = cfg.get("layers")
             else:
                 kw["map_params"] = np.asarray(cfg["map_params"], dtype=np.float64)
                 kw["calibration"] = cfg.get("calibration", "paper")

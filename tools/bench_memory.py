@@ -15,7 +15,7 @@ the flags), the project's ESN 200 and reservoirpy's ESN 200 (when installed,
 same hyper-parameters, inputs scaled the same way). The seed draws the
 series and the reservoirs; scores are mean ± std over seeds.
 
-    python -m tools.bench_memory [--seeds 3] [--no-laser] [--point memory] [--json]
+    python -m tools.bench_memory [--seeds 3] [--no-laser] [--point memory] [--layers JSON] [--json]
 
 Why the paper's point forgets (laser, 4 x 50, one input, seed 0; MC, NARMA10
 NRMSE; each flag changed alone from the paper's point unless said):
@@ -38,6 +38,10 @@ NRMSE; each flag changed alone from the paper's point unless said):
 * feedback phase: at 0/-7 dB, depth 0.02, ring: MC 25.3 (pi/4), 28.6
   (pi/2), 22.2 (0); with the offset 2 and -6 dB, phase 3pi/8: MC 35.1,
   NARMA10 0.34. That is OPERATING_POINTS["memory"].
+* a cascade of different lasers (``--layers``): memory wants a shallow
+  modulation of the first laser, the UAV residual the paper's deep one; a
+  memory loop behind the paper's first laser scores MC 19, NARMA10 0.377
+  (CHANGELOG, 2026-12-25 night).
 """
 from __future__ import annotations
 
@@ -98,6 +102,8 @@ def _scaled(u, u_train, margin=0.05):
 
 def map_available(prc_kw: dict) -> bool:
     """Whether the reduced map is calibrated for this operating point."""
+    if "laser" in prc_kw:
+        return False  # the map's modulation depth is its calibration's, not the laser's
     try:
         DeepPRC(n_inputs=1, n_layers=1, n_nodes=2, mode="map", **prc_kw)
     except ValueError:
@@ -173,6 +179,8 @@ def run(seeds: int = 3, prc_kw: dict | None = None, laser: bool = True, esn: boo
 def _prc_config(prc_kw: dict) -> dict:
     cfg = DeepPRC(n_inputs=1, mode="laser", **prc_kw).config()
     out = {k: cfg[k] for k in ("n_layers", "n_nodes", "injection_db", "feedback_db", "delay_offset_nodes")}
+    if "layers" in cfg:
+        out["layers"] = cfg["layers"]
     out["point"] = prc_kw.get("point", "paper")
     out["input_depth"] = cfg["laser"]["input_depth"]
     out["feedback_phase_rad"] = cfg["laser"]["feedback_phase"]
@@ -206,6 +214,16 @@ def _finite(name):
     return conv
 
 
+def _layers(text):
+    try:
+        v = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise argparse.ArgumentTypeError(f"--layers is not JSON: {exc}") from None
+    if not isinstance(v, list):
+        raise argparse.ArgumentTypeError("--layers must be a JSON list with one object per layer")
+    return v
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", type=int, default=3, help="seeds (series and reservoirs), default 3")
@@ -219,6 +237,12 @@ def main(argv=None) -> int:
     ap.add_argument("--injection-db", type=_finite("--injection-db"), default=None)
     ap.add_argument("--feedback-db", type=_finite("--feedback-db"), default=None)
     ap.add_argument("--delay-offset-nodes", type=int, default=None)
+    ap.add_argument("--input-depth", type=_finite("--input-depth"), default=None,
+                    help="the masters' modulation depth (laser; default the point's)")
+    ap.add_argument("--layers", type=_layers, default=None, metavar="JSON",
+                    help="laser only: one JSON object per layer overriding injection_db, feedback_db, "
+                         "feedback_phase, delay_offset_nodes, e.g. "
+                         "'[{}, {\"feedback_db\": -4, \"delay_offset_nodes\": 3}, {}, {}]'")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     a = ap.parse_args(argv)
     tasks = tuple(t for t in a.tasks.split(",") if t)
@@ -228,9 +252,11 @@ def main(argv=None) -> int:
     if a.seeds < 1:
         ap.error("--seeds must be >= 1")
     kw = {"point": a.point}
-    for k in ("injection_db", "feedback_db", "delay_offset_nodes"):
+    for k in ("injection_db", "feedback_db", "delay_offset_nodes", "layers"):
         if getattr(a, k) is not None:
             kw[k] = getattr(a, k)
+    if a.input_depth is not None:
+        kw["laser"] = {"input_depth": a.input_depth}
     try:
         out = run(a.seeds, kw, laser=not a.no_laser, reservoirpy=not a.no_reservoirpy, tasks=tasks)
     except ValueError as exc:

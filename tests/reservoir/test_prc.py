@@ -29,8 +29,11 @@ def test_laser_couplings_use_field_ratios():
 
     r = DeepPRC(mode="laser", n_layers=1, n_nodes=5)
     tau_in = r.laser.tau_in
-    assert r._p[K.P_KFB] * tau_in == pytest.approx(0.031623, rel=1e-4)
-    assert r._p[K.P_KINJ] * tau_in == pytest.approx(0.562341, rel=1e-4)
+    kfr, kfi, kinj, delay = (r._lay[0, i] for i in (K.Y_KFR, K.Y_KFI, K.Y_KINJ, K.Y_DELAY))
+    assert kfr * tau_in == pytest.approx(0.031623, rel=1e-4)
+    assert kfi == 0.0
+    assert kinj * tau_in == pytest.approx(0.562341, rel=1e-4)
+    assert delay * r.laser.dt == pytest.approx(r.laser.theta * 5)
     assert r.delay_s == pytest.approx(r.laser.theta * 5)
 
 
@@ -263,3 +266,41 @@ def test_wdm_is_refused_where_it_is_not_emulated_and_round_trips_its_config():
     U = np.random.default_rng(0).uniform(-1, 1, (10, 3))
     r.reset()
     np.testing.assert_array_equal(r.run(U), r2.run(U))
+
+
+def test_each_layer_can_have_its_own_feedback_loop_and_injection():
+    """Per-layer points: the layers alike give the reservoir-wide features;
+    changing one layer's loop changes that layer and those downstream of it,
+    never the ones before it (the injection is one-way); the config keeps it."""
+    U = _inputs(60, seed=5)
+    base = DeepPRC(mode="laser", n_layers=3, n_nodes=8, seed=2)
+    alike = DeepPRC(mode="laser", n_layers=3, n_nodes=8, seed=2, layers=[{}, {}, {}])
+    F = base.run(U)
+    np.testing.assert_array_equal(alike.run(U), F)
+    own = [{}, {"feedback_db": -6.0, "feedback_phase": 1.2, "delay_offset_nodes": 2}, {"injection_db": 0.0}]
+    het = DeepPRC(mode="laser", n_layers=3, n_nodes=8, seed=2, layers=own)
+    H = het.run(U)
+    np.testing.assert_array_equal(H[:, :8], F[:, :8])
+    for layer in (1, 2):
+        assert np.abs(H[:, 8 * layer : 8 * (layer + 1)] - F[:, 8 * layer : 8 * (layer + 1)]).max() > 1e-3
+    assert het.layer_points()[1] == {"injection_db": -5.0, "feedback_db": -6.0, "feedback_phase": 1.2,
+                                     "delay_offset_nodes": 2}
+    assert base.config() != het.config() and base.config_hash() != het.config_hash()
+    het.fit_scaling(U)
+    again = DeepPRC.from_config(het.config(), het.masks)
+    het.reset()
+    np.testing.assert_array_equal(again.run(U), het.run(U))
+    assert again.config_hash() == het.config_hash()
+
+
+@pytest.mark.parametrize("kw, match", [
+    ({"mode": "map", "layers": [{}] * 4}, "mode='laser' only"),
+    ({"mode": "laser", "layers": [{}] * 3}, "one dict per layer"),
+    ({"mode": "laser", "layers": [{"gain": 1.0}] + [{}] * 3}, "unknown key"),
+    ({"mode": "laser", "layers": [{"feedback_db": float("nan")}] + [{}] * 3}, "finite number"),
+    ({"mode": "laser", "layers": [{"delay_offset_nodes": -1}] + [{}] * 3}, "non-negative integer"),
+    ({"mode": "laser", "layers": 5}, "sequence"),
+])
+def test_bad_per_layer_points_are_refused_with_the_reason(kw, match):
+    with pytest.raises(ValueError, match=match):
+        DeepPRC(**kw)

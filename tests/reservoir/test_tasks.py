@@ -84,3 +84,20 @@ def test_bench_memory_small(capsys, monkeypatch):
         assert 0 < d["narma10"]["mean"] < 1.5
     with pytest.raises(SystemExit):
         mod.main(["--tasks", "nope"])
+
+
+def test_bench_memory_takes_per_layer_points_for_the_laser_and_leaves_the_map_out(capsys, monkeypatch):
+    mod = load_tool("bench_memory")
+    monkeypatch.setattr(mod, "T_ALL", 500)
+    monkeypatch.setattr(mod, "N_TRAIN", 350)
+    monkeypatch.setattr(mod, "MC_DELAYS", range(1, 6))
+    layers = '[{}, {"feedback_db": -6, "delay_offset_nodes": 2}, {}, {}]'
+    assert mod.main(["--seeds", "1", "--no-reservoirpy", "--tasks", "memory_capacity", "--layers", layers,
+                     "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert set(out["scores"]) == {"prc_laser", "esn_200"}  # the map is calibrated for one point only
+    assert out["prc_config"]["layers"][1]["feedback_db"] == -6.0
+    assert mod.main(["--seeds", "1", "--no-laser", "--layers", "[{}]"]) == 2
+    assert "one dict per layer" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        mod.main(["--layers", "{not json"])

@@ -379,7 +379,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
                         unit="s (vehicle time)", min=1.0, max=86400.0, feeds="refit.forget_s"),
         "holdout_fraction": Key(float, FROM_RUNTIME, "Trailing fraction of the window held out to validate a refit before it is swapped in.",
                                 min=0, max=0.5, feeds="refit.holdout_fraction"),
-        "alpha": Key(float, FROM_RUNTIME, "Ridge penalty of the refit readout (chosen on validation flights; the guard readout bounds its extrapolation); 0 = chosen by generalised cross-validation each refit (about 6x the fixed penalty's solve: 1.1 ms for 200 features on an x86 core, tools.bench_reservoir).",
+        "alpha": Key(float, FROM_RUNTIME, "Ridge penalty of the refit readout (light: tracks best; the guard readout bounds its extrapolation); 0 = chosen by generalised cross-validation each refit (about 6x the fixed penalty's solve: 1.1 ms for 200 features on an x86 core, tools.bench_reservoir).",
                      min=0, valid="0 (GCV) or > 0", feeds="refit.alpha", convert=ZERO_IS_GCV),
         "change_ratio": Key(float, FROM_RUNTIME, "Change detection (off by default: it fired on held-out flights whose flow had not changed): when the readout's 1 s RMS error exceeds this many times its 30 s level for 0.5 s, refit on the new flow at once; 0 = off.",
                             min=0, check=check_change_ratio, valid="0 (off) or > 1", feeds="refit.change_ratio"),

@@ -73,14 +73,14 @@ features) overfits (such a readout once drove a flight into the floor), so
 the history is kept, discounted. The penalty (``REFIT_ALPHA``): the light
 one tracks best where the flow holds still, and GCV's choice (~1e-7)
 extrapolates wildly when the flow changes (170-240 N predicted on entering
-the confined scene). Heavier ones were flown again on
-2026-12-25 (CHANGELOG): on validation flights 3e-4 beat 1e-5 by 3.6 points
-of RMSE reduction on average, but on the held-out scene changes its error
-took 23.5 and 10.3 s to recover in the confined scene (6.5 and 9.0 s at
-1e-5; goal 10 s), so 1e-5 stays until a larger validation set decides.
-After each accepted refit the manager re-solves the same statistics at the
-predictor's heavy ``guard_alpha`` into its guard readout, which takes over whenever the two
-disagree by more than the predictor's ``guard_N`` (see
+the confined scene). Heavier ones were flown again on 2026-12-25
+(CHANGELOG): on validation flights 3e-4 beat 1e-5 by 3.6 points of RMSE
+reduction on average, but on the held-out scene changes its error took
+23.5 and 10.3 s to recover in the confined scene (6.5 and 9.0 s at 1e-5;
+goal 10 s), so 1e-5 stays until a larger validation set decides. After
+each accepted refit the manager re-solves the same statistics at the
+predictor's heavy ``guard_alpha`` into its guard readout, which takes over
+whenever the two disagree by more than the predictor's ``guard_N`` (see
 :class:`reservoir.PRCPredictor`).
 """
 from __future__ import annotations

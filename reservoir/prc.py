@@ -228,6 +228,9 @@ CALIBRATED_MAP: dict = {
 #: the paper's point summed 1.2/1.5/1.2, ±25 GHz 1.4/2.1/2.2.
 WDM_DETUNING_GHZ = (-25.0, 0.0, 25.0)
 
+#: What :class:`DeepPRC`'s ``layers`` may set per layer.
+LAYER_KEYS = ("injection_db", "feedback_db", "feedback_phase", "delay_offset_nodes")
+
 #: Named operating points: the keywords of :class:`DeepPRC` (and the
 #: :class:`LaserParams` fields under "laser") that each sets. The caller's
 #: explicit keywords win.
@@ -260,9 +263,6 @@ WDM_DETUNING_GHZ = (-25.0, 0.0, 25.0)
 #: the 0.01 modulation depth all but linearises (offline prediction NRMSE
 #: 0.244 / 0.220 at "paper", 0.260 / 0.239 at "memory", 0.244 / 0.220 at
 #: "memory" with depth 0.1).
-#: What :class:`DeepPRC`'s ``layers`` may set per layer.
-LAYER_KEYS = ("injection_db", "feedback_db", "feedback_phase", "delay_offset_nodes")
-
 OPERATING_POINTS: dict[str, dict] = {
     "paper": {"injection_db": -5.0, "feedback_db": -30.0, "delay_offset_nodes": 0,
               "laser": {"input_depth": 0.5, "feedback_phase": 0.0}},

@@ -589,9 +589,8 @@ class DeepPRC:
         self._inv_half[:] = 1.0
         self.masks[:] = masks
         self._p[:] = p
-        self._tre[:] = math.sqrt(pref)
-        self._tim[:] = 0.0
-        self._car[:] = nss
+        self._carriers_free = nss
+        self._to_free_running()
         if lp.noise_beta > 0:
             self._noise = np.empty((self.n_layers, self._K, 2))
         else:
@@ -628,6 +627,12 @@ class DeepPRC:
         self._mp[:] = mp
         self._out = np.empty(self.n_features)
 
+    def _to_free_running(self) -> None:
+        """Every layer's field and carriers at the free-running slave's (laser mode)."""
+        self._tre[:] = self._p[K.P_EREF]
+        self._tim[:] = 0.0
+        self._car[:] = self._carriers_free
+
     def _compute_rest_state(self) -> dict:
         """State after driving with mid-range inputs long enough to settle."""
         lo, ih = self._lo.copy(), self._inv_half.copy()
@@ -641,9 +646,7 @@ class DeepPRC:
                 # from the free-running state each time, so that a reservoir
                 # rebuilt from its config rests where the original did (a
                 # layer outside the injection lock does not settle)
-                self._tre[:] = math.sqrt(self._p[K.P_PREF])
-                self._tim[:] = 0.0
-                self._car[:] = self.laser.free_running()[1]
+                self._to_free_running()
             zero = np.zeros((60 if self.mode == "laser" else 100, self.n_inputs))
             self._run_raw(zero, noise=False)
             return self._snapshot(with_rng=False)

@@ -22,8 +22,8 @@
    vehicle-seconds flown per wall-second over worker processes.
 
 ``--record``: the companion at 100 Hz records its dataset and .tlog, as the
-daemon does (it does by default). ``--companion-only``: section 3 alone; ``--repeat N`` flies it N times and
-adds each run and the medians (``companion_at_100hz_real_time_runs``,
+daemon does (it does by default). ``--companion-only``: section 3 alone;
+``--repeat N`` flies it N times and adds each run and the medians (``companion_at_100hz_real_time_runs``,
 ``..._median``): this machine's speed varies from run to run, so compare
 two versions by alternating such runs.
 
@@ -36,6 +36,7 @@ desktop x86 core, so multiply the CPU fraction and the latencies by that.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -293,9 +294,9 @@ def main(argv=None) -> int:
         print(f"lockstep with companion: {out['lockstep_with_companion']['real_time_factor']:.1f}x real time", file=sys.stderr)
     runs = []
     for _ in range(a.repeat):
-        with tempfile.TemporaryDirectory(prefix="bench_sitl-") as tmp:
+        with (tempfile.TemporaryDirectory(prefix="bench_sitl-") if a.record else contextlib.nullcontext()) as tmp:
             r, _ = fly(False, 1.0, a.seconds, a.predictor, refit=True, flowsim_cpu=flowsim_cpu,
-                       record_dir=Path(tmp) if a.record else None)
+                       record_dir=Path(tmp) if tmp is not None else None)
         runs.append(r)
         print(f"companion at 100 Hz: latency median {r['latency_us_median']:.0f} us, p99 {r['latency_us_p99']:.0f} us, "
               f"CPU {100 * r['companion_cpu_fraction']:.1f} % "

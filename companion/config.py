@@ -406,6 +406,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
                           unit="m", min=0, min_open=True, max=1000.0),
         "duration_s": Key(float, 0.0, "Trajectory length; 0 = fly until stopped.", unit="s", min=0,
                           check=check_off_or_tick, valid="0 (until stopped) or >= 0.01"),
+        "lead_s": off_or_tick_key("The setpoint carries the trajectory's reference this far ahead of the telemetry it answers (the autopilot flies it from its next cycle; the altitude error is logged against the reference at the telemetry's time); 0 = the reference at that time.", 1.0, "flight.reference_lead_s", unit="s"),
     },
     "logging": {
         "state_dir": Key(str, "/var/lib/prc-companion", "Where fitted models and state persist (systemd StateDirectory).",

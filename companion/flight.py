@@ -48,6 +48,13 @@ log = logging.getLogger("companion.flight")
 DATASET_COLUMNS = tuple(COLUMNS) + ("tracking", "t_traj_s", "phase", "ff_gate_open", "ff_gain")
 #: the heading held when the telemetry has none: north, as PX4 boots
 YAW_ENU_UNKNOWN = YAW_ENU_NORTH_RAD
+#: how far ahead of the telemetry's time the trajectory's setpoint is taken:
+#: one control period. A setpoint made from the telemetry of t_k reaches the
+#: autopilot after its controller has run on t_k, so it is flown from the
+#: next cycle on; the reference of that cycle, not of t_k, is what it should
+#: carry. (Validation flights, seeds 21-23 in four cells: the with-feedforward
+#: altitude RMSE 12 % lower on average than with the setpoint of t_k; CHANGELOG.)
+REFERENCE_LEAD_S = 0.01
 
 
 def free_space_mb(path) -> float:
@@ -92,6 +99,9 @@ class FlightConfig:
     stream_s: float = 1.0
     settle_s: float = 2.0  # hold at the start until settled this long
     climb_speed_m_s: float = 1.0
+    # the trajectory's setpoint is its reference this long after the telemetry's time
+    # (the error is still measured against the reference at that time); 0: none
+    reference_lead_s: float = REFERENCE_LEAD_S
     retry_s: float = 0.5
     max_retries: int = 10
     control_rate_hz: float = 100.0
@@ -116,6 +126,7 @@ class _Tick:
     z_ref_up_m: float  # altitude reference (m, up)
     vz_ref_up_m_s: float = 0.0  # its climb rate (m/s)
     az_ref_up_m_s2: float = 0.0  # its acceleration (m/s^2)
+    sent_ref: tuple[float, float, float] | None = None  # the setpoint's (z, vz, az) where not these (the lead)
     tracking: bool = False  # on the trajectory
     t_traj_s: float = math.nan  # time along the trajectory (s)
     thrust_norm: float = math.nan  # this tick's thrust command, normalised
@@ -551,6 +562,9 @@ class Flight:
                 r = self.traj.at(k.t_traj_s)
                 k.z_ref_up_m, k.vz_ref_up_m_s, k.az_ref_up_m_s2 = r.z_up_m, r.vz_up_m_s, r.az_up_m_s2
                 k.tracking = True
+                if cfg.reference_lead_s > 0:
+                    a = self.traj.at(min(k.t_traj_s + cfg.reference_lead_s, self.traj.duration_s))
+                    k.sent_ref = (a.z_up_m, a.vz_up_m_s, a.az_up_m_s2)
         if self.phase is Phase.LANDING:
             k.z_ref_up_m = float(st.pos_enu_m[2])
             if not st.armed and self._tries > 0:
@@ -614,13 +628,15 @@ class Flight:
     def _send_tick_setpoint(self, k: "_Tick") -> None:
         """This tick's setpoint (none once landed and disarmed): the held
         horizontal position and heading, the altitude reference, and the
-        feedforward added to the reference's acceleration. Kept for the
-        stale-link watch, which repeats it."""
-        self._last_ref = (k.z_ref_up_m, k.vz_ref_up_m_s, k.az_ref_up_m_s2)
+        feedforward added to the reference's acceleration (on the trajectory,
+        the reference ``reference_lead_s`` ahead). Kept for the stale-link
+        watch, which repeats it."""
+        ref = k.sent_ref if k.sent_ref is not None else (k.z_ref_up_m, k.vz_ref_up_m_s, k.az_ref_up_m_s2)
+        self._last_ref = ref
         if self.phase is not Phase.DONE:
             x_m, y_m = self._hold_xy_enu_m
-            self.link.send_setpoint(k.t_s, [x_m, y_m, k.z_ref_up_m], [0.0, 0.0, k.vz_ref_up_m_s],
-                                    [0.0, 0.0, k.az_ref_up_m_s2 + k.ff_acc_up_m_s2], self._yaw_enu_rad)
+            self.link.send_setpoint(k.t_s, [x_m, y_m, ref[0]], [0.0, 0.0, ref[1]],
+                                    [0.0, 0.0, ref[2] + k.ff_acc_up_m_s2], self._yaw_enu_rad)
             self._sent_wall = time.time()
 
     def _record_row(self, k: "_Tick") -> None:

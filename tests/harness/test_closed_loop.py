@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import pytest
 
-from companion.flight import Flight, FlightConfig, Phase
+from companion.flight import PHASE_CODES, Flight, FlightConfig, Phase
 from companion.link import VehicleLink
 from harness.metrics import merge_truth
 from companion.predictors import make_predictor
@@ -148,3 +148,47 @@ def test_refits_every_10_s_of_vehicle_time_show_in_the_log(tmp_path):
     for k in steps:
         lag = min(d["t_s"][k + 1] - tt for tt in t if tt <= d["t_s"][k + 1] + 1e-9)
         assert 0 <= lag < 2.0
+
+
+def test_the_setpoint_carries_the_reference_one_tick_ahead(tmp_path):
+    """On the trajectory the setpoint is the reference one control period
+    after the telemetry it answers (the autopilot flies it from its next
+    cycle), while the dataset's reference, which the error is measured
+    against, stays the telemetry's time; before and after the trajectory
+    the two are the same."""
+    fs = FlowsimProcess("confined", lockstep=True, speed=0.0, seed=3, stderr_path=tmp_path / "fs.stderr")
+    lo, hi = band_above_home("confined")
+    traj = make_trajectory("multisine", lo, hi, 3.0)
+    sent = {}
+    with fs:
+        link = VehicleLink(fs.endpoint)
+        real_send = link.send_setpoint
+
+        def recording_send(t_s, pos, vel, acc, yaw):  # the real send, noted on the way
+            sent[round(t_s, 3)] = (pos[2], vel[2], acc[2])
+            return real_send(t_s, pos, vel, acc, yaw)
+
+        link.send_setpoint = recording_send
+        try:
+            res = Flight(link, traj, make_predictor("none"), FlightConfig(feedforward=False)).run(timeout_s=120)
+        finally:
+            link.close()
+    assert res.phase is Phase.DONE, res.reason
+    c = res.columns
+    m = c["tracking"] == 1
+    assert m.sum() > 250
+    lead_s = FlightConfig().reference_lead_s
+    assert lead_s == pytest.approx(0.01)
+    for t, tt, z_log in zip(c["t_s"][m], c["t_traj_s"][m], c["z_ref_up_m"][m]):
+        z_sent, vz_sent, az_sent = sent[round(float(t), 3)]
+        ahead = traj.at(min(tt + lead_s, traj.duration_s))
+        assert z_log == pytest.approx(traj.at(tt).z_up_m, abs=1e-9)
+        assert (z_sent, vz_sent, az_sent) == pytest.approx((ahead.z_up_m, ahead.vz_up_m_s, ahead.az_up_m_s2), abs=1e-9)
+    moving = np.abs(c["vz_ref_up_m_s"][m]) > 0.05
+    assert moving.sum() > 50  # so the lead shows: sent and logged differ where the reference moves
+    diff = [abs(sent[round(float(t), 3)][0] - z) for t, z in zip(c["t_s"][m][moving], c["z_ref_up_m"][m][moving])]
+    assert min(diff) > 1e-4
+    # off the trajectory (the hold before it) the setpoint is the logged reference
+    hold = c["phase"] == PHASE_CODES[Phase.SETTLING]
+    for t, z_log in zip(c["t_s"][hold], c["z_ref_up_m"][hold]):
+        assert sent[round(float(t), 3)][0] == pytest.approx(z_log, abs=1e-9)

@@ -61,22 +61,22 @@ def constructor_defaults(cls) -> tuple:
 class FramePacker:
     """One message type's unsigned MAVLink 2 frames.
 
-    ``cls``: a pymavlink message class without character-array fields
-    (``ValueError`` otherwise). :meth:`frame` takes the fields in the
-    order of ``cls``'s constructor, arrays as sequences.
+    ``cls``: a pymavlink message class. :meth:`frame` takes the fields in
+    the order of ``cls``'s constructor, arrays as sequences, a character
+    field as ``bytes`` (or a ``str``, encoded as pymavlink encodes it).
     """
 
     def __init__(self, cls):
-        if any(t == "char" for t in cls.fieldtypes):
-            raise ValueError(f"{cls.msgname} has character fields; pack it with pymavlink")
         self.cls = cls
+        self._chars = frozenset(i for i, t in enumerate(cls.fieldtypes) if t == "char")
         self._pack = cls.unpacker.pack
         self._extra = bytes((cls.crc_extra,))
         self._id_lo = cls.id & 0xFFFF
         self._id_hi = cls.id >> 16
-        wire = wire_order(cls)
+        # a character field packs as one string ("10s"), whatever its length
+        wire = tuple((i, 0 if i in self._chars else n) for i, n in wire_order(cls))
         self._wire = wire
-        self._flat = all(n == 0 for _, n in wire)
+        self._flat = all(n == 0 for _, n in wire) and not self._chars
         self._scalars = operator.itemgetter(*(i for i, _ in wire)) if self._flat and len(wire) > 1 else None
         self._n = len(cls.fieldnames)
         self._defaults = constructor_defaults(cls)  # for fields left off the end
@@ -94,6 +94,9 @@ class FramePacker:
         for i, n in self._wire:
             if n:
                 vals.extend(fields[i][:n])
+            elif i in self._chars:
+                v = fields[i]
+                vals.append(v.encode("utf-8") if isinstance(v, str) else v)
             else:
                 vals.append(fields[i])
         return self._pack(*vals)

@@ -42,6 +42,7 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from flightcore import mavpack
 from flightcore.dataset import DatasetWriter
 from flightcore.residual import residual_velocity_difference, thrust_up_from_norm
 from flightcore.constants import G_M_S2
@@ -82,12 +83,14 @@ class TruthPublisher:
         # bound, so that its (never read) receive side is no more open than the links
         self.sock.bind((bind, 0))
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=mavlink.MAV_COMP_ID_AUTOPILOT1)
+        self._packer = mavpack.FramePacker(mavlink.MAVLink_debug_vect_message)  # pymavlink's bytes, faster
 
     def publish(self, snap: Snapshot) -> None:
-        f = snap.residual_true_enu_N
-        msg = mavlink.MAVLink_debug_vect_message(TRUTH_NAME, int(round(snap.t_s * 1e6)), float(f[0]), float(f[1]), float(f[2]))
+        fx, fy, fz = snap.residual_true_enu_N.tolist()
+        buf = self._packer.frame(self.mav, (TRUTH_NAME, int(round(snap.t_s * 1e6)), fx, fy, fz))
+        mavpack.advance(self.mav, buf)
         try:
-            self.sock.sendto(msg.pack(self.mav), self.addr)
+            self.sock.sendto(buf, self.addr)
         except OSError:
             pass
 
@@ -112,7 +115,8 @@ class FlowsimLog:
         stamp = time.strftime("%Y%m%d-%H%M%S")
         base = self.dir / f"flowsim-{stamp}-{os.getpid()}"
         self.path = base.with_suffix(".csv")
-        self.writer = DatasetWriter(self.path, meta=meta, columns=FLOWSIM_COLUMNS)
+        # its fsyncs in a thread of their own: a slow disk never holds the simulation's clock
+        self.writer = DatasetWriter(self.path, meta=meta, columns=FLOWSIM_COLUMNS, fsync_in_thread=True)
         self.events_path = base.with_suffix(".events.log")
         self._events = open(self.events_path, "a", buffering=1)
         self.mass_kg = mass_kg
@@ -123,23 +127,27 @@ class FlowsimLog:
         self._events.write(f"{t_s:10.3f} {text}\n")
 
     def write(self, snap: Snapshot, az_up: float) -> None:
-        R33 = 1 - 2 * (snap.q_enu_flu[1] ** 2 + snap.q_enu_flu[2] ** 2)
+        # Python floats throughout (numpy's scalars take the writer's slow path)
+        qx, qy = snap.q_enu_flu[1:3].tolist()
+        x, y, z = snap.pos_enu_m.tolist()
+        fx, fy, fz = snap.residual_true_enu_N.tolist()
+        R33 = 1 - 2 * (qx ** 2 + qy ** 2)
         row = {
-            "t_s": snap.t_s,
-            "z_up_m": snap.pos_enu_m[2],
-            "vz_up_m_s": snap.vel_enu_m_s[2],
-            "az_up_m_s2": az_up,
-            "thrust_norm": snap.thrust_norm,
+            "t_s": float(snap.t_s),
+            "z_up_m": z,
+            "vz_up_m_s": float(snap.vel_enu_m_s[2]),
+            "az_up_m_s2": float(az_up),
+            "thrust_norm": float(snap.thrust_norm),
             "thrust_up_N": float(thrust_up_from_norm(snap.thrust_norm, self.hover_thrust, self.mass_kg, R33)),
-            "residual_true_N": snap.residual_true_enu_N[2],
-            "x_enu_m": snap.pos_enu_m[0],
-            "y_enu_m": snap.pos_enu_m[1],
-            "residual_true_x_N": snap.residual_true_enu_N[0],
-            "residual_true_y_N": snap.residual_true_enu_N[1],
-            "hover_thrust": snap.hover_thrust,
+            "residual_true_N": fz,
+            "x_enu_m": x,
+            "y_enu_m": y,
+            "residual_true_x_N": fx,
+            "residual_true_y_N": fy,
+            "hover_thrust": float(snap.hover_thrust),
             "armed": int(snap.armed),
-            "mode": snap.mode_custom,
-            "floor_z_m": snap.floor_z_m,
+            "mode": int(snap.mode_custom),
+            "floor_z_m": float(snap.floor_z_m),
         }
         # residual_N of the previous row is known now (one tick late)
         if self._prev is not None:

@@ -17,6 +17,9 @@ def _random_fields(cls, rng):
     out = []
     for name, typ in zip(cls.fieldnames, cls.fieldtypes):
         n = cls.array_lengths[cls.ordered_fieldnames.index(name)]
+        if typ == "char":  # a string of up to n letters (zero-padded on the wire)
+            out.append(bytes(int(c) for c in rng.integers(65, 91, int(rng.integers(0, n + 1)))))
+            continue
 
         def one():
             if rng.random() < 0.25:
@@ -43,10 +46,12 @@ TYPES = [M.MAVLink_heartbeat_message, M.MAVLink_attitude_message, M.MAVLink_atti
          M.MAVLink_gps_raw_int_message, M.MAVLink_ping_message, M.MAVLink_mission_current_message,
          M.MAVLink_timesync_message, M.MAVLink_autopilot_version_message,
          M.MAVLink_set_position_target_local_ned_message]
+# ... and with character fields: flowsim's truth (DEBUG_VECT) and a status text
+CHAR_TYPES = [M.MAVLink_debug_vect_message, M.MAVLink_statustext_message, M.MAVLink_named_value_float_message]
 
 
 @pytest.mark.parametrize("with_fastcrc", [True, False])
-@pytest.mark.parametrize("cls", TYPES, ids=lambda c: c.msgname)
+@pytest.mark.parametrize("cls", TYPES + CHAR_TYPES, ids=lambda c: c.msgname)
 def test_frames_are_pymavlink_s(cls, with_fastcrc, monkeypatch):
     if not with_fastcrc:
         monkeypatch.setattr(mavpack, "_mcrf4xx", None)
@@ -75,9 +80,11 @@ def test_fields_left_off_the_end_take_the_constructor_s_defaults():
         packer.frame(mav, base[:3])
 
 
-def test_refuses_character_fields_and_signing_links():
-    with pytest.raises(ValueError, match="character"):
-        FramePacker(M.MAVLink_statustext_message)
+def test_a_character_field_may_be_a_str_and_signing_links_are_refused():
+    mav = M.MAVLink(None, srcSystem=1, srcComponent=1)
+    packer = FramePacker(M.MAVLink_debug_vect_message)
+    assert packer.frame(mav, ("RES_ENU", 7, 1.0, 2.0, 3.0)) == \
+        M.MAVLink_debug_vect_message(b"RES_ENU", 7, 1.0, 2.0, 3.0).pack(mav)
     mav = M.MAVLink(None)
     assert can_pack(mav)
     mav.signing.sign_outgoing = True

@@ -111,6 +111,9 @@ class Simulation:
         self._truth = np.zeros(3)
         self._setpoint = Setpoint.hold(start)
         self._scal = self.model.scalars()
+        self._clear_key: tuple | None = None  # the position _clearances() last looked up, in _clear_scene
+        self._clear_scene: Scene | None = None
+        self._clear = (math.nan, math.nan, math.nan, math.nan)
 
     # ----- scene switching (mid-flight allowed) -----
     def set_scene(self, scene: Scene | str) -> None:
@@ -135,14 +138,23 @@ class Simulation:
         w, x, y, z = self.state[dyn.IX_Q].tolist()  # Python floats: the same arithmetic, faster
         return math.atan2(2 * (w * z + x * y), 1 - 2 * (y ** 2 + z ** 2))
 
-    def floor_z_m(self) -> float:
+    def _clearances(self) -> tuple[float, float, float, float]:
+        """(z, down, up, side) at the vehicle's position now: the scene's
+        clearances, looked up once per position and scene (a tick's
+        control and the physics after it ask at the same state)."""
         x, y, z = self.state[dyn.IX_POS].tolist()
-        down, _, _ = self.scene.clearances(x, y, z)
+        key = (x, y, z)
+        if key != self._clear_key or self._clear_scene is not self.scene:  # (the scene held: its id stays its own)
+            self._clear_key, self._clear_scene = key, self.scene
+            self._clear = (z, *self.scene.clearances(x, y, z))
+        return self._clear
+
+    def floor_z_m(self) -> float:
+        z, down, _, _ = self._clearances()
         return z - down if math.isfinite(down) else -math.inf
 
     def roof_z_m(self) -> float:
-        x, y, z = self.state[dyn.IX_POS].tolist()
-        _, up, _ = self.scene.clearances(x, y, z)
+        z, _, up, _ = self._clearances()
         return z + up if math.isfinite(up) else math.inf
 
     def rotor_positions_enu(self) -> np.ndarray:
@@ -221,8 +233,7 @@ class Simulation:
     def advance(self) -> None:
         """Integrate the physics over the tick (10 steps of 1 ms)."""
         m = self.model
-        x, y, z = self.state[dyn.IX_POS].tolist()
-        down, up, _ = self.scene.clearances(x, y, z)  # one look-up for floor_z_m() and roof_z_m()
+        z, down, up, _ = self._clearances()  # one look-up for floor_z_m() and roof_z_m()
         floor_z = z - down if math.isfinite(down) else -math.inf
         roof_z = z + up if math.isfinite(up) else math.inf
         contact = dyn.integrate(

@@ -288,7 +288,20 @@ class ReducedLBMResidual(ResidualModel):
         self.rng = np.random.default_rng(seed)
         self._lag = np.full(2, np.nan)  # the static map's and the thrust's first-order lags; NaN: not started
         self.ou = np.zeros(3)
-        self.last: dict = {}
+        self._stepped = False
+
+    @property
+    def last(self) -> dict:
+        """The last step's parts (N): static lift, its target, the dynamic and
+        unsteady parts, the rotors' lift ratios, the lateral force; empty
+        before the first step. Read from the step's output when asked (the
+        100 Hz loop never does)."""
+        if not self._stepped:
+            return {}
+        out = self._out
+        return {"static_N": float(out[OUT_STATIC]), "static_target_N": float(out[OUT_TARGET]),
+                "dynamic_N": float(out[OUT_DYN]), "unsteady_N": out[OUT_UNST:OUT_UNST + 3].copy(),
+                "eta": self._eta_out.copy(), "lateral_N": out[OUT_LAT:OUT_LAT + 2].copy()}
 
     def step(self, inp: AeroInput, scene: Scene, dt_s: float) -> np.ndarray:
         if scene is not self._geometry_of:  # packed once per scene (a flight may switch scenes)
@@ -303,9 +316,7 @@ class ReducedLBMResidual(ResidualModel):
                               self._geometry, dt_s, self._par, self._ax_max, self._eta.packed, self._sigma.packed,
                               self._lat_packed, self._lat is not None, self.dyn_x, self.dyn_tau, self.dyn_gain,
                               self.unsteady, normals, self._lag, self.ou, out, self._eta_out)
-        self.last = {"static_N": float(out[OUT_STATIC]), "static_target_N": float(out[OUT_TARGET]),
-                     "dynamic_N": float(out[OUT_DYN]), "unsteady_N": out[OUT_UNST:OUT_UNST + 3].copy(),
-                     "eta": self._eta_out.copy(), "lateral_N": out[OUT_LAT:OUT_LAT + 2].copy()}
+        self._stepped = True
         return out[OUT_F:OUT_F + 3].copy()
 
 

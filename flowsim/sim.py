@@ -10,6 +10,13 @@ them, exactly as the data are meant:
    the residual they produce are held over ``[t_k, t_k+1]``;
 2. (telemetry of ``t_k`` goes out: state, the thrust command, the truth);
 3. :meth:`Simulation.advance`: ten 1 kHz physics steps to ``t_k+1``.
+
+Step 3 reads only what step 1 left (the held commands, the residual, the
+armed flag) and the state, so the runner may compute it while it waits
+for the companion (:meth:`Simulation.prepare_advance`): ``advance`` then
+takes that result if nothing it read has changed since (a command that
+armed or disarmed the vehicle in the wait, a new scene), and integrates
+afresh if anything has; either way the same numbers.
 """
 from __future__ import annotations
 
@@ -114,10 +121,16 @@ class Simulation:
         self._clear_key: tuple | None = None  # the position _clearances() last looked up, in _clear_scene
         self._clear_scene: Scene | None = None
         self._clear = (math.nan, math.nan, math.nan, math.nan)
+        # prepare_advance's result: the next state, motor states and acceleration,
+        # the contact flag, and what it read that a command or a scene change could
+        # alter before advance (the armed flag, the scene); None when there is none
+        self._next: tuple | None = None
+        self._next_bufs = (np.empty_like(self.state), np.empty_like(self.ctrl), np.empty(3))
 
     # ----- scene switching (mid-flight allowed) -----
     def set_scene(self, scene: Scene | str) -> None:
         self.scene = get_scene(scene) if isinstance(scene, str) else scene
+        self._next = None
 
     # ----- helpers -----
     @property
@@ -163,6 +176,7 @@ class Simulation:
     # ----- the tick -----
     def control(self) -> Snapshot:
         """Run commander, position control and the residual model at t_k."""
+        self._next = None  # (the commands it holds are about to change)
         cmd = self.commander
         pos = self.pos_enu_m.copy()
         vel = self.vel_enu_m_s.copy()
@@ -230,15 +244,17 @@ class Simulation:
             rotor_thrust_N=rotor,
         )
 
-    def advance(self) -> None:
-        """Integrate the physics over the tick (10 steps of 1 ms)."""
+    def _integrate(self, state: np.ndarray, ctrl: np.ndarray, acc_enu: np.ndarray) -> bool:
+        """Ten 1 kHz physics steps from ``state`` and ``ctrl`` (both advanced
+        in place; the last step's acceleration into ``acc_enu``) under the
+        commands and residual :meth:`control` holds; True if in contact."""
         m = self.model
         z, down, up, _ = self._clearances()  # one look-up for floor_z_m() and roof_z_m()
         floor_z = z - down if math.isfinite(down) else -math.inf
         roof_z = z + up if math.isfinite(up) else math.inf
-        contact = dyn.integrate(
-            self.state,
-            self.ctrl,
+        return bool(dyn.integrate(
+            state,
+            ctrl,
             self._thrust_norm,
             self._q_sp,
             self._yawrate_ff,
@@ -254,9 +270,33 @@ class Simulation:
             self._scal,
             CONTROL_DT_S / PHYSICS_STEPS,
             PHYSICS_STEPS,
-            self._acc_enu,
-        )
-        self._contact = bool(contact)
+            acc_enu,
+        ))
+
+    def prepare_advance(self) -> None:
+        """Compute :meth:`advance`'s physics now, into buffers of its own,
+        without changing the simulation (its state, time and everything a
+        command handler reads stay at ``t_k``): the runner calls this while
+        it would otherwise wait for the companion's answer."""
+        state, ctrl, acc = self._next_bufs
+        np.copyto(state, self.state)
+        np.copyto(ctrl, self.ctrl)
+        contact = self._integrate(state, ctrl, acc)
+        self._next = (self.commander.armed, self.scene, contact)
+
+    def advance(self) -> None:
+        """Integrate the physics over the tick (10 steps of 1 ms): what
+        :meth:`prepare_advance` computed, if the armed flag and the scene it
+        read are still the same, else now."""
+        nxt, self._next = self._next, None
+        if nxt is not None and nxt[0] == self.commander.armed and nxt[1] is self.scene:
+            state, ctrl, acc = self._next_bufs
+            np.copyto(self.state, state)
+            np.copyto(self.ctrl, ctrl)
+            np.copyto(self._acc_enu, acc)
+            self._contact = nxt[2]
+        else:
+            self._contact = self._integrate(self.state, self.ctrl, self._acc_enu)
         self.tick += 1
         self.t_s = self.tick * CONTROL_DT_S
         if not np.isfinite(self.state).all():

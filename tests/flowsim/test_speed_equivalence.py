@@ -303,3 +303,55 @@ def test_compiled_ned_attitude_is_flightcore_frames():
             # the quaternions' norms are sums of squares here, BLAS's dot in numpy: allow their last bit
             np.testing.assert_allclose(g, w, rtol=2.3e-16, atol=0)
             assert (np.signbit(g) == np.signbit(w)).all()
+
+
+def test_physics_computed_during_the_wait_is_the_physics_computed_after_it():
+    """flowsim's runner integrates the next tick's physics while it waits for
+    the companion (Simulation.prepare_advance): the flight must be the same
+    bit for bit, the prepared result taken on every tick where nothing it
+    read changed, and thrown away where a command in the wait changed it
+    (the arming) or the scene changed."""
+    from flowsim.autopilot.position_control import Setpoint
+    from flowsim.headless import fly_offboard
+    from flowsim.sim import Simulation
+
+    def fly(prepare: bool):
+        sim = Simulation("ground", residual=load_default(seed=0), seed=0)
+        start = sim.pos_enu_m.copy()
+        rows, calls = [], [0]
+        integrate = sim._integrate
+
+        def counted(*a):
+            calls[0] += 1
+            return integrate(*a)
+
+        sim._integrate = counted
+
+        def setpoint(t):
+            return Setpoint(pos_enu_m=start + np.array([0.0, 0.0, 0.6 + 0.2 * math.sin(2.0 * t)]),
+                            vel_enu_m_s=np.full(3, np.nan), yaw_rad=math.pi / 2)
+
+        def on_tick(s, snap):  # where the runner publishes, then waits
+            rows.append(np.concatenate([s.state, s.ctrl, snap.residual_true_enu_N, [snap.thrust_norm]]))
+            if prepare:
+                s.prepare_advance()
+
+        n = fly_offboard(sim, setpoint, 3.0, arm_at_s=1.2, on_tick=on_tick, scene_changes=[(2.2, "duct")])
+        return np.array(rows), calls[0], n
+
+    plain, calls_plain, n = fly(False)
+    prepared, calls_prepared, _ = fly(True)
+    np.testing.assert_array_equal(prepared, plain)
+    assert calls_plain == n
+    # once a tick in the wait, and once more where the arming in the wait changed what it read
+    assert calls_prepared == n + 1
+
+    # a scene change between the two: the prepared physics is not taken
+    sim = Simulation("ground", residual=load_default(seed=0), seed=0)
+    sim.control()
+    sim.prepare_advance()
+    integrate, calls = sim._integrate, []
+    sim._integrate = lambda *a: calls.append(1) or integrate(*a)
+    sim.set_scene("duct")
+    sim.advance()
+    assert calls == [1]

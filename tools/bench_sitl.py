@@ -9,7 +9,12 @@
    with the datagrams it sends a tick and one ``sendto``'s cost; and
    flowsim's physics, autopilot and reduced residual alone, flying an
    OFFBOARD setpoint, no MAVLink.
-2. flowsim + companion in lockstep (as fast as they go together).
+2. flowsim + companion in lockstep (as fast as they go together): over the
+   whole flight (``real_time_factor``: from the companion's start, so with
+   flowsim's start-up, which it waits for, and the connection, the
+   parameters and the arming, about half a second of wall clock) and on the
+   trajectory only (``real_time_factor_tracking``: steady flight, what a
+   sweep of long flights runs at).
 3. the companion's latency from a LOCAL_POSITION_NED parsed to its setpoint
    sent (median, p99, max) and its CPU use while flowsim runs at real time
    (100 Hz), measured as process CPU time over wall time, over the whole
@@ -175,7 +180,7 @@ class _SteadyCpu:
         tracking = flight.phase is Phase.TRACKING
         if tracking is not self._tracking:
             self._tracking = tracking
-            now = (time.process_time(), time.monotonic())
+            now = (time.process_time(), time.monotonic(), sample.t_s)
             if tracking and self.first is None:
                 self.first = now
             elif not tracking and self.first is not None and self.last is None:
@@ -185,6 +190,12 @@ class _SteadyCpu:
         if self.first is None or self.last is None or self.last[1] - self.first[1] <= 0:
             return None
         return (self.last[0] - self.first[0]) / (self.last[1] - self.first[1])
+
+    def real_time_factor(self) -> float | None:
+        """Vehicle seconds per wall second on the trajectory."""
+        if self.first is None or self.last is None or self.last[1] - self.first[1] <= 0:
+            return None
+        return (self.last[2] - self.first[2]) / (self.last[1] - self.first[1])
 
 
 def fly(lockstep: bool, speed: float, duration: float, predictor: str, refit: bool = False,
@@ -222,6 +233,7 @@ def fly(lockstep: bool, speed: float, duration: float, predictor: str, refit: bo
         "vehicle_s": vehicle_s,
         "wall_s": wall,
         "real_time_factor": vehicle_s / wall,
+        "real_time_factor_tracking": steady.real_time_factor(),
         "companion_cpu_fraction": cpu / wall,
         "companion_cpu_fraction_tracking": steady.fraction(),
         "latency_us_median": split["all"]["median"],
@@ -291,7 +303,10 @@ def main(argv=None) -> int:
         print(f"batched headless, {r['trials']} trials over {r['workers']} processes: {r['vehicle_s_per_wall_s']:.1f} "
               f"vehicle-s per wall-s", file=sys.stderr)
         out["lockstep_with_companion"], _ = fly(True, 0.0, a.seconds, a.predictor, flowsim_cpu=flowsim_cpu)
-        print(f"lockstep with companion: {out['lockstep_with_companion']['real_time_factor']:.1f}x real time", file=sys.stderr)
+        r = out["lockstep_with_companion"]
+        print(f"lockstep with companion: {r['real_time_factor']:.1f}x real time over the flight (start-up included), "
+              + (f"{r['real_time_factor_tracking']:.1f}x on the trajectory" if r["real_time_factor_tracking"]
+                 else "no trajectory flown"), file=sys.stderr)
     runs = []
     for _ in range(a.repeat):
         with (tempfile.TemporaryDirectory(prefix="bench_sitl-") if a.record else contextlib.nullcontext()) as tmp:

@@ -30,6 +30,10 @@ GATE_WARM_UP_S = 5.0
 #: once the skill gate shuts, the feedforward fades out with this time constant
 #: (s; 0: at the rate limit): chosen with the warm-up on validation flights
 GATE_FADE_OUT_S = 1.0
+#: time constant (s) of the low-pass the skill gate scores through (SkillGate;
+#: 0: none): chosen on validation flights, 0.1 and 0.2 s tied and 0.5 s worse
+#: (CHANGELOG 2026-12-25, day)
+GATE_LOWPASS_TAU_S = 0.1
 #: time constant (s) of the prediction's slow mean that the flight takes out
 #: of what it flies (:attr:`SkillGate.pred_mean_N`; 0: fly the whole
 #: prediction): chosen on validation flights (CHANGELOG 2026-12-24, evening)
@@ -155,19 +159,36 @@ class SkillGate:
     removing the mean from the first tick (its plain average) lost 14
     points on one flight where the start needed it; centring alone was
     within noise (7 up, 6 down) (CHANGELOG, 2026-12-24, evening).
+
+    Both are scored after a first-order low-pass (``lowpass_tau_s``,
+    :data:`GATE_LOWPASS_TAU_S`, 0.1 s). The target is estimated from the
+    accelerometer, whose white noise is in the error and the deviation
+    alike and is what no readout predicts; while the vehicle hovers at the
+    trajectory's start the flow barely changes, the two are within 1 % of
+    each other, and which is larger was that noise's (and the readout's own
+    jitter's) call: on a validation flight the gate stayed shut for the
+    first 8.2 s of the trajectory and the flight cut its error by 73.2 %
+    where the two other seeds cut it by 84.5-84.8 %. What moves the
+    vehicle is the slow part. With the low-pass that flight cut 84.3 %; on
+    24 validation flights (trained, cold, scene changes) the mean went 64.0
+    -> 64.6 %, the cold starts and a duct scene change lost up to 2.3
+    points (CHANGELOG, 2026-12-25, day).
     """
 
     def __init__(self, tau_s: float = 10.0, mean_tau_s: float = 60.0, warm_up_s: float = GATE_WARM_UP_S,
-                 dt_s: float = 0.01, gain_tau_s: float = GAIN_TAU_S, highpass_tau_s: float = HIGHPASS_TAU_S):
+                 dt_s: float = 0.01, gain_tau_s: float = GAIN_TAU_S, highpass_tau_s: float = HIGHPASS_TAU_S,
+                 lowpass_tau_s: float = GATE_LOWPASS_TAU_S):
         if not (tau_s > 0 and mean_tau_s > 0 and warm_up_s >= 0 and dt_s > 0 and gain_tau_s >= 0
-                and highpass_tau_s >= 0):
-            raise ValueError(f"skill gate: tau_s, mean_tau_s and dt_s must be > 0, warm_up_s, gain_tau_s and "
-                             f"highpass_tau_s >= 0; got {tau_s}, {mean_tau_s}, {warm_up_s}, {dt_s}, {gain_tau_s}, "
-                             f"{highpass_tau_s}")
+                and highpass_tau_s >= 0 and lowpass_tau_s >= 0):
+            raise ValueError(f"skill gate: tau_s, mean_tau_s and dt_s must be > 0, warm_up_s, gain_tau_s, "
+                             f"highpass_tau_s and lowpass_tau_s >= 0; got {tau_s}, {mean_tau_s}, {warm_up_s}, {dt_s}, "
+                             f"{gain_tau_s}, {highpass_tau_s}, {lowpass_tau_s}")
         self.k = dt_s / tau_s
         self.k_mean = dt_s / mean_tau_s
         self.k_gain = dt_s / gain_tau_s if gain_tau_s > 0 else 0.0
         self.k_highpass = min(dt_s / highpass_tau_s, 1.0) if highpass_tau_s > 0 else 0.0
+        # the error and the deviation are scored after this low-pass (1: none)
+        self.k_lowpass = -math.expm1(-dt_s / lowpass_tau_s) if lowpass_tau_s > 0 else 1.0
         self.n_warm = int(round(warm_up_s / dt_s))
         self.reset()
 
@@ -182,6 +203,8 @@ class SkillGate:
         self.pp = 0.0  # mean squared prediction (N^2), over gain_tau_s
         self.gain = 1.0 if self.k_gain == 0.0 else 0.0
         self.err_mean_N = 0.0  # running mean of the prediction error (N), over mean_tau_s
+        self.err_lp_N = 0.0  # the error about its mean, low-passed over lowpass_tau_s (N)
+        self.dev_lp_N = 0.0  # the target about its mean, low-passed the same way (N)
         self.pred_mean_N = 0.0  # the prediction's slow mean (N), from zero, over highpass_tau_s
 
     def update(self, target_N: float, prediction_N: float) -> bool:
@@ -197,9 +220,12 @@ class SkillGate:
         self.mean_N += k_mean * (target_N - self.mean_N)
         err_N = target_N - prediction_N
         self.err_mean_N += k_mean * (err_N - self.err_mean_N)
-        self.err2 += k * ((err_N - self.err_mean_N) ** 2 - self.err2)
+        kl = self.k_lowpass
+        self.err_lp_N += kl * (err_N - self.err_mean_N - self.err_lp_N)
+        self.dev_lp_N += kl * (target_N - self.mean_N - self.dev_lp_N)
+        self.err2 += k * (self.err_lp_N ** 2 - self.err2)
         self.pred_mean_N += self.k_highpass * (prediction_N - self.pred_mean_N)
-        self.dev2 += k * ((target_N - self.mean_N) ** 2 - self.dev2)
+        self.dev2 += k * (self.dev_lp_N ** 2 - self.dev2)
         if self.k_gain:
             kg = max(self.k_gain, 1.0 / self.n)
             self.tp += kg * (target_N * prediction_N - self.tp)

@@ -34,8 +34,8 @@ from reservoir.predictor import OnlineLearner, Predictor
 
 from .commands import CommandRequest
 from .estimator import LateralResidualEstimator, ResidualEstimator, Sample
-from .feedforward import (GAIN_TAU_S, GATE_FADE_OUT_S, GATE_WARM_UP_S, HIGHPASS_TAU_S, MAX_FRACTION_OF_WEIGHT,
-                          RATE_LIMIT_M_S3, STALE_RAMP_S, Feedforward, SkillGate)
+from .feedforward import (GAIN_TAU_S, GATE_FADE_OUT_S, GATE_LOWPASS_TAU_S, GATE_WARM_UP_S, HIGHPASS_TAU_S,
+                          MAX_FRACTION_OF_WEIGHT, RATE_LIMIT_M_S3, STALE_RAMP_S, Feedforward, SkillGate)
 from .link import M, PX4_AUTO_LAND, YAW_ENU_NORTH_RAD, VehicleLink
 from .modelcheck import target_lag_mismatch
 from .predictors import ZeroPredictor
@@ -115,6 +115,7 @@ class FlightConfig:
     ff_gate_warm_up_s: float = GATE_WARM_UP_S  # predictions scored before the gate may first open
     ff_gate_fade_out_s: float = GATE_FADE_OUT_S  # once the gate shuts, the feedforward fades out (time constant)
     ff_highpass_tau_s: float = HIGHPASS_TAU_S  # the prediction's slow mean, not flown (SkillGate.pred_mean_N); 0: off
+    ff_gate_lowpass_tau_s: float = GATE_LOWPASS_TAU_S  # the skill gate scores through this low-pass; 0: none
 
 
 @dataclass
@@ -265,7 +266,8 @@ class Flight:
         # scored on carries the hover-thrust scaling's offset)
         gate = cfg.skill_gate and self.pred.gate_feedforward
         self.gate = SkillGate(warm_up_s=cfg.ff_gate_warm_up_s, dt_s=1.0 / cfg.control_rate_hz,
-                              gain_tau_s=cfg.ff_gain_tau_s, highpass_tau_s=cfg.ff_highpass_tau_s) if gate else None
+                              gain_tau_s=cfg.ff_gain_tau_s, highpass_tau_s=cfg.ff_highpass_tau_s,
+                              lowpass_tau_s=cfg.ff_gate_lowpass_tau_s) if gate else None
         self._p_hist = [math.nan, math.nan]  # predictions of ticks k-1 and k-2, for the gate
         self._max_target_N = max_abs_target_N(cfg.mass_kg)
         meta = {

@@ -14,7 +14,7 @@ import time
 import numpy as np
 import pytest
 
-from companion.feedforward import Feedforward, SkillGate
+from companion.feedforward import GATE_LOWPASS_TAU_S, Feedforward, SkillGate
 from companion.identify import identify_motor_tau
 from harness.sitl import FlowsimProcess
 from flightcore.dataset import read
@@ -33,16 +33,47 @@ def test_the_skill_gate_stops_a_readout_worse_than_the_mean_and_keeps_a_good_one
     clean = y - 0.3 * rng.normal(size=len(y))  # what a good readout predicts: the flow, not the noise
     # a constant bias is scored out (PX4's integrators absorb it; the flight takes the
     # prediction's slow mean out of what it flies); a wrong shape is not
-    for name, pred, want_open in (("good", clean, True), ("mirror", 2.0 - clean, False),
-                                  ("offset", clean + 1.5, True), ("noise", 1.0 + 0.6 * rng.normal(size=len(y)), False)):
-        g = SkillGate()
-        opened = [g.update(yy, pp) for yy, pp in zip(y, pred)]
-        after = np.array(opened[1500:])  # past the warm-up (5 s) and the error averages (10 s)
-        assert after.all() if want_open else not after.any(), (name, after.mean(), g.skill)
+    noise = 1.0 + 0.6 * rng.normal(size=len(y))
+    for lowpass_tau_s in (0.0, GATE_LOWPASS_TAU_S):  # unfiltered, and the default
+        for name, pred, want_open in (("good", clean, True), ("mirror", 2.0 - clean, False),
+                                      ("offset", clean + 1.5, True), ("noise", noise, False)):
+            g = SkillGate(lowpass_tau_s=lowpass_tau_s)
+            opened, flown = [], []
+            for yy, pp in zip(y, pred):
+                opened.append(g.update(yy, pp))
+                flown.append(g.gain * (pp - g.pred_mean_N) if opened[-1] else 0.0)
+            after = np.array(opened[1500:])  # past the warm-up (5 s) and the error averages (10 s)
+            if name == "noise" and lowpass_tau_s > 0:
+                # scored in the slow band, white noise ties with the mean there: the gate
+                # opens on some ticks, and the gain keeps what flies well under the prediction
+                rms = np.sqrt(np.mean(np.square(flown[1500:])))
+                assert after.mean() < 0.35 and rms < 0.5 * np.std(pred), (after.mean(), rms)
+                continue
+            assert after.all() if want_open else not after.any(), (lowpass_tau_s, name, after.mean(), g.skill)
     g = SkillGate()
     assert not g.open and math.isnan(g.skill)  # a readout earns the feedforward on this flight first
     g.update(math.nan, 1.0)  # unknown values change nothing
     assert g.n == 0
+
+
+def test_the_gate_scores_the_slow_part_that_moves_the_vehicle_not_the_accelerometer_s_noise():
+    # a slow flow (0.15 N at 0.2 Hz) under an accelerometer's white noise (0.5 N),
+    # and a readout that follows the flow with a jitter of its own (0.3 N white):
+    # broadband it loses to the mean (0.09 + 0.25 against 0.011 + 0.25 N^2), in the
+    # slow band where the vehicle's altitude is made it wins; the wrong shape still loses
+    rng = np.random.default_rng(5)
+    n = 6000
+    flow = 1.0 + 0.15 * np.sin(2 * np.pi * 0.2 * np.arange(n) * 0.01)
+    y = flow + 0.5 * rng.normal(size=n)
+    follows = flow + 0.3 * rng.normal(size=n)
+    for lowpass_tau_s, name, pred, want_open in ((0.0, "follows", follows, False), (0.2, "follows", follows, True),
+                                                 (0.2, "mirror", 2.0 - follows, False),
+                                                 (0.2, "noise", 1.0 + 0.3 * rng.normal(size=n), False)):
+        g = SkillGate(lowpass_tau_s=lowpass_tau_s)
+        after = np.array([g.update(yy, pp) for yy, pp in zip(y, pred)][2000:])
+        assert after.mean() > 0.95 if want_open else after.mean() < 0.05, (lowpass_tau_s, name, after.mean())
+    with pytest.raises(ValueError):
+        SkillGate(lowpass_tau_s=-0.1)
 
 
 def test_the_gate_sends_less_of_a_readout_that_over_predicts_and_all_of_a_good_one():

@@ -309,10 +309,12 @@ class Runner:
                     az_up = float((R @ snap.specific_force_flu_m_s2)[2] - G_M_S2)
                     self.flog.write(snap, az_up)
                 last_t_ms = int(round(snap.t_s * 1000))
-                # the next tick's physics needs nothing the companion will send: it
-                # is computed now, in the time the wait would otherwise idle
-                # (advance() takes it if no command changed what it read)
-                sim.prepare_advance()
+                # the next tick's physics needs nothing the companion will send: in
+                # lockstep it is computed now, in the time the wait would otherwise
+                # idle (advance() takes it if no command changed what it read);
+                # running free or paced there is no wait to fill
+                if clock.lockstep and self._lockstep_engaged:
+                    sim.prepare_advance()
         finally:
             self.stats.wall_s = time.monotonic() - t_wall0
         return self.stats

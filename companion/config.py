@@ -369,7 +369,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "gate_warm_up_s": Key(float, FROM_RUNTIME, "Seconds of predictions the skill gate scores on this flight before it first lets the feedforward through (a readout earns it on the flight it is in).",
                               unit="s (vehicle time)", min=0, max=600.0, feeds="flight.ff_gate_warm_up_s"),
         "gate_fade_out_s": off_or_tick_key("When the skill gate shuts, the feedforward fades out with this time constant instead of stepping to zero (PX4's integrator, settled against it, follows it down); 0 = at the rate limit.", 60.0, "flight.ff_gate_fade_out_s", off="at once"),
-        "gate_lowpass_tau_s": off_or_tick_key("The skill gate scores the prediction's error and the target's deviation after a first-order low-pass with this time constant: what moves the vehicle is the slow part, and the target's white noise (the accelerometer's) otherwise decides a near tie; 0 = unfiltered.", 10.0, "flight.ff_gate_lowpass_tau_s", off="unfiltered"),
+        "gate_lowpass_tau_s": off_or_tick_key("The skill gate scores the prediction's error and the target's deviation after a first-order low-pass with this time constant: what moves the vehicle is the slow part, and broadband the readout's own jitter and the accelerometer's noise decide a near tie (a hover); 0 = unfiltered.", 10.0, "flight.ff_gate_lowpass_tau_s", off="unfiltered"),
         "highpass_tau_s": off_or_tick_key("Time constant of the prediction's slow mean, which is not flown: the feedforward carries what changes and leaves a steady force to PX4's integrators (the first minute flies the mean, before PX4 has absorbed it); 0 = fly the whole prediction.", 3600.0, "flight.ff_highpass_tau_s"),
     },
     "refit": {

@@ -161,18 +161,20 @@ class SkillGate:
     within noise (7 up, 6 down) (CHANGELOG, 2026-12-24, evening).
 
     Both are scored after a first-order low-pass (``lowpass_tau_s``,
-    :data:`GATE_LOWPASS_TAU_S`, 0.1 s). The target is estimated from the
-    accelerometer, whose white noise is in the error and the deviation
-    alike and is what no readout predicts; while the vehicle hovers at the
-    trajectory's start the flow barely changes, the two are within 1 % of
-    each other, and which is larger was that noise's (and the readout's own
-    jitter's) call: on a validation flight the gate stayed shut for the
-    first 8.2 s of the trajectory and the flight cut its error by 73.2 %
-    where the two other seeds cut it by 84.5-84.8 %. What moves the
-    vehicle is the slow part. With the low-pass that flight cut 84.3 %; on
-    24 validation flights (trained, cold, scene changes) the mean went 64.0
-    -> 64.6 %, the cold starts and a duct scene change lost up to 2.3
-    points (CHANGELOG, 2026-12-25, day).
+    :data:`GATE_LOWPASS_TAU_S`, 0.1 s). While the vehicle hovers at the
+    trajectory's start the flow barely changes and the two are within 1 %
+    of each other (the accelerometer's white noise, in both alike, makes
+    most of each), so which is larger was the call of the readout's own
+    jitter, which moves no vehicle: on a validation flight the gate stayed
+    shut for the first 8.2 s of the trajectory and the flight cut its
+    error by 73.2 % where the two other seeds cut it by 84.5-84.8 %. What
+    moves the vehicle is the slow part. With the low-pass that flight cut
+    84.3 %; on 24 validation flights (trained, cold, scene changes) the
+    mean went 64.0 -> 64.6 %, the cold starts and a duct scene change lost
+    up to 2.3 points. Held out, the default's worst flights rose by 2-10
+    points and its medians held, while the frozen and refit-only readouts,
+    which the broadband gate protected more, lost about a point on average
+    (CHANGELOG, 2026-12-25, day).
     """
 
     def __init__(self, tau_s: float = 10.0, mean_tau_s: float = 60.0, warm_up_s: float = GATE_WARM_UP_S,

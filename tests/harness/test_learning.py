@@ -66,9 +66,10 @@ def test_the_gate_scores_the_slow_part_that_moves_the_vehicle_not_the_accelerome
     flow = 1.0 + 0.15 * np.sin(2 * np.pi * 0.2 * np.arange(n) * 0.01)
     y = flow + 0.5 * rng.normal(size=n)
     follows = flow + 0.3 * rng.normal(size=n)
-    for lowpass_tau_s, name, pred, want_open in ((0.0, "follows", follows, False), (0.2, "follows", follows, True),
-                                                 (0.2, "mirror", 2.0 - follows, False),
-                                                 (0.2, "noise", 1.0 + 0.3 * rng.normal(size=n), False)):
+    lp = GATE_LOWPASS_TAU_S  # the default
+    for lowpass_tau_s, name, pred, want_open in ((0.0, "follows", follows, False), (lp, "follows", follows, True),
+                                                 (lp, "mirror", 2.0 - follows, False),
+                                                 (lp, "noise", 1.0 + 0.3 * rng.normal(size=n), False)):
         g = SkillGate(lowpass_tau_s=lowpass_tau_s)
         after = np.array([g.update(yy, pp) for yy, pp in zip(y, pred)][2000:])
         assert after.mean() > 0.95 if want_open else after.mean() < 0.05, (lowpass_tau_s, name, after.mean())

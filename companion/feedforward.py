@@ -189,7 +189,7 @@ class SkillGate:
         self.k_mean = dt_s / mean_tau_s
         self.k_gain = dt_s / gain_tau_s if gain_tau_s > 0 else 0.0
         self.k_highpass = min(dt_s / highpass_tau_s, 1.0) if highpass_tau_s > 0 else 0.0
-        # the error and the deviation are scored after this low-pass (1: none)
+        # the error and the deviation are scored after this low-pass (1: unfiltered)
         self.k_lowpass = -math.expm1(-dt_s / lowpass_tau_s) if lowpass_tau_s > 0 else 1.0
         self.n_warm = int(round(warm_up_s / dt_s))
         self.reset()
@@ -222,12 +222,14 @@ class SkillGate:
         self.mean_N += k_mean * (target_N - self.mean_N)
         err_N = target_N - prediction_N
         self.err_mean_N += k_mean * (err_N - self.err_mean_N)
+        e, d = err_N - self.err_mean_N, target_N - self.mean_N
         kl = self.k_lowpass
-        self.err_lp_N += kl * (err_N - self.err_mean_N - self.err_lp_N)
-        self.dev_lp_N += kl * (target_N - self.mean_N - self.dev_lp_N)
-        self.err2 += k * (self.err_lp_N ** 2 - self.err2)
+        if kl < 1.0:  # (unfiltered: e and d themselves, not e' + (e - e'), which may round differently)
+            e = self.err_lp_N = self.err_lp_N + kl * (e - self.err_lp_N)
+            d = self.dev_lp_N = self.dev_lp_N + kl * (d - self.dev_lp_N)
+        self.err2 += k * (e ** 2 - self.err2)
         self.pred_mean_N += self.k_highpass * (prediction_N - self.pred_mean_N)
-        self.dev2 += k * (self.dev_lp_N ** 2 - self.dev2)
+        self.dev2 += k * (d ** 2 - self.dev2)
         if self.k_gain:
             kg = max(self.k_gain, 1.0 / self.n)
             self.tp += kg * (target_N * prediction_N - self.tp)

@@ -162,13 +162,16 @@ class Simulation:
             self._clear = (z, *self.scene.clearances(x, y, z))
         return self._clear
 
+    def _floor_roof_z_m(self) -> tuple[float, float]:
+        """The floor's and the roof's heights at the vehicle (-inf, +inf: none)."""
+        z, down, up, _ = self._clearances()
+        return (z - down if math.isfinite(down) else -math.inf), (z + up if math.isfinite(up) else math.inf)
+
     def floor_z_m(self) -> float:
-        z, down, _, _ = self._clearances()
-        return z - down if math.isfinite(down) else -math.inf
+        return self._floor_roof_z_m()[0]
 
     def roof_z_m(self) -> float:
-        z, _, up, _ = self._clearances()
-        return z + up if math.isfinite(up) else math.inf
+        return self._floor_roof_z_m()[1]
 
     def rotor_positions_enu(self) -> np.ndarray:
         return dyn.body_to_enu_points(self.pos_enu_m, self.R_body_to_enu, self.model.rotor_pos_body_m)
@@ -249,9 +252,7 @@ class Simulation:
         in place; the last step's acceleration into ``acc_enu``) under the
         commands and residual :meth:`control` holds; True if in contact."""
         m = self.model
-        z, down, up, _ = self._clearances()  # one look-up for floor_z_m() and roof_z_m()
-        floor_z = z - down if math.isfinite(down) else -math.inf
-        roof_z = z + up if math.isfinite(up) else math.inf
+        floor_z, roof_z = self._floor_roof_z_m()
         return bool(dyn.integrate(
             state,
             ctrl,

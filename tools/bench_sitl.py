@@ -186,16 +186,18 @@ class _SteadyCpu:
             elif not tracking and self.first is not None and self.last is None:
                 self.last = now
 
-    def fraction(self) -> float | None:
+    def _per_wall_s(self, i: int) -> float | None:
+        """Clock ``i`` of the marks (0: CPU, 2: vehicle) per wall second on the trajectory."""
         if self.first is None or self.last is None or self.last[1] - self.first[1] <= 0:
             return None
-        return (self.last[0] - self.first[0]) / (self.last[1] - self.first[1])
+        return (self.last[i] - self.first[i]) / (self.last[1] - self.first[1])
+
+    def fraction(self) -> float | None:
+        return self._per_wall_s(0)
 
     def real_time_factor(self) -> float | None:
         """Vehicle seconds per wall second on the trajectory."""
-        if self.first is None or self.last is None or self.last[1] - self.first[1] <= 0:
-            return None
-        return (self.last[2] - self.first[2]) / (self.last[1] - self.first[1])
+        return self._per_wall_s(2)
 
 
 def fly(lockstep: bool, speed: float, duration: float, predictor: str, refit: bool = False,

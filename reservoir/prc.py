@@ -91,6 +91,8 @@ import numpy as np
 from . import _kernels as K
 from .predictor import check_series as _check_series
 
+_F64 = np.dtype(np.float64)  # a native float64 array's dtype is this very object
+
 __all__ = [
     "DeepPRC",
     "LAYER_KEYS",
@@ -374,6 +376,10 @@ class DeepPRC:
         self.injection_db = float(injection_db)
         self.feedback_db = float(feedback_db)
         self.mode = mode
+        # what step() checks on every call, computed once
+        self._is_map = mode == "map"
+        self._u_shape = (self.n_inputs,)
+        self._n_out = self.n_layers * self.n_nodes
         self.clip = float(clip)
         self.delay_offset_nodes = int(delay_offset_nodes)
         self.point = point
@@ -712,15 +718,15 @@ class DeepPRC:
         Raises ValueError on a wrong shape or a NaN/inf sample (the state is
         then unchanged).
         """
-        if type(u) is not np.ndarray or u.dtype != np.float64:
+        if type(u) is not np.ndarray or u.dtype is not _F64:
             u = np.asarray(u, dtype=np.float64)
-        if u.shape != (self.n_inputs,):
+        if u.shape != self._u_shape:
             raise ValueError(f"expected one sample of shape ({self.n_inputs},), got {u.shape}")
         if out is None:
-            out = np.empty(self.n_features)
-        elif out.shape != (self.n_features,) or out.dtype != np.float64:
+            out = np.empty(self._n_out)
+        elif out.shape != (self._n_out,) or out.dtype is not _F64:
             raise ValueError(f"out must be a float64 array of shape ({self.n_features},)")
-        if self.mode == "map":
+        if self._is_map:
             rc = K.map_step_packed(u, self._blob, out)
         else:
             if self._p[K.P_NOISE] > 0:
@@ -736,11 +742,11 @@ class DeepPRC:
         ``w`` a float64 (n_features,) array. The features are not returned
         (use :meth:`step` for those). ValueError on a bad sample.
         """
-        if type(u) is not np.ndarray or u.dtype != np.float64:
+        if type(u) is not np.ndarray or u.dtype is not _F64:
             u = np.asarray(u, dtype=np.float64)
-        if u.shape != (self.n_inputs,):
+        if u.shape != self._u_shape:
             raise ValueError(f"expected one sample of shape ({self.n_inputs},), got {u.shape}")
-        if self.mode == "map":
+        if self._is_map:
             v = K.map_step_readout_packed(u, self._blob, self._out, w, b)
             if v != v:
                 raise ValueError(f"input sample contains NaN or inf: {u.tolist()}")

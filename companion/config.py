@@ -295,6 +295,12 @@ def check_change_ratio(value: float) -> str | None:
     return None
 
 
+def check_trace_bound(value: float) -> str | None:
+    if 0 < value <= 1:
+        return "must be 0 (unbounded) or greater than 1"
+    return None
+
+
 def check_nonempty(value: str) -> str | None:
     return None if value.strip() else "expected a non-empty path"
 
@@ -392,6 +398,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "recent_s": off_or_tick_key("Memory of the second candidate each refit weighs: the recent rows alone (forgotten over this time constant), fitted near the flying readout's weights; the candidate with the lower held-out error is the one judged, so that after a change of flow the new flow's readout wins within one window; 0 = off (the history alone).", 86400.0, "refit.recent_s"),
         "prior_alpha": Key(float, FROM_RUNTIME, "How strongly the recent candidate is held to the flying readout's weights (the penalty on their difference, in the reservoir's feature units).",
                            min=0, min_open=True, feeds="refit.prior_alpha"),
+        "track_s": off_or_tick_key("Memory of the per-tick tracker: from the first accepted readout on, recursive least squares moves the weights with every pair that becomes known (forgetting over this time constant), and those weights fly, held to the guard readout; the 10 s refits still run (the guard, and a restart if the tracker stops); 0 = off (the refit's readout flies).", 3600.0, "refit.track_s"),
+        "track_trace_max": Key(float, FROM_RUNTIME, "The tracker's windup bound: forgetting pauses while the trace of its inverse moment matrix would exceed this many times its start value (a long hover excites few directions); 0 = unbounded.",
+                               min=0, check=check_trace_bound, valid="0 (unbounded) or > 1", feeds="refit.track_trace_max"),
     },
     "flight": {
         # the daemon's own default: it waits for the pilot (a flight's: it arms)

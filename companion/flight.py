@@ -589,8 +589,8 @@ class Flight:
             u = np.array(sample.u)
             if self.refit is not None:
                 r = self.pred.features_one(u)
-                # no readout yet (a cold start): no prediction until the first refit
-                k.pred_N = float(self.pred.predict_features(r)) if self.pred.readout is not None else math.nan
+                # the tracker's or the readout's; none yet (a cold start): NaN until the first refit
+                k.pred_N = self.refit.predict(r)
                 self._refit_step(k, r)
                 k.pred_N += self.refit.offset_N
             else:

@@ -29,6 +29,24 @@ validation flights, seed 21, ground to confined and to duct: the error
 against the true residual 5-25 s after the change fell from 0.197-0.248 to
 0.175-0.201 N and from 0.224-0.467 to 0.196-0.328 N).
 
+**The per-tick tracker** (``track_s``, default 5 s; 0 = off). Between two
+refits the readout's weights stood still while the vehicle flew on through
+the flow. From the first accepted readout on (the seeded one when a model
+is flown with its training rows), a :class:`reservoir.rls.RecursiveReadout`
+takes every ``(features, target)`` pair as it becomes known and moves the
+weights by one recursive-least-squares step (forgetting over ``track_s``;
+forgetting paused while the trace of its inverse moment matrix would pass
+``track_trace_max`` times its start, so a long hover cannot wind it up).
+That step runs after the tick's setpoint is out (:meth:`loop_idle`, about
+25 us for 200 features), and its weights are the ones flown
+(:meth:`predict`), held to the guard readout like the readout itself. The
+10 s refits go on: their readout is the guard's source, and an accepted
+one restarts the tracker if it ever stopped (a non-finite step). Flown on
+the validation protocol (seeds 21-23 and 10-13, 24 flights, 2026-12-25):
+mean altitude RMSE reduction 64.6 -> 77.5 %, after a change from the
+ground into the duct 32 -> 73 %; a memory of 10 s did worse than 5 s on
+two of six flights (71.5 against 86.9 %), 3.3 s the same as 5 s.
+
 **Acceptance.** The candidate is swapped in if it is not worse than the
 readout flying on the held-out tail; the first readout (nothing flying: a
 cold start) must also do better there than the training rows' mean, so a
@@ -102,6 +120,7 @@ import numpy as np
 from flightcore.constants import G_M_S2
 from flightcore.vehicle import P600_MASS_KG
 from reservoir.predictor import OnlineLearner
+from reservoir.rls import RecursiveReadout
 
 log = logging.getLogger("companion.refit")
 
@@ -114,6 +133,10 @@ OFFSET_TAU_S = 1.0
 #: demo's test seeds
 RECENT_S = 5.0
 PRIOR_ALPHA = 1000.0
+#: the per-tick tracker's memory (s) and its windup bound (see the module
+#: docstring), chosen on validation flights (seeds 21-23), not on test seeds
+TRACK_S = 5.0
+TRACK_TRACE_MAX = 10.0
 #: change detection off by default (see the module docstring)
 CHANGE_RATIO = 0.0
 #: a residual target beyond this fraction of the weight is no aerodynamic
@@ -291,7 +314,7 @@ class RefitManager:
                  change_ratio: float = CHANGE_RATIO, change_forget: float = 0.03, adapt_period_s: float = 3.0,
                  offset_tau_s: float = OFFSET_TAU_S, offset_max_N: float = 5.0,
                  events_path: str | Path | None = None, recent_s: float = RECENT_S, prior_alpha: float = PRIOR_ALPHA,
-                 solve: bool = True):
+                 solve: bool = True, track_s: float = TRACK_S, track_trace_max: float = TRACK_TRACE_MAX):
         if period_s <= 0 or not 0 < holdout_fraction < 0.5:
             raise ValueError("refit period must be > 0 s and the holdout fraction in (0, 0.5)")
         if not isinstance(predictor, OnlineLearner):
@@ -323,6 +346,18 @@ class RefitManager:
             raise ValueError(f"recent_s must be >= 0 (0: off) and prior_alpha > 0, got {recent_s}, {prior_alpha}")
         self.recent_s, self.prior_alpha = float(recent_s), float(prior_alpha)
         self.solve = bool(solve)  # False: no refit, the offset tracker alone (an ablation)
+        # the per-tick tracker: built by the worker (or seed()) from an accepted
+        # readout, handed to the tick thread in one assignment, used by it alone
+        if not (track_s >= 0 and (track_trace_max == 0 or track_trace_max > 1)):
+            raise ValueError(f"track_s must be >= 0 (0: off) and track_trace_max > 1 (0: unbounded), "
+                             f"got {track_s}, {track_trace_max}")
+        self.track_s = float(track_s) if self.solve else 0.0
+        self.track_trace_max = float(track_trace_max)
+        self.tracker: RecursiveReadout | None = None
+        self._tracker_next: RecursiveReadout | None = None
+        self._track_pair = None  # (features, target) to step the tracker with after the send
+        self.tracker_starts = 0
+        self.tracker_failures = 0
         self._recent = predictor.new_readout(alpha) if recent_s > 0 else None
         self.period_s = float(period_s)
         self.holdout_fraction = holdout_fraction
@@ -402,6 +437,10 @@ class RefitManager:
         acc.partial_fit(X[n_rows:], y[n_rows:])
         if self.pred.guard_N > 0:
             acc.solved_at(self.pred.guard_alpha)
+        if self.track_s > 0:
+            tr = self._new_tracker(acc.solve(), acc)
+            tr.update(X[0], y[0])
+            tr.predict(X[0])
         dt = time.perf_counter() - t0
         log.debug("refit kernels ready in %.3f s", dt)
         return dt
@@ -411,6 +450,65 @@ class RefitManager:
         keep = np.isfinite(targets) & (np.abs(targets) <= self.max_abs_target_N) & np.all(np.isfinite(features), axis=1)
         if keep.any():
             self._acc.partial_fit(features[keep], targets[keep])
+            if self.track_s > 0 and self.pred.readout is not None:
+                # the readout flying was fitted on these rows: track it from them
+                self._offer_tracker(self.pred.readout, self._acc)
+
+    # ----- the per-tick tracker -----
+    def _new_tracker(self, readout, stats) -> RecursiveReadout:
+        """A tracker started from ``readout``'s weights and the moments of ``stats``."""
+        G, n = stats.moments()
+        tr = RecursiveReadout(G.shape[0] - 1, self.track_s / self.dt, self.track_trace_max)
+        return tr.start(readout.coef_[:, 0], float(readout.intercept_[0]), G, n)
+
+    def _offer_tracker(self, readout, stats) -> None:
+        """(Any thread.) Start tracking from ``readout`` at the tick thread's next step."""
+        try:
+            self._tracker_next = self._new_tracker(readout, stats)
+        except ValueError as exc:
+            log.warning("the readout is not tracked per tick: %s", exc)
+
+    def _take_tracker(self) -> None:
+        """(The tick thread.) Swap in a tracker the worker offered."""
+        nxt = self._tracker_next
+        if nxt is not None:
+            self._tracker_next = None
+            self.tracker = nxt
+            self._track_pair = None
+            self.tracker_starts += 1
+            log.info("tracking the readout per tick (version %d, memory %.1f s)", self.version, self.track_s)
+
+    def _step_tracker(self) -> None:
+        """(The tick thread.) The pair that became known this tick, into the tracker."""
+        pair, self._track_pair = self._track_pair, None
+        tr = self.tracker
+        if pair is None or tr is None or not tr.active:
+            return
+        if not tr.update(*pair):
+            self.tracker_failures += 1
+            log.warning("the per-tick tracker stopped (a non-finite step); the refit's readout flies "
+                        "until the next accepted refit starts it again")
+
+    @property
+    def tracking(self) -> bool:
+        """True while the tracker's weights are the ones flown."""
+        tr = self.tracker
+        return tr is not None and tr.active
+
+    def predict(self, features: np.ndarray) -> float:
+        """The prediction to fly from this tick's features (N), before
+        :attr:`offset_N`: the tracker's while it runs, else the readout's,
+        either held to the guard readout; NaN with no readout yet."""
+        if self._track_pair is not None:  # (no loop_idle since the last tick)
+            self._step_tracker()
+        if self._tracker_next is not None:
+            self._take_tracker()
+        tr = self.tracker
+        if tr is not None and tr.active:
+            return self.pred.guarded(tr.predict(features), features)
+        if self.pred.readout is None:
+            return math.nan
+        return float(self.pred.predict_features(features))
 
     # ----- the tick's side (must stay cheap) -----
     def _new_window(self, t0: float, length_s: float, forget: float, trigger: str, carry=None) -> _Window:
@@ -450,6 +548,10 @@ class RefitManager:
         """Record this tick's features (and ``prediction_N``, the prediction
         flown from them, before :attr:`offset_N`); pair the target that just
         became known (``residual_N[k-1]``) with the features of tick ``k-2``."""
+        if self._track_pair is not None:  # (no loop_idle since the last tick)
+            self._step_tracker()
+        if self._tracker_next is not None:
+            self._take_tracker()
         if self._win is None:
             self._n_feat = features.shape[0]
             self._win = self._new_window(t_s, self.period_s, math.exp(-self.period_s / self.forget_s), "period")
@@ -469,6 +571,8 @@ class RefitManager:
             if self.change_ratio and ro is not None:
                 self._watch(t_s, y - ro.predict_one(r_old))  # the readout itself, not its guard
             self.offset.update(y - self._p_prev2)
+            if self.tracker is not None:
+                self._track_pair = (r_old, y)  # stepped after this tick's send (loop_idle)
         self._prev2, self._prev = self._prev, features
         self._p_prev2, self._p_prev = self._p_prev, float(prediction_N)
         if self._win is w and t_s - w.t0 >= w.length_s:
@@ -564,6 +668,8 @@ class RefitManager:
         telemetry a background refit may run (call it at the end of every
         tick; without it a refit runs whenever it can)."""
         self._loop_driven = True
+        if self._track_pair is not None:  # off the tick's path to its setpoint, before the worker's turn
+            self._step_tracker()
         self._idle_since = time.monotonic()
         # the lock and the notification only when the worker waits for this
         # (it counts itself in before it reads _idle_since: it cannot miss this write)
@@ -685,6 +791,10 @@ class RefitManager:
             self.version += 1
             outcome = RefitOutcome.ACCEPTED
             self.offset.restart(float(np.mean(e_new)))  # the new readout's own bias, from the next tick
+            if self.track_s > 0 and not self.tracking and self._tracker_next is None:
+                # the first readout (a cold start), or the tracker stopped: track this one
+                self._between_ticks()
+                self._offer_tracker(cand, acc)
         elif rmse_new <= rmse_old:
             outcome = RefitOutcome.NO_SKILL
         else:

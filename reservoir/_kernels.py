@@ -681,3 +681,51 @@ def gcv_solve_tridiag(a, tau, d, e, B, cyy, grid, n_seen, dof_offset, scores, W)
             W[i, c] = v[i]
     _apply_reflectors(a, tau, W, False)
     return best_g
+
+
+# ------------------------------------------------------------------ RLS
+@njit(cache=True, nogil=True)
+def rls_update(P, w, r, y, lam, trace_max, Px):
+    """One step of exponentially weighted recursive least squares, in place.
+
+    ``w`` (n + 1,): the readout's weights on the features ``r`` (n,), then its
+    intercept; ``P`` (n + 1, n + 1) the inverse of the weighted moment
+    matrix of ``[r, 1]``; ``y`` the target paired with ``r``; ``lam`` the
+    forgetting factor per sample; ``Px`` (n + 1,) scratch. With
+    ``trace_max > 0`` the forgetting is skipped (``lam`` taken as 1) on a
+    step that would leave the trace of P above it: directions the inputs no
+    longer excite (a long hover) would otherwise grow as lam^-k. Returns 1,
+    touching nothing, when the error or the gain's denominator is not finite
+    and positive, else 0.
+    """
+    n = r.shape[0]
+    e = y - w[n]
+    for i in range(n):
+        e -= w[i] * r[i]
+    # Px = P [r, 1]; den = lam + [r, 1] . Px
+    for i in range(n + 1):
+        s = P[i, n]
+        for j in range(n):
+            s += P[i, j] * r[j]
+        Px[i] = s
+    den = lam + Px[n]
+    for i in range(n):
+        den += r[i] * Px[i]
+    if not (den > 0.0 and den - den == 0.0 and e - e == 0.0):
+        return 1
+    c = 1.0 / den
+    inv = 1.0 / lam
+    if trace_max > 0.0:
+        tr = 0.0
+        for i in range(n + 1):
+            tr += P[i, i] - Px[i] * Px[i] * c
+        if tr * inv > trace_max:
+            inv = 1.0
+    g = e * c
+    for i in range(n + 1):
+        w[i] += Px[i] * g
+    for i in range(n + 1):
+        a = Px[i] * c
+        for j in range(n + 1):
+            P[i, j] = (P[i, j] - a * Px[j]) * inv
+    return 0

@@ -165,14 +165,7 @@ class PRCPredictor(OnlineLearner):
         ro = self._readout
         if ro is None:
             raise NotFittedError("PRC predictor has no readout yet (fit it or load one)")
-        p = ro.predict_one(r)
-        g = self._guard
-        if g is not None and self.guard_N > 0:
-            pg = g.predict_one(r)
-            if not abs(p - pg) <= self.guard_N:  # (a NaN prediction fails too)
-                self.guard_hits += 1
-                return pg
-        return p
+        return self.guarded(ro.predict_one(r), r)
 
     def predict_one(self, u) -> float:
         """Advance one tick and predict residual_N[k+1] (N, world ENU z)."""

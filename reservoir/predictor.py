@@ -130,6 +130,18 @@ class OnlineLearner(Predictor):
     #: ticks the guard readout stood in for the readout
     guard_hits: int = 0
 
+    def guarded(self, p: float, r: np.ndarray) -> float:
+        """``p``, a prediction made from features ``r``, or the guard
+        readout's prediction where the two differ by more than
+        :attr:`guard_N` (a NaN ``p`` too); counted in :attr:`guard_hits`."""
+        g = self.guard
+        if g is not None and self.guard_N > 0:
+            pg = g.predict_one(r)
+            if not abs(p - pg) <= self.guard_N:
+                self.guard_hits += 1
+                return pg
+        return p
+
     @property
     @abc.abstractmethod
     def readout(self) -> "Ridge | None":

@@ -336,6 +336,26 @@ class Ridge:
             my = np.zeros_like(ys)
         return C, cxy, cyy, mx, my
 
+    def moments(self) -> tuple[np.ndarray, float]:
+        """The accumulated rows' uncentred moment matrix of ``[x, 1]``,
+        ``[[sum x x^T, sum x], [sum x^T, n]]`` (n_features + 1 square, in the
+        features' own units), and the (weighted) sample count n: what a
+        recursive least-squares readout starts from
+        (:class:`reservoir.rls.RecursiveReadout`)."""
+        self._flush()
+        if self._sxx is None or self.n_seen < 2:
+            raise ValueError(f"ridge needs at least 2 accumulated samples, has {self.n_seen:g}")
+        n, s, sx = self.n_seen, self._shift, self._sx
+        m = len(sx)
+        G = np.empty((m + 1, m + 1))
+        S = np.triu(self._sxx)
+        S += np.triu(S, 1).T
+        # un-shift: sum x x^T = S + s sx^T + sx s^T + n s s^T, sum x = sx + n s
+        G[:m, :m] = S + np.outer(s, sx) + np.outer(sx, s) + n * np.outer(s, s)
+        G[:m, m] = G[m, :m] = sx + n * s
+        G[m, m] = n
+        return G, float(n)
+
     def solve(self) -> "Ridge":
         """Weights from the accumulated statistics (one Cholesky solve).
 

@@ -6,7 +6,9 @@ synthetic altitude series at 100 Hz through :class:`companion.refit.RefitManager
 as the flight loop does, and reports, medians and 99th percentiles:
 
 - ``tick_us``: one ``on_tick`` call (pairing, per-tick accumulation of the
-  window's statistics, the change detector), the reservoir step excluded;
+  window's statistics, the change detector, and the per-tick tracker's
+  step, which the flight loop takes after its send), the reservoir step
+  excluded;
 - ``solve_ms``: forgetting + merge of the window's statistics + the solve;
 - ``refit_ms``: solve + scoring the candidate and the flying readout on the
   held-out tail + the swap: a window's close to the new readout flying;

@@ -352,3 +352,73 @@ def test_the_refit_thread_gives_way_to_the_loop():
     assert mgr.thread_nice == min(loop_nice + REFIT_NICE_INCREMENT, 19)
     assert loop_nice < mgr.thread_nice or loop_nice == 19  # lowered, and the loop's own left as it was
     mgr.close()
+
+
+def _fly(mgr, pred, U, y, t0=0.0, idle=True):
+    """As the flight loop: predict from the tick's features, hand the pair to
+    the manager, and (``idle``) tell it the setpoint is out. The flown predictions."""
+    pred.reset()
+    out = np.empty(len(U))
+    for k in range(len(U)):
+        r = pred.features_one(U[k])
+        out[k] = mgr.predict(r)
+        mgr.on_tick(t0 + k * 0.01, r, y[k - 1] if k >= 2 else np.nan, out[k])
+        if idle:
+            mgr.loop_idle()
+    return out
+
+
+def test_the_per_tick_tracker_flies_from_the_seeded_readout_and_follows_a_changed_flow():
+    U, y = _series(3000, 0, gain=3.0)
+    U2, y2 = _series(600, 1, gain=1.5)  # the flow changed: half the residual
+    flown = {}
+    for track_s in (5.0, 0.0):
+        pred = PRCPredictor(seed=0).fit(U, np.roll(y, -1))
+        mgr = RefitManager(pred, period_s=10.0, synchronous=True, change_ratio=0, offset_tau_s=0, track_s=track_s)
+        mgr.seed(pred.collect_features(U), np.roll(y, -1))
+        flown[track_s] = _fly(mgr, pred, U2, y2)  # 6 s: no 10 s refit yet
+        assert not mgr.events
+        assert mgr.tracking == (track_s > 0)
+        if track_s > 0:
+            assert mgr.tracker_starts == 1 and mgr.tracker.updates > 550
+        mgr.close()
+    truth = np.roll(y2, -1)
+    late = slice(400, 599)  # the last 2 s
+    err = {k: float(np.sqrt(np.mean((v[late] - truth[late]) ** 2))) for k, v in flown.items()}
+    # the readout flying alone still predicts the old flow; the tracker has
+    # moved to the new one within seconds
+    assert err[5.0] < 0.6 * err[0.0], err
+    # off, what flies is the readout (through its guard) to the bit
+    pred = PRCPredictor(seed=0).fit(U, np.roll(y, -1))
+    pred.reset()
+    np.testing.assert_array_equal(flown[0.0][:50], [pred.predict_features(pred.features_one(u)) for u in U2[:50]])
+
+
+def test_the_tracker_steps_after_the_send_or_at_the_next_tick():
+    # the pair that becomes known at tick k moves the weights once, after the
+    # tick's setpoint is out (loop_idle) or, if the loop never says so, at
+    # the next tick: the same weights either way
+    U, y = _series(1500, 0, gain=3.0)
+    runs = []
+    for idle in (True, False):
+        pred = PRCPredictor(seed=0).fit(U[:1000], np.roll(y, -1)[:1000])
+        mgr = RefitManager(pred, period_s=10.0, synchronous=True, change_ratio=0, offset_tau_s=0)
+        mgr.seed(pred.collect_features(U[:1000]), np.roll(y, -1)[:1000])
+        runs.append(_fly(mgr, pred, U[1000:1300], y[1000:1300], idle=idle))
+        assert mgr.tracker.updates == 300 - 2 - (0 if idle else 1)  # (the last pair waits for the next tick)
+        mgr.close()
+    np.testing.assert_array_equal(runs[0], runs[1])
+
+
+def test_a_cold_start_tracks_from_its_first_accepted_readout():
+    U, y = _series(2000, 3, gain=3.0)
+    pred = PRCPredictor(seed=0)
+    pred.reservoir.set_scaling(U.min(axis=0), U.max(axis=0))  # what a cold start knows beforehand
+    mgr = RefitManager(pred, period_s=10.0, synchronous=True, change_ratio=0)
+    flown = _fly(mgr, pred, U, y)
+    acc = [e for e in mgr.events if e.outcome is RefitOutcome.ACCEPTED]
+    assert acc, [e.outcome for e in mgr.events]
+    first = int(round(acc[0].t_s / 0.01))
+    assert np.all(np.isnan(flown[:first + 1]))  # nothing flies before the first readout
+    assert mgr.tracker_starts == 1 and mgr.tracking and np.all(np.isfinite(flown[first + 2:]))
+    mgr.close()

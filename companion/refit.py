@@ -44,8 +44,10 @@ That step runs after the tick's setpoint is out (:meth:`loop_idle`, about
 one restarts the tracker if it ever stopped (a non-finite step). Flown on
 the validation protocol (seeds 21-23 and 10-13, 24 flights, 2026-12-25):
 mean altitude RMSE reduction 64.6 -> 77.5 %, after a change from the
-ground into the duct 32 -> 73 %; a memory of 10 s did worse than 5 s on
-two of six flights (71.5 against 86.9 %), 3.3 s the same as 5 s.
+ground into the duct 32 -> 73 %. Memories of 10 and 20 s flew worse than
+5 s (a mean of 79.6 and 76.0 against 80.6 % on six flights; 20 s lost 15
+points on two of them), 3.3 s as 5 s; pulling the weights toward the
+trained readout instead of bounding the trace lost as much as 20 s did.
 
 **Acceptance.** The candidate is swapped in if it is not worse than the
 readout flying on the held-out tail; the first readout (nothing flying: a

@@ -12,9 +12,10 @@ trajectory nor its unsteady flow) and test seed, the test trajectory is
 flown without feedforward and with each of:
 
 - ``prc frozen``: the readout fitted on the training flight, never refitted;
-- ``prc refit``: refitted every 10 s in flight (the offset tracker off);
+- ``prc refit``: refitted every 10 s in flight, its weights moved on every
+  tick in between by the per-tick tracker (the offset tracker off);
 - ``prc offset``: the frozen readout plus the offset tracker;
-- ``prc both``: refit and offset tracker (the companion's default);
+- ``prc both``: refit, per-tick tracker and offset tracker (the companion's default);
 - ``mlp``, ``tcn``: the paper's baselines (200 epochs), one flight per
   training seed; ``ground-effect``: Sanchez-Cuevas' model, nothing to fit;
 - ``oracle``: flowsim's true residual of the tick just flown, fed forward
@@ -26,10 +27,12 @@ flown without feedforward and with each of:
   applies no residual at all (``--residual none``), the same trajectory,
   sensor noise and seed (the airframe's drag stays: 0.01 N rms on these
   flights): the residual cancelled exactly at every instant, which no
-  feedforward through the motors can do. Its reduction is the
-  most any residual feedforward can give; what is left is the vehicle's
+  feedforward through the motors can do. What is left is the vehicle's
   own tracking error (the motors' lag on the trajectory's acceleration,
-  the estimator's noise).
+  the estimator's noise). A reference, not a bound: a readout learnt on
+  the measured residual also learns what the autopilot's thrust model
+  leaves out, and can cancel part of that error too (the per-tick
+  tracker's flights do, in three of the four cells).
 
 Every flight's record is appended to ``DIR/ablation.jsonl`` as it lands (a
 rerun skips what is there: an interrupted run goes on where it stopped;
@@ -188,7 +191,7 @@ def run(args, log) -> dict:
                            predictor=None, ff=True, predictor_name=ORACLE,
                            label=f"{scene}-{traj}-{seed}-{ORACLE}", **common)
                 if NO_RESIDUAL in args.variants:
-                    log(f"[{scene}] {traj} seed {seed}: {NO_RESIDUAL} in flowsim (the bound)")
+                    log(f"[{scene}] {traj} seed {seed}: {NO_RESIDUAL} in flowsim (the reference)")
                     flight(f"{tag}|{NO_RESIDUAL}", {**info, "variant": NO_RESIDUAL, "rmse_no_ff_m": base["rmse_m"]},
                            predictor=make_predictor("none"), ff=False, flowsim_args=["--residual", "none"],
                            label=f"{scene}-{traj}-{seed}-no-residual", **common)

@@ -68,15 +68,15 @@ def _readme_results_table():
 
 
 README_ROWS = {  # the README's row labels: the ablation's variants
-    "PRC, default (refit + offset tracker)": "prc both",
-    "PRC, refit only": "prc refit",
+    "PRC, default (refit, per-tick tracker, offset tracker)": "prc both",
+    "PRC, refit and per-tick tracker": "prc refit",
     "PRC, offset tracker only": "prc offset",
     "PRC, frozen after training": "prc frozen",
     "MLP": "mlp",
     "TCN": "tcn",
     "ground effect (Sanchez-Cuevas)": "ground-effect",
     "oracle: flowsim's true residual, one tick old (evaluation only)": "oracle",
-    "bound: the same flight with no residual in flowsim": "no residual",
+    "reference: the same flight with no residual in flowsim": "no residual",
 }
 BASELINES = ("mlp", "tcn", "ground-effect")
 GOALS = {"prc both": 0.75, "prc refit": 0.75, "prc frozen": 0.50}  # issue 28, confined cells (median)

@@ -76,11 +76,12 @@ class Watchdog:
             sdnotify.watchdog_ping()
 
 
-def reload_readout(pred, readout_file: Path, why: str, mass_kg: float = P600_MASS_KG) -> bool:
+def reload_readout(pred, readout_file: Path, why: str, mass_kg: float = P600_MASS_KG, refit=None) -> bool:
     """Swap in the last accepted readout from the state directory, if it fits
     the reservoir and passes :func:`~companion.modelcheck.validate_model`; a
     corrupt, mismatched or unflyable file is refused and logged, and the
-    readout flying is kept."""
+    readout flying is kept. With ``refit`` (the flight's RefitManager) its
+    per-tick tracker stops on a reload, so that the reloaded readout flies."""
     if not isinstance(pred, OnlineLearner) or not readout_file.exists():
         return False
     from reservoir import Ridge
@@ -107,6 +108,8 @@ def reload_readout(pred, readout_file: Path, why: str, mass_kg: float = P600_MAS
             pred.set_guard(guard)
         except ValueError as exc:  # the readout fits, its guard does not: keep the guard flying
             log.warning("%s: refused %s (%s); keeping the guard flying", why, guard_file, exc)
+    if refit is not None:
+        refit.readout_replaced()  # the reloaded readout flies, not the tracker's weights
     log.info("%s: readout reloaded from %s", why, readout_file)
     return True
 
@@ -169,7 +172,7 @@ def run_daemon(cfg: Config) -> int:
     signal.signal(signal.SIGTERM, on_term)
     signal.signal(signal.SIGINT, on_term)
     signal.signal(signal.SIGHUP, lambda signum, frame: reload_readout(pred, readout_file, "SIGHUP",
-                                                                      cfg.vehicle.mass_kg))
+                                                                      cfg.vehicle.mass_kg, refit))
     sdnotify.ready(f"link {cfg.link.endpoint}, predictor {pred.name}")
     try:
         res = flight.run()

@@ -491,6 +491,16 @@ class RefitManager:
             log.warning("the per-tick tracker stopped (a non-finite step); the refit's readout flies "
                         "until the next accepted refit starts it again")
 
+    def readout_replaced(self) -> None:
+        """(The tick thread.) The readout was swapped from outside the refit
+        (the daemon's reload on SIGHUP): the tracker stops, so that readout
+        flies, and the next accepted refit starts it again from its own."""
+        self._tracker_next = None
+        self._track_pair = None
+        if self.tracker is not None and self.tracker.active:
+            self.tracker.stop()
+            log.info("readout replaced: the per-tick tracker stops until the next accepted refit")
+
     @property
     def tracking(self) -> bool:
         """True while the tracker's weights are the ones flown."""

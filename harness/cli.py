@@ -56,6 +56,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "(as the daemon does without a model); the JSON gains first_accepted_refit_after_tracking_s")
     d.add_argument("--no-offset-tracker", action="store_true",
                    help="between refits, do not add the prediction's recent mean error (the offset tracker)")
+    d.add_argument("--no-tracker", action="store_true",
+                   help="between refits, keep the readout's weights still (no per-tick tracker)")
     d.add_argument("--scene-change", type=_scene_change, default=None, metavar="T:SCENE",
                    help="switch flowsim to SCENE at vehicle time T s (since flowsim's start) in the test flights; "
                         "the JSON gains scene_change (recovery_s, first_accepted_refit_after_change_s, ...)")
@@ -105,7 +107,7 @@ def _cmd_demo(args) -> int:
                        quiet=args.json, refit=not args.no_refit, flowsim_args=flowsim_args,
                        train_trajectory=args.train_trajectory, train_seed=args.train_seed,
                        scene_change=args.scene_change, offset_tracker=not args.no_offset_tracker,
-                       cold_start=args.cold_start)
+                       cold_start=args.cold_start, refit_kw={"track_s": 0.0} if args.no_tracker else None)
     except ValueError as exc:  # a scene change with no common band, a training flight equal to the test
         print(f"prc-sitl demo: {exc}", file=sys.stderr)
         return 2

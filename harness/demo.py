@@ -28,7 +28,7 @@ from companion.identify import identify_from_dataset, residual_with_lag
 from .lockstep import fly_lockstep
 from .oracle import OraclePredictor
 from companion.predictors import cold_start_scaling, make_predictor
-from companion.refit import RefitManager, seed_rows
+from companion.refit import TRACK_S, RefitManager, seed_rows
 from companion.trajectory import band_above_home, make_trajectory
 
 log = logging.getLogger("harness.demo")
@@ -246,6 +246,7 @@ def run_demo(scene: str = "confined", duration_s: float = 60.0, predictor: str =
         "predictor": predictor,
         "refit_in_flight": refit,
         "offset_tracker": offset_tracker,
+        "per_tick_tracker": bool(refit and float(refit_kw.get("track_s", TRACK_S)) > 0),
         "seed": seed,
         "rmse_no_ff_m": base["rmse_m"],
         "rmse_ff_m": ff["rmse_m"],

@@ -422,3 +422,25 @@ def test_a_cold_start_tracks_from_its_first_accepted_readout():
     assert np.all(np.isnan(flown[:first + 1]))  # nothing flies before the first readout
     assert mgr.tracker_starts == 1 and mgr.tracking and np.all(np.isfinite(flown[first + 2:]))
     mgr.close()
+
+
+def test_a_readout_reloaded_from_outside_flies_instead_of_the_trackers_weights(tmp_path):
+    # the daemon's SIGHUP: the operator's readout must be the one that flies,
+    # until an accepted refit starts the tracker again from its own
+    from companion.daemon import reload_readout
+
+    U, y = _series(3000, 0, gain=3.0)
+    pred = PRCPredictor(seed=0).fit(U, np.roll(y, -1))
+    mgr = RefitManager(pred, period_s=10.0, synchronous=True, change_ratio=0, offset_tau_s=0)
+    mgr.seed(pred.collect_features(U), np.roll(y, -1))
+    U2, y2 = _series(300, 1, gain=1.5)
+    _fly(mgr, pred, U2, y2)
+    assert mgr.tracking
+    other = pred.new_readout(1e-4).fit(pred.collect_features(U), np.roll(y, -1))  # this reservoir's
+    path = tmp_path / "readout.npz"
+    other.save(path)
+    assert reload_readout(pred, path, "SIGHUP", refit=mgr)
+    assert not mgr.tracking
+    r = pred.features_one(U2[0])
+    assert mgr.predict(r) == pred.predict_features(r)
+    mgr.close()

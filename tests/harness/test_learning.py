@@ -209,6 +209,7 @@ def test_the_demo_trains_and_tests_on_different_flights_and_takes_a_scene_change
     r = run_demo("ground", 40.0, "prc", seed=3, out_dir=tmp_path, quiet=True, scene_change=(35.0, "confined"),
                  offset_tracker=False)
     assert (r["train_trajectory"], r["test_trajectory"]) == ("random", "multisine")
+    assert r["per_tick_tracker"] and not r["offset_tracker"]
     assert r["train_seed"] != r["test_seed"] == 3
     assert r["motor_lag"]["identified"] and 0.0 < r["motor_lag"]["motor_tau_s"] <= 0.06
     sc = r["scene_change"]

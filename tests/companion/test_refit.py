@@ -444,3 +444,23 @@ def test_a_readout_reloaded_from_outside_flies_instead_of_the_trackers_weights(t
     r = pred.features_one(U2[0])
     assert mgr.predict(r) == pred.predict_features(r)
     mgr.close()
+
+
+def test_ten_minutes_of_ticks_keep_the_tracker_bounded_and_flying():
+    # a daemon flies for hours: over 60 000 ticks (with a minute of hover in
+    # the middle, where the features barely move) the tracker never stops,
+    # its inverse moment matrix stays within the bound, and it still predicts
+    U, y = _series(6000, 4, gain=3.0)
+    pred = PRCPredictor(seed=0).fit(U, np.roll(y, -1))
+    mgr = RefitManager(pred, period_s=10.0, synchronous=True, change_ratio=0, offset_tau_s=0)
+    mgr.seed(pred.collect_features(U), np.roll(y, -1))
+    hover = np.tile(U[:1], (6000, 1))
+    Uf = np.vstack([U, U, U, U, hover, U, U, U, U, U])
+    yf = np.concatenate([y, y, y, y, np.full(6000, y[0]), y, y, y, y, y])
+    flown = _fly(mgr, pred, Uf, yf)
+    assert mgr.tracking and mgr.tracker_failures == 0 and mgr.tracker_starts == 1
+    assert mgr.tracker.trace <= mgr.tracker._trace_max * (1 + 1e-9)  # 10x its start
+    late = slice(len(Uf) - 6000, len(Uf) - 1)
+    err = flown[late] - np.roll(yf, -1)[late]
+    assert np.sqrt(np.mean(err**2)) < 0.07  # the law, to its noise (0.05 N rms; the residual's spread 0.32 N)
+    mgr.close()

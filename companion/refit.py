@@ -440,7 +440,7 @@ class RefitManager:
         if self.pred.guard_N > 0:
             acc.solved_at(self.pred.guard_alpha)
         if self.track_s > 0:
-            tr = self._new_tracker(acc.solve(), acc)
+            tr = self._new_tracker(acc, acc)  # (acc was solved above)
             tr.update(X[0], y[0])
             tr.predict(X[0])
         dt = time.perf_counter() - t0
@@ -470,8 +470,11 @@ class RefitManager:
         except ValueError as exc:
             log.warning("the readout is not tracked per tick: %s", exc)
 
-    def _take_tracker(self) -> None:
-        """(The tick thread.) Swap in a tracker the worker offered."""
+    def _tracker_catch_up(self) -> None:
+        """(The tick thread.) What the last tick left for the tracker when no
+        loop_idle followed it (a step), then a tracker the worker offered."""
+        if self._track_pair is not None:
+            self._step_tracker()
         nxt = self._tracker_next
         if nxt is not None:
             self._tracker_next = None
@@ -511,10 +514,7 @@ class RefitManager:
         """The prediction to fly from this tick's features (N), before
         :attr:`offset_N`: the tracker's while it runs, else the readout's,
         either held to the guard readout; NaN with no readout yet."""
-        if self._track_pair is not None:  # (no loop_idle since the last tick)
-            self._step_tracker()
-        if self._tracker_next is not None:
-            self._take_tracker()
+        self._tracker_catch_up()
         tr = self.tracker
         if tr is not None and tr.active:
             return self.pred.guarded(tr.predict(features), features)
@@ -560,10 +560,7 @@ class RefitManager:
         """Record this tick's features (and ``prediction_N``, the prediction
         flown from them, before :attr:`offset_N`); pair the target that just
         became known (``residual_N[k-1]``) with the features of tick ``k-2``."""
-        if self._track_pair is not None:  # (no loop_idle since the last tick)
-            self._step_tracker()
-        if self._tracker_next is not None:
-            self._take_tracker()
+        self._tracker_catch_up()
         if self._win is None:
             self._n_feat = features.shape[0]
             self._win = self._new_window(t_s, self.period_s, math.exp(-self.period_s / self.forget_s), "period")

@@ -347,7 +347,8 @@ def map_step(u, lo, inv_half, masks, mp, x, aux, drive, out):
         ol = out[l * n : (l + 1) * n]
         # F(v_i) of every node first, into the layer's output row: it reads
         # nothing of this sample's ring, so the loop runs on SIMD lanes
-        # (a quarter off the step against one fused loop, same bits)
+        # (a fifth off the step against one fused loop; the values agree with
+        # it to rounding, 1.6e-13, where FMA contraction differs)
         if l == 0:
             for i in range(n):
                 v = gain * drive[i] + eta * xl[i] + carry * al[i] + bias

@@ -316,9 +316,8 @@ class Ridge:
         if self._sxx is None or self.n_seen < 2:
             raise ValueError(f"ridge needs at least 2 accumulated samples, has {self.n_seen:g}")
         n = self.n_seen
-        C = np.triu(self._sxx)
-        C += np.triu(C, 1).T
         if self.fit_intercept:
+            C = self._shifted_sxx()
             mx = self._sx / n
             my = self._sy / n
             C -= n * np.outer(mx, mx)
@@ -327,14 +326,25 @@ class Ridge:
         else:
             mx = -self._shift
             my = -self._yshift
-            # un-shift: sum x x^T = S + shift sx^T + sx shift^T + n shift shift^T
             s, ys = self._shift, self._yshift
-            C += np.outer(s, self._sx) + np.outer(self._sx, s) + n * np.outer(s, s)
+            C = self._sum_xxT()
             cxy = self._sxy + np.outer(s, self._sy) + np.outer(self._sx, ys) + n * np.outer(s, ys)
             cyy = self._syy + 2 * ys * self._sy + n * ys**2
             mx = np.zeros_like(s)
             my = np.zeros_like(ys)
         return C, cxy, cyy, mx, my
+
+    def _shifted_sxx(self) -> np.ndarray:
+        """sum (x - shift)(x - shift)^T, both triangles (flushed statistics)."""
+        S = np.triu(self._sxx)
+        S += np.triu(S, 1).T
+        return S
+
+    def _sum_xxT(self) -> np.ndarray:
+        """sum x x^T in the features' own units: un-shifted,
+        S + shift sx^T + sx shift^T + n shift shift^T (flushed statistics)."""
+        s, sx = self._shift, self._sx
+        return self._shifted_sxx() + np.outer(s, sx) + np.outer(sx, s) + self.n_seen * np.outer(s, s)
 
     def moments(self) -> tuple[np.ndarray, float]:
         """The accumulated rows' uncentred moment matrix of ``[x, 1]``,
@@ -348,11 +358,8 @@ class Ridge:
         n, s, sx = self.n_seen, self._shift, self._sx
         m = len(sx)
         G = np.empty((m + 1, m + 1))
-        S = np.triu(self._sxx)
-        S += np.triu(S, 1).T
-        # un-shift: sum x x^T = S + s sx^T + sx s^T + n s s^T, sum x = sx + n s
-        G[:m, :m] = S + np.outer(s, sx) + np.outer(sx, s) + n * np.outer(s, s)
-        G[:m, m] = G[m, :m] = sx + n * s
+        G[:m, :m] = self._sum_xxT()
+        G[:m, m] = G[m, :m] = sx + n * s  # sum x, un-shifted
         G[m, m] = n
         return G, float(n)
 

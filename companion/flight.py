@@ -337,6 +337,7 @@ class Flight:
                 "rx_bad": link.stats.rx_bad,
                 "rx_foreign": link.stats.rx_foreign,
                 "rx_nan": link.stats.rx_nan,
+                "rx_implausible": link.stats.rx_implausible,
                 "setpoints_sent": link.stats.tx_setpoints,
                 "ff_clamped": self.ff.clamped,
                 "ff_rejected": self.ff.rejected,

@@ -13,7 +13,9 @@ vectors and an ENU heading (``yaw_enu_rad``). The conversions are
 :mod:`flightcore.frames`'.
 
 Bad input never stops the link: undecodable bytes, messages from other
-system ids and NaN fields are counted and dropped.
+system ids, NaN fields and finite values no PX4 sends (a quaternion that is
+not of unit norm, an acceleration past any IMU's range, a position or speed
+no multicopter has: ``stats.rx_implausible``) are counted and dropped.
 
 Trust: the link locks onto one autopilot, the sender of the first autopilot
 HEARTBEAT (not a GCS or onboard controller; PX4 or generic autopilot; the
@@ -96,6 +98,19 @@ UNREAD_STREAMS = {
     "ALTITUDE": (M.MAVLINK_MSG_ID_ALTITUDE, None),
     "VFR_HUD": (M.MAVLINK_MSG_ID_VFR_HUD, None),
 }
+#: finite telemetry no PX4 sends, rejected as implausible
+#: (``stats.rx_implausible``): a normalised thrust outside 0..1; an attitude
+#: quaternion whose squared norm is off 1 by more than this (PX4 normalises its
+#: estimate, float32 rounding leaves ~1e-7; by any other, the thrust axis and
+#: the accelerometer would be turned by no rotation at all) ...
+QUAT_NORM2_TOL = 1e-3
+#: ... an accelerometer reading past the +-40 g of the widest-range IMU PX4
+#: drives (ADIS16470), which no sensor can report ...
+ACC_MAX_M_S2 = 40.0 * G_M_S2
+#: ... and a local position or velocity no multicopter has (PX4 caps
+#: MPC_XY_VEL_MAX at 20 m/s; EKF2's local frame spans tens of km)
+POS_MAX_M = 1.0e5
+VEL_MAX_M_S = 100.0
 RESYNC_S = 0.5  # a consistent new time base, with nothing accepted for this long, is adopted
 RESYNC_FRAMES = 10  # ... after at least this many frames of it
 PEER_SILENT_S = 5.0  # the locked autopilot silent this long: a heartbeat from its ids elsewhere re-locks
@@ -149,6 +164,7 @@ class LinkStats:
     rx_bad: int = 0
     rx_foreign: int = 0
     rx_nan: int = 0
+    rx_implausible: int = 0  # finite values no PX4 sends (thrust outside 0..1, QUAT_NORM2_TOL, ACC_MAX_M_S2, ...)
     rx_time_jump: int = 0  # telemetry whose vehicle time jumped (forward past the bound, or back)
     rx_skipped: int = 0  # queued LOCAL_POSITION_NED skipped after a stall (only the newest flown)
     tx_setpoints: int = 0
@@ -661,6 +677,10 @@ class VehicleLink:
             if not self._finite(msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz):
                 self.stats.rx_nan += 1
                 return False
+            if not (abs(msg.x) <= POS_MAX_M and abs(msg.y) <= POS_MAX_M and abs(msg.z) <= POS_MAX_M
+                    and abs(msg.vx) <= VEL_MAX_M_S and abs(msg.vy) <= VEL_MAX_M_S and abs(msg.vz) <= VEL_MAX_M_S):
+                return self._implausible("LOCAL_POSITION_NED", "position (%.3g, %.3g, %.3g) m, velocity "
+                                         "(%.3g, %.3g, %.3g) m/s", msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
             if not self._vehicle_time_ok(msg.time_boot_ms * 1e-3):
                 return False
             s.t_s = msg.time_boot_ms * 1e-3
@@ -698,6 +718,9 @@ class VehicleLink:
         if not self._finite(q1, q2, q3, q4):
             self.stats.rx_nan += 1
             return False
+        if not abs(q1 * q1 + q2 * q2 + q3 * q3 + q4 * q4 - 1.0) <= QUAT_NORM2_TOL:
+            return self._implausible("ATTITUDE_QUATERNION", "a quaternion of norm %.6g", math.sqrt(
+                q1 * q1 + q2 * q2 + q3 * q3 + q4 * q4))
         s = self.state
         self._q_ned_frd = q
         s.r33_enu_flu = frames.r33_enu_flu(q)
@@ -708,9 +731,11 @@ class VehicleLink:
         return True
 
     def _fold_attitude_target(self, time_boot_ms: int, thrust: float) -> bool:
-        if not (math.isfinite(thrust) and 0.0 <= thrust <= 1.0):
+        if not math.isfinite(thrust):
             self.stats.rx_nan += 1
             return False
+        if not 0.0 <= thrust <= 1.0:
+            return self._implausible("ATTITUDE_TARGET", "normalised thrust %.6g", thrust)
         self.state.thrust_norm = thrust
         self.state.t_thrust_s = time_boot_ms * 1e-3
         return True
@@ -719,10 +744,20 @@ class VehicleLink:
         if not self._finite(xacc, yacc, zacc):
             self.stats.rx_nan += 1
             return False
+        if not (abs(xacc) <= ACC_MAX_M_S2 and abs(yacc) <= ACC_MAX_M_S2 and abs(zacc) <= ACC_MAX_M_S2):
+            return self._implausible("HIGHRES_IMU", "acceleration (%.3g, %.3g, %.3g) m/s^2", xacc, yacc, zacc)
         self._specific_force_frd_m_s2 = (xacc, yacc, zacc)
         self._update_specific_force()
         self.state.t_imu_s = time_usec * 1e-6
         return True
+
+    def _implausible(self, what: str, fmt: str, *values) -> bool:
+        """Count and (rate-limited) log a message with finite values no PX4
+        sends; False (rejected)."""
+        self.stats.rx_implausible += 1
+        self._warn("implausible", "rejected an implausible %s from the autopilot: " + fmt
+                   + " (%d rejected so far)", what, *values, self.stats.rx_implausible)
+        return False
 
     def _update_specific_force(self) -> None:
         """The accelerometer's specific force in the world, by the latest attitude."""

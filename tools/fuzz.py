@@ -51,6 +51,16 @@ read back and how much of the end is missing (the CSV's last row against
 the last setpoint the relay saw, the .tlog's last record against the kill's
 wall clock).
 
+``--predictor prc``: the companion flies the deep PRC from no model, as
+the daemon does by default, and learns in flight. The fuzz and the stall
+then report ``learning``: its refits' outcomes and, before, during and
+after (the stall: from the SIGSTOP to 2.5 s after the SIGCONT), its
+altitude error, largest prediction and feedforward and readout versions;
+the stall comes 20 s into the trajectory (after its first readouts) and 20
+s of flight follow. kill9 waits for two accepted refits, kills 0-10 s into
+the next period, and checks the readout it persisted (``readout``: the
+state directory's ``readout.npz``, what the next start flies from) loads.
+
 All traffic goes to 127.0.0.1; the run is bounded by ``--frames`` and
 ``--max-seconds``; every child process is stopped on the way out. Needs the
 package installed (``pip install -e .``).
@@ -72,10 +82,12 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as M
 from pymavlink.generator.mavcrc import x25crc
 
+from companion.refit import RefitOutcome
 from harness.sitl import FlowsimProcess
 
 CONTROL_HZ = 100.0
@@ -692,9 +704,12 @@ class CompanionRun:
     (``companion -v run`` or ``companion -v daemon``) as a subprocess."""
 
     def __init__(self, tmp: Path, duration_s: float, seed: int, daemon: bool = False,
-                 flowsim_args: list[str] | None = None, signing_key: bytes | None = None):
+                 flowsim_args: list[str] | None = None, signing_key: bytes | None = None,
+                 predictor: str = "none"):
         """``signing_key``: flowsim signs with it and the companion (the
-        daemon: ``companion run`` has no key option) requires it."""
+        daemon: ``companion run`` has no key option) requires it.
+        ``predictor``: what the companion flies ("prc": from no model, a
+        cold start that learns in flight, the daemon's default)."""
         from harness.sitl import SitlPorts, free_udp_port
 
         if signing_key is not None:
@@ -713,14 +728,14 @@ class CompanionRun:
 
             sample = str(files("companion") / "companion.sample.toml")
             self.cmd = [sys.executable, "-m", "companion", "-v", "daemon", "--config", sample,
-                        "--set", f"link.endpoint={endpoint}", "--set", "predictor.name=none",
+                        "--set", f"link.endpoint={endpoint}", "--set", f"predictor.name={predictor}",
                         "--set", "flight.auto_arm=true", "--set", f"trajectory.duration_s={duration_s}",
                         "--set", f"logging.log_dir={tmp / 'log'}", "--set", f"logging.state_dir={tmp / 'state'}"]
             if signing_key is not None:
                 self.cmd += ["--set", f"link.signing_key_hex={signing_key.hex()}", "--set", "link.require_signing=true"]
         else:
             self.cmd = [sys.executable, "-m", "companion", "-v", "run", "--connect", endpoint,
-                        "--predictor", "none", "--scene", "confined", "--duration", f"{duration_s:g}",
+                        "--predictor", predictor, "--scene", "confined", "--duration", f"{duration_s:g}",
                         "--seed", str(seed), "--dataset", str(tmp / "flight.csv")]
         self.proc = None
         self._err = None
@@ -788,6 +803,43 @@ def _stderr_report(text: str) -> dict:
     }
 
 
+def _learning_report(tmp: Path, stderr: str, fuzz_t_s: tuple[float, float]) -> dict:
+    """What the fuzz did to a learning companion: its refits' outcomes (its
+    log lines), and from its dataset (``flight.csv``; the daemon's under
+    ``log/``) the altitude error, the largest prediction and feedforward and
+    the readout versions before, during and after the fuzz (vehicle time
+    ``fuzz_t_s``, from the telemetry the relay passed)."""
+    outcomes = {o.name: stderr.count(f": {o.value} (") for o in RefitOutcome}
+    out: dict = {"refits": outcomes, "tracker_started": stderr.count("tracking the readout per tick")}
+    paths = [tmp / "flight.csv", *sorted((tmp / "log").glob("companion-*.csv"))]
+    path = next((p for p in paths if p.exists()), None)
+    if path is None:
+        out["dataset"] = None
+        return out
+    try:
+        d = np.genfromtxt(path, delimiter=",", names=True)
+    except ValueError as exc:  # a row cut by the end of the flight
+        out["dataset"] = f"unreadable: {exc}"
+        return out
+    d = np.atleast_1d(d)
+    d = d[d["tracking"] == 1]
+    t0, t1 = fuzz_t_s
+    for name, m in (("before", d["t_s"] < t0), ("during", (d["t_s"] >= t0) & (d["t_s"] <= t1)),
+                    ("after", d["t_s"] > t1)):
+        if not m.any():
+            continue
+        e = d["z_up_m"][m] - d["z_ref_up_m"][m]
+        pred, ff = d["prediction_N"][m], d["ff_acc_up_m_s2"][m]
+        out[name] = {"vehicle_s": round(float(d["t_s"][m][-1] - d["t_s"][m][0]), 2),
+                     "altitude_rmse_cm": round(100 * float(np.sqrt(np.nanmean(e * e))), 3),
+                     "max_abs_prediction_N": round(float(np.nanmax(np.abs(pred))), 3) if np.isfinite(pred).any() else None,
+                     "max_abs_ff_m_s2": round(float(np.nanmax(np.abs(ff))), 3) if np.isfinite(ff).any() else None,
+                     "ff_on_fraction": round(float(np.mean(np.nan_to_num(ff) != 0)), 3),
+                     "readout_versions": [int(np.nanmin(d["readout_version"][m])), int(np.nanmax(d["readout_version"][m]))]
+                     if np.isfinite(d["readout_version"][m]).any() else None}
+    return out
+
+
 def _rate_window(proxy: SetpointProxy, pid: int, last: dict) -> tuple[dict, dict]:
     """Setpoint and telemetry rates, CPU and RSS since ``last``; the new mark."""
     sp, lpn = proxy.counts()
@@ -814,15 +866,17 @@ def fuzz_companion(args) -> dict:
     planned = min(args.frames / rate, args.max_seconds) if rate > 0 else args.max_seconds
     duration = 3.0 + planned + 10.0 + 10.0  # before, the fuzz, after, a margin
     key = bytes(range(1, 33)) if args.signing else None
-    run = CompanionRun(tmp, duration, args.seed, signing_key=key)
+    run = CompanionRun(tmp, duration, args.seed, signing_key=key, predictor=args.predictor)
     report: dict = {"target": "companion", "case": "fuzz", "frames_requested": args.frames, "rate": rate,
                     "inside_fraction": args.inside_fraction, "seed": args.seed, "trajectory_s": duration,
-                    "signing": bool(key), "companion": "daemon" if key else "run", "dir": str(tmp)}
+                    "signing": bool(key), "companion": "daemon" if key else "run", "predictor": args.predictor,
+                    "dir": str(tmp)}
     ctx = mp.get_context("spawn")
     stop = ctx.Event()
     result = ctx.Queue()
     latest = ctx.Value("q", -1, lock=False)
     sender = None
+    fuzz_t0_s = fuzz_t1_s = None
     try:
         run.start()
         if not run.wait_tracking():
@@ -834,6 +888,7 @@ def fuzz_companion(args) -> dict:
         report["rss_mb_start"] = round(mark["rss_mb"], 1)
         time.sleep(3.0)
         report["before"], mark = _rate_window(run.proxy, pid, mark)
+        fuzz_t0_s = run.proxy.latest_ms * 1e-3
         sender = ctx.Process(target=_companion_sender, daemon=True,
                              args=(args.frames, rate, args.max_seconds, args.seed, args.inside_fraction,
                                    run.cport, run.proxy.inj_port, latest, stop, result, bool(key)))
@@ -852,6 +907,7 @@ def fuzz_companion(args) -> dict:
             time.sleep(0.005)
         stop.set()
         sender.join(10)
+        fuzz_t1_s = run.proxy.latest_ms * 1e-3
         try:
             sent = result.get(timeout=10)
         except Exception:  # queue.Empty: the sender died before it could say
@@ -884,6 +940,8 @@ def fuzz_companion(args) -> dict:
             sender.join(5)
         report.update(run.close())
     report.update(_stderr_report(run.stderr()))
+    if args.predictor != "none" and fuzz_t1_s is not None:
+        report["learning"] = _learning_report(tmp, run.stderr(), (fuzz_t0_s, fuzz_t1_s))
     rc = report.get("companion_exit_status")
     # killed by a signal, or an exception that ended it (a traceback and a non-zero status)
     report["crashed"] = rc is not None and (rc < 0 or (rc != 0 and report["tracebacks"] > 0))
@@ -909,22 +967,28 @@ def stall_companion(args) -> dict:
     there is no flight to resume."""
     tmp = Path(tempfile.mkdtemp(prefix="companion-stall-"))
     of_loss = args.stall_s + 2.0
-    run = CompanionRun(tmp, 12.0 + args.stall_s, args.seed, flowsim_args=["--param", f"COM_OF_LOSS_T={of_loss:g}"])
+    # a learning companion stalls once it flies its first readouts, and flies on long enough to show what the stall did
+    pre_s, post_s = (3.0, 9.0) if args.predictor == "none" else (20.0, 20.0)
+    run = CompanionRun(tmp, pre_s + post_s + args.stall_s, args.seed,
+                       flowsim_args=["--param", f"COM_OF_LOSS_T={of_loss:g}"], predictor=args.predictor)
     report: dict = {"target": "companion", "case": "stall", "stall_s": args.stall_s, "seed": args.seed,
-                    "flowsim_COM_OF_LOSS_T": of_loss, "dir": str(tmp)}
+                    "predictor": args.predictor, "flowsim_COM_OF_LOSS_T": of_loss, "dir": str(tmp)}
+    stall_t_s = None
     try:
         run.start()
         if not run.wait_tracking():
             report["error"] = "the companion never started tracking: " + " | ".join(run.stderr().splitlines()[-3:])
             return report
-        time.sleep(3.0)
+        time.sleep(pre_s)
         pid = run.proc.pid
         t_stop = time.monotonic()
+        stall_t_s = [run.proxy.latest_ms * 1e-3]
         os.kill(pid, signal.SIGSTOP)
         time.sleep(args.stall_s)
         t_cont = time.monotonic()
         os.kill(pid, signal.SIGCONT)
         time.sleep(2.5)
+        stall_t_s.append(run.proxy.latest_ms * 1e-3)
         first = run.proxy.ages_since(t_cont, t_cont + 0.5)
         later = [x for x in run.proxy.ages_since(t_cont, t_cont + 2.5) if x["t_s"] >= 0.5]
         report["setpoints_during_stall"] = len(run.proxy.ages_since(t_stop + 0.01, t_cont))
@@ -949,6 +1013,9 @@ def stall_companion(args) -> dict:
         report.update(run.close())
     err = run.stderr()
     report.update(_stderr_report(err))
+    if args.predictor != "none" and stall_t_s is not None and len(stall_t_s) == 2:
+        # "during": the stall and the 2.5 s after it
+        report["learning"] = _learning_report(tmp, err, tuple(stall_t_s))
     report["link_lines_after_resume"] = [ln.split(" ", 2)[-1] for ln in err.splitlines()
                                          if "telemetry backlog" in ln or "vehicle time" in ln][-4:]
     report["ok"] = bool(report.get("companion_exit_status") == 0 and report["trajectory_complete"]
@@ -964,14 +1031,23 @@ def kill9_companion(args) -> dict:
     from flightcore.dataset import read as read_dataset
 
     tmp = Path(tempfile.mkdtemp(prefix="companion-kill9-"))
-    run = CompanionRun(tmp, 30.0, args.seed, daemon=True)
-    report: dict = {"target": "companion", "case": "kill9", "seed": args.seed, "dir": str(tmp)}
+    learning = args.predictor != "none"
+    run = CompanionRun(tmp, 60.0 if learning else 30.0, args.seed, daemon=True, predictor=args.predictor)
+    report: dict = {"target": "companion", "case": "kill9", "seed": args.seed, "predictor": args.predictor,
+                    "dir": str(tmp)}
     try:
         run.start()
         if not run.wait_tracking():
             report["error"] = "the daemon never started tracking: " + " | ".join(run.stderr().splitlines()[-3:])
             return report
-        time.sleep(4.0 + random.Random(args.seed).random())
+        if learning:  # killed between its refits: after two accepted ones, 0-10 s into the next period
+            deadline = time.monotonic() + 60.0
+            while run.stderr().count(": " + RefitOutcome.ACCEPTED.value) < 2 and time.monotonic() < deadline \
+                    and run.proc.poll() is None:
+                time.sleep(0.05)
+            time.sleep(10.0 * random.Random(args.seed).random())
+        else:
+            time.sleep(4.0 + random.Random(args.seed).random())
         os.kill(run.proc.pid, signal.SIGKILL)
         kill_mono, kill_wall = time.monotonic(), time.time()
         run.proc.wait(10)
@@ -1027,9 +1103,23 @@ def kill9_companion(args) -> dict:
             tl.update(readable=False, error=f"{type(exc).__name__}: {exc}")
     report["tlog"] = tl
     report.update(_stderr_report(run.stderr()))
+    readout_ok = True
+    if learning:
+        # what it learnt: the last accepted readout, persisted before the kill, and the one the next start loads
+        from reservoir import Ridge
+
+        rp = {"file": str(tmp / "state" / "readout.npz"),
+              "accepted_before_kill": run.stderr().count(": " + RefitOutcome.ACCEPTED.value)}
+        try:
+            r = Ridge.load(tmp / "state" / "readout.npz")
+            rp.update(loadable=True, n_features=int(r.n_features), finite=bool(np.isfinite(r.coef_).all()))
+        except Exception as exc:  # the report says so; that is the finding
+            rp.update(loadable=False, error=f"{type(exc).__name__}: {exc}")
+        report["readout"] = rp
+        readout_ok = bool(rp.get("loadable") and rp.get("finite") and rp["accepted_before_kill"] >= 1)
     report["ok"] = bool(report.get("companion_exit_status") == -signal.SIGKILL and csv_part.get("readable")
                         and tl.get("readable") and (csv_part.get("missing_s") or 9) <= 1.0
-                        and (tl.get("missing_s") or 9) <= 1.0)
+                        and (tl.get("missing_s") or 9) <= 1.0 and readout_ok)
     return report
 
 
@@ -1066,6 +1156,10 @@ def main(argv: list[str] | None = None) -> int:
                     help="--target companion: the fuzz (default), a SIGSTOP/SIGCONT stall, or kill -9")
     ap.add_argument("--inside-fraction", type=float, default=0.5,
                     help="--target companion: share of frames sent from the autopilot's address (default 0.5)")
+    ap.add_argument("--predictor", choices=["none", "prc"], default="none",
+                    help="--target companion: what the companion flies (default none; prc: the deep PRC from no "
+                         "model, learning in flight, as the daemon does by default; the report gains 'learning' "
+                         "(fuzz, stall) or 'readout' (kill9: the readout it persisted, loadable))")
     ap.add_argument("--stall-s", type=float, default=3.0, help="--case stall: how long it stays stopped (default 3)")
     ap.add_argument("--frames", type=int, default=100000, help="datagrams to send (default 100000)")
     ap.add_argument("--rate", type=float, default=None,

@@ -533,6 +533,10 @@ def test_the_loops_wait_folds_state_frames_as_the_general_path_absorbs_them(tmp_
         M.MAVLink_attitude_target_message(490, 0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 1.5).pack(ap),
         M.MAVLink_highres_imu_message(490_000, math.inf, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0).pack(ap),
         M.MAVLink_attitude_target_message(490, 0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.99).pack(other),
+        # finite, from the autopilot, but nothing PX4 sends: no rotation, past any IMU, 2000 km up
+        M.MAVLink_attitude_quaternion_message(490, 2.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0).pack(ap),
+        M.MAVLink_highres_imu_message(490_000, 0.0, 0.0, -1e6, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0).pack(ap),
+        _lpn(ap, 495, z_ned=-2e6),
         _lpn(ap, 500, z_ned=-2.0),
     ]
     seen = {}
@@ -554,7 +558,8 @@ def test_the_loops_wait_folds_state_frames_as_the_general_path_absorbs_them(tmp_
             st, s = link.state, link.stats
             seen[name] = (st.thrust_norm, st.t_thrust_s, st.r33_enu_flu, st.yaw_enu_rad, st.thrust_axis_enu,
                           st.specific_force_enu_m_s2, st.t_imu_s, st.t_att_s,
-                          s.rx_messages, s.rx_nan, s.rx_foreign, link.conn.mav.total_packets_received)
+                          s.rx_messages, s.rx_nan, s.rx_foreign, link.conn.mav.total_packets_received,
+                          s.rx_implausible)
         finally:
             link.close()
             sock.close()
@@ -563,7 +568,10 @@ def test_the_loops_wait_folds_state_frames_as_the_general_path_absorbs_them(tmp_
     thrust, t_thrust, r33 = seen["folded"][:3]
     assert thrust == pytest.approx(0.61) and t_thrust == pytest.approx(0.48)  # NaN, 1.5, another component: refused
     assert r33 == pytest.approx(math.cos(math.radians(30)), abs=1e-6)
-    assert seen["folded"][9] == 3 and seen["folded"][10] >= 1  # two NaN/inf and one out of range; one foreign
+    assert seen["folded"][6] == pytest.approx(0.48)  # the accelerometer's, not the implausible one's
+    assert seen["folded"][5][2] == pytest.approx(seen["general"][5][2]) and abs(seen["folded"][5][2]) < 20
+    assert seen["folded"][9] == 2 and seen["folded"][10] >= 1  # two NaN/inf; one foreign
+    assert seen["folded"][12] == 4  # the thrust of 1.5, the quaternion, the IMU, the position
     assert seen["folded tlog"] == seen["general tlog"] == [bytes(f) for f in [_hb(ap)] + burst]  # all, in order
 
 

@@ -23,6 +23,9 @@
    flight, what the board carries for hours); with the PRC, the
    readout is refit every 10 s in the background, as in flight, and the
    latency is also given for the ticks during a refit's solve and without;
+   ``companion_cpu_us_per_tick_tracking``, the same CPU per tick; and
+   ``wake_penalty``: what this machine charges for work done after the
+   loop's idle wait (:func:`wake_penalty`), to read the CPU figure by;
 4. flowsim's batched headless mode (:mod:`flowsim.batch`, for sweeps):
    vehicle-seconds flown per wall-second over worker processes.
 
@@ -180,7 +183,7 @@ class _SteadyCpu:
         tracking = flight.phase is Phase.TRACKING
         if tracking is not self._tracking:
             self._tracking = tracking
-            now = (time.process_time(), time.monotonic(), sample.t_s)
+            now = (time.process_time(), time.monotonic(), sample.t_s, flight.ticks)
             if tracking and self.first is None:
                 self.first = now
             elif not tracking and self.first is not None and self.last is None:
@@ -198,6 +201,57 @@ class _SteadyCpu:
     def real_time_factor(self) -> float | None:
         """Vehicle seconds per wall second on the trajectory."""
         return self._per_wall_s(2)
+
+    def cpu_us_per_tick(self) -> float | None:
+        """Process CPU time per control tick on the trajectory (µs)."""
+        if self.first is None or self.last is None or self.last[3] <= self.first[3]:
+            return None
+        return (self.last[0] - self.first[0]) / (self.last[3] - self.first[3]) * 1e6
+
+
+def wake_penalty(repeats: int = 300, gap_s: float = 0.01) -> dict:
+    """What this machine charges for work done after an idle wait: a fixed
+    unit like a tick's (five datagrams read from a loopback UDP socket, a
+    struct unpack each, a small numpy operation), its thread CPU time
+    (median, µs) back to back and after a ``gap_s`` sleep, as the 100 Hz
+    loop does it. On a 2-core cloud VM the unit costs several times more
+    after the sleep (caches, TLBs and branch predictors refilled, a vCPU
+    woken): the companion's CPU at 100 Hz is that penalty times its work."""
+    import struct
+
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.setblocking(False)
+    addr = rx.getsockname()
+    frames = [bytes(range(n)) for n in (52, 60, 64, 48, 40)]
+    unpack = struct.Struct("<6f").unpack_from
+    v = np.zeros(201)
+    out = {}
+    try:
+        for name, gap in (("back_to_back", 0.0), ("after_sleep", gap_s)):
+            ts = []
+            for _ in range(repeats):
+                for f in frames:
+                    tx.sendto(f, addr)
+                time.sleep(gap if gap else 0.0002)  # (the datagrams in the socket's queue either way)
+                t0 = time.thread_time_ns()
+                while True:
+                    try:
+                        data = rx.recv(65535)
+                    except BlockingIOError:
+                        break
+                    unpack(data, 10)
+                v += 1.0
+                float(v @ v)
+                ts.append(time.thread_time_ns() - t0)
+            out[f"{name}_us"] = float(np.median(ts)) / 1e3
+    finally:
+        rx.close()
+        tx.close()
+    out["factor"] = out["after_sleep_us"] / out["back_to_back_us"]
+    out["gap_s"] = gap_s
+    return out
 
 
 def fly(lockstep: bool, speed: float, duration: float, predictor: str, refit: bool = False,
@@ -238,6 +292,7 @@ def fly(lockstep: bool, speed: float, duration: float, predictor: str, refit: bo
         "real_time_factor_tracking": steady.real_time_factor(),
         "companion_cpu_fraction": cpu / wall,
         "companion_cpu_fraction_tracking": steady.fraction(),
+        "companion_cpu_us_per_tick_tracking": steady.cpu_us_per_tick(),
         "latency_us_median": split["all"]["median"],
         "latency_us_p99": split["all"]["p99"],
         "latency_us_max": split["all"]["max"],
@@ -309,6 +364,9 @@ def main(argv=None) -> int:
         print(f"lockstep with companion: {r['real_time_factor']:.1f}x real time over the flight (start-up included), "
               + (f"{r['real_time_factor_tracking']:.1f}x on the trajectory" if r["real_time_factor_tracking"]
                  else "no trajectory flown"), file=sys.stderr)
+    out["wake_penalty"] = wp = wake_penalty()
+    print(f"this machine's wake penalty: a tick-like unit of work takes {wp['back_to_back_us']:.0f} us back to back, "
+          f"{wp['after_sleep_us']:.0f} us after a {1e3 * wp['gap_s']:.0f} ms sleep ({wp['factor']:.1f}x)", file=sys.stderr)
     runs = []
     for _ in range(a.repeat):
         with (tempfile.TemporaryDirectory(prefix="bench_sitl-") if a.record else contextlib.nullcontext()) as tmp:
@@ -317,7 +375,8 @@ def main(argv=None) -> int:
         runs.append(r)
         print(f"companion at 100 Hz: latency median {r['latency_us_median']:.0f} us, p99 {r['latency_us_p99']:.0f} us, "
               f"CPU {100 * r['companion_cpu_fraction']:.1f} % "
-              f"({100 * (r['companion_cpu_fraction_tracking'] or float('nan')):.1f} % on the trajectory)", file=sys.stderr)
+              f"({100 * (r['companion_cpu_fraction_tracking'] or float('nan')):.1f} % on the trajectory, "
+              f"{r['companion_cpu_us_per_tick_tracking'] or float('nan'):.0f} us a tick)", file=sys.stderr)
         if "latency_us_during_refit" in r:
             d = r["latency_us_during_refit"]
             print(f"  during {d['n']} ticks of refit solves: p99 {d['p99'] or float('nan'):.0f} us, "
@@ -325,7 +384,8 @@ def main(argv=None) -> int:
     out["companion_at_100hz_real_time"] = runs[0]
     if a.repeat > 1:
         out["companion_at_100hz_real_time_runs"] = runs
-        keys = ("companion_cpu_fraction", "companion_cpu_fraction_tracking", "latency_us_median", "latency_us_p99")
+        keys = ("companion_cpu_fraction", "companion_cpu_fraction_tracking", "companion_cpu_us_per_tick_tracking",
+                "latency_us_median", "latency_us_p99")
         out["companion_at_100hz_real_time_median"] = med = {
             k: float(np.median([r[k] for r in runs if r[k] is not None] or [math.nan])) for k in keys}
         print(f"companion at 100 Hz, median of {a.repeat} runs: CPU {100 * med['companion_cpu_fraction']:.2f} % "

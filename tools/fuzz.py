@@ -816,13 +816,16 @@ def _learning_report(tmp: Path, stderr: str, fuzz_t_s: tuple[float, float]) -> d
     if path is None:
         out["dataset"] = None
         return out
+    from flightcore.dataset import read as read_dataset
+
     try:
-        d = np.genfromtxt(path, delimiter=",", names=True)
-    except ValueError as exc:  # a row cut by the end of the flight
-        out["dataset"] = f"unreadable: {exc}"
+        ds = read_dataset(path)
+    except Exception as exc:  # the report says so; that is the finding
+        out["dataset"] = f"unreadable: {type(exc).__name__}: {exc}"
         return out
-    d = np.atleast_1d(d)
-    d = d[d["tracking"] == 1]
+    on = ds["tracking"] == 1
+    d = {k: np.asarray(ds[k])[on] for k in ("t_s", "z_up_m", "z_ref_up_m", "prediction_N", "ff_acc_up_m_s2",
+                                            "readout_version")}
     t0, t1 = fuzz_t_s
     for name, m in (("before", d["t_s"] < t0), ("during", (d["t_s"] >= t0) & (d["t_s"] <= t1)),
                     ("after", d["t_s"] > t1)):

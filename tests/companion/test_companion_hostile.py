@@ -518,6 +518,32 @@ def test_a_spinning_link_reads_the_same_and_still_refuses_other_senders():
         b.close()
 
 
+def test_what_queued_behind_the_lock_from_another_sender_is_still_refused():
+    # once locked the socket is connected to the autopilot, and the kernel
+    # drops other senders' datagrams; one another sender queued before that
+    # connect() is still in the queue, and must be dropped as theirs
+    port = free_udp_port()
+    link = VehicleLink(f"udpin:127.0.0.1:{port}")
+    ap = M.MAVLink(None, srcSystem=1, srcComponent=1)
+    a = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        _feed(port, [_hb(ap)], a)
+        _feed(port, [_lpn(ap, 400, z_ned=-50.0)], b)  # queued behind the heartbeat, the autopilot's ids
+        time.sleep(0.05)
+        assert link.wait_heartbeat(2.0) and link.peer_filtered_in_kernel
+        for t_ms in (500, 510, 520):
+            _feed(port, [_lpn(ap, t_ms, z_ned=-2.0)], a)
+            m = link.recv(1.0, position_only=True)
+            assert m is not None and m.time_boot_ms == t_ms and m.z == -2.0
+        assert link.state.pos_enu_m[2] == 2.0
+        assert link.stats.rx_foreign == 1
+    finally:
+        link.close()
+        a.close()
+        b.close()
+
+
 def test_the_loops_wait_folds_state_frames_as_the_general_path_absorbs_them(tmp_path):
     # the control loop folds attitude, thrust and accelerometer datagrams into
     # the state as it reads them (no message object); the same datagrams read

@@ -8,6 +8,7 @@ subprocesses for the CLI and the daemon.
 """
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import os
@@ -208,6 +209,22 @@ def _feed(port, frames, sock=None):
     return s
 
 
+@contextlib.contextmanager
+def _link_and_two_senders(**link_kw):
+    """(port, a VehicleLink on it, the autopilot's MAVLink (ids 1/1), two
+    sending sockets: the autopilot's address and another), closed after."""
+    port = free_udp_port()
+    link = VehicleLink(f"udpin:127.0.0.1:{port}", **link_kw)
+    a = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        yield port, link, M.MAVLink(None, srcSystem=1, srcComponent=1), a, b
+    finally:
+        link.close()
+        a.close()
+        b.close()
+
+
 def test_lock_pin_and_reboot_without_a_flowsim(caplog):
     port = free_udp_port()
     link = VehicleLink(f"udpin:127.0.0.1:{port}", target_system=3)
@@ -253,12 +270,7 @@ def test_only_the_autopilots_address_is_read_until_it_falls_silent(monkeypatch):
     import companion.link as cl
 
     monkeypatch.setattr(cl, "PEER_SILENT_S", 0.3)
-    port = free_udp_port()
-    link = VehicleLink(f"udpin:127.0.0.1:{port}")
-    ap = M.MAVLink(None, srcSystem=1, srcComponent=1)
-    a = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
+    with _link_and_two_senders() as (port, link, ap, a, b):
         _feed(port, [_hb(ap)], a)
         assert link.wait_heartbeat(2.0) and link.peer == ("127.0.0.1", a.getsockname()[1])
         assert link.peer_filtered_in_kernel
@@ -284,10 +296,6 @@ def test_only_the_autopilots_address_is_read_until_it_falls_silent(monkeypatch):
             link.recv(0.05)
         assert link.stats.relocks == 1 and link.peer == ("127.0.0.1", b.getsockname()[1])
         assert link.peer_filtered_in_kernel
-    finally:
-        link.close()
-        a.close()
-        b.close()
 
 
 def test_wait_heartbeat_returns_at_once_when_stopped():
@@ -490,12 +498,7 @@ def test_retrain_refuses_bad_logs_and_a_model_that_fails_validation(models, tmp_
 
 def test_a_spinning_link_reads_the_same_and_still_refuses_other_senders():
     # lockstep's poll before select (VehicleLink.spin_s) is a faster wait, not another reader
-    port = free_udp_port()
-    link = VehicleLink(f"udpin:127.0.0.1:{port}", spin_s=0.2)
-    ap = M.MAVLink(None, srcSystem=1, srcComponent=1)
-    a = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
+    with _link_and_two_senders(spin_s=0.2) as (port, link, ap, a, b):
         _feed(port, [_hb(ap)], a)
         assert link.wait_heartbeat(2.0)
         # a position that comes while the link polls, 50 ms into its 200 ms spin
@@ -512,22 +515,13 @@ def test_a_spinning_link_reads_the_same_and_still_refuses_other_senders():
         _feed(port, [_lpn(ap, 700, z_ned=-3.0)], a)
         m = link.recv(1.0, position_only=True)
         assert m is not None and m.time_boot_ms == 700 and m.z == -3.0
-    finally:
-        link.close()
-        a.close()
-        b.close()
 
 
 def test_what_queued_behind_the_lock_from_another_sender_is_still_refused():
     # once locked the socket is connected to the autopilot, and the kernel
     # drops other senders' datagrams; one another sender queued before that
     # connect() is still in the queue, and must be dropped as theirs
-    port = free_udp_port()
-    link = VehicleLink(f"udpin:127.0.0.1:{port}")
-    ap = M.MAVLink(None, srcSystem=1, srcComponent=1)
-    a = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
+    with _link_and_two_senders() as (port, link, ap, a, b):
         _feed(port, [_hb(ap)], a)
         _feed(port, [_lpn(ap, 400, z_ned=-50.0)], b)  # queued behind the heartbeat, the autopilot's ids
         time.sleep(0.05)
@@ -538,10 +532,6 @@ def test_what_queued_behind_the_lock_from_another_sender_is_still_refused():
             assert m is not None and m.time_boot_ms == t_ms and m.z == -2.0
         assert link.state.pos_enu_m[2] == 2.0
         assert link.stats.rx_foreign == 1
-    finally:
-        link.close()
-        a.close()
-        b.close()
 
 
 def test_the_loops_wait_folds_state_frames_as_the_general_path_absorbs_them(tmp_path):

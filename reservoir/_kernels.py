@@ -303,7 +303,12 @@ def laser_run_packed(U, blob, noise, out):
     return 0
 
 
-@njit(cache=True, nogil=True, fastmath={"contract"})
+# inline="always", and every caller compiled with the same contraction: each
+# caller compiles the map in its own module, so that a fresh compile and a
+# load from numba's cache give the same features to the bit. Called as a
+# separate function, the callers' features differed by rounding between the
+# two (a first flight after an install against every later one).
+@njit(cache=True, nogil=True, fastmath={"contract"}, inline="always")
 def map_step(u, lo, inv_half, masks, mp, x, aux, drive, out):
     """Reduced delay map of the same cascade, one sample.
 
@@ -387,7 +392,7 @@ def map_step(u, lo, inv_half, masks, mp, x, aux, drive, out):
     return 0
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath={"contract"})
 def map_run(U, lo, inv_half, masks, mp, x, aux, drive, out):
     for t in range(U.shape[0]):
         if map_step(U[t], lo, inv_half, masks, mp, x, aux, drive, out[t]):
@@ -506,13 +511,13 @@ def _map_views(blob):
     return lo, ih, masks, mp, x, aux, drive
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath={"contract"})
 def map_step_packed(u, blob, out):
     lo, ih, masks, mp, x, aux, drive = _map_views(blob)
     return map_step(u, lo, ih, masks, mp, x, aux, drive, out)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath={"contract"})
 def map_step_readout_packed(u, blob, out, w, b):
     """map_step then the readout ``w @ out + b``; NaN on a bad input (state untouched)."""
     lo, ih, masks, mp, x, aux, drive = _map_views(blob)

@@ -213,8 +213,8 @@ def wake_penalty(repeats: int = 300, gap_s: float = 0.01) -> dict:
     """What this machine charges for work done after an idle wait: a fixed
     unit like a tick's (five datagrams read from a loopback UDP socket, a
     struct unpack each, a small numpy operation), its thread CPU time
-    (median, µs) back to back and after a ``gap_s`` sleep, as the 100 Hz
-    loop does it. On a 2-core cloud VM the unit costs several times more
+    (median, µs) back to back (0.2 ms apart, for the datagrams to queue)
+    and after a ``gap_s`` sleep, as the 100 Hz loop does it. On a 2-core cloud VM the unit costs several times more
     after the sleep (caches, TLBs and branch predictors refilled, a vCPU
     woken): the companion's CPU at 100 Hz is that penalty times its work."""
     import struct

@@ -107,8 +107,8 @@ QUAT_NORM2_TOL = 1e-3
 #: ... an accelerometer reading past the +-40 g of the widest-range IMU PX4
 #: drives (ADIS16470), which no sensor can report ...
 ACC_MAX_M_S2 = 40.0 * G_M_S2
-#: ... and a local position or velocity no multicopter has (PX4 caps
-#: MPC_XY_VEL_MAX at 20 m/s; EKF2's local frame spans tens of km)
+#: ... and a local position more than 100 km from its origin or a speed
+#: past 100 m/s, which no multicopter flies (PX4's MPC_XY_VEL_MAX stops at 20 m/s)
 POS_MAX_M = 1.0e5
 VEL_MAX_M_S = 100.0
 RESYNC_S = 0.5  # a consistent new time base, with nothing accepted for this long, is adopted

@@ -803,14 +803,18 @@ def _stderr_report(text: str) -> dict:
     }
 
 
+def _refit_outcomes(stderr: str) -> dict:
+    """How many refits the companion's log (``-v``) says ended each way."""
+    return {o.name: stderr.count(f": {o.value} (") for o in RefitOutcome}
+
+
 def _learning_report(tmp: Path, stderr: str, fuzz_t_s: tuple[float, float]) -> dict:
     """What the fuzz did to a learning companion: its refits' outcomes (its
     log lines), and from its dataset (``flight.csv``; the daemon's under
     ``log/``) the altitude error, the largest prediction and feedforward and
     the readout versions before, during and after the fuzz (vehicle time
     ``fuzz_t_s``, from the telemetry the relay passed)."""
-    outcomes = {o.name: stderr.count(f": {o.value} (") for o in RefitOutcome}
-    out: dict = {"refits": outcomes, "tracker_started": stderr.count("tracking the readout per tick")}
+    out: dict = {"refits": _refit_outcomes(stderr), "tracker_started": stderr.count("tracking the readout per tick")}
     paths = [tmp / "flight.csv", *sorted((tmp / "log").glob("companion-*.csv"))]
     path = next((p for p in paths if p.exists()), None)
     if path is None:
@@ -1045,7 +1049,7 @@ def kill9_companion(args) -> dict:
             return report
         if learning:  # killed between its refits: after two accepted ones, 0-10 s into the next period
             deadline = time.monotonic() + 60.0
-            while run.stderr().count(": " + RefitOutcome.ACCEPTED.value) < 2 and time.monotonic() < deadline \
+            while _refit_outcomes(run.stderr())["ACCEPTED"] < 2 and time.monotonic() < deadline \
                     and run.proc.poll() is None:
                 time.sleep(0.05)
             time.sleep(10.0 * random.Random(args.seed).random())
@@ -1112,7 +1116,7 @@ def kill9_companion(args) -> dict:
         from reservoir import Ridge
 
         rp = {"file": str(tmp / "state" / "readout.npz"),
-              "accepted_before_kill": run.stderr().count(": " + RefitOutcome.ACCEPTED.value)}
+              "accepted_before_kill": _refit_outcomes(run.stderr())["ACCEPTED"]}
         try:
             r = Ridge.load(tmp / "state" / "readout.npz")
             rp.update(loadable=True, n_features=int(r.n_features), finite=bool(np.isfinite(r.coef_).all()))
